@@ -1,0 +1,38 @@
+# p3d: every job on a fresh machine goes through here.
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+P3D    := $(VENV)/bin/p3d
+RIG    ?= configs/rig-sim.yaml
+VIEWS  ?= 8
+SCAN   ?= sessions/scan-$(shell date +%Y%m%d-%H%M%S)
+
+.PHONY: scan test bench samples clean-work
+
+$(VENV)/.installed: pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[test]'
+	touch $@
+
+## scan: capture a session with the rig (virtual by default), then run every stage.
+scan: $(VENV)/.installed
+	$(P3D) capture $(SCAN) --rig sim --rig-config $(RIG) --views $(VIEWS)
+	$(P3D) run $(SCAN)
+	$(P3D) status $(SCAN)
+	@echo "session: $(SCAN)  (clouds in $(SCAN)/work/cloud/)"
+
+## test: the whole test suite.
+test: $(VENV)/.installed
+	$(PY) -m pytest
+
+## bench: accuracy and speed tables against the issue targets.
+bench: $(VENV)/.installed
+	$(PY) -m bench.run
+
+## samples: re-render the small checked-in sample sessions under sessions/.
+samples: $(VENV)/.installed
+	$(PY) -m bench.make_samples
+
+clean-work:
+	rm -rf sessions/*/work sessions/*/exports

@@ -1,0 +1,69 @@
+"""Time and peak memory of decode + cloud for one view, in a fresh process.
+
+``python -m bench.one_view SESSION VIEW`` prints one JSON line:
+read-only time of the 20 PNGs, then the whole decode + cloud (reading and
+writing included), each the best of ``--repeat`` runs, and the process's peak RSS.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import tempfile
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import cv2
+
+from pipeline.cloud.build import build_cloud
+from pipeline.config import resolve_config
+from pipeline.decode.images import read_view_stack
+from pipeline.decode.lineshift import decode_view
+from pipeline.formats.ply import write_ply
+from pipeline.session import Session
+
+
+def read_only(paths: list[Path]) -> float:
+    t = time.perf_counter()
+    with ThreadPoolExecutor(2) as pool:
+        images = list(pool.map(lambda p: cv2.imread(str(p), cv2.IMREAD_UNCHANGED), paths))
+    assert all(im is not None for im in images)
+    return time.perf_counter() - t
+
+
+def decode_and_cloud(session: Session, view: int, out: Path) -> tuple[float, int]:
+    config = resolve_config(None, session.config_path)
+    m = session.manifest
+    t = time.perf_counter()
+    images = read_view_stack(session.image_paths(view), m.camera.width, m.camera.height, config.decode.channel)
+    obs = decode_view(images, config.decode)
+    del images
+    obs.save(out / "obs.npz")
+    cloud = build_cloud(obs.x, obs.y, obs.column, obs.quality, obs.white, session.calibration, config.cloud)
+    write_ply(out / "cloud.ply", cloud.points, normals=cloud.normals, grey=cloud.grey)
+    return time.perf_counter() - t, len(cloud.points)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("session", type=Path)
+    ap.add_argument("view", type=int)
+    ap.add_argument("--repeat", type=int, default=3)
+    args = ap.parse_args()
+    session = Session(args.session)
+    paths = session.image_paths(args.view)
+    reads, whole = [], []
+    n = 0
+    with tempfile.TemporaryDirectory() as tmp:
+        for _ in range(args.repeat):  # interleaved so both see the same page cache and load
+            reads.append(read_only(paths))
+            s, n = decode_and_cloud(session, args.view, Path(tmp))
+            whole.append(s)
+    print(json.dumps({"read_s": min(reads), "decode_cloud_s": min(whole), "points": n,
+                      "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}))
+
+
+if __name__ == "__main__":
+    main()

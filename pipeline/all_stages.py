@@ -1,0 +1,7 @@
+"""Imports every stage module in pipeline order, so the registry is complete."""
+
+from pipeline.decode import stage as _decode  # noqa: F401
+from pipeline.cloud import stage as _cloud  # noqa: F401
+from pipeline.stages import STAGES
+
+__all__ = ["STAGES"]

@@ -1,0 +1,40 @@
+"""The decode stage: a view's pattern images → its line observations (.npz)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from pipeline.decode.images import read_view_stack
+from pipeline.decode.lineshift import decode_view
+from pipeline.errors import SessionError
+from pipeline.session import Session
+from pipeline.stages import StageContext, StageSpec, register
+
+SUPPORTED_PATTERN_SETS = ("gray10-lineshift8",)
+
+
+def raw_inputs(session: Session, view: int | None) -> list:
+    assert view is not None
+    return [session.view_manifest_path(view), *session.image_paths(view)]
+
+
+def work(ctx: StageContext) -> dict[str, Any]:
+    session, view = ctx.session, ctx.view
+    manifest = session.manifest
+    if manifest.pattern_set not in SUPPORTED_PATTERN_SETS:
+        raise SessionError(f"the decode stage handles pattern set {', '.join(SUPPORTED_PATTERN_SETS)}, "
+                           f"not {manifest.pattern_set!r}", session.manifest_path, "pattern_set")
+    images = read_view_stack(session.image_paths(view), manifest.camera.width, manifest.camera.height,
+                             ctx.params.channel)
+    obs = decode_view(images, ctx.params)
+    del images
+    obs.save(ctx.output("observations"))
+    return {"observations": int(len(obs.x)), "rejected": {k: int(v) for k, v in obs.rejected.items()}}
+
+
+SPEC = register(StageSpec(
+    name="decode", version=1, per_view=True, needs=(),
+    outputs={"observations": "view-{view}.npz"},
+    work=work, raw_inputs=raw_inputs,
+    description="Decode each view's Gray code and line shifts into sub-pixel observations.",
+))

@@ -1,0 +1,69 @@
+"""Terminal reporting: progress bars on a terminal, plain lines otherwise, result tables."""
+
+from __future__ import annotations
+
+import sys
+from typing import Any
+
+from pipeline.session import view_name
+from pipeline.stages import UnitResult, UnitStatus
+
+
+def _interactive() -> bool:
+    return sys.stderr.isatty()
+
+
+class StageProgress:
+    """Callable progress sink for :func:`pipeline.stages.run_stages`."""
+
+    def __enter__(self) -> "StageProgress":
+        self._bar = None
+        self._tasks: dict[str, Any] = {}
+        if _interactive():
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+            self._bar = Progress(TextColumn("{task.description:<10}"), BarColumn(), MofNCompleteColumn(),
+                                 TimeElapsedColumn(), transient=False)
+            self._bar.__enter__()
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        if self._bar is not None:
+            self._bar.__exit__(*exc)
+
+    def __call__(self, stage: str, view: int | None, done: int, total: int, event: str) -> None:
+        if self._bar is not None:
+            if stage not in self._tasks:
+                self._tasks[stage] = self._bar.add_task(stage, total=total)
+            self._bar.update(self._tasks[stage], completed=done)
+        elif event != "start":
+            where = f" view {view_name(view)}" if view is not None else ""
+            print(f"{stage}{where}: {event} ({done}/{total})", file=sys.stderr, flush=True)
+
+
+class CaptureProgress:
+    def __enter__(self) -> "CaptureProgress":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        pass
+
+    def __call__(self, done: int, total: int) -> None:
+        print(f"capture: view {done}/{total}", file=sys.stderr, flush=True)
+
+
+def print_results(results: list[UnitResult]) -> None:
+    by_stage: dict[str, list[UnitResult]] = {}
+    for r in results:
+        by_stage.setdefault(r.stage, []).append(r)
+    for stage, rows in by_stage.items():
+        computed = [r for r in rows if r.status == "computed"]
+        secs = sum(r.seconds for r in computed)
+        print(f"{stage:<10} {len(computed)} computed, {len(rows) - len(computed)} fresh"
+              + (f", {secs:.2f} s" if computed else ""))
+
+
+def print_status(rows: list[UnitStatus]) -> None:
+    for r in rows:
+        where = f"view {view_name(r.view)}" if r.view is not None else "session"
+        print(f"{r.stage:<10} {where:<9} {r.state:<8} {r.reason}".rstrip())
