@@ -79,13 +79,17 @@ def write_json_atomic(path: Path, value: Any) -> None:
     write_text_atomic(path, json.dumps(value, indent=2, sort_keys=True, allow_nan=False) + "\n")
 
 
-def write_npz_atomic(path: Path, **arrays: np.ndarray) -> None:
-    """Uncompressed .npz of plain arrays (no object arrays, so it loads without pickle)."""
+def write_npz_atomic(path: Path, compressed: bool = False, **arrays: np.ndarray) -> None:
+    """.npz of plain arrays (no object arrays, so it loads without pickle).
+
+    Uncompressed by default: loading is then ~10x faster, which matters for caches
+    read by every downstream stage; ``compressed`` suits archives such as truth.
+    """
     for name, arr in arrays.items():
         if np.asarray(arr).dtype == object:
             raise TypeError(f"array {name!r} has dtype object; it would need pickle to load")
     buf = io.BytesIO()
-    np.savez(buf, **arrays)
+    (np.savez_compressed if compressed else np.savez)(buf, **arrays)
     write_bytes_atomic(path, buf.getvalue())
 
 

@@ -44,14 +44,15 @@ def project(points: np.ndarray, K: np.ndarray, dist: np.ndarray) -> np.ndarray:
 
 
 def undistort_normalized(u: np.ndarray, v: np.ndarray, K: np.ndarray, dist: np.ndarray,
-                         iterations: int = 20) -> tuple[np.ndarray, np.ndarray]:
+                         iterations: int = 6) -> tuple[np.ndarray, np.ndarray]:
     """Invert :func:`project`'s lens model: pixels to ideal normalised coordinates.
 
     u, v : (...) float64 pixels.
     Returns xn, yn : (...) float64 such that projecting (xn, yn, 1) gives (u, v).
-    Fixed-point iteration followed by Newton steps on the exact model, so the
-    result is exact to ~1e-12 for realistic lenses (where OpenCV's
-    ``undistortPoints`` default of 5 iterations leaves ~1e-4 px).
+    Newton steps on the exact model (quadratic convergence: 4-6 steps reach
+    ~1e-12 for realistic lenses, where OpenCV's ``undistortPoints`` default of 5
+    fixed-point iterations leaves ~1e-4 px). Callers that need a guarantee
+    check by reprojection.
     """
     fx, s, cx = K[0, 0], K[0, 1], K[0, 2]
     fy, cy = K[1, 1], K[1, 2]
@@ -60,23 +61,19 @@ def undistort_normalized(u: np.ndarray, v: np.ndarray, K: np.ndarray, dist: np.n
     x, y = xd.copy(), yd.copy()
     k1, k2, p1, p2, k3 = dist
     for _ in range(iterations):
-        r2 = x * x + y * y
+        x2, y2, xy = x * x, y * y, x * y
+        r2 = x2 + y2
         radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        # Jacobian of the distortion map, for a Newton step.
         dradial = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)  # d radial / d r2
-        fxv, fyv = distort_normalized(x, y, dist)
-        ex, ey = fxv - xd, fyv - yd
-        j11 = radial + 2 * x * x * dradial + 2 * p1 * y + 6 * p2 * x
-        j12 = 2 * x * y * dradial + 2 * p1 * x + 2 * p2 * y
-        j21 = 2 * x * y * dradial + 2 * p1 * x + 2 * p2 * y
-        j22 = radial + 2 * y * y * dradial + 6 * p1 * y + 2 * p2 * x
-        det = j11 * j22 - j12 * j21
-        dx = (j22 * ex - j12 * ey) / det
-        dy = (-j21 * ex + j11 * ey) / det
-        x -= dx
-        y -= dy
-        if np.nanmax(np.abs(dx), initial=0) < 1e-14 and np.nanmax(np.abs(dy), initial=0) < 1e-14:
-            break
+        ex = x * radial + 2.0 * p1 * xy + p2 * (r2 + 2.0 * x2) - xd
+        ey = y * radial + p1 * (r2 + 2.0 * y2) + 2.0 * p2 * xy - yd
+        # Jacobian of the distortion map.
+        j11 = radial + 2.0 * x2 * dradial + 2.0 * p1 * y + 6.0 * p2 * x
+        j12 = 2.0 * xy * dradial + 2.0 * p1 * x + 2.0 * p2 * y
+        j22 = radial + 2.0 * y2 * dradial + 6.0 * p1 * y + 2.0 * p2 * x
+        inv_det = 1.0 / (j11 * j22 - j12 * j12)
+        x = x - (j22 * ex - j12 * ey) * inv_det
+        y = y - (j11 * ey - j12 * ex) * inv_det
     return x, y
 
 

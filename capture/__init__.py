@@ -1,0 +1,1 @@
+"""Capture backends (the real device, the virtual rig) and the session writer they share."""

@@ -1,0 +1,79 @@
+"""Capture a whole session with the virtual rig: the images, and the truth beside them."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from pipeline.errors import SessionError
+
+from capture.session_writer import SessionWriter, has_views
+from capture.sim import truth
+from capture.sim.bust import albedo, make_bust_mesh
+from capture.sim.params import SimRigParams
+from capture.sim.render import PATTERN_SET, build_scene, render_view
+from capture.sim.rig import DISC_RADIUS_MM, DISC_THICKNESS_MM, default_rig_calibration, turntable_disc_mesh
+
+RIG_NAME = "p3d virtual rig (capture.sim): 2010-style camera, 800x600 DLP projector, 25 cm turntable"
+
+
+def view_angles(params: SimRigParams) -> tuple[np.ndarray, np.ndarray]:
+    """True and reported turntable angles of every view, degrees, (views,) each.
+
+    true = nominal + error, the error uniform in magnitude between ``angle_jitter_min_deg``
+    and ``angle_jitter_deg`` with a random sign; view 000 is exactly 0. Reported = true
+    rounded to ``reported_angle_step_deg``.
+    """
+    rng = np.random.default_rng([params.seed, 1])  # its own stream: angles don't depend on the noise
+    nominal = params.step_deg * np.arange(params.views)
+    magnitude = rng.uniform(params.angle_jitter_min_deg, params.angle_jitter_deg, params.views)
+    sign = rng.choice([-1.0, 1.0], params.views)
+    true = nominal + sign * magnitude
+    true[0] = 0.0
+    step = params.reported_angle_step_deg
+    reported = np.round(true / step) * step
+    reported[0] = 0.0
+    return true, reported + 0.0  # + 0.0 turns -0.0 into 0.0
+
+
+def capture_sim_session(session_path: Path, params: SimRigParams,
+                        progress: Callable[[int, int], None] | None = None) -> Path:
+    """Render and write a whole simulated session, and its truth in ``<session>.truth``.
+
+    session_path : the session folder to create (it must not hold views).
+    progress : called as ``progress(view_index, n_views)`` after each view is written.
+    Returns the session folder. Raises SessionError if it already holds views.
+    """
+    session_path = Path(session_path)
+    if has_views(session_path):
+        raise SessionError("already holds views; capture into a new session folder", session_path / "views")
+    calib = default_rig_calibration(params.camera_size, params.projector_size)
+    writer = SessionWriter(session_path, calib, RIG_NAME, pattern_set=PATTERN_SET, kind="scan",
+                           rig_extra={"simulated": True, "supersample": params.supersample}).create()
+    true, reported = view_angles(params)
+
+    mesh = make_bust_mesh(params.mesh_spacing_mm)
+    disc = turntable_disc_mesh(DISC_RADIUS_MM, DISC_THICKNESS_MM)
+    scene = build_scene(mesh, disc, params.disc_albedo, albedo)
+    _clear_stale_truth(session_path)
+    truth.write_truth_manifest(session_path, true, reported, params, calib)
+    truth.write_object(session_path, mesh)
+
+    noise_rngs = [np.random.default_rng([params.seed, 2, i]) for i in range(params.views)]
+    for i in range(params.views):
+        images, samples = render_view(scene, calib, params, float(true[i]), noise_rngs[i])
+        truth.write_view_truth(session_path, i, samples)  # before the view: a whole view has truth
+        writer.write_view(i, images, float(reported[i]))
+        if progress is not None:
+            progress(i, params.views)
+    return session_path
+
+
+def _clear_stale_truth(session_path: Path) -> None:
+    """Remove view truth files left by an earlier simulation into the same (empty) session."""
+    folder = truth.truth_dir(session_path)
+    if folder.is_dir():
+        for old in folder.glob("view-[0-9][0-9][0-9].npz"):
+            old.unlink()

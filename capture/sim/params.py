@@ -1,0 +1,68 @@
+"""Parameters of the virtual rig (``SimRigParams``): sizes, angles, optics, radiometry, noise.
+
+Every default is chosen to look like the original 2010 device (a 3 MP CMOS camera with a
+12 mm lens, a small 800 × 600 DLP projector, a 25 cm turntable) and is documented in its
+field's description and in ``docs/virtual-rig.md``.
+"""
+
+from __future__ import annotations
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+
+class SimRigParams(BaseModel):
+    """Everything the virtual rig needs besides its geometry (``capture.sim.rig``)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    # -- sizes -----------------------------------------------------------------------
+    camera_width: int = Field(2048, gt=0, description="Camera image width in pixels; a smaller size keeps the same field of view.")
+    camera_height: int = Field(1536, gt=0, description="Camera image height in pixels.")
+    projector_width: int = Field(800, gt=0, le=1024, description="Projector width in pixels (columns); the 10-bit Gray code allows at most 1024.")
+    projector_height: int = Field(600, gt=0, description="Projector height in pixels (rows).")
+
+    # -- turntable -------------------------------------------------------------------
+    views: int = Field(8, ge=1, description="Number of views captured, at nominal angles 0, step_deg, 2 step_deg, ….")
+    step_deg: float = Field(45.0, description="Nominal turntable step between views, in degrees (counter-clockwise about +z).")
+    angle_jitter_deg: float = Field(0.6, ge=0.0, description="Largest error of the true turntable angle about its nominal value, in degrees (view 000 has none).")
+    angle_jitter_min_deg: float = Field(0.3, ge=0.0, description="Smallest error of the true angle in views after 000, in degrees, so that a pipeline that trusts the nominal angles is caught.")
+    reported_angle_step_deg: float = Field(1.0, gt=0.0, description="Resolution of the angle the turntable reports in view.json: the true angle rounded to a multiple of this, in degrees.")
+    disc_albedo: float = Field(0.8, ge=0.0, le=1.0, description="Diffuse reflectance of the light-grey turntable disc (radius and thickness in capture.sim.rig).")
+
+    # -- object ----------------------------------------------------------------------
+    mesh_spacing_mm: float = Field(0.25, gt=0.0, description="Target edge length of the bust's triangle grid in mm; 0.25 gives about 3 M faces and a chord error under 0.3 micrometres on the smooth parts.")
+
+    # -- sampling and optics ---------------------------------------------------------
+    supersample: int = Field(3, ge=1, le=8, description="Sub-samples per camera pixel along each axis (supersample squared rays per pixel) to integrate over the pixel's area.")
+    camera_psf_sigma_px: float = Field(0.6, ge=0.0, description="Sigma of the camera's Gaussian point-spread function (lens blur and pixel crosstalk), in camera pixels, applied after the pixel-area integration.")
+    projector_focus_mm: float | None = Field(None, gt=0.0, description="Depth (projector z) in mm at which the projector is in focus; None means the distance from the projector to the point on the turntable axis that the rig aims at (about 544 mm).")
+    projector_blur_sigma_px: float = Field(0.35, gt=0.0, description="Sigma of the projector's Gaussian defocus blur at the focus distance, in projector pixels; each projector pixel is a box of one pixel convolved with it.")
+    projector_defocus_px_per_mm: float = Field(0.012, ge=0.0, description="Growth of the projector blur sigma per mm of depth away from focus, in projector pixels per mm (thin lens: sigma_defocus = rate * |z - z_f| * z_f / z, added in quadrature), so about 1 px at 80 mm from focus.")
+
+    # -- radiometry ------------------------------------------------------------------
+    exposure: float = Field(1.05, gt=0.0, description="Signal, as a fraction of full scale, of the white pattern on a surface of albedo 1 facing the projector at the reference distance (the focus distance) on the optical axis; 1.05 puts the white image of the bust's mean albedo 0.6 facing the projector at 64 percent of full scale (the bust's median is about 50 percent, its 90th percentile 70-80 percent) and saturates at most 2 percent of its pixels.")
+    projector_black_level: float = Field(0.025, ge=0.0, lt=1.0, description="Light of the black pattern as a fraction of white (a DLP leaks 2-3 percent), inside the projector's field.")
+    ambient_level: float = Field(0.02, ge=0.0, description="Ambient room light as a fraction of full scale on a surface of albedo 1, the same on every surface and not shadowed.")
+    camera_vignetting: bool = Field(True, description="Whether the camera's natural cos^4 falloff toward the image corners is applied.")
+
+    # -- sensor ----------------------------------------------------------------------
+    full_well_e: float = Field(10000.0, gt=0.0, description="Electrons at full scale (255 DN): a 3.2 micrometre 2010 CMOS pixel holds about 10 000, so the gain is full_well_e / 255 electrons per DN and shot noise is about 2 DN at 70 percent of full scale.")
+    read_noise_e: float = Field(8.0, ge=0.0, description="Read noise in electrons RMS (about 0.2 DN), added after the Poisson shot noise.")
+    noise: bool = Field(True, description="Whether shot noise and read noise are applied (off gives the noise-free, still quantised, image).")
+    seed: int = Field(2010, description="Seed of the random numbers: turntable angle errors and sensor noise; the same seed gives the same session.")
+
+    @model_validator(mode="after")
+    def _check(self) -> "SimRigParams":
+        if self.angle_jitter_min_deg > self.angle_jitter_deg:
+            raise ValueError("angle_jitter_min_deg must not exceed angle_jitter_deg")
+        return self
+
+    @property
+    def camera_size(self) -> tuple[int, int]:
+        """(width, height) in camera pixels."""
+        return (self.camera_width, self.camera_height)
+
+    @property
+    def projector_size(self) -> tuple[int, int]:
+        """(width, height) in projector pixels."""
+        return (self.projector_width, self.projector_height)
