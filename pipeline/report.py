@@ -48,8 +48,9 @@ class CaptureProgress:
     def __exit__(self, *exc: Any) -> None:
         pass
 
-    def __call__(self, done: int, total: int) -> None:
-        print(f"capture: view {done}/{total}", file=sys.stderr, flush=True)
+    def __call__(self, view_index: int, total: int) -> None:
+        """Called after view ``view_index`` (0-based) of ``total`` is written."""
+        print(f"capture: view {view_name(view_index)} written ({view_index + 1}/{total})", file=sys.stderr, flush=True)
 
 
 def print_results(results: list[UnitResult]) -> None:

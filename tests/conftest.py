@@ -1,0 +1,43 @@
+"""Shared fixtures: copies of the checked-in sample session, raw and processed."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pytest
+
+from capture.sim.truth import truth_dir
+from pipeline import actions
+
+SESSIONS = Path(__file__).resolve().parent.parent / "sessions"
+SAMPLE = SESSIONS / "sample-bust"
+
+
+def copy_session(src: Path, dst: Path, with_work: bool = False, with_truth: bool = False) -> Path:
+    """Copy a session (never touching the original); optionally its work/ and its truth."""
+    ignore = None if with_work else shutil.ignore_patterns("work", "exports")
+    shutil.copytree(src, dst, ignore=ignore)
+    if with_truth:
+        shutil.copytree(truth_dir(src), truth_dir(dst))
+    return dst
+
+
+@pytest.fixture(scope="session")
+def processed_sample(tmp_path_factory) -> Path:
+    """The sample session with decode and cloud run once (read-only: copy before changing)."""
+    dst = copy_session(SAMPLE, tmp_path_factory.mktemp("processed") / "sample-bust", with_truth=True)
+    actions.run(dst, ["decode", "cloud"])
+    return dst
+
+
+@pytest.fixture
+def raw_session(tmp_path) -> Path:
+    """A private copy of the sample session, nothing computed."""
+    return copy_session(SAMPLE, tmp_path / "s")
+
+
+@pytest.fixture
+def processed_session(processed_sample, tmp_path) -> Path:
+    """A private copy of the processed sample session."""
+    return copy_session(processed_sample, tmp_path / "s", with_work=True)
