@@ -19,8 +19,7 @@ import cv2
 
 from pipeline.cloud.build import build_cloud
 from pipeline.config import resolve_config
-from pipeline.decode.images import read_view_stack
-from pipeline.decode.lineshift import decode_view
+from pipeline.decode import decode_view_files
 from pipeline.formats.ply import write_ply
 from pipeline.session import Session
 
@@ -37,9 +36,8 @@ def decode_and_cloud(session: Session, view: int, out: Path) -> tuple[float, int
     config = resolve_config(None, session.config_path)
     m = session.manifest
     t = time.perf_counter()
-    images = read_view_stack(session.image_paths(view), m.camera.width, m.camera.height, config.decode.channel)
-    obs = decode_view(images, config.decode)
-    del images
+    obs = decode_view_files(session.image_paths(view), m.camera.width, m.camera.height, config.decode,
+                            projector_width=m.projector.width)
     obs.save(out / "obs.npz")
     cloud = build_cloud(obs.x, obs.y, obs.column, obs.quality, obs.white, session.calibration, config.cloud)
     write_ply(out / "cloud.ply", cloud.points, normals=cloud.normals, grey=cloud.grey)

@@ -9,8 +9,8 @@ decode:
   # A pixel is decoded only where the white image exceeds the black image by at least this many
   # grey levels (8-bit units).
   min_contrast: 16.0
-  # A line whose samples reach this grey level (8-bit units) is treated as clipped by the camera
-  # and rejected.
+  # A line whose peak sample reaches this grey level (8-bit units) is treated as clipped by the
+  # camera and rejected.
   saturation_level: 250.0
   # The estimator of a line's sub-pixel centre: br4 (the original device's), gaussian3,
   # parabolic, centre_of_mass or blais_rioux4.

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
-import io
 import json
 import os
 import secrets
@@ -63,12 +62,18 @@ def atomic_path(path: Path) -> Iterator[Path]:
             tmp.unlink()
 
 
-def write_bytes_atomic(path: Path, data: bytes) -> None:
+def write_bytes_atomic(path: Path, data: bytes, durable: bool = True) -> None:
+    """Write ``data`` to ``path`` atomically; ``durable`` also forces it to disk before the rename.
+
+    Stamps are durable; bulk cache outputs need not be (their size is in the
+    stamp, so a file that a power cut left short is seen as missing).
+    """
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as f:
             f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
+            if durable:
+                f.flush()
+                os.fsync(f.fileno())
 
 
 def write_text_atomic(path: Path, text: str) -> None:
@@ -88,9 +93,9 @@ def write_npz_atomic(path: Path, compressed: bool = False, **arrays: np.ndarray)
     for name, arr in arrays.items():
         if np.asarray(arr).dtype == object:
             raise TypeError(f"array {name!r} has dtype object; it would need pickle to load")
-    buf = io.BytesIO()
-    (np.savez_compressed if compressed else np.savez)(buf, **arrays)
-    write_bytes_atomic(path, buf.getvalue())
+    with atomic_path(path) as tmp:
+        # Straight to the file: an in-memory copy first costs as much as the write.
+        (np.savez_compressed if compressed else np.savez)(tmp, **arrays)
 
 
 def load_npz(path: Path) -> dict[str, np.ndarray]:

@@ -184,7 +184,7 @@ def run_unit(spec: StageSpec, session: Session, config: PipelineConfig, view: in
     key = unit_key(spec, params, inputs)
     stamp_path = spec.stamp_path(session, view)
     old = read_stamp(stamp_path)
-    if not force and old is not None and old.get("key") == key and _outputs_present(spec, session, view):
+    if not force and old is not None and old.get("key") == key and _outputs_present(spec, session, view, old):
         return UnitResult(spec.name, view, "fresh", metrics=old.get("metrics", {}))
 
     ctx = StageContext(session=session, spec=spec, params=params, view=view, views=views)
@@ -195,20 +195,21 @@ def run_unit(spec: StageSpec, session: Session, config: PipelineConfig, view: in
         if missing:
             raise StageError(f"stage {spec.name} did not write its output(s) {', '.join(missing)}")
         seconds = time.perf_counter() - started
-        outputs = {}
+        outputs, sizes = {}, {}
         # The old stamp goes first: new outputs beside an old stamp must never look fresh.
         stamp_path.unlink(missing_ok=True)
         for name, tmp in ctx._temporaries.items():
             final = spec.output_path(session, name, view)
             tmp.replace(final)
             outputs[session.relative(final)] = digest_file(final)
+            sizes[session.relative(final)] = final.stat().st_size
     finally:
         for tmp in ctx._temporaries.values():
             if tmp.exists():
                 tmp.unlink()
     stamp = {
         "stage": spec.name, "version": spec.version, "view": view, "key": key,
-        "params": params.model_dump(mode="json"), "inputs": inputs, "outputs": outputs,
+        "params": params.model_dump(mode="json"), "inputs": inputs, "outputs": outputs, "output_sizes": sizes,
         "metrics": metrics, "seconds": round(seconds, 4), "peak_rss_mb": round(_peak_rss_mb(), 1),
         "p3d_version": __version__, "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
     }
@@ -216,8 +217,14 @@ def run_unit(spec: StageSpec, session: Session, config: PipelineConfig, view: in
     return UnitResult(spec.name, view, "computed", seconds, metrics)
 
 
-def _outputs_present(spec: StageSpec, session: Session, view: int | None) -> bool:
-    return all(spec.output_path(session, n, view).is_file() for n in spec.outputs)
+def _outputs_present(spec: StageSpec, session: Session, view: int | None, stamp: dict[str, Any]) -> bool:
+    """Every output exists with the size its stamp recorded (a cheap check for a short file)."""
+    sizes = stamp.get("output_sizes", {})
+    for name in spec.outputs:
+        path = spec.output_path(session, name, view)
+        if not path.is_file() or path.stat().st_size != sizes.get(session.relative(path), -1):
+            return False
+    return True
 
 
 def save_resolved_config(session: Session, config: PipelineConfig) -> Path:
@@ -286,7 +293,7 @@ def session_status(session: Session, config: PipelineConfig) -> list[UnitStatus]
                 ups += [(need, v) for v in ([view] if up.per_view and spec.per_view else
                                             (views if up.per_view else [None]))]
             bad_up = [u for u in ups if state_of.get(u) != "fresh"]
-            if stamp is None or not _outputs_present(spec, session, view):
+            if stamp is None or not _outputs_present(spec, session, view, stamp):
                 row = UnitStatus(name, view, "missing", "never computed" if stamp is None else "an output is missing")
             elif bad_up:
                 row = UnitStatus(name, view, "stale", f"upstream {bad_up[0][0]} is not fresh")

@@ -129,3 +129,11 @@ def test_stamp_records_provenance(processed_session):
     assert list(stamp["outputs"]) == ["work/cloud/view-002.ply"]
     assert stamp["metrics"]["points"] > 1000 and stamp["seconds"] > 0
     assert all(not k.startswith("/") for k in stamp["inputs"])  # relative paths only
+
+
+def test_short_output_is_missing_and_recomputed(processed_session):
+    ply = processed_session / "work" / "cloud" / "view-001.ply"
+    ply.write_bytes(ply.read_bytes()[:1000])  # as a power cut after the rename could leave it
+    st = states(processed_session)
+    assert st[("cloud", 1)] == "missing" and st[("cloud", 0)] == "fresh"
+    assert computed(actions.run(processed_session, ["cloud"])) == [("cloud", 1)]

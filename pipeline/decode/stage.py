@@ -4,8 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from pipeline.decode.images import read_view_stack
-from pipeline.decode.lineshift import decode_view
+from pipeline.decode import decode_view_files
 from pipeline.errors import SessionError
 from pipeline.session import Session
 from pipeline.stages import StageContext, StageSpec, register
@@ -24,10 +23,9 @@ def work(ctx: StageContext) -> dict[str, Any]:
     if manifest.pattern_set not in SUPPORTED_PATTERN_SETS:
         raise SessionError(f"the decode stage handles pattern set {', '.join(SUPPORTED_PATTERN_SETS)}, "
                            f"not {manifest.pattern_set!r}", session.manifest_path, "pattern_set")
-    images = read_view_stack(session.image_paths(view), manifest.camera.width, manifest.camera.height,
-                             ctx.params.channel)
-    obs = decode_view(images, ctx.params)
-    del images
+    # Decoding overlaps reading: each image is worked on as it arrives.
+    obs = decode_view_files(session.image_paths(view), manifest.camera.width, manifest.camera.height,
+                            ctx.params, projector_width=manifest.projector.width)
     obs.save(ctx.output("observations"))
     return {"observations": int(len(obs.x)), "rejected": {k: int(v) for k, v in obs.rejected.items()}}
 

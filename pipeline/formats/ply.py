@@ -77,8 +77,12 @@ class PlyHeader:
 
 def write_ply(path: Path | str, points: np.ndarray, normals: np.ndarray | None = None,
               grey: np.ndarray | None = None, faces: np.ndarray | None = None,
-              extra: Mapping[str, np.ndarray] | None = None, comments: Iterable[str] = ()) -> Path:
+              extra: Mapping[str, np.ndarray] | None = None, comments: Iterable[str] = (),
+              durable: bool = False) -> Path:
     """Write a binary little-endian PLY file atomically.
+
+    ``durable`` forces the data to disk before the rename (for exports; stage
+    outputs are guarded by the size in their stamp instead).
 
     path : the file to write (its folder is created).
     points : (n, 3) float, mm; stored as double x, y, z.
@@ -144,8 +148,9 @@ def write_ply(path: Path | str, points: np.ndarray, normals: np.ndarray | None =
             vertex.tofile(f)
             if face_block is not None:
                 face_block.tofile(f)
-            f.flush()
-            os.fsync(f.fileno())
+            if durable:
+                f.flush()
+                os.fsync(f.fileno())
     return path
 
 

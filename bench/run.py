@@ -1,0 +1,120 @@
+"""``make bench``: accuracy and speed of decode + cloud against the issue targets.
+
+Renders (once, cached under ``build/bench/``) a full-resolution session of the
+default virtual rig, runs the stages, and prints three tables: per-view accuracy
+against the true surface, the speed of one view against reading its PNGs, and
+the sub-pixel estimators compared on the same view.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from bench.accuracy import cloud_accuracy
+from capture.sim.params import SimRigParams
+from capture.sim.truth import load_truth, truth_dir
+from pipeline import actions
+
+ROOT = Path(__file__).resolve().parent.parent
+BENCH_DIR = ROOT / "build" / "bench"
+VIEWS = int(os.environ.get("P3D_BENCH_VIEWS", "4"))
+
+
+def bench_session() -> Path:
+    """The full-resolution benchmark session, rendered on first use."""
+    session = BENCH_DIR / f"full-{VIEWS}v"
+    if not (truth_dir(session) / "truth.json").is_file() or not (session / "views" / f"{VIEWS - 1:03d}").is_dir():
+        import shutil
+
+        from capture.sim.capture import capture_sim_session
+
+        for p in (session, truth_dir(session)):
+            shutil.rmtree(p, ignore_errors=True)
+        t = time.perf_counter()
+        capture_sim_session(session, SimRigParams(views=VIEWS),
+                            progress=lambda i, n: print(f"  rendered view {i + 1}/{n}", flush=True))
+        print(f"rendered {VIEWS} views at 2048x1536 in {time.perf_counter() - t:.1f} s")
+    return session
+
+
+def table(title: str, header: list[str], rows: list[list[str]]) -> None:
+    widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(header)]
+    print(f"\n{title}")
+    print("  ".join(h.ljust(w) for h, w in zip(header, widths)))
+    print("  ".join("-" * w for w in widths))
+    for r in rows:
+        print("  ".join(c.ljust(w) for c, w in zip(r, widths)))
+
+
+def accuracy(session: Path) -> None:
+    actions.run(session, ["decode", "cloud"])
+    rows = cloud_accuracy(session)
+    out = [[f"{r['view']:03d}", f"{r['n']:,}", f"{r['median_um']:.1f}", f"{r['rms_um']:.1f}", f"{r['p95_um']:.1f}",
+            f"{r['bias_um']:+.1f}", f"{100 * r['beyond_share']:.3f}", f"{100 * r['completeness']:.2f}"] for r in rows]
+    out.append(["target", "", "≤ 15", "≤ 30", "", "", "≤ 0.1", "≥ 99"])
+    table("Accuracy per view (2048x1536, true angle and calibration; distances to the true surface)",
+          ["view", "points", "median µm", "RMS µm", "p95 µm", "bias µm", "> 0.5 mm %", "complete %"], out)
+
+
+def speed(session: Path) -> None:
+    res = subprocess.run([sys.executable, "-m", "bench.one_view", str(session), "0", "--repeat", "5"],
+                         capture_output=True, text=True, check=True, cwd=ROOT)
+    r = json.loads(res.stdout.strip().splitlines()[-1])
+    ratio = r["decode_cloud_s"] / r["read_s"]
+    table("Speed of one 2048x1536 view (best of 5; decode + cloud includes reading the PNGs and writing outputs)",
+          ["what", "measured", "target"],
+          [["read 20 PNGs (2 threads)", f"{r['read_s'] * 1e3:.0f} ms", ""],
+           ["decode + cloud", f"{r['decode_cloud_s'] * 1e3:.0f} ms", ""],
+           ["ratio to reading", f"{ratio:.2f}x", "≤ 1.5x"],
+           ["points", f"{r['points']:,}", ""],
+           ["peak memory (process)", f"{r['peak_rss_mb']:.0f} MB", "≤ 1500 MB"],
+           ["original device (2010)", "3000 ms", ""]])
+
+
+def estimators(session: Path) -> None:
+    """Every sub-pixel estimator on view 000, same images, same triangulation."""
+    from pipeline.cloud.build import build_cloud
+    from pipeline.config import resolve_config
+    from pipeline.decode.images import read_view_stack
+    from pipeline.decode.lineshift import decode_view
+    from pipeline.geometry import object_from_camera, transform
+    from pipeline.metrics import SurfaceDistance, distance_summary
+    from pipeline.session import Session
+
+    s = Session(session)
+    truth = load_truth(session)
+    mesh = truth.mesh()
+    surface = SurfaceDistance(mesh.vertices, mesh.faces)
+    tt = truth.calibration.turntable
+    T = object_from_camera(tt.origin_array, tt.axis_array, truth.true_angles_deg[0])
+    config = resolve_config(None)
+    images = read_view_stack(s.image_paths(0), s.manifest.camera.width, s.manifest.camera.height, "green")
+    rows = []
+    for method in ("br4", "blais_rioux4", "gaussian3", "parabolic", "centre_of_mass"):
+        params = config.decode.model_copy(update={"subpixel": method})
+        obs = decode_view(images, params)
+        cloud = build_cloud(obs.x, obs.y, obs.column, obs.quality, obs.white, s.calibration, config.cloud)
+        d, signed = surface(transform(T, cloud.points))
+        m = distance_summary(d)
+        rows.append([method, f"{m['n']:,}", f"{m['median_um']:.1f}", f"{m['rms_um']:.1f}", f"{m['p95_um']:.1f}",
+                     f"{np.median(signed) * 1e3:+.1f}"])
+    table("Sub-pixel estimators on view 000 (distance of the cloud to the true surface)",
+          ["estimator", "points", "median µm", "RMS µm", "p95 µm", "bias µm"], rows)
+
+
+def main() -> None:
+    session = bench_session()
+    accuracy(session)
+    speed(session)
+    estimators(session)
+
+
+if __name__ == "__main__":
+    main()

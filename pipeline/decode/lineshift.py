@@ -1,0 +1,662 @@
+"""Decoding a view of pattern set ``gray10-lineshift8`` into line observations.
+
+The finest Gray-code stripes blur in the camera, so the Gray code alone gives each
+pixel its projector column only to about a column. Eight more images each light
+every eighth projector column as a one-pixel line (shift ``k`` lights columns
+``c % 8 == k``). Along every camera row each such line is a narrow peak whose centre
+is found to a fraction of a pixel; the Gray code only has to say *which* of the
+lines ``k, k + 8, k + 16, …`` a peak is, so an error of a column or two near its
+stripe edges does no harm.
+
+Work is split so that most of it runs while the images are still being read
+(:class:`ViewDecoder`): per image, a few OpenCV passes over 8/16-bit data in strips
+of rows that stay in cache (no float frames); at the end, per-pixel tests on whole
+rows and arithmetic only at the line peaks (at most about one pixel in three), in
+bands of rows on parallel threads. ``docs/decode.md`` describes the method.
+"""
+
+from __future__ import annotations
+
+import threading
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Sequence
+
+import cv2
+import numpy as np
+
+from pipeline.decode.graycode import N_BITS, gray_threshold, gray_to_binary
+from pipeline.decode.images import iter_view_images
+from pipeline.decode.observations import Observations
+from pipeline.decode.params import DecodeParams
+from pipeline.decode.subpixel import DERIVATIVE_TAPS, subpixel_offsets, window_radius, zero_crossing
+
+PATTERN_SET = "gray10-lineshift8"
+N_IMAGES = 20
+WHITE, BLACK = 0, 1
+FIRST_BIT = 2  # images 2 … 11: Gray bits 9 … 0
+FIRST_LINE = 12  # images 12 … 19: line shifts 0 … 7
+N_SHIFTS = 8
+
+#: Reasons a line peak is rejected, in the order they are tested (a peak counts once,
+#: under the first reason it fails).
+REJECT_REASONS = (
+    "not_dominant",  # another shift image is as bright at the peak, or nearly
+    "near_invalid",  # estimator window leaves the image or touches a low-contrast pixel
+    "saturated",  # the peak sample reaches the saturation level
+    "code_offset",  # line column and Gray column disagree by more than max_code_offset
+    "column_range",  # column outside 0 … projector width - 1
+    "bad_profile",  # estimator found no centre within a pixel of the peak
+    "duplicate",  # the same (row, column) found more than once; all copies dropped
+)
+
+#: Order in which decode_view_files reads a view: white, black, lines, Gray bits.
+READ_ORDER = (WHITE, BLACK, *range(FIRST_LINE, N_IMAGES), *range(FIRST_BIT, FIRST_LINE))
+
+#: Rows processed together in the per-image passes (their scratch fits in L2 cache).
+STRIP_ROWS = 128
+
+#: Gray code word → column, for every 10-bit word.
+_GRAY_LUT = gray_to_binary(np.arange(1 << N_BITS, dtype=np.int32))
+
+#: Largest sub-pixel offset kept: further means the samples are not one line's peak.
+MAX_SUBPIXEL_OFFSET = 1.0
+
+
+def assign_columns(shift: np.ndarray, gray: np.ndarray) -> np.ndarray:
+    """Projector column of line peaks: ``shift + 8 m`` nearest to the Gray column.
+
+    shift : (n,) int, line-shift index k 0 … 7 of each peak.
+    gray : (n,) int, Gray-decoded column at each peak.
+    Returns (n,) int32 columns c with c ≡ k (mod 8) and -4 <= c - gray <= 3.
+    """
+    gray = gray.astype(np.int32, copy=False)
+    return gray + ((shift - gray + 4) & 7) - 4
+
+
+class ViewDecoder:
+    """Incremental decoder of one view: ``add`` the 20 images in any order, then ``finish``.
+
+    shape : (H, W) of the camera images.
+    params : DecodeParams.
+    projector_width : projector columns (valid columns are 0 … width - 1).
+    preview_step : subsampling of ``Observations.column_preview``.
+    threads : threads for the per-peak work in ``finish`` (does not change the result).
+
+    Working memory is about 33 bytes a pixel (105 MB at 2048×1536, 8-bit), half of
+    it the eight estimator planes, held in a workspace that the next decoder reuses
+    (see ``_Workspace``; ``release_workspaces`` frees it). Of the images only white
+    and black are kept.
+    """
+
+    def __init__(
+        self,
+        shape: tuple[int, int],
+        params: DecodeParams,
+        projector_width: int = 800,
+        preview_step: int = 8,
+        threads: int = 2,
+    ):
+        self.shape = (int(shape[0]), int(shape[1]))
+        self.threads = max(1, int(threads))
+        self.params = params
+        self.projector_width = int(projector_width)
+        self.preview_step = int(preview_step)
+        self._radius = window_radius(params.subpixel)
+        self._seen: set[int] = set()
+        self._pending: list[tuple[int, np.ndarray]] = []
+        self._white: np.ndarray | None = None
+        self._black: np.ndarray | None = None
+        self._dtype: np.dtype | None = None
+        self._started = False
+        self._closed = False
+        self._ws: _Workspace | None = None
+
+    # -- feeding -----------------------------------------------------------------
+
+    def add(self, index: int, image: np.ndarray) -> None:
+        """Take image ``index`` (0 … 19) of the view: (H, W) uint8 or uint16."""
+        if self._closed:
+            raise ValueError("decoder already finished or closed")
+        image = np.ascontiguousarray(image)  # OpenCV needs unit element steps
+        self._check(index, image)
+        self._seen.add(index)
+        if index == WHITE:
+            self._white = image
+        elif index == BLACK:
+            self._black = image
+        elif self._started:
+            self._process(index, image)
+        else:
+            self._pending.append((index, image))
+        if not self._started and self._white is not None and self._black is not None:
+            self._start()
+            for pending in self._pending:
+                self._process(*pending)
+            self._pending.clear()
+
+    def _check(self, index: int, image: np.ndarray) -> None:
+        if not 0 <= index < N_IMAGES:
+            raise ValueError(f"image index {index} outside 0 … {N_IMAGES - 1}")
+        if index in self._seen:
+            raise ValueError(f"image {index} given twice")
+        if image.shape != self.shape:
+            raise ValueError(f"image {index} has shape {image.shape}, expected {self.shape}")
+        if image.dtype not in (np.uint8, np.uint16):
+            raise ValueError(f"image {index} has dtype {image.dtype}, expected uint8 or uint16")
+        if self._dtype is None:
+            self._dtype = image.dtype
+        elif image.dtype != self._dtype:
+            raise ValueError(f"image {index} is {image.dtype}, earlier images {self._dtype}")
+
+    def _start(self) -> None:
+        """Per-pixel maps that need only white and black."""
+        p, white, black = self.params, self._white, self._black
+        h, w = self.shape
+        dtype = self._dtype
+        signed = np.int16 if dtype == np.uint8 else np.int32
+        self._ws = ws = _Workspace.acquire()
+        self._contrast = cv2.subtract(white, black, dst=ws.get("contrast", (h, w), dtype))
+        self._valid = cv2.compare(
+            self._contrast, p.min_contrast * p.scale(dtype), cv2.CMP_GE, dst=ws.get("valid", (h, w), np.uint8)
+        )
+        # An estimator window (2R + 1 samples along the row) must lie on valid pixels.
+        kernel = np.ones((1, 2 * self._radius + 1), np.uint8)
+        self._window_valid = cv2.erode(
+            self._valid, kernel, dst=ws.get("window_valid", (h, w), np.uint8),
+            borderType=cv2.BORDER_CONSTANT, borderValue=0,
+        )
+        self._threshold = gray_threshold(white, black, dst=ws.get("threshold", (h, w), dtype))
+        # Strong peak: f >= round(s * contrast), i.e. I > round(B + s C - 1), and at least
+        # I > B. Invalid pixels get the full-scale value, which no sample exceeds.
+        strong = ws.get("strong", (h, w), dtype)
+        cv2.addWeighted(black, 1.0, self._contrast, p.min_line_strength, -1.0, dst=strong)
+        cv2.max(strong, black, dst=strong)
+        invalid = cv2.bitwise_not(self._valid, dst=ws.get("mask_a", (h, w), np.uint8))
+        if dtype != np.uint8:
+            invalid = invalid.astype(dtype) * np.uint16(257)
+        self._strong = cv2.max(strong, invalid, dst=strong)
+
+        self._code = ws.zeros("code", (h, w), np.uint16)  # Gray code word, bit order as projected
+        self._label = ws.zeros("label", (h, w), np.uint8)  # 1 + shift of the kept peak, 0 = none
+        self._peak_value = ws.zeros("peak_value", (h, w), dtype)  # image value of the kept peak
+        self._first = ws.zeros("first", (h, w), dtype)  # brightest of the shift images
+        self._second = ws.zeros("second", (h, w), dtype)  # second brightest
+        # What the estimator reads at the end, one plane per shift: the derivative g
+        # for zero-crossing estimators (three samples a peak), else f itself. Only
+        # read where a peak was kept, so never initialised.
+        self._planes = ws.get("planes", (N_SHIFTS, h, w), signed)
+        self._rois = _strip_rois(self._valid, STRIP_ROWS, margin=self._radius + 1)
+        # Scratch for one strip: whole-frame passes would stream every intermediate
+        # through memory; a strip's stay in cache.
+        size = min(STRIP_ROWS, h) * w
+        self._scratch = {
+            name: ws.get("scratch_" + name, (size,), t)
+            for name, t in (
+                ("f", signed), ("left", np.uint8), ("right", np.uint8), ("tmp", np.uint8), ("img", dtype)
+            )
+        }
+        self._candidates = 0
+        self._lines_done = 0
+        self._peaks: list[_Band] | None = None  # set once all line images are in
+        self._lost = 0
+        self._started = True
+
+    def _buffer(self, name: str, shape: tuple[int, int]) -> np.ndarray:
+        """Contiguous (rows, cols) view of scratch buffer ``name``."""
+        return self._scratch[name][: shape[0] * shape[1]].reshape(shape)
+
+    def _process(self, index: int, image: np.ndarray) -> None:
+        if index >= FIRST_LINE:
+            self._add_line(index - FIRST_LINE, image)
+            return
+        weight = 1 << (N_BITS - 1 - (index - FIRST_BIT))
+        for rows, cols in self._rois:
+            part = image[rows, cols]
+            lit = cv2.compare(part, self._threshold[rows, cols], cv2.CMP_GT, dst=self._buffer("tmp", part.shape))
+            code = self._code[rows, cols]
+            cv2.add(code, weight, dst=code, mask=lit)
+
+    def _add_line(self, k: int, image: np.ndarray) -> None:
+        """Find the strong local maxima of line image k and keep the brightest per pixel."""
+        for rows, cols in self._rois:
+            self._add_line_part(k, image, rows, cols)
+        self._lines_done += 1
+        if self._lines_done == N_SHIFTS:
+            # More images to come means readers are busy: no extra threads then.
+            self._peaks = self._find_peaks(self.threads if len(self._seen) == N_IMAGES else 1)
+
+    def _add_line_part(self, k: int, image: np.ndarray, rows: slice, cols: slice) -> None:
+        """The work of :meth:`_add_line` on one region of interest (a strip's valid span)."""
+        part = image[rows, cols]
+        f = self._buffer("f", part.shape)
+        signed = cv2.CV_16S if f.dtype == np.int16 else cv2.CV_32S
+        cv2.subtract(part, self._black[rows, cols], dst=f, dtype=signed)
+        self._store_plane(self._planes[k, rows, cols], f)
+        # Peaks are looked for one column in from the region's edges (which are invalid).
+        inner = slice(cols.start + 1, cols.stop - 1)
+        shape = (part.shape[0], part.shape[1] - 2)
+        image = image[rows, inner]
+        # Local maximum along the row: f(x) > f(x-1) and f(x) >= f(x+1), and strong.
+        mask = cv2.compare(f[:, 1:-1], f[:, :-2], cv2.CMP_GT, dst=self._buffer("left", shape))
+        right = cv2.compare(f[:, 1:-1], f[:, 2:], cv2.CMP_GE, dst=self._buffer("right", shape))
+        cv2.bitwise_and(mask, right, dst=mask)
+        tmp = cv2.compare(image, self._strong[rows, inner], cv2.CMP_GT, dst=self._buffer("tmp", shape))
+        cv2.bitwise_and(mask, tmp, dst=mask)
+        self._candidates += cv2.countNonZero(mask)
+        # Where an earlier shift image also had a peak, keep the brighter one; the
+        # dominance test at the end rejects the kept one if the other was close.
+        peak_value = self._peak_value[rows, inner]
+        cv2.compare(image, peak_value, cv2.CMP_GT, dst=tmp)
+        cv2.bitwise_and(mask, tmp, dst=mask)
+        cv2.copyTo(image, mask, peak_value)
+        label = self._label[rows, inner]
+        cv2.bitwise_and(label, 0, dst=label, mask=mask)
+        cv2.bitwise_or(label, k + 1, dst=label, mask=mask)
+        # Brightest and second brightest shift image per pixel, for the dominance test.
+        first, second = self._first[rows, inner], self._second[rows, inner]
+        smaller = cv2.min(first, image, dst=self._buffer("img", shape))
+        cv2.max(second, smaller, dst=second)
+        cv2.max(first, image, dst=first)
+
+    def _store_plane(self, plane: np.ndarray, f: np.ndarray) -> None:
+        """Keep what the estimator needs: g(x) = sum over taps t of f(x-t) - f(x+t), or f.
+
+        plane, f : (rows, W). Columns closer to the border than the filter reaches
+        are left unset; no peak that close survives the window test.
+        """
+        taps = DERIVATIVE_TAPS.get(self.params.subpixel)
+        if taps is None:
+            np.copyto(plane, f)
+            return
+        w = f.shape[1]
+        reach = max(taps)
+        inner = plane[:, reach : w - reach]
+        for n, t in enumerate(taps):
+            left, right = f[:, reach - t : w - reach - t], f[:, reach + t : w - reach + t]
+            if n == 0:
+                cv2.subtract(left, right, dst=inner)
+            else:
+                cv2.add(inner, cv2.subtract(left, right), dst=inner)
+
+    # -- results -----------------------------------------------------------------
+
+    def _require(self, indices: range) -> None:
+        if self._closed:
+            raise ValueError("decoder already finished or closed")
+        missing = sorted(set(indices) - self._seen)
+        if missing:
+            raise ValueError(f"images {missing} not added yet")
+
+    def close(self) -> None:
+        """Give the working arrays back for the next view; the decoder is done."""
+        if self._ws is not None and not self._closed:
+            self._ws.release()
+        self._closed = True
+        self._ws = None
+
+    def column_map(self) -> tuple[np.ndarray, np.ndarray]:
+        """Gray column of every pixel once white, black and the 10 bit images are in.
+
+        Returns new arrays: column (H, W) int16, -1 where invalid, and valid (H, W) bool.
+        """
+        self._require(range(FIRST_LINE))
+        valid = self._valid != 0
+        column = _GRAY_LUT.take(self._code).astype(np.int16)
+        column[~valid] = -1
+        return column, valid
+
+    def _preview(self) -> np.ndarray:
+        s = self.preview_step
+        column = _GRAY_LUT.take(self._code[::s, ::s]).astype(np.int16)
+        column[self._valid[::s, ::s] == 0] = -1
+        return column
+
+    def finish(self) -> Observations:
+        """Observations of the view once all 20 images are in; closes the decoder."""
+        self._require(range(N_IMAGES))
+        try:
+            return self._observations()
+        finally:
+            self.close()
+
+    def _observations(self) -> Observations:
+        parts = self._peaks if self._peaks is not None else self._find_peaks(self.threads)
+        _run_parallel(self._assign_columns, parts, self.threads)
+        rejected = dict.fromkeys(REJECT_REASONS, 0)
+        rejected["not_dominant"] = self._lost
+        for part in parts:
+            for reason, count in part.rejected.items():
+                rejected[reason] += count
+        if len(parts) == 1:
+            joined = {name: getattr(parts[0], name) for name in _Band.ARRAYS}
+        else:
+            joined = {name: np.concatenate([getattr(part, name) for part in parts]) for name in _Band.ARRAYS}
+        return Observations(
+            **joined,
+            image_shape=self.shape,
+            rejected=rejected,
+            valid_pixels=int(cv2.countNonZero(self._valid)),
+            column_preview=self._preview(),
+            preview_step=self.preview_step,
+        )
+
+    def _find_peaks(self, threads: int) -> list["_Band"]:
+        """Peaks that pass the tests needing only the line images, by bands of rows.
+
+        Runs as soon as the last line image is in (often while the Gray-code images
+        are still being read); :meth:`_assign_columns` does the rest.
+        """
+        kept = cv2.compare(self._label, 0, cv2.CMP_GT, dst=self._ws.get("kept", self.shape, np.uint8))
+        # Peaks lost to a brighter shift image at the same pixel.
+        self._lost = self._candidates - cv2.countNonZero(kept)
+        parts = [_Band(*rows) for rows in _row_bands(kept, threads)]
+        _run_parallel(lambda part: self._band_peaks(kept, part), parts, threads)
+        return parts
+
+    def _band_peaks(self, kept: np.ndarray, band: "_Band") -> None:
+        """Dense tests and the per-peak work that needs no Gray code, for one band."""
+        rows = slice(band.row_start, band.row_stop)
+        # Peaks lie inside the strips' regions of interest only.
+        spans = [c for r, c in self._rois if band.row_start <= r.start < band.row_stop]
+        cols = slice(min(c.start for c in spans), max(c.stop for c in spans)) if spans else slice(0, 0)
+        ok = self._dense_tests(kept[rows, cols], rows, cols, band.rejected)
+        found = cv2.findNonZero(ok) if ok.size else None  # (n, 2) int32 (x, y), row-major
+        xy = np.zeros((0, 2), np.int32) if found is None else found.reshape(-1, 2)
+        band.x, band.row = xy[:, 0] + np.int32(cols.start), xy[:, 1] + np.int32(band.row_start)
+        band.idx = idx = band.row.astype(np.int64) * self.shape[1] + band.x
+        band.label = self._label.ravel().take(idx)  # shift + 1
+        band.delta = self._offsets(band.label, idx)
+        band.quality = self._ws.get("quality", self.shape, self._dtype).ravel().take(idx)
+
+    def _dense_tests(self, ok: np.ndarray, rows: slice, cols: slice, rejected: dict[str, int]) -> np.ndarray:
+        """Tests that need only per-pixel maps, on a whole rectangle (cheaper than gathers).
+
+        ok : (h, w) uint8 mask of kept peaks in ``[rows, cols]``, narrowed in place.
+        Returns ok; counts failures in ``rejected``; leaves the quality (in 1/255 steps)
+        in the workspace's "quality" map. Temporaries are the same rectangle of
+        full-frame workspace arrays, so bands on other threads never share one.
+        """
+        p = self.params
+        if ok.size == 0:
+            return ok
+        n = cv2.countNonZero(ok)
+
+        def keep(test: np.ndarray, reason: str) -> None:
+            nonlocal n
+            cv2.bitwise_and(ok, test, dst=ok)
+            left = cv2.countNonZero(ok)
+            rejected[reason] = rejected.get(reason, 0) + n - left
+            n = left
+
+        def temp(name: str, dtype) -> np.ndarray:
+            return self._ws.get(name, self.shape, dtype)[rows, cols]
+
+        dtype = self._dtype
+        test = temp("mask_a", np.uint8)
+        peak_value, black = self._peak_value[rows, cols], self._black[rows, cols]
+        # Dominant: the kept peak is the brightest shift image here and, black
+        # subtracted, min_dominance times the second brightest (to the grey level).
+        f_peak = cv2.subtract(peak_value, black, dst=temp("f_peak", dtype))
+        f_other = cv2.subtract(self._second[rows, cols], black, dst=temp("f_other", dtype))  # saturates at 0
+        keep(cv2.compare(peak_value, self._first[rows, cols], cv2.CMP_GE, dst=test), "not_dominant")
+        scaled = cv2.multiply(f_other, p.min_dominance, dst=temp("scaled", dtype))
+        keep(cv2.compare(f_peak, scaled, cv2.CMP_GE, dst=test), "not_dominant")
+        keep(self._window_valid[rows, cols], "near_invalid")
+        level = p.saturation_level * p.scale(dtype)
+        keep(cv2.compare(peak_value, level, cv2.CMP_LT, dst=test), "saturated")
+        # Quality: how far the line rises above every other shift image, over the
+        # contrast, in 1/255 steps (saturates at 255 = 1).
+        rise = cv2.subtract(f_peak, f_other, dst=scaled)
+        cv2.divide(rise, self._contrast[rows, cols], dst=temp("quality", dtype), scale=255.0)
+        return ok
+
+    def _assign_columns(self, band: "_Band") -> None:
+        """Columns from the Gray code, the remaining tests, order and outputs of a band."""
+        p = self.params
+        idx, x, row, delta, quality = band.idx, band.x, band.row, band.delta, band.quality
+        gray = _GRAY_LUT.take(self._code.ravel().take(idx))
+        # c = k + 8 m nearest the Gray column: c - gray = step - 4 with step in 0 … 7.
+        step = (band.label - gray + 3) & 7  # label is shift + 1
+        column = gray + step - 4
+        # Rare, so tested together and counted on the few that fail.
+        code_bad = (step - (4 - p.max_code_offset)).view(np.uint32) > 2 * p.max_code_offset
+        range_bad = column.view(np.uint32) >= self.projector_width  # negatives wrap high
+        profile_bad = ~(np.abs(delta) <= MAX_SUBPIXEL_OFFSET)  # NaN fails too
+        bad = code_bad | range_bad | profile_bad
+        keep = None  # all, in order
+        if bad.any():
+            counts = _count_first_reason(
+                bad, code_offset=code_bad, column_range=range_bad, bad_profile=profile_bad
+            )
+            for reason, count in counts.items():
+                band.rejected[reason] = band.rejected.get(reason, 0) + count
+            keep = np.flatnonzero(~bad)
+        # Order by (row, column), dropping repeated pairs; usually already so.
+        key = row * np.int32(self.projector_width) + column  # int32: rows * columns < 2**31
+        if keep is not None:
+            key = key[keep]
+        if key.size > 1 and not np.all(key[1:] > key[:-1]):
+            order, duplicates = _sort_unique(key)
+            band.rejected["duplicate"] = band.rejected.get("duplicate", 0) + duplicates
+            keep = order if keep is None else keep[order]
+        if keep is not None:
+            idx, x, row, column, delta, quality = (a[keep] for a in (idx, x, row, column, delta, quality))
+        band.x = np.add(x, delta, dtype=np.float64)
+        band.y = row.astype(np.float64)
+        band.column = column
+        quality = np.multiply(quality, np.float32(1 / 255), dtype=np.float32)
+        band.quality = np.minimum(quality, 1.0, out=quality)
+        # Grey value at the peak pixel, the pixel nearest x (|delta| < 0.5 but rarely).
+        band.white = self._white.ravel().take(idx).astype(np.float32)
+        band.idx = band.row = band.label = band.delta = None
+
+    def _offsets(self, label: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        """(n,) float32 sub-pixel offsets of the peaks at flat pixel ``idx`` of shift label - 1."""
+        planes = self._planes.reshape(-1)
+        r = self._radius if self.params.subpixel not in DERIVATIVE_TAPS else 1
+        # Index of the window's first sample; sample j is read from a view shifted by j.
+        first = (label - np.int64(1)) * self._label.size + (idx - r)
+        samples = [planes[j:].take(first) for j in range(2 * r + 1)]
+        if self.params.subpixel in DERIVATIVE_TAPS:
+            return zero_crossing(*samples)
+        return subpixel_offsets(np.stack(samples, axis=1), self.params.subpixel)
+
+
+class _Band:
+    """Peaks, then observations, of a band of rows, and its rejection counts."""
+
+    ARRAYS = ("x", "y", "column", "quality", "white")
+
+    def __init__(self, row_start: int, row_stop: int) -> None:
+        self.row_start, self.row_stop = row_start, row_stop
+        self.rejected: dict[str, int] = {}
+        # Per peak: flat pixel index, x and row (int32), shift + 1, offset, quality / 255.
+        self.idx = self.x = self.row = self.label = self.delta = self.quality = None
+
+
+def _run_parallel(work, items: list, threads: int) -> None:
+    """``work(item)`` for each item, on up to ``threads`` threads (OpenCV and numpy
+    release the GIL on large arrays)."""
+    if threads > 1 and len(items) > 1:
+        with ThreadPoolExecutor(max_workers=min(threads, len(items)), thread_name_prefix="p3d-decode") as pool:
+            list(pool.map(work, items))
+    else:
+        for item in items:
+            work(item)
+
+
+class _Workspace:
+    """Named arrays kept from one view to the next.
+
+    Fresh pages cost page faults and, for numpy's large arrays (which ask for huge
+    pages), kernel memory compaction: at 2048×1536 that is often more than the decode
+    itself. A decoder takes a workspace in ``_start`` and gives it back when done.
+    """
+
+    _pool: list["_Workspace"] = []
+    _lock = threading.Lock()
+    KEEP = 2  # workspaces kept for reuse (views decoded at the same time)
+
+    def __init__(self) -> None:
+        self._arrays: dict[str, np.ndarray] = {}
+
+    @classmethod
+    def acquire(cls) -> "_Workspace":
+        with cls._lock:
+            return cls._pool.pop() if cls._pool else cls()
+
+    def release(self) -> None:
+        with self._lock:
+            if len(self._pool) < self.KEEP:
+                self._pool.append(self)
+
+    def get(self, name: str, shape: tuple[int, ...], dtype) -> np.ndarray:
+        """Array ``name`` of this shape and dtype, contents undefined."""
+        array = self._arrays.get(name)
+        if array is None or array.shape != shape or array.dtype != dtype:
+            array = self._arrays[name] = np.empty(shape, dtype)
+        return array
+
+    def zeros(self, name: str, shape: tuple[int, ...], dtype) -> np.ndarray:
+        array = self.get(name, shape, dtype)
+        array.fill(0)
+        return array
+
+
+def release_workspaces() -> None:
+    """Free the arrays kept between views (about 150 MB at 2048×1536)."""
+    with _Workspace._lock:
+        _Workspace._pool.clear()
+
+
+def _strip_rois(valid: np.ndarray, strip_rows: int, margin: int) -> list[tuple[slice, slice]]:
+    """(rows, columns) of each strip of rows, cut to the columns holding valid pixels.
+
+    valid : (H, W) uint8 mask. Each strip's column span is widened by ``margin``
+    (at least 1) so that filters at its valid pixels stay inside; strips without a
+    valid pixel are left out.
+    """
+    h, w = valid.shape
+    rois = []
+    for start in range(0, h, strip_rows):
+        rows = slice(start, min(start + strip_rows, h))
+        cols = np.flatnonzero(cv2.reduce(valid[rows], 0, cv2.REDUCE_MAX).ravel())
+        if cols.size:
+            lo, hi = max(int(cols[0]) - margin, 0), min(int(cols[-1]) + 1 + margin, w)
+            if hi - lo >= 3:
+                rois.append((rows, slice(lo, hi)))
+    return rois
+
+
+def _row_bands(mask: np.ndarray, n: int) -> list[tuple[int, int]]:
+    """Split rows, at strip boundaries, into up to ``n`` bands of about equal numbers
+    of set pixels of ``mask`` (H, W) uint8."""
+    h = mask.shape[0]
+    starts = list(range(0, h, STRIP_ROWS))
+    if n <= 1 or len(starts) < 2:
+        return [(0, h)]
+    counts = np.array([cv2.countNonZero(mask[s : s + STRIP_ROWS]) for s in starts], np.int64)
+    cumulative = np.cumsum(counts)
+    cuts = np.searchsorted(cumulative, cumulative[-1] * np.arange(1, n) / n, side="right")
+    edges = sorted({0, h, *(starts[c] for c in cuts if 0 < c < len(starts))})
+    return list(zip(edges[:-1], edges[1:]))
+
+
+def _count_first_reason(bad: np.ndarray, **tests: np.ndarray) -> dict[str, int]:
+    """Count each failing entry once, under the first of ``tests`` (in order) it fails."""
+    where = np.flatnonzero(bad)
+    counts: dict[str, int] = {}
+    left = np.ones(where.size, bool)
+    for reason, test in tests.items():
+        hit = test[where] & left
+        counts[reason] = int(np.count_nonzero(hit))
+        left &= ~hit
+    return counts
+
+
+def _sort_unique(key: np.ndarray) -> tuple[np.ndarray, int]:
+    """Indices that sort ``key``, without any key that occurs more than once, and how
+    many entries were dropped.
+
+    Input comes row-major and columns mostly follow x, so the stable sort (timsort)
+    sees long runs and is fast.
+    """
+    order = np.argsort(key, kind="stable")
+    key = key[order]
+    same = key[1:] == key[:-1]
+    duplicate = np.zeros(key.size, bool)
+    duplicate[1:] |= same
+    duplicate[:-1] |= same
+    return order[~duplicate], int(np.count_nonzero(duplicate))
+
+
+def decode_view(
+    images: np.ndarray, params: DecodeParams | None = None, projector_width: int = 800, threads: int = 2
+) -> Observations:
+    """Line observations of one view from its 20 images in memory.
+
+    images : (20, H, W) uint8 or uint16, in pattern-set order (white, black, Gray bits
+        9 … 0, line shifts 0 … 7).
+    params : DecodeParams (defaults if None).
+    projector_width : projector columns.
+    threads : threads for the per-peak work (does not change the result).
+    """
+    images = np.asarray(images)
+    if images.ndim != 3 or images.shape[0] != N_IMAGES:
+        raise ValueError(f"expected ({N_IMAGES}, H, W) images, got shape {images.shape}")
+    decoder = ViewDecoder(images.shape[1:], params or DecodeParams(), projector_width, threads=threads)
+    try:
+        for index, image in enumerate(images):
+            decoder.add(index, image)
+        return decoder.finish()
+    finally:
+        decoder.close()
+
+
+def decode_view_files(
+    paths: Sequence[Path | str],
+    width: int,
+    height: int,
+    params: DecodeParams | None = None,
+    projector_width: int = 800,
+    threads: int = 2,
+) -> Observations:
+    """Read and decode one view, decoding each image as soon as it has been read.
+
+    paths : the 20 image files in pattern-set order.
+    width, height : camera size from session.json (images of another size are an error).
+    threads : reader threads, and threads for the per-peak work (does not change the result).
+    Raises SessionError naming the file for a missing, corrupt, wrongly sized or
+    differently deep image.
+    """
+    if len(paths) != N_IMAGES:
+        raise ValueError(f"pattern set {PATTERN_SET} has {N_IMAGES} images, got {len(paths)} paths")
+    params = params or DecodeParams()
+    decoder = ViewDecoder((height, width), params, projector_width, threads=threads)
+    # Read the line images right after white and black: they cost the most to
+    # process, so they should not be the ones left over when reading ends.
+    order = READ_ORDER
+    try:
+        reordered = [paths[i] for i in order]
+        for position, image in iter_view_images(reordered, width, height, params.channel, threads):
+            decoder.add(order[position], image)
+        return decoder.finish()
+    finally:
+        decoder.close()
+
+
+def gray_column_map(images: np.ndarray, params: DecodeParams | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Full-resolution Gray column map of a view, for inspection and reports.
+
+    images : (20, H, W) or at least the first 12 images (white, black, 10 bits).
+    Returns column (H, W) int16 with -1 where invalid, and valid (H, W) bool.
+    """
+    params = params or DecodeParams()
+    decoder = ViewDecoder(images.shape[1:], params)
+    try:
+        for index in range(FIRST_LINE):
+            decoder.add(index, images[index])
+        return decoder.column_map()
+    finally:
+        decoder.close()

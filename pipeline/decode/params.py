@@ -1,0 +1,63 @@
+"""Parameters of the decode stage (pattern set ``gray10-lineshift8``).
+
+Grey-level thresholds are given in 8-bit units whatever the images' depth; for
+16-bit images they are multiplied by 257 (65535 / 255), see :meth:`DecodeParams.scale`.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from pipeline.decode.subpixel import SubpixelMethod
+
+Channel = Literal["green", "red", "blue", "gray"]
+
+
+class DecodeParams(BaseModel):
+    """How one view's 20 images become line observations."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    channel: Channel = Field(
+        "green",
+        description="The channel of colour images to decode (gray mixes all three); grayscale images are used as they are.",
+    )
+    min_contrast: float = Field(
+        16.0,
+        ge=1.0,
+        description="A pixel is decoded only where the white image exceeds the black image by at least this many grey levels (8-bit units).",
+    )
+    saturation_level: float = Field(
+        250.0,
+        gt=0.0,
+        le=255.0,
+        description="A line whose peak sample reaches this grey level (8-bit units) is treated as clipped by the camera and rejected.",
+    )
+    subpixel: SubpixelMethod = Field(
+        "br4",
+        description="The estimator of a line's sub-pixel centre: br4 (the original device's), gaussian3, parabolic, centre_of_mass or blais_rioux4.",
+    )
+    min_line_strength: float = Field(
+        0.2,
+        gt=0.0,
+        le=1.0,
+        description="A line peak must rise above the black image by at least this fraction of the pixel's contrast (white minus black).",
+    )
+    min_dominance: float = Field(
+        1.25,
+        ge=1.0,
+        description="A line peak, black subtracted, must be at least this many times brighter than the same pixel in every other line-shift image.",
+    )
+    max_code_offset: int = Field(
+        2,
+        ge=0,
+        le=3,
+        description="The largest accepted distance in projector columns between a line's column and the Gray-code column at its peak; larger means the two codes disagree.",
+    )
+
+    def scale(self, dtype: np.dtype) -> float:
+        """Factor from 8-bit units to the units of images of ``dtype`` (1 or 257)."""
+        return 257.0 if np.dtype(dtype) == np.uint16 else 1.0

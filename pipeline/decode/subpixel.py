@@ -1,0 +1,189 @@
+"""Sub-pixel centre of a bright line from the samples around its integer peak.
+
+Every estimator works on many peaks at once. Its input is a window of samples
+``f(x - R) … f(x + R)`` along a camera row around an integer local maximum ``x``,
+where ``f`` is the line image minus the black image (grey levels, any float or int
+dtype). Its output is the offset ``delta`` of the line centre from ``x`` in camera
+pixels, so the centre is at ``x + delta`` (pixel centres at integers). For a
+well-formed peak ``delta`` lies in (-0.5, 0.5); estimators return NaN where the
+samples admit no answer (a flat top, no zero crossing) and callers decide what to
+do with values beyond half a pixel.
+
+Estimators (``SubpixelMethod`` names):
+
+- ``br4``: the original 2010 device's formula. ``g(x) = f(x-1) - f(x+1)``; the
+  zero crossing of ``g`` next to ``x`` by linear interpolation. 5 samples.
+- ``blais_rioux4``: Blais & Rioux (1986), the 4-tap derivative
+  ``g(x) = f(x-2) + f(x-1) - f(x+1) - f(x+2)``, zero crossing as above. 7 samples.
+- ``gaussian3``: a Gaussian through the three samples around the peak (a parabola
+  through ``log f``). 3 samples.
+- ``parabolic``: a parabola through the three samples. 3 samples.
+- ``centre_of_mass``: the intensity centroid of 5 samples (negative samples count 0).
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Literal
+
+import numpy as np
+
+SubpixelMethod = Literal["br4", "gaussian3", "parabolic", "centre_of_mass", "blais_rioux4"]
+
+
+def zero_crossing(g_left: np.ndarray, g_mid: np.ndarray, g_right: np.ndarray, dtype=np.float32) -> np.ndarray:
+    """Offset of the zero of a derivative-like signal ``g`` sampled at x-1, x, x+1.
+
+    g_left, g_mid, g_right : (n,) signed integer or float, same dtype; integer inputs
+        must leave room for one more subtraction without overflow.
+
+    ``g`` rises through zero at a line centre (negative to its left). If ``g(x) < 0``
+    the zero lies between x and x+1, if ``g(x) > 0`` between x-1 and x; linear
+    interpolation there. ``g(x) == 0`` gives 0. Returns (n,) ``dtype``, NaN where the
+    bracketing pair does not change sign through a non-zero step.
+    """
+    right = g_mid <= 0
+    num = np.where(right, g_mid, g_left)
+    den = np.where(right, g_mid - g_right, g_left - g_mid)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        delta = np.divide(num, den, dtype=dtype)
+    delta -= ~right  # the left interval starts at x - 1
+    delta[g_mid == 0] = 0.0
+    return delta
+
+
+def br4(fm2: np.ndarray, fm1: np.ndarray, f0: np.ndarray, fp1: np.ndarray, fp2: np.ndarray) -> np.ndarray:
+    """The original device's estimator.
+
+    With ``g(x) = f(x-1) - f(x+1)``: ``delta = g(x) / (g(x) - g(x+1))`` when ``g(x) < 0``,
+    ``delta = g(x-1) / (g(x-1) - g(x)) - 1`` when ``g(x) > 0``, and 0 when ``g(x) == 0``.
+
+    fm2 … fp2 : (n,) samples f(x-2) … f(x+2), black already subtracted.
+    Returns (n,) float offsets in camera pixels.
+    """
+    fm2, fm1, f0, fp1, fp2 = _as_signed(fm2, fm1, f0, fp1, fp2)
+    return zero_crossing(fm2 - f0, fm1 - fp1, f0 - fp2, _float_type(f0))
+
+
+def blais_rioux4(
+    fm3: np.ndarray, fm2: np.ndarray, fm1: np.ndarray, f0: np.ndarray,
+    fp1: np.ndarray, fp2: np.ndarray, fp3: np.ndarray,
+) -> np.ndarray:
+    """Blais & Rioux (1986) 4th-order detector.
+
+    ``g(x) = f(x-2) + f(x-1) - f(x+1) - f(x+2)``; zero crossing next to x by linear
+    interpolation, as :func:`br4`.
+
+    fm3 … fp3 : (n,) samples f(x-3) … f(x+3). Returns (n,) float offsets in pixels.
+    """
+    fm3, fm2, fm1, f0, fp1, fp2, fp3 = _as_signed(fm3, fm2, fm1, f0, fp1, fp2, fp3)
+    g_left = fm3 + fm2 - f0 - fp1
+    g_mid = fm2 + fm1 - fp1 - fp2
+    g_right = fm1 + f0 - fp2 - fp3
+    return zero_crossing(g_left, g_mid, g_right, _float_type(f0))
+
+
+def parabolic(fm1: np.ndarray, f0: np.ndarray, fp1: np.ndarray) -> np.ndarray:
+    """Vertex of the parabola through (x-1, f(x-1)), (x, f(x)), (x+1, f(x+1)).
+
+    fm1, f0, fp1 : (n,) samples. Returns (n,) float offsets in pixels; NaN where the
+    three samples are collinear.
+    """
+    fm1, f0, fp1 = _as_float(fm1, f0, fp1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return (fm1 - fp1) / (2.0 * (fm1 - 2.0 * f0 + fp1))
+
+
+def gaussian3(fm1: np.ndarray, f0: np.ndarray, fp1: np.ndarray) -> np.ndarray:
+    """Centre of the Gaussian through the three samples (a parabola through log f).
+
+    Samples are floored at 1 % of the peak sample before the logarithm: a flank at or
+    below the black level (a very narrow line, or noise) has no logarithm, and the
+    floor keeps the answer finite and on the right side.
+
+    fm1, f0, fp1 : (n,) samples. Returns (n,) float offsets in pixels.
+    """
+    fm1, f0, fp1 = _as_float(fm1, f0, fp1)
+    floor = np.maximum(0.01 * f0, np.finfo(f0.dtype).tiny)
+    lm1 = np.log(np.maximum(fm1, floor))
+    l0 = np.log(np.maximum(f0, floor))
+    lp1 = np.log(np.maximum(fp1, floor))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return (lm1 - lp1) / (2.0 * (lm1 - 2.0 * l0 + lp1))
+
+
+def centre_of_mass(window: np.ndarray) -> np.ndarray:
+    """Intensity centroid of a centred window; negative samples weigh nothing.
+
+    window : (n, 2R+1) samples f(x-R) … f(x+R), usually R = 2 (5 samples) or 1.
+    Returns (n,) float offsets in pixels; NaN where all weights are zero.
+    """
+    w = np.maximum(_as_float(np.asarray(window))[0], 0.0)
+    r = (w.shape[1] - 1) // 2
+    offsets = np.arange(-r, r + 1, dtype=w.dtype)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return (w @ offsets) / w.sum(axis=1)
+
+
+def _float_type(a: np.ndarray) -> type:
+    """float64 for float64 samples, float32 for everything else."""
+    return np.float64 if a.dtype == np.float64 else np.float32
+
+
+def _as_signed(*arrays: np.ndarray) -> list[np.ndarray]:
+    """Integer samples as int32 (differences of uint8/uint16 must not wrap); floats unchanged."""
+    arrays = [np.asarray(a) for a in arrays]
+    if all(np.issubdtype(a.dtype, np.floating) for a in arrays):
+        return arrays
+    dtype = np.result_type(*arrays, np.int32)
+    return [a.astype(dtype, copy=False) for a in arrays]
+
+
+def _as_float(*arrays: np.ndarray) -> list[np.ndarray]:
+    """Arrays as float32 (integers and float32) or float64 (float64 stays)."""
+    dtype = np.result_type(*[np.asarray(a).dtype for a in arrays], np.float32)
+    if not np.issubdtype(dtype, np.floating):
+        dtype = np.float32
+    return [np.asarray(a, dtype=dtype) for a in arrays]
+
+
+#: Derivative filters of the zero-crossing estimators: g(x) = sum over taps t of
+#: f(x - t) - f(x + t). Their offset follows from g at x-1, x, x+1 alone, so a
+#: caller may compute g on whole rows and gather three values a peak.
+DERIVATIVE_TAPS: dict[str, tuple[int, ...]] = {"br4": (1,), "blais_rioux4": (1, 2)}
+
+#: Samples each side of the peak that an estimator reads.
+RADIUS: dict[str, int] = {"br4": 2, "blais_rioux4": 3, "gaussian3": 1, "parabolic": 1, "centre_of_mass": 2}
+
+_FROM_WINDOW: dict[str, Callable[[np.ndarray, int], np.ndarray]] = {
+    "br4": lambda w, c: br4(*(w[:, c + j] for j in range(-2, 3))),
+    "blais_rioux4": lambda w, c: blais_rioux4(*(w[:, c + j] for j in range(-3, 4))),
+    "gaussian3": lambda w, c: gaussian3(w[:, c - 1], w[:, c], w[:, c + 1]),
+    "parabolic": lambda w, c: parabolic(w[:, c - 1], w[:, c], w[:, c + 1]),
+    "centre_of_mass": lambda w, c: centre_of_mass(w[:, c - 2 : c + 3]),
+}
+
+
+def window_radius(method: str) -> int:
+    """How many samples each side of the peak ``method`` needs."""
+    try:
+        return RADIUS[method]
+    except KeyError:
+        raise ValueError(f"unknown sub-pixel method {method!r}; known: {', '.join(RADIUS)}") from None
+
+
+def subpixel_offsets(window: np.ndarray, method: str = "br4") -> np.ndarray:
+    """Offsets of many line centres from their integer peaks.
+
+    window : (n, 2R+1) samples f(x-R) … f(x+R) centred on each peak, black subtracted;
+        R must be at least ``window_radius(method)`` (wider windows are cut down).
+    method : one of ``SubpixelMethod``.
+    Returns (n,) float32 (float64 for float64 input) offsets in camera pixels.
+    """
+    window = np.asarray(window)
+    if window.ndim != 2 or window.shape[1] % 2 == 0:
+        raise ValueError(f"window must be (n, 2R+1), got shape {window.shape}")
+    need = window_radius(method)
+    centre = window.shape[1] // 2
+    if centre < need:
+        raise ValueError(f"method {method!r} needs {2 * need + 1} samples, window has {window.shape[1]}")
+    return _FROM_WINDOW[method](window, centre)
