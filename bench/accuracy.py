@@ -13,11 +13,23 @@ from pipeline.metrics import SurfaceDistance, completeness, distance_summary
 from pipeline.session import Session
 
 
-def cloud_accuracy(session_path: Path, coverage_radius_mm: float = 0.5) -> list[dict]:
+def incidence_cosines(points: np.ndarray, normals: np.ndarray, centre: np.ndarray) -> np.ndarray:
+    """cos of the angle between each surface normal and the direction to a device centre.
+
+    points, normals : (n, 3) float64, object frame; centre : (3,) the device's centre there.
+    """
+    to = centre - points
+    return np.einsum("ij,ij->i", normals, to) / np.linalg.norm(to, axis=1)
+
+
+def cloud_accuracy(session_path: Path, coverage_radius_mm: float = 0.5, max_incidence_deg: float = 75.0) -> list[dict]:
     """One row per view: distance of each cloud point to the true surface, and completeness.
 
     Clouds are taken to the object frame with the TRUE angle and calibration, so the
-    figures measure decode + triangulation alone, not registration.
+    figures measure decode + triangulation alone, not registration. Completeness is
+    given twice: over every lit and visible true sample, and over those that both the
+    camera and the projector see within ``max_incidence_deg`` of the surface normal
+    (at grazing light the white image falls below the decode contrast threshold).
     """
     session = Session(session_path)
     truth = load_truth(session_path)
@@ -32,7 +44,18 @@ def cloud_accuracy(session_path: Path, coverage_radius_mm: float = 0.5) -> list[
         dist, signed = surface(pts)
         row = {"view": view, **distance_summary(dist), "bias_um": float(np.median(signed) * 1e3)}
         samples = truth.views[view]
-        row["completeness"] = completeness(samples.points.astype(np.float64), pts, coverage_radius_mm)
+        true_pts = samples.points.astype(np.float64)
+        row["completeness"] = completeness(true_pts, pts, coverage_radius_mm)
+        cal = truth.calibration
+        pose = cal.projector_from_camera
+        camera_centre = transform(T, np.zeros((1, 3)))[0]
+        projector_centre = transform(T, (-pose.R_array.T @ pose.t_array)[None])[0]
+        normals = samples.normals.astype(np.float64)
+        cos_min = np.cos(np.deg2rad(max_incidence_deg))
+        facing = ((incidence_cosines(true_pts, normals, camera_centre) >= cos_min)
+                  & (incidence_cosines(true_pts, normals, projector_centre) >= cos_min))
+        row["completeness_facing"] = completeness(true_pts[facing], pts, coverage_radius_mm)
+        row["facing_share"] = float(facing.mean())
         rows.append(row)
     return rows
 

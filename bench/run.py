@@ -57,10 +57,14 @@ def accuracy(session: Path) -> None:
     actions.run(session, ["decode", "cloud"])
     rows = cloud_accuracy(session)
     out = [[f"{r['view']:03d}", f"{r['n']:,}", f"{r['median_um']:.1f}", f"{r['rms_um']:.1f}", f"{r['p95_um']:.1f}",
-            f"{r['bias_um']:+.1f}", f"{100 * r['beyond_share']:.3f}", f"{100 * r['completeness']:.2f}"] for r in rows]
-    out.append(["target", "", "≤ 15", "≤ 30", "", "", "≤ 0.1", "≥ 99"])
+            f"{r['bias_um']:+.1f}", f"{100 * r['beyond_share']:.3f}", f"{100 * r['completeness']:.2f}",
+            f"{100 * r['completeness_facing']:.2f}"] for r in rows]
+    out.append(["target", "", "≤ 15", "≤ 30", "", "", "≤ 0.1", "≥ 99", "≥ 99"])
     table("Accuracy per view (2048x1536, true angle and calibration; distances to the true surface)",
-          ["view", "points", "median µm", "RMS µm", "p95 µm", "bias µm", "> 0.5 mm %", "complete %"], out)
+          ["view", "points", "median µm", "RMS µm", "p95 µm", "bias µm", "> 0.5 mm %", "complete %",
+           "complete ≤75° %"], out)
+    print("complete %: share of the lit, visible true surface with a point within 0.5 mm;"
+          " ≤75°: of the part that camera and projector both see within 75° of its normal.")
 
 
 def speed(session: Path) -> None:

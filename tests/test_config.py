@@ -5,14 +5,15 @@ from pathlib import Path
 import pytest
 import yaml
 
-from pipeline.config import PipelineConfig, configs_dir, parse_set, resolve_config
+from pipeline.config import PipelineConfig, configs_dir, parse_set, render_default_yaml, resolve_config
 from pipeline.errors import ConfigError
 
 
 def test_default_yaml_matches_model_defaults():
     # configs/default.yaml documents the defaults; it must not drift from the models.
-    data = yaml.safe_load((configs_dir() / "default.yaml").read_text())
-    assert PipelineConfig.model_validate(data) == PipelineConfig()
+    text = (configs_dir() / "default.yaml").read_text()
+    assert PipelineConfig.model_validate(yaml.safe_load(text)) == PipelineConfig()
+    assert text == render_default_yaml(), "regenerate: python -m pipeline.config > configs/default.yaml"
 
 
 def test_precedence_default_profile_session_set(tmp_path: Path):
