@@ -68,6 +68,8 @@ class StageSpec:
     raw_inputs : files it reads from the captured session, per unit (relative digests go in the key).
     uses_calibration : whether calibration.json is part of the key.
     work : the function that computes a unit; returns metrics for the stamp.
+    preflight : cheap checks of every unit's inputs, run before any stage computes
+        anything, so bad input is reported without writing a single output.
     """
 
     name: str
@@ -79,6 +81,7 @@ class StageSpec:
     raw_inputs: Callable[[Session, int | None], list[Path]] = lambda session, view: []
     uses_calibration: bool = False
     description: str = ""
+    preflight: Callable[[Session, list[int]], None] | None = None
 
     def output_path(self, session: Session, name: str, view: int | None) -> Path:
         template = self.outputs[name]
@@ -249,6 +252,12 @@ def run_stages(session: Session, config: PipelineConfig, names: list[str], force
                progress: ProgressFn | None = None) -> list[UnitResult]:
     """Run the named stages in order over every complete view; fresh units are skipped."""
     views = session.view_indices()
+    for name in names:
+        spec = STAGES[name]
+        if spec.uses_calibration:
+            session.calibration  # noqa: B018 - validate before anything is written
+        if spec.preflight is not None:
+            spec.preflight(session, views)
     save_resolved_config(session, config)
     results = []
     for name in names:

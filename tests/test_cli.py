@@ -156,3 +156,22 @@ def test_capture_then_run_small(tmp_path):
     res = p3d("run", session)
     assert res.exit_code == 0, res.output
     assert (session / "work" / "cloud" / "view-001.ply").is_file()
+
+
+def test_bad_last_view_in_fresh_session_writes_nothing(raw_session):
+    # Pre-flight checks every image header before any view is decoded.
+    img = raw_session / "views" / "007" / "19.png"
+    cv2.imwrite(str(img), np.zeros((384, 500), np.uint8))
+    res = p3d("run", raw_session)
+    assert res.exit_code == 2 and str(img) in res.output
+    assert not (raw_session / "work").exists()
+
+
+def test_calibration_checked_before_decode_runs(raw_session):
+    cal = raw_session / "calibration.json"
+    data = json.loads(cal.read_text())
+    data["turntable"]["axis"] = [0.0, 0.0, 2.0]
+    cal.write_text(json.dumps(data))
+    res = p3d("run", raw_session)
+    assert res.exit_code == 2 and "unit vector" in res.output and str(cal) in res.output
+    assert not (raw_session / "work").exists()

@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 from pipeline.decode import decode_view_files
+from pipeline.decode.images import check_png_header
 from pipeline.errors import SessionError
 from pipeline.session import Session
 from pipeline.stages import StageContext, StageSpec, register
@@ -17,12 +18,26 @@ def raw_inputs(session: Session, view: int | None) -> list:
     return [session.view_manifest_path(view), *session.image_paths(view)]
 
 
-def work(ctx: StageContext) -> dict[str, Any]:
-    session, view = ctx.session, ctx.view
+def check_pattern_set(session: Session) -> None:
     manifest = session.manifest
     if manifest.pattern_set not in SUPPORTED_PATTERN_SETS:
         raise SessionError(f"the decode stage handles pattern set {', '.join(SUPPORTED_PATTERN_SETS)}, "
                            f"not {manifest.pattern_set!r}", session.manifest_path, "pattern_set")
+
+
+def preflight(session: Session, views: list[int]) -> None:
+    """Pattern set, and every image's header, before any view is decoded."""
+    check_pattern_set(session)
+    cam = session.manifest.camera
+    for view in views:
+        for path in session.image_paths(view):
+            check_png_header(path, cam.width, cam.height)
+
+
+def work(ctx: StageContext) -> dict[str, Any]:
+    session, view = ctx.session, ctx.view
+    manifest = session.manifest
+    check_pattern_set(session)
     # Decoding overlaps reading: each image is worked on as it arrives.
     obs = decode_view_files(session.image_paths(view), manifest.camera.width, manifest.camera.height,
                             ctx.params, projector_width=manifest.projector.width)
@@ -33,6 +48,6 @@ def work(ctx: StageContext) -> dict[str, Any]:
 SPEC = register(StageSpec(
     name="decode", version=1, per_view=True, needs=(),
     outputs={"observations": "view-{view}.npz"},
-    work=work, raw_inputs=raw_inputs,
+    work=work, raw_inputs=raw_inputs, preflight=preflight,
     description="Decode each view's Gray code and line shifts into sub-pixel observations.",
 ))
