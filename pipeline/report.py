@@ -9,22 +9,23 @@ from pipeline.session import view_name
 from pipeline.stages import UnitResult, UnitStatus
 
 
-def _interactive() -> bool:
-    return sys.stderr.isatty()
+def _rich_bar(label: str):
+    """A started rich progress display when stderr is a terminal, else None (plain lines)."""
+    if not sys.stderr.isatty():
+        return None
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    bar = Progress(TextColumn(label), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
+    bar.__enter__()
+    return bar
 
 
 class StageProgress:
     """Callable progress sink for :func:`pipeline.stages.run_stages`."""
 
     def __enter__(self) -> "StageProgress":
-        self._bar = None
+        self._bar = _rich_bar("{task.description:<10}")
         self._tasks: dict[str, Any] = {}
-        if _interactive():
-            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
-            self._bar = Progress(TextColumn("{task.description:<10}"), BarColumn(), MofNCompleteColumn(),
-                                 TimeElapsedColumn(), transient=False)
-            self._bar.__enter__()
         return self
 
     def __exit__(self, *exc: Any) -> None:
@@ -42,15 +43,26 @@ class StageProgress:
 
 
 class CaptureProgress:
+    """Callable progress sink for a capture: a bar on a terminal, a line per view otherwise."""
+
     def __enter__(self) -> "CaptureProgress":
+        self._bar = _rich_bar("capture   ")
+        self._task = None
         return self
 
     def __exit__(self, *exc: Any) -> None:
-        pass
+        if self._bar is not None:
+            self._bar.__exit__(*exc)
 
     def __call__(self, view_index: int, total: int) -> None:
         """Called after view ``view_index`` (0-based) of ``total`` is written."""
-        print(f"capture: view {view_name(view_index)} written ({view_index + 1}/{total})", file=sys.stderr, flush=True)
+        if self._bar is not None:
+            if self._task is None:
+                self._task = self._bar.add_task("capture", total=total)
+            self._bar.update(self._task, completed=view_index + 1)
+        else:
+            print(f"capture: view {view_name(view_index)} written ({view_index + 1}/{total})",
+                  file=sys.stderr, flush=True)
 
 
 def print_results(results: list[UnitResult]) -> None:
