@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import shutil
 from pathlib import Path
 
@@ -10,8 +11,11 @@ import pytest
 from capture.sim.truth import truth_dir
 from pipeline import actions
 
-SESSIONS = Path(__file__).resolve().parent.parent / "sessions"
+ROOT = Path(__file__).resolve().parent.parent
+SESSIONS = ROOT / "sessions"
 SAMPLE = SESSIONS / "sample-bust"
+#: Third-party test data, read in place (read-only in CI): ``../shared/data/external``.
+EXTERNAL = Path(os.environ.get("P3D_EXTERNAL_DATA", ROOT.parent / "shared" / "data" / "external"))
 
 
 def copy_session(src: Path, dst: Path, with_work: bool = False, with_truth: bool = False) -> Path:
@@ -21,6 +25,14 @@ def copy_session(src: Path, dst: Path, with_work: bool = False, with_truth: bool
     if with_truth:
         shutil.copytree(truth_dir(src), truth_dir(dst))
     return dst
+
+
+@pytest.fixture(scope="session")
+def external_data() -> Path:
+    """The shared third-party data folder; a clear failure (not a skip) when it is absent."""
+    if not (EXTERNAL / "README.md").is_file():
+        pytest.fail(f"third-party test data not found at {EXTERNAL} (set P3D_EXTERNAL_DATA)")
+    return EXTERNAL
 
 
 @pytest.fixture(scope="session")
