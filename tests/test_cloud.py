@@ -331,3 +331,175 @@ def test_params_are_strict_and_documented():
         CloudParams(z_min_mm=10.0, z_max_mm=5.0)
     for name, f in CloudParams.model_fields.items():
         assert f.description and f.description.endswith("."), name
+
+
+# -- the fast (table) triangulation --------------------------------------------------
+
+def strong_calibration() -> Calibration:
+    """The test rig with lenses about twice as strong (and k3 terms)."""
+    data = make_calibration().model_dump()
+    data["camera"]["dist"] = [-0.35, 0.25, 2e-3, -1.5e-3, -0.05]
+    data["projector"]["dist"] = [0.15, -0.1, 1.5e-3, -1e-3, 0.02]
+    return Calibration.model_validate(data)
+
+
+def random_observations(calib: Calibration, n: int, seed: int = 0):
+    """Rays through random sub-pixel x on integer rows, paired with random integer
+    columns (many pairs meet far away, behind a device or outside the projector rows)."""
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(-20.0, calib.camera.width + 20.0, n)
+    y = rng.integers(-3, calib.camera.height + 3, n).astype(np.float64)
+    column = rng.integers(-3, calib.projector.width + 3, n).astype(np.int32)
+    return x, y, column
+
+
+def certified(x, y, column, calib):
+    """(n,) bool: the points the table solver certifies (the others go to the exact one)."""
+    from pipeline.cloud.triangulate import fast_blocks
+    ok = np.zeros(len(x), dtype=bool)
+    for sl, _, _, _, block_ok in fast_blocks(x, y, column, calib):
+        ok[sl] = block_ok
+    return ok
+
+
+@pytest.mark.parametrize("which", ["test", "strong"])
+def test_fast_triangulation_agrees_with_the_exact_solver(which):
+    from pipeline.cloud.triangulate import triangulate_exact
+    calib = make_calibration() if which == "test" else strong_calibration()
+    x, y, column = random_observations(calib, 60000)
+    fast, fast_valid = triangulate(x, y, column, calib)
+    exact, exact_valid = triangulate_exact(x, y, column, calib)
+    assert np.array_equal(fast_valid, exact_valid)
+    assert 0.5 * len(x) < exact_valid.sum() < len(x)  # both kinds of pair are there
+    assert np.abs(fast[fast_valid] - exact[exact_valid]).max() <= 1e-6
+    assert np.isnan(fast[~fast_valid]).all()
+    ok = certified(x, y, column, calib)
+    assert ok.sum() > 0.4 * len(x) and not (ok & ~exact_valid).any()
+
+
+def test_fast_triangulation_is_exact_on_the_sphere(calib, sphere_obs):
+    from pipeline.cloud.triangulate import triangulate_exact
+    x, y, column = sphere_obs
+    assert certified(x, y, column, calib).all()  # the tables take every real observation
+    points, valid = triangulate(x, y, column, calib)
+    exact, _ = triangulate_exact(x, y, column, calib)
+    truth, _ = sphere_hits(calib, x, y)
+    assert valid.all()
+    assert np.abs(points - exact).max() <= 1e-7
+    assert np.abs(points - truth).max() <= 1e-6
+
+
+def test_fast_triangulation_checks_each_point_where_l1_changes_sign(calib, sphere_obs, monkeypatch):
+    """The per-point orientation and angle checks give the same as the combined test."""
+    import dataclasses
+    import importlib
+    tri = importlib.import_module("pipeline.cloud.triangulate")
+    x, y, column = sphere_obs
+    tables = tri.rig_tables(calib, 50.0)
+    assert tables.l1_sign != 0
+    before = certified(x, y, column, calib)
+    monkeypatch.setattr(tri, "rig_tables", lambda c, m: dataclasses.replace(tables, l1_sign=0))
+    assert np.array_equal(certified(x, y, column, calib), before)
+    points, valid = triangulate(x, y, column, calib)
+    exact, _ = tri.triangulate_exact(x, y, column, calib)
+    assert valid.all() and np.abs(points - exact).max() <= 1e-7
+
+
+def test_rig_tables_are_accurate_and_cached(calib):
+    from pipeline.cloud.tables import rig_tables
+    for c in (calib, strong_calibration()):
+        tables = rig_tables(c, 50.0)
+        assert tables.camera.max_error < 1e-11 and tables.projector.max_error < 1e-11
+        assert rig_tables(c, 50.0) is tables  # built once per calibration and margin
+    assert rig_tables(calib, 20.0) is not rig_tables(calib, 50.0)
+
+
+def test_fast_triangulation_of_the_real_session():
+    """build/full2 (a 2048 x 1536 view), where it has been built."""
+    from pathlib import Path
+
+    from pipeline.cloud.triangulate import triangulate_exact
+    from pipeline.decode.observations import Observations
+    from pipeline.session import Session
+    root = Path(__file__).resolve().parents[1] / "build" / "full2"
+    path = root / "work" / "decode" / "view-000.npz"
+    if not path.is_file():
+        pytest.skip("build/full2 has not been built")
+    obs = Observations.load(path)
+    cal = Session(root).calibration
+    points, valid = triangulate(obs.x, obs.y, obs.column, cal)
+    exact, exact_valid = triangulate_exact(obs.x, obs.y, obs.column, cal)
+    assert np.array_equal(valid, exact_valid)
+    assert np.abs(points[valid] - exact[valid]).max() <= 1e-6
+    assert certified(obs.x, obs.y, obs.column, cal).mean() > 0.999
+
+
+def test_build_cloud_takes_points_the_tables_cannot(calib, sphere_obs):
+    """Observations off the integer rows go to the exact solver and keep their order."""
+    from pipeline.cloud.triangulate import triangulate_exact
+    x, y, column = sphere_obs
+    y = y.copy()
+    y[::50] += 0.25  # off-grid rows: not for the tables (nor grid neighbours)
+    cloud = build_cloud(x, y, column, np.ones(len(x)), np.arange(len(x), dtype=np.float32), calib)
+    points, valid = triangulate_exact(x, y, column, calib)
+    inside, stats = working_volume_mask(points, calib.turntable, 100.0, 1.0, 250.0)
+    normals, source = estimate_normals(points[valid & inside], y[valid & inside], column[valid & inside])
+    keep = np.flatnonzero(valid & inside)[source > 0]
+    assert np.array_equal(cloud.grey.astype(int), keep)
+    assert np.abs(cloud.points - points[keep]).max() <= 1e-7
+    assert angle_deg(cloud.normals.astype(float), normals[source > 0].astype(float)).max() < 0.01
+    assert {k: cloud.stats[k] for k in stats} == stats
+
+
+# -- normals: the fast paths against the general ones ----------------------------------
+
+def test_normals_do_not_depend_on_the_order_of_the_points(calib, sphere_obs):
+    x, y, column = sphere_obs
+    points, _ = triangulate(x, y, column, calib)
+    normals, source = estimate_normals(points, y, column)  # sorted: adjacent columns
+    order = np.random.default_rng(3).permutation(len(x))  # unsorted: looked up
+    shuffled, s_source = estimate_normals(points[order], y[order], column[order])
+    assert np.array_equal(s_source, source[order])
+    assert np.allclose(shuffled, normals[order], atol=1e-6)
+
+
+def test_pca_neighbourhoods_from_the_voxel_subset_match_all_points(monkeypatch):
+    import importlib
+    nm = importlib.import_module("pipeline.cloud.normals")
+    rng = np.random.default_rng(5)
+    uv = rng.uniform(0, 40, size=(20000, 2))
+    pts = np.column_stack([uv, 500.0 + 0.05 * uv[:, 0] + 0.3 * np.sin(uv[:, 1] / 3)])
+    which = rng.choice(np.flatnonzero(uv[:, 0] < 6), 300, replace=False)  # along one side
+    a, ok_a = nm._pca_normals(pts, which, 12, 1.5, 5)
+    assert nm._near(pts, which, 1.5) is not None
+    monkeypatch.setattr(nm, "_near", lambda *args: None)  # a tree of every point
+    b, ok_b = nm._pca_normals(pts, which, 12, 1.5, 5)
+    assert np.array_equal(ok_a, ok_b) and ok_a.mean() > 0.9
+    assert angle_deg(a[ok_a] * np.sign(np.sum(a[ok_a] * b[ok_a], axis=1))[:, None], b[ok_a]).max() < 1e-6
+
+
+def test_closed_form_eigenvectors_match_eigh():
+    from pipeline.cloud.normals import _smallest_eigen
+    rng = np.random.default_rng(7)
+    A = rng.normal(size=(2000, 3, 3))
+    A = A @ A.transpose(0, 2, 1)
+    A[:500, 2] *= 1e-3  # flat neighbourhoods (the usual case)
+    A[:500, :, 2] *= 1e-3
+    l0, l1, v = _smallest_eigen(A[:, 0, 0], A[:, 1, 1], A[:, 2, 2], A[:, 0, 1], A[:, 0, 2], A[:, 1, 2])
+    w, vec = np.linalg.eigh(A)
+    assert np.allclose(l0, w[:, 0], atol=1e-9 * w[:, 2].max()) and np.allclose(l1, w[:, 1], rtol=1e-9, atol=1e-9)
+    sep = w[:, 1] > 4 * np.maximum(w[:, 0], 0)
+    cos = np.abs(np.einsum("ij,ij->i", v, vec[:, :, 0]))[sep]
+    assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 1e-5
+
+
+def test_build_cloud_without_turntable_keeps_every_valid_point(sphere_obs):
+    calib = make_calibration(turntable=False)
+    x, y, column = sphere_obs
+    cloud = build_cloud(x, y, column, np.ones(len(x)), np.arange(len(x), dtype=np.float32), calib)
+    points, valid = triangulate(x, y, column, calib)
+    assert "no turntable" in cloud.stats["volume"]
+    assert cloud.stats["outside_volume"] == 0 and cloud.stats["not_triangulated"] == int((~valid).sum())
+    keep = cloud.grey.astype(int)
+    assert np.array_equal(points[keep], cloud.points)
+    assert len(keep) == valid.sum() - cloud.stats["no_normal"]
