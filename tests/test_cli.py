@@ -149,7 +149,7 @@ def test_capture_refuses_a_session_with_views(raw_session):
 
 def test_capture_then_run_small(tmp_path):
     session = tmp_path / "tiny"
-    res = p3d("capture", session, "--width", "160", "--views", "2", "--seed", "3")
+    res = p3d("capture", session, "--width", "320", "--views", "2", "--seed", "3")
     assert res.exit_code == 0, res.output
     assert (tmp_path / "tiny.truth" / "truth.json").is_file()
     assert not any(p.name.endswith(".truth") for p in session.iterdir())

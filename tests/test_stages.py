@@ -16,8 +16,12 @@ def computed(results) -> list[tuple[str, int | None]]:
     return [(r.stage, r.view) for r in results if r.status == "computed"]
 
 
+PER_VIEW = ("decode", "cloud")
+
+
 def states(session: Path, **kw) -> dict[tuple[str, int | None], str]:
-    return {(r.stage, r.view): r.state for r in actions.status(session, **kw)}
+    """State of each per-view unit (the later, merged stages have tests of their own)."""
+    return {(r.stage, r.view): r.state for r in actions.status(session, **kw) if r.stage in PER_VIEW}
 
 
 def test_status_missing_then_fresh_and_rerun_does_nothing(raw_session):
