@@ -68,3 +68,121 @@ cloud:
   # Whether points that get no normal at all are dropped from the cloud (otherwise they are kept
   # with a zero normal).
   drop_without_normal: true
+
+register:
+  # The motion model: turntable gives every view a rotation about one common axis (its angle
+  # free, the axis refinable); free gives every view a rigid pose of its own (six degrees of
+  # freedom), for objects that moved on the table.
+  mode: turntable
+  # The ICP error: point_to_plane measures each point's distance to the tangent plane of its
+  # nearest neighbour (fast and accurate on smooth surfaces); point_to_point is the 2010
+  # device's nearest-neighbour distance with closed-form SVD pairwise steps.
+  method: point_to_plane
+  # Which views are registered to each other: ring pairs each view with the next in capture
+  # order and the last with the first (a turntable's circle); overlap pairs every two views that
+  # overlap at their starting poses (scans from anywhere).
+  pairing: ring
+  # The correspondence distance schedule, coarse to fine: at each level, pairs of points farther
+  # apart than this in mm are not matched. It must end fine, since correspondences farther than
+  # about 0.5 mm bias the final answer.
+  distances_mm: [5.0, 2.0, 1.0, 0.5]
+  # The schedule's levels down to this distance in mm are run pairwise (each pair of
+  # neighbouring views on its own), the levels from it down by the global adjustment over all
+  # views at once.
+  global_from_mm: 1.0
+  # The largest number of Gauss-Newton (or SVD) steps at one level of the schedule; a level
+  # stops earlier once the poses stop changing.
+  iterations: 12
+  # A level has converged when no point of any view moved more than this many mm (taken at 100
+  # mm from the view's centre) in one step.
+  tolerance_mm: 0.001
+  # The robust weight of a correspondence given its residual: huber down-weights large residuals
+  # linearly, tukey discards them smoothly, none weighs all equally.
+  robust: huber
+  # The robust weight's threshold as a multiple of the residuals' robust spread (1.4826 times
+  # their median absolute value).
+  robust_k: 2.0
+  # A correspondence is rejected when the two points' normals differ by more than this angle in
+  # degrees (opposite sides of a thin part, or different surfaces).
+  max_normal_angle_deg: 60.0
+  # The number of points of each view that take part in the global adjustment (taken evenly at
+  # random; a view with fewer uses all of them).
+  sample_points: 8000
+  # The number of points of each view used by the angle search and the pairwise registration of
+  # neighbouring views.
+  pair_sample_points: 3000
+  # A pair of neighbouring views is used only if at least this share of their sampled points has
+  # a correspondence after pairwise registration; a view left without any such pair is excluded
+  # and reported, never merged.
+  min_overlap: 0.1
+  # A view whose cloud holds fewer points than this is excluded from registration.
+  min_points: 100
+  # Before ICP, the relative turntable angle of each pair of neighbouring views is searched over
+  # the reported value plus or minus this many degrees, so that a badly reported angle (off by
+  # up to about 10 degrees) is still recovered; 0 turns it off.
+  angle_search_deg: 12.0
+  # The step in degrees of the coarse angle search.
+  angle_search_step_deg: 1.0
+  # The distance scale in mm of the angle search's score: points are counted as overlapping
+  # within three times it and as fitting, with a weight falling to zero, within it.
+  angle_search_distance_mm: 1.0
+  # In turntable mode, whether the turntable axis (its direction and position) is refined
+  # together with the angles (with at least three registered views).
+  refine_axis: true
+  # The seed of the random choice of sampled points, so results are repeatable.
+  seed: 0
+
+fuse:
+  # A point of the view being fused and its nearest neighbour in the cloud fused so far are the
+  # same surface (an overlapping pair) only if they lie less than this apart along the normal,
+  # in mm: it must cover the registration residual and one view's gross errors, and stay below
+  # the thickness of the thinnest part.
+  max_gap_mm: 1.0
+  # The two points of a pair must have normals within this angle in degrees, so the two sides of
+  # a thin part (an ear, a nose tip) are never fused together.
+  max_normal_angle_deg: 60.0
+  # Radius in mm of the neighbourhood averaged into each fused point, which also bounds the
+  # sideways offset of a pair; null takes radius_spacings times the median point spacing of the
+  # first view, which suits any camera resolution.
+  radius_mm: null
+  # The neighbourhood radius in units of the median point spacing when radius_mm is null.
+  radius_spacings: 1.5
+  # A point's confidence: incidence is the cosine of the angle between its normal and the
+  # direction to its camera (head-on views count more); uniform gives every measured point the
+  # same weight.
+  weighting: incidence
+  # Floor of the incidence confidence, so points seen at grazing angles still count a little.
+  min_weight: 0.05
+  # A neighbour whose offset along the fused normal lies more than this many noise standard
+  # deviations (estimated from the pairs' gaps) from the weighted median is left out of the
+  # fused point.
+  outlier_sigmas: 3.0
+  # Whether unfused points that contradict the fused surface beside them (a view's gross errors
+  # that found no partner) are dropped after the last view.
+  clean: true
+
+simplify:
+  # pca is the 2010 device's curvature-adaptive clustering (big clusters where the surface is
+  # flat, small ones where it bends); voxel keeps one point per occupied cube of a uniform grid.
+  method: pca
+  # The share of the fused points to keep; each method adjusts its scale to meet it (pca its
+  # threshold, with max_cluster set to cluster_spread / target_ratio; voxel its voxel size).
+  # Null uses threshold and max_cluster, or voxel_mm, as given.
+  target_ratio: 0.25
+  # How close to the target count the result must come, as a share of it, before the scale
+  # search stops.
+  tolerance: 0.05
+  # pca with target_ratio null: the largest surface variation λmin / (λ1 + λ2 + λ3) of a cluster
+  # (0 on a plane, 1/3 at most). At the rig's resolutions even curved parts of a bust stay below
+  # 0.01 in clusters of tens of points, so the default only shrinks clusters at creases.
+  threshold: 0.05
+  # pca with target_ratio null: the largest cluster, in points.
+  max_cluster: 30
+  # pca with a target ratio: the largest cluster is this many times the mean cluster size (1 /
+  # target_ratio), which leaves room for flat areas to take bigger clusters than curved ones.
+  cluster_spread: 3.0
+  # pca with a target ratio: the most full clusterings tried per rule while searching the
+  # threshold (the closest one is kept; each takes about a second per million points).
+  max_evaluations: 3
+  # voxel with target_ratio null: the side of the voxels in mm.
+  voxel_mm: 1.0

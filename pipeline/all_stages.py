@@ -2,6 +2,9 @@
 
 from pipeline.decode import stage as _decode  # noqa: F401
 from pipeline.cloud import stage as _cloud  # noqa: F401
+from pipeline.register import stage as _register  # noqa: F401
+from pipeline.fuse import stage as _fuse  # noqa: F401
+from pipeline.simplify import stage as _simplify  # noqa: F401
 from pipeline.stages import STAGES
 
 __all__ = ["STAGES"]

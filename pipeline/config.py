@@ -16,6 +16,9 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from pipeline.cloud.params import CloudParams
+from pipeline.register.params import RegisterParams
+from pipeline.fuse.params import FuseParams
+from pipeline.simplify.params import SimplifyParams
 from pipeline.decode.params import DecodeParams
 from pipeline.errors import ConfigError
 
@@ -28,6 +31,9 @@ class PipelineConfig(BaseModel):
     schema_version: Literal[1] = Field(1, description="Version of this config layout, for migrating old files.")
     decode: DecodeParams = Field(default_factory=DecodeParams, description="Parameters of the decode stage.")
     cloud: CloudParams = Field(default_factory=CloudParams, description="Parameters of the cloud stage.")
+    register: RegisterParams = Field(default_factory=RegisterParams, description="Parameters of the register stage.")
+    fuse: FuseParams = Field(default_factory=FuseParams, description="Parameters of the fuse stage.")
+    simplify: SimplifyParams = Field(default_factory=SimplifyParams, description="Parameters of the simplify stage.")
 
 
 def configs_dir() -> Path:
