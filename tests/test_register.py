@@ -32,8 +32,9 @@ from pipeline.register import (Axis, RegisterParams, Scan, TurntableModel, estim
 from pipeline.register.adjust import match_stats
 from pipeline.register.rigid import displacement_rms, rigid, rotation_angle_deg, rotation_from_vector, twist_between
 from pipeline.session import Session
+from tests.conftest import EXTERNAL
 
-BUNNY = Path("/work/shared/data/external/stanford_bunny_range_scans")
+BUNNY = EXTERNAL / "stanford_bunny_range_scans"  # real data, read in place
 RING = ["bun000", "bun045", "bun090", "bun180", "bun270", "bun315"]
 
 
@@ -349,7 +350,6 @@ def bunny_conf_poses() -> dict[str, np.ndarray]:
     return out
 
 
-@pytest.mark.skipif(not BUNNY.is_dir(), reason="the Stanford bunny scans are not available")
 def test_bunny_ring_scans_are_registered_from_5_degrees_and_5_mm_off():
     conf = bunny_conf_poses()
     points = [load_bunny_scan(n) for n in RING]
