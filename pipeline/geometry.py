@@ -27,6 +27,27 @@ def distort_normalized(xn: np.ndarray, yn: np.ndarray, dist: np.ndarray) -> tupl
     return xd, yd
 
 
+def distort_with_jacobian(x: np.ndarray, y: np.ndarray, dist: np.ndarray):
+    """Brown distortion of normalised coordinates and its Jacobian, in one pass.
+
+    x, y : (...) float64 ideal normalised coordinates; dist : (5,).
+    Returns xd, yd and the Jacobian terms jxx = ∂xd/∂x, jxy = ∂xd/∂y = ∂yd/∂x (the
+    map's Jacobian is symmetric), jyy = ∂yd/∂y, each (...). Every Newton solve on the
+    lens model (undistortion, the projector column surface) uses this one function.
+    """
+    k1, k2, p1, p2, k3 = dist
+    x2, y2, xy = x * x, y * y, x * y
+    r2 = x2 + y2
+    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    dradial = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)  # d radial / d r2
+    xd = x * radial + 2.0 * p1 * xy + p2 * (r2 + 2.0 * x2)
+    yd = y * radial + p1 * (r2 + 2.0 * y2) + 2.0 * p2 * xy
+    jxx = radial + 2.0 * x2 * dradial + 2.0 * p1 * y + 6.0 * p2 * x
+    jxy = 2.0 * xy * dradial + 2.0 * p1 * x + 2.0 * p2 * y
+    jyy = radial + 2.0 * y2 * dradial + 6.0 * p1 * y + 2.0 * p2 * x
+    return xd, yd, jxx, jxy, jyy
+
+
 def project(points: np.ndarray, K: np.ndarray, dist: np.ndarray) -> np.ndarray:
     """Project points given in the device's own frame to pixels.
 
@@ -59,18 +80,9 @@ def undistort_normalized(u: np.ndarray, v: np.ndarray, K: np.ndarray, dist: np.n
     yd = (v - cy) / fy
     xd = (u - cx - s * yd) / fx
     x, y = xd.copy(), yd.copy()
-    k1, k2, p1, p2, k3 = dist
     for _ in range(iterations):
-        x2, y2, xy = x * x, y * y, x * y
-        r2 = x2 + y2
-        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        dradial = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)  # d radial / d r2
-        ex = x * radial + 2.0 * p1 * xy + p2 * (r2 + 2.0 * x2) - xd
-        ey = y * radial + p1 * (r2 + 2.0 * y2) + 2.0 * p2 * xy - yd
-        # Jacobian of the distortion map.
-        j11 = radial + 2.0 * x2 * dradial + 2.0 * p1 * y + 6.0 * p2 * x
-        j12 = 2.0 * xy * dradial + 2.0 * p1 * x + 2.0 * p2 * y
-        j22 = radial + 2.0 * y2 * dradial + 6.0 * p1 * y + 2.0 * p2 * x
+        fx_, fy_, j11, j12, j22 = distort_with_jacobian(x, y, dist)
+        ex, ey = fx_ - xd, fy_ - yd
         inv_det = 1.0 / (j11 * j22 - j12 * j12)
         x = x - (j22 * ex - j12 * ey) * inv_det
         y = y - (j11 * ey - j12 * ex) * inv_det

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.geometry import distort_normalized, undistort_normalized
+from pipeline.geometry import distort_normalized, distort_with_jacobian, undistort_normalized
 from pipeline.session import Calibration
 
 #: Camera table: node spacing along a row, pixels. 32 px leaves ~4e-11 (normalised).
@@ -233,16 +233,8 @@ def _undistort_step(x, y, xd, yd, dist):
 
     Returns x, y and (J^-1_xx, J^-1_yx, J^-1_yy) at the starting point.
     """
-    k1, k2, p1, p2, k3 = dist
-    x2, y2, xy = x * x, y * y, x * y
-    r2 = x2 + y2
-    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-    dradial = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
-    ex = x * radial + 2.0 * p1 * xy + p2 * (r2 + 2.0 * x2) - xd
-    ey = y * radial + p1 * (r2 + 2.0 * y2) + 2.0 * p2 * xy - yd
-    j11 = radial + 2.0 * x2 * dradial + 2.0 * p1 * y + 6.0 * p2 * x
-    j12 = 2.0 * xy * dradial + 2.0 * p1 * x + 2.0 * p2 * y
-    j22 = radial + 2.0 * y2 * dradial + 6.0 * p1 * y + 2.0 * p2 * x
+    fx, fy, j11, j12, j22 = distort_with_jacobian(x, y, dist)
+    ex, ey = fx - xd, fy - yd
     inv_det = 1.0 / (j11 * j22 - j12 * j12)
     i11, i12, i22 = j22 * inv_det, -j12 * inv_det, j11 * inv_det
     return x - (i11 * ex + i12 * ey), y - (i12 * ex + i22 * ey), (i11, i12, i22)
@@ -297,7 +289,7 @@ def projector_table(K: np.ndarray, dist: np.ndarray, width: int, height: int, R:
 
 
 def _projector_table(K, dist, width, height, R, t, margin, spacing) -> ProjectorTable:
-    fx, fy, cy = K[0, 0], K[1, 1], K[1, 2]
+    fy, cy = K[1, 1], K[1, 2]
     v_lo, v_hi = -margin, height - 1 + margin
     columns = np.arange(width, dtype=np.float64)
     # Where each column leaves the widened image: py of the pixels (c, v_lo) and (c, v_hi).
@@ -388,17 +380,8 @@ def _solve_columns(c, py, K, dist, iterations: int = 12):
 
 def _column_terms(px, py, K, dist):
     """Distorted u and the Jacobian terms of the projector model at (px, py)."""
-    k1, k2, p1, p2, k3 = dist
     fx, skew = K[0, 0], K[0, 1]
-    r2 = px * px + py * py
-    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-    dradial = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
-    xy = px * py
-    xd = px * radial + 2.0 * p1 * xy + p2 * (r2 + 2.0 * px * px)
-    yd = py * radial + p1 * (r2 + 2.0 * py * py) + 2.0 * p2 * xy
-    jxx = radial + 2.0 * px * px * dradial + 2.0 * p1 * py + 6.0 * p2 * px
-    jxy = 2.0 * xy * dradial + 2.0 * p1 * px + 2.0 * p2 * py  # d xd/d py = d yd/d px
-    jyy = radial + 2.0 * py * py * dradial + 6.0 * p1 * py + 2.0 * p2 * px
+    xd, yd, jxx, jxy, jyy = distort_with_jacobian(px, py, dist)
     u = fx * xd + skew * yd + K[0, 2]
     return u, fx * jxx + skew * jxy, fx * jxy + skew * jyy, jxy, jyy
 

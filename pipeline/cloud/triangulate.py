@@ -33,7 +33,7 @@ from __future__ import annotations
 import numpy as np
 
 from pipeline.cloud.tables import RigTables, rig_tables
-from pipeline.geometry import distort_normalized, undistort_normalized
+from pipeline.geometry import distort_normalized, distort_with_jacobian, undistort_normalized
 from pipeline.session import Calibration
 
 #: Points per block: 32k float64 arrays (256 KiB) keep the temporaries in L2.
@@ -575,22 +575,11 @@ def _newton_terms(px, alpha, beta, c, K, dist):
 
 def _evaluate(px, alpha, beta, c, K, dist) -> _ColumnSolution:
     """The projector model at px on the line: residual, row and the gradient of u."""
-    k1, k2, p1, p2, k3 = dist
     fx, skew = K[0, 0], K[0, 1]
     py = alpha + beta * px
-    r2 = px * px + py * py
-    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-    dradial = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
-    xy = px * py
-    xd = px * radial + 2.0 * p1 * xy + p2 * (r2 + 2.0 * px * px)
-    yd = py * radial + p1 * (r2 + 2.0 * py * py) + 2.0 * p2 * xy
-    # Jacobian of the distortion map; d xd/d py equals d yd/d px.
-    cross = 2.0 * xy * dradial + 2.0 * p1 * px + 2.0 * p2 * py
-    jxx = radial + 2.0 * px * px * dradial + 2.0 * p1 * py + 6.0 * p2 * px
+    xd, yd, jxx, cross, jyy = distort_with_jacobian(px, py, dist)
     gx = fx * jxx + skew * cross
-    gy = fx * cross
-    if skew != 0.0:
-        gy += skew * (radial + 2.0 * py * py * dradial + 6.0 * p1 * py + 2.0 * p2 * px)
+    gy = fx * cross + skew * jyy
     residual = fx * xd + skew * yd + K[0, 2] - c
     v = K[1, 1] * yd + K[1, 2]
     return _ColumnSolution(residual, v, gx, gy, gx + beta * gy)
