@@ -152,7 +152,9 @@ def test_capture_then_run_small(tmp_path):
     assert res.exit_code == 0, res.output
     assert (tmp_path / "tiny.truth" / "truth.json").is_file()
     assert not any(p.name.endswith(".truth") for p in session.iterdir())
-    res = p3d("run", session)
+    # Two views 45 degrees apart at 320 px overlap too little to register (the later
+    # stages are tested on the 8-view sample); this checks capture feeds the stages.
+    res = p3d("run", session, "--to", "cloud")
     assert res.exit_code == 0, res.output
     assert (session / "work" / "cloud" / "view-001.ply").is_file()
 
