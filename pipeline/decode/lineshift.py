@@ -42,7 +42,7 @@ N_SHIFTS = 8
 #: under the first reason it fails).
 REJECT_REASONS = (
     "not_dominant",  # another shift image is as bright at the peak, or nearly
-    "near_invalid",  # estimator window leaves the image or touches a low-contrast pixel
+    "near_invalid",  # estimator window leaves the image, touches a low-contrast pixel or crosses a contrast edge
     "saturated",  # the peak sample reaches the saturation level
     "code_offset",  # line column and Gray column disagree by more than max_code_offset
     "column_range",  # column outside 0 … projector width - 1
@@ -157,6 +157,8 @@ class ViewDecoder:
         signed = np.int16 if dtype == np.uint8 else np.int32
         self._ws = ws = _Workspace.acquire()
         self._contrast = cv2.subtract(white, black, dst=ws.get("contrast", (h, w), dtype))
+        # The contrast as the line planes' signed type, to normalise line profiles by.
+        self._contrast_signed = self._contrast.astype(signed)
         self._valid = cv2.compare(
             self._contrast, p.min_contrast * p.scale(dtype), cv2.CMP_GE, dst=ws.get("valid", (h, w), np.uint8)
         )
@@ -166,6 +168,13 @@ class ViewDecoder:
             self._valid, kernel, dst=ws.get("window_valid", (h, w), np.uint8),
             borderType=cv2.BORDER_CONSTANT, borderValue=0,
         )
+        # The profile is divided by the contrast, which is only right where the contrast
+        # is smooth across the window: not at the projector field's edge or a shadow border.
+        low = cv2.erode(self._contrast, kernel, dst=ws.get("contrast_low", (h, w), dtype))
+        high = cv2.dilate(self._contrast, kernel, dst=ws.get("contrast_high", (h, w), dtype))
+        smooth = cv2.compare(low, cv2.multiply(high, MIN_CONTRAST_RATIO, dst=high), cv2.CMP_GE,
+                             dst=ws.get("mask_b", (h, w), np.uint8))
+        cv2.bitwise_and(self._window_valid, smooth, dst=self._window_valid)
         self._threshold = gray_threshold(white, black, dst=ws.get("threshold", (h, w), dtype))
         # Strong peak: f >= round(s * contrast), i.e. I > round(B + s C - 1), and at least
         # I > B. Invalid pixels get the full-scale value, which no sample exceeds.
@@ -193,7 +202,8 @@ class ViewDecoder:
         self._scratch = {
             name: ws.get("scratch_" + name, (size,), t)
             for name, t in (
-                ("f", signed), ("left", np.uint8), ("right", np.uint8), ("tmp", np.uint8), ("img", dtype)
+                ("f", signed), ("fn", signed), ("left", np.uint8), ("right", np.uint8), ("tmp", np.uint8),
+                ("img", dtype)
             )
         }
         self._candidates = 0
@@ -232,7 +242,13 @@ class ViewDecoder:
         f = self._buffer("f", part.shape)
         signed = cv2.CV_16S if f.dtype == np.int16 else cv2.CV_32S
         cv2.subtract(part, self._black[rows, cols], dst=f, dtype=signed)
-        self._store_plane(self._planes[k, rows, cols], f)
+        # The estimator sees the profile divided by the pixel's contrast (white − black):
+        # albedo, cos(incidence)/d² and vignetting then no longer tilt the profile, which
+        # pulled every centre toward the brighter side by σ² · d ln(W − B)/dx (measured:
+        # a (−8, −1, −2) µm offset of whole clouds on the virtual rig).
+        fn = self._buffer("fn", part.shape)
+        cv2.divide(f, self._contrast_signed[rows, cols], dst=fn, scale=float(PROFILE_SCALE), dtype=signed)
+        self._store_plane(self._planes[k, rows, cols], fn)
         # Peaks are looked for one column in from the region's edges (which are invalid).
         inner = slice(cols.start + 1, cols.stop - 1)
         shape = (part.shape[0], part.shape[1] - 2)
@@ -461,6 +477,12 @@ class ViewDecoder:
         if self.params.subpixel in DERIVATIVE_TAPS:
             return zero_crossing(*samples)
         return subpixel_offsets(np.stack(samples, axis=1), self.params.subpixel)
+
+
+#: Fixed-point scale of the normalised line profiles (1.0 = the pixel's full contrast).
+PROFILE_SCALE = 1024
+#: Least ratio of the lowest to the highest contrast inside an estimator window.
+MIN_CONTRAST_RATIO = 0.6
 
 
 class _Band:
