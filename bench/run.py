@@ -29,6 +29,8 @@ VIEWS = int(os.environ.get("P3D_BENCH_VIEWS", "4"))
 
 def bench_session() -> Path:
     """The full-resolution benchmark session, rendered on first use."""
+    if os.environ.get("P3D_BENCH_SESSION"):  # reuse a rendered default-rig session
+        return Path(os.environ["P3D_BENCH_SESSION"])
     session = BENCH_DIR / f"full-{VIEWS}v"
     if not (truth_dir(session) / "truth.json").is_file() or not (session / "views" / f"{VIEWS - 1:03d}").is_dir():
         import shutil
