@@ -10,7 +10,7 @@ from typing import Any, Callable
 
 from pipeline.all_stages import STAGES  # noqa: F401  (registers every stage)
 from pipeline.config import PipelineConfig, configs_dir, load_yaml_mapping, resolve_config
-from pipeline.errors import ConfigError, P3dError
+from pipeline.errors import ConfigError, P3dError, validation_problem
 from pipeline.session import Session
 from pipeline.stages import ProgressFn, UnitResult, UnitStatus, run_stages, session_status
 
@@ -53,10 +53,8 @@ def load_rig_params(rig: str, rig_config: Path | None, overrides: dict[str, Any]
     try:
         return SimRigParams.model_validate(data)
     except ValidationError as exc:
-        first = exc.errors()[0]
-        loc = ".".join(str(p) for p in first["loc"])
-        msg = "unknown key" if first["type"] == "extra_forbidden" else first["msg"]
-        raise ConfigError(msg, path, loc) from exc
+        key, msg = validation_problem(exc)
+        raise ConfigError(msg, path, key) from exc
 
 
 def capture(path: Path | str, rig: str = "sim", views: int | None = None, width: int | None = None,

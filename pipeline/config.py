@@ -20,7 +20,7 @@ from pipeline.register.params import RegisterParams
 from pipeline.fuse.params import FuseParams
 from pipeline.simplify.params import SimplifyParams
 from pipeline.decode.params import DecodeParams
-from pipeline.errors import ConfigError
+from pipeline.errors import ConfigError, validation_problem
 
 
 class PipelineConfig(BaseModel):
@@ -90,10 +90,8 @@ def _validate(data: dict[str, Any], origin: str) -> PipelineConfig:
     try:
         return PipelineConfig.model_validate(data)
     except ValidationError as exc:
-        first = exc.errors()[0]
-        loc = ".".join(str(p) for p in first["loc"])
-        msg = "unknown key" if first["type"] == "extra_forbidden" else first["msg"]
-        raise ConfigError(f"{msg} (from {origin})", key=loc) from exc
+        key, msg = validation_problem(exc)
+        raise ConfigError(f"{msg} (from {origin})", key=key) from exc
 
 
 def resolve_config(profile: str | None = None, session_config: Path | None = None,

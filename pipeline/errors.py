@@ -62,3 +62,19 @@ class StageError(P3dError):
     """A stage cannot run: its inputs are missing, empty or inconsistent."""
 
     exit_code = 3
+
+
+def validation_problem(exc) -> tuple[str, str]:
+    """(dotted key, message) of the first problem in a pydantic ``ValidationError``.
+
+    One wording for every typed file (manifests, calibration, configs): a missing key,
+    an unknown key, or pydantic's own message for a wrong value.
+    """
+    first = exc.errors()[0]
+    key = ".".join(str(p) for p in first["loc"]) or "(top level)"
+    kind = first["type"]
+    if kind == "missing":
+        return key, "missing required key"
+    if kind == "extra_forbidden":
+        return key, "unknown key"
+    return key, first["msg"]

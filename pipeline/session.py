@@ -23,7 +23,7 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from pipeline.errors import CalibrationError, SessionError
+from pipeline.errors import CalibrationError, SessionError, validation_problem
 
 SESSION_FORMAT = "p3d-session/1"
 CALIBRATION_FORMAT = "p3d-calibration/1"
@@ -203,10 +203,6 @@ class Calibration(_Manifest):
     turntable: Turntable | None = None
 
 
-def _location(err: dict[str, Any]) -> str:
-    return ".".join(str(p) for p in err["loc"]) or "(top level)"
-
-
 def load_json_model(path: Path, model: type[BaseModel], error: type[SessionError] | type[CalibrationError] = SessionError):
     """Read ``path`` as JSON and validate it as ``model``.
 
@@ -221,9 +217,8 @@ def load_json_model(path: Path, model: type[BaseModel], error: type[SessionError
     try:
         return model.model_validate(data)
     except ValidationError as exc:
-        first = exc.errors()[0]
-        kind = "missing required key" if first["type"] == "missing" else first["msg"]
-        raise error(kind, path, _location(first)) from exc
+        key, msg = validation_problem(exc)
+        raise error(msg, path, key) from exc
 
 
 def view_name(index: int) -> str:

@@ -389,30 +389,8 @@ def triangulate_exact(x: np.ndarray, y: np.ndarray, column: np.ndarray, calib: C
 
     The reference solver: :func:`triangulate` gives the same points (to ~1e-9 mm) several
     times faster from per-calibration tables, and hands this function what they cannot
-    vouch for.
-
-    Parameters
-    ----------
-    x : (n,) float64, camera column, sub-pixel (pixel centres at integers).
-    y : (n,) float64, camera row.
-    column : (n,) int or float, projector column ``c`` (its centre at ``u = c``); floats
-        are accepted (an exact continuous ``u``).
-    calib : the rig calibration (camera, projector, projector_from_camera).
-    tol_px : a point is converged when ``|u(X) - c|`` is at most this, projector pixels.
-    max_camera_error_px : reprojecting the ray into the camera must give back ``(x, y)``
-        within this, camera pixels (guards the inversion of the camera's lens model).
-    min_angle_deg : the camera ray must cross the column surface at least at this angle;
-        below it the depth is ill-conditioned.
-    max_iterations : Newton steps at most on the projector column.
-    projector_row_margin_px : the solution's projector row must lie inside the projector
-        image widened by this margin: the projector cannot have lit a point outside it,
-        and far outside the Brown polynomial folds over and gives spurious roots.
-
-    Returns
-    -------
-    points : (n, 3) float64, mm, camera frame; NaN where not valid.
-    valid : (n,) bool; False where the ray is nearly parallel to the column surface,
-        the point is behind the camera or the projector, or a solve did not converge.
+    vouch for. Parameters and returns are those of :func:`triangulate`;
+    ``max_iterations`` bounds the Newton steps on the projector column.
     """
     x = np.asarray(x, dtype=np.float64).ravel()
     y = np.asarray(y, dtype=np.float64).ravel()
