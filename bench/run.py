@@ -115,9 +115,21 @@ def estimators(session: Path) -> None:
           ["estimator", "points", "median µm", "RMS µm", "p95 µm", "bias µm"], rows)
 
 
+def registration(session: Path) -> None:
+    from bench.registration import registration_errors
+
+    rows, seconds = registration_errors(session)
+    out = [[f"{r['view']:03d}", r["status"], f"{r['reported_error_deg']:+.2f}", f"{r['rotation_deg']:.4f}",
+            f"{r['translation_um']:.1f}"] for r in rows]
+    out.append(["target", "", "", "≤ 0.01", "≤ 10"])
+    table(f"Registration against the true poses (register stage {seconds:.1f} s with fresh clouds)",
+          ["view", "status", "reported − true °", "rotation err °", "translation err µm"], out)
+
+
 def main() -> None:
     session = bench_session()
     accuracy(session)
+    registration(session)
     speed(session)
     estimators(session)
 
