@@ -24,7 +24,7 @@ from pipeline import actions
 
 ROOT = Path(__file__).resolve().parent.parent
 BENCH_DIR = ROOT / "build" / "bench"
-VIEWS = int(os.environ.get("P3D_BENCH_VIEWS", "4"))
+VIEWS = int(os.environ.get("P3D_BENCH_VIEWS", "8"))  # a whole turn: the loop closes
 
 
 def bench_session() -> Path:
