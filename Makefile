@@ -20,7 +20,7 @@ scan: $(VENV)/.installed
 	$(P3D) capture $(SCAN) --rig sim --rig-config $(RIG) --views $(VIEWS)
 	$(P3D) run $(SCAN)
 	$(P3D) status $(SCAN)
-	@echo "session: $(SCAN)  (clouds in $(SCAN)/work/cloud/)"
+	@echo "session: $(SCAN)  (per-view clouds: work/cloud/, poses: work/register/poses.json, fused: work/fuse/fused.ply, simplified: work/simplify/simplified.ply)"
 
 ## test: the whole test suite.
 test: $(VENV)/.installed
