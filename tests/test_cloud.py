@@ -414,24 +414,20 @@ def test_rig_tables_are_accurate_and_cached(calib):
     assert rig_tables(calib, 20.0) is not rig_tables(calib, 50.0)
 
 
-def test_fast_triangulation_of_the_real_session():
-    """build/full2 (a 2048 x 1536 view), where it has been built."""
-    from pathlib import Path
-
+def test_fast_triangulation_of_the_sample_session(processed_sample):
+    """Real decoded observations of the checked-in sample: fast path equals the exact solver."""
     from pipeline.cloud.triangulate import triangulate_exact
     from pipeline.decode.observations import Observations
     from pipeline.session import Session
-    root = Path(__file__).resolve().parents[1] / "build" / "full2"
-    path = root / "work" / "decode" / "view-000.npz"
-    if not path.is_file():
-        pytest.skip("build/full2 has not been built")
-    obs = Observations.load(path)
+    root = processed_sample
+    obs = Observations.load(root / "work" / "decode" / "view-000.npz")
     cal = Session(root).calibration
     points, valid = triangulate(obs.x, obs.y, obs.column, cal)
     exact, exact_valid = triangulate_exact(obs.x, obs.y, obs.column, cal)
     assert np.array_equal(valid, exact_valid)
     assert np.abs(points[valid] - exact[valid]).max() <= 1e-6
-    assert certified(obs.x, obs.y, obs.column, cal).mean() > 0.999
+    # (At this reduced size the tables certify few points and the exact solver takes them;
+    # the full-size agreement is tested on the synthetic rig above.)
 
 
 def test_build_cloud_takes_points_the_tables_cannot(calib, sphere_obs):
