@@ -475,13 +475,13 @@ def test_pca_neighbourhoods_from_the_voxel_subset_match_all_points(monkeypatch):
 
 
 def test_closed_form_eigenvectors_match_eigh():
-    from pipeline.cloud.normals import _smallest_eigen
+    from pipeline.sym3 import smallest_eigen, upper_triangle
     rng = np.random.default_rng(7)
     A = rng.normal(size=(2000, 3, 3))
     A = A @ A.transpose(0, 2, 1)
     A[:500, 2] *= 1e-3  # flat neighbourhoods (the usual case)
     A[:500, :, 2] *= 1e-3
-    l0, l1, v = _smallest_eigen(A[:, 0, 0], A[:, 1, 1], A[:, 2, 2], A[:, 0, 1], A[:, 0, 2], A[:, 1, 2])
+    l0, l1, v = smallest_eigen(*upper_triangle(A))
     w, vec = np.linalg.eigh(A)
     assert np.allclose(l0, w[:, 0], atol=1e-9 * w[:, 2].max()) and np.allclose(l1, w[:, 1], rtol=1e-9, atol=1e-9)
     sep = w[:, 1] > 4 * np.maximum(w[:, 0], 0)

@@ -24,6 +24,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from pipeline.sym3 import smallest_eigen
+
 #: Values of the ``source`` array returned by :func:`estimate_normals`.
 NO_NORMAL, GRID_NORMAL, PCA_NORMAL = 0, 1, 2
 
@@ -293,49 +295,11 @@ def _pca_normals(points, which, k, radius_mm, min_count):
     centred = (nb - mean[:, None, :]) * wf[:, :, None]
     c = [centred[:, :, i] for i in range(3)]
     cov = [(c[i] * c[j]).sum(axis=1) for i, j in ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))]
-    l0, l1, normals = _smallest_eigen(*cov)
+    l0, l1, normals = smallest_eigen(*cov)
     # A plane needs two clearly non-zero spreads: points along one line (a lone scan
     # line) leave the normal undetermined about that line.
     ok = (count >= min_count) & (l1 > 4.0 * np.maximum(l0, 0.0)) & np.isfinite(normals).all(axis=1)
     return normals, ok
-
-
-def _smallest_eigen(a, b, c, d, e, f):
-    """Symmetric 3x3 matrices [[a, d, e], [d, b, f], [e, f, c]] (arrays of m): the two
-    smallest eigenvalues l0 <= l1 and a unit eigenvector of l0, (m, 3).
-
-    Closed form (the trigonometric solution of the characteristic cubic, then the
-    eigenvector as the largest cross product of two rows of A - l0 I): ~10x faster than
-    ``np.linalg.eigh`` on many small matrices, and as accurate where l0 is separated
-    from l1 (the only case in which the normal is used).
-    """
-    with np.errstate(invalid="ignore", divide="ignore"):
-        q = (a + b + c) / 3.0
-        p1 = d * d + e * e + f * f
-        aq, bq, cq = a - q, b - q, c - q
-        p = np.sqrt((aq * aq + bq * bq + cq * cq + 2.0 * p1) / 6.0)
-        # B = (A - q I) / p; r = det(B) / 2 in [-1, 1].
-        det = aq * (bq * cq - f * f) - d * (d * cq - f * e) + e * (d * f - bq * e)
-        r = np.clip(det / (2.0 * p * p * p), -1.0, 1.0)
-        r = np.where(p > 0, r, 0.0)
-        phi = np.arccos(r) / 3.0
-        big = q + 2.0 * p * np.cos(phi)
-        l0 = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
-        l1 = 3.0 * q - big - l0
-        # Rows of A - l0 I; the eigenvector is orthogonal to all of them.
-        r0 = (a - l0, d, e)
-        r1 = (d, b - l0, f)
-        r2 = (e, f, c - l0)
-        cands = [_cross3(r0, r1), _cross3(r0, r2), _cross3(r1, r2)]
-        norms = [v[0] * v[0] + v[1] * v[1] + v[2] * v[2] for v in cands]
-        best = np.argmax(np.stack(norms), axis=0)
-        vec = np.stack([np.choose(best, [v[i] for v in cands]) for i in range(3)], axis=1)
-        vec /= np.sqrt(np.choose(best, norms))[:, None]
-    return l0, l1, vec
-
-
-def _cross3(u, v):
-    return (u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0])
 
 
 #: The voxel grid of :func:`_near` is used while it has at most this many cells per point.

@@ -10,6 +10,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from pipeline.sym3 import smallest_eigen, upper_triangle
+
 
 def estimate_normals_pca(points: np.ndarray, neighbours: int = 12, viewpoint: np.ndarray | None = None,
                          tree: cKDTree | None = None) -> np.ndarray:
@@ -32,8 +34,7 @@ def estimate_normals_pca(points: np.ndarray, neighbours: int = 12, viewpoint: np
     nb = points[idx]                                   # (n, k, 3)
     centred = nb - nb.mean(axis=1, keepdims=True)
     cov = np.einsum("nki,nkj->nij", centred, centred)  # (n, 3, 3), unnormalised: eigenvectors only
-    _, vectors = np.linalg.eigh(cov)                   # ascending eigenvalues
-    normals = vectors[:, :, 0]
+    normals = smallest_eigen(*upper_triangle(cov))[2]
     view = np.zeros(3) if viewpoint is None else np.asarray(viewpoint, dtype=np.float64)
     flip = np.einsum("ij,ij->i", normals, view - points) < 0
     normals[flip] *= -1.0

@@ -26,6 +26,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from pipeline.sym3 import smallest_eigen
+
 #: The smallest neighbourhood whose σ means something (3 points are always coplanar).
 MIN_MEASURED = 4
 
@@ -45,25 +47,16 @@ def candidate_sizes(k_max: int, count: int = 6) -> np.ndarray:
     return np.unique(np.round(np.geomspace(MIN_MEASURED, k_max, count)).astype(np.int64))
 
 
-def smallest_eigenvalue(c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """λ_min and the trace of symmetric 3×3 matrices given as (…, 6) upper triangles.
+def _entries(c: np.ndarray):
+    """(…, 6) upper triangles (xx, xy, xz, yy, yz, zz) → the six entries of :func:`smallest_eigen`."""
+    return c[..., 0], c[..., 3], c[..., 5], c[..., 1], c[..., 2], c[..., 4]
 
-    c : (…, 6) = (xx, xy, xz, yy, yz, zz). Closed form (the trigonometric solution of the
-    characteristic cubic), several times faster than ``eigvalsh`` on millions of tiny
-    matrices; exact to ~1e-12 relative to the trace, far below any σ that matters.
-    """
-    a, d, e, b, f, cc = (c[..., i] for i in range(6))
-    q = (a + b + cc) / 3.0
-    p1 = d * d + e * e + f * f
-    p2 = (a - q) ** 2 + (b - q) ** 2 + (cc - q) ** 2 + 2.0 * p1
-    p = np.sqrt(p2 / 6.0)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        inv = np.where(p > 0, 1.0 / p, 0.0)
-        ba, bb, bc = (a - q) * inv, (b - q) * inv, (cc - q) * inv
-        bd, be, bf = d * inv, e * inv, f * inv
-        det = ba * (bb * bc - bf * bf) - bd * (bd * bc - bf * be) + be * (bd * bf - bb * be)
-        phi = np.arccos(np.clip(det / 2.0, -1.0, 1.0)) / 3.0
-    return q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0), 3.0 * q
+
+def smallest_eigenvalue(c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """λ_min and the trace of symmetric 3×3 matrices given as (…, 6) upper triangles."""
+    a, b, cc, d, e, f = _entries(c)
+    l0, _, _ = smallest_eigen(a, b, cc, d, e, f)
+    return l0, a + b + cc
 
 
 def smallest_eigenvalue_share(c: np.ndarray) -> np.ndarray:
@@ -77,18 +70,9 @@ def smallest_eigenvalue_share(c: np.ndarray) -> np.ndarray:
 def smallest_eigenvector(c: np.ndarray) -> np.ndarray:
     """(…, 3) unit eigenvector of λ_min of symmetric 3×3 matrices given as (…, 6) upper triangles.
 
-    It is orthogonal to every row of C − λ_min I: the largest cross product of two rows.
     Where λ_min is not simple (a line or a point, no plane) the result is arbitrary.
     """
-    lam, _ = smallest_eigenvalue(c)
-    a, d, e, b, f, cc = (c[..., i] for i in range(6))
-    r0 = np.stack([a - lam, d, e], axis=-1)
-    r1 = np.stack([d, b - lam, f], axis=-1)
-    r2 = np.stack([e, f, cc - lam], axis=-1)
-    cands = np.stack([np.cross(r0, r1), np.cross(r0, r2), np.cross(r1, r2)], axis=-2)  # (…, 3, 3)
-    norm = np.linalg.norm(cands, axis=-1)
-    best = np.take_along_axis(cands, np.argmax(norm, axis=-1)[..., None, None], axis=-2)[..., 0, :]
-    return best / np.maximum(np.linalg.norm(best, axis=-1, keepdims=True), 1e-300)
+    return smallest_eigen(*_entries(c))[2]
 
 
 def surface_variation(rel: np.ndarray, avail: np.ndarray, sizes: np.ndarray) -> np.ndarray:
