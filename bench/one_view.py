@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import resource
 import tempfile
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -22,6 +21,7 @@ from pipeline.config import resolve_config
 from pipeline.decode import decode_view_files
 from pipeline.formats.ply import write_ply
 from pipeline.session import Session
+from pipeline.stages import peak_rss_mb
 
 
 def read_only(paths: list[Path]) -> float:
@@ -60,7 +60,7 @@ def main() -> None:
             s, n = decode_and_cloud(session, args.view, Path(tmp))
             whole.append(s)
     print(json.dumps({"read_s": min(reads), "decode_cloud_s": min(whole), "points": n,
-                      "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}))
+                      "peak_rss_mb": peak_rss_mb()}))
 
 
 if __name__ == "__main__":

@@ -156,9 +156,21 @@ def unit_key(spec: StageSpec, params: BaseModel, inputs: dict[str, str]) -> str:
                         "params": cache_relevant(params), "inputs": inputs})
 
 
-def _peak_rss_mb() -> float:
-    # ru_maxrss is KiB on Linux: the process's peak so far.
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+def peak_rss_mb() -> float:
+    """This process's peak resident memory so far, MB.
+
+    /proc's VmHWM belongs to the process's own address space; Linux's ``ru_maxrss``
+    keeps a parent's peak across fork + exec, so a child started by a big process
+    would be charged for it.
+    """
+    try:
+        with open("/proc/self/status", encoding="ascii") as status:
+            for line in status:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB elsewhere too
 
 
 # -- running ---------------------------------------------------------------------------
@@ -213,7 +225,7 @@ def run_unit(spec: StageSpec, session: Session, config: PipelineConfig, view: in
     stamp = {
         "stage": spec.name, "version": spec.version, "view": view, "key": key,
         "params": params.model_dump(mode="json"), "inputs": inputs, "outputs": outputs, "output_sizes": sizes,
-        "metrics": metrics, "seconds": round(seconds, 4), "peak_rss_mb": round(_peak_rss_mb(), 1),
+        "metrics": metrics, "seconds": round(seconds, 4), "peak_rss_mb": round(peak_rss_mb(), 1),
         "p3d_version": __version__, "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
     }
     write_json_atomic(stamp_path, stamp)
