@@ -55,9 +55,13 @@ def main() -> None:
     reads, whole = [], []
     n = 0
     with tempfile.TemporaryDirectory() as tmp:
-        for _ in range(args.repeat):  # interleaved so both see the same page cache and load
+        for rep in range(args.repeat):  # interleaved so both see the same page cache and load
             reads.append(read_only(paths))
-            s, n = decode_and_cloud(session, args.view, Path(tmp))
+            # A fresh folder each time: a view is computed once in a scan, so its outputs are
+            # new files (replacing an old 10 MB file costs another ~12 ms here).
+            out = Path(tmp) / str(rep)
+            out.mkdir()
+            s, n = decode_and_cloud(session, args.view, out)
             whole.append(s)
     print(json.dumps({"read_s": min(reads), "decode_cloud_s": min(whole), "points": n,
                       "peak_rss_mb": peak_rss_mb()}))
