@@ -8,18 +8,9 @@ import numpy as np
 
 from capture.sim.truth import load_truth
 from pipeline.formats.ply import read_ply
-from pipeline.geometry import object_from_camera, transform
+from pipeline.geometry import incidence_cosine, object_from_camera, transform
 from pipeline.metrics import SurfaceDistance, completeness, distance_summary
 from pipeline.session import Session
-
-
-def incidence_cosines(points: np.ndarray, normals: np.ndarray, centre: np.ndarray) -> np.ndarray:
-    """cos of the angle between each surface normal and the direction to a device centre.
-
-    points, normals : (n, 3) float64, object frame; centre : (3,) the device's centre there.
-    """
-    to = centre - points
-    return np.einsum("ij,ij->i", normals, to) / np.linalg.norm(to, axis=1)
 
 
 def cloud_accuracy(session_path: Path, coverage_radius_mm: float = 0.5, max_incidence_deg: float = 75.0) -> list[dict]:
@@ -52,8 +43,8 @@ def cloud_accuracy(session_path: Path, coverage_radius_mm: float = 0.5, max_inci
         projector_centre = transform(T, (-pose.R_array.T @ pose.t_array)[None])[0]
         normals = samples.normals.astype(np.float64)
         cos_min = np.cos(np.deg2rad(max_incidence_deg))
-        facing = ((incidence_cosines(true_pts, normals, camera_centre) >= cos_min)
-                  & (incidence_cosines(true_pts, normals, projector_centre) >= cos_min))
+        facing = ((incidence_cosine(true_pts, normals, camera_centre) >= cos_min)
+                  & (incidence_cosine(true_pts, normals, projector_centre) >= cos_min))
         row["completeness_facing"] = completeness(true_pts[facing], pts, coverage_radius_mm)
         row["facing_share"] = float(facing.mean())
         rows.append(row)

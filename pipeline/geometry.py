@@ -137,6 +137,16 @@ def object_from_camera(origin: np.ndarray, axis: np.ndarray, angle_deg: float) -
     return T
 
 
+def incidence_cosine(points: np.ndarray, normals: np.ndarray, centre: np.ndarray) -> np.ndarray:
+    """cos of the angle between each normal and the direction from its point to ``centre``.
+
+    points, normals : (n, 3) float64, one frame (normals unit); centre : (3,) a device's
+    centre (camera or projector) in that frame. Returns (n,) float64 in [-1, 1].
+    """
+    to_centre = centre - points
+    return np.einsum("ij,ij->i", normals, to_centre) / np.maximum(np.linalg.norm(to_centre, axis=1), 1e-12)
+
+
 def transform(T: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Apply a 4x4 rigid transform to (n, 3) points."""
     return points @ T[:3, :3].T + T[:3, 3]

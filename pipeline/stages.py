@@ -336,7 +336,8 @@ def session_status(session: Session, config: PipelineConfig) -> list[UnitStatus]
 def _stale_reason(spec: StageSpec, config: PipelineConfig, stamp: dict[str, Any]) -> str:
     if stamp.get("version") != spec.version:
         return f"stage version {stamp.get('version')} → {spec.version}"
-    if canonical_json(cache_relevant(spec.params_for(config))) != canonical_json(
-            {k: v for k, v in stamp.get("params", {}).items() if k in cache_relevant(spec.params_for(config))}):
+    relevant = cache_relevant(spec.params_for(config))
+    stored = stamp.get("params", {})
+    if canonical_json(relevant) != canonical_json({k: stored.get(k) for k in relevant}):
         return "parameters changed"
     return "inputs changed"

@@ -54,12 +54,24 @@ def test_decode_parameter_recomputes_decode_and_after(processed_session):
     assert len(computed(res)) == 16
 
 
-def test_parameter_that_cannot_change_results_is_not_in_key(processed_session):
-    # Cache keys leave out fields marked affects_result=False; every other field counts.
-    from pipeline.config import cache_relevant
-    from pipeline.decode.params import DecodeParams
+def test_parameter_that_cannot_change_results_is_not_in_key():
+    # Cache keys leave out fields marked affects_result=False (worker counts, verbosity);
+    # every other field counts.
+    from pydantic import BaseModel, Field
 
-    assert "min_contrast" in cache_relevant(DecodeParams())
+    from pipeline.config import cache_relevant
+    from pipeline.stages import unit_key
+
+    class Params(BaseModel):
+        radius_mm: float = 1.0
+        workers: int = Field(2, json_schema_extra={"affects_result": False})
+
+    spec = STAGES["cloud"]
+    base = unit_key(spec, Params(), {"a": "1"})
+    assert cache_relevant(Params()) == {"radius_mm": 1.0}
+    assert unit_key(spec, Params(workers=8), {"a": "1"}) == base
+    assert unit_key(spec, Params(radius_mm=1.5), {"a": "1"}) != base
+    assert unit_key(spec, Params(), {"a": "2"}) != base
 
 
 def test_added_view_computes_only_itself(processed_session):

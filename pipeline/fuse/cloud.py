@@ -6,6 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pipeline.geometry import incidence_cosine
+
 
 @dataclass
 class WeightedCloud:
@@ -55,9 +57,7 @@ def incidence_weight(points: np.ndarray, normals: np.ndarray, centre: np.ndarray
     points, normals : (n, 3) float64, one frame; centre : (3,) the camera centre in it.
     Returns (n,) float64 in [min_weight, 1].
     """
-    to_camera = centre - points
-    cos = np.einsum("ij,ij->i", normals, to_camera) / np.maximum(np.linalg.norm(to_camera, axis=1), 1e-12)
-    return np.clip(cos, min_weight, 1.0)
+    return np.clip(incidence_cosine(points, normals, centre), min_weight, 1.0)
 
 
 def view_in_object_frame(points: np.ndarray, normals: np.ndarray, grey: np.ndarray | None,
