@@ -7,7 +7,7 @@ RIG    ?= configs/rig-sim.yaml
 VIEWS  ?= 8
 SCAN   ?= sessions/scan-$(shell date +%Y%m%d-%H%M%S)
 
-.PHONY: scan test bench samples clean-work
+.PHONY: scan test bench samples clean-work system-deps
 
 $(VENV)/.installed: pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -33,6 +33,15 @@ bench: $(VENV)/.installed
 ## samples: re-render the small checked-in sample sessions under sessions/.
 samples: $(VENV)/.installed
 	$(PY) -m bench.make_samples
+
+## system-deps: Debian packages the tests need (assimp reads 3DS back; libusb lets Open3D import in the bench).
+SYSTEM_PACKAGES := assimp-utils libusb-1.0-0
+system-deps:
+	@missing=$$(for p in $(SYSTEM_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || echo $$p; done); \
+	if [ -n "$$missing" ]; then \
+	  SUDO=$$([ "$$(id -u)" = 0 ] || echo sudo); \
+	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq $$missing; \
+	fi
 
 clean-work:
 	rm -rf sessions/*/work sessions/*/exports

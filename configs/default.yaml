@@ -186,3 +186,19 @@ simplify:
   max_evaluations: 3
   # voxel with target_ratio null: the side of the voxels in mm.
   voxel_mm: 1.0
+
+mesh:
+  # poisson: screened Poisson (watertight, trimmed where it strays from the data); crust /
+  # cocone: the 2010 device's 3-D Delaunay surface over qhull; ball_pivoting: pymeshlab's ball
+  # pivoting.
+  method: poisson
+
+export:
+  # The formats to write to exports/ (dxf, stl, iges, obj, 3ds, xyz, ply).
+  formats: [dxf, stl, iges, obj, 3ds, xyz, ply]
+
+render:
+  # Width of each preview picture in pixels.
+  width: 800
+  # Height of each preview picture in pixels.
+  height: 600

@@ -12,6 +12,9 @@ from typing import Annotated, Optional
 
 import typer
 
+from pipeline.commands import add_all
+from pipeline.commands.common import (CalibrationOpt, DEBUG, ForceOpt, ProfileOpt, SessionArg, SetOpt,
+                                     fail, run_stage_names)
 from pipeline.errors import P3dError
 
 app = typer.Typer(
@@ -22,62 +25,33 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 
-SessionArg = Annotated[Path, typer.Argument(help="The session folder to work on.", show_default=False)]
-ProfileOpt = Annotated[Optional[str], typer.Option("--profile", "-p",
-                       help="A config profile from configs/ layered over configs/default.yaml.")]
-SetOpt = Annotated[Optional[list[str]], typer.Option("--set", "-s",
-                   help="Override one parameter, e.g. --set decode.subpixel=parabolic; may be repeated.")]
-ForceOpt = Annotated[bool, typer.Option("--force", help="Recompute even the units that are fresh.")]
-CalibrationOpt = Annotated[Optional[Path], typer.Option("--calibration", "-c",
-                           help="Use this calibration.json instead of the session's own.")]
-
-_debug = False
-
 
 @app.callback()
 def _main(debug: Annotated[bool, typer.Option("--debug", help="Show the full traceback on errors.")] = False) -> None:
     """Structured-light turntable 3-D profiler."""
-    global _debug
-    _debug = debug
-
-
-def _fail(exc: P3dError) -> None:
-    if _debug:
-        raise exc
-    typer.echo(f"error: {exc}", err=True)
-    raise typer.Exit(exc.exit_code)
-
-
-def _run(session: Path, names: list[str], profile: str | None, sets: list[str] | None, force: bool,
-         calibration: Path | None) -> None:
-    from pipeline import actions
-    from pipeline.report import StageProgress, print_results
-
-    try:
-        with StageProgress() as progress:
-            results = actions.run(session, names, profile=profile, sets=sets or [], force=force,
-                                  calibration=calibration, progress=progress)
-        print_results(results)
-    except P3dError as exc:
-        _fail(exc)
+    DEBUG["on"] = debug
 
 
 def _stage_command(name: str, help_text: str) -> None:
     def command(session: SessionArg, profile: ProfileOpt = None, sets: SetOpt = None,
                 force: ForceOpt = False, calibration: CalibrationOpt = None) -> None:
-        _run(session, [name], profile, sets, force, calibration)
+        run_stage_names(session, [name], profile, sets, force, calibration)
 
     app.command(name=name, help=help_text)(command)
 
 
-def _register_stage_commands() -> None:
+def _register_commands() -> None:
+    """Command modules first; every stage without a command of its own gets the generic one."""
     from pipeline.all_stages import STAGES
 
+    add_all(app)
+    taken = {c.name for c in app.registered_commands}
     for spec in STAGES.values():
-        _stage_command(spec.name, spec.description)
+        if spec.name not in taken:
+            _stage_command(spec.name, spec.description)
 
 
-_register_stage_commands()
+_register_commands()
 
 
 @app.command("run")
@@ -94,8 +68,8 @@ def run_command(
     try:
         names = select_stages(start, stop)
     except P3dError as exc:
-        _fail(exc)
-    _run(session, names, profile, sets, force, calibration)
+        fail(exc)
+    run_stage_names(session, names, profile, sets, force, calibration)
 
 
 @app.command("status")
@@ -108,7 +82,7 @@ def status_command(session: SessionArg, profile: ProfileOpt = None, sets: SetOpt
     try:
         rows = actions.status(session, profile=profile, sets=sets or [], calibration=calibration)
     except P3dError as exc:
-        _fail(exc)
+        fail(exc)
     print_status(rows)
 
 
@@ -131,7 +105,7 @@ def capture_command(
             path = actions.capture(session, rig=rig, views=views, width=width, seed=seed,
                                    rig_config=rig_config, progress=progress)
     except P3dError as exc:
-        _fail(exc)
+        fail(exc)
     typer.echo(f"captured {path}")
 
 

@@ -19,6 +19,9 @@ from pipeline.cloud.params import CloudParams
 from pipeline.register.params import RegisterParams
 from pipeline.fuse.params import FuseParams
 from pipeline.simplify.params import SimplifyParams
+from pipeline.mesh.params import MeshParams
+from pipeline.export.params import ExportParams
+from pipeline.render.params import RenderParams
 from pipeline.decode.params import DecodeParams
 from pipeline.errors import ConfigError, validation_problem
 
@@ -34,6 +37,9 @@ class PipelineConfig(BaseModel):
     register: RegisterParams = Field(default_factory=RegisterParams, description="Parameters of the register stage.")
     fuse: FuseParams = Field(default_factory=FuseParams, description="Parameters of the fuse stage.")
     simplify: SimplifyParams = Field(default_factory=SimplifyParams, description="Parameters of the simplify stage.")
+    mesh: MeshParams = Field(default_factory=MeshParams, description="Parameters of the mesh stage.")
+    export: ExportParams = Field(default_factory=ExportParams, description="Parameters of the export stage.")
+    render: RenderParams = Field(default_factory=RenderParams, description="Parameters of the render stage.")
 
 
 def configs_dir() -> Path:

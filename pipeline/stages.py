@@ -70,6 +70,10 @@ class StageSpec:
     work : the function that computes a unit; returns metrics for the stamp.
     preflight : cheap checks of every unit's inputs, run before any stage computes
         anything, so bad input is reported without writing a single output.
+    active_outputs : for a stage whose outputs depend on its parameters (export: the
+        chosen formats), the names of ``outputs`` it writes under those parameters.
+    output_root : the folder its outputs go to when not ``work/<name>/`` (export:
+        ``exports/``); stamps stay under ``work/<name>/`` either way.
     """
 
     name: str
@@ -82,10 +86,17 @@ class StageSpec:
     uses_calibration: bool = False
     description: str = ""
     preflight: Callable[[Session, list[int]], None] | None = None
+    active_outputs: Callable[[BaseModel], tuple[str, ...]] | None = None
+    output_root: Callable[[Session], Path] | None = None
+
+    def output_names(self, params: BaseModel) -> tuple[str, ...]:
+        """The outputs this stage writes under ``params``."""
+        return tuple(self.active_outputs(params)) if self.active_outputs else tuple(self.outputs)
 
     def output_path(self, session: Session, name: str, view: int | None) -> Path:
         template = self.outputs[name]
-        return session.stage_dir(self.name) / template.format(view=view_name(view) if view is not None else "")
+        root = self.output_root(session) if self.output_root else session.stage_dir(self.name)
+        return root / template.format(view=view_name(view) if view is not None else "")
 
     def stamp_path(self, session: Session, view: int | None) -> Path:
         stem = f"view-{view_name(view)}" if view is not None else "stage"
@@ -199,14 +210,15 @@ def run_unit(spec: StageSpec, session: Session, config: PipelineConfig, view: in
     key = unit_key(spec, params, inputs)
     stamp_path = spec.stamp_path(session, view)
     old = read_stamp(stamp_path)
-    if not force and old is not None and old.get("key") == key and _outputs_present(spec, session, view, old):
+    if not force and old is not None and old.get("key") == key and _outputs_present(spec, session, view, old, params):
         return UnitResult(spec.name, view, "fresh", metrics=old.get("metrics", {}))
 
     ctx = StageContext(session=session, spec=spec, params=params, view=view, views=views)
     started = time.perf_counter()
     try:
         metrics = spec.work(ctx) or {}
-        missing = [n for n in spec.outputs if n not in ctx._temporaries or not ctx._temporaries[n].is_file()]
+        missing = [n for n in spec.output_names(params)
+                   if n not in ctx._temporaries or not ctx._temporaries[n].is_file()]
         if missing:
             raise StageError(f"stage {spec.name} did not write its output(s) {', '.join(missing)}")
         seconds = time.perf_counter() - started
@@ -232,10 +244,11 @@ def run_unit(spec: StageSpec, session: Session, config: PipelineConfig, view: in
     return UnitResult(spec.name, view, "computed", seconds, metrics)
 
 
-def _outputs_present(spec: StageSpec, session: Session, view: int | None, stamp: dict[str, Any]) -> bool:
+def _outputs_present(spec: StageSpec, session: Session, view: int | None, stamp: dict[str, Any],
+                     params: BaseModel) -> bool:
     """Every output exists with the size its stamp recorded (a cheap check for a short file)."""
     sizes = stamp.get("output_sizes", {})
-    for name in spec.outputs:
+    for name in spec.output_names(params):
         path = spec.output_path(session, name, view)
         if not path.is_file() or path.stat().st_size != sizes.get(session.relative(path), -1):
             return False
@@ -314,7 +327,7 @@ def session_status(session: Session, config: PipelineConfig) -> list[UnitStatus]
                 ups += [(need, v) for v in ([view] if up.per_view and spec.per_view else
                                             (views if up.per_view else [None]))]
             bad_up = [u for u in ups if state_of.get(u) != "fresh"]
-            if stamp is None or not _outputs_present(spec, session, view, stamp):
+            if stamp is None or not _outputs_present(spec, session, view, stamp, spec.params_for(config)):
                 row = UnitStatus(name, view, "missing", "never computed" if stamp is None else "an output is missing")
             elif bad_up:
                 row = UnitStatus(name, view, "stale", f"upstream {bad_up[0][0]} is not fresh")

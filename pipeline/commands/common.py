@@ -1,0 +1,45 @@
+"""What every ``p3d`` command shares: typed options with their help, and error reporting."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, NoReturn, Optional
+
+import typer
+
+from pipeline.errors import P3dError
+
+SessionArg = Annotated[Path, typer.Argument(help="The session folder to work on.", show_default=False)]
+ProfileOpt = Annotated[Optional[str], typer.Option("--profile", "-p",
+                       help="A config profile from configs/ layered over configs/default.yaml.")]
+SetOpt = Annotated[Optional[list[str]], typer.Option("--set", "-s",
+                   help="Override one parameter, e.g. --set decode.subpixel=parabolic; may be repeated.")]
+ForceOpt = Annotated[bool, typer.Option("--force", help="Recompute even the units that are fresh.")]
+CalibrationOpt = Annotated[Optional[Path], typer.Option("--calibration", "-c",
+                           help="Use this calibration.json instead of the session's own.")]
+
+#: Set by the ``--debug`` global option: show tracebacks instead of one-line messages.
+DEBUG = {"on": False}
+
+
+def fail(exc: P3dError) -> NoReturn:
+    """Report ``exc`` as one line on stderr and exit with its code (or re-raise under --debug)."""
+    if DEBUG["on"]:
+        raise exc
+    typer.echo(f"error: {exc}", err=True)
+    raise typer.Exit(exc.exit_code)
+
+
+def run_stage_names(session: Path, names: list[str], profile: str | None, sets: list[str] | None,
+                    force: bool, calibration: Path | None) -> None:
+    """Run the named stages on ``session`` with progress, then print what each did."""
+    from pipeline import actions
+    from pipeline.report import StageProgress, print_results
+
+    try:
+        with StageProgress() as progress:
+            results = actions.run(session, names, profile=profile, sets=sets or [], force=force,
+                                  calibration=calibration, progress=progress)
+        print_results(results)
+    except P3dError as exc:
+        fail(exc)

@@ -1,0 +1,1 @@
+"""Surface reconstruction: the simplified cloud → a triangle mesh (object frame, mm)."""

@@ -1,0 +1,1 @@
+"""Offscreen previews of the result in the original's three display modes."""
