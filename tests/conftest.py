@@ -53,3 +53,14 @@ def raw_session(tmp_path) -> Path:
 def processed_session(processed_sample, tmp_path) -> Path:
     """A private copy of the processed sample session."""
     return copy_session(processed_sample, tmp_path / "s", with_work=True)
+
+
+@pytest.fixture(scope="session")
+def simplified_sample(tmp_path_factory) -> Path:
+    """The sample session run through simplify once (read-only: copy before changing).
+
+    The mesh, export and render tests start from it.
+    """
+    dst = copy_session(SAMPLE, tmp_path_factory.mktemp("simplified") / "sample-bust", with_truth=True)
+    actions.run(dst, ["decode", "cloud", "register", "fuse", "simplify"])
+    return dst
