@@ -153,3 +153,35 @@ def test_short_output_is_missing_and_recomputed(processed_session):
     st = states(processed_session)
     assert st[("cloud", 1)] == "missing" and st[("cloud", 0)] == "fresh"
     assert computed(actions.run(processed_session, ["cloud"])) == [("cloud", 1)]
+
+
+def test_outputs_chosen_by_parameters_and_kept_outside_work(raw_session):
+    # A stage like export: the parameters choose which files it writes, and they go to exports/.
+    from pipeline.config import resolve_config
+    from pipeline.errors import StageError
+    from pipeline.session import Session
+    from pipeline.stages import StageSpec, run_unit
+
+    def work(ctx):
+        for name in ctx.spec.output_names(ctx.params):
+            ctx.output(name).write_text(f"{name} at width {ctx.params.width}\n")
+        return {}
+
+    spec = StageSpec(name="render", version=1, per_view=False, needs=(), work=work,
+                     outputs={"a": "a.txt", "b": "b.txt"},
+                     active_outputs=lambda p: ("a",) if p.width < 1000 else ("a", "b"),
+                     output_root=lambda s: s.exports_dir)
+    session = Session(raw_session)
+    views = session.view_indices()
+    small, large = resolve_config(sets=["render.width=800"]), resolve_config(sets=["render.width=1200"])
+    assert run_unit(spec, session, small, None, views).status == "computed"
+    assert sorted(p.name for p in session.exports_dir.iterdir()) == ["a.txt"]
+    assert (session.stage_dir("render") / "stage.stamp.json").is_file()
+    assert run_unit(spec, session, small, None, views).status == "fresh"
+    assert run_unit(spec, session, large, None, views).status == "computed"
+    assert sorted(p.name for p in session.exports_dir.iterdir()) == ["a.txt", "b.txt"]
+
+    lazy = StageSpec(name="render", version=2, per_view=False, needs=(), work=lambda ctx: {},
+                     outputs=spec.outputs, active_outputs=spec.active_outputs, output_root=spec.output_root)
+    with pytest.raises(StageError, match="did not write"):
+        run_unit(lazy, session, small, None, views)
