@@ -1,0 +1,1 @@
+"""Calibration of the rig from calibration sessions (pattern set ``gray-colrow-inv``)."""
