@@ -180,3 +180,25 @@ def test_empty_fused_cloud_is_a_clear_error(simplified, tmp_path):
     with pytest.raises(StageError, match="no points") as err:
         actions.run(s, ["simplify"], force=True)
     assert err.value.path == path
+
+
+def test_strip_and_tiny_clusters_keep_the_input_normal():
+    # Four points along a scan line define no plane: their smallest eigenvector points anywhere
+    # in the plane across the line; the cluster must keep the (neighbourhood-based) input normal.
+    rng = np.random.default_rng(3)
+    strip = np.column_stack([np.linspace(0, 0.4, 4), rng.normal(0, 1e-4, 4), rng.normal(0, 1e-3, 4)])
+    normals = np.tile([0.0, 0.0, 1.0], (4, 1))
+    s = summarise(strip, normals, None, np.zeros(4, dtype=np.int64))
+    np.testing.assert_allclose(s.normals[0], [0, 0, 1], atol=1e-12)
+
+
+def test_simplified_normals_follow_the_fused_surface(simplified_sample):
+    from scipy.spatial import cKDTree
+
+    from pipeline.formats.ply import read_ply
+
+    fused = read_ply(simplified_sample / "work" / "fuse" / "fused.ply")
+    simple = read_ply(simplified_sample / "work" / "simplify" / "simplified.ply")
+    _, nearest = cKDTree(fused["points"]).query(simple["points"])
+    cos = np.einsum("ij,ij->i", simple["normals"], fused["normals"][nearest])
+    assert np.mean(cos < np.cos(np.radians(25))) < 0.01

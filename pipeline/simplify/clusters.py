@@ -9,7 +9,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.simplify.pca import smallest_eigenvector
+from pipeline.simplify.pca import triangle_entries
+from pipeline.sym3 import smallest_eigen
+
+#: A cluster's own plane gives its normal only with at least this many points …
+MIN_PLANE_POINTS = 8
+#: … and a second principal spread at least this share of the first (not a strip along a
+#: scan line). Small or strip-shaped clusters make up most of a 25 % simplification; their
+#: smallest eigenvector is noise (on the 8-view bench 17 % of such normals were > 25° off the
+#: surface), while the input normals come from neighbourhoods of ~20 points.
+MIN_PLANE_ASPECT = 0.1
 
 
 @dataclass
@@ -18,8 +27,9 @@ class Simplified:
 
     points : (c, 3) float64 mm, the clusters' centroids.
     normals : (c, 3) float64 unit, the normal of the cluster's best-fit plane (the
-        covariance's smallest eigenvector), turned to agree with the input normals; the
-        normalised mean input normal for clusters of fewer than 3 points.
+        covariance's smallest eigenvector), turned to agree with the input normals, where
+        the cluster spans a plane well enough to define one (see :func:`summarise`);
+        otherwise the normalised mean input normal.
     grey : (c,) float32 or None, the mean grey value.
     size : (c,) int, points per cluster.
     """
@@ -55,11 +65,12 @@ def summarise(points: np.ndarray, normals: np.ndarray, grey: np.ndarray | None, 
     m = _sums(labels, moments, c) / size[:, None]
     mean_rel, second = m[:, :3], m[:, 3:]
     cov = second - mean_rel[:, iu[0]] * mean_rel[:, iu[1]]  # (c, 6) upper triangles
-    normal = smallest_eigenvector(cov)
+    l0, l1, normal = smallest_eigen(*triangle_entries(cov))
+    l2 = cov[:, 0] + cov[:, 3] + cov[:, 5] - l0 - l1  # the trace is the sum of the eigenvalues
     mean_normal = _sums(labels, normals.astype(np.float64), c)
     normal = np.where((np.einsum("ij,ij->i", normal, mean_normal) < 0)[:, None], -normal, normal)
-    small = size < 3
-    normal[small] = mean_normal[small]
+    planar = (size >= MIN_PLANE_POINTS) & (l1 >= MIN_PLANE_ASPECT * l2) & np.all(np.isfinite(normal), axis=1)
+    normal[~planar] = mean_normal[~planar]
     normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
     out_grey = None
     if grey is not None:

@@ -47,14 +47,14 @@ def candidate_sizes(k_max: int, count: int = 6) -> np.ndarray:
     return np.unique(np.round(np.geomspace(MIN_MEASURED, k_max, count)).astype(np.int64))
 
 
-def _entries(c: np.ndarray):
+def triangle_entries(c: np.ndarray):
     """(…, 6) upper triangles (xx, xy, xz, yy, yz, zz) → the six entries of :func:`smallest_eigen`."""
     return c[..., 0], c[..., 3], c[..., 5], c[..., 1], c[..., 2], c[..., 4]
 
 
 def smallest_eigenvalue(c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """λ_min and the trace of symmetric 3×3 matrices given as (…, 6) upper triangles."""
-    a, b, cc, d, e, f = _entries(c)
+    a, b, cc, d, e, f = triangle_entries(c)
     l0, _, _ = smallest_eigen(a, b, cc, d, e, f)
     return l0, a + b + cc
 
@@ -72,7 +72,7 @@ def smallest_eigenvector(c: np.ndarray) -> np.ndarray:
 
     Where λ_min is not simple (a line or a point, no plane) the result is arbitrary.
     """
-    return smallest_eigen(*_entries(c))[2]
+    return smallest_eigen(*triangle_entries(c))[2]
 
 
 def surface_variation(rel: np.ndarray, avail: np.ndarray, sizes: np.ndarray) -> np.ndarray:
