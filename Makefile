@@ -34,8 +34,9 @@ bench: $(VENV)/.installed
 samples: $(VENV)/.installed
 	$(PY) -m bench.make_samples
 
-## system-deps: Debian packages the tests need (assimp reads 3DS back; libusb lets Open3D import in the bench).
-SYSTEM_PACKAGES := assimp-utils libusb-1.0-0
+## system-deps: Debian packages the tests need (assimp reads 3DS back; Chromium opens the report;
+## libusb lets Open3D import in the bench).
+SYSTEM_PACKAGES := assimp-utils chromium libusb-1.0-0
 system-deps:
 	@missing=$$(for p in $(SYSTEM_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || echo $$p; done); \
 	if [ -n "$$missing" ]; then \
