@@ -91,8 +91,9 @@ register:
   # views at once.
   global_from_mm: 1.0
   # The largest number of Gauss-Newton (or SVD) steps at one level of the schedule; a level
-  # stops earlier once the poses stop changing.
-  iterations: 12
+  # stops earlier once the poses stop changing (the turntable rig's levels converge in 2 to 4
+  # steps; scans starting 5 degrees off may need 20 or more).
+  iterations: 50
   # A level has converged when no point of any view moved more than this many mm (taken at 100
   # mm from the view's centre) in one step.
   tolerance_mm: 0.001
@@ -146,7 +147,7 @@ fuse:
   # first view, which suits any camera resolution.
   radius_mm: null
   # The neighbourhood radius in units of the median point spacing when radius_mm is null.
-  radius_spacings: 1.5
+  radius_spacings: 2.5
   # A point's confidence: incidence is the cosine of the angle between its normal and the
   # direction to its camera (head-on views count more); uniform gives every measured point the
   # same weight.
@@ -157,6 +158,9 @@ fuse:
   # deviations (estimated from the pairs' gaps) from the weighted median is left out of the
   # fused point.
   outlier_sigmas: 3.0
+  # The consensus cleaning drops an unfused point lying more than this many noise standard
+  # deviations from the plane of the fused points around it.
+  clean_sigmas: 3.0
   # Whether unfused points that contradict the fused surface beside them (a view's gross errors
   # that found no partner) are dropped after the last view.
   clean: true
@@ -192,13 +196,90 @@ mesh:
   # cocone: the 2010 device's 3-D Delaunay surface over qhull; ball_pivoting: pymeshlab's ball
   # pivoting.
   method: poisson
+  # poisson: depth of the octree; the finest cell is the bounding cube / 2^depth (0.33 mm at 8
+  # for the 150 mm bust); each step up costs about 3x the time and memory.
+  depth: 8
+  # poisson: the fewest samples an octree node holds; more smooths noisy clouds, fewer follows
+  # them closer.
+  samples_per_node: 1.5
+  # poisson: the screening weight pulling the surface through the samples (0 is unscreened
+  # Poisson).
+  point_weight: 4.0
+  # poisson: trimmed.ply drops every face with a vertex farther than this many sample spacings
+  # from the nearest sample (mesh.ply keeps them, watertight, with that distance as the per-
+  # vertex 'support').
+  trim_spacings: 3.0
+  # cocone: half-width of the cocone, the band around a sample's tangent plane that the dual
+  # Voronoi edge of a kept triangle must cross at each of its corners.
+  cocone_angle_deg: 22.5
+  # crust / cocone: a triangle is dropped when its normal is farther than this from the cloud's
+  # normal at any of its corners; 90 keeps all (on the scanner's clouds a 60 degree filter left
+  # 11 % of the samples out of the mesh).
+  normal_filter_deg: 90.0
+  # crust / cocone: a triangle whose circumcircle is wider than this many sample spacings is
+  # dropped (the long triangles across open borders and gaps that the Voronoi tests let
+  # through).
+  max_circumradius_spacings: 3.0
+  # ball_pivoting: the ball radii in sample spacings, smallest first; each pass adds faces where
+  # the previous left holes.
+  ball_radii: [1.5, 3.0]
+  # poisson: worker threads of the reconstruction (its OpenMP threads spin while waiting, so
+  # more threads than free cores is many times slower).
+  threads: 1
+  # Count self-intersecting faces for the stamp's metrics (seconds on a million faces; the mesh
+  # is the same either way).
+  self_intersections: true
 
 export:
-  # The formats to write to exports/ (dxf, stl, iges, obj, 3ds, xyz, ply).
+  # The formats to write to exports/ (dxf, stl, iges, obj, 3ds, xyz, ply); dxf and ply write
+  # both the cloud and the mesh, iges and xyz the cloud, stl, obj and 3ds the mesh.
   formats: [dxf, stl, iges, obj, 3ds, xyz, ply]
+  # Which cloud the point formats carry: simplified (the cloud the mesh was built from) or fused
+  # (every fused point, about four times as many).
+  cloud: simplified
+  # Which mesh the mesh formats carry: watertight (work/mesh/mesh.ply) or trimmed
+  # (work/mesh/trimmed.ply, without the faces far from any sample; poisson only).
+  mesh: watertight
+  # Write ASCII STL instead of binary (about four times bigger).
+  stl_ascii: false
 
 render:
   # Width of each preview picture in pixels.
   width: 800
   # Height of each preview picture in pixels.
   height: 600
+  # The display modes to draw (points, wireframe, surface); each gets one picture per viewpoint
+  # and a row of the contact sheet.
+  modes: [points, wireframe, surface]
+  # The viewpoints, object frame with z up: front looks from +x (the side facing the camera in
+  # view 000), left from +y, back from -x, right from -y, top from above, three-quarter from 45°
+  # between front and left, 25° up.
+  views: [front, left, back, right, top, three-quarter]
+  # The cloud drawn in points mode: fused (every fused point, the densest) or simplified (the
+  # simplify stage's clusters).
+  cloud: fused
+  # Points mode draws at most this many points, a fixed random subset of a bigger cloud (the
+  # picture says so).
+  max_points: 2000000
+  # Points mode: the disc radius as a multiple of the cloud's typical point spacing (its median
+  # nearest-neighbour distance), so the surface looks closed at any density.
+  point_scale: 1.5
+  # Points mode: a fixed disc radius in pixels instead of one from the density.
+  point_radius_px: null
+  # Points mode: how much the measured grey value tints the points (0 none, 1 black to white);
+  # the relief comes from the normals either way.
+  grey_weight: 0.3
+  # Points mode: strength of eye-dome lighting, which darkens depth steps and outlines
+  # silhouettes (0 turns it off).
+  eye_dome: 1.0
+  # Surface mode: mesh vertices farther from the data than this many median point spacings of
+  # the simplified cloud (the mesh's per-vertex 'support', where it has one) are tinted blue, as
+  # bridged rather than measured; 0 turns the tint off.
+  bridged_spacings: 2.0
+  # Wireframe mode: a mesh with more faces is thinned for display by vertex clustering to at
+  # most this many (the picture says so), so that the lines stay apart.
+  wireframe_max_faces: 6000
+  # Width of one picture on the contact sheet in pixels (the sheet is modes × viewpoints).
+  tile_width: 320
+  # Print the mode, viewpoint and counts in the corner of every picture.
+  captions: true

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from functools import cached_property
 from pathlib import Path
 from typing import Any, Literal
@@ -282,9 +283,21 @@ class Session:
     def exports_dir(self) -> Path:
         return self.root / "exports"
 
+    @property
+    def name(self) -> str:
+        """The session folder's own name (exports are named after it)."""
+        return self.root.resolve().name
+
     def relative(self, path: Path) -> str:
-        """``path`` relative to the session folder, POSIX style (for stamps and keys)."""
-        return Path(path).resolve().relative_to(self.root.resolve()).as_posix()
+        """``path`` relative to the session folder, POSIX style (for stamps and keys).
+
+        Symbolic links are not followed (a ``views/`` linked from elsewhere still counts as
+        inside); a path that leaves the folder is a SessionError.
+        """
+        rel = Path(os.path.relpath(os.path.abspath(path), os.path.abspath(self.root)))
+        if rel.parts and rel.parts[0] == "..":
+            raise SessionError("path is outside the session folder", path)
+        return rel.as_posix()
 
     # -- manifests -------------------------------------------------------------
     @cached_property

@@ -64,7 +64,8 @@ class StageSpec:
     version : bump when the code changes results; it is part of every key.
     per_view : one unit of work per view (decode, cloud) or one for the session.
     needs : upstream stages whose outputs it reads.
-    outputs : output name → path template under ``work/<name>/`` (``{view}`` is the view folder name).
+    outputs : output name → path template under ``work/<name>/`` (``{view}`` is the view folder
+        name, ``{session}`` the session folder's name).
     raw_inputs : files it reads from the captured session, per unit (relative digests go in the key).
     uses_calibration : whether calibration.json is part of the key.
     work : the function that computes a unit; returns metrics for the stamp.
@@ -96,7 +97,7 @@ class StageSpec:
     def output_path(self, session: Session, name: str, view: int | None) -> Path:
         template = self.outputs[name]
         root = self.output_root(session) if self.output_root else session.stage_dir(self.name)
-        return root / template.format(view=view_name(view) if view is not None else "")
+        return root / template.format(view=view_name(view) if view is not None else "", session=session.name)
 
     def stamp_path(self, session: Session, view: int | None) -> Path:
         stem = f"view-{view_name(view)}" if view is not None else "stage"
@@ -230,6 +231,12 @@ def run_unit(spec: StageSpec, session: Session, config: PipelineConfig, view: in
             tmp.replace(final)
             outputs[session.relative(final)] = digest_file(final)
             sizes[session.relative(final)] = final.stat().st_size
+        if spec.output_root is None:
+            # Outputs of other parameters (mesh's trimmed.ply after a switch from poisson) must
+            # not linger under work/, where a later stage could read them; user-facing files in
+            # exports/ stay.
+            for name in set(spec.outputs) - set(spec.output_names(params)):
+                spec.output_path(session, name, view).unlink(missing_ok=True)
     finally:
         for tmp in ctx._temporaries.values():
             if tmp.exists():

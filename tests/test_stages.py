@@ -180,6 +180,15 @@ def test_outputs_chosen_by_parameters_and_kept_outside_work(raw_session):
     assert run_unit(spec, session, small, None, views).status == "fresh"
     assert run_unit(spec, session, large, None, views).status == "computed"
     assert sorted(p.name for p in session.exports_dir.iterdir()) == ["a.txt", "b.txt"]
+    # exports/ keeps files of earlier choices; under work/ an output no longer chosen is removed,
+    # so no later stage can read it as if it were current.
+    assert run_unit(spec, session, small, None, views).status == "computed"
+    assert (session.exports_dir / "b.txt").is_file()
+    in_work = StageSpec(name="render", version=1, per_view=False, needs=(), work=work,
+                        outputs=spec.outputs, active_outputs=spec.active_outputs)
+    run_unit(in_work, session, large, None, views)
+    run_unit(in_work, session, small, None, views)
+    assert sorted(p.name for p in session.stage_dir("render").glob("*.txt")) == ["a.txt"]
 
     lazy = StageSpec(name="render", version=2, per_view=False, needs=(), work=lambda ctx: {},
                      outputs=spec.outputs, active_outputs=spec.active_outputs, output_root=spec.output_root)

@@ -11,10 +11,21 @@ ALL_FORMATS: tuple[str, ...] = ("dxf", "stl", "iges", "obj", "3ds", "xyz", "ply"
 
 
 class ExportParams(BaseModel):
-    """Which formats to write, and how."""
+    """Which formats to write, from which cloud, and how."""
 
     model_config = ConfigDict(extra="forbid")
 
     formats: list[ExportFormat] = Field(
         default_factory=lambda: list(ALL_FORMATS),
-        description="The formats to write to exports/ (dxf, stl, iges, obj, 3ds, xyz, ply).")
+        description="The formats to write to exports/ (dxf, stl, iges, obj, 3ds, xyz, ply); dxf and ply "
+                    "write both the cloud and the mesh, iges and xyz the cloud, stl, obj and 3ds the mesh.")
+    cloud: Literal["simplified", "fused"] = Field(
+        "simplified",
+        description="Which cloud the point formats carry: simplified (the cloud the mesh was built "
+                    "from) or fused (every fused point, about four times as many).")
+    mesh: Literal["watertight", "trimmed"] = Field(
+        "watertight",
+        description="Which mesh the mesh formats carry: watertight (work/mesh/mesh.ply) or trimmed "
+                    "(work/mesh/trimmed.ply, without the faces far from any sample; poisson only).")
+    stl_ascii: bool = Field(
+        False, description="Write ASCII STL instead of binary (about four times bigger).")

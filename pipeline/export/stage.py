@@ -1,0 +1,157 @@
+"""The export stage: the cloud and the mesh written to ``exports/`` for other tools.
+
+Files are named after the session folder: ``exports/<session>-cloud.<ext>`` for the point
+formats and ``exports/<session>-mesh.<ext>`` for the mesh formats (DXF and PLY write
+both). Like every stage output they are written to temporaries and renamed into place
+when all of them are whole; the stamp stays in ``work/export/``.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from pipeline.errors import StageError
+from pipeline.export.params import ALL_FORMATS, ExportParams
+from pipeline.formats.dxf import write_dxf
+from pipeline.formats.iges import write_iges
+from pipeline.formats.obj import write_obj
+from pipeline.formats.ply import read_ply, write_ply
+from pipeline.formats.stl import write_stl
+from pipeline.formats.tds import write_3ds
+from pipeline.formats.xyz import write_xyz
+from pipeline.session import Session
+from pipeline.stages import StageContext, StageSpec, register
+
+#: Output name → file name template ({session}: the session folder's name).
+OUTPUTS = {
+    "dxf_cloud": "{session}-cloud.dxf", "dxf_mesh": "{session}-mesh.dxf",
+    "stl": "{session}-mesh.stl",
+    "iges": "{session}-cloud.igs",
+    "obj": "{session}-mesh.obj",
+    "3ds": "{session}-mesh.3ds",
+    "xyz": "{session}-cloud.xyz",
+    "ply_cloud": "{session}-cloud.ply", "ply_mesh": "{session}-mesh.ply",
+}
+#: Format → the outputs it writes.
+FORMAT_OUTPUTS = {"dxf": ("dxf_cloud", "dxf_mesh"), "stl": ("stl",), "iges": ("iges",), "obj": ("obj",),
+                  "3ds": ("3ds",), "xyz": ("xyz",), "ply": ("ply_cloud", "ply_mesh")}
+assert set(FORMAT_OUTPUTS) == set(ALL_FORMATS) and {o for v in FORMAT_OUTPUTS.values() for o in v} == set(OUTPUTS)
+
+
+def active_outputs(params: ExportParams) -> tuple[str, ...]:
+    """The outputs written for ``params.formats``, in format order, each once."""
+    return tuple(dict.fromkeys(o for f in params.formats for o in FORMAT_OUTPUTS[f]))
+
+
+def _load_cloud(ctx: StageContext) -> dict[str, np.ndarray]:
+    path = ctx.input("fuse", "fused") if ctx.params.cloud == "fused" else ctx.input("simplify", "simplified")
+    cloud = read_ply(path)
+    points = cloud.get("points")
+    if points is None or len(points) == 0:
+        raise StageError("the cloud holds no points; nothing to export", path)
+    if not np.all(np.isfinite(points)):
+        raise StageError("the cloud holds non-finite coordinates", path)
+    return {"path": path, **cloud}
+
+
+def _load_mesh(ctx: StageContext) -> dict[str, np.ndarray]:
+    path = ctx.input("mesh", "trimmed" if ctx.params.mesh == "trimmed" else "mesh")
+    if not path.is_file():
+        if ctx.params.mesh == "trimmed":
+            raise StageError("the mesh stage wrote no trimmed mesh (only mesh.method poisson trims); "
+                             "set export.mesh=watertight or mesh.method=poisson", path)
+        raise StageError("there is no mesh to export; run `p3d mesh` first", path)
+    mesh = read_ply(path)
+    vertices, faces = mesh.get("points"), mesh.get("faces")
+    if vertices is None or faces is None or len(faces) == 0:
+        raise StageError("the mesh holds no faces; nothing to export", path)
+    if faces.shape[1] != 3:
+        raise StageError(f"the mesh's faces have {faces.shape[1]} corners; the exports need triangles", path)
+    if not np.all(np.isfinite(vertices)):
+        raise StageError("the mesh holds non-finite coordinates", path)
+    normals = mesh.get("normals")
+    if normals is not None and not np.all(np.isfinite(normals)):
+        mesh["normals"] = None  # OBJ then computes its own
+    return {"path": path, **mesh}
+
+
+def _writers(ctx: StageContext, cloud, mesh) -> dict[str, Callable[[Path], Any]]:
+    """Output name → a function writing that file to the path it is given."""
+    p = ctx.params
+    name = ctx.session.name
+    w: dict[str, Callable[[Path], Any]] = {}
+    if cloud is not None:
+        points, normals, grey = cloud["points"], cloud.get("normals"), cloud.get("grey")
+        w["dxf_cloud"] = lambda path: write_dxf(path, points=points)
+        w["iges"] = lambda path: write_iges(path, points, name=name, file_name=OUTPUTS["iges"].format(session=name),
+                                            description=f"{p.cloud} cloud")
+        w["xyz"] = lambda path: write_xyz(path, points, normals)
+        w["ply_cloud"] = lambda path: write_ply(path, points, normals=normals, grey=grey,
+                                                comments=(f"p3d {p.cloud} cloud, object frame, mm",))
+    if mesh is not None:
+        vertices, faces, vnormals = mesh["points"], mesh["faces"], mesh.get("normals")
+        w["dxf_mesh"] = lambda path: write_dxf(path, vertices=vertices, faces=faces)
+        w["stl"] = lambda path: write_stl(path, vertices, faces, ascii=p.stl_ascii, name=name)
+        w["obj"] = lambda path: write_obj(path, vertices, faces, vnormals,
+                                          comments=(f"p3d mesh of {name}, object frame, mm",))
+        w["3ds"] = lambda path: write_3ds(path, vertices, faces)
+        w["ply_mesh"] = lambda path: write_ply(path, vertices, normals=vnormals, grey=mesh.get("grey"),
+                                               faces=faces, comments=(f"p3d {p.mesh} mesh, object frame, mm",))
+    return w
+
+
+CLOUD_OUTPUTS = {"dxf_cloud", "iges", "xyz", "ply_cloud"}
+
+
+def work(ctx: StageContext) -> dict[str, Any]:
+    """Write every chosen format to its temporary path; the runner renames them together."""
+    names = active_outputs(ctx.params)
+    if not names:
+        raise StageError("no export format chosen (export.formats is empty)")
+    cloud = _load_cloud(ctx) if CLOUD_OUTPUTS & set(names) else None
+    mesh = _load_mesh(ctx) if set(names) - CLOUD_OUTPUTS else None
+    writers = _writers(ctx, cloud, mesh)
+    folder = ctx.session.exports_dir
+    seconds: dict[str, float] = {}
+    for name in names:
+        final = ctx.spec.output_path(ctx.session, name, None)
+        started = time.perf_counter()
+        try:
+            tmp = ctx.output(name)
+            writers[name](tmp)
+        except OSError as exc:
+            # An unwritable or full folder, or exports/ being a file: one line naming it.
+            raise StageError(f"cannot write the exports ({exc.strerror or exc})", folder) from exc
+        except ValueError as exc:  # data the format cannot hold (too many points, say)
+            raise StageError(str(exc).removeprefix(f"{tmp}: "), final) from exc
+        seconds[final.name] = round(time.perf_counter() - started, 3)
+    metrics: dict[str, Any] = {"files": list(seconds), "seconds": seconds}
+    if cloud is not None:
+        metrics["points"] = int(len(cloud["points"]))
+    if mesh is not None:
+        metrics.update(vertices=int(len(mesh["points"])), faces=int(len(mesh["faces"])))
+    return metrics
+
+
+def preflight(session: Session, views: list[int]) -> None:
+    """Refuse an exports folder that cannot be written before any stage computes anything."""
+    folder = session.exports_dir
+    if folder.exists() and not folder.is_dir():
+        raise StageError("cannot write the exports: this is a file, not a folder", folder)
+    target = folder if folder.is_dir() else session.root
+    if not os.access(target, os.W_OK | os.X_OK):
+        raise StageError("cannot write the exports (permission denied)", folder)
+
+
+SPEC = register(StageSpec(
+    name="export", version=1, per_view=False,
+    needs=("fuse", "simplify", "mesh"),
+    outputs=OUTPUTS, active_outputs=active_outputs, output_root=lambda s: s.exports_dir,
+    work=work, preflight=preflight,
+    description="Write the cloud and the mesh to exports/ as DXF, STL, IGES, OBJ, 3DS, XYZ and PLY.",
+))
