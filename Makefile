@@ -5,7 +5,8 @@ PY     := $(VENV)/bin/python
 P3D    := $(VENV)/bin/p3d
 RIG    ?= configs/rig-sim.yaml
 VIEWS  ?= 8
-SCAN   ?= sessions/scan-$(shell date +%Y%m%d-%H%M%S)
+STAMP  := $(shell date +%Y%m%d-%H%M%S)
+SCAN   ?= sessions/scan-$(STAMP)
 
 .PHONY: scan test bench samples clean-work system-deps
 
@@ -20,7 +21,11 @@ scan: $(VENV)/.installed
 	$(P3D) capture $(SCAN) --rig sim --rig-config $(RIG) --views $(VIEWS)
 	$(P3D) run $(SCAN)
 	$(P3D) status $(SCAN)
-	@echo "session: $(SCAN)  (per-view clouds: work/cloud/, poses: work/register/poses.json, fused: work/fuse/fused.ply, simplified: work/simplify/simplified.ply)"
+	$(P3D) report $(SCAN)
+	@echo "session:  $(SCAN)"
+	@echo "exports:  $(SCAN)/exports/  (DXF, STL, IGES, OBJ, 3DS, XYZ, PLY)"
+	@echo "previews: $(SCAN)/work/render/  (contact sheet: $(SCAN)/work/render/contact-sheet.png)"
+	@echo "report:   $(SCAN)/report.html"
 
 ## test: the whole test suite.
 test: $(VENV)/.installed
