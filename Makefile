@@ -8,7 +8,7 @@ VIEWS  ?= 8
 STAMP  := $(shell date +%Y%m%d-%H%M%S)
 SCAN   ?= sessions/scan-$(STAMP)
 
-.PHONY: scan test bench samples clean-work system-deps
+.PHONY: scan resume test bench samples clean-work system-deps
 
 $(VENV)/.installed: pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -18,7 +18,7 @@ $(VENV)/.installed: pyproject.toml
 
 ## scan: capture a session with the rig (virtual by default), then run every stage.
 scan: $(VENV)/.installed
-	$(P3D) capture $(SCAN) --rig sim --rig-config $(RIG) --views $(VIEWS)
+	$(P3D) capture $(SCAN) --rig-config $(RIG) --views $(VIEWS) --process
 	$(P3D) run $(SCAN)
 	$(P3D) status $(SCAN)
 	$(P3D) report $(SCAN)
@@ -26,6 +26,12 @@ scan: $(VENV)/.installed
 	@echo "exports:  $(SCAN)/exports/  (DXF, STL, IGES, OBJ, 3DS, XYZ, PLY)"
 	@echo "previews: $(SCAN)/work/render/  (contact sheet: $(SCAN)/work/render/contact-sheet.png)"
 	@echo "report:   $(SCAN)/report.html"
+
+## resume: continue an interrupted capture, then run every stage (make resume SCAN=sessions/scan-…).
+resume: $(VENV)/.installed
+	$(P3D) capture $(SCAN) --resume --process
+	$(P3D) run $(SCAN)
+	$(P3D) report $(SCAN)
 
 ## test: the whole test suite.
 test: $(VENV)/.installed

@@ -6,11 +6,11 @@ Tests call these directly; ``pipeline.cli`` only parses options and reports.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Callable
+from typing import Callable
 
 from pipeline.all_stages import STAGES  # noqa: F401  (registers every stage)
-from pipeline.config import PipelineConfig, configs_dir, load_yaml_mapping, resolve_config
-from pipeline.errors import ConfigError, P3dError, validation_problem
+from pipeline.config import PipelineConfig, configs_dir, resolve_config
+from pipeline.errors import ConfigError
 from pipeline.session import Session
 from pipeline.stages import ProgressFn, UnitResult, UnitStatus, run_stages, session_status
 
@@ -41,32 +41,117 @@ def status(path: Path | str, profile: str | None = None, sets: list[str] = (),
     return session_status(session, session_config(session, profile, list(sets)))
 
 
-def load_rig_params(rig: str, rig_config: Path | None, overrides: dict[str, Any]):
-    """The virtual rig's parameters from ``configs/rig-<rig>.yaml`` (or a given file) plus overrides."""
-    from pydantic import ValidationError
+def load_rig(rig: str, rig_config: Path | None, session: Path | None = None, resume: bool = False):
+    """The rig config to capture with, and its file: ``--rig-config``, else (on ``--resume``) the
+    config recorded in the session's session.json, else ``configs/rig-<rig>.yaml``."""
+    from capture.rig_config import RigConfig, load_rig_config, rig_from_mapping
 
-    from capture.sim.params import SimRigParams
+    if rig_config is not None:
+        return load_rig_config(rig_config), Path(rig_config)
+    if resume and session is not None:
+        s = Session(session)
+        if s.manifest_path.is_file() and isinstance(s.manifest.rig.get("config"), dict):
+            return rig_from_mapping(s.manifest.rig["config"], s.manifest_path), None
+    path = configs_dir() / f"rig-{rig}.yaml"
+    if path.is_file():
+        return load_rig_config(path), path
+    if rig == "sim":
+        return RigConfig(), None
+    raise ConfigError(f"unknown rig {rig!r}: no such rig config (pass --rig-config FILE)", path)
 
-    path = rig_config or configs_dir() / f"rig-{rig}.yaml"
-    data = load_yaml_mapping(path) if path.is_file() or rig_config else {}
-    data.update({k: v for k, v in overrides.items() if v is not None})
-    try:
-        return SimRigParams.model_validate(data)
-    except ValidationError as exc:
-        key, msg = validation_problem(exc)
-        raise ConfigError(msg, path, key) from exc
+
+def _with_overrides(config, views: int | None, width: int | None, seed: int | None, mode: str | None,
+                    step_deg: float | None, where: Path | None):
+    """The rig config with the command line's overrides applied (and validated again)."""
+    from capture.rig_config import dump_rig, rig_from_mapping
+
+    data = dump_rig(config)
+    plan = data["capture"]
+    for key, value in (("views", views), ("mode", mode), ("step_deg", step_deg)):
+        if value is not None:
+            plan[key] = value
+    if width is not None or seed is not None:
+        if not config.simulated:
+            raise ConfigError("--width and --seed are settings of the virtual rig only", where)
+        sim = dict(data["sim"] or {})
+        if width is not None:
+            sim.update(camera_width=width, camera_height=width * 3 // 4)
+        if seed is not None:
+            sim["seed"] = seed
+        data["sim"] = sim
+    return rig_from_mapping(data, where or "--rig")
+
+
+def capture_mode(path: Path | str, rig: str = "sim", rig_config: Path | None = None, resume: bool = False,
+                 mode: str | None = None) -> str:
+    """``auto`` or ``interactive``: how :func:`capture` with these options will run."""
+    if mode is not None:
+        return mode
+    return load_rig(rig, rig_config, Path(path), resume)[0].capture.mode
 
 
 def capture(path: Path | str, rig: str = "sim", views: int | None = None, width: int | None = None,
             seed: int | None = None, rig_config: Path | None = None,
-            progress: Callable[[int, int], None] | None = None) -> Path:
-    """Capture a new session at ``path`` with the named rig."""
-    if rig != "sim":
-        raise P3dError(f"unknown rig {rig!r}; this build captures with: sim")
-    from capture.sim.capture import capture_sim_session
+            progress: Callable[[int, int], None] | None = None, resume: bool = False, mode: str | None = None,
+            step_deg: float | None = None, process: bool = False, process_mode: str = "process",
+            profile: str | None = None, sets: list[str] = (), calibration: Path | str | None = None,
+            say: Callable[[str], None] | None = None, operator=None, rig_factory=None):
+    """Capture a session at ``path`` with a rig (``docs/capture.md``); returns a ``capture.flow.CaptureResult``.
 
-    overrides: dict[str, Any] = {"views": views, "seed": seed}
-    if width is not None:
-        overrides.update(camera_width=width, camera_height=width * 3 // 4)
-    params = load_rig_params(rig, rig_config, overrides)
-    return capture_sim_session(Path(path), params, progress=progress)
+    rig / rig_config : ``configs/rig-<rig>.yaml`` or the given file (on ``resume`` the config
+    recorded in session.json unless a file is given). views, width, seed, mode, step_deg :
+    overrides of the config. process : decode, cloud and register each view in the
+    background while the next is captured (``profile``/``sets`` as for ``p3d run``).
+    operator : who drives ``interactive`` mode (default: the terminal). rig_factory :
+    builds the devices from the config (tests wrap them to inject faults).
+    """
+    from capture.background import BackgroundProcessor
+    from capture.devices import build_rig
+    from capture.flow import CaptureFlow, CaptureResult, ConsoleOperator, prepare_session
+    from capture.rig_config import dump_rig
+
+    root = Path(path)
+    config, config_file = load_rig(rig, rig_config, root, resume)
+    config = _with_overrides(config, views, width, seed, mode, step_deg, config_file)
+    if process:
+        resolve_config(profile, None, list(sets or ()))  # a bad --set fails now, not in the worker
+    if rig_factory is not None:
+        devices = rig_factory(config)
+    else:
+        cal = calibration
+        if cal is None and resume and not config.simulated and Session(root).calibration_path.is_file():
+            cal = Session(root).calibration_path  # the session keeps the calibration it was captured with
+        devices = build_rig(config, config_file, None if cal is None else Path(cal))
+    plan_record = {"capture": {"mode": config.capture.mode, "views": config.capture.views,
+                               "step_deg": config.capture.step_deg},
+                   "config": dump_rig(config)}
+    plan = prepare_session(root, devices, config.capture, resume, plan_record)
+    total = config.capture.views
+    if plan.first >= total:
+        if say:
+            say(f"{root} already has {plan.first} of {total} views; nothing to capture")
+        return CaptureResult(path=root, views=[], angles=[], last_view_at=None)
+    processor = None
+    if process:
+        processor = BackgroundProcessor(root, profile, tuple(sets or ()), mode=process_mode).start()
+        if plan.first > 0:
+            processor.view_added(plan.first - 1)  # the views kept from before --resume
+    flow = CaptureFlow(devices, plan, config.capture, processor=processor, say=say, progress=progress)
+    try:
+        devices.open()
+        try:
+            if devices.hooks is not None:
+                devices.hooks.begin_session(root, resume)
+            if config.capture.mode == "auto":
+                result = flow.run_auto(total, config.capture.step_deg)
+            else:
+                result = flow.run_interactive(total, operator or ConsoleOperator())
+        finally:
+            devices.close()
+    except BaseException:
+        if processor is not None:
+            processor.stop()
+        raise
+    if processor is not None:
+        result.processing = processor.finish()
+    return result

@@ -7,7 +7,6 @@ line on stderr and its exit code; ``--debug`` shows the traceback instead.
 from __future__ import annotations
 
 import sys
-from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
@@ -84,29 +83,6 @@ def status_command(session: SessionArg, profile: ProfileOpt = None, sets: SetOpt
     except P3dError as exc:
         fail(exc)
     print_status(rows)
-
-
-@app.command("capture")
-def capture_command(
-    session: Annotated[Path, typer.Argument(help="The session folder to create (must not hold views yet).")],
-    rig: Annotated[str, typer.Option("--rig", help="Which rig captures: 'sim' renders with the virtual rig.")] = "sim",
-    views: Annotated[Optional[int], typer.Option("--views", help="Number of views around the turn.")] = None,
-    width: Annotated[Optional[int], typer.Option("--width", help="Camera width in pixels (the height follows 4:3).")] = None,
-    seed: Annotated[Optional[int], typer.Option("--seed", help="Random seed of the virtual rig (noise, jitter).")] = None,
-    rig_config: Annotated[Optional[Path], typer.Option("--rig-config",
-                          help="A rig YAML file (default: configs/rig-<rig>.yaml).")] = None,
-) -> None:
-    """Capture a session: every view's 20 pattern images and its turntable angle."""
-    from pipeline import actions
-    from pipeline.report import CaptureProgress
-
-    try:
-        with CaptureProgress() as progress:
-            path = actions.capture(session, rig=rig, views=views, width=width, seed=seed,
-                                   rig_config=rig_config, progress=progress)
-    except P3dError as exc:
-        fail(exc)
-    typer.echo(f"captured {path}")
 
 
 def main() -> None:  # pragma: no cover - console entry

@@ -1,0 +1,164 @@
+"""The virtual rig (``capture.sim``) behind the camera, projector and turntable protocols.
+
+``render_view`` draws all 20 images of a view in one pass: the ray casts and shading are
+shared by every pattern and only the projector's light differs. So the virtual camera
+renders a table position once, on the first frame asked for there, and then hands out the
+frame of whichever pattern the virtual projector shows (recognised by its pixels).
+Rendering per pattern would repeat the ray casting 20 times and draw the sensor noise in
+another order, i.e. give other images; this way a capture through the flow writes
+exactly the images that ``capture_sim_session`` writes (same seed, same noise stream per
+view), which ``tests/test_capture_flow.py`` checks.
+
+The table is motorised; position p (view p's slot) stands at its TRUE angle
+``view_angles(params)[0][p]`` and reports the rounded one, as the real sensor did. A move
+lands on the nearest slot (a multiple of ``step_deg`` within a quarter step).
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from capture.devices.patterns import N_PATTERNS, lit_columns
+from capture.devices.protocols import CameraError, ProjectorError, TurntableError
+from capture.sim.params import SimRigParams
+from capture.sim.rig import default_rig_calibration
+
+
+@lru_cache(maxsize=1)
+def _scene(mesh_spacing_mm: float, disc_albedo: float):
+    """The bust mesh and its Embree scene (seconds to build; kept for the next rig in this process)."""
+    from capture.sim.bust import albedo, make_bust_mesh
+    from capture.sim.render import build_scene
+    from capture.sim.rig import DISC_RADIUS_MM, DISC_THICKNESS_MM, turntable_disc_mesh
+
+    mesh = make_bust_mesh(mesh_spacing_mm)
+    disc = turntable_disc_mesh(DISC_RADIUS_MM, DISC_THICKNESS_MM)
+    return mesh, build_scene(mesh, disc, disc_albedo, albedo)
+
+
+class SimRig:
+    """One virtual rig: its three devices share the table position and the pattern shown."""
+
+    def __init__(self, params: SimRigParams):
+        from capture.sim.capture import view_angles
+
+        self.params = params
+        self.calibration = default_rig_calibration(params.camera_size, params.projector_size)
+        self.true_deg, self.reported_deg = view_angles(params)
+        self.slot = 0
+        self.pattern: int | None = None
+        self._rendered: tuple[int, np.ndarray, object] | None = None
+        # Patterns are columns only: one row identifies one.
+        self._rows = {lit_columns(k, params.projector_width).tobytes(): k for k in range(N_PATTERNS)}
+        self.camera = SimCamera(self)
+        self.projector = SimProjector(self)
+        self.turntable = SimTurntable(self)
+
+    def frames(self) -> np.ndarray:
+        """The 20 images of the current slot, (20, H, W) uint8, rendered on first use."""
+        if self._rendered is None or self._rendered[0] != self.slot:
+            from capture.sim.render import render_view
+
+            _, scene = _scene(self.params.mesh_spacing_mm, self.params.disc_albedo)
+            rng = np.random.default_rng([self.params.seed, 2, self.slot])  # capture_sim_session's stream
+            images, samples = render_view(scene, self.calibration, self.params, float(self.true_deg[self.slot]), rng)
+            self._rendered = (self.slot, images, samples)
+        return self._rendered[1]
+
+    # -- truth beside the session (capture_sim_session's layout) ----------------------------
+    def begin_session(self, session_path: Path, resume: bool) -> None:
+        """Write truth.json and object.ply for a new session (kept as they are on --resume)."""
+        from capture.sim import truth
+        from capture.sim.capture import _clear_stale_truth
+
+        if resume and (truth.truth_dir(session_path) / "truth.json").is_file():
+            return
+        mesh, _ = _scene(self.params.mesh_spacing_mm, self.params.disc_albedo)
+        _clear_stale_truth(session_path)
+        truth.write_truth_manifest(session_path, self.true_deg, self.reported_deg, self.params, self.calibration)
+        truth.write_object(session_path, mesh)
+
+    def before_view_written(self, session_path: Path, index: int) -> None:
+        """Write view ``index``'s truth (before the view: a whole view has truth)."""
+        from capture.sim import truth
+
+        if self._rendered is not None:
+            truth.write_view_truth(session_path, index, self._rendered[2])
+
+
+class SimCamera:
+    """The virtual camera: the current slot's frame for the pattern on show."""
+
+    def __init__(self, rig: SimRig):
+        self.rig = rig
+
+    def open(self) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+    @property
+    def size(self) -> tuple[int, int]:
+        return self.rig.params.camera_size
+
+    def grab(self) -> np.ndarray:
+        if self.rig.pattern is None:
+            raise CameraError("the virtual projector shows nothing the virtual camera can render")
+        return self.rig.frames()[self.rig.pattern]
+
+
+class SimProjector:
+    """The virtual projector: it only shows the 20 scan patterns (and remembers which)."""
+
+    def __init__(self, rig: SimRig):
+        self.rig = rig
+
+    def open(self) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+    @property
+    def size(self) -> tuple[int, int]:
+        return self.rig.params.projector_size
+
+    def show(self, image: np.ndarray) -> None:
+        w, h = self.size
+        if image.shape != (h, w):
+            raise ProjectorError(f"the virtual projector is {w}x{h}, got an image of shape {image.shape}")
+        self.rig.pattern = self.rig._rows.get((image[0] > 127).tobytes())
+        if self.rig.pattern is None:
+            raise ProjectorError("the virtual projector can only show the 20 patterns of gray10-lineshift8")
+
+
+class SimTurntable:
+    """The virtual motorised table: slots at multiples of step_deg, true angles with jitter."""
+
+    motorised = True
+
+    def __init__(self, rig: SimRig):
+        self.rig = rig
+
+    def open(self) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+    def angle(self) -> float:
+        return float(self.rig.reported_deg[self.rig.slot])
+
+    def rotate_by(self, degrees: float) -> float:
+        p = self.rig.params
+        target = self.rig.slot * p.step_deg + degrees
+        slot = int(round(target / p.step_deg))
+        if abs(target - slot * p.step_deg) > 0.25 * abs(p.step_deg) or not 0 <= slot < p.views:
+            raise TurntableError(f"the virtual table stands at slots 0 … {p.views - 1} (steps of {p.step_deg:g}°); "
+                                 f"a turn by {degrees:+.2f}° from slot {self.rig.slot} lands on none")
+        self.rig.slot = slot
+        return self.angle()

@@ -1,0 +1,63 @@
+"""``p3d capture``: capture a session with a rig (virtual or real), optionally processing as it goes."""
+
+from __future__ import annotations
+
+import contextlib
+import sys
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from pipeline.commands.common import CalibrationOpt, ProfileOpt, SetOpt, fail
+from pipeline.errors import P3dError
+
+
+def add_to(app: typer.Typer) -> None:
+    app.command("capture")(capture_command)
+
+
+def capture_command(
+    session: Annotated[Path, typer.Argument(help="The session folder to create (must not hold views yet), or to continue with --resume.")],
+    rig: Annotated[str, typer.Option("--rig", help="Which rig captures: configs/rig-<name>.yaml ('sim' is the virtual rig); ignored with --rig-config.")] = "sim",
+    rig_config: Annotated[Optional[Path], typer.Option("--rig-config",
+                          help="A rig YAML file (default: configs/rig-<rig>.yaml; on --resume the one recorded in the session).")] = None,
+    views: Annotated[Optional[int], typer.Option("--views", help="Number of views around the turn (overrides capture.views).")] = None,
+    step: Annotated[Optional[float], typer.Option("--step", help="Table turn between views in degrees (overrides capture.step_deg).")] = None,
+    width: Annotated[Optional[int], typer.Option("--width", help="Virtual rig only: camera width in pixels (the height follows 4:3).")] = None,
+    seed: Annotated[Optional[int], typer.Option("--seed", help="Virtual rig only: random seed (noise, angle errors).")] = None,
+    interactive: Annotated[Optional[bool], typer.Option("--interactive/--auto",
+                           help="Turn the table by hand and press Enter per view, or let a motorised table turn (default: capture.mode).")] = None,
+    resume: Annotated[bool, typer.Option("--resume", help="Continue an interrupted capture after its last complete view.")] = False,
+    process: Annotated[bool, typer.Option("--process/--no-process",
+                       help="Decode, triangulate and register each view in the background while the next is captured.")] = False,
+    profile: ProfileOpt = None, sets: SetOpt = None, calibration: CalibrationOpt = None,
+) -> None:
+    """Capture a session: every view's 20 pattern images and its turntable angle."""
+    from pipeline import actions
+    from pipeline.report import CaptureProgress
+
+    def say(text: str) -> None:
+        typer.echo(text, err=True)
+
+    mode = None if interactive is None else ("interactive" if interactive else "auto")
+    try:
+        # Interactive mode draws its own status line; a progress bar would fight it.
+        interactive_run = actions.capture_mode(session, rig, rig_config, resume, mode) == "interactive"
+        with (contextlib.nullcontext() if interactive_run else CaptureProgress()) as progress:
+            result = actions.capture(session, rig=rig, views=views, width=width, seed=seed, rig_config=rig_config,
+                                     progress=progress, resume=resume, mode=mode, step_deg=step, process=process,
+                                     profile=profile, sets=sets or [], calibration=calibration, say=say)
+    except P3dError as exc:
+        fail(exc)
+    typer.echo(f"captured {result.path}: {len(result.views)} view(s) written now")
+    rep = result.processing
+    if rep is not None:
+        done = ", ".join(f"{k} {v}" for k, v in sorted(rep.computed.items())) or "nothing"
+        if rep.registered and result.last_view_at is not None:
+            typer.echo(f"processed while capturing ({done} computed); registered cloud of {len(rep.views)} views "
+                       f"ready {rep.ready_at - result.last_view_at:.1f} s after the last view")
+        else:
+            typer.echo(f"processed while capturing ({done} computed); no registered cloud: "
+                       + (rep.errors[-1] if rep.errors else "too few views"), err=True)
+    sys.stdout.flush()
