@@ -17,7 +17,7 @@ import serial
 
 from capture.devices.camera_genicam import GenICamCamera
 from capture.devices.camera_opencv import OpenCVCamera
-from capture.devices.patterns import N_PATTERNS, lit_columns, pattern_images
+from capture.devices.patterns import pattern_images
 from capture.devices.projector_fb import FramebufferProjector
 from capture.devices.protocols import (CameraDisconnected, CameraError, CameraTimeout, ProjectorError,
                                        TurntableDisconnected, TurntableError, TurntableTimeout)
@@ -29,11 +29,8 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 # -- patterns ------------------------------------------------------------------------------
-def test_patterns_match_the_virtual_rigs_definition():
-    from capture.sim.render import pattern_columns
-
-    for k in range(N_PATTERNS):
-        assert np.array_equal(lit_columns(k, 800), pattern_columns(k, 800)), k
+def test_pattern_images_follow_the_contract():
+    # (The virtual rig projects these same columns: capture.sim.render.pattern_columns calls lit_columns.)
     images = pattern_images(800, 600)
     assert len(images) == 20 and images[0].shape == (600, 800) and images[0].dtype == np.uint8
     assert images[0].min() == 255 and images[1].max() == 0

@@ -35,13 +35,9 @@ from scipy.special import ndtr
 from pipeline.geometry import object_from_camera, project, undistort_normalized
 from pipeline.session import Calibration
 
+from capture.devices.patterns import N_PATTERNS, lit_columns
 from capture.sim.params import SimRigParams
 from capture.sim.rig import projector_aim_distance
-
-PATTERN_SET = "gray10-lineshift8"
-N_PATTERNS = 20
-GRAY_BITS = 10
-LINE_PERIOD = 8
 
 _LUT_STEPS_PER_PX = 32    # pattern look-up table: 1/32 projector px, linearly interpolated
 _LUT_SIGMA_STEP = 0.05    # defocus sigma levels (projector px), nearest level used
@@ -53,23 +49,9 @@ _SHADOW_EPS_NORMAL = 1e-3  # … and off the triangle's plane, well above float3
 
 # --- patterns ----------------------------------------------------------------------------
 def pattern_columns(pattern_index: int, projector_width: int) -> np.ndarray:
-    """Which projector columns pattern ``pattern_index`` of ``gray10-lineshift8`` lights.
-
-    00 white, 01 black, 02–11 Gray code bit 9 (MSB) … bit 0 of ``c ^ (c >> 1)``,
-    12–19 line shift k = 0…7 lit where ``c % 8 == k``.
-    Returns (projector_width,) bool.
-    """
-    c = np.arange(projector_width)
-    if pattern_index == 0:
-        return np.ones(projector_width, bool)
-    if pattern_index == 1:
-        return np.zeros(projector_width, bool)
-    if 2 <= pattern_index < 2 + GRAY_BITS:
-        bit = GRAY_BITS - 1 - (pattern_index - 2)
-        return ((c ^ (c >> 1)) >> bit) & 1 == 1
-    if 2 + GRAY_BITS <= pattern_index < N_PATTERNS:
-        return c % LINE_PERIOD == pattern_index - 2 - GRAY_BITS
-    raise ValueError(f"pattern set {PATTERN_SET} has patterns 0…{N_PATTERNS - 1}, not {pattern_index}")
+    """(projector_width,) bool: the columns pattern ``pattern_index`` lights — the very images a
+    real projector is sent (:func:`capture.devices.patterns.lit_columns`)."""
+    return lit_columns(pattern_index, projector_width)
 
 
 @dataclass
