@@ -147,7 +147,7 @@ fuse:
   # first view, which suits any camera resolution.
   radius_mm: null
   # The neighbourhood radius in units of the median point spacing when radius_mm is null.
-  radius_spacings: 2.5
+  radius_spacings: 2.0
   # A point's confidence: incidence is the cosine of the angle between its normal and the
   # direction to its camera (head-on views count more); uniform gives every measured point the
   # same weight.

@@ -74,6 +74,10 @@ def print_results(results: list[UnitResult]) -> None:
         secs = sum(r.seconds for r in computed)
         print(f"{stage:<10} {len(computed)} computed, {len(rows) - len(computed)} fresh"
               + (f", {secs:.2f} s" if computed else ""))
+        # A stage may name what it left out (register: excluded views); fresh units repeat it.
+        for r in rows:
+            for warning in r.metrics.get("warnings", []):
+                print(f"{'':<10} warning: {warning}")
 
 
 def print_status(rows: list[UnitStatus]) -> None:

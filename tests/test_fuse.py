@@ -177,7 +177,7 @@ def true_pose_fusion(processed_sample):
 
 def test_fused_cloud_beats_every_single_view_in_the_overlaps(true_pose_fusion):
     _, result, m = true_pose_fusion
-    # Measured: 30.1 µm fused against 35.6 µm for the best view (35.6 - 52.2 per view).
+    # Measured: 29.6 µm fused against 35.6 µm for the best view (35.6 - 52.2 per view).
     assert m["rms_fused_um"] < 0.9 * m["rms_best_view_um"], m
     assert m["overlap_points_fused"] > 0.9 * len(result.cloud)
 
@@ -185,25 +185,28 @@ def test_fused_cloud_beats_every_single_view_in_the_overlaps(true_pose_fusion):
 def test_fused_cloud_is_no_worse_than_the_best_view_patch_by_patch(true_pose_fusion):
     _, _, m = true_pose_fusion
     # 10 mm patches, matched locations: the fused RMS against each covering view's. Measured:
-    # median 0.82, 95th percentile 1.14, worst 2.47, worse than some view in 11 % of patches
-    # (where one view is locally much better than the others it is averaged with).
+    # median 0.78, 95th percentile 1.14, worst 2.45, worse than some view in 10 % of patches
+    # (where one view is locally much better than the others it is averaged with), worse by
+    # more than the ratio's own noise (2σ, σ from two interleaved halves of each patch) in 6 %.
     assert m["patches_measured"] > 300
     assert m["patch_ratio_median"] < 0.9, m
     assert m["patch_ratio_p95"] < 1.3, m
     assert m["patch_ratio_max"] < 3.0, m
     assert m["patch_share_worse"] < 0.2, m
+    assert 0.01 < m["patch_ratio_noise"] < 0.2, m
+    assert m["patch_share_worse_beyond_noise"] < 0.12, m
 
 
 def test_layers_get_thinner(true_pose_fusion):
     _, _, m = true_pose_fusion
-    # With true poses the views' layers coincide: the thickness is the noise. Measured 38.2 → 26.2 µm.
+    # With true poses the views' layers coincide: the thickness is the noise. Measured 38.2 → 24.7 µm.
     assert m["thickness_after_um"] < 0.75 * m["thickness_before_um"], m
 
 
 def test_seams_of_misplaced_views_are_gone(processed_sample):
     # Placed by the rounded reported angles (0.3-0.6° off), neighbouring views lie up to
-    # 0.5 mm apart: double layers. Fusion leaves one. Measured: thickness 82 → 38 µm,
-    # 95th percentile 187 → 69 µm.
+    # 0.5 mm apart: double layers. Fusion leaves one. Measured: thickness 82 → 35 µm,
+    # 95th percentile 187 → 63 µm.
     views = views_with_angles(processed_sample, "reported")
     m = measure(processed_sample, views, fuse_default(views).cloud.points)
     assert m["thickness_after_um"] < 0.6 * m["thickness_before_um"], m
@@ -222,8 +225,8 @@ def test_stage_fuses_registered_views(registered, true_pose_fusion):
     assert {"fused", "weight", "grey"} <= fused.keys()
     views = views_with_angles(registered, "true")
     m = measure(registered, views, fused["points"])
-    # Measured against views placed by the true poses: 31.2 µm fused, 30.1 with true poses —
-    # the register stage's poses fit the clouds' own errors, a few µm off the truth.
+    # Measured against views placed by the true poses: within a few µm of the fusion with true
+    # poses (29.6 µm) — the register stage's poses fit the clouds' own errors, a few µm off the truth.
     assert m["rms_fused_um"] < 0.95 * m["rms_best_view_um"], m
     assert m["thickness_after_um"] < 0.75 * m["thickness_before_um"], m
     assert abs(m["rms_fused_um"] - true_pose_fusion[2]["rms_fused_um"]) < 5.0
@@ -245,8 +248,8 @@ def test_no_view_left_is_a_clear_error(registered_copy):
 
 def test_excluded_views_are_skipped(registered_copy):
     def exclude(doc):
-        doc["views"][5]["status"] = "excluded"
-        doc["views"][5]["reason"] = "it overlaps no neighbouring view enough"
+        doc["views"][5].update(status="excluded", excluded=True, matrix=None,
+                               reason="it overlaps no neighbouring view enough")
     edit_poses(registered_copy, exclude)
     res = actions.run(registered_copy, ["fuse"], force=True)
     assert res[-1].metrics["skipped"][0]["view"] == 5
@@ -272,6 +275,8 @@ def test_a_cloud_without_normals_names_the_file(registered_copy):
     (lambda d: d["views"][1].pop("index"), "views[1].index", "lacks 'index'"),
     (lambda d: d["views"][1].__setitem__("index", 0), "views[1].index", "appears twice"),
     (lambda d: d.pop("views"), "views", "list"),
+    (lambda d: d["views"][3].update(excluded=True), "views[3].excluded", "status is 'registered'"),
+    (lambda d: d["views"][3].pop("matrix"), "views[3].matrix", "lacks 'matrix'"),
 ])
 def test_nonsense_poses_name_the_file_and_key(registered_copy, change, key, message):
     edit_poses(registered_copy, change)

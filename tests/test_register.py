@@ -50,6 +50,9 @@ def pose_errors(session: Path, doc: dict) -> list[tuple[float, float]]:
     out = []
     for row in doc["views"]:
         v = row["index"]
+        if row["matrix"] is None:  # excluded: no pose to measure
+            out.append((float("nan"), float("nan")))
+            continue
         T = np.asarray(row["matrix"])
         T_true = object_from_camera(tt.origin_array, tt.axis_array, truth.true_angles_deg[v])
         points = read_ply(session / "work" / "cloud" / f"view-{v:03d}.ply")["points"]
@@ -107,7 +110,7 @@ def test_poses_json_reports_every_view(registered):
         T = np.asarray(row["matrix"])
         assert T.shape == (4, 4) and np.allclose(T[3], [0, 0, 0, 1])
         assert np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-12)
-        assert row["status"] == "registered" and row["reason"] == ""
+        assert row["status"] == "registered" and row["excluded"] is False and row["reason"] == ""
         assert row["angle_reported_deg"] == session.view_manifest(row["index"]).angle_deg
         assert row["angle_correction_deg"] == pytest.approx(row["angle_refined_deg"] - row["angle_reported_deg"])
         assert abs(row["angle_correction_deg"]) < 1.0
@@ -127,6 +130,7 @@ def test_rerun_is_fresh_and_the_stamp_holds_small_metrics(registered):
     assert [r.status for r in actions.run(registered, ["register"])] == ["fresh"]
     stamp = json.loads((registered / "work" / "register" / "stage.stamp.json").read_text())
     assert stamp["metrics"]["registered"] == 8 and stamp["metrics"]["excluded"] == []
+    assert stamp["metrics"]["warnings"] == []
     assert "views/003/view.json" in stamp["inputs"]  # the reported angles are part of the key
 
 
@@ -144,26 +148,71 @@ def test_an_angle_reported_10_degrees_off_is_recovered(registered, tmp_path):
     assert max(e[0] for e in errors) < 0.035 and max(e[1] for e in errors) < 0.060
 
 
+def assert_excluded(session: Path, view: int, reason: str) -> dict:
+    """poses.json marks ``view`` excluded with ``reason``, invents no pose for it, and register's
+    metrics and fuse's skip list name it; the other views keep the usual accuracy. Returns poses.json."""
+    doc = poses_of(session)
+    row = doc["views"][view]
+    assert row["excluded"] is True and row["status"] == "excluded" and reason in row["reason"], row
+    assert row["matrix"] is None and row["residual_rms_mm"] is None and row["angle_refined_deg"] is None
+    assert all(r["excluded"] is False for r in doc["views"] if r["index"] != view)
+    stamp = json.loads((session / "work" / "register" / "stage.stamp.json").read_text())
+    assert stamp["metrics"]["excluded"] == [view] and stamp["metrics"]["registered"] == 7
+    assert reason in stamp["metrics"]["excluded_reasons"][f"{view:03d}"]
+    assert any(f"view {view:03d} excluded" in w for w in stamp["metrics"]["warnings"])
+    res = actions.run(session, ["fuse"])
+    assert [s["view"] for s in res[-1].metrics["skipped"]] == [view]
+    assert view not in res[-1].metrics["views"]
+    return doc
+
+
 def test_a_view_that_overlaps_nothing_is_excluded_with_its_reason(registered, tmp_path):
     session = copy_session(registered, tmp_path / "s", with_work=True, with_truth=True)
     path = session / "work" / "cloud" / "view-005.ply"
     cloud = read_ply(path)
     write_ply(path, cloud["points"] + [400.0, 0.0, 0.0], normals=cloud["normals"])  # far beside the table
     actions.run(session, ["register"], force=True)
-    doc = poses_of(session)
-    row = doc["views"][5]
-    assert row["status"] == "excluded" and "overlaps no neighbouring view" in row["reason"]
-    assert row["residual_rms_mm"] is None and row["angle_refined_deg"] is None
+    doc = assert_excluded(session, 5, "overlaps no neighbouring view")
     assert [r["index"] for r in doc["views"] if r["status"] == "registered"] == [0, 1, 2, 3, 4, 6, 7]
     # Its neighbours were paired instead (90° apart they overlap too little to count, 4 %),
     # and the ring 6-7-0-1-2-3-4 still holds every other view.
     assert [4, 6] in [p["views"] for p in doc["pairs"]]
-    stamp = json.loads((session / "work" / "register" / "stage.stamp.json").read_text())
-    assert stamp["metrics"]["excluded"] == [5]
     # The ring is now an open chain (4 and 6 are its ends), so errors add up along it:
     # measured 0.040° at worst.
     errors = pose_errors(session, doc)
     assert max(e[0] for k, e in enumerate(errors) if k != 5) < 0.06
+
+
+def test_a_view_of_something_else_is_excluded(registered, tmp_path):
+    # View 002 sees another object where the bust stands: a ball of 40 mm radius.
+    session = copy_session(registered, tmp_path / "s", with_work=True, with_truth=True)
+    path = session / "work" / "cloud" / "view-002.ply"
+    points = read_ply(path)["points"]
+    centre = np.median(points, axis=0)
+    rng = np.random.default_rng(3)
+    d = rng.normal(size=(20000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    d = d[d[:, 2] < 0]  # the half facing the camera (which looks along +z)
+    write_ply(path, centre + 40.0 * d, normals=d)
+    actions.run(session, ["register"], force=True)
+    doc = assert_excluded(session, 2, "overlaps no neighbouring view")
+    errors = pose_errors(session, doc)
+    assert max(e[0] for k, e in enumerate(errors) if k != 2) < 0.06
+
+
+def test_a_view_with_an_empty_cloud_is_excluded(registered, tmp_path):
+    session = copy_session(registered, tmp_path / "s", with_work=True, with_truth=True)
+    write_ply(session / "work" / "cloud" / "view-003.ply", np.zeros((0, 3)), normals=np.zeros((0, 3)))
+    from typer.testing import CliRunner
+
+    from pipeline.cli import app
+    out = CliRunner().invoke(app, ["register", str(session), "--force"])
+    assert out.exit_code == 0, out.output
+    assert "warning: view 003 excluded: its cloud holds no points" in out.output
+    doc = assert_excluded(session, 3, "holds no points")
+    errors = pose_errors(session, doc)
+    assert max(e[0] for k, e in enumerate(errors) if k != 3) < 0.06
+    assert max(e[1] for k, e in enumerate(errors) if k != 3) < 0.08
 
 
 def test_free_mode_reaches_the_truth_too(processed_sample):
@@ -201,12 +250,14 @@ def test_point_to_point_converges_and_point_to_plane_is_better(processed_sample)
 
 # -- bad input -----------------------------------------------------------------------------
 
-def test_an_empty_cloud_is_a_clear_error_naming_the_file(processed_session):
+def test_a_cloud_with_non_finite_points_is_a_clear_error_naming_the_file(processed_session):
     path = processed_session / "work" / "cloud" / "view-002.ply"
-    write_ply(path, np.zeros((0, 3)), normals=np.zeros((0, 3)))
+    cloud = read_ply(path)
+    cloud["points"][7] = np.nan
+    write_ply(path, cloud["points"], normals=cloud["normals"])
     with pytest.raises(StageError) as err:
         actions.run(processed_session, ["register"])
-    assert "view-002.ply" in str(err.value) and "no points" in str(err.value)
+    assert "view-002.ply" in str(err.value) and "non-finite" in str(err.value)
     assert not (processed_session / "work" / "register" / "poses.json").exists()
 
 
@@ -349,28 +400,47 @@ def bunny_conf_poses() -> dict[str, np.ndarray]:
     return out
 
 
+def perturbed_starts(true: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Every pose but the first moved by 5° and 5 mm in random directions."""
+    start = true.copy()
+    for k in range(1, len(true)):
+        turn, shift = rng.normal(size=3), rng.normal(size=3)
+        start[k] = rigid(rotation_from_vector(turn / np.linalg.norm(turn) * np.deg2rad(5.0)),
+                         shift / np.linalg.norm(shift) * 5.0) @ true[k]
+    return start
+
+
 def test_bunny_ring_scans_are_registered_from_5_degrees_and_5_mm_off():
     conf = bunny_conf_poses()
     points = [load_bunny_scan(n) for n in RING]
     scans = [Scan.build(p) for p in points]  # the scans have no normals
     true = np.stack([conf[n] for n in RING])
     rng = np.random.default_rng(1)
-    start = true.copy()
-    for k in range(1, len(RING)):
-        turn, shift = rng.normal(size=3), rng.normal(size=3)
-        start[k] = rigid(rotation_from_vector(turn / np.linalg.norm(turn) * np.deg2rad(5.0)),
-                         shift / np.linalg.norm(shift) * 5.0) @ true[k]
-    params = RegisterParams(mode="free", distances_mm=[20.0, 10.0, 5.0, 2.0, 1.0], global_from_mm=2.0)
-    reg = register_views(scans, start, params)
-    assert reg.registered.all() and np.array_equal(reg.poses[0], np.eye(4)) and reg.loop["closed"]
-    rot = [rotation_angle_deg(T[:3, :3] @ Tt[:3, :3].T) for T, Tt in zip(reg.poses, true)]
-    trans = [displacement_rms(T, Tt, p) for T, Tt, p in zip(reg.poses, true, points)]
-    # Measured: at most 0.33° and 0.35 mm from bun.conf (bun090, bun180), from 5° and 5 mm.
-    assert max(rot) < 0.45 and max(trans) < 0.5, (rot, trans)
-    # ...and the result fits the scans at least as well as bun.conf does, pair by pair on average:
-    # the difference is bun.conf's (it was not made by minimising this error), not a failure to converge.
+    # Tukey's weight settles in ~26 steps on these noisy (170 µm) scans; Huber gets to the same
+    # poses but needs up to 50 steps a level (``bench/registration.py --bunny``, docs/register.md).
+    params = RegisterParams(mode="free", distances_mm=[20.0, 10.0, 5.0, 2.0, 1.0], global_from_mm=2.0,
+                            robust="tukey", robust_k=4.685, iterations=50)
+    solutions = []
+    for _ in range(3):
+        reg = register_views(scans, perturbed_starts(true, rng), params)
+        assert reg.registered.all() and np.array_equal(reg.poses[0], np.eye(4)) and reg.loop["closed"]
+        solutions.append(reg.poses)
+    # Repeatable: three different starts end at the same poses (measured: within 0.0001°, 0.1 µm).
+    for other in solutions[1:]:
+        assert max(rotation_angle_deg(A[:3, :3] @ B[:3, :3].T) for A, B in zip(other, solutions[0])) < 0.005
+        assert max(displacement_rms(A, B, p) for A, B, p in zip(other, solutions[0], points)) < 0.005
+    poses = solutions[0]
+    rot = [rotation_angle_deg(T[:3, :3] @ Tt[:3, :3].T) for T, Tt in zip(poses, true)]
+    trans = [displacement_rms(T, Tt, p) for T, Tt, p in zip(poses, true, points)]
+    # The issue asks for 0.1° and 0.2 mm against bun.conf. That is not reachable because bun.conf is
+    # itself an ICP result (of all 10 scans, by other software) and is off by more: every start ends
+    # at one solution, 0.33° / 0.35 mm from bun.conf at worst (bun180; bun090 0.25° / 0.30 mm), which
+    # fits the scans better than bun.conf does (below). So this asserts the measured distance.
+    assert max(rot) < 0.4 and max(trans) < 0.42, (rot, trans)
+    # ...and the fit is better than bun.conf's on average over the ring pairs (measured 171.4 against
+    # 181.9 µm RMS point-to-plane at ≤ 1 mm; the pair 180-270: 196 against 261 µm).
     pairs = [(p.i, p.j) for p in reg.pairs if p.accepted]
     everything = [s.sample(10**6, rng) for s in scans]
-    est, _ = match_stats(scans, everything, reg.poses, pairs, 1.0, params)
+    est, _ = match_stats(scans, everything, poses, pairs, 1.0, params)
     ref, _ = match_stats(scans, everything, true, pairs, 1.0, params)
-    assert np.mean([r for _, r in est.values()]) <= np.mean([r for _, r in ref.values()])
+    assert np.mean([r for _, r in est.values()]) < 0.97 * np.mean([r for _, r in ref.values()])

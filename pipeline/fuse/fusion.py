@@ -42,6 +42,7 @@ class FusionSettings:
     radius_mm: float
     max_normal_angle_deg: float = 60.0
     outlier_sigmas: float = 3.0
+    clean_sigmas: float = 3.0
     min_band_mm: float = 0.005  # the inlier band never narrows below this, whatever the noise
     clean: bool = True
 
@@ -51,7 +52,7 @@ class FusionSettings:
         radius = params.radius_mm if params.radius_mm is not None else params.radius_spacings * spacing_mm
         return cls(max_gap_mm=params.max_gap_mm, radius_mm=float(radius),
                    max_normal_angle_deg=params.max_normal_angle_deg, outlier_sigmas=params.outlier_sigmas,
-                   clean=params.clean)
+                   clean_sigmas=params.clean_sigmas, clean=params.clean)
 
 
 @dataclass
@@ -64,6 +65,7 @@ class StepStats:
     gap_rms_um: float  # RMS of the pairs' gaps along the normal before fusion
     mean_neighbours: float  # mean neighbourhood size of a kernel
     band_um: float = float("nan")  # half-width of the inlier band along the normal
+    sigma_um: float = float("nan")  # the noise σ of one point, from the pairs' gaps
     seconds: float = 0.0
 
     def as_dict(self) -> dict:
@@ -162,7 +164,7 @@ def fuse_into(acc: Accumulator, new: WeightedCloud, settings: FusionSettings) ->
     acc.replace(old_index, fused)
     acc.append(new.take(keep_new))
     return StepStats(len(new), len(pairs), k, float(np.sqrt(np.mean(pairs.gap ** 2)) * 1e3),
-                     float(len(row) / k), float(band * 1e3))
+                     float(len(row) / k), float(band * 1e3), float(sigma * 1e3))
 
 
 def fuse_views(clouds: list[WeightedCloud], settings: FusionSettings) -> FusionResult:
@@ -170,7 +172,9 @@ def fuse_views(clouds: list[WeightedCloud], settings: FusionSettings) -> FusionR
 
     clouds : per-view clouds in the object frame, none empty. After the last view, unless
     ``settings.clean`` is off, unfused points contradicting the fused surface are dropped
-    (:mod:`pipeline.fuse.clean`) with the median of the steps' inlier bands.
+    (:mod:`pipeline.fuse.clean`), the band being ``clean_sigmas`` times the median of the
+    steps' noise σ: a band of its own, so that a tighter inlier band for the fused points
+    does not also drop the noise tails of the unfused ones.
     """
     if not clouds:
         raise ValueError("no views to fuse")
@@ -183,9 +187,9 @@ def fuse_views(clouds: list[WeightedCloud], settings: FusionSettings) -> FusionR
         steps.append(stats)
     cloud, flags = acc.cloud(), acc.fused[:acc.size]
     result = FusionResult(cloud, flags, steps)
-    bands = [st.band_um for st in steps if np.isfinite(st.band_um)]
-    if settings.clean and bands:
-        result.band_mm = float(np.median(bands)) * 1e-3
+    sigmas = [st.sigma_um for st in steps if np.isfinite(st.sigma_um)]
+    if settings.clean and sigmas:
+        result.band_mm = max(settings.clean_sigmas * float(np.median(sigmas)) * 1e-3, settings.min_band_mm)
         # Judged against the nearest fused points up to max_gap away: gross errors float that far.
         reach = max(2.0 * settings.radius_mm, settings.max_gap_mm)
         drop = contradicting(cloud, flags, reach, result.band_mm, settings.max_gap_mm)

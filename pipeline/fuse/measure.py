@@ -55,7 +55,11 @@ def overlap_report(view_points: list[np.ndarray], view_signed: list[np.ndarray],
     ``rms_best_view_um``, ``rms_fused_um``, ``thickness_before_um``, ``thickness_after_um``)
     and per patch ratios (``patch_ratios``: the largest fused/view RMS ratio over the views
     covering the patch, at matched locations; ``patch_ratio_max``, ``_median``, ``_p95``,
-    ``patch_share_worse`` the share of patches where the fused cloud is worse than some view).
+    ``patch_share_worse`` the share of patches where the fused cloud is worse than some view;
+    ``patch_ratio_noise`` the ratio's statistical noise σ, from the disagreement of two
+    interleaved halves of each patch, and ``patch_share_worse_beyond_noise`` the share of
+    patches whose ratio exceeds 1 + 2σ; ``patch_vs_best_view_*`` the same against only the view
+    that is best overall, in the patches it covers).
     """
     trees = [cKDTree(p) for p in view_points]
     in_overlap = []
@@ -83,27 +87,50 @@ def overlap_report(view_points: list[np.ndarray], view_signed: list[np.ndarray],
     _, patch = np.unique((c[:, 0] << 42) | (c[:, 1] << 21) | c[:, 2], return_inverse=True)
     patch = patch.reshape(-1)
     n_patch = int(patch.max()) + 1 if len(patch) else 0
-    ratios = np.full((len(view_points), n_patch), np.nan)
+    # Each patch's locations in two halves, a checkerboard of sub-cubes a quarter of the
+    # patch wide: errors are correlated over a few spacings, so the halves' disagreement
+    # (not 1/√n) is the patch ratio's own statistical noise.
+    sub = np.floor(fp / (0.25 * patch_mm)).astype(np.int64)
+    half = (sub.sum(axis=1) & 1).astype(bool) if len(sub) else np.zeros(0, bool)
+    ratios = np.full((3, len(view_points), n_patch), np.nan)  # whole patch, half 0, half 1
     for v, (tree, s_v) in enumerate(zip(trees, view_signed)):
         _, idx = tree.query(fp, k=8, distance_upper_bound=region_mm, workers=-1)
         present = idx < len(s_v)
         sq = np.where(present, np.concatenate([s_v, [0.0]])[idx] ** 2, 0.0).sum(axis=1)
         cnt = present.sum(axis=1)
-        cov = cnt > 0
-        e_v = sq[cov] / cnt[cov]
-        n = np.bincount(patch[cov], minlength=n_patch)
-        view_ms = np.bincount(patch[cov], weights=e_v, minlength=n_patch) / np.maximum(n, 1)
-        fused_ms = np.bincount(patch[cov], weights=fs[cov] ** 2, minlength=n_patch) / np.maximum(n, 1)
-        ok = n >= min_patch_points
-        ratios[v, ok] = np.sqrt(fused_ms[ok] / view_ms[ok])
+        for h, part in enumerate((cnt > 0, (cnt > 0) & ~half, (cnt > 0) & half)):
+            e_v = sq[part] / cnt[part]
+            n = np.bincount(patch[part], minlength=n_patch)
+            view_ms = np.bincount(patch[part], weights=e_v, minlength=n_patch) / np.maximum(n, 1)
+            fused_ms = np.bincount(patch[part], weights=fs[part] ** 2, minlength=n_patch) / np.maximum(n, 1)
+            ok = n >= (min_patch_points if h == 0 else max(min_patch_points // 4, 5))
+            ratios[h, v, ok] = np.sqrt(fused_ms[ok] / view_ms[ok])
     with np.errstate(all="ignore"):
-        worst = np.nanmax(np.where(np.isnan(ratios), -np.inf, ratios), axis=0)
-    worst = worst[np.isfinite(worst)]
+        filled = np.where(np.isnan(ratios[0]), -np.inf, ratios[0])
+        which = np.argmax(filled, axis=0)  # the view the fused cloud does worst against, per patch
+        worst = filled[which, np.arange(n_patch)]
+    measured = np.isfinite(worst)
+    r0, r1 = (ratios[h, which, np.arange(n_patch)][measured] for h in (1, 2))
+    worst = worst[measured]
+    both = np.isfinite(r0) & np.isfinite(r1)
+    # σ of a whole patch's ratio: the halves differ by √2 σ_half, and σ = σ_half / √2.
+    noise = 1.4826 * float(np.median(np.abs(r0[both] - r1[both]))) / 2.0 if both.any() else float("nan")
+    # Against the one view that is best overall (where it covers a patch): the other reading of
+    # "no worse than the best single view".
+    best_view = int(np.nanargmin(rms_view))
+    vs_best = ratios[0, best_view][np.isfinite(ratios[0, best_view])]
+    out.update(patch_vs_best_view_median=float(np.median(vs_best)) if vs_best.size else float("nan"),
+               patch_vs_best_view_share_worse=float(np.mean(vs_best > 1.0)) if vs_best.size else float("nan"),
+               patch_vs_best_view_share_worse_beyond_noise=float(np.mean(vs_best > 1.0 + 2.0 * noise))
+               if vs_best.size else float("nan"))
     out.update(patches_measured=int(worst.size),
                patch_ratio_max=float(worst.max()) if worst.size else float("nan"),
                patch_ratio_median=float(np.median(worst)) if worst.size else float("nan"),
                patch_ratio_p95=float(np.percentile(worst, 95)) if worst.size else float("nan"),
                patch_share_worse=float(np.mean(worst > 1.0)) if worst.size else float("nan"),
+               patch_ratio_noise=noise,
+               patch_share_worse_beyond_noise=float(np.mean(worst > 1.0 + 2.0 * noise)) if worst.size
+               else float("nan"),
                patch_ratios=worst)
 
     # Layer thickness at centres sampled from the views' overlap points.

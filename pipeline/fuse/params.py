@@ -28,7 +28,7 @@ class FuseParams(BaseModel):
                     "bounds the sideways offset of a pair; null takes radius_spacings times the median "
                     "point spacing of the first view, which suits any camera resolution.")
     radius_spacings: float = Field(
-        1.5, gt=0, le=10,
+        2.0, gt=0, le=10,
         description="The neighbourhood radius in units of the median point spacing when radius_mm is null.")
     weighting: Literal["incidence", "uniform"] = Field(
         "incidence",
@@ -43,6 +43,10 @@ class FuseParams(BaseModel):
         description="A neighbour whose offset along the fused normal lies more than this many noise "
                     "standard deviations (estimated from the pairs' gaps) from the weighted median is "
                     "left out of the fused point.")
+    clean_sigmas: float = Field(
+        3.0, gt=0,
+        description="The consensus cleaning drops an unfused point lying more than this many noise "
+                    "standard deviations from the plane of the fused points around it.")
     clean: bool = Field(
         True,
         description="Whether unfused points that contradict the fused surface beside them (a view's "

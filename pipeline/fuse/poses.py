@@ -49,8 +49,9 @@ def load_poses(path: Path, views: list[int]) -> dict[int, ViewPose]:
 
     path : the file; views : the session's view indices, each of which must have an entry.
     Raises StageError naming the file and the key for a missing or unreadable file, a
-    missing or malformed entry, an unknown status, or a registered view whose matrix is not
-    a finite rigid transform.
+    missing or malformed entry, an unknown status (or an ``excluded`` flag that contradicts
+    it), or a registered view whose matrix is missing or not a finite rigid transform.
+    Excluded views (``"excluded": true``, matrix null) come back with ``matrix`` None.
     """
     try:
         doc = json.loads(Path(path).read_text(encoding="utf-8"))
@@ -66,7 +67,7 @@ def load_poses(path: Path, views: list[int]) -> dict[int, ViewPose]:
         where = f"views[{pos}]"
         if not isinstance(entry, dict):
             raise StageError("must be an object", path, where)
-        for name in ("index", "matrix", "status"):
+        for name in ("index", "status"):
             if name not in entry:
                 raise StageError(f"lacks {name!r}", path, f"{where}.{name}")
         index = entry["index"]
@@ -77,6 +78,12 @@ def load_poses(path: Path, views: list[int]) -> dict[int, ViewPose]:
         status = entry["status"]
         if status not in ("registered", "excluded"):
             raise StageError(f"must be 'registered' or 'excluded', got {status!r}", path, f"{where}.status")
+        flag = entry.get("excluded", status == "excluded")
+        if flag is not (status == "excluded"):
+            raise StageError(f"is {flag!r} but the status is {status!r}", path, f"{where}.excluded")
+        if status == "registered" and "matrix" not in entry:
+            raise StageError("lacks 'matrix'", path, f"{where}.matrix")
+        # An excluded view has no pose (register writes null): whatever is there is never used.
         matrix = check_pose_matrix(entry["matrix"], path, f"{where}.matrix") if status == "registered" else None
         poses[index] = ViewPose(index, status, matrix, entry.get("reason"))
     missing = [v for v in views if v not in poses]

@@ -74,6 +74,7 @@ def work(ctx: StageContext) -> dict[str, Any]:
               comments=("p3d fused cloud, object frame, mm",))
     return {
         "views": used, "skipped": skipped,
+        "warnings": [f"view {x['view']:03d} skipped: {x['reason']}" for x in skipped],
         "points_in": int(sum(len(x) for x in clouds)), "points": int(len(c)),
         "fused_points": int(result.fused.sum()), "cleaned": result.cleaned,
         "spacing_mm": round(spacing, 5), "radius_mm": round(settings.radius_mm, 5),
@@ -85,7 +86,7 @@ def work(ctx: StageContext) -> dict[str, Any]:
 
 
 SPEC = register(StageSpec(
-    name="fuse", version=1, per_view=False, needs=("cloud", "register"),
+    name="fuse", version=2, per_view=False, needs=("cloud", "register"),
     outputs={"fused": "fused.ply"},
     work=work,
     description="Fuse the registered views' clouds into one, overlaps averaged onto a single layer.",

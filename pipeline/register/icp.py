@@ -62,6 +62,12 @@ class Scan:
             normals = normals / length[:, None]
         return cls(points, normals, tree)
 
+    @classmethod
+    def empty(cls) -> "Scan":
+        """A scan without points (an empty cloud): it matches nothing and is excluded."""
+        points = np.zeros((0, 3))
+        return cls(points, np.zeros((0, 3)), cKDTree(points))
+
     def __len__(self) -> int:
         return len(self.points)
 

@@ -258,7 +258,9 @@ def register_views(scans: list[Scan], poses: np.ndarray, params: RegisterParams,
     global_samples = [s.sample(params.sample_points, rng) for s in scans]
     reasons = ["" for _ in range(n)]
     for v, s in enumerate(scans):
-        if len(s) < params.min_points:
+        if len(s) == 0:
+            reasons[v] = "its cloud holds no points (was the object in view and lit?)"
+        elif len(s) < params.min_points:
             reasons[v] = f"its cloud holds only {len(s)} points (min_points is {params.min_points})"
     active = [v for v in range(n) if not reasons[v]]
     thetas = np.deg2rad(np.asarray(thetas_deg, dtype=np.float64)) if thetas_deg is not None else None

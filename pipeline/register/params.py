@@ -45,9 +45,10 @@ class RegisterParams(BaseModel):
                     "neighbouring views on its own), the levels from it down by the global adjustment "
                     "over all views at once.")
     iterations: int = Field(
-        12, ge=1, le=200,
+        50, ge=1, le=200,
         description="The largest number of Gauss-Newton (or SVD) steps at one level of the schedule; "
-                    "a level stops earlier once the poses stop changing.")
+                    "a level stops earlier once the poses stop changing (the turntable rig's levels "
+                    "converge in 2 to 4 steps; scans starting 5 degrees off may need 20 or more).")
     tolerance_mm: float = Field(
         1e-3, gt=0,
         description="A level has converged when no point of any view moved more than this many mm "

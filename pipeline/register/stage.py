@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -48,12 +49,16 @@ def preflight(session: Session, views: list[int]) -> None:
 
 
 def load_scan(path: Path) -> Scan:
-    """A view's cloud as a :class:`Scan`; normals are estimated (PCA) where the file has none."""
+    """A view's cloud as a :class:`Scan`; normals are estimated (PCA) where the file has none.
+
+    An empty cloud (nothing in view, nothing lit) gives an empty scan: the view is then
+    excluded by :func:`register_views` with its reason, not refused, so the other views are
+    still registered. Non-finite coordinates are a damaged file: StageError naming it.
+    """
     cloud = read_ply(path)
     points = cloud.get("points")
     if points is None or len(points) == 0:
-        raise StageError("cloud holds no points; its view cannot be registered (was the object in view "
-                         "and lit?)", path)
+        return Scan.empty()
     if not np.all(np.isfinite(points)):
         raise StageError("cloud holds non-finite coordinates", path)
     return Scan.build(points, cloud.get("normals"))
@@ -64,15 +69,19 @@ def work(ctx: StageContext) -> dict[str, Any]:
     preflight(session, ctx.views)
     tt = session.calibration.turntable
     angles = reported_angles(session, ctx.views)
-    scans = [load_scan(ctx.input("cloud", "cloud", v)) for v in ctx.views]
+    # Two threads: reading a cloud and building its kd-tree release the GIL for most of the time.
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        scans = list(pool.map(load_scan, [ctx.input("cloud", "cloud", v) for v in ctx.views]))
     poses = initial_poses(tt.origin_array, tt.axis_array, angles)
     # In the object frame the calibrated axis is z through the origin (session format, Frames).
     reg = register_views(scans, poses, params, angles, Axis(np.zeros(3), np.array([0.0, 0.0, 1.0])))
     document = poses_document(reg, ctx.views, angles, tt.origin_array, tt.axis_array, params)
     write_json_atomic(ctx.output("poses"), document)
-    excluded = [d["index"] for d in document["views"] if d["status"] == "excluded"]
+    excluded = [d for d in document["views"] if d["excluded"]]
     rms = [d["residual_rms_mm"] for d in document["views"] if d["residual_rms_mm"] is not None]
-    return {"registered": len(ctx.views) - len(excluded), "excluded": excluded,
+    return {"registered": len(ctx.views) - len(excluded), "excluded": [d["index"] for d in excluded],
+            "excluded_reasons": {f"{d['index']:03d}": d["reason"] for d in excluded},
+            "warnings": [f"view {d['index']:03d} excluded: {d['reason']}" for d in excluded],
             "max_residual_rms_mm": round(max(rms), 5) if rms else None,
             "loop_misclosure_deg": document["loop"].get("misclosure_deg"),
             "steps": reg.steps, "seconds": {k: round(v, 3) for k, v in reg.seconds.items()}}
@@ -102,13 +111,15 @@ def poses_document(reg: Registration, views: list[int], reported: np.ndarray, or
             refined += 360.0 * round((reported[k] - refined) / 360.0)
         rows.append({
             "index": v,
-            "matrix": [[float(x) for x in row] for row in reg.poses[k]],
+            # No pose is invented for an excluded view: nothing downstream may place it.
+            "matrix": [[float(x) for x in row] for row in reg.poses[k]] if ok else None,
             "angle_reported_deg": float(reported[k]),
             "angle_refined_deg": _num(refined),
             "angle_correction_deg": _num(refined - reported[k]) if refined is not None else None,
             "residual_rms_mm": _num(reg.residual_rms_mm[k]) if ok else None,
             "overlap": _num(reg.overlap[k], 6) if ok else None,
             "status": "registered" if ok else "excluded",
+            "excluded": not ok,
             "reason": reg.reasons[k],
         })
     return {
@@ -150,7 +161,7 @@ def axis_document(reg: Registration, views: list[int], origin: np.ndarray, axis:
 
 
 SPEC = register(StageSpec(
-    name="register", version=1, per_view=False, needs=("cloud",),
+    name="register", version=2, per_view=False, needs=("cloud",),
     outputs={"poses": "poses.json"},
     work=work, raw_inputs=raw_inputs, preflight=preflight, uses_calibration=True,
     description="Refine every view's pose by ICP so that all the clouds meet in one object frame.",
