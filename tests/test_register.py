@@ -385,19 +385,10 @@ def load_bunny_scan(name: str) -> np.ndarray:
 
 
 def bunny_conf_poses() -> dict[str, np.ndarray]:
-    """bun.conf as 4x4 scan→world poses in mm: p_world = Rᵀ·p_scan + t, R from (x, y, z, w)."""
-    out = {}
-    for line in (BUNNY / "bun.conf").read_text().splitlines():
-        w = line.split()
-        if not w or w[0] != "bmesh":
-            continue
-        t = np.array(w[2:5], dtype=float) * 1000.0
-        x, y, z, q = (float(v) for v in w[5:9])
-        R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * q), 2 * (x * z + y * q)],
-                      [2 * (x * y + z * q), 1 - 2 * (x * x + z * z), 2 * (y * z - x * q)],
-                      [2 * (x * z - y * q), 2 * (y * z + x * q), 1 - 2 * (x * x + y * y)]])
-        out[w[1].removesuffix(".ply")] = rigid(R.T, t)
-    return out
+    """bun.conf as 4x4 scan→world poses in mm (the reader is shared with the benchmark)."""
+    from bench.registration import bunny_conf_poses as read_conf
+
+    return read_conf(BUNNY)
 
 
 def perturbed_starts(true: np.ndarray, rng: np.random.Generator) -> np.ndarray:
