@@ -8,7 +8,7 @@ VIEWS  ?= 8
 STAMP  := $(shell date +%Y%m%d-%H%M%S)
 SCAN   ?= sessions/scan-$(STAMP)
 
-.PHONY: scan resume test bench samples clean-work system-deps
+.PHONY: scan resume test bench bench-stages bench-calibration bench-capture samples clean-work system-deps
 
 $(VENV)/.installed: pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -40,6 +40,24 @@ test: $(VENV)/.installed
 ## bench: accuracy and speed tables against the issue targets.
 bench: $(VENV)/.installed
 	$(PY) -m bench.run
+
+## bench-stages: the later stages' tables on the same session (register vs Open3D, register+fuse+simplify,
+## mesh methods, export formats at 2 M points / 1 M faces, render, report size and load time). Needs make bench first.
+BENCH_SESSION := build/bench/full-8v
+bench-stages: $(VENV)/.installed
+	$(P3D) run $(BENCH_SESSION) --to simplify
+	$(PY) -m bench.register_vs_open3d
+	$(PY) -m bench.fuse_simplify
+	$(PY) -m bench.mesh
+	$(PY) -m bench.export --skip-read iges
+	$(PY) -m bench.render
+	$(PY) -m bench.report
+
+## bench-calibration / bench-capture: render their own full-resolution sessions (long: tens of minutes).
+bench-calibration: $(VENV)/.installed
+	$(PY) -m bench.calibration
+bench-capture: $(VENV)/.installed
+	$(PY) -m bench.capture_overlap --width 1024 --views 8 --full
 
 ## samples: re-render the small checked-in sample sessions under sessions/.
 samples: $(VENV)/.installed
