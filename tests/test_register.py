@@ -13,7 +13,6 @@ Full-resolution figures are in ``docs/register.md``.
 
 from __future__ import annotations
 
-import gzip
 import json
 from pathlib import Path
 
@@ -372,16 +371,10 @@ def test_turntable_model_is_the_session_frame_and_its_basis_is_its_derivative():
 # -- real data: the Stanford bunny's range scans ----------------------------------------------
 
 def load_bunny_scan(name: str) -> np.ndarray:
-    """(n, 3) points of one range scan in its scanner frame, mm (the files are in metres)."""
-    with gzip.open(BUNNY / f"{name}.ply.gz", "rt") as f:
-        count = 0
-        for line in f:
-            if line.startswith("element vertex"):
-                count = int(line.split()[2])
-            if line.startswith("end_header"):
-                break
-        rows = [next(f) for _ in range(count)]
-    return np.array(" ".join(rows).split(), dtype=np.float64).reshape(count, 3) * 1000.0
+    """(n, 3) points of one range scan in its scanner frame, mm (the reader is the benchmark's)."""
+    from bench.registration import load_bunny_scan as read_scan
+
+    return read_scan(name, BUNNY)
 
 
 def bunny_conf_poses() -> dict[str, np.ndarray]:
