@@ -143,6 +143,32 @@ def cloud_difference(scan: Path, calibration: Path, work: Path) -> list[tuple]:
     return rows
 
 
+def object_frame_difference(scan: Path, copy: Path, calibration: Path) -> dict[str, float]:
+    """What a user gets: ``copy`` (the scan's clouds from ``calibration``) registered and fused,
+    against the scan fused with the true calibration, both in the object frame.
+
+    A camera frame turned a little moves the turntable axis found in it the same way, so the
+    object frame, and the fused cloud, need not move with it. Returns RMS / median µm between
+    the fused clouds and each fused cloud's RMS µm to the true surface (``<scan>.truth``).
+    """
+    from pipeline.metrics import SurfaceDistance
+
+    actions.run(scan, ["register", "fuse"])
+    actions.run(copy, ["register", "fuse"], calibration=calibration)
+    true_fused = read_ply(scan / "work" / "fuse" / "fused.ply")["points"]
+    got_fused = read_ply(copy / "work" / "fuse" / "fused.ply")["points"]
+    d, _ = cKDTree(true_fused).query(got_fused, workers=2)
+    out = {"fused_um": float(np.sqrt(np.mean(d ** 2)) * 1e3), "fused_median_um": float(np.median(d) * 1e3)}
+    obj = truth_dir(scan) / "object.ply"
+    if obj.is_file():
+        mesh = read_ply(obj)
+        surface = SurfaceDistance(mesh["points"], mesh["faces"])
+        for key, pts in (("truth_true_cal_um", true_fused), ("truth_recovered_cal_um", got_fused)):
+            dist, _ = surface(pts)
+            out[key] = float(np.sqrt(np.mean(dist ** 2)) * 1e3)
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--calib", type=Path, default=ROOT / "build" / "bench" / "calib-full",
@@ -172,6 +198,8 @@ def main() -> None:
         clouds = cloud_difference(args.scan, out, args.work / model) if args.scan.is_dir() else []
         err["cloud_um"] = float(np.sqrt(np.mean([r[3] ** 2 for r in clouds]))) if clouds else float("nan")
         err["cloud_rigid_um"] = float(np.sqrt(np.mean([r[5] ** 2 for r in clouds]))) if clouds else float("nan")
+        if clouds:
+            err.update(object_frame_difference(args.scan, args.work / model / "scan", out))
         results[model] = (err, clouds)
         print(f"{model}: solved in {elapsed:.0f} s; report in {out.with_name('calibration.report.txt')}", flush=True)
 
@@ -187,8 +215,12 @@ def main() -> None:
             ("camera→projector translation error, mm", "t_mm", ""),
             ("turntable axis error, °", "axis_deg", "≤ 0.05"),
             ("turntable origin error, mm", "origin_mm", "≤ 0.1"),
-            ("scan clouds, recovered vs true calibration, RMS µm", "cloud_um", "≤ 20"),
+            ("scan clouds, recovered vs true calibration, camera frame, RMS µm", "cloud_um", ""),
             ("the same after the best rigid motion per view, RMS µm", "cloud_rigid_um", ""),
+            ("fused clouds, recovered vs true calibration, object frame, RMS / median µm",
+             ("fused_um", "fused_median_um"), "≤ 20"),
+            ("fused cloud to the true surface, true / recovered calibration, RMS µm",
+             ("truth_true_cal_um", "truth_recovered_cal_um"), ""),
             ("fit time after decoding (noisy: shared CPU), s", "seconds", "")]
     models = list(results)
     print()
