@@ -8,7 +8,7 @@ VIEWS  ?= 8
 STAMP  := $(shell date +%Y%m%d-%H%M%S)
 SCAN   ?= sessions/scan-$(STAMP)
 
-.PHONY: scan resume test bench bench-stages bench-calibration bench-capture samples clean-work system-deps
+.PHONY: scan resume calibrate-sim test bench bench-stages bench-calibration bench-capture samples clean-work system-deps
 
 $(VENV)/.installed: pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -26,6 +26,14 @@ scan: $(VENV)/.installed
 	@echo "exports:  $(SCAN)/exports/  (DXF, STL, IGES, OBJ, 3DS, XYZ, PLY)"
 	@echo "previews: $(SCAN)/work/render/  (contact sheet: $(SCAN)/work/render/contact-sheet.png)"
 	@echo "report:   $(SCAN)/report.html"
+
+## calibrate-sim: render a calibration session with the virtual rig and calibrate from it
+## (make calibrate-sim CAL=sessions/calib-… WIDTH=1024; writes CAL.calibration.json and its report).
+CAL   ?= sessions/calib-$(STAMP)
+WIDTH ?= 2048
+calibrate-sim: $(VENV)/.installed
+	$(P3D) capture-calibration $(CAL) --width $(WIDTH)
+	$(P3D) calibrate $(CAL) -o $(CAL).calibration.json
 
 ## resume: continue an interrupted capture, then run every stage (make resume SCAN=sessions/scan-…).
 resume: $(VENV)/.installed

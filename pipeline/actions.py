@@ -155,3 +155,24 @@ def capture(path: Path | str, rig: str = "sim", views: int | None = None, width:
     if processor is not None:
         result.processing = processor.finish()
     return result
+
+
+def capture_calibration_sim(path: Path | str, width: int = 2048, seed: int = 0, free_views: int = 14,
+                            table_angles_deg: tuple[float, ...] = (-40.0, -20.0, 0.0, 20.0, 40.0),
+                            progress: Callable[[int, int], None] | None = None) -> Path:
+    """Render a calibration session (pattern set gray-colrow-inv) with the virtual rig.
+
+    width : camera width in pixels (height 3/4 of it, same field of view); free_views : hand-held
+    board poses; table_angles_deg : turntable angles of the board-on-table views (none: no axis).
+    The true calibration goes beside the session, in ``<session>.truth/truth.json``.
+    """
+    from capture.sim.calibration_session import capture_calibration_session
+    from capture.sim.params import SimRigParams
+
+    if width < 256 or width % 4:
+        raise ConfigError(f"--width {width}: the virtual camera needs a width of at least 256 that divides by 4")
+    if free_views + len(table_angles_deg) < 3:
+        raise ConfigError("a calibration needs at least 3 board poses (free views plus table views)")
+    params = SimRigParams(camera_width=width, camera_height=width * 3 // 4, seed=seed)
+    return capture_calibration_session(Path(path), params, free_views=free_views,
+                                       table_angles_deg=tuple(table_angles_deg), progress=progress)

@@ -296,3 +296,27 @@ def test_merge_sessions_appends_views_and_truth(calib_session, tmp_path):
         same = (merged / "views" / f"{k:03d}" / "07.png").read_bytes() == \
             (calib_session / "views" / f"{k:03d}" / "07.png").read_bytes()
         assert same, k
+
+
+def test_capture_calibration_command_writes_a_calibration_session(tmp_path):
+    from typer.testing import CliRunner
+
+    from capture.sim.truth import truth_dir
+    from pipeline.cli import app
+    from pipeline.session import Session
+
+    path = tmp_path / "cal"
+    res = CliRunner().invoke(app, ["capture-calibration", str(path), "--width", "256", "--free-views", "2",
+                                   "--table-angle", "10"])
+    assert res.exit_code == 0, res.output
+    session = Session(path)
+    m = session.manifest
+    assert (m.kind, m.pattern_set, m.image_count) == ("calibration", "gray-colrow-inv", 42)
+    assert m.board is not None and tuple(m.board.inner_corners) == (9, 6)
+    assert session.view_indices() == [0, 1, 2]
+    assert all(len(session.image_paths(v)) == 42 and session.image_paths(v)[41].is_file() for v in range(3))
+    assert session.view_manifest(0).angle_deg is None and abs(session.view_manifest(2).angle_deg - 10) <= 1
+    assert (truth_dir(path) / "truth.json").is_file()
+
+    bad = CliRunner().invoke(app, ["capture-calibration", str(tmp_path / "bad"), "--width", "100"])
+    assert bad.exit_code == 2 and "width" in bad.output and not (tmp_path / "bad").exists()
