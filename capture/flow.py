@@ -27,7 +27,7 @@ from typing import Any, Callable, Protocol
 import numpy as np
 
 from capture.devices import Rig
-from capture.devices.patterns import BLACK, N_PATTERNS, PATTERN_SET, WHITE, pattern_images
+from capture.devices.patterns import BLACK, CALIBRATION_PATTERN_SET, PATTERN_SET, PROJECTED, WHITE
 from capture.devices.protocols import DeviceError, TurntableError
 from capture.rig_config import CaptureSettings
 from capture.session_writer import SessionWriter
@@ -136,40 +136,47 @@ def existing_views(root: Path) -> list[int]:
 
 @dataclass
 class Plan:
-    """Where a capture starts: the writer, the first new index and the angle of view 000 (if any)."""
+    """Where a capture starts: the writer, the first new index, the angle of view 000 (if any)
+    and the pattern set it projects (scans, or a calibration session's gray-colrow-inv)."""
 
     writer: ResumableWriter
     first: int
     start_angle: float | None
+    pattern_set: str = PATTERN_SET
 
 
 def prepare_session(root: Path, rig: Rig, settings: CaptureSettings, resume: bool,
-                    rig_record: dict[str, Any] | None = None) -> Plan:
+                    rig_record: dict[str, Any] | None = None, board: dict[str, Any] | None = None) -> Plan:
     """Create the session (or, with ``resume``, reopen it), ready for the next view.
 
     rig_record : more keys for session.json's ``rig`` (the capture plan, the rig config).
-    Resuming checks that the session was captured with this rig's pattern set, sizes and
-    calibration, removes what a killed capture left under ``views/.tmp-*``, and continues
-    after the last complete view (views must be 000 … k-1).
+    board : session.json's ``board`` for a calibration session (pattern set gray-colrow-inv);
+    None captures a scan. Resuming continues the session's own kind, checks that it was
+    captured with this rig's sizes and calibration, removes what a killed capture left under
+    ``views/.tmp-*``, and continues after the last complete view (views must be 000 … k-1).
     """
     root = Path(root)
-    writer = ResumableWriter(root, rig.calibration, rig.name, pattern_set=PATTERN_SET, kind="scan",
-                             rig_extra={**rig.extra, **(rig_record or {})})
+    pattern_set, kind = (CALIBRATION_PATTERN_SET, "calibration") if board else (PATTERN_SET, "scan")
+    if resume and Session(root).manifest_path.is_file():
+        pattern_set, kind = Session(root).manifest.pattern_set, Session(root).manifest.kind
+    writer = ResumableWriter(root, rig.calibration, rig.name, pattern_set=pattern_set, kind=kind,
+                             rig_extra={**rig.extra, **(rig_record or {})},
+                             manifest_extra={"board": board} if board else None)
     if not resume:
         if existing_views(root):
             raise SessionError("already holds views; capture into a new session folder, or continue this one "
                                "with --resume", Session(root).views_dir)
         writer.create()
-        return Plan(writer, 0, None)
+        return Plan(writer, 0, None, pattern_set)
     session = Session(root)
     if not session.manifest_path.is_file():
         raise SessionError("is not a session (no session.json); nothing to resume — capture without --resume",
                            root)
     m = session.manifest
     cal = rig.calibration
-    if m.pattern_set != PATTERN_SET or m.kind != "scan":
-        raise SessionError(f"is a {m.kind} session of pattern set {m.pattern_set}; this capture writes scans of "
-                           f"{PATTERN_SET}", session.manifest_path)
+    if m.pattern_set not in PROJECTED or PROJECTED[m.pattern_set][1] != m.kind:
+        raise SessionError(f"is a {m.kind} session of pattern set {m.pattern_set}, which this capture cannot "
+                           f"project", session.manifest_path)
     for dev, size in (("camera", m.camera), ("projector", m.projector)):
         c = getattr(cal, dev)
         if (c.width, c.height) != (size.width, size.height):
@@ -186,7 +193,7 @@ def prepare_session(root: Path, rig: Rig, settings: CaptureSettings, resume: boo
         raise SessionError(f"views are not 000 … {view_name(max(have))} in a row (missing: "
                            f"{', '.join(map(view_name, missing))}); --resume only appends", session.views_dir)
     start = session.view_manifest(0).angle_deg if have else None
-    return Plan(writer.reopen(), len(have), start)
+    return Plan(writer.reopen(), len(have), start, m.pattern_set)
 
 
 # -- the operator ------------------------------------------------------------------------
@@ -260,7 +267,8 @@ class CaptureFlow:
         self.progress = progress
         self.sleep, self.clock = sleep, clock
         w, h = rig.projector.size
-        self.patterns = pattern_images(w, h)
+        self.patterns = PROJECTED[plan.pattern_set][0](w, h)
+        self.calibrating = plan.pattern_set == CALIBRATION_PATTERN_SET
         self.result = CaptureResult(path=plan.writer.root, views=[], angles=[], last_view_at=None)
         self._angles = self._existing_angles()
 
@@ -273,13 +281,15 @@ class CaptureFlow:
         return [a for a in (s.view_manifest(i).angle_deg for i in range(self.plan.first)) if a is not None]
 
     # -- one view ------------------------------------------------------------------------
-    def capture_view(self, index: int) -> Path:
-        """Run the 20 patterns, check the frames and write view ``index`` whole; returns its folder.
+    def capture_view(self, index: int, on_table: bool = True) -> Path:
+        """Run the patterns, check the frames and write view ``index`` whole; returns its folder.
 
+        on_table : the view records the turntable angle (a scan; a calibration board fixed on the
+        table); False for a hand-held calibration pose, which has none.
         Raises DeviceError (nothing written) or, from the writer, OSError / SessionError.
         """
         cam, proj, table = self.rig.camera, self.rig.projector, self.rig.turntable
-        angle = table.angle()
+        angle = table.angle() if on_table else None
         frames = []
         period = 1.0 / self.settings.rate_hz if self.settings.rate_hz else 0.0
         t0 = self.clock()
@@ -292,7 +302,7 @@ class CaptureFlow:
                 self.sleep(self.settings.settle_s)
             frames.append(cam.grab())
         proj.show(self.patterns[BLACK])
-        moved = _angle_difference(table.angle(), angle)
+        moved = 0.0 if angle is None else _angle_difference(table.angle(), angle)
         if abs(moved) > self.settings.max_angle_change_deg:
             raise TableMoved(f"the table turned {moved:+.1f}° while the patterns ran; keep it still until the "
                              "view is written")
@@ -315,16 +325,17 @@ class CaptureFlow:
         self.result.views.append(index)
         self.result.angles.append(angle)
         self.result.last_view_at = self.clock()
-        self._angles.append(angle)
+        if angle is not None:
+            self._angles.append(angle)
         if self.processor is not None:
             self.processor.view_added(index)
         return folder
 
-    def _guarded(self, index: int, total: int, retry_on: tuple[type, ...] = ()) -> bool:
+    def _guarded(self, index: int, total: int, retry_on: tuple[type, ...] = (), on_table: bool = True) -> bool:
         """Capture view ``index``; on a fault raise CaptureAborted (or, for ``retry_on``, say why and
         return False so that the operator can try again)."""
         try:
-            self.capture_view(index)
+            self.capture_view(index, on_table)
         except retry_on as exc:
             self.say(f"view {view_name(index)} discarded: {exc.message}; press Enter to try again")
             return False
@@ -346,7 +357,7 @@ class CaptureFlow:
 
     def _view_bytes(self) -> int:
         c = self.rig.calibration.camera
-        return N_PATTERNS * c.width * c.height  # 8-bit grey, uncompressed: PNGs are smaller
+        return len(self.patterns) * c.width * c.height  # 8-bit grey, uncompressed: PNGs are smaller
 
     def _disk_nearly_full(self) -> bool:
         return shutil.disk_usage(self.root).free < 2 * self._view_bytes()
@@ -366,6 +377,9 @@ class CaptureFlow:
     # -- the modes -------------------------------------------------------------------------
     def run_auto(self, views: int, step_deg: float) -> CaptureResult:
         """Views ``first`` … ``views - 1``, the table turned to ``view 000's angle + i * step_deg``."""
+        if self.calibrating:
+            raise CaptureAborted("a calibration capture is interactive: the operator moves the board between "
+                                 "views (--interactive)", self.root)
         table = self.rig.turntable
         start = self.plan.start_angle
         for i in range(self.plan.first, views):
@@ -387,12 +401,20 @@ class CaptureFlow:
         return self.result
 
     def run_interactive(self, views: int, operator: Operator) -> CaptureResult:
-        """The operator turns the table and presses Enter per view; ``q`` ends, ``±deg`` turns a motorised table."""
+        """The operator turns the table and presses Enter per view; ``q`` ends, ``±deg`` turns a motorised table.
+
+        Calibration: Enter captures a hand-held board pose (no angle), ``t`` a pose with the board
+        fixed on the table (its angle recorded: those views give the turntable axis).
+        """
         table = self.rig.turntable
         index = self.plan.first
         self.say = operator.say  # advice and retries go to the operator's screen
-        operator.say(f"turn the table and press Enter to capture view {view_name(index)}; q ends"
-                     + ("; +deg / -deg turns the table" if table.motorised else ""))
+        if self.calibrating:
+            operator.say(f"place the board and press Enter to capture view {view_name(index)} (t: the board is "
+                         "fixed on the table; its angle is recorded); q ends")
+        else:
+            operator.say(f"turn the table and press Enter to capture view {view_name(index)}; q ends"
+                         + ("; +deg / -deg turns the table" if table.motorised else ""))
         while index < views:
             try:
                 shown = f"{table.angle():6.1f}°"
@@ -415,11 +437,15 @@ class CaptureFlow:
                 except DeviceError as exc:
                     raise self._aborted(index, exc.message) from exc
                 continue
-            if cmd:
+            on_table = not self.calibrating or cmd.lower() == "t"
+            if cmd and not (self.calibrating and cmd.lower() == "t"):
                 operator.say(f"unknown command {cmd!r}: Enter captures, q ends" +
+                             (", t captures a board on the table" if self.calibrating else "") +
                              (", +deg / -deg turns" if table.motorised else ""))
                 continue
-            if self._guarded(index, views, retry_on=(TableMoved, ExposureRejected)):
-                operator.say(f"view {view_name(index)} written at {self.result.angles[-1]:.1f}°")
+            if self._guarded(index, views, retry_on=(TableMoved, ExposureRejected), on_table=on_table):
+                angle = self.result.angles[-1]
+                operator.say(f"view {view_name(index)} written" +
+                             (f" at {angle:.1f}°" if angle is not None else " (hand-held board)"))
                 index += 1
         return self.result

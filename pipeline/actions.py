@@ -95,7 +95,8 @@ def capture(path: Path | str, rig: str = "sim", views: int | None = None, width:
             progress: Callable[[int, int], None] | None = None, resume: bool = False, mode: str | None = None,
             step_deg: float | None = None, process: bool = False, process_mode: str = "process",
             profile: str | None = None, sets: list[str] = (), calibration: Path | str | None = None,
-            say: Callable[[str], None] | None = None, operator=None, rig_factory=None):
+            say: Callable[[str], None] | None = None, operator=None, rig_factory=None,
+            board: dict | None = None):
     """Capture a session at ``path`` with a rig (``docs/capture.md``); returns a ``capture.flow.CaptureResult``.
 
     rig / rig_config : ``configs/rig-<rig>.yaml`` or the given file (on ``resume`` the config
@@ -103,7 +104,9 @@ def capture(path: Path | str, rig: str = "sim", views: int | None = None, width:
     overrides of the config. process : decode, cloud and register each view in the
     background while the next is captured (``profile``/``sets`` as for ``p3d run``).
     operator : who drives ``interactive`` mode (default: the terminal). rig_factory :
-    builds the devices from the config (tests wrap them to inject faults).
+    builds the devices from the config (tests wrap them to inject faults). board : capture a
+    calibration session of this board instead of a scan (see :func:`board_from_text`):
+    interactive, the 42 gray-colrow-inv patterns, no background processing.
     """
     from capture.background import BackgroundProcessor
     from capture.devices import build_rig
@@ -113,6 +116,15 @@ def capture(path: Path | str, rig: str = "sim", views: int | None = None, width:
     root = Path(path)
     config, config_file = load_rig(rig, rig_config, root, resume)
     config = _with_overrides(config, views, width, seed, mode, step_deg, config_file)
+    if board is not None:
+        if config.simulated:
+            raise ConfigError("the virtual rig renders calibration sessions with `p3d capture-calibration`")
+        if config.capture.mode != "interactive":
+            raise ConfigError("a calibration capture is interactive (--interactive): the operator moves the "
+                              "board between views")
+        if process:
+            raise ConfigError("--process runs the scan stages; a calibration session is calibrated with "
+                              "`p3d calibrate` after the capture")
     if process:
         resolve_config(profile, None, list(sets or ()))  # a bad --set fails now, not in the worker
     if rig_factory is not None:
@@ -125,7 +137,7 @@ def capture(path: Path | str, rig: str = "sim", views: int | None = None, width:
     plan_record = {"capture": {"mode": config.capture.mode, "views": config.capture.views,
                                "step_deg": config.capture.step_deg},
                    "config": dump_rig(config)}
-    plan = prepare_session(root, devices, config.capture, resume, plan_record)
+    plan = prepare_session(root, devices, config.capture, resume, plan_record, board=board)
     total = config.capture.views
     if plan.first >= total:
         if say:
@@ -155,6 +167,18 @@ def capture(path: Path | str, rig: str = "sim", views: int | None = None, width:
     if processor is not None:
         result.processing = processor.finish()
     return result
+
+
+def board_from_text(text: str) -> dict:
+    """``"9x6x20"`` (inner corners across, down; square side in mm) → session.json's ``board``."""
+    import re
+
+    match = re.fullmatch(r"\s*(\d+)\s*x\s*(\d+)\s*x\s*(\d+(?:\.\d*)?)\s*", text)
+    if not match or int(match.group(1)) < 2 or int(match.group(2)) < 2 or float(match.group(3)) <= 0:
+        raise ConfigError(f"--board {text!r} must look like 9x6x20: inner corners across and down (at least 2 "
+                          "each), then the square side in mm")
+    return {"type": "chessboard", "inner_corners": [int(match.group(1)), int(match.group(2))],
+            "square_mm": float(match.group(3))}
 
 
 def capture_calibration_sim(path: Path | str, width: int = 2048, seed: int = 0, free_views: int = 14,

@@ -353,3 +353,100 @@ def test_a_worker_that_dies_is_reported_not_waited_for(tmp_path):
     rep = proc.finish(timeout=30)
     assert time.monotonic() - t < 5
     assert not rep.registered and "background worker ended unexpectedly" in rep.errors[0]
+
+
+# -- calibration sessions on a (fake) real rig ---------------------------------------------
+class _Mirror:
+    """Projector + camera in one: the camera sees the projector's image scaled to its sensor, so
+    every camera pixel's true projector coordinate is known."""
+
+    def __init__(self, camera_size, projector_size):
+        self.camera_size, self.projector_size, self.shown = camera_size, projector_size, None
+
+    def open(self):
+        pass
+
+    def close(self):
+        pass
+
+    def show(self, image):
+        self.shown = image
+
+    def grab(self):
+        import cv2
+
+        w, h = self.camera_size
+        frame = cv2.resize(self.shown, (w, h), interpolation=cv2.INTER_NEAREST)
+        return np.clip(frame.astype(np.int16) * 0.8 + 20, 0, 255).astype(np.uint8)  # black level, gain
+
+
+class _MirrorProjector:
+    def __init__(self, mirror):
+        self.mirror, self.size = mirror, mirror.projector_size
+
+    def open(self):
+        pass
+
+    def close(self):
+        pass
+
+    def show(self, image):
+        self.mirror.show(image)
+
+
+class _MirrorCamera:
+    def __init__(self, mirror):
+        self.mirror, self.size = mirror, mirror.camera_size
+
+    def open(self):
+        pass
+
+    def close(self):
+        pass
+
+    def grab(self):
+        return self.mirror.grab()
+
+
+class _FixedTable:
+    motorised = False
+
+    def open(self):
+        pass
+
+    def close(self):
+        pass
+
+    def angle(self):
+        return 30.0
+
+
+def test_calibration_capture_projects_the_42_patterns_and_marks_table_views(tmp_path):
+    from capture.devices import Rig
+    from capture.flow import CaptureFlow, prepare_session
+    from capture.sim.rig import default_rig_calibration
+    from pipeline.calibrate.colrow import decode_colrow_files
+
+    cal = default_rig_calibration((320, 240), (160, 120))
+    mirror = _Mirror((320, 240), (160, 120))
+    rig = Rig("bench mirror", _MirrorCamera(mirror), _MirrorProjector(mirror), _FixedTable(), cal)
+    settings = CaptureSettings(mode="interactive", views=2, rate_hz=None, settle_s=0.0, exposure_check="off")
+    board = actions.board_from_text("9x6x20")
+    plan = prepare_session(tmp_path / "cal", rig, settings, resume=False, board=board)
+    op = ScriptedOperator(["", "t"])
+    CaptureFlow(rig, plan, settings).run_interactive(2, op)
+    s = Session(tmp_path / "cal")
+    assert (s.manifest.kind, s.manifest.pattern_set) == ("calibration", "gray-colrow-inv")
+    assert tuple(s.manifest.board.inner_corners) == (9, 6) and s.manifest.board.square_mm == 20.0
+    assert s.view_manifest(0).angle_deg is None and s.view_manifest(1).angle_deg == 30.0
+    assert "view 000 written (hand-held board)" in op.said and "view 001 written at 30.0°" in op.said
+    # What was projected decodes back to the projector pixel each camera pixel looks at.
+    dec = decode_colrow_files(s.image_paths(0), (160, 120), subpixel=False)
+    j, i = np.mgrid[0:240, 0:320]
+    assert dec.mask.mean() > 0.99
+    assert np.array_equal(dec.u[dec.mask], (i // 2)[dec.mask]) and np.array_equal(dec.v[dec.mask], (j // 2)[dec.mask])
+
+    with pytest.raises(Exception, match="calibration sessions with `p3d capture-calibration`"):
+        actions.capture(tmp_path / "sim-cal", rig_config=rig_yaml(tmp_path, mode="interactive"), board=board)
+    bad = CliRunner().invoke(app, ["capture", str(tmp_path / "x"), "--board", "9x6"])
+    assert bad.exit_code == 2 and "must look like 9x6x20" in bad.output

@@ -39,3 +39,34 @@ def pattern_image(pattern: int, width: int, height: int) -> np.ndarray:
 def pattern_images(width: int, height: int) -> list[np.ndarray]:
     """All 20 images in file order (00 white … 19 line shift 7), each (height, width) uint8."""
     return [pattern_image(k, width, height) for k in range(N_PATTERNS)]
+
+
+# -- gray-colrow-inv (calibration, 42 images) ----------------------------------------------
+CALIBRATION_PATTERN_SET = "gray-colrow-inv"
+N_CALIBRATION_PATTERNS = 42
+
+
+def _gray_bit_planes(n: int) -> list[np.ndarray]:
+    """(n,) bool per bit of the Gray code of 0 … n-1, most significant of GRAY_BITS first."""
+    code = np.arange(n)
+    gray = code ^ (code >> 1)
+    return [((gray >> bit) & 1).astype(bool) for bit in range(GRAY_BITS - 1, -1, -1)]
+
+
+def calibration_pattern_images(width: int, height: int) -> list[np.ndarray]:
+    """The 42 images of ``gray-colrow-inv`` in file order, each (height, width) uint8: white,
+    black, the 10 column Gray bits, the same inverted, the 10 row bits, the same inverted."""
+    def full(lit: np.ndarray, along_rows: bool) -> np.ndarray:
+        values = np.where(lit, np.uint8(255), np.uint8(0))
+        shape = (height, width)
+        return np.ascontiguousarray(np.broadcast_to(values[:, None] if along_rows else values, shape))
+
+    cols = [full(b, False) for b in _gray_bit_planes(width)]
+    rows = [full(b, True) for b in _gray_bit_planes(height)]
+    white, black = np.full((height, width), 255, np.uint8), np.zeros((height, width), np.uint8)
+    return [white, black, *cols, *[255 - c for c in cols], *rows, *[255 - r for r in rows]]
+
+
+#: Pattern set → (images for a projector of (width, height), the session kind it belongs to).
+PROJECTED = {PATTERN_SET: (pattern_images, "scan"),
+             CALIBRATION_PATTERN_SET: (calibration_pattern_images, "calibration")}

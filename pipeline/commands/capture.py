@@ -31,6 +31,9 @@ def capture_command(
     resume: Annotated[bool, typer.Option("--resume", help="Continue an interrupted capture after its last complete view.")] = False,
     process: Annotated[bool, typer.Option("--process/--no-process",
                        help="Decode, triangulate and register each view in the background while the next is captured.")] = False,
+    board: Annotated[Optional[str], typer.Option("--board",
+                     help="Capture a calibration session of this chessboard instead of a scan: inner corners "
+                          "across x down x square mm, e.g. 9x6x20 (interactive; t marks a board on the table).")] = None,
     profile: ProfileOpt = None, sets: SetOpt = None, calibration: CalibrationOpt = None,
 ) -> None:
     """Capture a session: every view's 20 pattern images and its turntable angle."""
@@ -43,11 +46,13 @@ def capture_command(
     mode = None if interactive is None else ("interactive" if interactive else "auto")
     try:
         # Interactive mode draws its own status line; a progress bar would fight it.
+        board_spec = actions.board_from_text(board) if board is not None else None
         interactive_run = actions.capture_mode(session, rig, rig_config, resume, mode) == "interactive"
         with (contextlib.nullcontext() if interactive_run else CaptureProgress()) as progress:
             result = actions.capture(session, rig=rig, views=views, width=width, seed=seed, rig_config=rig_config,
                                      progress=progress, resume=resume, mode=mode, step_deg=step, process=process,
-                                     profile=profile, sets=sets or [], calibration=calibration, say=say)
+                                     profile=profile, sets=sets or [], calibration=calibration, say=say,
+                                     board=board_spec)
     except P3dError as exc:
         fail(exc)
     typer.echo(f"captured {result.path}: {len(result.views)} view(s) written now")
