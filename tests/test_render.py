@@ -28,7 +28,8 @@ from pipeline.render.previews import footprint_mm
 from pipeline.render.shading import diffuse, specular
 from pipeline.render.stage import OUTPUTS
 from pipeline.render.surface import CLAY, DisplayMesh, render_surface, vertex_normals
-from pipeline.render.wireframe import DisplayWires, decimate_for_display, render_wireframe
+from pipeline.mesh.display import decimate_for_display
+from pipeline.render.wireframe import DisplayWires, render_wireframe
 
 
 def axis_camera(distance: float, f: float = 500.0, width: int = 400, height: int = 300,

@@ -336,11 +336,10 @@ class MeshSummary:
 
 
 def mesh_summary(path: Path) -> MeshSummary | None:
-    """Topology of a triangle mesh file, or None if it is missing or holds no faces."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
+    """Topology of a triangle mesh file (the mesh stage's own checks, :func:`pipeline.mesh.quality.topology`),
+    or None if it is missing or holds no faces."""
     from pipeline.formats.ply import read_ply
+    from pipeline.mesh.quality import topology
 
     if not path.is_file():
         return None
@@ -349,23 +348,10 @@ def mesh_summary(path: Path) -> MeshSummary | None:
     if faces is None or len(faces) == 0 or faces.shape[1] != 3:
         return None
     vertices = data["points"]
-    edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
-    unique, counts = np.unique(edges, axis=0, return_counts=True)
-    boundary = unique[counts == 1]
-    n = len(vertices)
-
-    def components_of(pairs: np.ndarray) -> int:
-        used = np.unique(pairs)
-        if len(used) == 0:
-            return 0
-        graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
-        _, labels = connected_components(graph, directed=False)
-        return int(len(np.unique(labels[used])))
-
+    top = topology(faces, len(vertices))
     tri = vertices[faces]
     area = float(0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum())
-    nonmanifold = int(np.count_nonzero(counts > 2))
-    return MeshSummary(vertices=vertices, faces=faces, watertight=len(boundary) == 0 and nonmanifold == 0,
-                       edge_manifold=nonmanifold == 0, boundary_edges=int(len(boundary)),
-                       nonmanifold_edges=nonmanifold, holes=components_of(boundary),
-                       components=components_of(unique), area_mm2=area)
+    return MeshSummary(vertices=vertices, faces=faces, watertight=top["watertight"],
+                       edge_manifold=top["nonmanifold_edges"] == 0, boundary_edges=top["boundary_edges"],
+                       nonmanifold_edges=top["nonmanifold_edges"], holes=top["holes"],
+                       components=top["components"], area_mm2=area)

@@ -16,6 +16,8 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
+from pipeline.mesh.display import decimate_for_display
+
 #: Default display limits: enough for a smooth picture, small enough for the 30 MB page.
 MAX_POINTS = 600_000
 MAX_FACES = 600_000
@@ -114,26 +116,6 @@ def cloud_layer(name: str, label: str, cloud: dict[str, np.ndarray], max_points:
                  spacing_mm=point_spacing(positions))
 
 
-def cluster_vertices(vertices: np.ndarray, faces: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray]:
-    """Vertex clustering: one vertex (the mean) per occupied cube of side ``cell`` mm.
-
-    vertices : (v, 3) float64; faces : (m, 3) int. Returns the new vertices and the faces
-    that keep three distinct corners, duplicates removed. Coarse next to edge collapse,
-    but linear time: a display copy of a 3 M-face mesh in a second or two.
-    """
-    keys = np.floor((vertices - vertices.min(axis=0)) / cell).astype(np.int64)
-    _, label, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
-    label = label.ravel()
-    sums = np.zeros((len(counts), 3))
-    np.add.at(sums, label, vertices)
-    new_vertices = sums / counts[:, None]
-    f = label[np.asarray(faces)]
-    good = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])
-    f = f[good]
-    _, first = np.unique(np.sort(f, axis=1), axis=0, return_index=True)
-    return new_vertices, f[np.sort(first)]
-
-
 def mesh_layer(vertices: np.ndarray, faces: np.ndarray, max_faces: int = MAX_FACES,
                error_mm: np.ndarray | None = None) -> Layer:
     """A triangle mesh (object frame, mm), vertex-clustered to about ``max_faces`` when larger."""
@@ -141,16 +123,8 @@ def mesh_layer(vertices: np.ndarray, faces: np.ndarray, max_faces: int = MAX_FAC
     faces = np.asarray(faces, dtype=np.int64)
     total = len(faces)
     if total > max_faces:
-        tri = vertices[faces]
-        area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum()
-        # About two faces per vertex; a cell of side c holds about one vertex per c² of surface.
-        cell = np.sqrt(area / (max_faces / 2.0)) * 0.8
-        for _ in range(6):
-            v2, f2 = cluster_vertices(vertices, faces, cell)
-            if len(f2) <= max_faces:
-                break
-            cell *= np.sqrt(len(f2) / max_faces) * 1.05
-        vertices, faces, error_mm = v2, f2, None  # errors belong to the original vertices
+        vertices, faces = decimate_for_display(vertices, faces, max_faces)
+        error_mm = None  # errors belong to the original vertices
     return Layer(name="mesh", label="mesh", kind="mesh", positions=vertices, total=total, shown=len(faces),
                  faces=faces, error_mm=error_mm, spacing_mm=point_spacing(vertices))
 
