@@ -141,7 +141,11 @@ def test_report_names_every_view(solved):
     text = solved.report()
     for r in solved.views:
         assert f"\n{r.name}   " in text
-    assert "camera " in text and "projector " in text and "turntable" in text
+    st = solved.stereo  # the figures the report prints are the fit's own
+    assert f"camera    {np.sqrt(np.mean(st.view_rms[:, 0] ** 2)):.4f} px" in text
+    assert f"projector {np.sqrt(np.mean(st.view_rms[:, 1] ** 2)):.4f} px" in text
+    o = solved.calibration.turntable.origin
+    assert f"origin ({o[0]:.3f}, {o[1]:.3f}, {o[2]:.3f}) mm" in text
 
 
 # -- the one-parameter radial model --------------------------------------------------------------

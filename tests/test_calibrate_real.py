@@ -41,6 +41,7 @@ def test_outliers_are_the_views_that_disagree(photos):
     """A flagged photo is one whose corners the other photos' model does not reproduce."""
     _, images = photos
     res = calibrate_photos(images, INNER)
+    assert res.outliers  # measured: 1 (left) and 2 (right)
     for k in res.outliers:
         ok, rvec, tvec = cv2.solvePnP(board_points(INNER, 1.0), res.corners[k], res.fit.K, res.fit.dist)
         proj, _ = cv2.projectPoints(board_points(INNER, 1.0), rvec, tvec, res.fit.K, res.fit.dist)

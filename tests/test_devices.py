@@ -18,6 +18,7 @@ import serial
 from capture.devices.camera_genicam import GenICamCamera
 from capture.devices.camera_opencv import OpenCVCamera
 from capture.devices.patterns import pattern_images
+from pipeline.decode.graycode import gray_to_binary
 from capture.devices.projector_fb import FramebufferProjector
 from capture.devices.protocols import (CameraDisconnected, CameraError, CameraTimeout, ProjectorError,
                                        TurntableDisconnected, TurntableError, TurntableTimeout)
@@ -34,9 +35,10 @@ def test_pattern_images_follow_the_contract():
     images = pattern_images(800, 600)
     assert len(images) == 20 and images[0].shape == (600, 800) and images[0].dtype == np.uint8
     assert images[0].min() == 255 and images[1].max() == 0
-    c = 0b1011001110  # Gray code bit 9 … 0 of column c is image 02 … 11
-    gray = c ^ (c >> 1)
-    assert [int(images[2 + b][0, c] > 0) for b in range(10)] == [(gray >> (9 - b)) & 1 for b in range(10)]
+    # The bit planes 02 … 11 (most significant first), read back as a Gray code, name every column.
+    bits = np.stack([images[2 + b][0] > 0 for b in range(10)]).astype(np.int64)
+    gray = (bits << np.arange(9, -1, -1)[:, None]).sum(axis=0)
+    assert np.array_equal(gray_to_binary(gray), np.arange(800))
     assert np.flatnonzero(images[12 + 3][5])[:3].tolist() == [3, 11, 19]
 
 

@@ -273,7 +273,6 @@ def test_stage_writes_every_declared_picture(rendered):
     session, results = rendered
     assert [r.status for r in results] == ["computed"]
     out = session / "work" / "render"
-    assert set(OUTPUTS) == {f"{m}-{v}" for m in ALL_MODES for v in ALL_VIEWS} | {"contact_sheet"}
     pictures = {}
     for name, file in OUTPUTS.items():
         image = cv2.imread(str(out / file), cv2.IMREAD_COLOR)

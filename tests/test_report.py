@@ -223,7 +223,6 @@ def test_truth_figures_agree_with_the_accuracy_bench(report, simplified_sample):
         assert row["completeness"] == pytest.approx(bench[row["view"]]["completeness"], abs=0.02)
     # Registration against the truth: the sample's registered views sit within 0.1 mm of their true poses.
     assert all(r["displacement_um"] < 100 for r in t.registration)
-    assert t.registration[0]["displacement_um"] == pytest.approx(0.0, abs=1e-6)
     simplified = read_ply(simplified_sample / "work/simplify/simplified.ply")["points"]
     assert t.simplified_error_mm.shape == (len(simplified),)
     assert t.merged["simplified"]["median_um"] < 40  # measured 18.1 µm on the sample

@@ -52,12 +52,11 @@ class Layer:
 
 
 def subsample(n: int, keep: int, seed: int = 0) -> np.ndarray:
-    """Indices of ``keep`` of ``n`` items chosen at random, in random order (all, in order, if
-    keep >= n). Any prefix is then itself a uniform sample: the viewer draws a prefix of each
-    cloud while the user turns it."""
-    if keep >= n:
-        return np.arange(n)
-    return np.random.default_rng(seed).choice(n, size=keep, replace=False)
+    """Indices of ``min(keep, n)`` of ``n`` items chosen at random, in random order. Any prefix is
+    then itself a uniform sample: the viewer draws a prefix of each cloud while the user turns it
+    (in file order, a prefix would be one band of the object)."""
+    rng = np.random.default_rng(seed)
+    return rng.permutation(n) if keep >= n else rng.choice(n, size=keep, replace=False)
 
 
 def grey_u8(grey: np.ndarray | None, n: int) -> np.ndarray:
