@@ -7,11 +7,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from pipeline.formats._common import vertex_normals
 from pipeline.mesh.ball_pivoting import ball_pivoting
 from pipeline.mesh.cocone import cocone_surface
 from pipeline.mesh.crust import crust_surface
 from pipeline.mesh.inputs import sample_spacing
-from pipeline.mesh.manifold import face_normals
 from pipeline.mesh.params import MeshParams
 from pipeline.mesh.poisson import screened_poisson
 from pipeline.mesh.quality import self_intersections, topology
@@ -44,15 +44,6 @@ class MeshResult:
     mesh: Surface
     trimmed: Surface | None
     stats: dict = field(default_factory=dict)
-
-
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(v, 3) unit normals, the area-weighted mean of the incident faces' normals."""
-    n = np.zeros_like(vertices)
-    fn = face_normals(vertices, faces, unit=False)
-    for k in range(3):
-        np.add.at(n, faces[:, k], fn)
-    return n / (np.linalg.norm(n, axis=1, keepdims=True) + 1e-300)
 
 
 def reconstruct(points: np.ndarray, normals: np.ndarray, grey: np.ndarray | None, params: MeshParams) -> MeshResult:

@@ -17,8 +17,8 @@ looks closed at any point count.
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import cKDTree
 
+from pipeline.fuse.fusion import median_spacing
 from pipeline.render.camera import Camera
 from pipeline.render.shading import background, diffuse, eye_dome, facing_viewer
 
@@ -38,10 +38,7 @@ def point_spacing(points: np.ndarray, sample: int = 20_000, seed: int = 0) -> fl
     n = len(points)
     if n < 2:
         return 0.0
-    ask = points if n <= sample else points[np.random.default_rng(seed).choice(n, sample, replace=False)]
-    tree = cKDTree(points, balanced_tree=False, compact_nodes=False)
-    d, _ = tree.query(ask, k=2)
-    return float(np.median(d[:, 1]))
+    return median_spacing(points, samples=sample, seed=seed)
 
 
 def splat_radius(spacing_mm: float, footprint_mm: float, scale: float) -> int:

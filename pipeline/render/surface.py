@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pipeline.formats._common import vertex_normals
 from pipeline.render.camera import Camera
 from pipeline.render.raycast import Hits, RayScene
 from pipeline.render.shading import background, diffuse, facing_viewer, specular
@@ -21,20 +22,7 @@ INSIDE = np.array([0.62, 0.42, 0.36])
 BRIDGED = np.array([0.52, 0.64, 0.86])
 
 
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals following the faces' winding: (n, 3) float64.
 
-    vertices : (n, 3) float, mm; faces : (m, 3) int. Unused vertices get (0, 0, 0).
-    """
-    v = np.asarray(vertices, dtype=np.float64)
-    tri = v[faces]
-    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # length = 2 × area
-    vn = np.zeros_like(v)
-    flat = np.asarray(faces).ravel()
-    for axis in range(3):
-        vn[:, axis] = np.bincount(flat, weights=np.repeat(fn[:, axis], 3), minlength=len(v))
-    length = np.linalg.norm(vn, axis=1, keepdims=True)
-    return np.divide(vn, length, out=np.zeros_like(vn), where=length > 0)
 
 
 @dataclass

@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 
 from pipeline.mesh.display import decimate_for_display
+from pipeline.mesh.manifold import edges_of
 from pipeline.render.camera import Camera
 from pipeline.render.shading import background
 from pipeline.render.surface import DisplayMesh, shade_surface
@@ -53,10 +54,7 @@ class DisplayWires:
 
 def unique_edges(faces: np.ndarray) -> np.ndarray:
     """(e, 2) int64 undirected edges of triangles (m, 3), smaller index first, each once."""
-    f = np.asarray(faces, dtype=np.int64)
-    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
-    e.sort(axis=1)
-    return np.unique(e, axis=0)
+    return edges_of(np.asarray(faces, dtype=np.int64))[0]
 
 
 def _depth_reference(depth: np.ndarray) -> np.ndarray:

@@ -14,8 +14,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial import cKDTree
 
+from pipeline.fuse.fusion import median_spacing
 from pipeline.mesh.display import decimate_for_display
 
 #: Default display limits: enough for a smooth picture, small enough for the 30 MB page.
@@ -72,9 +72,7 @@ def point_spacing(points: np.ndarray, samples: int = 2000) -> float:
     """Median nearest-neighbour distance of ``points`` (n, 3) mm, from a sample; sizes the splats."""
     if len(points) < 2:
         return 0.5
-    idx = subsample(len(points), samples, seed=1)
-    d, _ = cKDTree(points).query(points[idx], k=2)
-    return float(np.median(d[:, 1]))
+    return median_spacing(points, samples=samples, seed=1)
 
 
 def view_clouds_layer(clouds: dict[int, dict[str, np.ndarray]], matrices: dict[int, np.ndarray],
