@@ -30,7 +30,7 @@ from capture.devices import Rig
 from capture.devices.patterns import BLACK, CALIBRATION_PATTERN_SET, PATTERN_SET, PROJECTED, WHITE
 from capture.devices.protocols import DeviceError, TurntableError
 from capture.rig_config import CaptureSettings
-from capture.session_writer import SessionWriter
+from capture.session_writer import SessionWriter, existing_views
 from pipeline.errors import P3dError, SessionError
 from pipeline.session import Session, view_name
 
@@ -122,16 +122,6 @@ class ResumableWriter(SessionWriter):
         self._session = Session(self.root)
         self._written = set(existing_views(self.root))
         return self
-
-
-def existing_views(root: Path) -> list[int]:
-    """Indices of the numbered view folders under ``root/views``, sorted (none if ``root`` is not there)."""
-    if not Path(root).is_dir():
-        return []
-    views = Session(root).views_dir
-    if not views.is_dir():
-        return []
-    return sorted(int(p.name) for p in views.iterdir() if p.is_dir() and len(p.name) == 3 and p.name.isdigit())
 
 
 @dataclass

@@ -137,11 +137,17 @@ class SessionWriter:
                                    "(grayscale or 3 channels)", where)
 
 
-def has_views(root: Path | str) -> bool:
-    """Whether ``root/views`` holds a view folder (a three-digit name)."""
+def existing_views(root: Path | str) -> list[int]:
+    """Indices of the numbered view folders under ``root/views``, sorted, without validating them
+    (none if ``root`` is not there)."""
     if not Path(root).is_dir():
-        return False
+        return []
     views = Session(root).views_dir
     if not views.is_dir():
-        return False
-    return any(c.is_dir() and len(c.name) == 3 and c.name.isdigit() for c in views.iterdir())
+        return []
+    return sorted(int(p.name) for p in views.iterdir() if p.is_dir() and len(p.name) == 3 and p.name.isdigit())
+
+
+def has_views(root: Path | str) -> bool:
+    """Whether ``root/views`` holds a view folder (a three-digit name)."""
+    return bool(existing_views(root))

@@ -19,7 +19,8 @@ from typer.testing import CliRunner
 from capture.devices import build_rig
 from capture.devices.protocols import CameraTimeout, ProjectorError
 from capture.devices.turntable_serial import SerialTurntable
-from capture.flow import CaptureAborted, check_exposure, coverage, existing_views
+from capture.flow import CaptureAborted, check_exposure, coverage
+from capture.session_writer import existing_views
 from capture.rig_config import CaptureSettings, load_rig_config
 from capture.sim import SimRigParams, capture_sim_session, load_truth, view_angles
 from pipeline import actions

@@ -1,12 +1,17 @@
-"""The projector images of the pattern set ``gray10-lineshift8`` (docs/session-format.md).
+"""The projector images of the pattern sets (docs/session-format.md): ``gray10-lineshift8`` for
+scans, ``gray-colrow-inv`` for calibration.
 
-Kept here, free of the virtual rig's ray-casting imports, so a device without Embree can
-project them; ``tests/test_devices.py`` checks them against ``capture.sim.render.pattern_columns``.
+Kept here, free of the virtual rig's ray-casting imports, so a device without Embree can project
+them; the virtual rig lights the same columns (``capture.sim.render.pattern_columns``). The tests
+decode them back with the pipeline's decoders.
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+from pipeline.calibrate.colrow import PATTERN_SET as COLROW_PATTERN_SET
+from pipeline.decode.graycode import binary_to_gray
 
 PATTERN_SET = "gray10-lineshift8"
 N_PATTERNS = 20
@@ -23,8 +28,7 @@ def lit_columns(pattern: int, width: int) -> np.ndarray:
     if pattern == BLACK:
         return np.zeros(width, bool)
     if 2 <= pattern < 2 + GRAY_BITS:
-        bit = GRAY_BITS - 1 - (pattern - 2)
-        return ((c ^ (c >> 1)) >> bit) & 1 == 1
+        return _gray_bit_planes(width)[pattern - 2]
     if 2 + GRAY_BITS <= pattern < N_PATTERNS:
         return c % LINE_PERIOD == pattern - 2 - GRAY_BITS
     raise ValueError(f"pattern set {PATTERN_SET} has patterns 0…{N_PATTERNS - 1}, not {pattern}")
@@ -41,15 +45,13 @@ def pattern_images(width: int, height: int) -> list[np.ndarray]:
     return [pattern_image(k, width, height) for k in range(N_PATTERNS)]
 
 
-# -- gray-colrow-inv (calibration, 42 images) ----------------------------------------------
-CALIBRATION_PATTERN_SET = "gray-colrow-inv"
-N_CALIBRATION_PATTERNS = 42
+# -- gray-colrow-inv (calibration, 42 images; the decoder owns its name) ---------------------
+CALIBRATION_PATTERN_SET = COLROW_PATTERN_SET
 
 
 def _gray_bit_planes(n: int) -> list[np.ndarray]:
     """(n,) bool per bit of the Gray code of 0 … n-1, most significant of GRAY_BITS first."""
-    code = np.arange(n)
-    gray = code ^ (code >> 1)
+    gray = binary_to_gray(np.arange(n))
     return [((gray >> bit) & 1).astype(bool) for bit in range(GRAY_BITS - 1, -1, -1)]
 
 

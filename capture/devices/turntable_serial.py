@@ -211,8 +211,6 @@ class SerialTurntable:
             if msg is None:
                 raise TurntableTimeout(f"no {what} from the turntable on {self.url} in {timeout_s:g} s "
                                        f"({self.garbage} garbage lines so far); is it powered and connected?")
-            if msg.kind == "ERR" and "ERR" in kinds:
-                return msg
             if msg.kind in kinds:
                 return msg
 

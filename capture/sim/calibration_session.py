@@ -38,13 +38,12 @@ from capture.sim.render import PatternTable, _defocus_sigma, _focus_mm, _sensor,
 from capture.sim.rig import DISC_RADIUS_MM, default_rig_calibration
 from capture.sim.truth import truth_dir
 from pipeline.cache import write_json_atomic
+from pipeline.calibrate.camera import board_points
+from pipeline.calibrate.colrow import N_BITS as GRAY_BITS, N_IMAGES, PATTERN_SET
 from pipeline.errors import SessionError
 from pipeline.geometry import object_from_camera, project, undistort_normalized
 from pipeline.session import Calibration
 
-PATTERN_SET = "gray-colrow-inv"
-N_IMAGES = 42
-GRAY_BITS = 10
 TRUTH_FORMAT = "p3d-sim-calibration-truth/1"
 RIG_NAME = "p3d virtual rig (capture.sim), calibration session with a printed chessboard"
 
@@ -68,9 +67,7 @@ class BoardSpec:
 
     def object_points(self) -> np.ndarray:
         """(n, 3) float64 mm: inner corners row by row (x fastest), board frame, z = 0."""
-        nx, ny = self.inner
-        j, i = np.mgrid[0:ny, 0:nx]
-        return np.stack([i.ravel(), j.ravel(), np.zeros(nx * ny)], axis=1) * self.square_mm
+        return board_points(self.inner, self.square_mm)
 
     @property
     def printed(self) -> tuple[float, float, float, float]:

@@ -28,7 +28,7 @@ import cv2
 import numpy as np
 
 from pipeline.cache import write_json_atomic, write_text_atomic
-from pipeline.calibrate.camera import DeviceFit, calibrate_device, find_corners, outlier_views
+from pipeline.calibrate.camera import DeviceFit, board_points, calibrate_device, find_corners, outlier_views
 from pipeline.calibrate.colrow import PATTERN_SET, decode_colrow_files
 from pipeline.calibrate.params import CalibrateParams
 from pipeline.calibrate.projector import ProjectorCorners, corner_window, map_corners
@@ -202,10 +202,7 @@ def solve(session_path: Path | str, params: CalibrateParams | None = None,
     session = Session(session_path)
     m = _check_session(session)
     inner = tuple(m.board.inner_corners)
-    nx, ny = inner
-    s = m.board.square_mm
-    jj, ii = np.mgrid[0:ny, 0:nx]
-    obj = np.stack([ii.ravel(), jj.ravel(), np.zeros(nx * ny)], axis=1) * s
+    obj = board_points(inner, m.board.square_mm)
     cam_size = (m.camera.width, m.camera.height)
     prj_size = (m.projector.width, m.projector.height)
     records = copy.deepcopy(records) if records is not None else detect_views(session, params, progress)
@@ -214,7 +211,7 @@ def solve(session_path: Path | str, params: CalibrateParams | None = None,
     found = [r for r in records if r.corners is not None]
     missing = [r for r in records if r.corners is None]
     if len(found) < params.min_views:
-        what = (f"the board ({nx}x{ny} inner corners) was not found in views {_views_text(missing)}"
+        what = (f"the board ({inner[0]}x{inner[1]} inner corners) was not found in views {_views_text(missing)}"
                 if missing else "too few views")
         raise CalibrationSessionError(
             f"{what}; {len(found)} of {len(records)} views have the board, at least {params.min_views} are needed",

@@ -38,9 +38,6 @@ class AxisFit:
     projector_rms: float
 
 
-def _skew(a: np.ndarray) -> np.ndarray:
-    return np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
-
 
 def axis_closed_form(Rs: list[np.ndarray], ts: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """Axis direction (3,) and a point on it (3,) from board poses ``X_c = R_i X_b + t_i``."""

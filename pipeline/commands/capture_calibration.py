@@ -29,13 +29,14 @@ def capture_calibration_command(
     then `p3d calibrate SESSION -o calibration.json`."""
     from pipeline import actions
     from pipeline.report import CaptureProgress
+    from pipeline.session import Session
 
-    angles = tuple(table_angles) if table_angles else (-40.0, -20.0, 0.0, 20.0, 40.0)
+    angles = {"table_angles_deg": tuple(table_angles)} if table_angles else {}
     try:
         with CaptureProgress() as progress:
             path = actions.capture_calibration_sim(session, width=width, seed=seed, free_views=free_views,
-                                                   table_angles_deg=angles, progress=progress)
+                                                   progress=progress, **angles)
     except P3dError as exc:
         fail(exc)
-    typer.echo(f"captured {path} (calibration, {free_views + len(angles)} views); "
+    typer.echo(f"captured {path} (calibration, {len(Session(path).view_indices())} views); "
                f"next: p3d calibrate {path} -o calibration.json")

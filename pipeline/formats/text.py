@@ -107,11 +107,6 @@ def squeeze(records: np.ndarray) -> bytes:
     return flat[flat != 0].tobytes()
 
 
-def lengths(records: np.ndarray) -> np.ndarray:
-    """(n,) number of characters in each record (holes not counted)."""
-    return np.count_nonzero(records, axis=1)
-
-
 def left_justify(records: np.ndarray, width: int) -> np.ndarray:
     """Each record's characters moved to the left of a ``width``-wide field padded with spaces.
 

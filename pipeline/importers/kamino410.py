@@ -33,13 +33,13 @@ import numpy as np
 from pydantic import ValidationError
 
 from pipeline.cache import write_json_atomic
+from pipeline.calibrate.colrow import N_IMAGES, PATTERN_SET
 from pipeline.errors import CalibrationError, ConfigError, SessionError, validation_problem
 from pipeline.importers.staging import staged_folder
 from pipeline.session import (CALIBRATION_FORMAT, SESSION_FORMAT, Calibration, Session, SessionManifest,
                               ViewManifest)
 
 CALIBRATION_FILE = "calibration_result.xml"
-N_IMAGES = 42
 
 #: p3d image number k → the tool's image number, for pattern set gray-colrow-inv.
 P3D_FROM_KAMINO: tuple[int, ...] = (
@@ -79,7 +79,7 @@ def import_kamino410(source: Path | str, dest: Path | str, *, projector_size: tu
 
     board = {"type": "chessboard", "inner_corners": list(inner_corners), "square_mm": float(square_mm)}
     manifest = {
-        "format": SESSION_FORMAT, "kind": "calibration", "pattern_set": "gray-colrow-inv",
+        "format": SESSION_FORMAT, "kind": "calibration", "pattern_set": PATTERN_SET,
         "camera": {"width": width, "height": height},
         "projector": {"width": calibration.projector.width, "height": calibration.projector.height},
         "created": datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
