@@ -64,3 +64,14 @@ def simplified_sample(tmp_path_factory) -> Path:
     dst = copy_session(SAMPLE, tmp_path_factory.mktemp("simplified") / "sample-bust", with_truth=True)
     actions.run(dst, ["decode", "cloud", "register", "fuse", "simplify"])
     return dst
+
+
+@pytest.fixture(scope="session")
+def meshed_sample(simplified_sample, tmp_path_factory) -> Path:
+    """The sample session meshed with the defaults, in a folder named ``bust`` (exports are
+    named after it), its truth beside it (read-only: copy before changing). Poisson runs once
+    for the mesh and export tests alike."""
+    dst = copy_session(simplified_sample, tmp_path_factory.mktemp("meshed") / "bust", with_work=True,
+                       with_truth=True)
+    actions.run(dst, ["mesh"])
+    return dst

@@ -6,6 +6,7 @@ nothing half-written when a format fails. The writers themselves: tests/test_for
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 from pathlib import Path
 
@@ -34,11 +35,10 @@ EXPECTED = sorted(t.format(session=NAME) for t in OUTPUTS.values())
 
 
 @pytest.fixture(scope="module")
-def meshed(simplified_sample, tmp_path_factory) -> Path:
-    """The sample session through the mesh stage (read-only)."""
-    s = copy_session(simplified_sample, tmp_path_factory.mktemp("meshed") / NAME, with_work=True)
-    actions.run(s, ["mesh"])
-    return s
+def meshed(meshed_sample) -> Path:
+    """The sample session through the mesh stage, in a folder named NAME (read-only)."""
+    assert meshed_sample.name == NAME
+    return meshed_sample
 
 
 @pytest.fixture(scope="module")
@@ -120,8 +120,14 @@ def test_mesh_files_hold_the_mesh(exported, tmp_path):
     assert_same_triangles(v, f, rv, rf, TEXT_TOL + f32_tol(v))
 
 
-def test_export_is_keyed_on_the_clouds_and_the_mesh():
-    assert STAGES["export"].needs == ("fuse", "simplify", "mesh")
+def test_export_is_keyed_on_the_clouds_and_the_mesh(exported):
+    # The digests of every file it reads are in its key (from the upstream stamps), so a new
+    # cloud or mesh makes the exports stale.
+    s, _ = exported
+    stamp = json.loads((s / "work" / "export" / "stage.stamp.json").read_text())
+    for path in ("work/fuse/fused.ply", "work/simplify/simplified.ply", "work/mesh/mesh.ply"):
+        assert stamp["inputs"][path] == json.loads(
+            (s / path).with_name("stage.stamp.json").read_text())["outputs"][path]
 
 
 # -- options ------------------------------------------------------------------------------------------

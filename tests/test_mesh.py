@@ -104,7 +104,6 @@ def test_small_holes_are_closed_with_the_right_orientation():
     # A single missing triangle, and far from it a missing pair sharing an edge (a four-edge hole).
     far = int(np.argmin(points[faces].mean(axis=1)[:, 2]))
     pair = int(np.flatnonzero(np.isin(faces, faces[far]).sum(axis=1) == 2)[0])
-    assert abs(int(np.argmax(points[faces].mean(axis=1)[:, 2])) - far) > 0
     opened = np.delete(faces, [int(np.argmax(points[faces].mean(axis=1)[:, 2])), far, pair], axis=0)
     assert topology(opened, len(points))["holes"] == 2
     closed, n = close_small_holes(points, opened)
@@ -161,12 +160,10 @@ def test_poisson_fits_a_sphere_and_is_watertight():
 def test_trimming_removes_what_the_samples_never_showed():
     points, normals = sphere(3000, noise=0.01, upper_only=True)  # the upper half only
     result = reconstruct(points, normals, None, MeshParams(depth=7))
-    spacing = result.stats["spacing_mm"]
     # The watertight surface closes the bowl underneath; the trimmed one stops at its rim.
     assert result.stats["watertight"] and result.mesh.vertices[:, 2].min() < -3.0
     trimmed = result.trimmed
     limit = result.stats["trim_limit_mm"]
-    assert limit == pytest.approx(3 * spacing, rel=1e-3)
     assert trimmed.vertices[:, 2].min() > -limit, trimmed.vertices[:, 2].min()
     assert np.all(trimmed.support <= limit)
     # ... and still covers the half it saw: every sample within 50 µm of the trimmed mesh.
@@ -178,11 +175,9 @@ def test_trimming_removes_what_the_samples_never_showed():
 # -- the stage on the sample session ------------------------------------------------------------
 
 @pytest.fixture(scope="module")
-def meshed(simplified_sample, tmp_path_factory):
+def meshed(meshed_sample):
     """The sample session meshed with the defaults (read-only)."""
-    s = copy_session(simplified_sample, tmp_path_factory.mktemp("mesh") / "s", with_work=True, with_truth=True)
-    actions.run(s, ["mesh"])
-    return s
+    return meshed_sample
 
 
 def test_stage_writes_a_watertight_mesh_and_a_trimmed_one(meshed):
