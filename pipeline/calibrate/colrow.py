@@ -32,7 +32,7 @@ import cv2
 import numpy as np
 
 from pipeline.decode.graycode import gray_to_binary
-from pipeline.decode.images import read_image, read_view_stack
+from pipeline.decode.images import png_header, read_image, read_view_stack
 from pipeline.decode.params import Channel
 from pipeline.errors import SessionError
 
@@ -147,7 +147,11 @@ def decode_colrow_files(paths: Sequence[Path], projector_size: tuple[int, int], 
 
 
 def _image_size(path: Path) -> tuple[int, int]:
-    """(height, width) of an image, read whole (the first of a view; the rest are checked against it)."""
+    """(height, width) of an image (the first of a view; the rest are checked against it when read):
+    from a PNG's header, else by decoding it."""
+    if path.suffix.lower() == ".png":
+        w, h, _, _ = png_header(path)
+        return h, w
     data = np.fromfile(path, dtype=np.uint8) if path.is_file() else None
     image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data is not None and data.size else None
     if image is None:

@@ -148,12 +148,10 @@ def _bits(dtype: np.dtype) -> int:
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
-def check_png_header(path: Path | str, width: int, height: int) -> None:
-    """Check a PNG's signature, size and bit depth from its first 33 bytes.
+def png_header(path: Path | str) -> tuple[int, int, int, int]:
+    """(width, height, bit depth, colour type) of a PNG from its first 33 bytes.
 
-    A cheap pre-flight over every image of a session, so that a wrong or broken
-    file is reported before any view is computed. Damage further into the file
-    is found when the image is decoded.
+    Raises SessionError naming the file when it is missing, unreadable or not a PNG.
     """
     path = Path(path)
     try:
@@ -165,8 +163,18 @@ def check_png_header(path: Path | str, width: int, height: int) -> None:
         raise SessionError(f"cannot read image: {exc.strerror or exc}", path) from None
     if len(head) < 33 or not head.startswith(_PNG_SIGNATURE) or head[12:16] != b"IHDR":
         raise SessionError("is not a PNG image (bad signature or header)", path)
-    w, h = int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
-    depth, colour = head[24], head[25]
+    return int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big"), head[24], head[25]
+
+
+def check_png_header(path: Path | str, width: int, height: int) -> None:
+    """Check a PNG's signature, size and bit depth from its first 33 bytes.
+
+    A cheap pre-flight over every image of a session, so that a wrong or broken
+    file is reported before any view is computed. Damage further into the file
+    is found when the image is decoded.
+    """
+    path = Path(path)
+    w, h, depth, colour = png_header(path)
     if (w, h) != (width, height):
         raise SessionError(f"image is {w}×{h} pixels; expected {width}×{height} (the camera size in session.json)", path)
     if depth not in (8, 16) or colour not in (0, 2, 4, 6):

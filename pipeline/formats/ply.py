@@ -81,8 +81,8 @@ def write_ply(path: Path | str, points: np.ndarray, normals: np.ndarray | None =
               durable: bool = False) -> Path:
     """Write a binary little-endian PLY file atomically.
 
-    ``durable`` forces the data to disk before the rename (for exports; stage
-    outputs are guarded by the size in their stamp instead).
+    ``durable`` forces the data to disk before the rename, for a file no stamp guards;
+    stage outputs, exports included, are guarded by the size in their stamp instead.
 
     path : the file to write (its folder is created).
     points : (n, 3) float, mm; stored as double x, y, z.

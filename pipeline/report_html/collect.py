@@ -15,14 +15,13 @@ from typing import Any
 
 import numpy as np
 
+from pipeline.all_stages import STAGES
 from pipeline.errors import SessionError
 from pipeline.session import Session, view_name
 
-#: Stage order of the full pipeline, including stages that may not be registered in
-#: this build yet (the report reads their stamps whenever they exist).
-PIPELINE_ORDER = ("decode", "cloud", "register", "fuse", "simplify", "mesh", "export", "render")
-#: Stages with one stamp per view.
-PER_VIEW = ("decode", "cloud")
+#: Stage order of the full pipeline, and the stages with one stamp per view (the registry's).
+PIPELINE_ORDER = tuple(STAGES)
+PER_VIEW = tuple(name for name, spec in STAGES.items() if spec.per_view)
 
 
 @dataclass
