@@ -35,6 +35,7 @@ from pipeline.calibrate.params import CalibrateParams
 from pipeline.calibrate.solve import detect_views, solve, write_result
 from pipeline.formats.ply import read_ply
 from pipeline.geometry import project, undistort_normalized
+from pipeline.register.icp import kabsch
 from pipeline.session import Calibration, Intrinsics, Session
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -112,15 +113,6 @@ def _linked_copy(src: Path, dst: Path) -> Path:
     return dst
 
 
-def _rigid_fit(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """R, t minimising |R b + t − a| over paired points (n, 3) (Kabsch)."""
-    ca, cb = a.mean(axis=0), b.mean(axis=0)
-    U, _, Vt = np.linalg.svd((b - cb).T @ (a - ca))
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
-    R = Vt.T @ D @ U.T
-    return R, ca - R @ cb
-
-
 def cloud_difference(scan: Path, calibration: Path, work: Path) -> list[tuple]:
     """Per view: (view, points true, points recovered, RMS µm, 99th percentile µm, RMS µm after the
     best rigid motion) of each recovered point's distance to the nearest true-calibration point.
@@ -136,8 +128,8 @@ def cloud_difference(scan: Path, calibration: Path, work: Path) -> list[tuple]:
         b = read_ply(copy / "work" / "cloud" / ply.name)["points"]
         tree = cKDTree(a)
         d, idx = tree.query(b, workers=2)
-        R, t = _rigid_fit(a[idx], b)
-        d2, _ = tree.query(b @ R.T + t, workers=2)
+        T = kabsch(b, a[idx], np.ones(len(b)))  # the best rigid motion of b onto its nearest points
+        d2, _ = tree.query(b @ T[:3, :3].T + T[:3, 3], workers=2)
         rows.append((int(ply.stem[-3:]), len(a), len(b), float(np.sqrt(np.mean(d ** 2)) * 1e3),
                      float(np.percentile(d, 99) * 1e3), float(np.sqrt(np.mean(d2 ** 2)) * 1e3)))
     return rows

@@ -37,8 +37,10 @@ from pipeline import actions
 from pipeline.formats.ply import read_ply
 from pipeline.config import resolve_config
 from pipeline.fuse import FusionSettings, fuse_views, median_spacing, overlap_report, view_in_object_frame
+from pipeline.fuse.poses import load_poses
 from pipeline.geometry import object_from_camera
 from pipeline.metrics import SurfaceDistance
+from pipeline.session import Session
 
 ROOT = Path(__file__).resolve().parent.parent
 STAGES = ["register", "fuse", "simplify"]
@@ -75,12 +77,10 @@ def timings(session: Path, repeat: int, sets: list[str] = ()) -> tuple[dict[str,
     return wall, cpu
 
 
-def placed_views(session: Path, matrices: dict[int, np.ndarray]):
-    out = []
-    for v, T in sorted(matrices.items()):
-        c = read_ply(session / "work" / "cloud" / f"view-{v:03d}.ply")
-        out.append(view_in_object_frame(c["points"], c["normals"], c.get("grey"), T))
-    return out
+def placed_views(clouds: dict[int, dict], matrices: dict[int, np.ndarray]):
+    """The clouds (camera frame, as read) placed by ``matrices``, in view order."""
+    return [view_in_object_frame(clouds[v]["points"], clouds[v]["normals"], clouds[v].get("grey"), T)
+            for v, T in sorted(matrices.items())]
 
 
 def quality(session: Path, sets: list[str] = ()) -> list[tuple[str, dict]]:
@@ -89,24 +89,28 @@ def quality(session: Path, sets: list[str] = ()) -> list[tuple[str, dict]]:
     surface = SurfaceDistance(mesh.vertices, mesh.faces)
     tt = truth.calibration.turntable
     true = {v: object_from_camera(tt.origin_array, tt.axis_array, a) for v, a in enumerate(truth.true_angles_deg)}
-    doc = json.loads((session / "work" / "register" / "poses.json").read_text())
-    registered = {r["index"]: np.asarray(r["matrix"]) for r in doc["views"] if not r.get("excluded")}
-    views_true = placed_views(session, {v: true[v] for v in registered})
-    views_reg = placed_views(session, registered)
+    poses = load_poses(session / "work" / "register" / "poses.json", Session(session).view_indices())
+    registered = {v: p.matrix for v, p in poses.items() if p.matrix is not None}
+    clouds = {v: read_ply(session / "work" / "cloud" / f"view-{v:03d}.ply") for v in registered}  # read once
+    views_true = placed_views(clouds, {v: true[v] for v in registered})
+    views_reg = placed_views(clouds, registered)
     spacing = median_spacing(views_true[0].points)
     signed_true = [surface(c.points)[1] for c in views_true]
     signed_reg = [surface(c.points)[1] for c in views_reg]
 
-    def report(views_signed, views, fused_points):
-        return overlap_report([c.points for c in views], views_signed, fused_points, surface(fused_points)[1],
+    def report(views_signed, views, fused_points, fused_signed=None):
+        if fused_signed is None:
+            fused_signed = surface(fused_points)[1]
+        return overlap_report([c.points for c in views], views_signed, fused_points, fused_signed,
                               region_mm=2 * spacing, thickness_mm=4 * spacing)
 
     params = resolve_config(None, sets=list(sets)).fuse  # the same fuse parameters as the stage ran with
     fused_true = fuse_views(views_true, FusionSettings.from_params(params, spacing)).cloud.points
     stage = read_ply(session / "work" / "fuse" / "fused.ply")["points"]
+    stage_signed = surface(stage)[1]  # measured once, used twice
     return [("true poses (fusion alone)", report(signed_true, views_true, fused_true)),
-            ("stage output vs views at true poses", report(signed_true, views_true, stage)),
-            ("stage output vs views at registered poses", report(signed_reg, views_reg, stage))]
+            ("stage output vs views at true poses", report(signed_true, views_true, stage, stage_signed)),
+            ("stage output vs views at registered poses", report(signed_reg, views_reg, stage, stage_signed))]
 
 
 def main() -> None:
