@@ -1,6 +1,6 @@
 """Calibration on the virtual rig against its truth, Brown against radial1 (issue 5 targets).
 
-    .venv/bin/python -m bench.calibration [--calib build/bench/calib-full] [--scan build/bench/full-8v]
+    .venv/bin/python -m bench.calibration [--calib build/bench/calib-11x8] [--scan build/bench/full-8v]
 
 1. Renders (once, cached) a full-resolution calibration session of the default rig
    (2048 × 1536 camera, 20 free poses + 5 on the turntable, 2 × 2 sub-samples per pixel).
@@ -163,7 +163,7 @@ def object_frame_difference(scan: Path, copy: Path, calibration: Path) -> dict[s
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--calib", type=Path, default=ROOT / "build" / "bench" / "calib-full",
+    ap.add_argument("--calib", type=Path, default=ROOT / "build" / "bench" / "calib-11x8",
                     help="The calibration session (rendered there if missing).")
     ap.add_argument("--scan", type=Path, default=ROOT / "build" / "bench" / "full-8v",
                     help="A processed scan session of the same rig (make bench renders it).")

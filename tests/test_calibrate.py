@@ -316,7 +316,7 @@ def test_capture_calibration_command_writes_a_calibration_session(tmp_path):
     session = Session(path)
     m = session.manifest
     assert (m.kind, m.pattern_set, m.image_count) == ("calibration", "gray-colrow-inv", 42)
-    assert m.board is not None and tuple(m.board.inner_corners) == (9, 6)
+    assert m.board is not None and tuple(m.board.inner_corners) == (11, 8)
     assert session.view_indices() == [0, 1, 2]
     assert all(len(session.image_paths(v)) == 42 and session.image_paths(v)[41].is_file() for v in range(3))
     assert session.view_manifest(0).angle_deg is None and abs(session.view_manifest(2).angle_deg - 10) <= 1
