@@ -1,7 +1,8 @@
-"""Camera calibration on real photos: OpenCV's left/right chessboard sample images (9 × 6 corners).
+"""Camera calibration on real photos: OpenCV's left/right chessboard sample images (9 × 6 corners),
+and the white images of the kamino410 procam capture (9 × 7 corners, 5 poses).
 
-Read in place from the shared external data (``external_data`` fixture). The square size is
-not documented, so the board is in square units (intrinsics do not depend on it).
+Read in place from the shared external data (``external_data`` fixture). The square size of
+OpenCV's board is not documented, so it is in square units (intrinsics do not depend on it).
 """
 
 from __future__ import annotations
@@ -71,3 +72,18 @@ def test_intrinsics_near_the_opencv_tutorial(external_data):
     K = calibrate_photos([cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) for p in paths], INNER).fit.K
     assert K[0, 0] == pytest.approx(534.1, rel=0.01) and K[1, 1] == pytest.approx(534.1, rel=0.01)
     assert abs(K[0, 2] - 341.5) < 3 and abs(K[1, 2] - 232.9) < 3  # measured 533.7, (342.4, 233.8)
+
+
+def test_kamino410_camera_from_its_five_white_images(external_data):
+    """The white images of the 5 board poses give the camera of the capture's calibration_result.xml
+    (which the tool fitted to the same images): fx 3452.4, (cx, cy) = (587.2, 521.4)."""
+    data = external_data / "procam_calibration_kamino410"
+    paths = sorted(data.glob("capture_*/graycode_40.png")) + sorted(data.glob("white_only/*.png"))
+    res = calibrate_photos([cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) for p in paths], (9, 7), 75.0, fix_k3=False)
+    assert res.used == [0, 1, 2, 3, 4] and not res.outliers
+    fs = cv2.FileStorage(str(data / "calibration_result.xml"), cv2.FILE_STORAGE_READ)
+    K = fs.getNode("cam_int").mat()
+    # measured fx 3450.9, fy 3450.1, (cx, cy) = (586.7, 522.7), RMS 0.31 px
+    assert res.fit.K[0, 0] == pytest.approx(K[0, 0], rel=0.002) and res.fit.K[1, 1] == pytest.approx(K[1, 1], rel=0.002)
+    assert np.hypot(*(res.fit.K[:2, 2] - K[:2, 2])) < 3.0
+    assert res.fit.rms < 0.4

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from bench.kamino410_plane import measure
+from bench.kamino410_plane import evidence, measure
 from pipeline.calibrate.colrow import decode_colrow_files
 from pipeline.cli import app
 from pipeline.errors import CalibrationError, SessionError
@@ -74,12 +74,72 @@ def test_board_plane_rms_with_subpixel_codes(imported):
     assert 3600 < edges["median_z"] < 3700
     # Integer codes reproduce SOURCE.md's 3.3 units.
     assert 3.0 < integer["plane_rms"] < 3.7
-    # Sub-pixel codes halve it (measured 1.63) ...
+    # Sub-pixel codes halve it (measured 1.63; the issue's target of 1 is not reached) ...
     assert edges["plane_rms"] < 0.55 * integer["plane_rms"] and edges["plane_rms"] < 1.8
     # ... and what is left is mostly a smooth bow (1.45 units RMS over 30 px) that integer codes
     # show just the same, so it is not the decoder's: about a quadric the board is at 0.58.
+    # Where it comes from instead: the tests below.
     assert abs(edges["smooth_rms"] - integer["smooth_rms"]) < 0.15
     assert edges["quadric_rms"] < 0.8 and edges["quadric_rms"] < 0.3 * integer["quadric_rms"]
+
+
+@pytest.fixture(scope="module")
+def why(imported, kamino) -> dict:
+    """bench.kamino410_plane.evidence on the imported view (about 20 s of CPU)."""
+    return evidence(imported, kamino)
+
+
+def test_projector_convention_by_the_epipolar_residual(why):
+    """The importer's 2c (codes at pixel centres) is where the decoded (u, v) agree best with the
+    calibration's epipolar geometry, a criterion that knows nothing of the board's shape."""
+    conv = why["conventions"]
+    ours = conv["2c (importer)"]
+    assert ours["epi_median"] < 0.6 and ours["epi_rms"] < 0.8  # measured 0.51 / 0.67 code px
+    assert abs(ours["epi_mean"]) < 0.2  # measured -0.13
+    assert conv["c (codes as they are)"]["epi_median"] > 100  # measured 239: the XML is in 2x codes
+    for name in ("2c + 0.5", "2c + 1", "2c - 1", "2c, camera + 0.5 px", "2c, projector lens reversed",
+                 "2c, no lens distortion"):
+        assert conv[name]["epi_rms"] > ours["epi_rms"], name  # measured 0.69 ... 2.12
+    # Half-pixel offsets move the board 2-4 units in depth and leave its flatness alone.
+    for name in ("2c + 0.5", "2c + 1", "2c - 1", "2c, camera + 0.5 px"):
+        assert abs(conv[name]["plane_rms"] - ours["plane_rms"]) < 0.05, name
+    # Turning the camera's lens model round lowers the epipolar residual (0.49), but the camera's
+    # own corners refute it: a flat board fits them at 0.126 px as calibrated, 0.305 px reversed.
+    lens = why["camera_flat_by_lens"]
+    assert lens["distort"] > 2 * lens["undistort"] and lens["none"] > lens["undistort"]
+
+
+def test_the_bow_is_in_the_calibration_not_in_the_board(why):
+    # The reference calibration fits this pose's corners as well as it says it fits its 5 poses
+    # (pooled stereo RMS, measured 0.870 against the XML's 0.857) ...
+    assert 0.7 < why["stereo_rms_xml"] < 1.0
+    # ... and triangulates those very corners with the dense board's bow: 1.92 units out of the
+    # flat grid (the dense board: 1.63), at the right scale (squares of 75.06 units).
+    assert 1.5 < why["corners_out_of_plane"] < 2.5 and abs(why["square"] - 75.0) < 0.3
+    # The camera alone sees a flat board: 0.126 px, where a board with the triangulated heights
+    # would leave 0.264 px.
+    assert why["camera_flat_px"] < 0.16 and why["bowed_camera_px"] > 1.8 * why["camera_flat_px"]
+    # The board's shape from the 5 white images (object points released): 0.47 units RMS and
+    # unrelated to the bow (correlation -0.24), while the same fit recovers a board that has the
+    # bow to 0.16 units (correlation +1.00).
+    released = why["released"]
+    assert released["views"] == 5 and released["heights_rms"] < 0.7 and abs(released["correlation"]) < 0.5
+    assert released["test_error"] < 0.4 and released["test_correlation"] > 0.95
+    # The projector's model fits the flat board twice as badly as the camera's (0.265 code px =
+    # 0.53 XML px), and no pose mends it: R, T from this view's corners cut the epipolar residual
+    # from 0.67 to 0.10 code px but leave the board less flat (2.21).
+    assert why["projector_flat_px"] > 0.2
+    assert why["view_pose"]["epi_rms"] < 0.3 * why["epi_rms"]
+    assert why["view_pose"]["plane_rms"] > why["using"]["both"]["plane_rms"]
+
+
+def test_the_row_alone_carries_the_depth(why):
+    """The baseline is nearly vertical: v alone gives the board of u and v together, bow and all;
+    u alone is several times worse (measured 1.63 / 1.64 / 5.00)."""
+    using = why["using"]
+    assert abs(using["row"]["plane_rms"] - using["both"]["plane_rms"]) < 0.05
+    assert abs(using["row"]["smooth_rms"] - using["both"]["smooth_rms"]) < 0.05
+    assert using["column"]["plane_rms"] > 2 * using["both"]["plane_rms"]
 
 
 # -- bad captures ------------------------------------------------------------------------------

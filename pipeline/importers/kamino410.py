@@ -17,9 +17,12 @@ The calibration comes from ``cv2.stereoCalibrate`` (``X_proj = R X_cam + T``, as
 Its projector intrinsics were estimated from projector coordinates ``2 × code`` (the tool
 multiplies decoded codes by its ``graycode_step``, evidently 2 for this file, though its
 README says 1), so the projector matrix is divided by ``projector_scale`` to give the frame
-of the decoded codes, which is what p3d's projector pixels are. Distortion is in normalised
-coordinates and does not change. The board and the projector size are not in the files;
-the defaults are those of the tool's sample data (README: ``calibrate.py 768 1024 9 7 75 1``).
+of the decoded codes, which is what p3d's projector pixels are. The tool scales the integer
+code itself, so code c is at 2c (a code's centre, as p3d's decoder has it), not at 2c + 0.5 or
+2c + 1: of those the epipolar residual of the sample capture is smallest for 2c
+(``bench/kamino410_plane.py``). Distortion is in normalised coordinates and does not change.
+The board and the projector size are not in the files; the defaults are those of the tool's
+sample data (README: ``calibrate.py 768 1024 9 7 75 1``).
 """
 
 from __future__ import annotations
