@@ -13,6 +13,37 @@ from pipeline.metrics import SurfaceDistance, completeness, distance_summary
 from pipeline.session import Session
 
 
+def line_centre_points(samples, width: int, max_gap_mm: float = 1.5, max_step_columns: float = 3.0) -> np.ndarray:
+    """Where every projector column's centre lies on every camera row, from a view's truth.
+
+    samples : the view's TruthSamples (points (n, 3) mm object frame, pixels (n, 2) (i, j),
+        projector_uv (n, 2) px); width : camera width in pixels.
+    Between two truth pixels next to each other on a row (on one surface: at most
+    ``max_gap_mm`` apart and ``max_step_columns`` apart in u), the true projector u crosses
+    each whole column c at a point found by linear interpolation. A decoder of line
+    centres cannot measure more than these points. Returns (m, 3) float64 mm.
+    """
+    pixels = samples.pixels.astype(np.int64)
+    key = pixels[:, 1] * width + pixels[:, 0]
+    order = np.argsort(key)
+    key, u = key[order], samples.projector_uv[order, 0].astype(np.float64)
+    points = samples.points[order].astype(np.float64)
+    nxt = np.minimum(np.searchsorted(key, key + 1), len(key) - 1)
+    a = np.flatnonzero(key[nxt] == key + 1)  # pixel a and its right neighbour b
+    b = nxt[a]
+    ua, ub = u[a], u[b]
+    ok = (np.abs(ub - ua) < max_step_columns) & (np.linalg.norm(points[b] - points[a], axis=1) <= max_gap_mm)
+    a, b, ua, ub = a[ok], b[ok], ua[ok], ub[ok]
+    lo, hi = np.minimum(ua, ub), np.maximum(ua, ub)
+    out = []
+    for step in range(int(np.ceil(max_step_columns))):
+        c = np.ceil(lo) + step
+        sel = (c <= hi) & (hi > lo)
+        t = ((c - ua) / (ub - ua))[sel]
+        out.append(points[a[sel]] + t[:, None] * (points[b[sel]] - points[a[sel]]))
+    return np.concatenate(out) if out else np.zeros((0, 3))
+
+
 def cloud_accuracy(session_path: Path, coverage_radius_mm: float = 0.5, max_incidence_deg: float = 75.0) -> list[dict]:
     """One row per view: distance of each cloud point to the true surface, and completeness.
 
@@ -21,6 +52,10 @@ def cloud_accuracy(session_path: Path, coverage_radius_mm: float = 0.5, max_inci
     given twice: over every lit and visible true sample, and over those that both the
     camera and the projector see within ``max_incidence_deg`` of the surface normal
     (at grazing light the white image falls below the decode contrast threshold).
+    ``completeness_line_bound`` is the completeness of the points where the columns'
+    centres truly lie on every row (:func:`line_centre_points`): what finding every
+    line exactly would give, since lit at grazing incidence the lines lie farther
+    apart on the surface than twice the coverage radius.
     """
     session = Session(session_path)
     truth = load_truth(session_path)
@@ -47,6 +82,8 @@ def cloud_accuracy(session_path: Path, coverage_radius_mm: float = 0.5, max_inci
                   & (incidence_cosine(true_pts, normals, projector_centre) >= cos_min))
         row["completeness_facing"] = completeness(true_pts[facing], pts, coverage_radius_mm)
         row["facing_share"] = float(facing.mean())
+        row["completeness_line_bound"] = completeness(
+            true_pts, line_centre_points(samples, truth.calibration.camera.width), coverage_radius_mm)
         rows.append(row)
     return rows
 

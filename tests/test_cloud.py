@@ -226,13 +226,15 @@ def test_working_volume_keeps_the_cylinder_only(calib):
     M = turntable_basis(tt.origin_array, tt.axis_array)
     # (x, y, z) in the turntable frame and whether the default volume keeps it.
     cases = [((0, 0, 50), True), ((60, -70, 249), True), ((0, 99, 1.5), True),
+             ((0, 60, 0.7), True),  # an object's base, just above the table
              ((0, 101, 50), False), ((-80, 80, 50), False),  # beyond 100 mm of the axis
-             ((10, 10, 0.2), False), ((10, 10, -30), False),  # the table and below
+             ((10, 10, 0.25), False), ((10, 10, -30), False),  # the table (its points reach 0.25 mm) and below
              ((10, 10, 251), False)]
     local = np.array([c[0] for c in cases], dtype=float)
     points = tt.origin_array + local @ M  # back to the camera frame
     points = np.vstack([points, [np.nan] * 3])
-    keep, stats = working_volume_mask(points, tt, 100.0, 1.0, 250.0)
+    p = CloudParams()
+    keep, stats = working_volume_mask(points, tt, p.radius_mm, p.z_min_mm, p.z_max_mm)
     assert keep.tolist() == [c[1] for c in cases] + [False]
     assert stats == {"volume": "cylinder", "outside_radius": 2, "below": 2, "above": 1}
 

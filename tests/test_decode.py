@@ -299,7 +299,8 @@ def test_gray_code_off_by_one_is_corrected():
 def test_low_contrast_saturated_and_shadow_regions_give_nothing():
     x = np.arange(W)
     albedo = np.full((H, W), 170.0)
-    bands = {"low": (100, 220, 6.0), "saturated": (320, 440, 420.0), "shadow": (540, 660, 0.0)}
+    # Low: a contrast of 2.9 grey levels, below min_contrast (8) by 2.4 sigma of the noise.
+    bands = {"low": (100, 220, 3.0), "saturated": (320, 440, 420.0), "shadow": (540, 660, 0.0)}
     for lo, hi, value in bands.values():
         albedo[:, lo:hi] = value
     obs = decode_view(render_view(albedo=albedo, seed=5))
@@ -307,7 +308,9 @@ def test_low_contrast_saturated_and_shadow_regions_give_nothing():
         inside = (obs.x > lo + 1.5) & (obs.x < hi - 2.5)
         assert not np.any(inside)
     assert obs.rejected["saturated"] > 0
-    assert abs(obs.valid_pixels - H * (W - 2 * 120)) <= 2 * H  # low and shadow bands invalid
+    # Low and shadow bands invalid, but for their edges and for noise: white - black has
+    # sigma 2.1 here, so a few isolated pixels (1 % in the low band) pass min_contrast.
+    assert abs(obs.valid_pixels - H * (W - 2 * 120)) <= 2 * H + 0.01 * (2 * 120 * H)
     # Elsewhere the lines are still found and right.
     assert np.all(np.abs(x_errors(obs)) < 1.0)
     good = (x < 95) | ((x > 225) & (x < 315)) | ((x > 445) & (x < 535)) | (x > 665)
@@ -442,6 +445,25 @@ def test_strips_and_regions_do_not_change_the_result(monkeypatch):
     assert not np.any((whole.y >= 10) & (whole.y < 17))
 
 
+def test_repeated_cells_keep_the_best_of_close_copies_only():
+    from pipeline.decode.lineshift import MAX_DUPLICATE_SPREAD_PX, _sort_unique
+
+    assert MAX_DUPLICATE_SPREAD_PX == 5
+    key = np.array([7, 3, 7, 9, 3, 3, 12, 12, 20, 20])
+    x = np.array([100, 40, 103, 200, 41, 60, 300, 302, 400, 406], np.int32)  # peak pixels
+    quality = np.array([50, 30, 90, 10, 80, 99, 5, 5, 70, 20], np.uint8)
+    # 7: one wide line split in two, 3 px apart (the better copy stays); 3: copies 20 px
+    # apart (ambiguous, all go); 12: equal quality (the first stays); 20: 6 px apart (all go).
+    order, dropped = _sort_unique(key, x, quality)
+    assert order.tolist() == [2, 3, 6] and dropped == 7
+    # Entries of key may be a subset of the band's peaks (keep maps them).
+    x_band, quality_band = np.r_[np.int32(0), 500, x], np.r_[np.uint8(255), 255, quality]
+    order, dropped = _sort_unique(key, x_band, quality_band, keep=np.arange(len(key)) + 2)
+    assert order.tolist() == [2, 3, 6] and dropped == 7
+    order, dropped = _sort_unique(np.array([4, 1, 9]), x, quality)
+    assert order.tolist() == [1, 0, 2] and dropped == 0
+
+
 def test_decoder_refuses_incomplete_or_repeated_input(view):
     decoder = ViewDecoder((H, W), DecodeParams())
     decoder.add(0, view[0])
@@ -480,7 +502,9 @@ def test_full_projector_range_every_gray_bit():
 
 def test_a_view_without_light_gives_no_observations(tmp_path):
     obs = decode_view(render_view(albedo=0.0, seed=10))
-    assert len(obs) == 0 and obs.valid_pixels == 0
+    # Noise alone (sigma 2.1 grey levels on white - black, min_contrast 8 at 3.8 sigma) makes
+    # a few isolated pixels valid, and no line.
+    assert len(obs) == 0 and obs.valid_pixels <= 1e-3 * H * W
     assert np.all(obs.column_preview == -1)
     obs.save(tmp_path / "empty.npz")
     assert len(Observations.load(tmp_path / "empty.npz")) == 0

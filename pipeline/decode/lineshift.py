@@ -47,7 +47,7 @@ REJECT_REASONS = (
     "code_offset",  # line column and Gray column disagree by more than max_code_offset
     "column_range",  # column outside 0 … projector width - 1
     "bad_profile",  # estimator found no centre within a pixel of the peak
-    "duplicate",  # the same (row, column) found more than once; all copies dropped
+    "duplicate",  # the same (row, column) found more than once: all copies dropped, or all but the best of close ones
 )
 
 #: Order in which decode_view_files reads a view: white, black, lines, Gray bits.
@@ -61,6 +61,10 @@ _GRAY_LUT = gray_to_binary(np.arange(1 << N_BITS, dtype=np.int32))
 
 #: Largest sub-pixel offset kept: further means the samples are not one line's peak.
 MAX_SUBPIXEL_OFFSET = 1.0
+
+#: Copies of one (row, column) whose peak pixels lie at most this many pixels apart are
+#: one wide line whose noisy top has several local maxima: the best copy is kept.
+MAX_DUPLICATE_SPREAD_PX = 5
 
 
 def assign_columns(shift: np.ndarray, gray: np.ndarray) -> np.ndarray:
@@ -453,7 +457,7 @@ class ViewDecoder:
         if keep is not None:
             key = key[keep]
         if key.size > 1 and not np.all(key[1:] > key[:-1]):
-            order, duplicates = _sort_unique(key)
+            order, duplicates = _sort_unique(key, x, quality, keep)
             band.rejected["duplicate"] = band.rejected.get("duplicate", 0) + duplicates
             keep = order if keep is None else keep[order]
         if keep is not None:
@@ -597,9 +601,15 @@ def _count_first_reason(bad: np.ndarray, **tests: np.ndarray) -> dict[str, int]:
     return counts
 
 
-def _sort_unique(key: np.ndarray) -> tuple[np.ndarray, int]:
-    """Indices that sort ``key``, without any key that occurs more than once, and how
-    many entries were dropped.
+def _sort_unique(key: np.ndarray, x: np.ndarray, quality: np.ndarray,
+                 keep: np.ndarray | None = None) -> tuple[np.ndarray, int]:
+    """Indices that sort ``key`` with one entry per key, and how many entries were dropped.
+
+    key : (n,) int; x : peak pixel column and quality : quality of the band's peaks,
+    entry i of ``key`` being peak ``keep[i]`` (peak i if keep is None). A key that occurs
+    more than once keeps its highest-quality copy where all its copies' peaks lie within
+    ``MAX_DUPLICATE_SPREAD_PX`` (one wide line split by noise), and no copy otherwise
+    (the codes are then ambiguous).
 
     Input comes row-major and columns mostly follow x, so the stable sort (timsort)
     sees long runs and is fast.
@@ -610,6 +620,15 @@ def _sort_unique(key: np.ndarray) -> tuple[np.ndarray, int]:
     duplicate = np.zeros(key.size, bool)
     duplicate[1:] |= same
     duplicate[:-1] |= same
+    copies = np.flatnonzero(duplicate)  # sorted positions, groups of one key contiguous
+    if copies.size:
+        starts = np.flatnonzero(np.r_[True, key[copies[1:]] != key[copies[:-1]]])
+        peak = order[copies] if keep is None else keep[order[copies]]
+        px = x[peak]
+        spread = np.maximum.reduceat(px, starts) - np.minimum.reduceat(px, starts)
+        group = np.repeat(np.arange(starts.size), np.diff(np.r_[starts, copies.size]))
+        best = np.lexsort((-quality[peak].astype(np.int32), group))[starts]  # first of equals
+        duplicate[copies[best[spread <= MAX_DUPLICATE_SPREAD_PX]]] = False
     return order[~duplicate], int(np.count_nonzero(duplicate))
 
 

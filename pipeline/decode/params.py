@@ -26,9 +26,9 @@ class DecodeParams(BaseModel):
         description="The channel of colour images to decode (gray mixes all three); grayscale images are used as they are.",
     )
     min_contrast: float = Field(
-        16.0,
+        8.0,
         ge=1.0,
-        description="A pixel is decoded only where the white image exceeds the black image by at least this many grey levels (8-bit units).",
+        description="A pixel is decoded only where the white image exceeds the black image by at least this many grey levels (8-bit units); 8 decodes the virtual rig's bust where it is lit at up to about 85 degrees incidence, and the line tests still reject the peaks that noise makes there.",
     )
     saturation_level: float = Field(
         250.0,
