@@ -9,6 +9,28 @@ and 5 mm in random directions. Prints per scan: the distance of the solution to 
 spread over the starts (repeatability), and the mean pair residual of our poses and of
 bun.conf's; then, per scan, the direction in which ours and bun.conf differ and how weakly the
 data constrain that direction (the smallest eigenvalues of the point-to-plane normal matrix).
+
+``python -m bench.registration --bunny-open3d [STARTS]``: an independent second opinion on the
+same ring (Open3D, a benchmark-only extra, ``pip install .[bench]``). First bun.conf's pose
+convention against its alternatives (R or Rᵀ, the inverse or not, quaternion (x, y, z, w) or
+(w, x, y, z)), each scored by how well the scans then overlap. Then Open3D's own pipeline: its
+normals (radius 2 mm, at most 30 neighbours), point-to-plane ``registration_icp`` for each ring
+pair over the same schedule (20 → 1 mm, every point), and its multiway pose-graph optimisation
+(Levenberg-Marquardt, loop closure bun315 → bun000, bun000 fixed), from bun.conf and from the
+STARTS (default 8) perturbed starts of ``--bunny``; also with Open3D's Tukey kernel (0.5 mm,
+from bun.conf only: a fixed width that small loses the coarse levels from 5° off).
+Prints per scan the distance of Open3D's poses to bun.conf and to ours (rotation °, translation
+mm), and every ring pair's residual at bun.conf's, our and Open3D's poses, by one common measure
+(:class:`PairFit`: every point of both scans, both ways, the nearest point within 1 mm, RMS
+point-to-plane) and by our stage's (rim rule, normal test, as in ``--bunny``).
+
+``python -m bench.registration --bunny-variants``: our registration from the first perturbed
+start of ``--bunny`` with what bun.conf's authors may have done differently: every point instead
+of samples, each scan's range-image border trimmed by 2 to 12 pixels (range-scan edges curl), a
+finer last level, wider PCA normals, other robust weights; per scan the distance to bun.conf.
+Then Open3D's multiway from bun.conf itself over the levels 2 → 1 mm, untrimmed and trimmed by
+8 pixels (with the coarse levels, even from bun.conf, Open3D loses the trimmed pair 090-180:
+bun180 ends 58° away).
 """
 
 from __future__ import annotations
@@ -64,35 +86,85 @@ def registration_errors(session: Path) -> tuple[list[dict], float]:
 
 # -- the Stanford bunny ------------------------------------------------------------------------
 
-def load_bunny_scan(name: str, folder: Path = BUNNY) -> np.ndarray:
-    """(n, 3) points of one range scan in its scanner frame, mm (the files are in metres)."""
+def load_bunny_scan(name: str, folder: Path = BUNNY, trim_px: int = 0) -> np.ndarray:
+    """(n, 3) points of one range scan in its scanner frame, mm (the files are in metres).
+
+    trim_px : drop the points within this many pixels of the range image's border (its outline
+    and the rims of its holes, 8-connected), read from the file's ``range_grid`` (512 × 400 cells,
+    row-major, 0 or 1 vertex each); 0 keeps every point.
+    """
     with gzip.open(folder / f"{name}.ply.gz", "rt") as f:
-        count = 0
+        count, cols, rows = 0, 0, 0
         for line in f:
+            if line.startswith("obj_info num_cols"):
+                cols = int(line.split()[2])
+            if line.startswith("obj_info num_rows"):
+                rows = int(line.split()[2])
             if line.startswith("element vertex"):
                 count = int(line.split()[2])
             if line.startswith("end_header"):
                 break
-        rows = [next(f) for _ in range(count)]
-    return np.array(" ".join(rows).split(), dtype=np.float64).reshape(count, 3) * 1000.0
+        lines = [next(f) for _ in range(count)]
+        points = np.array(" ".join(lines).split(), dtype=np.float64).reshape(count, 3) * 1000.0
+        if trim_px <= 0:
+            return points
+        cell = np.full(count, -1)
+        for c, line in enumerate(f):
+            w = line.split()
+            if w[0] != "0":
+                cell[int(w[1])] = c
+    from scipy.ndimage import binary_erosion
+
+    seen = np.zeros(rows * cols, bool)
+    seen[cell] = True
+    kept = binary_erosion(seen.reshape(rows, cols), np.ones((3, 3), bool), iterations=trim_px).ravel()
+    return points[kept[cell]]
+
+
+def quaternion_matrix(x: float, y: float, z: float, w: float) -> np.ndarray:
+    """(3, 3) the standard rotation matrix of the unit quaternion w + xi + yj + zk."""
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def bunny_conf_lines(folder: Path = BUNNY) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """bun.conf's ``bmesh`` lines as {scan: (t (3,) mm, the four quaternion fields (4,) as written)}."""
+    out = {}
+    for line in (folder / "bun.conf").read_text().splitlines():
+        w = line.split()
+        if w and w[0] == "bmesh":
+            out[w[1].removesuffix(".ply")] = (np.array(w[2:5], dtype=float) * 1000.0, np.array(w[5:9], dtype=float))
+    return out
+
+
+def _conf(t: np.ndarray, q: np.ndarray) -> np.ndarray:
+    from pipeline.register.rigid import rigid
+
+    return rigid(quaternion_matrix(*q).T, t)
+
+
+#: bun.conf's pose convention (SOURCE.md, first) and the alternatives it is checked against:
+#: scan→world 4x4 from (t mm, quaternion fields f).
+CONF_CONVENTIONS = {
+    "p_w = Rᵀ·p + t (SOURCE.md)": _conf,
+    "p_w = R·p + t": lambda t, f: _conf(t, f * [-1, -1, -1, 1]),
+    "p_w = R·(p − t) (inverse of the first)": lambda t, f: _inverse(_conf(t, f)),
+    "p_w = Rᵀ·(p − t) (inverse of the second)": lambda t, f: _inverse(_conf(t, f * [-1, -1, -1, 1])),
+    "(w, x, y, z) order, p_w = Rᵀ·p + t": lambda t, f: _conf(t, f[[1, 2, 3, 0]]),
+    "(w, x, y, z) order, p_w = R·p + t": lambda t, f: _conf(t, f[[1, 2, 3, 0]] * [-1, -1, -1, 1]),
+}
+
+
+def _inverse(T: np.ndarray) -> np.ndarray:
+    from pipeline.register.rigid import invert
+
+    return invert(T)
 
 
 def bunny_conf_poses(folder: Path = BUNNY) -> dict[str, np.ndarray]:
     """bun.conf as 4x4 scan→world poses in mm: p_world = Rᵀ·p_scan + t, R from (x, y, z, w) (SOURCE.md)."""
-    from pipeline.register.rigid import rigid
-
-    out = {}
-    for line in (folder / "bun.conf").read_text().splitlines():
-        w = line.split()
-        if not w or w[0] != "bmesh":
-            continue
-        t = np.array(w[2:5], dtype=float) * 1000.0
-        x, y, z, q = (float(v) for v in w[5:9])
-        R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * q), 2 * (x * z + y * q)],
-                      [2 * (x * y + z * q), 1 - 2 * (x * x + z * z), 2 * (y * z - x * q)],
-                      [2 * (x * z - y * q), 2 * (y * z + x * q), 1 - 2 * (x * x + y * y)]])
-        out[w[1].removesuffix(".ply")] = rigid(R.T, t)
-    return out
+    return {name: _conf(t, q) for name, (t, q) in bunny_conf_lines(folder).items()}
 
 
 def perturbed(true: np.ndarray, rng: np.random.Generator, degrees: float = 5.0, mm: float = 5.0) -> np.ndarray:
@@ -200,9 +272,232 @@ def bunny(starts: int = 8) -> None:
               f"{np.sum(coeff[:2] ** 2):.0%}, the weakest {coeff[0] ** 2:.0%}")
 
 
+# -- a second opinion: Open3D, and bun.conf's convention ----------------------------------
+
+#: The ring's pairs: each scan with the next, bun315 with bun000 (the loop closure).
+RING_PAIRS = [(k, (k + 1) % len(RING)) for k in range(len(RING))]
+
+
+class PairFit:
+    """The common measure of how well posed scans fit, independent of any registration's rules.
+
+    For each pair (i, j), every point of i placed in j's frame and every point of j in i's,
+    the nearest point of the other scan within ``distance`` mm, the residual along that
+    point's normal (PCA, 12 neighbours); no rim rule, no normal test, no weights.
+    points : list of (n_k, 3) mm, scanner frames.
+    """
+
+    def __init__(self, points: list[np.ndarray], distance: float = 1.0):
+        from scipy.spatial import cKDTree
+
+        from pipeline.register.normals import estimate_normals_pca
+
+        self.points, self.distance = points, distance
+        self.trees = [cKDTree(p) for p in points]
+        self.normals = [estimate_normals_pca(p, 12, tree=t) for p, t in zip(points, self.trees)]
+
+    def __call__(self, poses: np.ndarray, pairs=RING_PAIRS) -> dict[tuple[int, int], tuple[float, float]]:
+        """{pair: (share of both scans' points matched, RMS point-to-plane residual mm)} at ``poses`` (N, 4, 4)."""
+        from pipeline.register.rigid import invert
+
+        out = {}
+        for i, j in pairs:
+            sq, hit, total = 0.0, 0, 0
+            for s, t in ((i, j), (j, i)):
+                rel = invert(poses[t]) @ poses[s]
+                P = self.points[s] @ rel[:3, :3].T + rel[:3, 3]
+                d, idx = self.trees[t].query(P, distance_upper_bound=self.distance, workers=-1)
+                ok = np.isfinite(d)
+                r = np.einsum("ij,ij->i", P[ok] - self.points[t][idx[ok]], self.normals[t][idx[ok]])
+                sq, hit, total = sq + float(r @ r), hit + int(ok.sum()), total + len(P)
+            out[(i, j)] = (hit / total, float(np.sqrt(sq / hit)) if hit else float("nan"))
+        return out
+
+
+def open3d_multiway(points: list[np.ndarray], start: np.ndarray, distances=(20.0, 10.0, 5.0, 2.0, 1.0),
+                    kernel: float | None = None) -> np.ndarray:
+    """Open3D's multiway registration of a ring of scans; returns scan→world poses (N, 4, 4), mm.
+
+    points : list of N (n_k, 3) mm; start : (N, 4, 4) starting poses, the first kept fixed.
+    Each ring pair (i, i+1) and the closing pair (N-1, 0): point-to-plane ``registration_icp``
+    of i+1 onto i from the starting relative pose, over ``distances`` (at most 50 steps a level,
+    Open3D's convergence test), with Open3D's normals. Then Open3D's pose graph (odometry edges,
+    the closing pair as an uncertain loop-closure edge, information matrices at the finest
+    distance), optimised by Levenberg-Marquardt with bun000 as the reference node. ``kernel``: the
+    width (mm) of Open3D's Tukey kernel for the ICP (None: least squares).
+    """
+    import open3d as o3d
+
+    from pipeline.register.rigid import invert
+
+    reg = o3d.pipelines.registration
+    o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
+    clouds = []
+    for p in points:
+        c = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p))
+        c.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2.0, max_nn=30))
+        clouds.append(c)
+    estimation = reg.TransformationEstimationPointToPlane(*([reg.TukeyLoss(kernel)] if kernel else []))
+    n = len(points)
+    graph, rel = reg.PoseGraph(), {}
+    for i, j in [(k, (k + 1) % n) for k in range(n)]:
+        T = invert(start[i]) @ start[j]  # scan j's frame → scan i's
+        for d in distances:
+            T = reg.registration_icp(clouds[j], clouds[i], d, T, estimation,
+                                     reg.ICPConvergenceCriteria(max_iteration=50)).transformation
+        rel[i, j] = T
+        info = reg.get_information_matrix_from_point_clouds(clouds[j], clouds[i], distances[-1], T)
+        graph.edges.append(reg.PoseGraphEdge(j, i, T, info, uncertain=(j == 0)))
+    pose = start[0].copy()  # the nodes start at the pairs composed from the first (Open3D's odometry)
+    graph.nodes.append(reg.PoseGraphNode(pose))
+    for k in range(1, n):
+        pose = pose @ rel[k - 1, k]
+        graph.nodes.append(reg.PoseGraphNode(pose))
+    reg.global_optimization(graph, reg.GlobalOptimizationLevenbergMarquardt(),
+                            reg.GlobalOptimizationConvergenceCriteria(),
+                            reg.GlobalOptimizationOption(max_correspondence_distance=distances[-1],
+                                                         edge_prune_threshold=0.25, preference_loop_closure=1.0,
+                                                         reference_node=0))
+    return np.stack([np.asarray(node.pose) for node in graph.nodes])
+
+
+def _distance(A: np.ndarray, B: np.ndarray, points: list[np.ndarray]) -> np.ndarray:
+    """(N, 2) per scan: rotation angle of A·Bᵀ (°) and RMS displacement of its points (mm)."""
+    from pipeline.register.rigid import displacement_rms, rotation_angle_deg
+
+    return np.array([[rotation_angle_deg(a[:3, :3] @ b[:3, :3].T), displacement_rms(a, b, p)]
+                     for a, b, p in zip(A, B, points)])
+
+
+def _row(label: str, d: np.ndarray) -> str:
+    return f"  {label:40}" + "".join(f" {r:6.3f} / {m:5.3f}" for r, m in d[1:])
+
+
+def bunny_open3d(starts: int = 8) -> None:
+    import open3d as o3d
+    from scipy.spatial import cKDTree
+
+    from pipeline.register import Scan, register_views
+    from pipeline.register.adjust import match_stats
+
+    names = RING
+    points = [load_bunny_scan(n) for n in names]
+    fit = PairFit(points)
+    lines = bunny_conf_lines()
+    header = "".join(f" {n:>14}" for n in names[1:])
+
+    print("bun.conf's convention: each reading's ring pairs at ≤ 1 mm (PairFit, mean over the 6 pairs) and the "
+          "median distance (mm) of each scan to the union of the other five")
+    for label, make in CONF_CONVENTIONS.items():
+        poses = np.stack([make(*lines[n]) for n in names])
+        stats = fit(poses)
+        world = [p @ T[:3, :3].T + T[:3, 3] for p, T in zip(points, poses)]
+        med = [np.median(cKDTree(np.concatenate(world[:k] + world[k + 1:])).query(world[k], workers=-1)[0])
+               for k in range(len(names))]
+        print(f"  {label:42} matched {np.mean([o for o, _ in stats.values()]):5.1%}, RMS "
+              f"{np.nanmean([r for _, r in stats.values()]) * 1e3:5.0f} µm; median "
+              + " ".join(f"{m:.2f}" for m in med))
+
+    conf = bunny_conf_poses()
+    true = np.stack([conf[n] for n in names])
+    scans = [Scan.build(p) for p in points]
+    params = bunny_params()
+    rng = np.random.default_rng(1)
+    begin = [true] + [perturbed(true, rng) for _ in range(starts)]  # the same starts as --bunny
+    t = time.process_time()
+    ours = [register_views(scans, S.copy(), params).poses for S in begin[1:]]
+    ours_s = (time.process_time() - t) / starts
+    t = time.process_time()
+    runs = [open3d_multiway(points, S) for S in begin]
+    o3d_s = (time.process_time() - t) / len(begin)
+    t = time.process_time()
+    tukey = open3d_multiway(points, true, kernel=0.5)  # a robust kernel changes little (from bun.conf only)
+    tukey_s = time.process_time() - t
+
+    print(f"\nOpen3D {o3d.__version__} multiway against ours (Huber, the default), from bun.conf and from "
+          f"{starts} starts 5° / 5 mm off it; per scan rotation ° / translation mm; a start fails when it ends > 1° from bun.conf")
+    print(f"  {'':40}{header}")
+    ours_spread = max(_distance(S, ours[0], points)[:, 0].max() for S in ours)
+    print(_row("ours vs bun.conf", _distance(ours[0], true, points))
+          + f"   {ours_s:.1f} CPU s a run; every start within {ours_spread:.5f}° of the first")
+    far = [_distance(S, true, points) for S in runs]
+    good = [k for k, d in enumerate(far) if d[:, 0].max() < 1.0]
+    print(_row("Open3D from bun.conf, vs bun.conf", far[0]) + f"   {o3d_s:.1f} CPU s a run")
+    print(_row("Open3D from bun.conf, vs ours", _distance(runs[0], ours[0], points)))
+    worst = np.max([far[k] for k in good if k > 0], axis=0) if len(good) > 1 else far[0]
+    spread = max(_distance(runs[k], runs[0], points)[:, 0].max() for k in good)
+    print(_row("Open3D, worst start that did not fail", worst)
+          + f"   failed {sum(1 for k in range(1, len(runs)) if k not in good)}/{starts}"
+          + "".join(f" (start {k}: {far[k][:, 0].max():.0f}° off)" for k in range(1, len(runs)) if k not in good)
+          + f"; the others within {spread:.5f}° of the run from bun.conf")
+    print(_row("Open3D Tukey 0.5 mm, vs bun.conf", _distance(tukey, true, points)) + f"   {tukey_s:.1f} CPU s")
+    print(_row("Open3D Tukey 0.5 mm, vs ours", _distance(tukey, ours[0], points)))
+
+    every = [s.sample(10 ** 6, np.random.default_rng(0)) for s in scans]
+    sets = {"bun.conf": true, "ours": ours[0], "Open3D": runs[0], "Open3D, Tukey": tukey}
+    print("\nring pairs at ≤ 1 mm, RMS µm: PairFit (every point, no rules) | our stage's measure (--bunny)")
+    print(f"  {'poses':14}" + "".join(f" {names[i][3:] + '-' + names[j][3:]:>11}" for i, j in RING_PAIRS)
+          + f" {'mean':>13}")
+    for label, poses in sets.items():
+        a = fit(poses)
+        b, _ = match_stats(scans, every, poses, RING_PAIRS, 1.0, params)
+        print(f"  {label:14}" + "".join(f" {a[p][1] * 1e3:5.0f} | {b[p][1] * 1e3:3.0f}" for p in RING_PAIRS)
+              + f"   {np.mean([r for _, r in a.values()]) * 1e3:5.1f} | "
+              f"{np.mean([r for _, r in b.values()]) * 1e3:5.1f}")
+
+
+#: --bunny-variants: what bun.conf's authors may have done differently, as (scan trim in pixels,
+#: Scan.build's PCA neighbours, RegisterParams changes on top of bunny_params).
+BUNNY_VARIANTS = {
+    "ours (default)": (0, 12, {}),
+    "every point (no samples)": (0, 12, {"sample_points": 10 ** 6, "pair_sample_points": 10 ** 6}),
+    "borders trimmed 2 px": (2, 12, {}),
+    "borders trimmed 4 px": (4, 12, {}),
+    "borders trimmed 8 px": (8, 12, {}),
+    "borders trimmed 12 px": (12, 12, {}),
+    "every point, trimmed 4 px": (4, 12, {"sample_points": 10 ** 6, "pair_sample_points": 10 ** 6}),
+    "every point, trimmed 8 px": (8, 12, {"sample_points": 10 ** 6, "pair_sample_points": 10 ** 6}),
+    "last level 0.5 mm": (0, 12, {"distances_mm": [20.0, 10.0, 5.0, 2.0, 1.0, 0.5]}),
+    "PCA normals of 30 neighbours": (0, 30, {}),
+    "Tukey weight": (0, 12, {"robust": "tukey", "robust_k": 4.685}),
+    "no robust weight": (0, 12, {"robust": "none"}),
+}
+
+
+def bunny_variants() -> None:
+    from pipeline.register import RegisterParams, Scan, register_views
+
+    conf = bunny_conf_poses()
+    true = np.stack([conf[n] for n in RING])
+    points = [load_bunny_scan(n) for n in RING]
+    start = perturbed(true, np.random.default_rng(1))  # the first start of --bunny
+    print("Ring scans from the first start of --bunny; per scan against bun.conf, rotation ° / translation mm "
+          "(translation: RMS over the scan's untrimmed points)")
+    print(f"  {'':40}" + "".join(f" {n:>14}" for n in RING[1:]) + "  kept   CPU s")
+    trimmed = {}
+    for label, (trim, pca, changes) in BUNNY_VARIANTS.items():
+        pts = trimmed.setdefault(trim, [load_bunny_scan(n, trim_px=trim) for n in RING] if trim else points)
+        t = time.process_time()
+        scans = [Scan.build(p, pca_neighbours=pca) for p in pts]
+        base = bunny_params().model_dump()
+        base.update(changes)
+        poses = register_views(scans, start.copy(), RegisterParams(**base)).poses
+        kept = sum(map(len, pts)) / sum(map(len, points))
+        print(_row(label, _distance(poses, true, points)) + f"  {kept:4.0%}  {time.process_time() - t:5.1f}")
+    for trim in (0, 8):
+        t = time.process_time()
+        pts = trimmed.setdefault(trim, [load_bunny_scan(n, trim_px=trim) for n in RING] if trim else points)
+        # From bun.conf over the fine levels only: trimmed, Open3D's coarse levels lose the pair 090-180.
+        poses = open3d_multiway(pts, true, distances=(2.0, 1.0))
+        print(_row(f"Open3D from bun.conf, 2 → 1 mm, trim {trim} px", _distance(poses, true, points))
+              + f"  {sum(map(len, pts)) / sum(map(len, points)):4.0%}  {time.process_time() - t:5.1f}")
+
+
 if __name__ == "__main__":
-    if sys.argv[1] == "--bunny":
-        bunny(int(sys.argv[2]) if len(sys.argv) > 2 else 8)
+    if sys.argv[1] in ("--bunny", "--bunny-open3d"):
+        (bunny if sys.argv[1] == "--bunny" else bunny_open3d)(int(sys.argv[2]) if len(sys.argv) > 2 else 8)
+    elif sys.argv[1] == "--bunny-variants":
+        bunny_variants()
     else:
         rows, secs = registration_errors(Path(sys.argv[1]))
         for r in rows:

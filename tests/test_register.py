@@ -419,7 +419,8 @@ def test_bunny_ring_scans_are_registered_from_5_degrees_and_5_mm_off():
     # The issue asks for 0.1° and 0.2 mm against bun.conf. That is not reachable because bun.conf is
     # itself an ICP result (of all 10 scans, by other software) and is off by more: every start ends
     # at one solution, 0.33° / 0.35 mm from bun.conf at worst (bun180; bun090 0.25° / 0.30 mm), which
-    # fits the scans better than bun.conf does (below). So this asserts the measured distance.
+    # fits the scans better than bun.conf does (below); Open3D's multiway lands there too (within
+    # 0.06°; ``bench/registration.py --bunny-open3d``). So this asserts the measured distance.
     assert max(rot) < 0.4 and max(trans) < 0.42, (rot, trans)
     # ...and the fit is better than bun.conf's on average over the ring pairs (measured 171.4 against
     # 181.9 µm RMS point-to-plane at ≤ 1 mm; the pair 180-270: 196 against 261 µm).
@@ -428,3 +429,21 @@ def test_bunny_ring_scans_are_registered_from_5_degrees_and_5_mm_off():
     est, _ = match_stats(scans, everything, poses, pairs, 1.0, params)
     ref, _ = match_stats(scans, everything, true, pairs, 1.0, params)
     assert np.mean([r for _, r in est.values()]) < 0.97 * np.mean([r for _, r in ref.values()])
+
+
+def test_bun_conf_is_read_in_the_convention_that_makes_the_scans_overlap():
+    # SOURCE.md's convention (p_w = Rᵀ·p + t, quaternion x, y, z, w) against the other readings of
+    # the same lines (R or Rᵀ, the inverse or not, w first), each scored by the share of the ring
+    # pairs' points with a neighbour within 1 mm (measured: 61 % against 1-14 % for every other).
+    from bench.registration import CONF_CONVENTIONS, RING_PAIRS, PairFit, bunny_conf_lines
+
+    lines = bunny_conf_lines(BUNNY)
+    points = [load_bunny_scan(n) for n in RING]
+    fit = PairFit(points, distance=1.0)
+    matched = {label: np.mean([o for o, _ in fit(np.stack([make(*lines[n]) for n in RING]), RING_PAIRS).values()])
+               for label, make in CONF_CONVENTIONS.items()}
+    first, *others = CONF_CONVENTIONS
+    assert np.allclose(np.stack([CONF_CONVENTIONS[first](*lines[n]) for n in RING]),
+                       np.stack([bunny_conf_poses()[n] for n in RING]))  # the reader the tests use
+    assert matched[first] > 0.5, matched
+    assert all(matched[o] < 0.25 for o in others), matched
