@@ -4,7 +4,8 @@ Detail is measured against the virtual rig's truth (``pipeline.simplify.measure`
 curved regions are the true vertices whose surface variation is in the top 10 %. Both
 methods run on the sample session's fused cloud (true poses, so registration plays no
 part) at the same point count. Measured values are in the comments; full-resolution
-figures are in ``docs/fuse-and-simplify.md``.
+figures and the spread over seeds are in ``docs/fuse-and-simplify.md``
+(``python -m bench.simplify_detail``).
 """
 
 from __future__ import annotations
@@ -72,13 +73,26 @@ def plane_with_bump(n: int = 120, spacing: float = 0.25, seed: int = 0) -> tuple
 
 
 def test_clusters_are_big_on_flat_ground_and_small_on_the_bump():
+    # σ at 48 points is ~0.012 on the bump, 0 on the flat: a seed on the bump takes
+    # 0.002 · 48 / 0.012 ≈ 8 points, one on the flat all 40. Measured medians: 11 on the bump
+    # (its leftovers join the nearest clusters), 31 far out (fragments between 40s).
     p, normals = plane_with_bump()
     labels, _ = PcaClustering(p, 40).labels(0.002)
     size = np.bincount(labels)[labels]
     c = p[:, :2].mean(axis=0)
     on_bump = np.linalg.norm(p[:, :2] - c, axis=1) < 1.8
     far = np.linalg.norm(p[:, :2] - c, axis=1) > 6.0
-    assert np.median(size[far]) > 3 * np.median(size[on_bump])
+    assert np.median(size[far]) > 2.5 * np.median(size[on_bump])
+
+
+def test_cluster_size_is_the_largest_whose_scaled_variation_stays_below_the_threshold():
+    # σ_k = σ_m · k / 48: with τ = 0.001, σ_m = 0.01 allows k = 4.8 → 4; a flat seed (σ_m = 0)
+    # takes k_max; one already above τ alone stays a single point.
+    p, _ = plane_with_bump(n=40)
+    clustering = PcaClustering(p, 20)
+    assert clustering.measure_points == 48
+    sizes = clustering.cluster_sizes(np.array([0.01, 0.0, 0.5, 0.001]), 0.001)
+    assert sizes.tolist() == [4, 20, 1, 20]
 
 
 def test_smallest_eigenvalue_share_matches_eigvalsh():
@@ -120,32 +134,52 @@ def test_both_methods_meet_the_target(compared, fused, ratio):
     assert abs(len(voxel.cloud) - len(pca.cloud)) <= 0.01 * len(pca.cloud), voxel.stats
 
 
-def test_pca_keeps_curved_detail_better_than_voxel(compared):
-    # Same point count; curved = top 10 % of the true surface variation. Measured at 10 %: RMS
-    # distance of the points in curved regions 76 µm (PCA) against 87 µm (voxel); mean gap
-    # from a curved true vertex to the nearest point 0.80 mm against 0.92; 14 % of PCA's
-    # points in curved regions against 11 %. At 25 % PCA samples the curved regions more
-    # densely (12.2 % against 10.4 % of the points) at a slightly lower RMS there (65 against
-    # 68 µm: the fused cloud's own error in curved regions, 56 µm, dominates). At 50 % they
-    # are level.
-    _, _, p, v = compared[0.1]
-    assert p["rms_curved_um"] < 0.95 * v["rms_curved_um"], (p, v)
-    assert p["gap_curved_um"] < 0.92 * v["gap_curved_um"], (p, v)
-    assert p["curved_share"] > 1.2 * v["curved_share"], (p, v)
-    _, _, p, v = compared[0.25]
-    # Since fusion averages over 2 spacings (fuse radius_spacings; it was 1.5) the fused cloud is
-    # smoother, and at 25 % the two are level in the curved regions (measured: share 10.3 %
-    # against 10.4 %, RMS 63 against 65 µm, gap 591 against 579 µm), as at 50 %.
-    assert p["curved_share"] > 0.97 * v["curved_share"], (p, v)
-    assert p["rms_curved_um"] < 1.03 * v["rms_curved_um"], (p, v)
-    assert p["gap_curved_um"] < 1.04 * v["gap_curved_um"], (p, v)
+@pytest.mark.parametrize("ratio", [0.1, 0.25, 0.5])
+def test_pca_keeps_curved_detail_better_than_voxel(compared, ratio):
+    # Same point count; curved = top 10 % of the true surface variation. PCA puts more of its
+    # points into the curved regions, samples them more finely (mean gap from a curved true
+    # vertex to the nearest point) and its lifted centroids lie closer to the true surface there.
+    # Measured, PCA against voxel (RMS in curved regions; gap there; share of points there):
+    # 10 %: 69 against 130 µm; 1.05 against 1.21 mm; 14.6 against 10.3 %.
+    # 25 %: 65 against 80 µm; 0.66 against 0.74 mm; 12.7 against 10.2 %.
+    # 50 %: 58.3 against 59.7 µm; 0.45 against 0.48 mm; 11.8 against 9.9 %.
+    # Over three seed orders / grid offsets these spread by 2.5 / 9, 1.2 / 1.3, 0.4 / 1.3 µm, 11 / 13,
+    # 6 / 7, 1 / 4 µm and 0.3 % or less (bench.simplify_detail): at 50 % the RMS in curved regions
+    # is only level, the gap and share are better beyond that spread at every level.
+    _, _, p, v = compared[ratio]
+    margin = {0.1: (0.75, 0.93, 1.25), 0.25: (0.92, 0.94, 1.15), 0.5: (1.0, 0.97, 1.1)}[ratio]
+    assert p["rms_curved_um"] < margin[0] * v["rms_curved_um"], (p, v)
+    assert p["gap_curved_um"] < margin[1] * v["gap_curved_um"], (p, v)
+    assert p["curved_share"] > margin[2] * v["curved_share"], (p, v)
 
 
 def test_both_stay_close_to_the_surface(compared, fused):
-    # The flat parts pay for PCA's detail: overall it is a little behind the grid (38.6
-    # against 37.2 µm at 10 %, 34.6 against 30.8 at 25 %), both near the input's 32 µm.
+    # Overall PCA is as close to the surface as the grid, though it puts more of its points where
+    # the error is largest (the curved regions). Measured: 33.0 against 50.9 µm at 10 %, 30.2
+    # against 33.2 at 25 %, 27.9 against 27.4 at 50 % (spread over seeds 0.2–2 µm).
     for ratio, (_, _, p, v) in compared.items():
-        assert p["rms_um"] < 1.2 * v["rms_um"] and p["rms_um"] < 45.0, (ratio, p, v)
+        assert p["rms_um"] < 1.05 * v["rms_um"] and p["rms_um"] < 45.0, (ratio, p, v)
+
+
+def test_lifted_centroid_lies_on_a_sphere():
+    # A cap of radius 0.6 mm on a sphere of radius 2 mm: its centroid lies the mean sagitta
+    # (ρ²/4R ≈ 45 µm) inside; lifted by the normals' turn it is back on the sphere to ~1 µm.
+    rng = np.random.default_rng(5)
+    R = 2.0
+    r = 0.6 * np.sqrt(rng.uniform(0, 1, 400))  # uniform over the cap's disc
+    phi = rng.uniform(0, 2 * np.pi, 400)
+    z = np.sqrt(R * R - r * r)
+    p = np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1) + [10.0, -5.0, 100.0]
+    n = (p - [10.0, -5.0, 100.0]) / R
+    labels = np.zeros(400, dtype=np.int64)
+    plain = summarise(p, n, None, labels).points[0]
+    lifted = summarise(p, n, None, labels, lift=True).points[0]
+    centre = np.array([10.0, -5.0, 100.0])
+    assert R - np.linalg.norm(plain - centre) > 0.04
+    assert abs(np.linalg.norm(lifted - centre) - R) < 2e-3
+    # A single point stays where it is.
+    one = summarise(p[:1], n[:1], None, labels[:1], lift=True).points[0]
+    np.testing.assert_allclose(one, p[0], atol=1e-12)
 
 
 # -- the stage --------------------------------------------------------------------------------

@@ -40,16 +40,19 @@ def simplify_cloud(points: np.ndarray, normals: np.ndarray, grey: np.ndarray | N
         stats["voxel_mm"] = round(float(size), 6)
     else:
         if target is not None:
-            found = pca_for_target(points, target, params.cluster_spread, params.tolerance, params.max_evaluations)
+            found = pca_for_target(points, target, params.cluster_spread, params.tolerance, params.max_evaluations,
+                                   measure_points=params.measure_points)
             labels, pstats = found.labels, found.stats
             stats.update(threshold=float(f"{found.threshold:.4g}"), max_cluster=found.k_max,
-                         detail=found.detail, evaluations=found.evaluations)
+                         evaluations=found.evaluations)
         else:
-            labels, pstats = PcaClustering(points, params.max_cluster).labels(params.threshold)
+            clustering = PcaClustering(points, params.max_cluster, measure_points=params.measure_points)
+            labels, pstats = clustering.labels(params.threshold)
             stats.update(threshold=params.threshold, max_cluster=params.max_cluster, evaluations=1)
-        stats.update(rounds=pstats.rounds, leftovers=pstats.leftovers, details=pstats.details)
+        stats.update(rounds=pstats.rounds, leftovers=pstats.leftovers, singles=pstats.singles,
+                     lifted=params.lift)
     clustered = time.perf_counter()
-    cloud = summarise(points, normals, grey, labels)
+    cloud = summarise(points, normals, grey, labels, lift=params.method == "pca" and params.lift)
     stats.update(points=int(len(cloud)), ratio=round(len(cloud) / max(n, 1), 5),
                  target=target, largest_cluster=int(cloud.size.max()) if len(cloud) else 0,
                  seconds={"cluster": round(clustered - started, 3),

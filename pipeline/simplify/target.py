@@ -22,19 +22,14 @@ from typing import Callable
 import numpy as np
 from scipy.spatial import cKDTree
 
-from pipeline.simplify.pca import MIN_MEASURED, PcaClustering, PcaStats
+from pipeline.simplify.pca import PcaClustering, PcaStats
 
 #: σ lies in [0, 1/3]; thresholds are searched in [TAU_MIN, TAU_MAX].
 TAU_MIN, TAU_MAX = 1e-9, 1.0 / 3.0
-#: Points per later-round cluster before a clustering has measured it: about 0.7 k_max^0.63
-#: on the simulated bust at both resolutions (3.3 at k_max 12, 5.9 at 30).
+#: Points per later-round cluster before a clustering has measured it: about 0.43 k_max^0.86
+#: on the simulated bust at full resolution (2.0 at k_max 6, 3.7 at 12, 8.1 at 30).
 def fragment_points(k_max: int) -> float:
-    return max(1.0, 0.7 * k_max ** 0.63)
-
-
-#: Above this target ratio the flattest rule cannot keep enough points (its clusters hold
-#: four points or more), so the search starts with the 2010 rule.
-SINGLE_ABOVE_RATIO = 0.3
+    return max(1.0, 0.43 * k_max ** 0.86)
 
 
 @dataclass
@@ -43,7 +38,6 @@ class PcaSearch:
     stats: PcaStats
     threshold: float
     k_max: int
-    detail: str  # "flattest" or "single" (see PcaClustering.labels)
     evaluations: int  # full clusterings run
 
 
@@ -84,55 +78,40 @@ def solve_decreasing(count: Callable[[float], float], target: float, x0: float, 
 
 
 def pca_for_target(points: np.ndarray, target: int, spread: float = 3.0, tolerance: float = 0.05,
-                   max_evaluations: int = 3, tree: cKDTree | None = None) -> PcaSearch:
+                   max_evaluations: int = 3, tree: cKDTree | None = None,
+                   measure_points: int | None = None, seed: int = 0) -> PcaSearch:
     """PCA clustering of ``points`` (n, 3) into about ``target`` clusters.
 
     The largest cluster is ``spread`` times the mean size n / target; the threshold is
-    searched (module docstring). When even the smallest threshold leaves too few clusters
-    (every seed at its flattest size, four points or more: about a third of the points at
-    most), seeds too curved at every size are kept alone instead (the 2010 rule) and the
-    search runs again.
+    searched (module docstring), starting where a seed of median σ_m takes the mean size.
     """
     n = len(points)
     target = int(min(max(target, 1), n))
-    k_max = int(max(MIN_MEASURED, round(spread * n / target)))
-    clustering = PcaClustering(points, k_max, tree=tree)
+    k_max = int(max(1, round(spread * n / target)))
+    kw = {} if measure_points is None else {"measure_points": measure_points}
+    clustering = PcaClustering(points, k_max, tree=tree, seed=seed, **kw)
     seeds = clustering.first_round_seeds()
     sigma = clustering.first_round_sigma()
-    top = sigma[:, -1] if sigma.shape[1] else np.array([])
-    tau0 = float(np.nanmedian(top)) if np.isfinite(top).any() else 1e-3
+    tau = float(np.median(sigma)) * (n / target) / clustering.measure_points if sigma.size else 1e-3
+    tau = min(max(tau, 10 * TAU_MIN), TAU_MAX)
     best: tuple | None = None
     evaluations = 0
-    rules = ("single",) if target > SINGLE_ABOVE_RATIO * n else ("flattest", "single")
-    for detail in rules:
-        f = fragment_points(k_max)
-        tau = tau0
-        previous = None
-        for _ in range(max_evaluations):
-            def model(t: float, f=f, detail=detail) -> float:
-                return seeds + clustering.first_round_free(t, detail) / f
+    f = fragment_points(k_max)
+    for _ in range(max_evaluations):
+        def model(t: float, f=f) -> float:
+            return seeds + clustering.first_round_free(t) / f
 
-            tau, _ = solve_decreasing(model, target, tau, TAU_MIN, TAU_MAX, tolerance / 3, 6, -0.3)
-            if previous is not None and abs(np.log(tau / previous[0])) < 0.01:
-                break  # the model points back at the last clustering: this rule has converged
-            labels, stats = clustering.labels(tau, detail)
-            evaluations += 1
-            if best is None or abs(stats.clusters - target) < abs(best[1].clusters - target):
-                best = (labels, stats, tau, detail)
-            # At the smallest threshold every seed takes its flattest size: the threshold no
-            # longer shapes the clusters, so that result only stands if the 2010 rule fails.
-            active = detail == "single" or tau > 10 * TAU_MIN
-            if active and abs(stats.clusters - target) <= tolerance * target:
-                return PcaSearch(labels, stats, tau, k_max, detail, evaluations)
-            if stats.clusters < target and (tau <= TAU_MIN * 1.0001 or (
-                    previous is not None and tau < previous[0] and stats.clusters < 1.01 * previous[1])):
-                break  # a smaller threshold no longer adds clusters: this rule cannot reach the target
-            previous = (tau, stats.clusters)
-            later = stats.clusters - seeds
-            if later <= 0:
-                break
-            f = max(clustering.first_round_free(tau, detail) / later, 1.0)
-        if best[1].clusters >= target * (1 - tolerance) and (best[3] == "single" or best[2] > 10 * TAU_MIN):
+        # A cluster's size is proportional to τ until it meets k_max or 1: count ~ τ^-0.5 to τ^-1.
+        tau, _ = solve_decreasing(model, target, tau, TAU_MIN, TAU_MAX, tolerance / 3, 8, -0.5)
+        labels, stats = clustering.labels(tau)
+        evaluations += 1
+        if best is None or abs(stats.clusters - target) < abs(best[1].clusters - target):
+            best = (labels, stats, tau)
+        if abs(stats.clusters - target) <= tolerance * target:
             break
-    labels, stats, tau, detail = best
-    return PcaSearch(labels, stats, tau, k_max, detail, evaluations)
+        later = stats.clusters - seeds
+        if later <= 0:
+            break  # the first round alone gives this count: the model cannot be refined
+        f = max(clustering.first_round_free(tau) / later, 1.0)
+    labels, stats, tau = best
+    return PcaSearch(labels, stats, tau, k_max, evaluations)
