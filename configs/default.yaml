@@ -7,8 +7,9 @@ decode:
   # they are.
   channel: green
   # A pixel is decoded only where the white image exceeds the black image by at least this many
-  # grey levels (8-bit units).
-  min_contrast: 16.0
+  # grey levels (8-bit units); 8 decodes the virtual rig's bust where it is lit at up to about
+  # 85 degrees incidence, and the line tests still reject the peaks that noise makes there.
+  min_contrast: 8.0
   # A line whose peak sample reaches this grey level (8-bit units) is treated as clipped by the
   # camera and rejected.
   saturation_level: 250.0
@@ -46,7 +47,8 @@ cloud:
   # are dropped.
   radius_mm: 100.0
   # Points lower than this above the table top, in mm, are dropped; the default just above zero
-  # removes the table itself.
+  # removes the table itself (its points lie within 0.25 mm of it on the virtual rig at full
+  # resolution, but reach past 0.5 mm at 512 x 384).
   z_min_mm: 1.0
   # Points higher than this above the table top, in mm, are dropped.
   z_max_mm: 250.0
@@ -147,7 +149,7 @@ fuse:
   # first view, which suits any camera resolution.
   radius_mm: null
   # The neighbourhood radius in units of the median point spacing when radius_mm is null.
-  radius_spacings: 2.0
+  radius_spacings: 2.5
   # A point's confidence: incidence is the cosine of the angle between its normal and the
   # direction to its camera (head-on views count more); uniform gives every measured point the
   # same weight.
@@ -161,6 +163,10 @@ fuse:
   # The consensus cleaning drops an unfused point lying more than this many noise standard
   # deviations from the plane of the fused points around it.
   clean_sigmas: 3.0
+  # Whether the points of either cloud that found no partner but lie within the radius of a
+  # kernel, on its side, are fused too, each in a neighbourhood of its own (otherwise they stay
+  # as one view's raw points among the fused ones); about 1 s more at full resolution.
+  absorb: false
   # Whether unfused points that contradict the fused surface beside them (a view's gross errors
   # that found no partner) are dropped after the last view.
   clean: true
@@ -177,17 +183,26 @@ simplify:
   # search stops.
   tolerance: 0.05
   # pca with target_ratio null: the largest surface variation λmin / (λ1 + λ2 + λ3) of a cluster
-  # (0 on a plane, 1/3 at most). At the rig's resolutions even curved parts of a bust stay below
-  # 0.01 in clusters of tens of points, so the default only shrinks clusters at creases.
+  # (0 on a plane, 1/3 at most), measured at measure_points points and scaled to the cluster's
+  # size. At the rig's resolutions even curved parts of a bust stay below 0.01 in clusters of
+  # tens of points, so the default only shrinks clusters at creases.
   threshold: 0.05
   # pca with target_ratio null: the largest cluster, in points.
   max_cluster: 30
   # pca with a target ratio: the largest cluster is this many times the mean cluster size (1 /
   # target_ratio), which leaves room for flat areas to take bigger clusters than curved ones.
   cluster_spread: 3.0
-  # pca with a target ratio: the most full clusterings tried per rule while searching the
-  # threshold (the closest one is kept; each takes about a second per million points).
+  # pca with a target ratio: the most full clusterings tried while searching the threshold (the
+  # closest one is kept; each takes about a second per million points).
   max_evaluations: 3
+  # pca: the neighbourhood, in points, at which the surface variation is measured; a cluster of
+  # k points is taken to vary k / measure_points times as much (the curvature part of σ grows
+  # with the area; measured on a cluster of a few points it is the noise's).
+  measure_points: 48
+  # pca: move each cluster's centroid along its normal back onto the surface the cluster's
+  # points and normals describe (the centroid of a cluster on a bend lies inside it by the mean
+  # sagitta). False keeps the plain centroid, as voxel does.
+  lift: true
   # voxel with target_ratio null: the side of the voxels in mm.
   voxel_mm: 1.0
 

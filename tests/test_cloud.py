@@ -226,9 +226,9 @@ def test_working_volume_keeps_the_cylinder_only(calib):
     M = turntable_basis(tt.origin_array, tt.axis_array)
     # (x, y, z) in the turntable frame and whether the default volume keeps it.
     cases = [((0, 0, 50), True), ((60, -70, 249), True), ((0, 99, 1.5), True),
-             ((0, 60, 0.7), True),  # an object's base, just above the table
+             ((0, 60, 1.2), True),  # an object's base, just above the table
              ((0, 101, 50), False), ((-80, 80, 50), False),  # beyond 100 mm of the axis
-             ((10, 10, 0.25), False), ((10, 10, -30), False),  # the table (its points reach 0.25 mm) and below
+             ((10, 10, 0.6), False), ((10, 10, -30), False),  # the table (its noisy points) and below
              ((10, 10, 251), False)]
     local = np.array([c[0] for c in cases], dtype=float)
     points = tt.origin_array + local @ M  # back to the camera frame

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import copy_session
+from scipy.spatial import cKDTree
 
 from capture.sim.truth import load_truth
 from pipeline import actions
@@ -22,7 +23,7 @@ from pipeline.errors import StageError
 from pipeline.formats.ply import read_ply, write_ply
 from pipeline.fuse import (FuseParams, FusionSettings, WeightedCloud, find_pairs, fuse_into, fuse_views,
                            load_poses, median_spacing, meet_in_the_middle, overlap_report, view_in_object_frame)
-from pipeline.fuse.fusion import Accumulator
+from pipeline.fuse.fusion import Accumulator, radius_neighbourhoods
 from pipeline.fuse.gravity import weighted_median
 from pipeline.geometry import object_from_camera
 from pipeline.metrics import SurfaceDistance
@@ -159,11 +160,45 @@ def test_a_fused_point_outweighs_a_single_view():
     assert abs(np.median(cloud.points[inner, 2]) - 0.03) < 0.004
 
 
+def test_radius_neighbourhoods_hold_every_point_within_the_radius():
+    # Clumps denser than the first search's width: the rows that fill it are searched again.
+    rng = np.random.default_rng(3)
+    points = np.concatenate([rng.uniform(0, 1, (400, 3)), rng.normal(0.5, 0.01, (40, 3))])
+    queries = points[::7]
+    dist, idx = radius_neighbourhoods(cKDTree(points), queries, 0.2, start=4)
+    d = np.linalg.norm(queries[:, None] - points[None], axis=2)
+    for i in range(len(queries)):
+        got = idx[i][idx[i] < len(points)]
+        assert set(got.tolist()) == set(np.flatnonzero(d[i] < 0.2).tolist())
+        assert np.all(np.diff(dist[i][:len(got)]) >= 0)  # nearest first
+    assert idx.shape[1] == max(int((d < 0.2).sum(axis=1).max()), 1) > 4
+
+
+def test_unpaired_points_beside_the_overlap_are_fused_too():
+    # The old view samples the plane twice as finely as the new one: most of its points are
+    # nobody's nearest neighbour. Without absorbing they stay where they were, one view's raw
+    # points among the fused ones; absorbed, they are fused like the pairs: one thin layer
+    # between the two (nearer the finer one: the centre of gravity counts points, and the
+    # old layer now brings all of its own; measured z = 0.023 ± 0.002 mm).
+    old, new = grid_plane(0.0, spacing=0.05, n=120, seed=1), grid_plane(0.1, seed=2)
+    inner = lambda c: np.all((c.points[:, :2] > 0.5) & (c.points[:, :2] < 5.4), axis=1)
+    kept = fuse_views([old, new], FusionSettings(max_gap_mm=0.5, radius_mm=0.15, clean=False, absorb=False))
+    z = kept.cloud.points[inner(kept.cloud), 2]
+    assert np.mean(np.abs(z) < 0.01) > 0.5  # most of the old layer left as it was
+    absorbed = fuse_views([old, new], FusionSettings(max_gap_mm=0.5, radius_mm=0.15, clean=False, absorb=True))
+    c = absorbed.cloud
+    z = c.points[inner(c), 2]
+    assert absorbed.fused[inner(c)].all()
+    assert 0.01 < z.min() and z.max() < 0.04 and z.std() < 0.005  # one layer, between the two
+    assert len(c) > 0.95 * len(old)  # the sampling of the finer view is kept
+    assert sum(st.absorbed for st in absorbed.steps) > 0.6 * len(old)
+
+
 def test_weighted_median_per_row():
-    row = np.array([0, 0, 0, 1, 1, 2])
-    values = np.array([3.0, 1.0, 2.0, 5.0, -1.0, 7.0])
-    weights = np.array([1.0, 1.0, 1.0, 1.0, 3.0, 2.0])
-    assert weighted_median(row, values, weights, 3).tolist() == [2.0, -1.0, 7.0]
+    # Rows padded with weight 0: padding is never the median, whatever its value.
+    values = np.array([[3.0, 1.0, 2.0], [5.0, -1.0, -9.0], [7.0, -5.0, 0.0]])
+    weights = np.array([[1.0, 1.0, 1.0], [1.0, 3.0, 0.0], [2.0, 0.0, 0.0]])
+    assert weighted_median(values, weights).tolist() == [2.0, -1.0, 7.0]
 
 
 # -- accuracy on the sample session (true poses) --------------------------------------------
@@ -177,7 +212,7 @@ def true_pose_fusion(processed_sample):
 
 def test_fused_cloud_beats_every_single_view_in_the_overlaps(true_pose_fusion):
     _, result, m = true_pose_fusion
-    # Measured: 29.6 µm fused against 35.6 µm for the best view (35.6 - 52.2 per view).
+    # Measured: 30.1 µm fused against 35.6 µm for the best view (35.6 - 52.2 per view).
     assert m["rms_fused_um"] < 0.9 * m["rms_best_view_um"], m
     assert m["overlap_points_fused"] > 0.9 * len(result.cloud)
 
@@ -185,9 +220,9 @@ def test_fused_cloud_beats_every_single_view_in_the_overlaps(true_pose_fusion):
 def test_fused_cloud_is_no_worse_than_the_best_view_patch_by_patch(true_pose_fusion):
     _, _, m = true_pose_fusion
     # 10 mm patches, matched locations: the fused RMS against each covering view's. Measured:
-    # median 0.78, 95th percentile 1.14, worst 2.45, worse than some view in 10 % of patches
+    # median 0.80, 95th percentile 1.12, worst 2.62, worse than some view in 11 % of patches
     # (where one view is locally much better than the others it is averaged with), worse by
-    # more than the ratio's own noise (2σ, σ from two interleaved halves of each patch) in 6 %.
+    # more than the ratio's own noise (2σ, σ from two interleaved halves of each patch) in 5 %.
     assert m["patches_measured"] > 300
     assert m["patch_ratio_median"] < 0.9, m
     assert m["patch_ratio_p95"] < 1.3, m
@@ -199,14 +234,14 @@ def test_fused_cloud_is_no_worse_than_the_best_view_patch_by_patch(true_pose_fus
 
 def test_layers_get_thinner(true_pose_fusion):
     _, _, m = true_pose_fusion
-    # With true poses the views' layers coincide: the thickness is the noise. Measured 38.2 → 24.7 µm.
+    # With true poses the views' layers coincide: the thickness is the noise. Measured 38.4 → 24.2 µm.
     assert m["thickness_after_um"] < 0.75 * m["thickness_before_um"], m
 
 
 def test_seams_of_misplaced_views_are_gone(processed_sample):
     # Placed by the rounded reported angles (0.3-0.6° off), neighbouring views lie up to
-    # 0.5 mm apart: double layers. Fusion leaves one. Measured: thickness 82 → 35 µm,
-    # 95th percentile 187 → 63 µm.
+    # 0.5 mm apart: double layers. Fusion leaves one. Measured: thickness 82 → 34 µm,
+    # 95th percentile 187 → 62 µm.
     views = views_with_angles(processed_sample, "reported")
     m = measure(processed_sample, views, fuse_default(views).cloud.points)
     assert m["thickness_after_um"] < 0.6 * m["thickness_before_um"], m
@@ -226,7 +261,7 @@ def test_stage_fuses_registered_views(registered, true_pose_fusion):
     views = views_with_angles(registered, "true")
     m = measure(registered, views, fused["points"])
     # Measured against views placed by the true poses: within a few µm of the fusion with true
-    # poses (29.6 µm) — the register stage's poses fit the clouds' own errors, a few µm off the truth.
+    # poses (30.1 µm) — the register stage's poses fit the clouds' own errors, a few µm off the truth.
     assert m["rms_fused_um"] < 0.95 * m["rms_best_view_um"], m
     assert m["thickness_after_um"] < 0.75 * m["thickness_before_um"], m
     assert abs(m["rms_fused_um"] - true_pose_fusion[2]["rms_fused_um"]) < 5.0

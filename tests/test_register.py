@@ -222,8 +222,11 @@ def test_free_mode_reaches_the_truth_too(processed_sample):
     assert reg.registered.all() and reg.thetas_deg is None and reg.loop["closed"]
     for k, T in enumerate(reg.poses):
         T_true = object_from_camera(tt.origin_array, tt.axis_array, truth.true_angles_deg[k])
-        assert rotation_angle_deg(T[:3, :3] @ T_true[:3, :3].T) < 0.03          # measured 0.018°
-        assert displacement_rms(T, T_true, scans[k].points) < 0.07             # measured 0.042 mm
+        # Measured 0.035° / 0.067 mm (0.018° / 0.050 mm with decode.min_contrast 16: the dim,
+        # noisier points that 8 adds at the sample's 512 x 384 loosen free mode; at full
+        # resolution the turntable default is unaffected, 0.0038° / 6.7 µm).
+        assert rotation_angle_deg(T[:3, :3] @ T_true[:3, :3].T) < 0.05
+        assert displacement_rms(T, T_true, scans[k].points) < 0.09
     # The turn about the calibrated axis that best explains each free pose is the true angle.
     M = turntable_basis(tt.origin_array, tt.axis_array)
     assert abs(turntable_angle_deg(reg.poses[3], M) - truth.true_angles_deg[3]) < 0.03

@@ -39,10 +39,11 @@ class CloudParams(BaseModel):
         description="Points farther than this from the turntable axis, in mm, lie outside "
                     "the working volume and are dropped.")
     z_min_mm: float = Field(
-        0.5,
+        1.0,
         description="Points lower than this above the table top, in mm, are dropped; the "
                     "default just above zero removes the table itself (its points lie within "
-                    "0.25 mm of it on the virtual rig) and keeps the object down to its base.")
+                    "0.25 mm of it on the virtual rig at full resolution, but reach past 0.5 mm "
+                    "at 512 x 384).")
     z_max_mm: float = Field(
         250.0,
         description="Points higher than this above the table top, in mm, are dropped.")

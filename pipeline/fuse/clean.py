@@ -18,20 +18,18 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from pipeline.fuse.cloud import WeightedCloud
-from pipeline.fuse.gravity import row_sum
 
 
-def _plane_distance(cloud: WeightedCloud, query: np.ndarray, row: np.ndarray, j: np.ndarray,
-                    use: np.ndarray, rows: int) -> np.ndarray:
-    """Distance of each query point to the weighted plane of its neighbours ``j[use]``.
+def _plane_distance(cloud: WeightedCloud, query: np.ndarray, j: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Distance of each query point to the weighted plane of its neighbours.
 
-    query : (q, 3); row, j, use : (e,) flat neighbourhoods (query ``row[i]`` has ``j[i]``).
+    query : (q, 3); j : (q, k) the neighbours' indices in ``cloud``; w : (q, k) their
+    weights (0: not used). A row without weight gets distance 0.
     """
-    w = np.where(use, cloud.weight[j], 0.0)
-    wsum = np.maximum(row_sum(row, w, rows), 1e-300)
-    rel = cloud.points[j] - query[row]  # offsets: no µm lost at 200 mm
-    centre = row_sum(row, w[:, None] * rel, rows) / wsum[:, None]
-    normal = row_sum(row, w[:, None] * cloud.normals[j], rows)
+    wsum = np.maximum(w.sum(axis=1), 1e-300)
+    centre = np.stack([(w * (cloud.points[:, c][j] - query[:, c:c + 1])).sum(axis=1) for c in range(3)],
+                      axis=1) / wsum[:, None]  # offsets: no µm lost at 200 mm
+    normal = np.stack([(w * cloud.normals[:, c][j]).sum(axis=1) for c in range(3)], axis=1)
     normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
     return np.abs(np.einsum("ij,ij->i", centre, normal))
 
@@ -57,19 +55,20 @@ def contradicting(cloud: WeightedCloud, fused: np.ndarray, radius: float, band: 
     if rest.size == 0 or ref.size < min_support:
         return out
     tree = cKDTree(cloud.points[ref], balanced_tree=False, compact_nodes=False)
-    k = min(neighbours, ref.size)
+    k = max(2, min(neighbours, ref.size))  # k = 1 would return 1-D arrays
     _, idx = tree.query(cloud.points[rest], k=k, distance_upper_bound=radius, workers=-1)
-    idx = idx.reshape(len(rest), k)
-    row, col = np.nonzero(idx < ref.size)
-    j = ref[idx[row, col]]
-    q = len(rest)
-    same = np.einsum("ij,ij->i", cloud.normals[j], cloud.normals[rest][row]) > 0
-    n_same = np.bincount(row, weights=same, minlength=q)
-    n_opp = np.bincount(row, minlength=q) - n_same
+    present = idx < ref.size
+    j = ref[np.minimum(idx, ref.size - 1)]  # padding reads a real point; it is masked out
     query = cloud.points[rest]
+    normals = cloud.normals[rest]
+    facing = sum(cloud.normals[:, c][j] * normals[:, c:c + 1] for c in range(3))
+    same = present & (facing > 0)
+    opposite = present & ~same
+    n_same, n_opp = same.sum(axis=1), opposite.sum(axis=1)
+    weight = cloud.weight[j]
     offset = ((n_same >= min_support) & (n_same >= n_opp)
-              & (_plane_distance(cloud, query, row, j, same, q) > band))
+              & (_plane_distance(cloud, query, j, np.where(same, weight, 0.0)) > band))
     flipped = ((n_opp >= min_support) & (n_opp > n_same)
-               & (_plane_distance(cloud, query, row, j, ~same, q) < max_gap))
+               & (_plane_distance(cloud, query, j, np.where(opposite, weight, 0.0)) < max_gap))
     out[rest] = offset | flipped
     return out

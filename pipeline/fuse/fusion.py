@@ -45,6 +45,7 @@ class FusionSettings:
     clean_sigmas: float = 3.0
     min_band_mm: float = 0.005  # the inlier band never narrows below this, whatever the noise
     clean: bool = True
+    absorb: bool = False
 
     @classmethod
     def from_params(cls, params: FuseParams, spacing_mm: float) -> "FusionSettings":
@@ -52,7 +53,7 @@ class FusionSettings:
         radius = params.radius_mm if params.radius_mm is not None else params.radius_spacings * spacing_mm
         return cls(max_gap_mm=params.max_gap_mm, radius_mm=float(radius),
                    max_normal_angle_deg=params.max_normal_angle_deg, outlier_sigmas=params.outlier_sigmas,
-                   clean_sigmas=params.clean_sigmas, clean=params.clean)
+                   clean_sigmas=params.clean_sigmas, clean=params.clean, absorb=params.absorb)
 
 
 @dataclass
@@ -66,6 +67,7 @@ class StepStats:
     mean_neighbours: float  # mean neighbourhood size of a kernel
     band_um: float = float("nan")  # half-width of the inlier band along the normal
     sigma_um: float = float("nan")  # the noise σ of one point, from the pairs' gaps
+    absorbed: int = 0  # unpaired points (either cloud) that joined a neighbourhood and gave way
     seconds: float = 0.0
 
     def as_dict(self) -> dict:
@@ -84,9 +86,10 @@ class FusionResult:
 class Accumulator:
     """The cloud fused so far, in buffers sized for every view at once.
 
-    A fusion step overwrites its kernels' slots with the fused points (one each) and
-    appends the new view's points outside the overlap, so no step copies the whole
-    accumulated cloud. ``fused`` marks the points that fusion produced.
+    A fusion step overwrites its kernels' slots with the fused points (one each), marks
+    the other originals it absorbed as gone (``alive`` False) and appends the new view's
+    points outside the overlap, so no step copies the whole accumulated cloud. ``fused``
+    marks the points that fusion produced; :meth:`result` leaves out the gone ones.
     """
 
     def __init__(self, first: WeightedCloud, capacity: int):
@@ -95,6 +98,7 @@ class Accumulator:
         self.weight = np.empty(capacity)
         self.grey = None if first.grey is None else np.empty(capacity, np.float32)
         self.fused = np.zeros(capacity, bool)
+        self.alive = np.zeros(capacity, bool)
         self.size = 0
         self.append(first)
 
@@ -112,6 +116,7 @@ class Accumulator:
                 self.grey = None  # grey is kept only if every view has it
             else:
                 self.grey[m:m + q] = part.grey
+        self.alive[m:m + q] = True
         self.size = m + q
 
     def replace(self, index: np.ndarray, part: WeightedCloud) -> None:
@@ -120,51 +125,170 @@ class Accumulator:
             self.grey[index] = part.grey
         self.fused[index] = True
 
+    def result(self) -> tuple[WeightedCloud, np.ndarray]:
+        """The points still alive (a copy) and their ``fused`` flags."""
+        alive = self.alive[:self.size]
+        return self.cloud().take(alive), self.fused[:self.size][alive]
 
-def radius_neighbourhoods(kernels: np.ndarray, others: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
-    """Every point of ``kernels`` ∪ ``others`` within ``radius`` of each kernel, flat.
 
-    kernels : (k, 3), others : (p, 3), mm. Returns (row, member), (e,) each: kernel
-    ``row[i]`` has the point ``member[i]`` of the concatenation [kernels, others], itself
-    included. One ``query_pairs`` over the union is several times faster than a
-    k-nearest search capped at the radius.
+def radius_neighbourhoods(tree: cKDTree, queries: np.ndarray, radius: float,
+                          start: int = 16) -> tuple[np.ndarray, np.ndarray]:
+    """Every point of ``tree`` within ``radius`` of each query point, dense.
+
+    tree : over (s, 3) points, mm; queries : (q, 3) mm. Returns (distance, index), (q, K)
+    each: row i holds query i's neighbours, nearest first, padded with (inf, s); K is the
+    largest neighbourhood. A k-nearest search capped at the radius, run on every core:
+    rows that fill ``start`` columns are searched again with twice as many until none
+    does, so no neighbourhood is cut short.
     """
-    k = len(kernels)
-    both = np.concatenate([kernels, others])
-    ij = cKDTree(both, balanced_tree=False, compact_nodes=False).query_pairs(radius, output_type="ndarray")
-    i, j = ij[:, 0], ij[:, 1]
-    a, b = i < k, j < k  # pairs are unordered: a kernel may sit on either side
-    self_ = np.arange(k)
-    return np.concatenate([self_, i[a], j[b]]), np.concatenate([self_, j[a], i[b]])
+    n = tree.n
+    width = max(2, start)  # k = 1 would return 1-D arrays
+    dist, idx = tree.query(queries, k=width, distance_upper_bound=radius, workers=-1)
+    while width < n:
+        full = np.flatnonzero(idx[:, -1] < n)
+        if full.size == 0:
+            break
+        width *= 2
+        more_dist, more = tree.query(queries[full], k=width, distance_upper_bound=radius, workers=-1)
+        pad = ((0, 0), (0, width - idx.shape[1]))
+        dist, idx = np.pad(dist, pad, constant_values=np.inf), np.pad(idx, pad, constant_values=n)
+        dist[full], idx[full] = more_dist, more
+    used = max(1, int((idx < n).sum(axis=1).max()))
+    return dist[:, :used], idx[:, :used]
+
+
+def near_cells(points: np.ndarray, queries: np.ndarray, cell: float) -> np.ndarray:
+    """(q,) bool: whether each query lies in a cube of side ``cell`` that holds one of
+    ``points`` or touches one that does — true for every query within ``cell`` of a point.
+
+    points : (n, 3), n ≥ 1; queries : (q, 3), mm. A dense occupancy grid over the points'
+    box, grown by one cube along each axis: a cheap superset of a radius search.
+    """
+    lo = points.min(axis=0) - cell
+    shape = np.floor((points.max(axis=0) - lo) / cell).astype(np.int64) + 2
+    occupied = np.zeros(shape, bool)
+    c = np.floor((points - lo) / cell).astype(np.int64)
+    occupied[c[:, 0], c[:, 1], c[:, 2]] = True
+    for axis in range(3):  # separable dilation: each axis in turn
+        grown = occupied.copy()
+        lead = [slice(None)] * 3
+        lag = [slice(None)] * 3
+        lead[axis], lag[axis] = slice(1, None), slice(None, -1)
+        grown[tuple(lead)] |= occupied[tuple(lag)]
+        grown[tuple(lag)] |= occupied[tuple(lead)]
+        occupied = grown
+    c = np.floor((queries - lo) / cell).astype(np.int64)
+    ok = np.all((c >= 0) & (c < shape), axis=1)
+    out = np.zeros(len(queries), bool)
+    out[ok] = occupied[c[ok, 0], c[ok, 1], c[ok, 2]]
+    return out
+
+
+def _same_side(neighbours: np.ndarray, normals: np.ndarray, query_normals: np.ndarray, first: int,
+               min_cos: float) -> None:
+    """Drop (set to padding) the neighbours from index ``first`` on whose normal lies more
+    than arccos(min_cos) from the query's: another surface (the far side of a thin part).
+
+    neighbours : (q, K) int, padded with len(normals) (changed in place); normals : (s, 3);
+    query_normals : (q, 3).
+    """
+    row, col = np.nonzero((neighbours >= first) & (neighbours < len(normals)))
+    j = neighbours[row, col]
+    away = np.einsum("ij,ij->i", normals[j], query_normals[row]) < min_cos
+    neighbours[row[away], col[away]] = len(normals)
 
 
 def fuse_into(acc: Accumulator, new: WeightedCloud, settings: FusionSettings) -> StepStats:
-    """Fuse one new view into the accumulated cloud (in place); returns the step's statistics."""
+    """Fuse one new view into the accumulated cloud (in place); returns the step's statistics.
+
+    With ``settings.absorb``, the points of either cloud that found no partner but lie
+    within the radius of a kernel, on its side (normals within ``max_normal_angle_deg``),
+    join its neighbourhood unmoved and are fused too, each as a kernel of its own (its
+    neighbourhood in the same S_mid): left as they are they would be one view's raw points
+    among the averaged ones. One that the inlier band votes out of its own neighbourhood
+    lies off the fused surface beside it and is dropped.
+    """
     old = acc.cloud()
+    alive = acc.alive[:acc.size]
+    min_cos = np.cos(np.deg2rad(settings.max_normal_angle_deg))
     pairs: Pairs = find_pairs(old.points, old.normals, new.points, new.normals, settings.max_gap_mm,
-                              settings.radius_mm, np.cos(np.deg2rad(settings.max_normal_angle_deg)))
+                              settings.radius_mm, min_cos, alive)
     if len(pairs) == 0:
         acc.append(new)
         return StepStats(len(new), 0, 0, float("nan"), 0.0)
     old_index, old_moved, new_moved = meet_in_the_middle(old.points, new.points, pairs)
-    k = len(old_index)
+    k, p = len(old_index), len(pairs)
+    keep_new = np.ones(len(new), bool)
+    keep_new[pairs.new] = False
+    extra_old = extra_new = np.zeros(0, np.intp)
+    if settings.absorb:
+        # Candidates: the unpaired points in or beside a cube (of 4 radii: a small grid) that
+        # holds a kernel, a superset of those within the radius of one.
+        free = alive.copy()
+        free[old_index] = False
+        extra_old = np.flatnonzero(free)
+        extra_old = extra_old[near_cells(old_moved, old.points[extra_old], 4.0 * settings.radius_mm)]
+        extra_new = np.flatnonzero(keep_new)
+        extra_new = extra_new[near_cells(old_moved, new.points[extra_new], 4.0 * settings.radius_mm)]
 
-    # S_mid: the moved points of both layers; behind each, its original (point, normal, weight).
-    members = WeightedCloud.concat([old.take(old_index), new.take(pairs.new)])
-    from_new = np.concatenate([np.zeros(k, bool), np.ones(len(pairs), bool)])
-    row, member = radius_neighbourhoods(old_moved, new_moved, settings.radius_mm)
+    # S_mid: the moved points of both layers, then the unpaired candidates (unmoved); behind
+    # each, its original (point, normal, weight).
+    members = WeightedCloud.concat([old.take(old_index), new.take(pairs.new), old.take(extra_old),
+                                    new.take(extra_new)])
+    s = len(members)
+    moved = np.concatenate([old_moved, new_moved, members.points[k + p:]])
+    from_new = np.zeros(s, bool)
+    from_new[k:k + p] = True
+    from_new[k + p + len(extra_old):] = True
+    # Leaves of 32: ~10 % faster k-nearest searches of ~10 neighbours than the default 16.
+    tree = cKDTree(moved, leafsize=32, balanced_tree=False, compact_nodes=False)
+    dist, neighbours = radius_neighbourhoods(tree, old_moved, settings.radius_mm)
     # A robust noise scale of one point: the pairs' gaps hold the noise of two points.
     sigma = 1.4826 * np.median(np.abs(pairs.gap - np.median(pairs.gap))) / np.sqrt(2.0)
     band = max(settings.outlier_sigmas * sigma, settings.min_band_mm)
-    fused = centre_of_gravity(old_moved, np.concatenate([old_moved, new_moved]), members, from_new, row, member,
-                              band)
+    kernels, kernel_normals = old_moved, members.normals[:k]
+    absorbed = np.zeros(0, np.intp)
+    if s > k + p:
+        _same_side(neighbours, members.normals, kernel_normals, k + p, min_cos)
+        # The candidates some kernel took in. Each meets the other layer as its nearest such
+        # kernel's pair did: an old one moves by that kernel's shift, a new one by its opposite.
+        row, col = np.nonzero((neighbours >= k + p) & (neighbours < s))
+        j = neighbours[row, col]
+        order = np.lexsort((dist[row, col], j))
+        first = order[np.r_[True, j[order][1:] != j[order][:-1]]]
+        absorbed, nearest = j[first], row[first]
+        shift = old_moved[nearest] - old.points[old_index[nearest]]
+        moved = moved.copy()  # the tree holds the unmoved positions: it must not change under it
+        moved[absorbed] += np.where(from_new[absorbed, None], -shift, shift)
+        # ... and is fused as a kernel of its own.
+        own = radius_neighbourhoods(tree, moved[absorbed], settings.radius_mm)[1]
+        _same_side(own, members.normals, members.normals[absorbed], 0, min_cos)
+        both = np.full((k + len(absorbed), max(neighbours.shape[1], own.shape[1])), s, neighbours.dtype)
+        both[:k, :neighbours.shape[1]], both[k:, :own.shape[1]] = neighbours, own
+        neighbours = both
+        kernels = np.concatenate([old_moved, moved[absorbed]])
+        kernel_normals = np.concatenate([kernel_normals, members.normals[absorbed]])
+    fused, own_inlier = centre_of_gravity(kernels, kernel_normals, moved, members, from_new, neighbours, band)
 
-    keep_new = np.ones(len(new), bool)
-    keep_new[pairs.new] = False
-    acc.replace(old_index, fused)
-    acc.append(new.take(keep_new))
-    return StepStats(len(new), len(pairs), k, float(np.sqrt(np.mean(pairs.gap ** 2)) * 1e3),
-                     float(len(row) / k), float(band * 1e3), float(sigma * 1e3))
+    acc.replace(old_index, fused.take(np.arange(k)))
+    if absorbed.size:
+        extra = fused.take(np.arange(k, len(kernels)))
+        # Voted out of its own neighbourhood: it lies off the fused surface beside it.
+        on = own_inlier[k:]
+        e = absorbed - (k + p)
+        from_old = e < len(extra_old)
+        acc.replace(extra_old[e[from_old & on]], extra.take(from_old & on))
+        acc.alive[extra_old[e[from_old & ~on]]] = False
+        keep_new[extra_new[e[~from_old] - len(extra_old)]] = False
+        acc.append(new.take(keep_new))
+        start = acc.size
+        acc.append(extra.take(~from_old & on))
+        acc.fused[start:acc.size] = True
+    else:
+        acc.append(new.take(keep_new))
+    return StepStats(len(new), p, k, float(np.sqrt(np.mean(pairs.gap ** 2)) * 1e3),
+                     float(np.count_nonzero(neighbours[:k] < s) / k), float(band * 1e3), float(sigma * 1e3),
+                     absorbed=int(absorbed.size))
 
 
 def fuse_views(clouds: list[WeightedCloud], settings: FusionSettings) -> FusionResult:
@@ -185,7 +309,7 @@ def fuse_views(clouds: list[WeightedCloud], settings: FusionSettings) -> FusionR
         stats = fuse_into(acc, new, settings)
         stats.seconds = time.perf_counter() - t
         steps.append(stats)
-    cloud, flags = acc.cloud(), acc.fused[:acc.size]
+    cloud, flags = acc.result()
     result = FusionResult(cloud, flags, steps)
     sigmas = [st.sigma_um for st in steps if np.isfinite(st.sigma_um)]
     if settings.clean and sigmas:

@@ -1,59 +1,47 @@
 """Steps 5 and 6 of the fusion: one fused point per kernel, from its neighbourhood.
 
-Neighbourhoods are kept flat (one entry per kernel-member pair, ``row`` naming the
-kernel): a radius search gives a handful of members per kernel but a long tail, so a
-padded (kernels × max members) array would be mostly padding. Sums per kernel are
-``np.bincount`` over ``row``.
+Neighbourhoods are dense: (k, K) member indices, one row per kernel, padded with the
+member count (a k-nearest search capped at the radius; K is the largest neighbourhood,
+about 1.5× the mean at the default radius, so padding costs less than the scattered
+``np.bincount`` sums of a flat layout). The weighted sums are one sparse matrix product.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from scipy.sparse import csr_matrix
 
 from pipeline.fuse.cloud import WeightedCloud
 
 
-def row_sum(row: np.ndarray, values: np.ndarray, rows: int) -> np.ndarray:
-    """Σ of ``values`` ((e,) or (e, c)) per row; returns (rows,) or (rows, c)."""
-    if values.ndim == 1:
-        return np.bincount(row, weights=values, minlength=rows)
-    return np.stack([np.bincount(row, weights=values[:, c], minlength=rows) for c in range(values.shape[1])],
-                    axis=1)
+def weighted_median(values: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Per row, the weighted median of its entries (every row needs some weight > 0).
 
-
-def weighted_median(row: np.ndarray, values: np.ndarray, weights: np.ndarray, rows: int) -> np.ndarray:
-    """Per row, the weighted median of its entries' ``values`` (every row needs weight > 0).
-
-    row, values, weights : (e,), ``row`` sorted ascending. Returns (rows,): the first
-    value, in sorted order, at which the row's cumulative weight reaches half its total.
+    values, weights : (k, K); an entry of weight 0 is padding and never chosen. Returns
+    (k,): the first value, in ascending order, at which the row's cumulative weight
+    reaches half its total.
     """
-    # One float sort instead of a lexsort: rows apart by more than the spread of the values.
-    span = 2.0 * float(np.abs(values).max()) + 1.0
-    order = np.argsort(row * span + values, kind="stable")
-    r, v, w = row[order], values[order], weights[order]
-    cum = np.cumsum(w)
-    start = np.searchsorted(r, np.arange(rows))
-    before = np.concatenate([[0.0], cum])[start]  # cumulative weight of the earlier rows
-    total = np.bincount(row, weights=weights, minlength=rows)
-    reached = np.flatnonzero(cum - before[r] >= (0.5 - 1e-12) * total[r])
-    rr = r[reached]  # ascending: the first entry of each row is where the row changes
-    first = np.concatenate([[True], rr[1:] != rr[:-1]])
-    return v[reached[first]]
+    k, K = values.shape
+    order = np.argsort(np.where(weights > 0, values, np.inf), axis=1)
+    flat = order + (np.arange(k) * K)[:, None]  # a flat gather is ~3× faster than take_along_axis
+    cum = np.cumsum(weights.ravel()[flat], axis=1)
+    first = np.argmax(cum >= (0.5 - 1e-12) * cum[:, -1:], axis=1)
+    return values.ravel()[flat[np.arange(k), first]]
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-12)
 
 
-def centre_of_gravity(kernels: np.ndarray, moved: np.ndarray, members: WeightedCloud, from_new: np.ndarray,
-                      row: np.ndarray, member: np.ndarray, band: float) -> WeightedCloud:
+def centre_of_gravity(kernels: np.ndarray, kernel_normals: np.ndarray, moved: np.ndarray, members: WeightedCloud,
+                      from_new: np.ndarray, neighbours: np.ndarray, band: float) -> WeightedCloud:
     """One fused point per kernel from the originals behind its neighbourhood.
 
-    kernels : (k, 3) mm, the moved accumulated points (the first k of ``moved``).
-    moved : (s, 3) mm, S_mid, the moved points of both layers; members : (s,) the
-    originals behind them; from_new : (s,) bool, which came from the new view.
-    row, member : (e,) the neighbourhoods, kernel ``row[i]`` has member ``member[i]``;
-    every kernel has at least one member (itself). band : mm.
+    kernels : (k, 3) mm, the kernels' moved positions (each is a point of ``moved``);
+    kernel_normals : (k, 3) unit, their original normals. moved : (s, 3) mm, S_mid, the
+    moved points of both layers; members : (s,) the originals behind them; from_new : (s,)
+    bool, which came from the new view. neighbours : (k, K) int, kernel i's members in
+    ``moved``, padded with s; every kernel has at least one member (itself). band : mm.
 
     The fused normal is ``normalise(Σ w N)``; the fused point is the kernel moved along it
     to the weighted centre of gravity: ``K + ((Σ w P)/(Σ w) − K)·N N``. The 2010 sums take
@@ -64,29 +52,44 @@ def centre_of_gravity(kernels: np.ndarray, moved: np.ndarray, members: WeightedC
     and is voted down instead of averaged in. The normal and the centre are then taken
     over the rest. A fused point's weight is the sum of each layer's mean weight among
     its inliers (evidence adds up: two agreeing views outweigh either); its grey the
-    weighted mean. Returns the (k,) fused points.
+    weighted mean. Returns the (k,) fused points and (k,) bool: whether each kernel itself
+    lies inside its neighbourhood's inlier band (its offset from the median is ``|median|``).
     """
-    k = len(kernels)
-    w = members.weight[member]
-    # The inlier test on the moved points, along the kernel's own normal (it only has to be robust).
-    at = kernels[row]
-    h = np.einsum("ij,ij->i", moved[member] - at, members.normals[row])
-    median = weighted_median(row, h, w, k)
-    w = np.where(np.abs(h - median[row]) <= band, w, 0.0)  # the median's own entry always stays
-    rel = members.points[member] - at  # offsets: sums of ~200 mm coordinates lose no µm
-    nrm = members.normals[member]
-    normal = _unit(row_sum(row, w[:, None] * nrm, k))
-    h = np.einsum("ij,ij->i", rel, normal[row])
-    wsum = row_sum(row, w, k)
-    points = kernels + (row_sum(row, w * h, k) / wsum)[:, None] * normal
+    k, s = len(kernels), len(moved)
+    width = neighbours.shape[1]
+    j = np.minimum(neighbours, s - 1)  # padding reads a real member; its weight is zeroed
+    w = np.where(neighbours < s, members.weight[j], 0.0)
+    # The inlier test on the moved points, along the kernel's own normal (it only has to be
+    # robust): (m − K)·n = m·n − K·n, from the coordinates as contiguous columns (three 1-D
+    # gathers beat one (k, K, 3) gather).
+    n_k = kernel_normals
+    columns = np.ascontiguousarray(moved.T)
+    h = columns[0][j] * n_k[:, 0:1]
+    h += columns[1][j] * n_k[:, 1:2]
+    h += columns[2][j] * n_k[:, 2:3]
+    h -= np.einsum("ij,ij->i", kernels, n_k)[:, None]
+    median = weighted_median(h, w)
+    w[np.abs(h - median[:, None]) > band] = 0.0  # the median's own entry always stays
+
+    # Every weighted sum at once, as one sparse (k × s) product: Σ w N, Σ w (P − o), Σ w grey,
+    # Σ w [from new]; o (the kernels' mean) keeps the sums small.
+    origin = kernels.mean(axis=0)
+    grey = members.grey is not None
+    table = np.empty((s, 8 if grey else 7))
+    table[:, 0:3] = members.normals
+    table[:, 3:6] = members.points - origin
+    table[:, 6] = from_new
+    if grey:
+        table[:, 7] = members.grey
+    sums = csr_matrix((w.ravel(), j.ravel(), np.arange(0, k * width + 1, width)), shape=(k, s)) @ table
+    wsum = w.sum(axis=1)
+    normal = _unit(sums[:, 0:3])
+    centre = sums[:, 3:6] / wsum[:, None] - (kernels - origin)
+    points = kernels + np.einsum("ij,ij->i", centre, normal)[:, None] * normal
 
     inlier = w > 0
-    new = from_new[member] & inlier
-    old = ~from_new[member] & inlier
-    w_new = row_sum(row, w * new, k)
-    weight = ((wsum - w_new) / np.maximum(np.bincount(row, weights=old, minlength=k), 1)
-              + w_new / np.maximum(np.bincount(row, weights=new, minlength=k), 1))
-    grey = None
-    if members.grey is not None:
-        grey = (row_sum(row, w * members.grey[member], k) / wsum).astype(np.float32)
-    return WeightedCloud(points, normal, weight, grey)
+    n_new = (inlier & from_new[j]).sum(axis=1)
+    w_new = sums[:, 6]
+    weight = (wsum - w_new) / np.maximum(inlier.sum(axis=1) - n_new, 1) + w_new / np.maximum(n_new, 1)
+    fused = WeightedCloud(points, normal, weight, (sums[:, 7] / wsum).astype(np.float32) if grey else None)
+    return fused, np.abs(median) <= band

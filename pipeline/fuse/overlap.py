@@ -38,7 +38,7 @@ def _unit(v: np.ndarray) -> np.ndarray:
 
 def find_pairs(old_points: np.ndarray, old_normals: np.ndarray, new_points: np.ndarray,
                new_normals: np.ndarray, max_gap: float, max_tangential: float,
-               min_normal_cos: float) -> Pairs:
+               min_normal_cos: float, old_alive: np.ndarray | None = None) -> Pairs:
     """Pair each new point with its nearest old point when they are the same surface.
 
     The method's single threshold T on the distance is split in two: the gap along the
@@ -49,7 +49,8 @@ def find_pairs(old_points: np.ndarray, old_normals: np.ndarray, new_points: np.n
     ``arccos(min_normal_cos)`` (the two sides of a thin part never pair). The nearest
     neighbour is searched within ``hypot(max_gap, max_tangential)``.
 
-    old_points, old_normals : (m, 3) float64 mm and unit; new_points, new_normals : (n, 3).
+    old_points, old_normals : (m, 3) float64 mm and unit; new_points, new_normals : (n, 3);
+    old_alive : (m,) bool or None, the old points that may pair (None: all).
     """
     empty = Pairs(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0))
     if len(old_points) == 0 or len(new_points) == 0:
@@ -59,7 +60,8 @@ def find_pairs(old_points: np.ndarray, old_normals: np.ndarray, new_points: np.n
     # over them is cheaper than one over the whole accumulated cloud.
     lo = new_points.min(axis=0) - reach
     hi = new_points.max(axis=0) + reach
-    near = np.flatnonzero(np.all((old_points >= lo) & (old_points <= hi), axis=1))
+    inside = np.all((old_points >= lo) & (old_points <= hi), axis=1)
+    near = np.flatnonzero(inside if old_alive is None else inside & old_alive)
     if near.size == 0:
         return empty
     tree = cKDTree(old_points[near], leafsize=32, balanced_tree=False, compact_nodes=False)

@@ -28,7 +28,7 @@ class FuseParams(BaseModel):
                     "bounds the sideways offset of a pair; null takes radius_spacings times the median "
                     "point spacing of the first view, which suits any camera resolution.")
     radius_spacings: float = Field(
-        2.0, gt=0, le=10,
+        2.5, gt=0, le=10,
         description="The neighbourhood radius in units of the median point spacing when radius_mm is null.")
     weighting: Literal["incidence", "uniform"] = Field(
         "incidence",
@@ -47,6 +47,12 @@ class FuseParams(BaseModel):
         3.0, gt=0,
         description="The consensus cleaning drops an unfused point lying more than this many noise "
                     "standard deviations from the plane of the fused points around it.")
+    absorb: bool = Field(
+        False,
+        description="Whether the points of either cloud that found no partner but lie within the "
+                    "radius of a kernel, on its side, are fused too, each in a neighbourhood of its own "
+                    "(otherwise they stay as one view's raw points among the fused ones); about 1 s "
+                    "more at full resolution.")
     clean: bool = Field(
         True,
         description="Whether unfused points that contradict the fused surface beside them (a view's "
