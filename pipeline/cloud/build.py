@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import time
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -11,7 +10,6 @@ import numpy as np
 
 from pipeline.cloud.normals import GRID_NORMAL, NO_NORMAL, PCA_NORMAL, estimate_normals
 from pipeline.cloud.params import CloudParams
-from pipeline.cloud.tables import rig_tables
 from pipeline.cloud.triangulate import FAST_BLOCK, fast_blocks, triangulate_exact
 from pipeline.cloud.volume import Cylinder
 from pipeline.errors import StageError
@@ -100,95 +98,21 @@ def build_cloud(x: np.ndarray, y: np.ndarray, column: np.ndarray, quality: np.nd
                  stats=stats)
 
 
-def _triangulate_and_crop(x, y, column, calib: Calibration, params: CloudParams, threads: int = 2):
+def _triangulate_and_crop(x, y, column, calib: Calibration, params: CloudParams):
     """:func:`triangulate` then :func:`working_volume_mask`, fused block by block (the
     points outside the volume are never stored).
 
-    The fast solver runs on ``threads`` contiguous parts of the observations at once (its
-    blocks are long chains of numpy operations that release the GIL: two threads take
-    ~0.6 of the time of one); the few points it cannot certify are solved exactly after.
-
     Returns points (m, 3) of the kept observations (valid and inside), keep (m,) their
     indices (ascending), the number of valid observations, the volume stats and the
-    seconds spent cropping (summed over the threads).
+    seconds spent cropping.
     """
     opts = dict(tol_px=params.max_residual_px, max_camera_error_px=params.max_camera_error_px,
                 min_angle_deg=params.min_angle_deg, max_iterations=params.max_iterations,
                 projector_row_margin_px=params.projector_row_margin_px)
     n = len(x)
     turntable = calib.turntable
-
-    def cylinder() -> Cylinder | None:
-        return Cylinder(turntable, params.radius_mm, params.z_min_mm, params.z_max_mm, FAST_BLOCK) \
-            if turntable is not None else None
-
-    # Whole blocks per part, so that the blocks are those of a single-threaded run.
-    n_blocks = -(-n // FAST_BLOCK)
-    parts = max(1, min(int(threads), n_blocks))
-    bounds = [min(n, FAST_BLOCK * (n_blocks * i // parts)) for i in range(parts + 1)]
-    work = [(slice(bounds[i], bounds[i + 1]), cylinder()) for i in range(parts)]
-    if parts == 1:
-        results = [_fast_part(x, y, column, calib, opts, *work[0])]
-    else:
-        rig_tables(calib, params.projector_row_margin_px)  # built once, before the threads share it
-        with ThreadPoolExecutor(parts, thread_name_prefix="p3d-cloud") as pool:
-            results = list(pool.map(lambda w: _fast_part(x, y, column, calib, opts, *w), work))
-    if any(r.done < r.size for r in results):  # the tables were not usable
-        points, keep, n_valid, crop, redo = np.empty((0, 3)), np.empty(0, dtype=np.intp), 0, 0.0, np.arange(n)
-        counts = np.zeros(3, dtype=np.int64)
-    else:
-        points = results[0].points if parts == 1 else np.concatenate([r.points for r in results])
-        keep = results[0].keep if parts == 1 else np.concatenate([r.keep for r in results])
-        n_valid = sum(r.n_valid for r in results)
-        crop = sum(r.crop for r in results)
-        redo = np.concatenate([r.redo for r in results])
-        counts = sum((w[1].counts for w in work), np.zeros(3, dtype=np.int64)) if turntable is not None else None
-    final = cylinder()
-    if final is not None:
-        final.counts = counts if counts is not None else final.counts
-    if len(redo):
-        pr, vr = triangulate_exact(x[redo], y[redo], column[redo], calib, **opts)
-        n_valid += int(np.count_nonzero(vr))
-        t0 = time.perf_counter()
-        if final is not None:
-            ir = np.empty(len(redo), dtype=bool)
-            for s in range(0, len(redo), FAST_BLOCK):
-                e = min(s + FAST_BLOCK, len(redo))
-                final.block(pr[s:e, 0], pr[s:e, 1], pr[s:e, 2], ir[s:e])
-        else:
-            ir = vr
-        at = np.searchsorted(keep, redo[ir])
-        keep = np.insert(keep, at, redo[ir])
-        points = np.insert(points, at, pr[ir], axis=0)
-        crop += time.perf_counter() - t0
-    if final is not None:
-        volume_stats = final.stats()
-    else:
-        volume_stats = {"volume": "not cropped: the calibration has no turntable",
-                        "outside_radius": 0, "below": 0, "above": 0}
-    return points, keep, n_valid, volume_stats, crop
-
-
-@dataclass
-class _Part:
-    """What :func:`_fast_part` found in its slice: kept points and their indices, the
-    number certified, the indices left to the exact solver, how many observations the
-    fast solver saw (``done`` < ``size``: the tables were not usable) and the crop's seconds."""
-
-    points: np.ndarray
-    keep: np.ndarray
-    n_valid: int
-    redo: np.ndarray
-    done: int
-    size: int
-    crop: float
-
-
-def _fast_part(x, y, column, calib: Calibration, opts: dict, part: slice, cylinder: Cylinder | None) -> _Part:
-    """The fast solver and the crop on observations ``part`` (indices into the full arrays)."""
-    lo = part.start
-    xs, ys, cs = x[part], y[part], column[part]
-    n = len(xs)
+    cylinder = Cylinder(turntable, params.radius_mm, params.z_min_mm, params.z_max_mm, FAST_BLOCK) \
+        if turntable is not None else None
     points = np.empty((n, 3))
     keep = np.empty(n, dtype=np.intp)
     m = n_valid = done = 0
@@ -197,13 +121,13 @@ def _fast_part(x, y, column, calib: Calibration, opts: dict, part: slice, cylind
     X, Y, inside = np.empty(m_buf), np.empty(m_buf), np.empty(m_buf, dtype=bool)
     xyz = np.empty((m_buf, 3))
     redo = []
-    for sl, xn, yn, z, ok in fast_blocks(xs, ys, cs, calib, **opts):
+    for sl, xn, yn, z, ok in fast_blocks(x, y, column, calib, **opts):
         k = sl.stop - sl.start
         done += k
         t0 = time.perf_counter()
         bad = np.flatnonzero(~ok)
         if bad.size:  # left to the exact solver; out of the crop's counts
-            redo.append(bad + (sl.start + lo))
+            redo.append(bad + sl.start)
             z[bad] = np.nan
         n_valid += k - bad.size
         Xk, Yk, ik = X[:k], Y[:k], inside[:k]
@@ -215,15 +139,38 @@ def _fast_part(x, y, column, calib: Calibration, opts: dict, part: slice, cylind
             np.copyto(ik, ok)
         idx = np.flatnonzero(ik)
         c = len(idx)
-        np.add(idx, sl.start + lo, out=keep[m:m + c])
+        np.add(idx, sl.start, out=keep[m:m + c])
         block = xyz[:k]  # rows, then a gather of whole rows (into columns it is ~5x slower)
         for i, coord in enumerate((Xk, Yk, z)):
             block[:, i] = coord
         np.take(block, idx, axis=0, out=points[m:m + c], mode="clip")  # ("raise" with out buffers)
         m += c
         crop += time.perf_counter() - t0
-    redo_all = np.concatenate(redo) if redo else np.empty(0, dtype=np.intp)
-    return _Part(points[:m], keep[:m], n_valid, redo_all, done, n, crop)
+    if done < n:  # the tables were not usable
+        redo = [np.arange(n)]
+    points, keep = points[:m], keep[:m]
+    if redo:
+        redo = np.concatenate(redo)
+        pr, vr = triangulate_exact(x[redo], y[redo], column[redo], calib, **opts)
+        n_valid += int(np.count_nonzero(vr))
+        t0 = time.perf_counter()
+        if cylinder is not None:
+            ir = np.empty(len(redo), dtype=bool)
+            for s in range(0, len(redo), FAST_BLOCK):
+                e = min(s + FAST_BLOCK, len(redo))
+                cylinder.block(pr[s:e, 0], pr[s:e, 1], pr[s:e, 2], ir[s:e])
+        else:
+            ir = vr
+        at = np.searchsorted(keep, redo[ir])
+        keep = np.insert(keep, at, redo[ir])
+        points = np.insert(points, at, pr[ir], axis=0)
+        crop += time.perf_counter() - t0
+    if cylinder is not None:
+        volume_stats = cylinder.stats()
+    else:
+        volume_stats = {"volume": "not cropped: the calibration has no turntable",
+                        "outside_radius": 0, "below": 0, "above": 0}
+    return points, keep, n_valid, volume_stats, crop
 
 
 def _drop(a: np.ndarray, rows: np.ndarray) -> np.ndarray:

@@ -21,8 +21,6 @@ Other inputs (unsorted, repeated cells) take the table for all four neighbours.
 
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
-
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -160,31 +158,14 @@ class _Work:
         self.nb = np.empty((m, 3))
 
 
-def _grid_normals(points, grid: _GridIndex, e2: float, s2: float, normals, good, threads: int = 2) -> None:
+def _grid_normals(points, grid: _GridIndex, e2: float, s2: float, normals, good) -> None:
     """Grid normals of every point into ``normals`` (float32, facing the camera) where
-    ``good``; zero elsewhere.
-
-    Blocks only read shared arrays and write their own rows, so ``threads`` contiguous runs
-    of blocks go at once (numpy releases the GIL inside each operation).
-    """
+    ``good``; zero elsewhere."""
     n = len(points)
-    n_blocks = -(-n // BLOCK)
-    parts = max(1, min(int(threads), n_blocks))
-    bounds = [min(n, BLOCK * (n_blocks * i // parts)) for i in range(parts + 1)]
-    if parts == 1:
-        _grid_normals_range(points, grid, e2, s2, normals, good, 0, n)
-        return
-    with ThreadPoolExecutor(parts, thread_name_prefix="p3d-normals") as pool:
-        list(pool.map(lambda i: _grid_normals_range(points, grid, e2, s2, normals, good, bounds[i], bounds[i + 1]),
-                      range(parts)))
-
-
-def _grid_normals_range(points, grid: _GridIndex, e2: float, s2: float, normals, good, lo: int, hi: int) -> None:
-    """:func:`_grid_normals` on points ``lo`` … ``hi - 1`` (whole blocks from ``lo``)."""
-    w = _Work(min(BLOCK, max(hi - lo, 1)))
+    w = _Work(min(BLOCK, n))
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        for s in range(lo, hi, BLOCK):
-            e = min(s + BLOCK, hi)
+        for s in range(0, n, BLOCK):
+            e = min(s + BLOCK, n)
             m = e - s
             X = [points[s:e, k] for k in range(3)]
             tc, tr = [a[:m] for a in w.tc], [a[:m] for a in w.tr]
