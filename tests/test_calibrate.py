@@ -102,7 +102,7 @@ def test_rendered_corners_match_the_true_projection(calib_session):
 
 def test_reprojection_within_targets(solved):
     rms = np.sqrt(np.mean(solved.stereo.view_rms ** 2, axis=0))
-    assert rms[0] <= 0.1 and rms[1] <= 0.15  # measured 0.043 / 0.062
+    assert rms[0] <= 0.1 and rms[1] <= 0.15  # measured 0.044 / 0.062
     assert all(r.camera_rms is not None for r in solved.views)  # every view used: none is bad
 
 
@@ -112,15 +112,15 @@ def test_intrinsics_and_pose_close_to_truth(solved, calib_session):
     for dev, f_tol, c_tol in (("camera", 0.6, 1.5), ("projector", 1.0, 2.5)):
         t, g = getattr(truth, dev), getattr(got, dev)
         d = g.K_array - t.K_array
-        assert abs(d[0, 0]) < f_tol and abs(d[1, 1]) < f_tol, dev  # measured 0.15 / 0.24 px
-        assert abs(d[0, 2]) < c_tol and abs(d[1, 2]) < c_tol, dev  # measured ≤ 0.6 px
+        assert abs(d[0, 0]) < f_tol and abs(d[1, 1]) < f_tol, dev  # measured 0.17 / 0.50 px (camera / projector)
+        assert abs(d[0, 2]) < c_tol and abs(d[1, 2]) < c_tol, dev  # measured ≤ 0.43 px
         # The lens as a whole: true pixel rays re-projected by the recovered model.
         j, i = np.mgrid[0:t.height:8, 0:t.width:8].astype(float)
         xn, yn = undistort_normalized(i.ravel(), j.ravel(), t.K_array, t.dist_array)
         p = project(np.stack([xn, yn, np.ones_like(xn)], 1), g.K_array, g.dist_array)
         assert np.sqrt(np.mean(np.sum((p - np.stack([i.ravel(), j.ravel()], 1)) ** 2, 1))) < 0.6, dev
     dR = got.projector_from_camera.R_array @ truth.projector_from_camera.R_array.T
-    assert _angle_deg(dR) < 0.06  # measured 0.014°
+    assert _angle_deg(dR) < 0.06  # measured 0.020°
     assert np.linalg.norm(got.projector_from_camera.t_array - truth.projector_from_camera.t_array) < 0.4  # 0.1 mm
 
 
@@ -128,8 +128,8 @@ def test_turntable_axis_and_origin(solved, calib_session):
     truth = load_calibration_truth(calib_session)
     tt, got = truth.calibration.turntable, solved.calibration.turntable
     assert got is not None
-    assert np.degrees(np.arccos(np.clip(got.axis_array @ tt.axis_array, -1, 1))) < 0.1  # measured 0.018°
-    assert np.linalg.norm(got.origin_array - tt.origin_array) < 0.8  # measured 0.27 mm at this size
+    assert np.degrees(np.arccos(np.clip(got.axis_array @ tt.axis_array, -1, 1))) < 0.1  # measured 0.009°
+    assert np.linalg.norm(got.origin_array - tt.origin_array) < 0.8  # measured 0.13 mm at this size
     # The recovered turns follow the TRUE angles (view.json's are rounded to 1°).
     table = [v for v in truth.views if v.kind == "table"]
     true_turn = np.array([v.true_angle_deg - table[0].true_angle_deg for v in table])
