@@ -115,10 +115,11 @@ def load_bunny_scan(name: str, folder: Path = BUNNY, trim_px: int = 0) -> np.nda
                 cell[int(w[1])] = c
     from scipy.ndimage import binary_erosion
 
+    gridded = cell >= 0  # a vertex no grid cell names has no border to judge: dropped
     seen = np.zeros(rows * cols, bool)
-    seen[cell] = True
+    seen[cell[gridded]] = True
     kept = binary_erosion(seen.reshape(rows, cols), np.ones((3, 3), bool), iterations=trim_px).ravel()
-    return points[kept[cell]]
+    return points[gridded & kept[np.maximum(cell, 0)]]
 
 
 def quaternion_matrix(x: float, y: float, z: float, w: float) -> np.ndarray:

@@ -89,8 +89,8 @@ class SimRig:
             truth.write_view_truth(session_path, index, self._rendered[2])
 
 
-class SimCamera:
-    """The virtual camera: the current slot's frame for the pattern on show."""
+class _SimDevice:
+    """What the three virtual devices share: the rig, and nothing to open or close."""
 
     def __init__(self, rig: SimRig):
         self.rig = rig
@@ -100,6 +100,10 @@ class SimCamera:
 
     def close(self) -> None:
         pass
+
+
+class SimCamera(_SimDevice):
+    """The virtual camera: the current slot's frame for the pattern on show."""
 
     @property
     def size(self) -> tuple[int, int]:
@@ -111,17 +115,8 @@ class SimCamera:
         return self.rig.frames()[self.rig.pattern]
 
 
-class SimProjector:
+class SimProjector(_SimDevice):
     """The virtual projector: it only shows the 20 scan patterns (and remembers which)."""
-
-    def __init__(self, rig: SimRig):
-        self.rig = rig
-
-    def open(self) -> None:
-        pass
-
-    def close(self) -> None:
-        pass
 
     @property
     def size(self) -> tuple[int, int]:
@@ -136,19 +131,10 @@ class SimProjector:
             raise ProjectorError("the virtual projector can only show the 20 patterns of gray10-lineshift8")
 
 
-class SimTurntable:
+class SimTurntable(_SimDevice):
     """The virtual motorised table: slots at multiples of step_deg, true angles with jitter."""
 
     motorised = True
-
-    def __init__(self, rig: SimRig):
-        self.rig = rig
-
-    def open(self) -> None:
-        pass
-
-    def close(self) -> None:
-        pass
 
     def angle(self) -> float:
         return float(self.rig.reported_deg[self.rig.slot])

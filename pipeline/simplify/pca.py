@@ -71,14 +71,6 @@ def smallest_eigenvalue_share(c: np.ndarray) -> np.ndarray:
     return np.clip(np.nan_to_num(sigma, nan=0.0), 0.0, 1.0 / 3.0)
 
 
-def smallest_eigenvector(c: np.ndarray) -> np.ndarray:
-    """(…, 3) unit eigenvector of λ_min of symmetric 3×3 matrices given as (…, 6) upper triangles.
-
-    Where λ_min is not simple (a line or a point, no plane) the result is arbitrary.
-    """
-    return smallest_eigen(*triangle_entries(c))[2]
-
-
 def neighbourhood_variation(points: np.ndarray, centres: np.ndarray, tree: cKDTree, k: int,
                             chunk: int = 20000) -> np.ndarray:
     """(m,) σ of the ``k`` points nearest each of ``centres`` (m, 3), from ``tree`` over ``points``."""
