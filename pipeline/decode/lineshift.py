@@ -18,6 +18,7 @@ bands of rows on parallel threads. ``docs/decode.md`` describes the method.
 from __future__ import annotations
 
 import threading
+from contextlib import contextmanager
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Sequence
@@ -29,7 +30,8 @@ from pipeline.decode.graycode import N_BITS, gray_threshold, gray_to_binary
 from pipeline.decode.images import iter_view_images
 from pipeline.decode.observations import Observations
 from pipeline.decode.params import DecodeParams
-from pipeline.decode.subpixel import DERIVATIVE_TAPS, subpixel_offsets, window_radius, zero_crossing
+from pipeline.decode.subpixel import subpixel_offsets, window_radius
+from pipeline.decode.peaks import band_peaks
 
 PATTERN_SET = "gray10-lineshift8"
 N_IMAGES = 20
@@ -161,8 +163,6 @@ class ViewDecoder:
         signed = np.int16 if dtype == np.uint8 else np.int32
         self._ws = ws = _Workspace.acquire()
         self._contrast = cv2.subtract(white, black, dst=ws.get("contrast", (h, w), dtype))
-        # The contrast as the line planes' signed type, to normalise line profiles by.
-        self._contrast_signed = self._contrast.astype(signed)
         self._valid = cv2.compare(
             self._contrast, p.min_contrast * p.scale(dtype), cv2.CMP_GE, dst=ws.get("valid", (h, w), np.uint8)
         )
@@ -195,10 +195,9 @@ class ViewDecoder:
         self._peak_value = ws.zeros("peak_value", (h, w), dtype)  # image value of the kept peak
         self._first = ws.zeros("first", (h, w), dtype)  # brightest of the shift images
         self._second = ws.zeros("second", (h, w), dtype)  # second brightest
-        # What the estimator reads at the end, one plane per shift: the derivative g
-        # for zero-crossing estimators (three samples a peak), else f itself. Only
-        # read where a peak was kept, so never initialised.
-        self._planes = ws.get("planes", (N_SHIFTS, h, w), signed)
+        # The line images' samples that the estimator reads at the end, one plane per
+        # shift. Only read inside the strips' regions, so never initialised elsewhere.
+        self._planes = ws.get("lines", (N_SHIFTS, h, w), dtype)
         self._rois = _strip_rois(self._valid, STRIP_ROWS, margin=self._radius + 1)
         # Scratch for one strip: whole-frame passes would stream every intermediate
         # through memory; a strip's stay in cache.
@@ -206,7 +205,7 @@ class ViewDecoder:
         self._scratch = {
             name: ws.get("scratch_" + name, (size,), t)
             for name, t in (
-                ("f", signed), ("fn", signed), ("left", np.uint8), ("right", np.uint8), ("tmp", np.uint8),
+                ("f", signed), ("left", np.uint8), ("right", np.uint8), ("tmp", np.uint8),
                 ("img", dtype)
             )
         }
@@ -246,13 +245,8 @@ class ViewDecoder:
         f = self._buffer("f", part.shape)
         signed = cv2.CV_16S if f.dtype == np.int16 else cv2.CV_32S
         cv2.subtract(part, self._black[rows, cols], dst=f, dtype=signed)
-        # The estimator sees the profile divided by the pixel's contrast (white − black):
-        # albedo, cos(incidence)/d² and vignetting then no longer tilt the profile, which
-        # pulled every centre toward the brighter side by σ² · d ln(W − B)/dx (measured:
-        # a (−8, −1, −2) µm offset of whole clouds on the virtual rig).
-        fn = self._buffer("fn", part.shape)
-        cv2.divide(f, self._contrast_signed[rows, cols], dst=fn, scale=float(PROFILE_SCALE), dtype=signed)
-        self._store_plane(self._planes[k, rows, cols], fn)
+        # The samples for the estimator, which normalises them only at the peaks.
+        np.copyto(self._planes[k, rows, cols], part)
         # Peaks are looked for one column in from the region's edges (which are invalid).
         inner = slice(cols.start + 1, cols.stop - 1)
         shape = (part.shape[0], part.shape[1] - 2)
@@ -278,26 +272,6 @@ class ViewDecoder:
         smaller = cv2.min(first, image, dst=self._buffer("img", shape))
         cv2.max(second, smaller, dst=second)
         cv2.max(first, image, dst=first)
-
-    def _store_plane(self, plane: np.ndarray, f: np.ndarray) -> None:
-        """Keep what the estimator needs: g(x) = sum over taps t of f(x-t) - f(x+t), or f.
-
-        plane, f : (rows, W). Columns closer to the border than the filter reaches
-        are left unset; no peak that close survives the window test.
-        """
-        taps = DERIVATIVE_TAPS.get(self.params.subpixel)
-        if taps is None:
-            np.copyto(plane, f)
-            return
-        w = f.shape[1]
-        reach = max(taps)
-        inner = plane[:, reach : w - reach]
-        for n, t in enumerate(taps):
-            left, right = f[:, reach - t : w - reach - t], f[:, reach + t : w - reach + t]
-            if n == 0:
-                cv2.subtract(left, right, dst=inner)
-            else:
-                cv2.add(inner, cv2.subtract(left, right), dst=inner)
 
     # -- results -----------------------------------------------------------------
 
@@ -375,61 +349,22 @@ class ViewDecoder:
         return parts
 
     def _band_peaks(self, kept: np.ndarray, band: "_Band") -> None:
-        """Dense tests and the per-peak work that needs no Gray code, for one band."""
+        """The tests and the per-peak work that need no Gray code, for one band."""
         rows = slice(band.row_start, band.row_stop)
         # Peaks lie inside the strips' regions of interest only.
         spans = [c for r, c in self._rois if band.row_start <= r.start < band.row_stop]
         cols = slice(min(c.start for c in spans), max(c.stop for c in spans)) if spans else slice(0, 0)
-        ok = self._dense_tests(kept[rows, cols], rows, cols, band.rejected)
-        found = cv2.findNonZero(ok) if ok.size else None  # (n, 2) int32 (x, y), row-major
-        xy = np.zeros((0, 2), np.int32) if found is None else found.reshape(-1, 2)
-        band.x, band.row = xy[:, 0] + np.int32(cols.start), xy[:, 1] + np.int32(band.row_start)
-        band.idx = idx = band.row.astype(np.int64) * self.shape[1] + band.x
-        band.label = self._label.ravel().take(idx)  # shift + 1
-        band.delta = self._offsets(band.label, idx)
-        band.quality = self._ws.get("quality", self.shape, self._dtype).ravel().take(idx)
-
-    def _dense_tests(self, ok: np.ndarray, rows: slice, cols: slice, rejected: dict[str, int]) -> np.ndarray:
-        """Tests that need only per-pixel maps, on a whole rectangle (cheaper than gathers).
-
-        ok : (h, w) uint8 mask of kept peaks in ``[rows, cols]``, narrowed in place.
-        Returns ok; counts failures in ``rejected``; leaves the quality (in 1/255 steps)
-        in the workspace's "quality" map. Temporaries are the same rectangle of
-        full-frame workspace arrays, so bands on other threads never share one.
-        """
         p = self.params
-        if ok.size == 0:
-            return ok
-        n = cv2.countNonZero(ok)
-
-        def keep(test: np.ndarray, reason: str) -> None:
-            nonlocal n
-            cv2.bitwise_and(ok, test, dst=ok)
-            left = cv2.countNonZero(ok)
-            rejected[reason] = rejected.get(reason, 0) + n - left
-            n = left
-
-        def temp(name: str, dtype) -> np.ndarray:
-            return self._ws.get(name, self.shape, dtype)[rows, cols]
-
-        dtype = self._dtype
-        test = temp("mask_a", np.uint8)
-        peak_value, black = self._peak_value[rows, cols], self._black[rows, cols]
-        # Dominant: the kept peak is the brightest shift image here and, black
-        # subtracted, min_dominance times the second brightest (to the grey level).
-        f_peak = cv2.subtract(peak_value, black, dst=temp("f_peak", dtype))
-        f_other = cv2.subtract(self._second[rows, cols], black, dst=temp("f_other", dtype))  # saturates at 0
-        keep(cv2.compare(peak_value, self._first[rows, cols], cv2.CMP_GE, dst=test), "not_dominant")
-        scaled = cv2.multiply(f_other, p.min_dominance, dst=temp("scaled", dtype))
-        keep(cv2.compare(f_peak, scaled, cv2.CMP_GE, dst=test), "not_dominant")
-        keep(self._window_valid[rows, cols], "near_invalid")
-        level = p.saturation_level * p.scale(dtype)
-        keep(cv2.compare(peak_value, level, cv2.CMP_LT, dst=test), "saturated")
-        # Quality: how far the line rises above every other shift image, over the
-        # contrast, in 1/255 steps (saturates at 255 = 1).
-        rise = cv2.subtract(f_peak, f_other, dst=scaled)
-        cv2.divide(rise, self._contrast[rows, cols], dst=temp("quality", dtype), scale=255.0)
-        return ok
+        found = band_peaks(
+            rows, cols, label=self._label, peak_value=self._peak_value, first=self._first, second=self._second,
+            black=self._black, contrast=self._contrast, window_valid=self._window_valid, lines=self._planes,
+            min_dominance=p.min_dominance, saturation=p.saturation_level * p.scale(self._dtype),
+            radius=self._radius, capacity=cv2.countNonZero(kept[rows, cols]) if cols.stop > cols.start else 0,
+        )
+        for reason, count in found.rejected.items():
+            band.rejected[reason] = band.rejected.get(reason, 0) + count
+        band.x, band.row, band.idx, band.label, band.quality = found.x, found.row, found.idx, found.label, found.quality
+        band.delta = subpixel_offsets(found.window, p.subpixel)
 
     def _assign_columns(self, band: "_Band") -> None:
         """Columns from the Gray code, the remaining tests, order and outputs of a band."""
@@ -471,20 +406,6 @@ class ViewDecoder:
         band.white = self._white.ravel().take(idx).astype(np.float32)
         band.idx = band.row = band.label = band.delta = None
 
-    def _offsets(self, label: np.ndarray, idx: np.ndarray) -> np.ndarray:
-        """(n,) float32 sub-pixel offsets of the peaks at flat pixel ``idx`` of shift label - 1."""
-        planes = self._planes.reshape(-1)
-        r = self._radius if self.params.subpixel not in DERIVATIVE_TAPS else 1
-        # Index of the window's first sample; sample j is read from a view shifted by j.
-        first = (label - np.int64(1)) * self._label.size + (idx - r)
-        samples = [planes[j:].take(first) for j in range(2 * r + 1)]
-        if self.params.subpixel in DERIVATIVE_TAPS:
-            return zero_crossing(*samples)
-        return subpixel_offsets(np.stack(samples, axis=1), self.params.subpixel)
-
-
-#: Fixed-point scale of the normalised line profiles (1.0 = the pixel's full contrast).
-PROFILE_SCALE = 1024
 #: Least ratio of the lowest to the highest contrast inside an estimator window.
 MIN_CONTRAST_RATIO = 0.6
 
@@ -679,12 +600,41 @@ def decode_view_files(
     # process, so they should not be the ones left over when reading ends.
     order = READ_ORDER
     try:
-        reordered = [paths[i] for i in order]
-        for position, image in iter_view_images(reordered, width, height, params.channel, threads):
-            decoder.add(order[position], image)
-        return decoder.finish()
+        with opencv_single_threaded():
+            reordered = [paths[i] for i in order]
+            for position, image in iter_view_images(reordered, width, height, params.channel, threads):
+                decoder.add(order[position], image)
+            return decoder.finish()
     finally:
         decoder.close()
+
+
+_cv_threads_lock = threading.Lock()
+_cv_threads_users = 0
+_cv_threads_saved = 0
+
+
+@contextmanager
+def opencv_single_threaded():
+    """Run the block with OpenCV's own thread pool off (process-wide, nestable).
+
+    While images are read, the reader threads already fill the cores; OpenCV's pool
+    then only adds hand-offs and spinning workers (measured on 2 cores: decode with
+    reading 308 → 270 ms, and 550 → 474 ms of CPU).
+    """
+    global _cv_threads_users, _cv_threads_saved
+    with _cv_threads_lock:
+        if _cv_threads_users == 0:
+            _cv_threads_saved = cv2.getNumThreads()
+            cv2.setNumThreads(1)
+        _cv_threads_users += 1
+    try:
+        yield
+    finally:
+        with _cv_threads_lock:
+            _cv_threads_users -= 1
+            if _cv_threads_users == 0:
+                cv2.setNumThreads(_cv_threads_saved)
 
 
 def gray_column_map(images: np.ndarray, params: DecodeParams | None = None) -> tuple[np.ndarray, np.ndarray]:

@@ -27,6 +27,8 @@ from typing import Callable, Literal
 
 import numpy as np
 
+from pipeline.jit import kernel
+
 SubpixelMethod = Literal["br4", "gaussian3", "parabolic", "centre_of_mass", "blais_rioux4"]
 
 
@@ -41,14 +43,24 @@ def zero_crossing(g_left: np.ndarray, g_mid: np.ndarray, g_right: np.ndarray, dt
     interpolation there. ``g(x) == 0`` gives 0. Returns (n,) ``dtype``, NaN where the
     bracketing pair does not change sign through a non-zero step.
     """
-    right = g_mid <= 0
-    num = np.where(right, g_mid, g_left)
-    den = np.where(right, g_mid - g_right, g_left - g_mid)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        delta = np.divide(num, den, dtype=dtype)
-    delta -= ~right  # the left interval starts at x - 1
-    delta[g_mid == 0] = 0.0
+    g_left, g_mid, g_right = np.broadcast_arrays(g_left, g_mid, g_right)
+    delta = np.empty(g_mid.shape, dtype)
+    _zero_crossing(g_left.ravel(), g_mid.ravel(), g_right.ravel(), delta.reshape(-1))
     return delta
+
+
+@kernel
+def _zero_crossing(g_left, g_mid, g_right, out):  # pragma: no cover - compiled
+    # One loop instead of a dozen whole-array passes (the default estimator's cost).
+    for i in range(out.shape[0]):
+        mid = g_mid[i]
+        if mid == 0:
+            out[i] = 0.0
+        elif mid < 0:  # the zero lies between x and x + 1
+            out[i] = mid / (mid - g_right[i])
+        else:  # between x - 1 and x (NaN samples end here too)
+            left = g_left[i]
+            out[i] = left / (left - mid) - 1.0
 
 
 def br4(fm2: np.ndarray, fm1: np.ndarray, f0: np.ndarray, fp1: np.ndarray, fp2: np.ndarray) -> np.ndarray:

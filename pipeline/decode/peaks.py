@@ -1,0 +1,128 @@
+"""The tests of a view's line peaks and the estimator's input, in one compiled pass.
+
+Once the eight line images are in, every pixel holds at most one peak: the brightest
+of the shift images that had a strong local maximum there (``label`` = 1 + its shift).
+:func:`band_peaks` walks a rectangle of those maps once and, per peak, applies the
+tests that need no Gray code, in order (a peak counts under the first it fails):
+
+1. ``not_dominant``: the kept peak must be the brightest shift image at the pixel and,
+   black subtracted, at least ``min_dominance`` times the second brightest;
+2. ``near_invalid``: the estimator's window must lie on valid pixels of smooth contrast;
+3. ``saturated``: the peak sample must stay below the saturation level.
+
+For each peak that passes it writes the pixel, its quality (how far the line rises above
+every other shift image, over the contrast, in 1/255 steps) and the estimator's window
+of ``2R + 1`` samples, each ``(line − black) / (white − black)``: normalised so that
+albedo, shading and vignetting do not tilt the profile, which pulled every centre toward
+the brighter side by σ² · d ln(W − B)/dx (measured: a (−8, −1, −2) µm offset of whole
+clouds on the virtual rig). Normalising only these samples, instead of whole line
+images, saves two full-frame passes per line image.
+
+The arithmetic follows the 8/16-bit image types as OpenCV's saturating operations
+would (differences floored at 0, products rounded half to even and capped).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipeline.jit import kernel
+
+#: Order of the counts in ``BandPeaks.rejected``.
+TESTS = ("not_dominant", "near_invalid", "saturated")
+
+
+@dataclass
+class BandPeaks:
+    """Peaks of one rectangle that passed :data:`TESTS`, in row-major order.
+
+    x, row : (n,) int32 pixel column and row; idx : (n,) int64 flat pixel index;
+    label : (n,) uint8, 1 + shift; quality : (n,) uint8 or uint16, in 1/255 steps
+    (255 = the full contrast; may exceed 255 for 16-bit images); window : (n, 2R + 1)
+    float32 normalised samples; rejected : counts per name of :data:`TESTS`.
+    """
+
+    x: np.ndarray
+    row: np.ndarray
+    idx: np.ndarray
+    label: np.ndarray
+    quality: np.ndarray
+    window: np.ndarray
+    rejected: dict[str, int]
+
+
+def band_peaks(rows: slice, cols: slice, *, label: np.ndarray, peak_value: np.ndarray, first: np.ndarray,
+               second: np.ndarray, black: np.ndarray, contrast: np.ndarray, window_valid: np.ndarray,
+               lines: np.ndarray, min_dominance: float, saturation: float, radius: int,
+               capacity: int) -> BandPeaks:
+    """Test the peaks in ``[rows, cols]`` and gather what the estimator needs.
+
+    label : (H, W) uint8, 1 + shift of the kept peak, 0 where none.
+    peak_value, first, second : (H, W) image dtype: the kept peak's sample, the brightest
+        and the second brightest shift image per pixel.
+    black, contrast : (H, W) image dtype, black and white minus black.
+    window_valid : (H, W) uint8, non-zero where the estimator window may be read.
+    lines : (8, H, W) image dtype, the line-shift images (read only around peaks).
+    min_dominance : the dominance factor; saturation : the saturation level (image units).
+    radius : estimator samples each side of the peak; capacity : at least the number of
+        peaks in the rectangle (sizes the outputs).
+    """
+    h, w = label.shape
+    n_max = max(int(capacity), 0)
+    x = np.empty(n_max, np.int32)
+    row = np.empty(n_max, np.int32)
+    quality = np.empty(n_max, peak_value.dtype)
+    window = np.empty((n_max, 2 * radius + 1), np.float32)
+    counts = np.zeros(len(TESTS), np.int64)
+    full = float(np.iinfo(peak_value.dtype).max)
+    n = _band_peaks(rows.start, rows.stop, cols.start, cols.stop, label, peak_value, first, second, black,
+                    contrast, window_valid, lines.reshape(lines.shape[0], h * w), black.reshape(h * w),
+                    contrast.reshape(h * w), float(min_dominance),
+                    float(saturation), full, radius, x, row, quality, window, counts)
+    x, row = x[:n], row[:n]
+    idx = row.astype(np.int64) * w + x
+    return BandPeaks(x=x, row=row, idx=idx, label=label.ravel().take(idx), quality=quality[:n], window=window[:n],
+                     rejected={name: int(c) for name, c in zip(TESTS, counts)})
+
+
+@kernel
+def _band_peaks(r0, r1, c0, c1, label, peak_value, first, second, black, contrast, window_valid, lines,
+                black_flat, contrast_flat, min_dominance, saturation, full, radius, x, row, quality, window, counts):  # pragma: no cover
+    w = label.shape[1]
+    n = 0
+    for r in range(r0, r1):
+        for c in range(c0, c1):
+            k = label[r, c]
+            if k == 0:
+                continue
+            peak = np.int64(peak_value[r, c])
+            b = np.int64(black[r, c])
+            if peak < np.int64(first[r, c]):
+                counts[0] += 1
+                continue
+            f_peak = max(peak - b, 0)
+            f_other = max(np.int64(second[r, c]) - b, 0)
+            scaled = min(np.rint(f_other * min_dominance), full)
+            if f_peak < scaled:
+                counts[0] += 1
+                continue
+            if window_valid[r, c] == 0:
+                counts[1] += 1
+                continue
+            if peak >= saturation:
+                counts[2] += 1
+                continue
+            x[n] = c
+            row[n] = r
+            cr = np.float64(contrast[r, c])
+            quality[n] = min(np.rint((f_peak - f_other) * 255.0 / cr), full) if cr > 0 else 0
+            flat = r * w + c - radius
+            plane = lines[k - 1]
+            for j in range(2 * radius + 1):
+                p = flat + j
+                window[n, j] = (np.float32(np.int64(plane[p]) - np.int64(black_flat[p]))
+                                / np.float32(contrast_flat[p]))
+            n += 1
+    return n
