@@ -50,6 +50,11 @@ def read_image(path: Path | str, width: int, height: int, channel: Channel = "gr
     not ``width`` × ``height`` pixels.
     """
     path = Path(path)
+    # The common case straight from the file (no copy of its bytes first); anything
+    # that fails is read again below to say what is wrong.
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED) if path.is_file() else None  # (OpenCV warns on a missing file)
+    if image is not None and image.dtype in (np.uint8, np.uint16) and image.shape[:2] == (height, width):
+        return select_channel(image, channel, path)
     try:
         data = np.fromfile(path, dtype=np.uint8)
     except FileNotFoundError:
