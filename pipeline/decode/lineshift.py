@@ -31,7 +31,7 @@ from pipeline.decode.images import iter_view_images
 from pipeline.decode.observations import Observations
 from pipeline.decode.params import DecodeParams
 from pipeline.decode.subpixel import subpixel_offsets, window_radius
-from pipeline.decode.peaks import band_peaks
+from pipeline.decode.peaks import COLUMN_TESTS, band_peaks, observation_arrays, peak_columns
 
 PATTERN_SET = "gray10-lineshift8"
 N_IMAGES = 20
@@ -369,41 +369,25 @@ class ViewDecoder:
     def _assign_columns(self, band: "_Band") -> None:
         """Columns from the Gray code, the remaining tests, order and outputs of a band."""
         p = self.params
-        idx, x, row, delta, quality = band.idx, band.x, band.row, band.delta, band.quality
-        gray = _GRAY_LUT.take(self._code.ravel().take(idx))
-        # c = k + 8 m nearest the Gray column: c - gray = step - 4 with step in 0 … 7.
-        step = (band.label - gray + 3) & 7  # label is shift + 1
-        column = gray + step - 4
-        # Rare, so tested together and counted on the few that fail.
-        code_bad = (step - (4 - p.max_code_offset)).view(np.uint32) > 2 * p.max_code_offset
-        range_bad = column.view(np.uint32) >= self.projector_width  # negatives wrap high
-        profile_bad = ~(np.abs(delta) <= MAX_SUBPIXEL_OFFSET)  # NaN fails too
-        bad = code_bad | range_bad | profile_bad
+        column, key, reason = peak_columns(band.idx, band.label, band.row, band.delta, self._code, _GRAY_LUT,
+                                           self.projector_width, p.max_code_offset, MAX_SUBPIXEL_OFFSET)
         keep = None  # all, in order
-        if bad.any():
-            counts = _count_first_reason(
-                bad, code_offset=code_bad, column_range=range_bad, bad_profile=profile_bad
-            )
-            for reason, count in counts.items():
-                band.rejected[reason] = band.rejected.get(reason, 0) + count
-            keep = np.flatnonzero(~bad)
-        # Order by (row, column), dropping repeated pairs; usually already so.
-        key = row * np.int32(self.projector_width) + column  # int32: rows * columns < 2**31
-        if keep is not None:
+        if reason.any():  # rare
+            counts = np.bincount(reason, minlength=len(COLUMN_TESTS) + 1)
+            for name, count in zip(COLUMN_TESTS, counts[1:]):
+                band.rejected[name] = band.rejected.get(name, 0) + int(count)
+            keep = np.flatnonzero(reason == 0)
             key = key[keep]
+        # Order by (row, column), dropping repeated pairs; usually already so.
         if key.size > 1 and not np.all(key[1:] > key[:-1]):
-            order, duplicates = _sort_unique(key, x, quality, keep)
+            order, duplicates = _sort_unique(key, band.x, band.quality, keep)
             band.rejected["duplicate"] = band.rejected.get("duplicate", 0) + duplicates
             keep = order if keep is None else keep[order]
-        if keep is not None:
-            idx, x, row, column, delta, quality = (a[keep] for a in (idx, x, row, column, delta, quality))
-        band.x = np.add(x, delta, dtype=np.float64)
-        band.y = row.astype(np.float64)
-        band.column = column
-        quality = np.multiply(quality, np.float32(1 / 255), dtype=np.float32)
-        band.quality = np.minimum(quality, 1.0, out=quality)
-        # Grey value at the peak pixel, the pixel nearest x (|delta| < 0.5 but rarely).
-        band.white = self._white.ravel().take(idx).astype(np.float32)
+        if keep is None:
+            keep = np.arange(len(key))
+        outputs = observation_arrays(keep, band.x, band.row, column, band.delta, band.quality, band.idx, self._white)
+        for name, values in outputs.items():
+            setattr(band, name, values)
         band.idx = band.row = band.label = band.delta = None
 
 #: Least ratio of the lowest to the highest contrast inside an estimator window.
@@ -508,18 +492,6 @@ def _row_bands(mask: np.ndarray, n: int) -> list[tuple[int, int]]:
     cuts = np.searchsorted(cumulative, cumulative[-1] * np.arange(1, n) / n, side="right")
     edges = sorted({0, h, *(starts[c] for c in cuts if 0 < c < len(starts))})
     return list(zip(edges[:-1], edges[1:]))
-
-
-def _count_first_reason(bad: np.ndarray, **tests: np.ndarray) -> dict[str, int]:
-    """Count each failing entry once, under the first of ``tests`` (in order) it fails."""
-    where = np.flatnonzero(bad)
-    counts: dict[str, int] = {}
-    left = np.ones(where.size, bool)
-    for reason, test in tests.items():
-        hit = test[where] & left
-        counts[reason] = int(np.count_nonzero(hit))
-        left &= ~hit
-    return counts
 
 
 def _sort_unique(key: np.ndarray, x: np.ndarray, quality: np.ndarray,

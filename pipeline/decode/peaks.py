@@ -126,3 +126,79 @@ def _band_peaks(r0, r1, c0, c1, label, peak_value, first, second, black, contras
                                 / np.float32(contrast_flat[p]))
             n += 1
     return n
+
+
+#: Reasons :func:`peak_columns` can give, in the order tested (0 = none: the peak is kept).
+COLUMN_TESTS = ("code_offset", "column_range", "bad_profile")
+
+
+def peak_columns(idx: np.ndarray, label: np.ndarray, row: np.ndarray, delta: np.ndarray, code: np.ndarray,
+                 gray_lut: np.ndarray, projector_width: int, max_code_offset: int,
+                 max_offset: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Projector columns of peaks from the Gray code, and the tests that need them.
+
+    idx : (n,) int64 flat pixel index; label : (n,) 1 + shift; row : (n,) int32;
+    delta : (n,) float32 sub-pixel offsets; code : (H, W) uint16 Gray code words;
+    gray_lut : (1024,) int32 word → column. A line of shift k is column ``k + 8 m``
+    nearest the Gray column ``g``: ``c − g = step − 4`` with ``step`` in 0 … 7.
+    Returns column (n,) int32, key (n,) int32 = row · projector_width + column, and
+    reason (n,) uint8: 0 kept, else 1 + the index in :data:`COLUMN_TESTS` of the first
+    test failed (Gray and line columns more than ``max_code_offset`` apart, a column
+    outside the projector, an offset beyond ``max_offset`` or NaN).
+    """
+    n = len(idx)
+    column, key, reason = np.empty(n, np.int32), np.empty(n, np.int32), np.empty(n, np.uint8)
+    _peak_columns(idx, label, row, delta, code.reshape(-1), gray_lut, int(projector_width), int(max_code_offset),
+                  float(max_offset), column, key, reason)
+    return column, key, reason
+
+
+@kernel
+def _peak_columns(idx, label, row, delta, code, lut, width, max_code_offset, max_offset,
+                  column, key, reason):  # pragma: no cover - compiled
+    for i in range(idx.shape[0]):
+        gray = np.int32(lut[code[idx[i]]])
+        step = (np.int32(label[i]) - gray + 3) & 7  # label is shift + 1
+        c = gray + step - 4
+        column[i] = c
+        key[i] = np.int32(row[i]) * width + c  # int32: rows * columns < 2**31
+        offset = step - (4 - max_code_offset)
+        if offset < 0 or offset > 2 * max_code_offset:
+            reason[i] = 1
+        elif c < 0 or c >= width:
+            reason[i] = 2
+        elif not abs(delta[i]) <= max_offset:  # NaN fails too
+            reason[i] = 3
+        else:
+            reason[i] = 0
+
+
+def observation_arrays(keep: np.ndarray, x: np.ndarray, row: np.ndarray, column: np.ndarray, delta: np.ndarray,
+                       quality: np.ndarray, idx: np.ndarray, white: np.ndarray) -> dict[str, np.ndarray]:
+    """The outputs of the peaks ``keep`` (indices, in output order).
+
+    x, row : (n,) int32 peak pixel; column : (n,) int32; delta : (n,) float32;
+    quality : (n,) image dtype in 1/255 steps; idx : (n,) int64 flat pixel index;
+    white : (H, W) the white image. Returns x = pixel + delta (float64), y (float64),
+    column (int32), quality (float32, 1 = the full contrast, capped at 1) and white
+    (float32, the white image at the peak pixel), each (len(keep),).
+    """
+    m = len(keep)
+    out = {"x": np.empty(m), "y": np.empty(m), "column": np.empty(m, np.int32),
+           "quality": np.empty(m, np.float32), "white": np.empty(m, np.float32)}
+    _observation_arrays(keep, x, row, column, delta, quality, idx, white.reshape(-1), out["x"], out["y"],
+                        out["column"], out["quality"], out["white"])
+    return out
+
+
+@kernel
+def _observation_arrays(keep, x, row, column, delta, quality, idx, white,
+                        out_x, out_y, out_column, out_quality, out_white):  # pragma: no cover - compiled
+    scale = np.float32(1 / 255)
+    for j in range(keep.shape[0]):
+        i = keep[j]
+        out_x[j] = np.float64(x[i]) + np.float64(delta[i])
+        out_y[j] = row[i]
+        out_column[j] = column[i]
+        out_quality[j] = min(np.float32(quality[i]) * scale, np.float32(1.0))
+        out_white[j] = white[idx[i]]
