@@ -10,9 +10,9 @@ stripe edges does no harm.
 
 Work is split so that most of it runs while the images are still being read
 (:class:`ViewDecoder`): per image, a few OpenCV passes over 8/16-bit data in strips
-of rows that stay in cache (no float frames); at the end, per-pixel tests on whole
-rows and arithmetic only at the line peaks (at most about one pixel in three), in
-bands of rows on parallel threads. ``docs/decode.md`` describes the method.
+of rows that stay in cache (no float frames); once the line images are in, compiled
+loops over the peaks only (``pipeline.decode.peaks``: at most about one pixel in
+three), in bands of rows on parallel threads. ``docs/decode.md`` describes the method.
 """
 
 from __future__ import annotations
@@ -89,10 +89,10 @@ class ViewDecoder:
     preview_step : subsampling of ``Observations.column_preview``.
     threads : threads for the per-peak work in ``finish`` (does not change the result).
 
-    Working memory is about 33 bytes a pixel (105 MB at 2048×1536, 8-bit), half of
-    it the eight estimator planes, held in a workspace that the next decoder reuses
-    (see ``_Workspace``; ``release_workspaces`` frees it). Of the images only white
-    and black are kept.
+    Working memory is about 25 bytes a pixel (77 MB at 2048×1536, 8-bit), a third of
+    it copies of the eight line images for the estimator, held in a workspace that the
+    next decoder reuses (see ``_Workspace``; ``release_workspaces`` frees it). Of the
+    images only white and black are kept.
     """
 
     def __init__(
@@ -456,7 +456,7 @@ class _Workspace:
 
 
 def release_workspaces() -> None:
-    """Free the arrays kept between views (about 150 MB at 2048×1536)."""
+    """Free the arrays kept between views (about 80 MB at 2048×1536)."""
     with _Workspace._lock:
         _Workspace._pool.clear()
 
