@@ -508,3 +508,31 @@ def test_a_view_without_light_gives_no_observations(tmp_path):
     assert np.all(obs.column_preview == -1)
     obs.save(tmp_path / "empty.npz")
     assert len(Observations.load(tmp_path / "empty.npz")) == 0
+
+
+def _faint_line_view(shifts: tuple[int, ...]) -> np.ndarray:
+    """(20, 8, 32) uint8 view: black 10, white 20, every Gray bit dark (column 0), and
+    a faint line (2 grey levels above black) at row 4, x = 15, in each of ``shifts``."""
+    images = np.full((20, 8, 32), 10, np.uint8)
+    images[0] = 20
+    for k in shifts:
+        images[12 + k, 4, 14:17] = (11, 12, 11)
+    return images
+
+
+def test_equally_bright_shift_images_decide_nothing_whatever_their_order():
+    one = decode_view(_faint_line_view((1,)), DecodeParams(), threads=1)
+    assert list(zip(one.y, one.column)) == [(4.0, 1)]  # a lone faint line is decoded
+    assert one.x[0] == pytest.approx(15.0)
+    results = []
+    for lines in (range(12, 20), range(19, 11, -1)):
+        images = _faint_line_view((1, 2))
+        decoder = ViewDecoder(images.shape[1:], DecodeParams(), threads=1)
+        for index in (0, 1, *lines, *range(2, 12)):
+            decoder.add(index, images[index])
+        results.append(decoder.finish())
+    # Shifts 1 and 2 are equally bright at the peak: which line it is cannot be told, so
+    # neither is kept (before, the image read first won, so results depended on timing).
+    for obs in results:
+        assert len(obs.x) == 0
+        assert obs.rejected["not_dominant"] == 2

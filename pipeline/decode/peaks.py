@@ -6,7 +6,8 @@ of the shift images that had a strong local maximum there (``label`` = 1 + its s
 tests that need no Gray code, in order (a peak counts under the first it fails):
 
 1. ``not_dominant``: the kept peak must be the brightest shift image at the pixel and,
-   black subtracted, at least ``min_dominance`` times the second brightest;
+   black subtracted, brighter than the second brightest and at least ``min_dominance``
+   times it (to the grey level);
 2. ``near_invalid``: the estimator's window must lie on valid pixels of smooth contrast;
 3. ``saturated``: the peak sample must stay below the saturation level.
 
@@ -18,8 +19,8 @@ the brighter side by σ² · d ln(W − B)/dx (measured: a (−8, −1, −2) µ
 clouds on the virtual rig). Normalising only these samples, instead of whole line
 images, saves two full-frame passes per line image.
 
-The arithmetic follows the 8/16-bit image types as OpenCV's saturating operations
-would (differences floored at 0, products rounded half to even and capped).
+Differences of samples are floored at 0, as OpenCV's saturating operations on the
+8/16-bit images would give them; quality is rounded half to even and capped.
 """
 
 from __future__ import annotations
@@ -104,8 +105,10 @@ def _band_peaks(r0, r1, c0, c1, label, peak_value, first, second, black, contras
                 continue
             f_peak = max(peak - b, 0)
             f_other = max(np.int64(second[r, c]) - b, 0)
-            scaled = min(np.rint(f_other * min_dominance), full)
-            if f_peak < scaled:
+            # To the grey level, and strictly brighter: two shift images equally bright
+            # here leave the line undecidable (and which of them was kept would depend
+            # on the order the images arrived in).
+            if f_peak <= f_other or f_peak < min(np.rint(f_other * min_dominance), full):
                 counts[0] += 1
                 continue
             if window_valid[r, c] == 0:
