@@ -10,6 +10,9 @@ compiled with the same options:
 - ``error_model="numpy"``: division by zero gives inf/nan as in numpy, no exception;
 - no ``fastmath``: results must match the numpy reference and IEEE rules (certification
   bounds depend on them).
+
+numba's cache notices edits to the file that defines a kernel only, not to kernels it
+calls from other files: keep a kernel and the kernels it calls in one module.
 """
 
 from __future__ import annotations

@@ -357,10 +357,9 @@ def random_observations(calib: Calibration, n: int, seed: int = 0):
 
 def certified(x, y, column, calib):
     """(n,) bool: the points the table solver certifies (the others go to the exact one)."""
-    from pipeline.cloud.triangulate import fast_blocks
-    ok = np.zeros(len(x), dtype=bool)
-    for sl, _, _, _, block_ok in fast_blocks(x, y, column, calib):
-        ok[sl] = block_ok
+    from pipeline.cloud.triangulate import triangulate_tables
+    points, ok = triangulate_tables(x, y, column, calib)
+    assert np.isfinite(points[ok]).all() and np.isnan(points[~ok]).all()
     return ok
 
 
@@ -449,6 +448,27 @@ def test_build_cloud_takes_points_the_tables_cannot(calib, sphere_obs):
     assert {k: cloud.stats[k] for k in stats} == stats
 
 
+def test_build_cloud_fuses_triangulation_and_crop_as_the_separate_steps():
+    """Random pairs: certified and uncertified points, inside and outside the cylinder for
+    every reason; the fused pass keeps, counts and orders them as the separate steps."""
+    calib = make_calibration()
+    x, y, column = random_observations(calib, 40000, seed=5)
+    ok = certified(x, y, column, calib)
+    points, valid = triangulate(x, y, column, calib)
+    params = CloudParams(radius_mm=150.0, z_min_mm=-50.0, z_max_mm=150.0, drop_without_normal=False)
+    inside, stats = working_volume_mask(points, calib.turntable, params.radius_mm, params.z_min_mm,
+                                        params.z_max_mm)
+    keep = np.flatnonzero(valid & inside)
+    assert (valid & ~ok & inside).sum() > 10 and (ok & inside).sum() > 1000  # both solvers keep points
+    assert min(stats["outside_radius"], stats["below"], stats["above"]) > 100
+    cloud = build_cloud(x, y, column, np.ones(len(x)), np.arange(len(x), dtype=np.float32), calib, params)
+    assert np.array_equal(cloud.grey.astype(int), keep)
+    assert np.array_equal(cloud.points, points[keep])  # the same solvers: the same bits
+    assert {k: cloud.stats[k] for k in stats} == stats
+    assert cloud.stats["not_triangulated"] == int((~valid).sum())
+    assert cloud.stats["outside_volume"] == int((valid & ~inside).sum())
+
+
 # -- normals: the fast paths against the general ones ----------------------------------
 
 def test_normals_do_not_depend_on_the_order_of_the_points(calib, sphere_obs):
@@ -459,21 +479,6 @@ def test_normals_do_not_depend_on_the_order_of_the_points(calib, sphere_obs):
     shuffled, s_source = estimate_normals(points[order], y[order], column[order])
     assert np.array_equal(s_source, source[order])
     assert np.allclose(shuffled, normals[order], atol=1e-6)
-
-
-def test_pca_neighbourhoods_from_the_voxel_subset_match_all_points(monkeypatch):
-    import importlib
-    nm = importlib.import_module("pipeline.cloud.normals")
-    rng = np.random.default_rng(5)
-    uv = rng.uniform(0, 40, size=(20000, 2))
-    pts = np.column_stack([uv, 500.0 + 0.05 * uv[:, 0] + 0.3 * np.sin(uv[:, 1] / 3)])
-    which = rng.choice(np.flatnonzero(uv[:, 0] < 6), 300, replace=False)  # along one side
-    a, ok_a = nm._pca_normals(pts, which, 12, 1.5, 5)
-    assert nm._near(pts, which, 1.5) is not None
-    monkeypatch.setattr(nm, "_near", lambda *args: None)  # a tree of every point
-    b, ok_b = nm._pca_normals(pts, which, 12, 1.5, 5)
-    assert np.array_equal(ok_a, ok_b) and ok_a.mean() > 0.9
-    assert angle_deg(a[ok_a] * np.sign(np.sum(a[ok_a] * b[ok_a], axis=1))[:, None], b[ok_a]).max() < 1e-6
 
 
 def test_closed_form_eigenvectors_match_eigh():

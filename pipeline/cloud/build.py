@@ -1,4 +1,10 @@
-"""Observations of one view to its point cloud: triangulate, crop, normals."""
+"""Observations of one view to its point cloud: triangulate, crop, normals.
+
+Triangulation and the working-volume crop run as one compiled pass over the
+observations (``pipeline.cloud.kernels.solve_and_crop``): each point goes through the
+tables and the cylinder, and only the kept points are written.
+The few the tables cannot certify go to the exact solver afterwards.
+"""
 
 from __future__ import annotations
 
@@ -10,7 +16,8 @@ import numpy as np
 
 from pipeline.cloud.normals import GRID_NORMAL, NO_NORMAL, PCA_NORMAL, estimate_normals
 from pipeline.cloud.params import CloudParams
-from pipeline.cloud.triangulate import FAST_BLOCK, fast_blocks, triangulate_exact
+from pipeline.cloud.kernels import solve_and_crop
+from pipeline.cloud.triangulate import fast_rig, kernel_columns, triangulate_exact
 from pipeline.cloud.volume import Cylinder
 from pipeline.errors import StageError
 from pipeline.session import Calibration
@@ -61,9 +68,8 @@ def build_cloud(x: np.ndarray, y: np.ndarray, column: np.ndarray, quality: np.nd
     timings: dict[str, float] = {}
 
     t0 = time.perf_counter()
-    points, keep, n_valid, volume_stats, crop_seconds = _triangulate_and_crop(x, y, column, calib, params)
-    timings["triangulate"] = time.perf_counter() - t0 - crop_seconds
-    timings["crop"] = crop_seconds
+    points, keep, n_valid, volume_stats = _triangulate_and_crop(x, y, column, calib, params)
+    timings["triangulate_and_crop"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     row, col = np.take(y, keep), np.take(column, keep)
@@ -99,78 +105,51 @@ def build_cloud(x: np.ndarray, y: np.ndarray, column: np.ndarray, quality: np.nd
 
 
 def _triangulate_and_crop(x, y, column, calib: Calibration, params: CloudParams):
-    """:func:`triangulate` then :func:`working_volume_mask`, fused block by block (the
-    points outside the volume are never stored).
+    """:func:`triangulate` then :func:`working_volume_mask`, fused (the points outside the
+    volume are never stored).
 
-    Returns points (m, 3) of the kept observations (valid and inside), keep (m,) their
-    indices (ascending), the number of valid observations, the volume stats and the
-    seconds spent cropping.
+    x, y : (n,) float64; column : (n,) int or float (as :func:`build_cloud`'s).
+    Returns points (m, 3) float64 of the kept observations (valid and inside), keep (m,)
+    intp their indices (ascending), the number of valid observations and the volume stats.
     """
     opts = dict(tol_px=params.max_residual_px, max_camera_error_px=params.max_camera_error_px,
-                min_angle_deg=params.min_angle_deg, max_iterations=params.max_iterations,
-                projector_row_margin_px=params.projector_row_margin_px)
+                min_angle_deg=params.min_angle_deg, projector_row_margin_px=params.projector_row_margin_px)
     n = len(x)
     turntable = calib.turntable
-    cylinder = Cylinder(turntable, params.radius_mm, params.z_min_mm, params.z_max_mm, FAST_BLOCK) \
+    cylinder = Cylinder(turntable, params.radius_mm, params.z_min_mm, params.z_max_mm) \
         if turntable is not None else None
-    points = np.empty((n, 3))
-    keep = np.empty(n, dtype=np.intp)
-    m = n_valid = done = 0
-    crop = 0.0
-    m_buf = min(FAST_BLOCK, max(n, 1))
-    X, Y, inside = np.empty(m_buf), np.empty(m_buf), np.empty(m_buf, dtype=bool)
-    xyz = np.empty((m_buf, 3))
-    redo = []
-    for sl, xn, yn, z, ok in fast_blocks(x, y, column, calib, **opts):
-        k = sl.stop - sl.start
-        done += k
-        t0 = time.perf_counter()
-        bad = np.flatnonzero(~ok)
-        if bad.size:  # left to the exact solver; out of the crop's counts
-            redo.append(bad + sl.start)
-            z[bad] = np.nan
-        n_valid += k - bad.size
-        Xk, Yk, ik = X[:k], Y[:k], inside[:k]
-        np.multiply(z, xn, out=Xk)
-        np.multiply(z, yn, out=Yk)
-        if cylinder is not None:
-            cylinder.block(Xk, Yk, z, ik)
-        else:
-            np.copyto(ik, ok)
-        idx = np.flatnonzero(ik)
-        c = len(idx)
-        np.add(idx, sl.start, out=keep[m:m + c])
-        block = xyz[:k]  # rows, then a gather of whole rows (into columns it is ~5x slower)
-        for i, coord in enumerate((Xk, Yk, z)):
-            block[:, i] = coord
-        np.take(block, idx, axis=0, out=points[m:m + c], mode="clip")  # ("raise" with out buffers)
-        m += c
-        crop += time.perf_counter() - t0
-    if done < n:  # the tables were not usable
-        redo = [np.arange(n)]
-    points, keep = points[:m], keep[:m]
-    if redo:
-        redo = np.concatenate(redo)
-        pr, vr = triangulate_exact(x[redo], y[redo], column[redo], calib, **opts)
+    rig = fast_rig(calib, **opts) if n else None
+    if rig is None:  # the tables are not usable (or nothing to do): all to the exact solver
+        points, keep, redo = np.empty((0, 3)), np.empty(0, dtype=np.intp), np.arange(n)
+    else:
+        points, keep, redo = np.empty((n, 3)), np.empty(n, dtype=np.intp), np.empty(n, dtype=np.intp)
+        shape, counts = (cylinder.shape, cylinder.counts) if cylinder is not None \
+            else (_EVERYWHERE, np.zeros(3, dtype=np.int64))
+        m, r = solve_and_crop(rig, x, y, kernel_columns(column), shape, points, keep, redo, counts)
+        points, keep, redo = points[:m], keep[:m], redo[:r]
+    n_valid = n - len(redo)
+    if len(redo):  # left to the exact solver: counted and cropped as the others
+        pr, vr = triangulate_exact(x[redo], y[redo], column[redo], calib,
+                                   max_iterations=params.max_iterations, **opts)
         n_valid += int(np.count_nonzero(vr))
-        t0 = time.perf_counter()
         if cylinder is not None:
             ir = np.empty(len(redo), dtype=bool)
-            for s in range(0, len(redo), FAST_BLOCK):
-                e = min(s + FAST_BLOCK, len(redo))
-                cylinder.block(pr[s:e, 0], pr[s:e, 1], pr[s:e, 2], ir[s:e])
+            cylinder.block(pr[:, 0], pr[:, 1], pr[:, 2], ir)
         else:
             ir = vr
         at = np.searchsorted(keep, redo[ir])
         keep = np.insert(keep, at, redo[ir])
         points = np.insert(points, at, pr[ir], axis=0)
-        crop += time.perf_counter() - t0
     if cylinder is not None:
         volume_stats = cylinder.stats()
     else:
         volume_stats = {"volume": "not cropped: the calibration has no turntable",
                         "outside_radius": 0, "below": 0, "above": 0}
-    return points, keep, n_valid, volume_stats, crop
+    return points, keep, n_valid, volume_stats
+
+
+#: :attr:`Cylinder.shape` of a cylinder without bounds: every finite point is inside.
+_EVERYWHERE = (0.0, 0.0, 0.0, 0.0, 0.0, 1.0, np.inf, -np.inf, np.inf)
 
 
 def _drop(a: np.ndarray, rows: np.ndarray) -> np.ndarray:

@@ -24,23 +24,24 @@ projector's ideal normalised plane, ``py = alpha + beta · px``, along which the
 5 px distortion to ~1e-10 px; the few points that need more get more), and ``px`` is
 mapped back to the depth ``z``.
 
-Everything is vectorised; large inputs are processed in blocks that fit the CPU cache,
-which is ~3x faster than whole-array numpy for these long chains of small operations.
+The table solver is one compiled kernel that takes each point through all its steps at
+once (``pipeline.cloud.kernels.fast_point``; ``build_cloud``'s kernel calls it and crops
+as well). The exact solver is vectorised numpy, in blocks that fit the CPU
+cache (~3x faster than whole-array numpy for its long chains of small operations).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from pipeline.cloud.kernels import fast_points
 from pipeline.cloud.tables import RigTables, rig_tables
 from pipeline.geometry import distort_normalized, distort_with_jacobian, undistort_normalized
 from pipeline.session import Calibration
 
-#: Points per block: 32k float64 arrays (256 KiB) keep the temporaries in L2.
+#: Points per block of the exact solver: 32k float64 arrays (256 KiB) keep the
+#: temporaries in L2.
 BLOCK = 32768
-
-#: Points per block of the fast solver, whose work arrays are allocated once per call.
-FAST_BLOCK = 16384
 
 #: The fast solver keeps a point only if a bound on its own error (from the tables'
 #: measured interpolation errors, the certification and the ray's geometry) is at most
@@ -87,20 +88,16 @@ def triangulate(x: np.ndarray, y: np.ndarray, column: np.ndarray, calib: Calibra
         the point is behind the camera or the projector, or a solve did not converge.
 
     Observations on an integer camera row inside the image with an integer column go
-    through the tables; the others, and any point the tables cannot certify, through
-    :func:`triangulate_exact` (same parameters, same results).
+    through the tables (:func:`triangulate_tables`); the others, and any point the tables
+    cannot certify, through :func:`triangulate_exact` (same parameters, same results).
     """
-    x, y, column = _as_observations(x, y, column)
     opts = dict(tol_px=tol_px, max_camera_error_px=max_camera_error_px, min_angle_deg=min_angle_deg,
                 max_iterations=max_iterations, projector_row_margin_px=projector_row_margin_px)
-    n = x.size
-    points = np.empty((n, 3))
-    valid = np.zeros(n, dtype=bool)
-    for sl, xn, yn, z, ok in fast_blocks(x, y, column, calib, **opts):
-        np.multiply(z, xn, out=points[sl, 0])
-        np.multiply(z, yn, out=points[sl, 1])
-        points[sl, 2] = z
-        valid[sl] = ok
+    x, y, column = _as_observations(x, y, column)
+    fast = triangulate_tables(x, y, column, calib, **opts)
+    if fast is None:
+        return triangulate_exact(x, y, column, calib, **opts)
+    points, valid = fast
     redo = np.flatnonzero(~valid)
     if redo.size:
         p, v = triangulate_exact(x[redo], y[redo], column[redo], calib, **opts)
@@ -109,8 +106,32 @@ def triangulate(x: np.ndarray, y: np.ndarray, column: np.ndarray, calib: Calibra
     return points, valid
 
 
+def triangulate_tables(x: np.ndarray, y: np.ndarray, column: np.ndarray, calib: Calibration, *,
+                       tol_px: float = 1e-7, max_camera_error_px: float = 1e-6,
+                       min_angle_deg: float = 2.0, max_iterations: int = 12,
+                       projector_row_margin_px: float = 50.0) -> tuple[np.ndarray, np.ndarray] | None:
+    """The table solver of :func:`triangulate` alone (parameters as there;
+    ``max_iterations`` is the exact solver's).
+
+    Returns points : (n, 3) float64, mm, camera frame (NaN where not certified), and
+    certified : (n,) bool, the points the tables vouch for; the others must go to
+    :func:`triangulate_exact`. None when the tables are not usable (then all must).
+    """
+    x, y, column = _as_observations(x, y, column)
+    if x.size == 0:  # (no tables to build for nothing)
+        return np.empty((0, 3)), np.empty(0, dtype=bool)
+    rig = fast_rig(calib, tol_px=tol_px, max_camera_error_px=max_camera_error_px,
+                   min_angle_deg=min_angle_deg, projector_row_margin_px=projector_row_margin_px)
+    if rig is None:
+        return None
+    points = np.empty((x.size, 3))
+    certified = np.empty(x.size, dtype=bool)
+    fast_points(rig, x, y, kernel_columns(column), points, certified)
+    return points, certified
+
+
 def _as_observations(x, y, column):
-    """x, y as float64 and column as given, 1-D and of one length."""
+    """x, y as float64 and column as given, 1-D (contiguous) and of one length."""
     x = np.asarray(x, dtype=np.float64).ravel()
     y = np.asarray(y, dtype=np.float64).ravel()
     column = np.asarray(column).ravel()
@@ -119,266 +140,60 @@ def _as_observations(x, y, column):
     return x, y, column
 
 
-def fast_blocks(x, y, column, calib: Calibration, *, tol_px: float = 1e-7,
-                max_camera_error_px: float = 1e-6, min_angle_deg: float = 2.0,
-                max_iterations: int = 12, projector_row_margin_px: float = 50.0):
-    """The table solver of :func:`triangulate`, block by block.
-
-    x, y : (n,) float64; column : (n,) int or float (as :func:`triangulate`'s).
-    Yields ``(sl, xn, yn, z, ok)`` per block of observations ``sl`` (a slice): the ray
-    ``(xn, yn, 1)``, the depth ``z`` and whether the point is certified (``ok``), as
-    work arrays that the next block overwrites. The points with ``ok`` False must go to
-    :func:`triangulate_exact`; none are yielded when the tables are not usable (then all
-    must).
-    """
-    n = x.size
-    if n == 0:
-        return
-    tables = rig_tables(calib, projector_row_margin_px)
-    fast = _FastRig(calib, tables, tol_px, max_camera_error_px, min_angle_deg)
-    if not fast.usable:
-        return
-    # Columns as floats; those the tables cannot take (not whole) as -1.
-    c = column.astype(np.float64)
-    if not np.issubdtype(column.dtype, np.integer):
-        with np.errstate(invalid="ignore"):
-            c[~(np.floor(c) == c)] = -1.0
-    work = _FastWork(min(FAST_BLOCK, n))
-    for start in range(0, n, FAST_BLOCK):
-        sl = slice(start, min(start + FAST_BLOCK, n))
-        w = work.view(sl.stop - sl.start)
-        fast.block(x[sl], y[sl], c[sl], w)
-        yield sl, w.xn, w.yn, w.z, w.ok
+def kernel_columns(column: np.ndarray) -> np.ndarray:
+    """(n,) projector columns as the kernels take them: int32, int64 or float64 as
+    given (one compiled version each), anything else as float64."""
+    if column.dtype in (np.int32, np.int64, np.float64):
+        return column
+    return column.astype(np.float64)
 
 
-class _FastWork:
-    """Work arrays of one block of the fast solver, allocated once per call (fresh
-    temporaries for every operation cost about as much again as the arithmetic)."""
-
-    def __init__(self, m: int):
-        for name in ("u", "t", "xn", "yn", "ax", "ay", "az", "p", "q", "r", "z", "s", "g"):
-            setattr(self, name, np.empty(m))
-        self.i = np.empty(m, dtype=np.intp)
-        self.ok = np.empty(m, dtype=bool)
-        self.b = np.empty(m, dtype=bool)
-        self.cam = np.empty((m, 11))
-        self.plane = np.empty((m, 3))
-        self.seg = np.empty((m, 7))
-
-    def view(self, m: int) -> "_FastWork":
-        if m == len(self.ok):
-            return self
-        out = object.__new__(_FastWork)
-        for name, value in vars(self).items():
-            setattr(out, name, value[:m])
-        return out
-
-
-class _FastRig:
-    """The calibration's tables and constants as the fast solver uses them.
+def fast_rig(calib: Calibration, *, tol_px: float = 1e-7, max_camera_error_px: float = 1e-6,
+             min_angle_deg: float = 2.0, projector_row_margin_px: float = 50.0) -> tuple | None:
+    """The calibration's tables and constants as ``kernels.fast_point`` takes them,
+    ``(coef, plane, seg, consts)`` (the three tables' arrays and a tuple of floats), or
+    None when the tables are not well inside the tolerances (parameters as
+    :func:`triangulate`'s).
 
     The fast solver's checks are conservative: what they accept the exact solver
     accepts too; what they do not accept goes to the exact solver, which decides.
     """
-
-    def __init__(self, calib: Calibration, tables: RigTables, tol_px: float,
-                 max_camera_error_px: float, min_angle_deg: float):
-        cam, proj = tables.camera, tables.projector
-        pose = calib.projector_from_camera
-        self.R, self.t = pose.R_array, pose.t_array
-        fxc = calib.camera.K_array[0, 0]
-        fxp = calib.projector.K_array[0, 0]
-        # The tables must be well inside both tolerances (they normally are by 1e3).
-        self.usable = (cam.max_error * fxc <= 0.1 * max_camera_error_px
-                       and proj.max_error * fxp <= 0.1 * tol_px)
-        self.cam, self.proj, self.l1_sign = cam, proj, tables.l1_sign
-        # The second pass is certified when it confirms the ordinate it started from:
-        # the error left is about curvature / 2 * change^2, held to tol_px / 100.
-        budget = 0.01 * tol_px / fxp
-        self.max_change = min(np.sqrt(2.0 * budget / proj.curvature) if proj.curvature > 0 else 1e-3, 1e-3)
-        self.sin2 = np.sin(np.deg2rad(min_angle_deg)) ** 2
-        # The angle test with the tables' bounds of |n|^2 and |D|^2 (D = (xn, yn, 1),
-        # n = (-1, s, g)): |den| >= min_den, den = n . R D.
-        dk2, nk2 = cam.ray_norm2, proj.plane_norm2
-        self.min_den = float(np.sqrt(self.sin2 * nk2 * dk2))
-        # The error bound. A ray off by e_c (normalised, each coordinate) moves the point
-        # by at most z sqrt(2) e_c (1 + |n||D| / |den|); a column surface off by e_p (in
-        # px) moves it by zp |D| e_p / |den|, zp = z A_z + t_z <= |D| z + |t_z|. With
-        # |den| <= |n||D| the bound is at most FAST_MAX_ERROR_MM where
-        # |den| >= k1 z + k0 (measured errors doubled: they are sampled).
-        e_c = 2.0 * cam.max_error
-        e_p = 2.0 * proj.max_error + budget  # + what the certification leaves
-        nk = np.sqrt(nk2 * dk2)
-        self.k1 = float((2.0 * np.sqrt(2.0) * e_c * nk + dk2 * e_p) / FAST_MAX_ERROR_MM)
-        self.k0 = float(abs(self.t[2]) * np.sqrt(dk2) * e_p / FAST_MAX_ERROR_MM)
-
-    def block(self, x, y, c, w: _FastWork) -> None:
-        """Triangulate one block through the tables into ``w`` (``xn``, ``yn``, ``z``;
-        ``ok`` where certified).
-
-        x, y : (m,) float64 pixels; c : (m,) float64 whole projector columns (others -1).
-        """
-        cam, proj = self.cam, self.proj
-        R, (tx, ty, tz) = self.R, self.t
-        ok, b, i = w.ok, w.b, w.i
-        u, t, xn, yn, ax, ay, az = w.u, w.t, w.xn, w.yn, w.ax, w.ay, w.az
-        p, q, r, z, s, g = w.p, w.q, w.r, w.z, w.s, w.g
-        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-            # -- the camera ray: the row's cubic in x ----------------------------------
-            np.floor(y, out=q)
-            np.equal(q, y, out=ok)  # an integer row ...
-            np.greater_equal(y, 0.0, out=b)
-            ok &= b
-            np.less_equal(y, cam.rows - 1, out=b)  # ... of the image
-            ok &= b
-            np.multiply(x, cam.inv_spacing, out=u)
-            u -= cam.x0 * cam.inv_spacing
-            np.floor(u, out=t)
-            np.greater_equal(t, 0.0, out=b)
-            ok &= b
-            np.less(t, cam.segments, out=b)
-            ok &= b
-            np.multiply(y, cam.segments, out=p)
-            p += t
-            np.copyto(i, p, casting="unsafe")
-            np.subtract(u, t, out=t)
-            a = np.take(cam.coef, i, axis=0, out=w.cam, mode="clip")
-            _horner4(a[:, 0], a[:, 1], a[:, 2], a[:, 3], a[:, 4], t, xn)
-            _horner4(a[:, 5], a[:, 6], a[:, 7], a[:, 8], a[:, 9], t, yn)
-            np.greater_equal(c, 0.0, out=b)
-            ok &= b
-            np.less_equal(c, proj.columns - 1, out=b)
-            ok &= b
-            # -- the ray in the projector frame: A = R (xn, yn, 1) ----------------------
-            for out, row in ((ax, R[0]), (ay, R[1]), (az, R[2])):
-                np.multiply(xn, row[0], out=out)
-                np.multiply(yn, row[1], out=p)
-                out += p
-                out += row[2]
-            # -- pass 1: the tangent plane at the node nearest the ordinate of the
-            # segment's rays at the nominal depth (from the camera table) ----------------
-            np.add(c, a[:, 10], out=q)  # node k * columns + c
-            np.copyto(i, q, casting="unsafe")
-            e = np.take(proj.plane, i, axis=0, out=w.plane, mode="clip")
-            np.multiply(e[:, 0], xn, out=p)
-            np.multiply(e[:, 1], yn, out=q)
-            p += q
-            p += e[:, 2]  # 1 / z1
-            # py1 = (ay + ty / z1) / (az + tz / z1)
-            np.multiply(p, ty, out=r)
-            r += ay
-            np.multiply(p, tz, out=q)
-            q += az
-            r /= q
-            # -- pass 2: the tangent plane along the ruling through py1 ------------------
-            np.subtract(r, proj.y0, out=u)
-            u *= proj.inv_spacing
-            np.floor(u, out=t)  # in the table if certified and inside the rows (below)
-            np.multiply(t, proj.columns, out=p)  # segment k * columns + c
-            p += c
-            np.copyto(i, p, casting="unsafe")
-            np.subtract(u, t, out=t)
-            a = np.take(proj.seg, i, axis=0, out=w.seg, mode="clip")
-            _horner(a[:, 0], a[:, 1], a[:, 2], a[:, 3], t, g)
-            _horner2(a[:, 4], a[:, 5], a[:, 6], t, s)
-            # z = (tx - s ty - g tz) / (s ay + g az - ax)
-            np.multiply(s, ay, out=p)
-            np.multiply(g, az, out=q)
-            p += q
-            p -= ax  # den
-            np.multiply(s, ty, out=q)
-            np.multiply(g, tz, out=u)
-            q += u
-            np.subtract(tx, q, out=z)
-            z /= p
-            # -- checks ---------------------------------------------------------------
-            np.greater(z, 0.0, out=b)  # in front of the camera
-            ok &= b
-            if self.l1_sign:
-                # Orientation (the exact solver's du/dpx > 0 along the epipolar line:
-                # den * l1 < 0), angle (den^2 >= sin^2 |n|^2 |A|^2) and the error bound
-                # in one (conservative) test: -sign(l1) den >= min_den + k0 + k1 z.
-                np.multiply(z, self.k1 * self.l1_sign, out=u)
-                u += p
-                u *= self.l1_sign
-                np.less_equal(u, -(self.min_den + self.k0), out=b)
-                ok &= b
-            else:
-                self._checks(p, s, g, ax, az, xn, yn, z, u, q, b, ok)
-            np.multiply(z, az, out=q)
-            q += tz
-            np.greater(q, 0.0, out=b)  # in front of the projector
-            ok &= b
-            np.multiply(z, ay, out=u)
-            u += ty
-            u /= q  # py2
-            np.greater_equal(u, proj.rows[0], out=b)  # inside the widened image
-            ok &= b
-            np.less_equal(u, proj.rows[1], out=b)
-            ok &= b
-            u -= r
-            np.abs(u, out=u)
-            np.less_equal(u, self.max_change, out=b)  # certified
-            ok &= b
-
-    def _checks(self, den, s, g, ax, az, xn, yn, z, u, q, b, ok) -> None:
-        """Orientation, angle and error bound point by point (a rig whose l1 changes sign)."""
-        tx, tz = self.t[0], self.t[2]
-        np.multiply(z, self.k1, out=u)
-        u += self.k0
-        np.abs(den, out=q)
-        np.greater_equal(q, u, out=b)
-        ok &= b
-        np.multiply(ax, tz, out=u)
-        np.multiply(az, tx, out=q)
-        u -= q
-        u *= den
-        np.less(u, 0.0, out=b)
-        ok &= b
-        # den^2 >= sin^2 (1 + s^2 + g^2) (1 + xn^2 + yn^2); s and g are not needed after.
-        s *= s
-        g *= g
-        s += g
-        s += 1.0
-        np.multiply(xn, xn, out=u)
-        np.multiply(yn, yn, out=q)
-        u += q
-        u += 1.0
-        u *= s
-        u *= self.sin2
-        np.multiply(den, den, out=q)
-        np.greater_equal(q, u, out=b)
-        ok &= b
-
-
-def _horner(a0, a1, a2, a3, t, out) -> None:
-    """out = a0 + t (a1 + t (a2 + t a3))."""
-    np.multiply(a3, t, out=out)
-    out += a2
-    out *= t
-    out += a1
-    out *= t
-    out += a0
-
-
-def _horner4(a0, a1, a2, a3, a4, t, out) -> None:
-    """out = a0 + t (a1 + t (a2 + t (a3 + t a4)))."""
-    np.multiply(a4, t, out=out)
-    out += a3
-    out *= t
-    out += a2
-    out *= t
-    out += a1
-    out *= t
-    out += a0
-
-
-def _horner2(a0, a1, a2, t, out) -> None:
-    """out = a0 + t (a1 + t a2)."""
-    np.multiply(a2, t, out=out)
-    out += a1
-    out *= t
-    out += a0
+    tables: RigTables = rig_tables(calib, projector_row_margin_px)
+    cam, proj = tables.camera, tables.projector
+    pose = calib.projector_from_camera
+    R, t = pose.R_array, pose.t_array
+    fxc = calib.camera.K_array[0, 0]
+    fxp = calib.projector.K_array[0, 0]
+    # The tables must be well inside both tolerances (they normally are by 1e3).
+    if not (cam.max_error * fxc <= 0.1 * max_camera_error_px and proj.max_error * fxp <= 0.1 * tol_px):
+        return None
+    # The second pass is certified when it confirms the ordinate it started from:
+    # the error left is about curvature / 2 * change^2, held to tol_px / 100.
+    budget = 0.01 * tol_px / fxp
+    max_change = min(np.sqrt(2.0 * budget / proj.curvature) if proj.curvature > 0 else 1e-3, 1e-3)
+    sin2 = np.sin(np.deg2rad(min_angle_deg)) ** 2
+    # The angle test with the tables' bounds of |n|^2 and |D|^2 (D = (xn, yn, 1),
+    # n = (-1, s, g)): |den| >= min_den, den = n . R D.
+    dk2, nk2 = cam.ray_norm2, proj.plane_norm2
+    min_den = float(np.sqrt(sin2 * nk2 * dk2))
+    # The error bound. A ray off by e_c (normalised, each coordinate) moves the point
+    # by at most z sqrt(2) e_c (1 + |n||D| / |den|); a column surface off by e_p (in
+    # px) moves it by zp |D| e_p / |den|, zp = z A_z + t_z <= |D| z + |t_z|. With
+    # |den| <= |n||D| the bound is at most FAST_MAX_ERROR_MM where
+    # |den| >= k1 z + k0 (measured errors doubled: they are sampled).
+    e_c = 2.0 * cam.max_error
+    e_p = 2.0 * proj.max_error + budget  # + what the certification leaves
+    nk = np.sqrt(nk2 * dk2)
+    k1 = float((2.0 * np.sqrt(2.0) * e_c * nk + dk2 * e_p) / FAST_MAX_ERROR_MM)
+    k0 = float(abs(t[2]) * np.sqrt(dk2) * e_p / FAST_MAX_ERROR_MM)
+    sign = float(tables.l1_sign)
+    # The scalars as one tuple of floats (no reference counting in the loops), in the
+    # order kernels.fast_point unpacks them.
+    consts = tuple(float(v) for v in (
+        cam.x0 * cam.inv_spacing, cam.inv_spacing, cam.segments, cam.rows - 1,
+        proj.columns, proj.y0, proj.inv_spacing, proj.nodes - 2, proj.rows[0], proj.rows[1],
+        *R.ravel(), *t, max_change, sign, k1 * sign, -(min_den + k0), k0, k1, sin2))
+    return cam.coef, proj.plane, proj.seg, consts
 
 
 def triangulate_exact(x: np.ndarray, y: np.ndarray, column: np.ndarray, calib: Calibration, *,
