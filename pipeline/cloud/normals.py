@@ -6,32 +6,30 @@ row, are a point's natural neighbours (no search needed). Their differences are 
 surface tangents; the normal is their cross product. Central differences are used where
 both neighbours exist, one-sided ones otherwise, and a neighbour farther than an edge
 limit is ignored so that normals are not taken across depth discontinuities. Points
-left without two tangents get a PCA normal of a small kd-tree neighbourhood, or none.
+left without two tangents get a PCA normal of their nearest points, or none.
 All normals face the camera: ``n · X < 0`` for a point ``X`` (the camera centre is the
 origin of the camera frame).
 
-Speed: observations come sorted by (row, column) with one per cell, so a point's column
-neighbours are the next and previous points (array slices, no lookup); row neighbours
-come from a dense (row, column) index table. Everything runs in cache-sized blocks with
-reused work arrays. The kd-tree of the PCA fallback is built only over the points that
-can lie within ``pca_radius_mm`` of a point that needs it (a voxel grid finds them),
-which gives the same neighbourhoods as a tree of every point, several times faster.
-Other inputs (unsorted, repeated cells) take the table for all four neighbours.
+Speed: the grid normals are one compiled pass (:func:`pipeline.jit.kernel`) over the
+observations in (row, column) order, as decoded: a point's four neighbours come from
+cursors that only move forward through that order, so there is no lookup table and no
+search, and each point's tangents, tests and normal are a few dozen scalar operations.
+Other inputs (unsorted, repeated cells, off-grid rows or columns) are sorted first and
+give the same normals. The PCA fallback is a second compiled pass: the points in the
+voxels around those that need it (voxels a little larger than ``pca_radius_mm``) are
+sorted by voxel, and each query keeps its k nearest below the radius from its voxel and
+the 26 around it: the neighbourhoods a kd-tree of every point gives, without one.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import cKDTree
 
+from pipeline.jit import kernel
 from pipeline.sym3 import smallest_eigen
 
 #: Values of the ``source`` array returned by :func:`estimate_normals`.
 NO_NORMAL, GRID_NORMAL, PCA_NORMAL = 0, 1, 2
-
-#: Points per block.
-BLOCK = 16384
-
 
 def estimate_normals(points: np.ndarray, row: np.ndarray, column: np.ndarray, *,
                      max_edge_mm: float = 1.5, min_sine: float = 0.2, pca_neighbours: int = 12,
@@ -56,15 +54,15 @@ def estimate_normals(points: np.ndarray, row: np.ndarray, column: np.ndarray, *,
     normals : (n, 3) float32, unit, zero where there is none.
     source : (n,) int8, :data:`GRID_NORMAL`, :data:`PCA_NORMAL` or :data:`NO_NORMAL`.
     """
-    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
     n = len(points)
     normals = np.zeros((n, 3), dtype=np.float32)
     source = np.zeros(n, dtype=np.int8)
     if n == 0:
         return normals, source
-    grid = _GridIndex(np.asarray(row).ravel(), np.asarray(column).ravel())
-    good = np.empty(n, dtype=bool)
-    _grid_normals(points, grid, max_edge_mm * max_edge_mm, min_sine * min_sine, normals, good)
+    good = np.zeros(n, dtype=bool)
+    _grid_normals(points, np.asarray(row).ravel(), np.asarray(column).ravel(),
+                  max_edge_mm * max_edge_mm, min_sine * min_sine, normals, good)
     source[good] = GRID_NORMAL
     rest = np.flatnonzero(~good)
     if rest.size:
@@ -77,59 +75,40 @@ def estimate_normals(points: np.ndarray, row: np.ndarray, column: np.ndarray, *,
     return normals, source
 
 
-class _GridIndex:
-    """Finds the observation at (row + dr, column + dc) for every observation."""
+def _grid_normals(points, row, column, e2: float, s2: float, normals, good) -> None:
+    """Grid normals of every point into ``normals`` (float32, facing the camera) and
+    ``good`` (True where there is one; both left as they are elsewhere).
 
-    #: A dense (row, column) lookup table is used while it has at most this many cells
-    #: per observation (beyond, sorted keys and a binary search).
-    DENSE_CELLS_PER_POINT = 64
+    The cells are walked in key order (row by row, column by column), and each of the
+    four neighbours is found by a cursor that only moves forward, so there is no lookup
+    table and no search. Input as decoded (sorted by row and column) is walked as it is;
+    any other is sorted first, stably: of a repeated cell, the last observation is the
+    one its neighbours see (as when a table of cells is filled in order).
+    """
+    keys, whole, span = _cell_keys(row, column)
+    if whole.all() and bool((keys[1:] >= keys[:-1]).all()):
+        order = np.arange(len(keys))
+    else:
+        on = np.flatnonzero(whole)  # the others have no grid neighbours and are nobody's
+        order = on[np.argsort(keys[on], kind="stable")]
+        keys = keys[order]
+    _grid_kernel(points, keys, order, span, e2, s2, normals, good)
 
-    def __init__(self, row: np.ndarray, column: np.ndarray):
-        r, r_whole = _integers(row)
-        c, c_whole = _integers(column)
-        integral = r_whole & c_whole
-        self.all_integral = bool(integral.all())
-        self.integral = integral
-        # One integer key per (row, column); columns padded by one on either side so that
-        # column +-1 never reaches into the next row, rows by one above and below.
-        self.span = int(c.max() - c.min()) + 3
-        keys = r  # (r - (r.min() - 1)) * span + (c - (c.min() - 1)), in place
-        keys -= int(r.min()) - 1
-        keys *= self.span
-        keys += c
-        keys -= int(c.min()) - 1
-        cells = int(keys.max()) + self.span + 1
-        if not self.all_integral:  # off-grid observations get keys beyond any neighbour's
-            off = ~integral
-            keys[off] = cells + np.arange(int(off.sum()))
-        self.keys = keys
-        self.cells = cells
-        # Sorted by (row, column), one observation per cell (as decoded): the column
-        # neighbours are the adjacent observations.
-        self.sorted = self.all_integral and bool((keys[1:] > keys[:-1]).all())
-        self.table = None
-        if cells <= self.DENSE_CELLS_PER_POINT * len(keys) + 4096 and len(keys) < 2**31:
-            self.table = np.full(cells, -1, dtype=np.int32)
-            if self.all_integral:
-                self.table[keys] = np.arange(len(keys), dtype=np.int32)  # duplicates: the last one stands
-            else:
-                on = np.flatnonzero(integral)
-                self.table[keys[on]] = on
-        else:
-            self.order = np.argsort(keys, kind="stable")
-            self.sorted_keys = keys[self.order]
 
-    def neighbour(self, want: np.ndarray, sl: slice, idx: np.ndarray, found: np.ndarray) -> None:
-        """``idx``, ``found``: the observation with key ``want`` (keys[sl] + an offset)."""
-        if self.table is not None:  # (keys +- span of integral points are in the table)
-            np.take(self.table, want, out=idx, mode="clip")
-            np.greater_equal(idx, 0, out=found)
-        else:
-            pos = np.minimum(np.searchsorted(self.sorted_keys, want), len(self.sorted_keys) - 1)
-            np.equal(self.sorted_keys[pos], want, out=found)
-            np.take(self.order, pos, out=idx, mode="clip")
-        if not self.all_integral:
-            found &= self.integral[sl]
+def _cell_keys(row: np.ndarray, column: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """One int64 key per grid cell, (n,); whether row and column are both whole numbers,
+    (n,) bool (only those have grid neighbours); and the row stride ``span``: key + 1 is
+    the next column, key + span the next row (columns are padded by one on either side,
+    so column +-1 never reaches into the next row)."""
+    r, r_whole = _integers(row)
+    c, c_whole = _integers(column)
+    span = int(c.max() - c.min()) + 3
+    keys = r  # (r - (r.min() - 1)) * span + (c - (c.min() - 1)), in place
+    keys -= int(r.min()) - 1
+    keys *= span
+    keys += c
+    keys -= int(c.min()) - 1
+    return keys, r_whole & c_whole, span
 
 
 def _integers(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -142,213 +121,215 @@ def _integers(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return r, r == v  # (truncated: wrong only where not whole, and those are not used)
 
 
-class _Work:
-    """Work arrays of one block (allocated once per call)."""
+@kernel
+def _grid_kernel(points, keys, order, span, e2, s2, normals, good):
+    """The walk of :func:`_grid_normals`.
 
-    def __init__(self, m: int):
-        f = lambda: np.empty(m + 1)  # noqa: E731
-        self.tc = [f() for _ in range(3)]  # column tangent
-        self.tr = [f() for _ in range(3)]  # row tangent
-        self.d = [f() for _ in range(3)]
-        self.a, self.b2, self.l2 = f(), f(), f()
-        self.c = f()
-        self.ok_c, self.ok_r, self.u, self.v = (np.empty(m + 1, dtype=bool) for _ in range(4))
-        self.want = np.empty(m + 1, dtype=np.int64)
-        self.idx = np.empty(m, dtype=np.int32)
-        self.nb = np.empty((m, 3))
-
-
-def _grid_normals(points, grid: _GridIndex, e2: float, s2: float, normals, good) -> None:
-    """Grid normals of every point into ``normals`` (float32, facing the camera) where
-    ``good``; zero elsewhere."""
-    n = len(points)
-    w = _Work(min(BLOCK, n))
-    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        for s in range(0, n, BLOCK):
-            e = min(s + BLOCK, n)
-            m = e - s
-            X = [points[s:e, k] for k in range(3)]
-            tc, tr = [a[:m] for a in w.tc], [a[:m] for a in w.tr]
-            ok_c, ok_r = w.ok_c[:m], w.ok_r[:m]
-            _lookup_tangent(points, X, grid, s, e, grid.span, e2, tr, ok_r, w)
-            if grid.sorted:
-                _adjacent_tangent(points, grid.keys, s, e, e2, tc, ok_c, w)
-            else:
-                _lookup_tangent(points, X, grid, s, e, 1, e2, tc, ok_c, w)
-            # n = tc x tr, kept where both tangents exist and are not nearly parallel.
-            nrm = [a[:m] for a in w.d]
-            a, b2, l2 = w.a[:m], w.b2[:m], w.l2[:m]
-            for k, (i, j) in enumerate(((1, 2), (2, 0), (0, 1))):
-                np.multiply(tc[i], tr[j], out=nrm[k])
-                np.multiply(tc[j], tr[i], out=a)
-                nrm[k] -= a
-            _norm2(nrm, l2, a)
-            _norm2(tc, b2, a)
-            _norm2(tr, a, tc[0])
-            b2 *= a
-            b2 *= s2
-            g = good[s:e]
-            np.greater_equal(l2, b2, out=g)
-            g &= ok_c
-            g &= ok_r
-            np.greater(l2, 0.0, out=ok_c)
-            g &= ok_c
-            # Unit, facing the camera (n . X < 0): scale = -+1 / |n|, 0 where not good.
-            np.sqrt(l2, out=l2)
-            np.divide(1.0, l2, out=l2)
-            np.multiply(nrm[0], X[0], out=a)
-            for k in (1, 2):
-                np.multiply(nrm[k], X[k], out=b2)
-                a += b2
-            np.negative(l2, out=l2, where=a > 0)
-            l2[~g] = 0.0
-            for k in range(3):
-                np.multiply(nrm[k], l2, out=normals[s:e, k], casting="same_kind")
-
-
-def _lookup_tangent(points, X, grid: _GridIndex, s, e, delta, e2, t, ok, w) -> None:
-    """t = s+ - s- along a key offset ``delta`` (neighbours from the grid index)."""
-    m = e - s
-    want, idx, nb = w.want[:m], w.idx[:m], w.nb[:m]
-    found, u = w.u[:m], w.v[:m]
-    d, a, tmp = [x[:m] for x in w.d], w.a[:m], w.c[:m]
-    for sign in (1, -1):
-        np.add(grid.keys[s:e], sign * delta, out=want)
-        grid.neighbour(want, slice(s, e), idx, found)
-        np.take(points, idx, axis=0, out=nb, mode="clip")
-        for k in range(3):
-            np.subtract(nb[:, k], X[k], out=d[k])
-        _norm2(d, a, tmp)
-        np.less_equal(a, e2, out=u if sign < 0 else ok)
-        mask = u if sign < 0 else ok
-        mask &= found
-        np.copyto(tmp, mask)  # as 0.0 / 1.0 (multiplying by a bool array is slow)
-        for k in range(3):  # a missing neighbour stands in as the point itself
-            if sign > 0:
-                np.multiply(d[k], tmp, out=t[k])
-            else:
-                d[k] *= tmp
-                t[k] -= d[k]
-        if sign < 0:
-            ok |= u
-
-
-def _adjacent_tangent(points, keys, s, e, e2, t, ok, w) -> None:
-    """t = s+ - s- along the columns of sorted, one-per-cell observations: the neighbours
-    are the adjacent observations, and edge q of the block joins points s - 1 + q and s + q.
+    points : (n, 3) float64 mm; keys : (m,) int64 cell keys in order (non-decreasing);
+    order : (m,) int64 the point of each (those with grid neighbours); span : the keys'
+    row stride; e2, s2 : the squared edge limit (mm^2) and the squared minimum sine.
+    Writes normals (n, 3) float32 and good (n,) bool of the points in ``order``.
     """
-    n = len(points)
-    m = e - s
-    lo, hi = max(s - 1, 0), min(e + 1, n)
-    q0 = lo - (s - 1)  # 1 at the very start (no point before), else 0
-    q1 = q0 + (hi - lo - 1)  # edges present: [q0, q1)
-    d, a, tmp, u, near = [x[:m + 1] for x in w.d], w.a[:m + 1], w.c[:m + 1], w.v[:m + 1], w.u[:m + 1]
-    for k in range(3):
-        col = points[lo:hi, k]
-        np.subtract(col[1:], col[:-1], out=d[k][q0:q1])
-        d[k][:q0] = 0.0
-        d[k][q1:] = 0.0
-    np.subtract(keys[lo + 1:hi], keys[lo:hi - 1], out=w.want[:q1 - q0])
-    np.equal(w.want[:q1 - q0], 1, out=u[q0:q1])
-    u[:q0] = False
-    u[q1:] = False
-    _norm2(d, a, tmp)
-    np.less_equal(a, e2, out=near)
-    u &= near
-    np.copyto(tmp, u)
-    for k in range(3):
-        d[k] *= tmp
-        np.add(d[k][1:], d[k][:-1], out=t[k])  # (X+ - X) - (X- - X)
-    np.logical_or(u[1:], u[:-1], out=ok)
+    m = len(order)
+    # Cursors at the last position with key <= k - span, k - 1, k + 1, k + span: they
+    # only move forward, and the last observation of a repeated cell is the one found.
+    down = left = right = up = 0
+    for pos in range(m):
+        k = keys[pos]
+        while down + 1 < m and keys[down + 1] <= k - span:
+            down += 1
+        while left + 1 < m and keys[left + 1] <= k - 1:
+            left += 1
+        while right + 1 < m and keys[right + 1] <= k + 1:
+            right += 1
+        while up + 1 < m and keys[up + 1] <= k + span:
+            up += 1
+        i = order[pos]
+        # A missing neighbour stands in as the point itself (a zero difference), so a
+        # tangent with neither neighbour is zero and its cross product fails l2 > 0 below.
+        jr = order[down] if keys[down] == k - span else i
+        jc = order[left] if keys[left] == k - 1 else i
+        kc = order[right] if keys[right] == k + 1 else i
+        kr = order[up] if keys[up] == k + span else i
+        x0, x1, x2 = points[i, 0], points[i, 1], points[i, 2]
+        # Tangents (X+ - X) - (X- - X), each difference kept if within the edge limit.
+        a0, a1, a2 = _within_edge(points[kc, 0] - x0, points[kc, 1] - x1, points[kc, 2] - x2, e2)
+        b0, b1, b2 = _within_edge(points[jc, 0] - x0, points[jc, 1] - x1, points[jc, 2] - x2, e2)
+        c0, c1, c2 = a0 - b0, a1 - b1, a2 - b2
+        a0, a1, a2 = _within_edge(points[kr, 0] - x0, points[kr, 1] - x1, points[kr, 2] - x2, e2)
+        b0, b1, b2 = _within_edge(points[jr, 0] - x0, points[jr, 1] - x1, points[jr, 2] - x2, e2)
+        r0, r1, r2 = a0 - b0, a1 - b1, a2 - b2
+        # n = t_c x t_r, kept where |n|^2 = sin^2 |t_c|^2 |t_r|^2 has sin^2 >= s2.
+        n0 = c1 * r2 - c2 * r1
+        n1 = c2 * r0 - c0 * r2
+        n2 = c0 * r1 - c1 * r0
+        l2 = n0 * n0 + n1 * n1 + n2 * n2
+        if l2 >= (c0 * c0 + c1 * c1 + c2 * c2) * (r0 * r0 + r1 * r1 + r2 * r2) * s2 and l2 > 0.0:
+            scale = 1.0 / np.sqrt(l2)
+            if n0 * x0 + n1 * x1 + n2 * x2 > 0.0:
+                scale = -scale  # face the camera: n . X < 0
+            normals[i, 0] = n0 * scale
+            normals[i, 1] = n1 * scale
+            normals[i, 2] = n2 * scale
+            good[i] = True
 
 
-def _norm2(v, out, tmp) -> None:
-    """out = v[0]^2 + v[1]^2 + v[2]^2 (tmp: scratch)."""
-    np.multiply(v[0], v[0], out=out)
-    for k in (1, 2):
-        np.multiply(v[k], v[k], out=tmp)
-        out += tmp
+@kernel(inline="always")  # (scalars only: a helper taking arrays costs reference counting per call)
+def _within_edge(d0, d1, d2, e2):
+    """The difference d to a neighbour where |d|^2 <= e2, else zero."""
+    if d0 * d0 + d1 * d1 + d2 * d2 <= e2:
+        return d0, d1, d2
+    return 0.0, 0.0, 0.0
 
 
 def _pca_normals(points, which, k, radius_mm, min_count):
-    """Normals of the least-variance direction of kd-tree neighbourhoods.
+    """Normals of the least-variance direction of the neighbourhoods of ``points[which]``.
 
     which : (m,) indices of the points that need one.
     Returns normals : (m, 3) float64 unit (unoriented) and ok : (m,) bool.
     """
-    k = min(k, len(points))
-    # The tree holds only the points that can be within radius_mm of a query (the same
-    # neighbourhoods as a tree of all points): an unbalanced tree builds several times
-    # faster and queries about as fast here.
-    candidates = _near(points, which, radius_mm)
-    pool = points if candidates is None else points[candidates]
-    tree = cKDTree(pool, balanced_tree=False, compact_nodes=False)
-    dist, idx = tree.query(points[which], k=k, distance_upper_bound=radius_mm)
-    dist, idx = dist.reshape(len(which), k), idx.reshape(len(which), k)
-    w = np.isfinite(dist)  # missing neighbours come back at infinite distance
-    count = w.sum(axis=1)
-    if candidates is not None:
-        idx = candidates[np.minimum(idx, len(candidates) - 1)]
-    nb = np.take(points, np.where(w, idx, which[:, None]), axis=0)  # (m, k, 3); missing -> the point
-    wf = w.astype(np.float64)
-    mean = np.einsum("mk,mki->mi", wf, nb) / np.maximum(count, 1)[:, None]
-    centred = (nb - mean[:, None, :]) * wf[:, :, None]
-    c = [centred[:, :, i] for i in range(3)]
-    cov = [(c[i] * c[j]).sum(axis=1) for i, j in ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))]
+    k = max(1, min(k, len(points)))
+    if not radius_mm > 0:  # (nan, or no room: no neighbours)
+        return np.full((len(which), 3), np.nan), np.zeros(len(which), dtype=bool)
+    if np.isinf(radius_mm):  # beyond the cloud's diagonal every radius is the same
+        radius_mm = float(np.linalg.norm(points.max(axis=0) - points.min(axis=0))) * 1.01 + 1.0
+    shift, inv, dims = _voxel_grid(points[which], radius_mm, len(points))
+    cov, count = _neighbourhoods(points, np.asarray(which, dtype=np.int64), k, radius_mm * radius_mm,
+                                 shift, inv, dims)
     l0, l1, normals = smallest_eigen(*cov)
     # A plane needs two clearly non-zero spreads: points along one line (a lone scan
-    # line) leave the normal undetermined about that line.
-    ok = (count >= min_count) & (l1 > 4.0 * np.maximum(l0, 0.0)) & np.isfinite(normals).all(axis=1)
+    # line) leave the normal undetermined about that line. There l0 and l1 are both
+    # rounding noise of the closed form (up to ~1e-8 of the trace, of either sign), so the
+    # middle spread must also be a clear part of the whole.
+    ok = ((count >= min_count) & (l1 > 4.0 * np.maximum(l0, 0.0)) & (l1 > 1e-6 * (cov[0] + cov[1] + cov[2]))
+          & np.isfinite(normals).all(axis=1))
     return normals, ok
 
 
-#: The voxel grid of :func:`_near` is used while it has at most this many cells per point.
-_VOXELS_PER_POINT = 64
+#: The voxel grid of :func:`_voxel_grid` has at most this many cells per point (beyond,
+#: its voxels are made larger: still correct, only more points to look at per query).
+_VOXELS_PER_POINT = 4
 
 
-def _near(points, which, radius_mm):
-    """Indices of every point within ``radius_mm`` of one of ``points[which]`` (and some
-    more), or None when that would not save much.
+def _voxel_grid(queries, radius_mm, n):
+    """A voxel grid over the queries' bounding box and two more voxels on each side,
+    voxels a little larger than the radius, so that a point within the radius of a query
+    lies in the query's voxel or one of the 26 around it; the points beyond the grid are
+    clipped into its outer layer, which no query looks at.
 
-    Voxels a little larger than the radius: a point within the radius of a query lies in
-    the query's voxel or one of its 26 neighbours. The grid spans the queries' bounding
-    box and two more voxels on each side; the points beyond are clipped into its outer
-    layer, which no query marks.
+    queries : (m, 3) float64 mm; n : number of points (sets the largest grid).
+    Returns shift (3,) and inv (1 / voxel size, 1/mm): a point X is in voxel
+    floor(X * inv - shift) per axis; and dims (3,) int64, the grid's size.
     """
-    n = len(points)
     v = radius_mm * (1.0 + 1e-6) + 1e-9
-    qp = points[which]
-    lo = qp.min(axis=0) - 2.0 * v
-    dims = np.floor((qp.max(axis=0) - lo) / v).astype(np.int64) + 3
-    if not np.isfinite(lo).all() or int(np.prod(dims)) > _VOXELS_PER_POINT * n + 4096:
-        return None
-    strides = np.array([dims[1] * dims[2], dims[2], 1])
-    vox = np.empty(n, dtype=np.int64)
-    cell, acc = np.empty(min(BLOCK, n)), np.empty(min(BLOCK, n))
-    inv = 1.0 / v
-    for s in range(0, n, BLOCK):
-        e = min(s + BLOCK, n)
-        m = e - s
-        cm, am = cell[:m], acc[:m]
-        for k in range(3):  # whole numbers in float64 are exact far beyond these
-            np.multiply(points[s:e, k], inv, out=cm)
-            cm -= lo[k] * inv
-            np.floor(cm, out=cm)
-            np.clip(cm, 0.0, float(dims[k] - 1), out=cm)
-            if k == 0:
-                np.multiply(cm, float(strides[0]), out=am)
-            else:
-                if strides[k] != 1:
-                    cm *= float(strides[k])
-                am += cm
-        np.copyto(vox[s:e], am, casting="unsafe")
-    marked = np.zeros(int(np.prod(dims)), dtype=bool)
-    q = np.unique(vox[which])
-    offsets = (np.arange(-1, 2)[:, None, None] * strides[0] + np.arange(-1, 2)[None, :, None] * strides[1]
-               + np.arange(-1, 2)[None, None, :]).ravel()
-    marked[(q[:, None] + offsets).ravel()] = True
-    near = np.flatnonzero(marked[vox])
-    return near if len(near) < 0.5 * n else None
+    extent = queries.max(axis=0) - queries.min(axis=0)
+    while np.prod(np.floor(extent / v) + 5.0) > _VOXELS_PER_POINT * n + 4096:  # (in float: no overflow)
+        v *= 1.25
+    lo = queries.min(axis=0) - 2.0 * v
+    return lo / v, 1.0 / v, np.floor(extent / v).astype(np.int64) + 5
+
+
+@kernel
+def _neighbourhoods(points, which, k, r2, shift, inv, dims):
+    """Covariances of the neighbourhoods of ``points[which]``: the (at most) k nearest
+    points at a squared distance below r2 (mm^2), the point itself included, as
+    ``scipy.spatial.cKDTree.query(..., k, distance_upper_bound)`` finds them (but for
+    which of several points exactly as far as the k-th is taken).
+
+    shift, inv, dims : the grid of :func:`_voxel_grid`.
+    Returns the six entries (xx, yy, zz, xy, xz, yz) of each covariance sum, (6, m)
+    float64 (mm^2), and the number of neighbours, (m,) int64.
+    """
+    n0, n1, n2 = dims[0], dims[1], dims[2]
+    h0, h1, h2 = shift[0], shift[1], shift[2]
+    n = len(points)
+    cells = n0 * n1 * n2
+    # The voxels that a query looks at, marked.
+    marked = np.zeros(cells, dtype=np.bool_)
+    for q in which:
+        w = _voxel(points[q, 0], points[q, 1], points[q, 2], h0, h1, h2, inv, n0, n1, n2)
+        for a in range(-n0 * n1, n0 * n1 + 1, n0 * n1):
+            for b in range(-n0, n0 + 1, n0):
+                for c in range(-1, 2):
+                    marked[w + a + b + c] = True
+    # The points in them, sorted by voxel (a counting sort): voxel w holds
+    # near[start[w]:start[w + 1]].
+    start = np.zeros(cells + 1, dtype=np.int32)
+    chosen = np.empty(n, dtype=np.int64)
+    chosen_voxel = np.empty(n, dtype=np.int64)
+    p = 0
+    for i in range(n):
+        w = _voxel(points[i, 0], points[i, 1], points[i, 2], h0, h1, h2, inv, n0, n1, n2)
+        if marked[w]:
+            chosen[p] = i
+            chosen_voxel[p] = w
+            start[w + 1] += 1
+            p += 1
+    for w in range(cells):
+        start[w + 1] += start[w]
+    near = np.empty((p, 3))
+    fill = start[:-1].copy()
+    for j in range(p):
+        w = chosen_voxel[j]
+        i = chosen[j]
+        near[fill[w], 0] = points[i, 0]
+        near[fill[w], 1] = points[i, 1]
+        near[fill[w], 2] = points[i, 2]
+        fill[w] += 1
+    m = len(which)
+    cov = np.zeros((6, m))
+    count = np.zeros(m, dtype=np.int64)
+    best_d = np.empty(k)  # the nearest so far, ascending distance
+    best_i = np.empty(k, dtype=np.int64)
+    for q in range(m):
+        x0, x1, x2 = points[which[q], 0], points[which[q], 1], points[which[q], 2]
+        w = _voxel(x0, x1, x2, h0, h1, h2, inv, n0, n1, n2)
+        found = 0
+        bound = r2  # (the k-th distance once k are found: a tie does not replace it)
+        for a in range(-n0 * n1, n0 * n1 + 1, n0 * n1):
+            for b in range(-n0, n0 + 1, n0):
+                for c in range(-1, 2):
+                    for s in range(start[w + a + b + c], start[w + a + b + c + 1]):
+                        d0, d1, d2 = near[s, 0] - x0, near[s, 1] - x1, near[s, 2] - x2
+                        d = d0 * d0 + d1 * d1 + d2 * d2
+                        if d < bound:
+                            j = min(found, k - 1)  # insertion into the sorted list
+                            while j > 0 and best_d[j - 1] > d:
+                                best_d[j] = best_d[j - 1]
+                                best_i[j] = best_i[j - 1]
+                                j -= 1
+                            best_d[j] = d
+                            best_i[j] = s
+                            found = min(found + 1, k)
+                            if found == k:
+                                bound = best_d[k - 1]
+        count[q] = found
+        if found == 0:
+            continue
+        s0 = s1 = s2 = 0.0
+        for j in range(found):
+            s0 += near[best_i[j], 0]
+            s1 += near[best_i[j], 1]
+            s2 += near[best_i[j], 2]
+        m0, m1, m2 = s0 / found, s1 / found, s2 / found  # the mean first: centred sums lose no digits
+        for j in range(found):
+            d0, d1, d2 = near[best_i[j], 0] - m0, near[best_i[j], 1] - m1, near[best_i[j], 2] - m2
+            cov[0, q] += d0 * d0
+            cov[1, q] += d1 * d1
+            cov[2, q] += d2 * d2
+            cov[3, q] += d0 * d1
+            cov[4, q] += d0 * d2
+            cov[5, q] += d1 * d2
+    return cov, count
+
+
+@kernel(inline="always")
+def _voxel(x0, x1, x2, h0, h1, h2, inv, n0, n1, n2):
+    """Linear voxel index of a point (whole numbers in float64 are exact far beyond these)."""
+    c0 = min(max(np.floor(x0 * inv - h0), 0.0), n0 - 1.0)
+    c1 = min(max(np.floor(x1 * inv - h1), 0.0), n1 - 1.0)
+    c2 = min(max(np.floor(x2 * inv - h2), 0.0), n2 - 1.0)
+    return (int(c2) * n1 + int(c1)) * n0 + int(c0)  # (x fastest: queries come along image rows)
 
 
 def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
