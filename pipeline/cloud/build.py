@@ -20,6 +20,7 @@ from pipeline.cloud.kernels import solve_and_crop
 from pipeline.cloud.triangulate import fast_rig, kernel_columns, triangulate_exact
 from pipeline.cloud.volume import Cylinder
 from pipeline.errors import StageError
+from pipeline.parallel import DEFAULT_THREADS, run_parallel, split_range
 from pipeline.session import Calibration
 
 
@@ -50,12 +51,14 @@ class Cloud:
 
 
 def build_cloud(x: np.ndarray, y: np.ndarray, column: np.ndarray, quality: np.ndarray,
-                white: np.ndarray, calib: Calibration, params: CloudParams | None = None) -> Cloud:
+                white: np.ndarray, calib: Calibration, params: CloudParams | None = None,
+                threads: int = DEFAULT_THREADS) -> Cloud:
     """The cloud of one view's decoded observations.
 
     x : (n,) float64 camera column, sub-pixel; y : (n,) float64 camera row (integer-valued);
     column : (n,) int32 projector column; quality : (n,) float32; white : (n,) float32 grey.
     calib : the rig calibration; params : the stage's settings (defaults if None).
+    threads : threads for the compiled passes (does not change the result).
 
     Returns a :class:`Cloud` of the observations that triangulate, lie in the working
     volume and (unless told otherwise) get a normal. ``stats`` holds ``observations``,
@@ -68,7 +71,7 @@ def build_cloud(x: np.ndarray, y: np.ndarray, column: np.ndarray, quality: np.nd
     timings: dict[str, float] = {}
 
     t0 = time.perf_counter()
-    points, keep, n_valid, volume_stats = _triangulate_and_crop(x, y, column, calib, params)
+    points, keep, n_valid, volume_stats = _triangulate_and_crop(x, y, column, calib, params, threads)
     timings["triangulate_and_crop"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -76,7 +79,7 @@ def build_cloud(x: np.ndarray, y: np.ndarray, column: np.ndarray, quality: np.nd
     normals, source = estimate_normals(
         points, row, col, max_edge_mm=params.normal_max_edge_mm,
         min_sine=params.normal_min_sine, pca_neighbours=params.pca_neighbours,
-        pca_radius_mm=params.pca_radius_mm, pca_min_neighbours=params.pca_min_neighbours)
+        pca_radius_mm=params.pca_radius_mm, pca_min_neighbours=params.pca_min_neighbours, threads=threads)
     timings["normals"] = time.perf_counter() - t0
 
     no_normal = source == NO_NORMAL
@@ -104,11 +107,12 @@ def build_cloud(x: np.ndarray, y: np.ndarray, column: np.ndarray, quality: np.nd
                  stats=stats)
 
 
-def _triangulate_and_crop(x, y, column, calib: Calibration, params: CloudParams):
+def _triangulate_and_crop(x, y, column, calib: Calibration, params: CloudParams, threads: int = 1):
     """:func:`triangulate` then :func:`working_volume_mask`, fused (the points outside the
     volume are never stored).
 
     x, y : (n,) float64; column : (n,) int or float (as :func:`build_cloud`'s).
+    threads : the pass runs on this many contiguous pieces of the observations at once.
     Returns points (m, 3) float64 of the kept observations (valid and inside), keep (m,)
     intp their indices (ascending), the number of valid observations and the volume stats.
     """
@@ -125,7 +129,24 @@ def _triangulate_and_crop(x, y, column, calib: Calibration, params: CloudParams)
         points, keep, redo = np.empty((n, 3)), np.empty(n, dtype=np.intp), np.empty(n, dtype=np.intp)
         shape, counts = (cylinder.shape, cylinder.counts) if cylinder is not None \
             else (_EVERYWHERE, np.zeros(3, dtype=np.int64))
-        m, r = solve_and_crop(rig, x, y, kernel_columns(column), shape, points, keep, redo, counts)
+        c = kernel_columns(column)
+
+        def solve(piece: tuple[int, int]) -> tuple[int, int, np.ndarray]:
+            a, b = piece  # writes only rows a … b - 1 of points, keep and redo
+            piece_counts = np.zeros(3, dtype=np.int64)
+            m, r = solve_and_crop(rig, x[a:b], y[a:b], c[a:b], shape, points[a:b], keep[a:b], redo[a:b],
+                                  piece_counts)
+            return m, r, piece_counts
+
+        pieces = split_range(n, threads)
+        m = r = 0
+        for (a, _), (mp, rp, piece_counts) in zip(pieces, run_parallel(solve, pieces, threads, "p3d-cloud")):
+            # Each piece's results to follow the previous piece's (overlaps copy as if buffered).
+            points[m:m + mp] = points[a:a + mp]
+            np.add(keep[a:a + mp], a, out=keep[m:m + mp])
+            np.add(redo[a:a + rp], a, out=redo[r:r + rp])
+            m, r = m + mp, r + rp
+            counts += piece_counts
         points, keep, redo = points[:m], keep[:m], redo[:r]
     n_valid = n - len(redo)
     if len(redo):  # left to the exact solver: counted and cropped as the others

@@ -26,6 +26,7 @@ from __future__ import annotations
 import numpy as np
 
 from pipeline.jit import kernel
+from pipeline.parallel import DEFAULT_THREADS, run_parallel, split_range
 from pipeline.sym3 import smallest_eigen
 
 #: Values of the ``source`` array returned by :func:`estimate_normals`.
@@ -33,8 +34,8 @@ NO_NORMAL, GRID_NORMAL, PCA_NORMAL = 0, 1, 2
 
 def estimate_normals(points: np.ndarray, row: np.ndarray, column: np.ndarray, *,
                      max_edge_mm: float = 1.5, min_sine: float = 0.2, pca_neighbours: int = 12,
-                     pca_radius_mm: float = 1.5, pca_min_neighbours: int = 5
-                     ) -> tuple[np.ndarray, np.ndarray]:
+                     pca_radius_mm: float = 1.5, pca_min_neighbours: int = 5,
+                     threads: int = DEFAULT_THREADS) -> tuple[np.ndarray, np.ndarray]:
     """Unit normals facing the camera.
 
     Parameters
@@ -48,6 +49,7 @@ def estimate_normals(points: np.ndarray, row: np.ndarray, column: np.ndarray, *,
     pca_neighbours, pca_radius_mm, pca_min_neighbours : the fallback neighbourhood: at
         most ``pca_neighbours`` points within ``pca_radius_mm``, at least
         ``pca_min_neighbours`` of them (the point included).
+    threads : threads for the grid normals (does not change the result).
 
     Returns
     -------
@@ -62,7 +64,7 @@ def estimate_normals(points: np.ndarray, row: np.ndarray, column: np.ndarray, *,
         return normals, source
     good = np.zeros(n, dtype=bool)
     _grid_normals(points, np.asarray(row).ravel(), np.asarray(column).ravel(),
-                  max_edge_mm * max_edge_mm, min_sine * min_sine, normals, good)
+                  max_edge_mm * max_edge_mm, min_sine * min_sine, normals, good, threads)
     source[good] = GRID_NORMAL
     rest = np.flatnonzero(~good)
     if rest.size:
@@ -75,7 +77,7 @@ def estimate_normals(points: np.ndarray, row: np.ndarray, column: np.ndarray, *,
     return normals, source
 
 
-def _grid_normals(points, row, column, e2: float, s2: float, normals, good) -> None:
+def _grid_normals(points, row, column, e2: float, s2: float, normals, good, threads: int = 1) -> None:
     """Grid normals of every point into ``normals`` (float32, facing the camera) and
     ``good`` (True where there is one; both left as they are elsewhere).
 
@@ -92,7 +94,9 @@ def _grid_normals(points, row, column, e2: float, s2: float, normals, good) -> N
         on = np.flatnonzero(whole)  # the others have no grid neighbours and are nobody's
         order = on[np.argsort(keys[on], kind="stable")]
         keys = keys[order]
-    _grid_kernel(points, keys, order, span, e2, s2, normals, good)
+    # Pieces of the walk on threads: each writes only its own points.
+    run_parallel(lambda piece: _grid_kernel(points, keys, order, span, e2, s2, normals, good, *piece),
+                 split_range(len(order), threads), threads, "p3d-normals")
 
 
 def _cell_keys(row: np.ndarray, column: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
@@ -122,19 +126,25 @@ def _integers(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 @kernel
-def _grid_kernel(points, keys, order, span, e2, s2, normals, good):
-    """The walk of :func:`_grid_normals`.
+def _grid_kernel(points, keys, order, span, e2, s2, normals, good, start, stop):
+    """The walk of :func:`_grid_normals`, positions ``start`` … ``stop - 1``.
 
     points : (n, 3) float64 mm; keys : (m,) int64 cell keys in order (non-decreasing);
     order : (m,) int64 the point of each (those with grid neighbours); span : the keys'
     row stride; e2, s2 : the squared edge limit (mm^2) and the squared minimum sine.
-    Writes normals (n, 3) float32 and good (n,) bool of the points in ``order``.
+    Writes normals (n, 3) float32 and good (n,) bool of the points ``order[start:stop]``.
     """
     m = len(order)
     # Cursors at the last position with key <= k - span, k - 1, k + 1, k + span: they
     # only move forward, and the last observation of a repeated cell is the one found.
     down = left = right = up = 0
-    for pos in range(m):
+    if start > 0:  # where the walk from 0 would have left them
+        k = keys[start]
+        down = max(np.searchsorted(keys, k - span, side="right") - 1, 0)
+        left = max(np.searchsorted(keys, k - 1, side="right") - 1, 0)
+        right = max(np.searchsorted(keys, k + 1, side="right") - 1, 0)
+        up = max(np.searchsorted(keys, k + span, side="right") - 1, 0)
+    for pos in range(start, stop):
         k = keys[pos]
         while down + 1 < m and keys[down + 1] <= k - span:
             down += 1

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import threading
 from contextlib import contextmanager
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Sequence
 
@@ -30,6 +29,7 @@ from pipeline.decode.graycode import N_BITS, gray_threshold, gray_to_binary
 from pipeline.decode.images import iter_view_images
 from pipeline.decode.observations import Observations
 from pipeline.decode.params import DecodeParams
+from pipeline.parallel import run_parallel
 from pipeline.decode.subpixel import subpixel_offsets, window_radius
 from pipeline.decode.peaks import COLUMN_TESTS, band_peaks, observation_arrays, peak_columns
 
@@ -316,7 +316,7 @@ class ViewDecoder:
 
     def _observations(self) -> Observations:
         parts = self._peaks if self._peaks is not None else self._find_peaks(self.threads)
-        _run_parallel(self._assign_columns, parts, self.threads)
+        run_parallel(self._assign_columns, parts, self.threads, "p3d-decode")
         rejected = dict.fromkeys(REJECT_REASONS, 0)
         rejected["not_dominant"] = self._lost
         for part in parts:
@@ -345,7 +345,7 @@ class ViewDecoder:
         # Peaks lost to a brighter shift image at the same pixel.
         self._lost = self._candidates - cv2.countNonZero(kept)
         parts = [_Band(*rows) for rows in _row_bands(kept, threads)]
-        _run_parallel(lambda part: self._band_peaks(kept, part), parts, threads)
+        run_parallel(lambda part: self._band_peaks(kept, part), parts, threads, "p3d-decode")
         return parts
 
     def _band_peaks(self, kept: np.ndarray, band: "_Band") -> None:
@@ -404,17 +404,6 @@ class _Band:
         self.rejected: dict[str, int] = {}
         # Per peak: flat pixel index, x and row (int32), shift + 1, offset, quality / 255.
         self.idx = self.x = self.row = self.label = self.delta = self.quality = None
-
-
-def _run_parallel(work, items: list, threads: int) -> None:
-    """``work(item)`` for each item, on up to ``threads`` threads (OpenCV and numpy
-    release the GIL on large arrays)."""
-    if threads > 1 and len(items) > 1:
-        with ThreadPoolExecutor(max_workers=min(threads, len(items)), thread_name_prefix="p3d-decode") as pool:
-            list(pool.map(work, items))
-    else:
-        for item in items:
-            work(item)
 
 
 class _Workspace:
