@@ -4,4 +4,13 @@ Stages transform a session folder step by step; see ``pipeline.stages`` for the
 order and ``pipeline.session`` for the folder layout.
 """
 
+import os
+
+# OpenBLAS's own threads, one place for the whole program (it reads this when numpy
+# loads, so only if pipeline is imported first): p3d's BLAS calls are small products
+# ((n, 3) @ (3, 3) and less), and the pool's workers spin between them on the cores
+# that the reader threads and compiled kernels need (measured on 2 cores: a view's
+# decode + cloud 12-15 ms less CPU with one thread). Set it to override.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 __version__ = "0.1.0"
