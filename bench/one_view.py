@@ -1,8 +1,10 @@
 """Time and peak memory of decode + cloud for one view, in a fresh process.
 
-``python -m bench.one_view SESSION VIEW`` prints one JSON line:
-read-only time of the 20 PNGs, then the whole decode + cloud (reading and
-writing included), each the best of ``--repeat`` runs, and the process's peak RSS.
+``python -m bench.one_view SESSION VIEW`` prints one JSON line: the time of only
+reading the 20 PNGs; decode + cloud, reading included, outputs in memory (what the
+issue's 1.5x target is about); writing the two outputs (observations and cloud); the
+two together; each the best of ``--repeat`` runs (medians of the first two too), and
+the process's peak RSS. Reading and the rest alternate, so both see the same load.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import cv2
+import numpy as np
 
 from pipeline.cloud.build import build_cloud
 from pipeline.config import resolve_config
@@ -32,16 +35,25 @@ def read_only(paths: list[Path]) -> float:
     return time.perf_counter() - t
 
 
-def decode_and_cloud(session: Session, view: int, out: Path) -> tuple[float, int]:
+def decode_and_cloud(session: Session, view: int, out: Path) -> tuple[float, float, int]:
+    """Seconds of decode + cloud (reading the PNGs included, outputs in memory), seconds
+    of writing the two outputs (observations .npz and cloud .ply), and the points."""
     config = resolve_config(None, session.config_path)
     m = session.manifest
     t = time.perf_counter()
     obs = decode_view_files(session.image_paths(view), m.camera.width, m.camera.height, config.decode,
                             projector_width=m.projector.width)
+    t_decode = time.perf_counter() - t
+    t = time.perf_counter()
     obs.save(out / "obs.npz")
+    t_write = time.perf_counter() - t
+    t = time.perf_counter()
     cloud = build_cloud(obs.x, obs.y, obs.column, obs.quality, obs.white, session.calibration, config.cloud)
+    t_cloud = time.perf_counter() - t
+    t = time.perf_counter()
     write_ply(out / "cloud.ply", cloud.points, normals=cloud.normals, grey=cloud.grey)
-    return time.perf_counter() - t, len(cloud.points)
+    t_write += time.perf_counter() - t
+    return t_decode + t_cloud, t_write, len(cloud.points)
 
 
 def main() -> None:
@@ -52,7 +64,7 @@ def main() -> None:
     args = ap.parse_args()
     session = Session(args.session)
     paths = session.image_paths(args.view)
-    reads, whole = [], []
+    reads, whole, writes, with_writes = [], [], [], []
     n = 0
     with tempfile.TemporaryDirectory() as tmp:
         for rep in range(args.repeat):  # interleaved so both see the same page cache and load
@@ -61,9 +73,13 @@ def main() -> None:
             # new files (replacing an old 10 MB file costs another ~12 ms here).
             out = Path(tmp) / str(rep)
             out.mkdir()
-            s, n = decode_and_cloud(session, args.view, out)
-            whole.append(s)
-    print(json.dumps({"read_s": min(reads), "decode_cloud_s": min(whole), "points": n,
+            compute, write, n = decode_and_cloud(session, args.view, out)
+            whole.append(compute)
+            writes.append(write)
+            with_writes.append(compute + write)
+    print(json.dumps({"read_s": min(reads), "decode_cloud_s": min(whole), "write_s": min(writes),
+                      "with_writes_s": min(with_writes), "read_median_s": float(np.median(reads)),
+                      "decode_cloud_median_s": float(np.median(whole)), "points": n,
                       "peak_rss_mb": peak_rss_mb()}))
 
 

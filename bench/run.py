@@ -70,15 +70,18 @@ def accuracy(session: Path) -> None:
 
 
 def speed(session: Path) -> None:
-    res = subprocess.run([sys.executable, "-m", "bench.one_view", str(session), "0", "--repeat", "5"],
+    res = subprocess.run([sys.executable, "-m", "bench.one_view", str(session), "0", "--repeat", "9"],
                          capture_output=True, text=True, check=True, cwd=ROOT)
     r = json.loads(res.stdout.strip().splitlines()[-1])
     ratio = r["decode_cloud_s"] / r["read_s"]
-    table("Speed of one 2048x1536 view (best of 5; decode + cloud includes reading the PNGs and writing outputs)",
+    table("Speed of one 2048x1536 view (best of 9, reading and the rest alternating; medians in brackets)",
           ["what", "measured", "target"],
-          [["read 20 PNGs (2 threads)", f"{r['read_s'] * 1e3:.0f} ms", ""],
-           ["decode + cloud", f"{r['decode_cloud_s'] * 1e3:.0f} ms", ""],
-           ["ratio to reading", f"{ratio:.2f}x", "≤ 1.5x"],
+          [["read 20 PNGs (2 threads)", f"{r['read_s'] * 1e3:.0f} ms ({r['read_median_s'] * 1e3:.0f})", ""],
+           ["decode + cloud, reading included", f"{r['decode_cloud_s'] * 1e3:.0f} ms "
+            f"({r['decode_cloud_median_s'] * 1e3:.0f})", ""],
+           ["ratio to reading", f"{ratio:.2f}x ({r['decode_cloud_median_s'] / r['read_median_s']:.2f}x)", "≤ 1.5x"],
+           ["writing observations + cloud (20 MB)", f"{r['write_s'] * 1e3:.0f} ms", ""],
+           ["ratio with the writes", f"{r['with_writes_s'] / r['read_s']:.2f}x", ""],
            ["points", f"{r['points']:,}", ""],
            ["peak memory (process)", f"{r['peak_rss_mb']:.0f} MB", "≤ 1500 MB"],
            ["original device (2010)", "3000 ms", ""]])
