@@ -14,13 +14,13 @@ from pipeline.decode.lineshift import (
     PATTERN_SET,
     REJECT_REASONS,
     ViewDecoder,
-    assign_columns,
     decode_view,
     decode_view_files,
     gray_column_map,
     release_workspaces,
 )
 from pipeline.decode.observations import Observations
+from pipeline.decode.peaks import assign_columns
 from pipeline.decode.params import DecodeParams
 from pipeline.decode.subpixel import SubpixelMethod, subpixel_offsets, window_radius
 

@@ -69,17 +69,6 @@ MAX_SUBPIXEL_OFFSET = 1.0
 MAX_DUPLICATE_SPREAD_PX = 5
 
 
-def assign_columns(shift: np.ndarray, gray: np.ndarray) -> np.ndarray:
-    """Projector column of line peaks: ``shift + 8 m`` nearest to the Gray column.
-
-    shift : (n,) int, line-shift index k 0 … 7 of each peak.
-    gray : (n,) int, Gray-decoded column at each peak.
-    Returns (n,) int32 columns c with c ≡ k (mod 8) and -4 <= c - gray <= 3.
-    """
-    gray = gray.astype(np.int32, copy=False)
-    return gray + ((shift - gray + 4) & 7) - 4
-
-
 class ViewDecoder:
     """Incremental decoder of one view: ``add`` the 20 images in any order, then ``finish``.
 

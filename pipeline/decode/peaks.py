@@ -131,6 +131,32 @@ def _band_peaks(r0, r1, c0, c1, label, peak_value, first, second, black, contras
     return n
 
 
+def assign_columns(shift: np.ndarray, gray: np.ndarray) -> np.ndarray:
+    """Projector column of line peaks: ``shift + 8 m`` nearest to the Gray column.
+
+    shift : (n,) int, line-shift index k 0 … 7 of each peak.
+    gray : (n,) int, Gray-decoded column at each peak.
+    Returns (n,) int32 columns c with c ≡ k (mod 8) and -4 <= c - gray <= 3.
+    """
+    shift, gray = np.broadcast_arrays(np.asarray(shift, np.int32), np.asarray(gray, np.int32))
+    out = np.empty(shift.shape, np.int32)
+    _line_columns(shift.ravel(), gray.ravel(), out.reshape(-1))
+    return out
+
+
+@kernel(inline="always")
+def _line_column(shift, gray):  # pragma: no cover - compiled
+    # c - gray = ((k - gray + 4) mod 8) - 4, in -4 … 3: an error of the Gray code up to
+    # three columns either way still gives the right line.
+    return gray + ((shift - gray + 4) & 7) - 4
+
+
+@kernel
+def _line_columns(shift, gray, out):  # pragma: no cover - compiled
+    for i in range(out.shape[0]):
+        out[i] = _line_column(shift[i], gray[i])
+
+
 #: Reasons :func:`peak_columns` can give, in the order tested (0 = none: the peak is kept).
 COLUMN_TESTS = ("code_offset", "column_range", "bad_profile")
 
@@ -143,7 +169,7 @@ def peak_columns(idx: np.ndarray, label: np.ndarray, row: np.ndarray, delta: np.
     idx : (n,) int64 flat pixel index; label : (n,) 1 + shift; row : (n,) int32;
     delta : (n,) float32 sub-pixel offsets; code : (H, W) uint16 Gray code words;
     gray_lut : (1024,) int32 word → column. A line of shift k is column ``k + 8 m``
-    nearest the Gray column ``g``: ``c − g = step − 4`` with ``step`` in 0 … 7.
+    nearest the Gray column (:func:`assign_columns`).
     Returns column (n,) int32, key (n,) int32 = row · projector_width + column, and
     reason (n,) uint8: 0 kept, else 1 + the index in :data:`COLUMN_TESTS` of the first
     test failed (Gray and line columns more than ``max_code_offset`` apart, a column
@@ -161,12 +187,10 @@ def _peak_columns(idx, label, row, delta, code, lut, width, max_code_offset, max
                   column, key, reason):  # pragma: no cover - compiled
     for i in range(idx.shape[0]):
         gray = np.int32(lut[code[idx[i]]])
-        step = (np.int32(label[i]) - gray + 3) & 7  # label is shift + 1
-        c = gray + step - 4
+        c = _line_column(np.int32(label[i]) - 1, gray)  # label is shift + 1
         column[i] = c
         key[i] = np.int32(row[i]) * width + c  # int32: rows * columns < 2**31
-        offset = step - (4 - max_code_offset)
-        if offset < 0 or offset > 2 * max_code_offset:
+        if abs(c - gray) > max_code_offset:
             reason[i] = 1
         elif c < 0 or c >= width:
             reason[i] = 2

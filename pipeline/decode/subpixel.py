@@ -158,11 +158,6 @@ def _as_float(*arrays: np.ndarray) -> list[np.ndarray]:
     return [np.asarray(a, dtype=dtype) for a in arrays]
 
 
-#: Derivative filters of the zero-crossing estimators: g(x) = sum over taps t of
-#: f(x - t) - f(x + t). Their offset follows from g at x-1, x, x+1 alone, so a
-#: caller may compute g on whole rows and gather three values a peak.
-DERIVATIVE_TAPS: dict[str, tuple[int, ...]] = {"br4": (1,), "blais_rioux4": (1, 2)}
-
 #: Samples each side of the peak that an estimator reads.
 RADIUS: dict[str, int] = {"br4": 2, "blais_rioux4": 3, "gaussian3": 1, "parabolic": 1, "centre_of_mass": 2}
 
