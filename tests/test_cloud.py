@@ -246,6 +246,18 @@ def test_working_volume_without_turntable_keeps_all(calib):
     assert "no turntable" in stats["volume"]
 
 
+def test_threads_do_not_change_the_cloud(calib, sphere_obs):
+    x, y, column = sphere_obs
+    args = (x, y, column, np.ones(len(x)), np.full(len(x), 0.5), calib, CloudParams())
+    one = build_cloud(*args, threads=1)
+    for threads in (2, 5):
+        many = build_cloud(*args, threads=threads)
+        for name in ("points", "normals", "grey", "quality", "row", "column"):
+            assert np.array_equal(getattr(many, name), getattr(one, name)), name
+        assert {k: v for k, v in many.stats.items() if k != "seconds"} == \
+            {k: v for k, v in one.stats.items() if k != "seconds"}
+
+
 # -- normals -------------------------------------------------------------------------
 
 def test_sphere_normals_are_true_and_face_the_camera(calib, sphere_obs):

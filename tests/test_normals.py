@@ -155,3 +155,14 @@ def test_pca_neighbourhoods_are_those_of_a_kd_tree(monkeypatch):
         assert count[-1] == 1 and count.max() == 12
         full = cov[[0, 3, 4, 3, 1, 5, 4, 5, 2]].T.reshape(-1, 3, 3)
         assert np.abs(full - truth).max() < 1e-12
+
+
+def test_threads_do_not_change_the_normals():
+    # Pieces of the walk start their cursors part-way (by binary search): every split must
+    # give what one walk gives, also with repeated cells and holes.
+    points, r, c = plane(rows=30, cols=50, seed=3)
+    r, c, points = np.r_[r, r[::7]], np.r_[c, c[::7]], np.r_[points, points[::7] + 0.01]
+    one, one_source = estimate_normals(points, r, c, threads=1)
+    for threads in (2, 3, 7):
+        many, source = estimate_normals(points, r, c, threads=threads)
+        assert np.array_equal(source, one_source) and np.array_equal(many, one)

@@ -29,9 +29,9 @@ from pipeline.decode.graycode import N_BITS, gray_threshold, gray_to_binary
 from pipeline.decode.images import iter_view_images
 from pipeline.decode.observations import Observations
 from pipeline.decode.params import DecodeParams
-from pipeline.parallel import run_parallel
-from pipeline.decode.subpixel import subpixel_offsets, window_radius
 from pipeline.decode.peaks import COLUMN_TESTS, band_peaks, observation_arrays, peak_columns
+from pipeline.decode.subpixel import subpixel_offsets, window_radius
+from pipeline.parallel import run_parallel
 
 PATTERN_SET = "gray10-lineshift8"
 N_IMAGES = 20
