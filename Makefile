@@ -6,15 +6,37 @@ P3D    := $(VENV)/bin/p3d
 RIG    ?= configs/rig-sim.yaml
 VIEWS  ?= 8
 STAMP  := $(shell date +%Y%m%d-%H%M%S)
+#: Every package of the resolved environment, pinned (`make lock` refreshes it).
+LOCK   := constraints.txt
+EXTRAS := test,lint
 SCAN   ?= sessions/scan-$(STAMP)
 
-.PHONY: scan resume calibrate-sim test bench bench-stages bench-calibration bench-capture samples clean-work system-deps
+.PHONY: help setup lock scan resume calibrate-sim test bench bench-stages bench-calibration bench-capture samples clean-work system-deps
 
-$(VENV)/.installed: pyproject.toml
+## help: this list of targets.
+help:
+	@awk '/^## /{sub(/^## /,""); print}' $(MAKEFILE_LIST)
+
+## setup: the virtual environment .venv with p3d and the pinned versions of constraints.txt.
+setup: $(VENV)/.installed
+
+$(VENV)/.installed: pyproject.toml $(LOCK)
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[test]'
+	$(PY) -m pip install --quiet -c $(LOCK) pip
+	$(PY) -m pip install --quiet -c $(LOCK) -e '.[$(EXTRAS)]'
+	$(PY) -m pip check
 	touch $@
+
+## lock: re-resolve every dependency (newest allowed by pyproject.toml) in a scratch venv and
+## write the pins to constraints.txt; commit it with the reason.
+lock:
+	rm -rf build/lock-venv && $(PYTHON) -m venv build/lock-venv
+	build/lock-venv/bin/python -m pip install --quiet --upgrade pip
+	build/lock-venv/bin/python -m pip install --quiet -e '.[$(EXTRAS)]'
+	{ echo "# Pinned by \`make lock\` on $$(date -u +%Y-%m-%d) with $$(build/lock-venv/bin/python --version)."; \
+	  echo "# make setup and .ci/run install from it; pyproject.toml keeps the ranges."; \
+	  build/lock-venv/bin/python -m pip freeze --all --exclude-editable | LC_ALL=C sort -f; } > $(LOCK)
+	rm -rf build/lock-venv
 
 ## scan: capture a session with the rig (virtual by default), then run every stage.
 scan: $(VENV)/.installed
@@ -41,9 +63,9 @@ resume: $(VENV)/.installed
 	$(P3D) run $(SCAN)
 	$(P3D) report $(SCAN)
 
-## test: the whole test suite.
-test: $(VENV)/.installed
-	$(PY) -m pytest
+## test: the whole test suite (installs the system packages it needs first: see system-deps).
+test: system-deps $(VENV)/.installed
+	$(PY) -m pytest --durations=10
 
 ## bench: accuracy and speed tables against the issue targets.
 bench: $(VENV)/.installed
@@ -52,7 +74,7 @@ bench: $(VENV)/.installed
 ## bench-stages: the later stages' tables on the same session (register vs Open3D, register+fuse+simplify,
 ## mesh methods, export formats at 2 M points / 1 M faces, render, report size and load time). Needs make bench first.
 BENCH_SESSION := build/bench/full-8v
-bench-stages: $(VENV)/.installed
+bench-stages: system-deps $(VENV)/.installed
 	$(P3D) run $(BENCH_SESSION) --to simplify
 	$(PY) -m bench.register_vs_open3d
 	$(PY) -m bench.fuse_simplify
@@ -71,14 +93,17 @@ bench-capture: $(VENV)/.installed
 samples: $(VENV)/.installed
 	$(PY) -m bench.make_samples
 
-## system-deps: Debian packages the tests need (assimp reads 3DS back; Chromium opens the report;
-## libusb lets Open3D import in the bench).
+## system-deps: Debian packages the tests need, installed when missing (through sudo when not
+## root): assimp reads 3DS and DXF back, Chromium opens the report, libusb lets Open3D import.
 SYSTEM_PACKAGES := assimp-utils chromium libusb-1.0-0
 system-deps:
-	@missing=$$(for p in $(SYSTEM_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || echo $$p; done); \
+	@missing=$$(for p in $(SYSTEM_PACKAGES); do dpkg-query -W -f='$${Status}' $$p 2>/dev/null | grep -q 'install ok installed' || echo $$p; done); \
 	if [ -n "$$missing" ]; then \
-	  SUDO=$$([ "$$(id -u)" = 0 ] || echo sudo); \
-	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq $$missing; \
+	  if [ "$$(id -u)" = 0 ]; then SUDO=; \
+	  elif command -v sudo >/dev/null 2>&1 && sudo -n true 2>/dev/null; then SUDO=sudo; \
+	  else echo "system-deps: missing Debian packages:" $$missing "- install them with: sudo apt-get install" $$missing >&2; exit 1; fi; \
+	  echo "system-deps: installing" $$missing; \
+	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq $$missing >/dev/null; \
 	fi
 
 clean-work:

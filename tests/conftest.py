@@ -27,11 +27,28 @@ def copy_session(src: Path, dst: Path, with_work: bool = False, with_truth: bool
     return dst
 
 
+def require_external(*parts: str) -> Path:
+    """A folder of the shared third-party data, read in place.
+
+    Absent (a clone outside this workspace): the test is skipped with a message naming the
+    folder. Under ``CI=true`` the data is promised beside the clone, so its absence fails.
+    """
+    folder = EXTERNAL.joinpath(*parts)
+    if not folder.is_dir():
+        message = (f"third-party test data not found: {folder} "
+                   f"(put ../shared beside the clone or set P3D_EXTERNAL_DATA)")
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail(message)
+        pytest.skip(message)
+    return folder
+
+
 @pytest.fixture(scope="session")
 def external_data() -> Path:
-    """The shared third-party data folder; a clear failure (not a skip) when it is absent."""
+    """The shared third-party data folder (skipped when absent, failing under CI=true)."""
+    require_external()
     if not (EXTERNAL / "README.md").is_file():
-        pytest.fail(f"third-party test data not found at {EXTERNAL} (set P3D_EXTERNAL_DATA)")
+        pytest.fail(f"{EXTERNAL} has no README.md: not the shared third-party data folder")
     return EXTERNAL
 
 

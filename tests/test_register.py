@@ -30,9 +30,13 @@ from pipeline.register import (Axis, RegisterParams, Scan, TurntableModel, estim
 from pipeline.register.adjust import match_stats
 from pipeline.register.rigid import displacement_rms, rigid, rotation_angle_deg, rotation_from_vector, twist_between
 from pipeline.session import Session
-from tests.conftest import EXTERNAL
+from tests.conftest import require_external
 
-BUNNY = EXTERNAL / "stanford_bunny_range_scans"  # real data, read in place
+
+
+def bunny_folder() -> Path:
+    """The Stanford bunny's range scans, real data read in place (skipped when absent)."""
+    return require_external("stanford_bunny_range_scans")
 RING = ["bun000", "bun045", "bun090", "bun180", "bun270", "bun315"]
 
 
@@ -368,7 +372,9 @@ def test_turntable_model_is_the_session_frame_and_its_basis_is_its_derivative():
         moved.step(step)
         twist = np.concatenate([twist_between(a, b) for a, b in zip(moved.poses(), poses)]) / 1e-6
         assert np.allclose(twist, B[:, k], atol=1e-4)
-    assert np.allclose(B[:6], 0.0)  # view 000 never moves
+    # View 000 never moves. The other rows are O(1) (rad or mm of twist per unit parameter);
+    # the axis columns are finite differences, so round-off leaves ~1e-8 where the truth is 0.
+    assert np.abs(B[:6]).max() < 1e-6
 
 
 # -- real data: the Stanford bunny's range scans ----------------------------------------------
@@ -377,14 +383,14 @@ def load_bunny_scan(name: str) -> np.ndarray:
     """(n, 3) points of one range scan in its scanner frame, mm (the reader is the benchmark's)."""
     from bench.registration import load_bunny_scan as read_scan
 
-    return read_scan(name, BUNNY)
+    return read_scan(name, bunny_folder())
 
 
 def bunny_conf_poses() -> dict[str, np.ndarray]:
     """bun.conf as 4x4 scan→world poses in mm (the reader is shared with the benchmark)."""
     from bench.registration import bunny_conf_poses as read_conf
 
-    return read_conf(BUNNY)
+    return read_conf(bunny_folder())
 
 
 def perturbed_starts(true: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -440,7 +446,7 @@ def test_bun_conf_is_read_in_the_convention_that_makes_the_scans_overlap():
     # pairs' points with a neighbour within 1 mm (measured: 61 % against 1-14 % for every other).
     from bench.registration import CONF_CONVENTIONS, RING_PAIRS, PairFit, bunny_conf_lines
 
-    lines = bunny_conf_lines(BUNNY)
+    lines = bunny_conf_lines(bunny_folder())
     points = [load_bunny_scan(n) for n in RING]
     fit = PairFit(points, distance=1.0)
     matched = {label: np.mean([o for o, _ in fit(np.stack([make(*lines[n]) for n in RING]), RING_PAIRS).values()])
