@@ -16,7 +16,7 @@ import numpy as np
 
 from pipeline.cloud.normals import GRID_NORMAL, NO_NORMAL, PCA_NORMAL, estimate_normals
 from pipeline.cloud.params import CloudParams
-from pipeline.cloud.kernels import solve_and_crop
+from pipeline.cloud.kernels import CylinderShape, solve_and_crop
 from pipeline.cloud.triangulate import fast_rig, kernel_columns, triangulate_exact
 from pipeline.cloud.volume import Cylinder
 from pipeline.errors import StageError
@@ -170,7 +170,8 @@ def _triangulate_and_crop(x, y, column, calib: Calibration, params: CloudParams,
 
 
 #: :attr:`Cylinder.shape` of a cylinder without bounds: every finite point is inside.
-_EVERYWHERE = (0.0, 0.0, 0.0, 0.0, 0.0, 1.0, np.inf, -np.inf, np.inf)
+_EVERYWHERE = CylinderShape(o0=0.0, o1=0.0, o2=0.0, a0=0.0, a1=0.0, a2=1.0, r2_max=np.inf, z_min=-np.inf,
+                            z_max=np.inf)
 
 
 def _drop(a: np.ndarray, rows: np.ndarray) -> np.ndarray:

@@ -10,22 +10,87 @@ Python around them (tables, constants, fallbacks) is in ``triangulate``, ``volum
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 from pipeline.jit import kernel
 
-__all__ = ["cylinder_block", "cylinder_test", "fast_point", "fast_points", "solve_and_crop"]
+__all__ = ["CylinderShape", "FastConstants", "FastRig", "cylinder_block", "cylinder_test", "fast_point",
+           "fast_points", "solve_and_crop"]
+
+
+# -- what the kernels take -------------------------------------------------------------------
+# NamedTuples (numba passes them by value, read by field name: a field added or moved
+# cannot shift the others). Every field of a constants tuple is a Python float, so numba
+# sees one homogeneous float64 tuple, with no reference counting in the loops.
+
+class FastConstants(NamedTuple):
+    """The table solver's scalars (:func:`pipeline.cloud.triangulate.fast_rig` builds them)."""
+
+    x0s: float  #: the camera table's first node, in segments (x0 / spacing)
+    cam_inv: float  #: 1 / the camera table's node spacing, 1/px
+    segments: float  #: the camera table's segments per row
+    last_row: float  #: the camera's last row (rows - 1)
+    columns: float  #: the projector's columns
+    y0: float  #: the projector table's first ordinate (normalised)
+    proj_inv: float  #: 1 / the projector table's node spacing (normalised)
+    last_seg: float  #: the projector table's last segment (nodes - 2)
+    row_lo: float  #: the projector rows a point may have (the image widened by the margin), px
+    row_hi: float
+    r00: float  #: R, projector_from_camera's rotation, row by row
+    r01: float
+    r02: float
+    r10: float
+    r11: float
+    r12: float
+    r20: float
+    r21: float
+    r22: float
+    tx: float  #: t, projector_from_camera's translation, mm
+    ty: float
+    tz: float
+    max_change: float  #: the most the ordinate may change between the passes (normalised)
+    sign: float  #: sign(l1) over the whole camera, or 0 where it changes
+    k1_sign: float  #: k1 * sign
+    neg_limit: float  #: -(min_den + k0)
+    k0: float  #: the error bound's |den| >= k1 z + k0 (1/mm and 1)
+    k1: float
+    sin2: float  #: sin^2 of the least angle between the ray and the column surface
+
+
+class FastRig(NamedTuple):
+    """The tables and constants :func:`fast_point` reads (``pipeline.cloud.tables``'s)."""
+
+    coef: np.ndarray  #: (rows * segments, 11) float64: the camera rows' polynomials in x
+    plane: np.ndarray  #: (columns * nodes, 3) float64: the first pass's tangent planes
+    seg: np.ndarray  #: (columns * (nodes - 1), 7) float64: the second pass's rulings
+    consts: FastConstants
+
+
+class CylinderShape(NamedTuple):
+    """The working volume as :func:`cylinder_test` takes it (camera frame)."""
+
+    o0: float  #: the turntable's origin, mm
+    o1: float
+    o2: float
+    a0: float  #: its axis (unit)
+    a1: float
+    a2: float
+    r2_max: float  #: the squared radius, mm^2
+    z_min: float  #: the bottom and the top, mm above the table top
+    z_max: float
 
 
 # -- the table triangulation -------------------------------------------------------------
 
 @kernel(inline="always")
-def fast_point(coef, plane, seg, consts, x, y, c):
+def fast_point(coef, plane, seg, k, x, y, c):
     """One observation through the tables: ``(xn, yn, z, certified)``.
 
-    coef, plane, seg, consts : :func:`pipeline.cloud.triangulate.fast_rig`'s tables and
-    constants; x, y : float64 camera pixel; c : projector column (a non-whole column is
-    not for the tables).
+    coef, plane, seg : :class:`FastRig`'s tables; k : its :class:`FastConstants`;
+    x, y : float64 camera pixel; c : projector column (a non-whole column is not for the
+    tables).
     Returns the ray ``(xn, yn, 1)``, the depth ``z`` (mm) and whether the point is
     certified; xn, yn, z are NaN where it is not (then it must go to
     :func:`pipeline.cloud.triangulate.triangulate_exact`).
@@ -33,11 +98,15 @@ def fast_point(coef, plane, seg, consts, x, y, c):
     The operations are those of the whole-array numpy solver this replaced, in its order
     and without fused multiply-adds (the same bits); a check that fails ends the point
     early. Inlined into the calling kernel (a call per point would cost more than the
-    point: 29 constants passed on the stack).
+    point: 29 constants passed on the stack). The callers take the tables out of the
+    :class:`FastRig` before their loops (no reference counting per point).
     """
-    (x0s, cam_inv, segments, last_row, columns, y0, proj_inv, last_seg, row_lo, row_hi,
-     r00, r01, r02, r10, r11, r12, r20, r21, r22, tx, ty, tz,
-     max_change, sign, k1_sign, neg_limit, k0, k1, sin2) = consts
+    x0s, cam_inv, segments, last_row, columns = k.x0s, k.cam_inv, k.segments, k.last_row, k.columns
+    y0, proj_inv, last_seg, row_lo, row_hi = k.y0, k.proj_inv, k.last_seg, k.row_lo, k.row_hi
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = k.r00, k.r01, k.r02, k.r10, k.r11, k.r12, k.r20, k.r21, k.r22
+    tx, ty, tz = k.tx, k.ty, k.tz
+    max_change, sign, k1_sign, neg_limit = k.max_change, k.sign, k.k1_sign, k.neg_limit
+    k0, k1, sin2 = k.k0, k.k1, k.sin2
     nan = np.nan
     c = float(c)
     # -- the camera ray: the row's polynomial in x (an integer row of the image) --------
@@ -105,9 +174,9 @@ def fast_point(coef, plane, seg, consts, x, y, c):
 
 @kernel
 def fast_points(rig, x, y, column, points, certified) -> None:
-    """:func:`fast_point` over observations: points (n, 3) out (NaN where not certified)
-    and certified (n,) out."""
-    coef, plane, seg, consts = rig
+    """:func:`fast_point` over observations: rig : :class:`FastRig`; points (n, 3) out
+    (NaN where not certified) and certified (n,) out."""
+    coef, plane, seg, consts = rig.coef, rig.plane, rig.seg, rig.consts
     for n in range(x.size):
         xn, yn, z, ok = fast_point(coef, plane, seg, consts, x[n], y[n], column[n])
         certified[n] = ok
@@ -122,11 +191,11 @@ def fast_points(rig, x, y, column, points, certified) -> None:
 def cylinder_test(X, Y, Z, shape):
     """One point (camera frame, mm) against the cylinder: ``(inside, far, below, above)``.
 
-    shape : :attr:`pipeline.cloud.volume.Cylinder.shape` (origin and axis, camera frame;
-    the squared radius, mm^2; bottom and top, mm above the table top). A point not finite
-    is none of the four; one too far is only ``far``.
+    shape : :class:`CylinderShape` (:attr:`pipeline.cloud.volume.Cylinder.shape`). A point
+    not finite is none of the four; one too far is only ``far``.
     """
-    o0, o1, o2, a0, a1, a2, r2_max, z_min, z_max = shape
+    o0, o1, o2, a0, a1, a2 = shape.o0, shape.o1, shape.o2, shape.a0, shape.a1, shape.a2
+    r2_max, z_min, z_max = shape.r2_max, shape.z_min, shape.z_max
     d0, d1, d2 = X - o0, Y - o1, Z - o2
     h = d0 * a0 + d1 * a1 + d2 * a2  # height above the table
     r2 = d0 * d0 + d1 * d1 + d2 * d2 - h * h  # squared distance from the axis
@@ -157,10 +226,9 @@ def cylinder_block(X, Y, Z, shape, keep, counts) -> None:
 def solve_and_crop(rig, x, y, column, shape, points, keep, redo, counts):
     """Triangulate every observation through the tables and crop it, in one pass.
 
-    rig : :func:`pipeline.cloud.triangulate.fast_rig`'s tuple; x, y : (n,) float64;
-    column : (n,) (as :func:`pipeline.cloud.triangulate.kernel_columns` gives); shape : the
-    cylinder (:attr:`pipeline.cloud.volume.Cylinder.shape`; one without bounds keeps every
-    certified point).
+    rig : :class:`FastRig` (:func:`pipeline.cloud.triangulate.fast_rig`'s); x, y : (n,)
+    float64; column : (n,) (as :func:`pipeline.cloud.triangulate.kernel_columns` gives);
+    shape : the :class:`CylinderShape` (one without bounds keeps every certified point).
     Writes the kept points (camera frame, mm) to points (n, 3) and their indices to
     keep (n,), the uncertified observations' indices to redo (n,) (both ascending), and
     adds the outside points to counts (3,) int64 (outside_radius, below, above).
@@ -170,7 +238,7 @@ def solve_and_crop(rig, x, y, column, shape, points, keep, redo, counts):
     stores: with them numba keeps the tables' reference counting in the loop, ~1.7x
     slower).
     """
-    coef, plane, seg, consts = rig
+    coef, plane, seg, consts = rig.coef, rig.plane, rig.seg, rig.consts
     m = r = far_n = below_n = above_n = 0
     for n in range(x.size):
         xn, yn, z, ok = fast_point(coef, plane, seg, consts, x[n], y[n], column[n])

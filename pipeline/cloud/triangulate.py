@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.cloud.kernels import fast_points
+from pipeline.cloud.kernels import FastConstants, FastRig, fast_points
 from pipeline.cloud.tables import RigTables, rig_tables
 from pipeline.geometry import distort_normalized, distort_with_jacobian, undistort_normalized
 from pipeline.session import Calibration
@@ -149,11 +149,10 @@ def kernel_columns(column: np.ndarray) -> np.ndarray:
 
 
 def fast_rig(calib: Calibration, *, tol_px: float = 1e-7, max_camera_error_px: float = 1e-6,
-             min_angle_deg: float = 2.0, projector_row_margin_px: float = 50.0) -> tuple | None:
-    """The calibration's tables and constants as ``kernels.fast_point`` takes them,
-    ``(coef, plane, seg, consts)`` (the three tables' arrays and a tuple of floats), or
-    None when the tables are not well inside the tolerances (parameters as
-    :func:`triangulate`'s).
+             min_angle_deg: float = 2.0, projector_row_margin_px: float = 50.0) -> FastRig | None:
+    """The calibration's tables and constants as ``kernels.fast_point`` takes them (a
+    :class:`pipeline.cloud.kernels.FastRig`), or None when the tables are not well inside
+    the tolerances (parameters as :func:`triangulate`'s).
 
     The fast solver's checks are conservative: what they accept the exact solver
     accepts too; what they do not accept goes to the exact solver, which decides.
@@ -187,13 +186,19 @@ def fast_rig(calib: Calibration, *, tol_px: float = 1e-7, max_camera_error_px: f
     k1 = float((2.0 * np.sqrt(2.0) * e_c * nk + dk2 * e_p) / FAST_MAX_ERROR_MM)
     k0 = float(abs(t[2]) * np.sqrt(dk2) * e_p / FAST_MAX_ERROR_MM)
     sign = float(tables.l1_sign)
-    # The scalars as one tuple of floats (no reference counting in the loops), in the
-    # order kernels.fast_point unpacks them.
-    consts = tuple(float(v) for v in (
-        cam.x0 * cam.inv_spacing, cam.inv_spacing, cam.segments, cam.rows - 1,
-        proj.columns, proj.y0, proj.inv_spacing, proj.nodes - 2, proj.rows[0], proj.rows[1],
-        *R.ravel(), *t, max_change, sign, k1 * sign, -(min_den + k0), k0, k1, sin2))
-    return cam.coef, proj.plane, proj.seg, consts
+    # The scalars as Python floats (numba sees one float64 tuple: no reference counting
+    # in the loops).
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = (map(float, row) for row in R)
+    tx, ty, tz = map(float, t)
+    consts = FastConstants(
+        x0s=float(cam.x0 * cam.inv_spacing), cam_inv=float(cam.inv_spacing), segments=float(cam.segments),
+        last_row=float(cam.rows - 1), columns=float(proj.columns), y0=float(proj.y0),
+        proj_inv=float(proj.inv_spacing), last_seg=float(proj.nodes - 2),
+        row_lo=float(proj.rows[0]), row_hi=float(proj.rows[1]),
+        r00=r00, r01=r01, r02=r02, r10=r10, r11=r11, r12=r12, r20=r20, r21=r21, r22=r22, tx=tx, ty=ty, tz=tz,
+        max_change=float(max_change), sign=sign, k1_sign=float(k1 * sign), neg_limit=float(-(min_den + k0)),
+        k0=float(k0), k1=float(k1), sin2=float(sin2))
+    return FastRig(coef=cam.coef, plane=proj.plane, seg=proj.seg, consts=consts)
 
 
 def triangulate_exact(x: np.ndarray, y: np.ndarray, column: np.ndarray, calib: Calibration, *,

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.cloud.kernels import cylinder_block
+from pipeline.cloud.kernels import CylinderShape, cylinder_block
 from pipeline.geometry import turntable_basis
 from pipeline.session import Turntable
 
@@ -76,8 +76,11 @@ class Cylinder:
         self.origin = turntable.origin_array
         self.axis = turntable_basis(self.origin, turntable.axis_array)[2]
         self.r2_max, self.z_min, self.z_max = radius_mm * radius_mm, z_min_mm, z_max_mm
-        #: origin (3), axis (3), r2_max, z_min, z_max as floats: ``kernels.cylinder_test``'s.
-        self.shape = tuple(float(v) for v in (*self.origin, *self.axis, self.r2_max, self.z_min, self.z_max))
+        #: origin, axis, r2_max, z_min, z_max as floats: ``kernels.cylinder_test``'s
+        #: :class:`pipeline.cloud.kernels.CylinderShape`.
+        (o0, o1, o2), (a0, a1, a2) = map(float, self.origin), map(float, self.axis)
+        self.shape = CylinderShape(o0=o0, o1=o1, o2=o2, a0=a0, a1=a1, a2=a2, r2_max=float(self.r2_max),
+                                   z_min=float(self.z_min), z_max=float(self.z_max))
         self.counts = np.zeros(3, dtype=np.int64)  # outside_radius, below, above
 
     def stats(self) -> dict[str, Any]:
