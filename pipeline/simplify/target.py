@@ -17,12 +17,12 @@ within the tolerance or the evaluations run out (the closest is kept).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from pipeline.simplify.pca import PcaClustering, PcaStats
+from pipeline.simplify.search import solve_decreasing
 
 #: σ lies in [0, 1/3]; thresholds are searched in [TAU_MIN, TAU_MAX].
 TAU_MIN, TAU_MAX = 1e-9, 1.0 / 3.0
@@ -39,42 +39,6 @@ class PcaSearch:
     threshold: float
     k_max: int
     evaluations: int  # full clusterings run
-
-
-def solve_decreasing(count: Callable[[float], float], target: float, x0: float, lo: float, hi: float,
-                     tolerance: float, iterations: int, slope: float) -> tuple[float, float]:
-    """x in [lo, hi] with ``count(x)`` ≈ target, for a count falling with x roughly as a power.
-
-    Secant steps in log-log (``slope`` the initial d log count / d log x), bisection of the
-    bracket when a step leaves it. Returns (x, count) of the closest evaluation.
-    """
-    x = min(max(x0, lo), hi)
-    below = above = None  # x giving too many / too few
-    history, best = [], None
-    for _ in range(iterations):
-        c = float(count(x))
-        history.append((x, c))
-        if best is None or abs(c - target) < abs(best[1] - target):
-            best = (x, c)
-        if abs(c - target) <= tolerance * target:
-            break
-        if c > target:
-            below = x if below is None else max(below, x)
-        else:
-            above = x if above is None else min(above, x)
-        s = slope
-        if len(history) >= 2:
-            (x0_, c0), (x1, c1) = history[-2], history[-1]
-            if x0_ != x1 and c0 > 0 and c1 > 0 and c0 != c1:
-                s = min((np.log(c1) - np.log(c0)) / (np.log(x1) - np.log(x0_)), -0.02)
-        step = x * float(np.exp((np.log(target) - np.log(max(c, 1e-12))) / s))
-        if below is not None and above is not None and not below < step < above:
-            step = float(np.sqrt(below * above))
-        step = min(max(step, lo), hi)
-        if step == x:
-            break  # pinned at a bound
-        x = step
-    return best
 
 
 def pca_for_target(points: np.ndarray, target: int, spread: float = 3.0, tolerance: float = 0.05,

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from pipeline.simplify.search import solve_decreasing
+
 
 def voxel_keys(points: np.ndarray, size: float) -> np.ndarray:
     """(n,) int64 key of each point's voxel: the integer cell coordinates, 21 bits each.
@@ -33,34 +35,14 @@ def voxel_size_for(points: np.ndarray, target: int, tolerance: float = 0.01,
     """The voxel side (mm) whose occupied voxels number ``target`` within ``tolerance``.
 
     The count falls roughly as a power of the size (−2 for voxels much larger than the
-    point spacing, flatter near it), so the search steps by secant in log-log, bisecting a
-    bracket when the secant leaves it. Returns (size, count) of the closest found.
+    point spacing, flatter near it), so the search (:func:`solve_decreasing`) steps by
+    secant in log-log, bisecting a bracket when the secant leaves it. Returns (size,
+    count) of the closest found.
     """
     n = len(points)
     target = int(min(max(target, 1), n))
     extent = float(np.max(points.max(axis=0) - points.min(axis=0))) or 1.0
-    size = extent / np.sqrt(target)  # a start: a surface of about extent² area
-    lo = hi = None  # sizes giving too many / too few voxels
-    history: list[tuple[float, int]] = []
-    best = None
-    for _ in range(max_iterations):
-        count = voxel_count(points, size)
-        history.append((size, count))
-        if best is None or abs(count - target) < abs(best[1] - target):
-            best = (float(size), count)
-        if abs(count - target) <= tolerance * target:
-            break
-        if count > target:
-            lo = size if lo is None else max(lo, size)
-        else:
-            hi = size if hi is None else min(hi, size)
-        slope = -2.0
-        if len(history) >= 2:
-            (s0, c0), (s1, c1) = history[-2], history[-1]
-            if s0 != s1 and c0 != c1:
-                slope = min((np.log(c1) - np.log(c0)) / (np.log(s1) - np.log(s0)), -0.2)
-        step = size * float(np.exp((np.log(target) - np.log(count)) / slope))
-        if lo is not None and hi is not None and not lo < step < hi:
-            step = float(np.sqrt(lo * hi))
-        size = step
-    return best
+    start = extent / np.sqrt(target)  # a surface of about extent² area
+    size, count = solve_decreasing(lambda s: voxel_count(points, s), target, start, 0.0, np.inf, tolerance,
+                                   max_iterations, slope=-2.0, flattest=-0.2)
+    return float(size), int(count)
