@@ -10,11 +10,12 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from bench.kamino410_plane import evidence, measure
 from pipeline.calibrate.colrow import decode_colrow_files
 from pipeline.cli import app
 from pipeline.errors import CalibrationError, SessionError
 from pipeline.importers.kamino410 import P3D_FROM_KAMINO, import_kamino410
+from pipeline.measure.board_evidence import evidence
+from pipeline.measure.board_plane import measure
 from pipeline.session import Session
 
 runner = CliRunner()
@@ -85,7 +86,7 @@ def test_board_plane_rms_with_subpixel_codes(imported):
 
 @pytest.fixture(scope="module")
 def why(imported, kamino) -> dict:
-    """bench.kamino410_plane.evidence on the imported view (about 20 s of CPU)."""
+    """pipeline.measure.board_evidence.evidence on the imported view (about 20 s of CPU)."""
     return evidence(imported, kamino)
 
 

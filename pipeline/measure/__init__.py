@@ -1,0 +1,3 @@
+"""Measurements that the benches report and the tests check, kept apart from the stages:
+a triangulated board's flatness (``board_plane``) and where its bow comes from
+(``board_evidence``)."""
