@@ -35,7 +35,6 @@ bun180 ends 58° away).
 
 from __future__ import annotations
 
-import gzip
 import json
 import sys
 import time
@@ -47,12 +46,14 @@ from capture.sim.truth import load_truth
 from pipeline import actions
 from pipeline.formats.ply import read_ply
 from pipeline.geometry import object_from_camera, transform
+from pipeline.importers.stanford_bunny import (CONF_CONVENTIONS, RING, RING_PAIRS, bunny_conf_lines, bunny_conf_poses,
+                                               load_bunny_scan)
+from pipeline.measure.pair_fit import PairFit
 
 ROOT = Path(__file__).resolve().parent.parent
 BUNNY = ROOT.parent / "shared" / "data" / "external" / "stanford_bunny_range_scans"
 #: Lever (mm) that turns a rotation (radians) into a length: about the bunny's radius.
 LEVER = 50.0
-RING = ["bun000", "bun045", "bun090", "bun180", "bun270", "bun315"]
 
 
 def registration_errors(session: Path) -> tuple[list[dict], float]:
@@ -84,89 +85,7 @@ def registration_errors(session: Path) -> tuple[list[dict], float]:
     return rows, seconds
 
 
-# -- the Stanford bunny ------------------------------------------------------------------------
-
-def load_bunny_scan(name: str, folder: Path = BUNNY, trim_px: int = 0) -> np.ndarray:
-    """(n, 3) points of one range scan in its scanner frame, mm (the files are in metres).
-
-    trim_px : drop the points within this many pixels of the range image's border (its outline
-    and the rims of its holes, 8-connected), read from the file's ``range_grid`` (512 × 400 cells,
-    row-major, 0 or 1 vertex each); 0 keeps every point.
-    """
-    with gzip.open(folder / f"{name}.ply.gz", "rt") as f:
-        count, cols, rows = 0, 0, 0
-        for line in f:
-            if line.startswith("obj_info num_cols"):
-                cols = int(line.split()[2])
-            if line.startswith("obj_info num_rows"):
-                rows = int(line.split()[2])
-            if line.startswith("element vertex"):
-                count = int(line.split()[2])
-            if line.startswith("end_header"):
-                break
-        lines = [next(f) for _ in range(count)]
-        points = np.array(" ".join(lines).split(), dtype=np.float64).reshape(count, 3) * 1000.0
-        if trim_px <= 0:
-            return points
-        cell = np.full(count, -1)
-        for c, line in enumerate(f):
-            w = line.split()
-            if w[0] != "0":
-                cell[int(w[1])] = c
-    from scipy.ndimage import binary_erosion
-
-    gridded = cell >= 0  # a vertex no grid cell names has no border to judge: dropped
-    seen = np.zeros(rows * cols, bool)
-    seen[cell[gridded]] = True
-    kept = binary_erosion(seen.reshape(rows, cols), np.ones((3, 3), bool), iterations=trim_px).ravel()
-    return points[gridded & kept[np.maximum(cell, 0)]]
-
-
-def quaternion_matrix(x: float, y: float, z: float, w: float) -> np.ndarray:
-    """(3, 3) the standard rotation matrix of the unit quaternion w + xi + yj + zk."""
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
-
-
-def bunny_conf_lines(folder: Path = BUNNY) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """bun.conf's ``bmesh`` lines as {scan: (t (3,) mm, the four quaternion fields (4,) as written)}."""
-    out = {}
-    for line in (folder / "bun.conf").read_text().splitlines():
-        w = line.split()
-        if w and w[0] == "bmesh":
-            out[w[1].removesuffix(".ply")] = (np.array(w[2:5], dtype=float) * 1000.0, np.array(w[5:9], dtype=float))
-    return out
-
-
-def _conf(t: np.ndarray, q: np.ndarray) -> np.ndarray:
-    from pipeline.register.rigid import rigid
-
-    return rigid(quaternion_matrix(*q).T, t)
-
-
-#: bun.conf's pose convention (SOURCE.md, first) and the alternatives it is checked against:
-#: scan→world 4x4 from (t mm, quaternion fields f).
-CONF_CONVENTIONS = {
-    "p_w = Rᵀ·p + t (SOURCE.md)": _conf,
-    "p_w = R·p + t": lambda t, f: _conf(t, f * [-1, -1, -1, 1]),
-    "p_w = R·(p − t) (inverse of the first)": lambda t, f: _inverse(_conf(t, f)),
-    "p_w = Rᵀ·(p − t) (inverse of the second)": lambda t, f: _inverse(_conf(t, f * [-1, -1, -1, 1])),
-    "(w, x, y, z) order, p_w = Rᵀ·p + t": lambda t, f: _conf(t, f[[1, 2, 3, 0]]),
-    "(w, x, y, z) order, p_w = R·p + t": lambda t, f: _conf(t, f[[1, 2, 3, 0]] * [-1, -1, -1, 1]),
-}
-
-
-def _inverse(T: np.ndarray) -> np.ndarray:
-    from pipeline.register.rigid import invert
-
-    return invert(T)
-
-
-def bunny_conf_poses(folder: Path = BUNNY) -> dict[str, np.ndarray]:
-    """bun.conf as 4x4 scan→world poses in mm: p_world = Rᵀ·p_scan + t, R from (x, y, z, w) (SOURCE.md)."""
-    return {name: _conf(t, q) for name, (t, q) in bunny_conf_lines(folder).items()}
-
+# -- the Stanford bunny (read by pipeline.importers.stanford_bunny) ----------------------------
 
 def perturbed(true: np.ndarray, rng: np.random.Generator, degrees: float = 5.0, mm: float = 5.0) -> np.ndarray:
     """Poses (N, 4, 4): every pose but the first moved by ``degrees`` and ``mm`` in random directions."""
@@ -219,8 +138,8 @@ def bunny(starts: int = 8) -> None:
     from pipeline.register.adjust import match_stats
     from pipeline.register.rigid import displacement_rms, invert, rotation_angle_deg, twist_between
 
-    conf = bunny_conf_poses()
-    points = [load_bunny_scan(n) for n in RING]
+    conf = bunny_conf_poses(BUNNY)
+    points = [load_bunny_scan(n, BUNNY) for n in RING]
     scans = [Scan.build(p) for p in points]
     true = np.stack([conf[n] for n in RING])
     every = [s.sample(10 ** 6, np.random.default_rng(0)) for s in scans]
@@ -274,46 +193,6 @@ def bunny(starts: int = 8) -> None:
 
 
 # -- a second opinion: Open3D, and bun.conf's convention ----------------------------------
-
-#: The ring's pairs: each scan with the next, bun315 with bun000 (the loop closure).
-RING_PAIRS = [(k, (k + 1) % len(RING)) for k in range(len(RING))]
-
-
-class PairFit:
-    """The common measure of how well posed scans fit, independent of any registration's rules.
-
-    For each pair (i, j), every point of i placed in j's frame and every point of j in i's,
-    the nearest point of the other scan within ``distance`` mm, the residual along that
-    point's normal (PCA, 12 neighbours); no rim rule, no normal test, no weights.
-    points : list of (n_k, 3) mm, scanner frames.
-    """
-
-    def __init__(self, points: list[np.ndarray], distance: float = 1.0):
-        from scipy.spatial import cKDTree
-
-        from pipeline.register.normals import estimate_normals_pca
-
-        self.points, self.distance = points, distance
-        self.trees = [cKDTree(p) for p in points]
-        self.normals = [estimate_normals_pca(p, 12, tree=t) for p, t in zip(points, self.trees)]
-
-    def __call__(self, poses: np.ndarray, pairs=RING_PAIRS) -> dict[tuple[int, int], tuple[float, float]]:
-        """{pair: (share of both scans' points matched, RMS point-to-plane residual mm)} at ``poses`` (N, 4, 4)."""
-        from pipeline.register.rigid import invert
-
-        out = {}
-        for i, j in pairs:
-            sq, hit, total = 0.0, 0, 0
-            for s, t in ((i, j), (j, i)):
-                rel = invert(poses[t]) @ poses[s]
-                P = self.points[s] @ rel[:3, :3].T + rel[:3, 3]
-                d, idx = self.trees[t].query(P, distance_upper_bound=self.distance, workers=-1)
-                ok = np.isfinite(d)
-                r = np.einsum("ij,ij->i", P[ok] - self.points[t][idx[ok]], self.normals[t][idx[ok]])
-                sq, hit, total = sq + float(r @ r), hit + int(ok.sum()), total + len(P)
-            out[(i, j)] = (hit / total, float(np.sqrt(sq / hit)) if hit else float("nan"))
-        return out
-
 
 def open3d_multiway(points: list[np.ndarray], start: np.ndarray, distances=(20.0, 10.0, 5.0, 2.0, 1.0),
                     kernel: float | None = None) -> np.ndarray:
@@ -382,9 +261,9 @@ def bunny_open3d(starts: int = 8) -> None:
     from pipeline.register.adjust import match_stats
 
     names = RING
-    points = [load_bunny_scan(n) for n in names]
+    points = [load_bunny_scan(n, BUNNY) for n in names]
     fit = PairFit(points)
-    lines = bunny_conf_lines()
+    lines = bunny_conf_lines(BUNNY)
     header = "".join(f" {n:>14}" for n in names[1:])
 
     print("bun.conf's convention: each reading's ring pairs at ≤ 1 mm (PairFit, mean over the 6 pairs) and the "
@@ -399,7 +278,7 @@ def bunny_open3d(starts: int = 8) -> None:
               f"{np.nanmean([r for _, r in stats.values()]) * 1e3:5.0f} µm; median "
               + " ".join(f"{m:.2f}" for m in med))
 
-    conf = bunny_conf_poses()
+    conf = bunny_conf_poses(BUNNY)
     true = np.stack([conf[n] for n in names])
     scans = [Scan.build(p) for p in points]
     params = bunny_params()
@@ -468,16 +347,16 @@ BUNNY_VARIANTS = {
 def bunny_variants() -> None:
     from pipeline.register import RegisterParams, Scan, register_views
 
-    conf = bunny_conf_poses()
+    conf = bunny_conf_poses(BUNNY)
     true = np.stack([conf[n] for n in RING])
-    points = [load_bunny_scan(n) for n in RING]
+    points = [load_bunny_scan(n, BUNNY) for n in RING]
     start = perturbed(true, np.random.default_rng(1))  # the first start of --bunny
     print("Ring scans from the first start of --bunny; per scan against bun.conf, rotation ° / translation mm "
           "(translation: RMS over the scan's untrimmed points)")
     print(f"  {'':40}" + "".join(f" {n:>14}" for n in RING[1:]) + "  kept   CPU s")
     trimmed = {}
     for label, (trim, pca, changes) in BUNNY_VARIANTS.items():
-        pts = trimmed.setdefault(trim, [load_bunny_scan(n, trim_px=trim) for n in RING] if trim else points)
+        pts = trimmed.setdefault(trim, [load_bunny_scan(n, BUNNY, trim_px=trim) for n in RING] if trim else points)
         t = time.process_time()
         scans = [Scan.build(p, pca_neighbours=pca) for p in pts]
         base = bunny_params().model_dump()
@@ -487,7 +366,7 @@ def bunny_variants() -> None:
         print(_row(label, _distance(poses, true, points)) + f"  {kept:4.0%}  {time.process_time() - t:5.1f}")
     for trim in (0, 8):
         t = time.process_time()
-        pts = trimmed.setdefault(trim, [load_bunny_scan(n, trim_px=trim) for n in RING] if trim else points)
+        pts = trimmed.setdefault(trim, [load_bunny_scan(n, BUNNY, trim_px=trim) for n in RING] if trim else points)
         # From bun.conf over the fine levels only: trimmed, Open3D's coarse levels lose the pair 090-180.
         poses = open3d_multiway(pts, true, distances=(2.0, 1.0))
         print(_row(f"Open3D from bun.conf, 2 → 1 mm, trim {trim} px", _distance(poses, true, points))

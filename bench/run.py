@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.accuracy import cloud_accuracy
+from capture.sim.accuracy import cloud_accuracy
 from capture.sim.params import SimRigParams
 from capture.sim.truth import load_truth, truth_dir
 from pipeline import actions

@@ -2,45 +2,12 @@
 
 from __future__ import annotations
 
-import os
-import shutil
 from pathlib import Path
 
 import pytest
+from support import EXTERNAL, SAMPLE, copy_session, require_external
 
-from capture.sim.truth import truth_dir
 from pipeline import actions
-
-ROOT = Path(__file__).resolve().parent.parent
-SESSIONS = ROOT / "sessions"
-SAMPLE = SESSIONS / "sample-bust"
-#: Third-party test data, read in place (read-only in CI): ``../shared/data/external``.
-EXTERNAL = Path(os.environ.get("P3D_EXTERNAL_DATA", ROOT.parent / "shared" / "data" / "external"))
-
-
-def copy_session(src: Path, dst: Path, with_work: bool = False, with_truth: bool = False) -> Path:
-    """Copy a session (never touching the original); optionally its work/ and its truth."""
-    ignore = None if with_work else shutil.ignore_patterns("work", "exports")
-    shutil.copytree(src, dst, ignore=ignore)
-    if with_truth:
-        shutil.copytree(truth_dir(src), truth_dir(dst))
-    return dst
-
-
-def require_external(*parts: str) -> Path:
-    """A folder of the shared third-party data, read in place.
-
-    Absent (a clone outside this workspace): the test is skipped with a message naming the
-    folder. Under ``CI=true`` the data is promised beside the clone, so its absence fails.
-    """
-    folder = EXTERNAL.joinpath(*parts)
-    if not folder.is_dir():
-        message = (f"third-party test data not found: {folder} "
-                   f"(put ../shared beside the clone or set P3D_EXTERNAL_DATA)")
-        if os.environ.get("CI", "").lower() == "true":
-            pytest.fail(message)
-        pytest.skip(message)
-    return folder
 
 
 @pytest.fixture(scope="session")

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bench.accuracy import cloud_accuracy
+from capture.sim.accuracy import cloud_accuracy
 
 
 @pytest.fixture(scope="module")
@@ -48,7 +48,7 @@ def test_the_lit_surface_is_covered(rows):
 def test_line_centre_points_lie_where_the_true_column_is_whole():
     from types import SimpleNamespace
 
-    from bench.accuracy import line_centre_points
+    from capture.sim.accuracy import line_centre_points
 
     # A plane seen by 10 x 3 pixels 0.2 mm apart; u = 0.4 i + 0.1 crosses columns 1, 2, 3 at
     # i = 2.25, 4.75, 7.25. Between i = 4 and 5 the surface steps 2 mm back: no point there.

@@ -258,7 +258,7 @@ def test_board_partly_outside_the_projector(calib_session, tmp_path):
 
 
 def test_scan_session_is_refused(tmp_path):
-    from conftest import SAMPLE
+    from support import SAMPLE
 
     msg = _fails(SAMPLE, tmp_path)
     assert "session.json [kind]" in msg and "calibration session" in msg

@@ -14,9 +14,8 @@ import ezdxf
 import numpy as np
 import pytest
 import trimesh
-from conftest import copy_session
+from support import TEXT_TOL, assert_same_triangles, assimp_mesh, copy_session, f32_tol, gmsh_points
 from stl import mesh as stl_mesh
-from test_formats import TEXT_TOL, assert_same_triangles, assimp_mesh, f32_tol, gmsh_points
 from typer.testing import CliRunner
 
 from pipeline import actions

@@ -7,16 +7,13 @@ assimp (3DS). Counts and coordinates are compared with the tolerance of what was
 from __future__ import annotations
 
 import re
-import shutil
-import subprocess
-from pathlib import Path
 
 import ezdxf
 import numpy as np
 import pytest
 import trimesh
-from scipy.spatial import cKDTree
 from stl import mesh as stl_mesh
+from support import TEXT_TOL, assert_same_triangles, assimp_mesh, f32_tol, gmsh_points
 
 from pipeline.formats import text
 from pipeline.formats.dxf import write_dxf
@@ -26,13 +23,6 @@ from pipeline.formats.ply import write_ply
 from pipeline.formats.stl import write_stl
 from pipeline.formats.tds import LIMIT, morton_order, split_faces, write_3ds
 from pipeline.formats.xyz import write_xyz
-
-TEXT_TOL = 5e-7 + 1e-9  # half the last of 6 decimals, mm
-
-
-def f32_tol(values: np.ndarray) -> float:
-    """Half a float32 step at the largest coordinate, mm."""
-    return float(np.spacing(np.float32(np.abs(values).max())))
 
 
 # -- fixtures and independent-reader helpers --------------------------------------------------
@@ -69,53 +59,6 @@ def grid_mesh(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
                             np.column_stack([corner, corner + n + 1, corner + n])])
     perm = rng.permutation(len(vertices))
     return vertices[perm], np.argsort(perm)[faces][rng.permutation(len(faces))]
-
-
-def canonical(faces: np.ndarray) -> np.ndarray:
-    """Triangles rotated to start at their smallest index (orientation kept), rows sorted."""
-    faces = np.asarray(faces)
-    shift = np.argmin(faces, axis=1)
-    rolled = faces[np.arange(len(faces))[:, None], (shift[:, None] + np.arange(3)) % 3]
-    return rolled[np.lexsort(rolled.T[::-1])]
-
-
-def assert_same_triangles(vertices, faces, read_vertices, read_faces, tol):
-    """Every read triangle is one of ours, corner for corner and in the same orientation, and
-    every one of ours is read: the read corners are matched to our vertices by position."""
-    distance, index = cKDTree(vertices).query(read_vertices)
-    assert distance.max() <= tol, distance.max()
-    assert len(read_faces) == len(faces)
-    assert np.array_equal(canonical(index[read_faces]), canonical(faces))
-
-
-def assimp_mesh(path: Path, tmp_path: Path) -> tuple[np.ndarray, np.ndarray, str]:
-    """Vertices and faces as Debian's assimp reads ``path`` (converted to OBJ, loaded by trimesh),
-    and assimp's ``info`` text. DXF and 3DS come back in our frame: assimp turns their z-up into its
-    own y-up, (x, y, z) → (x, z, −y), which is undone here."""
-    if shutil.which("assimp") is None:
-        pytest.fail("the assimp command (Debian package assimp-utils) is needed to read 3DS and DXF back")
-    out = tmp_path / f"{path.stem}-assimp.obj"
-    subprocess.run(["assimp", "export", str(path), str(out)], check=True, capture_output=True)
-    info = subprocess.run(["assimp", "info", str(path)], check=True, capture_output=True, text=True).stdout
-    read = trimesh.load(out, force="mesh", process=False)
-    vertices = np.asarray(read.vertices)
-    if path.suffix.lower() in (".dxf", ".3ds"):
-        vertices = np.column_stack([vertices[:, 0], -vertices[:, 2], vertices[:, 1]])
-    return vertices, np.asarray(read.faces), info
-
-
-def gmsh_points(path: Path) -> np.ndarray:
-    """The points OpenCASCADE (through gmsh) reads from an IGES file, in its entity order."""
-    import gmsh
-
-    gmsh.initialize(["-noenv"], readConfigFiles=False)
-    try:
-        gmsh.option.setNumber("General.Terminal", 0)
-        gmsh.model.occ.importShapes(str(path))
-        gmsh.model.occ.synchronize()
-        return np.array([gmsh.model.getValue(0, tag, []) for _, tag in gmsh.model.getEntities(0)])
-    finally:
-        gmsh.finalize()
 
 
 # -- numbers as text ----------------------------------------------------------------------------

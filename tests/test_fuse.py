@@ -14,63 +14,25 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import copy_session
 from scipy.spatial import cKDTree
+from support import copy_session, fuse_default, truth_surface, views_with_angles
 
-from capture.sim.truth import load_truth
 from pipeline import actions
 from pipeline.errors import StageError
 from pipeline.formats.ply import read_ply, write_ply
-from pipeline.fuse import (FuseParams, FusionSettings, WeightedCloud, find_pairs, fuse_into, fuse_views,
-                           load_poses, median_spacing, meet_in_the_middle, overlap_report, view_in_object_frame)
+from pipeline.fuse import (FusionSettings, WeightedCloud, find_pairs, fuse_into, fuse_views, load_poses,
+                           median_spacing, meet_in_the_middle, overlap_report)
 from pipeline.fuse.fusion import Accumulator, radius_neighbourhoods
 from pipeline.fuse.gravity import weighted_median
-from pipeline.geometry import object_from_camera
-from pipeline.metrics import SurfaceDistance
 
 
 # -- helpers ---------------------------------------------------------------------------
-
-_SURFACES: dict[tuple, SurfaceDistance] = {}
-
-
-def truth_surface(session: Path | str) -> SurfaceDistance:
-    """The true bust of a simulated session as a distance function, built once per test run.
-
-    Keyed by the mesh, not the session: the copies of the sample session share one bust
-    (rebuilt from its parameters, since the checked-in truth leaves object.ply out).
-    """
-    truth = load_truth(session)
-    own = truth.path / "object.ply"
-    key = (str(own),) if own.is_file() else ("bust", truth.params.mesh_spacing_mm)
-    if key not in _SURFACES:
-        mesh = truth.mesh()
-        _SURFACES[key] = SurfaceDistance(mesh.vertices, mesh.faces)
-    return _SURFACES[key]
-
-
-def views_with_angles(session: Path, angles: str = "true") -> list[WeightedCloud]:
-    """Every view's cloud in the object frame, placed by the true or the reported angles."""
-    truth = load_truth(session)
-    tt = truth.calibration.turntable
-    chosen = truth.true_angles_deg if angles == "true" else truth.reported_angles_deg
-    out = []
-    for v, angle in enumerate(chosen):
-        c = read_ply(session / "work" / "cloud" / f"view-{v:03d}.ply")
-        out.append(view_in_object_frame(c["points"], c["normals"], c.get("grey"),
-                                        object_from_camera(tt.origin_array, tt.axis_array, angle)))
-    return out
-
 
 def measure(session: Path, views: list[WeightedCloud], fused: np.ndarray) -> dict:
     surface = truth_surface(session)
     spacing = median_spacing(views[0].points)
     return overlap_report([c.points for c in views], [surface(c.points)[1] for c in views], fused,
                           surface(fused)[1], region_mm=2 * spacing, thickness_mm=4 * spacing)
-
-
-def fuse_default(views: list[WeightedCloud]):
-    return fuse_views(views, FusionSettings.from_params(FuseParams(), median_spacing(views[0].points)))
 
 
 @pytest.fixture(scope="module")

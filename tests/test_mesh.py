@@ -11,8 +11,7 @@ import json
 
 import numpy as np
 import pytest
-from conftest import copy_session
-from test_fuse import truth_surface
+from support import copy_session, truth_surface
 
 from capture.sim.truth import load_truth
 from pipeline import actions

@@ -18,26 +18,27 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import copy_session
+from support import copy_session, require_external
 
 from capture.sim.truth import load_truth
 from pipeline import actions
 from pipeline.errors import CalibrationError, SessionError, StageError
 from pipeline.formats.ply import read_ply, write_ply
 from pipeline.geometry import object_from_camera, transform, turntable_basis
+from pipeline.importers.stanford_bunny import CONF_CONVENTIONS, RING, RING_PAIRS, bunny_conf_lines
+from pipeline.importers.stanford_bunny import bunny_conf_poses as read_conf
+from pipeline.importers.stanford_bunny import load_bunny_scan as read_scan
+from pipeline.measure.pair_fit import PairFit
 from pipeline.register import (Axis, RegisterParams, Scan, TurntableModel, estimate_normals_pca, initial_poses,
                                kabsch, register_views, robust_weights, turntable_angle_deg)
 from pipeline.register.adjust import match_stats
 from pipeline.register.rigid import displacement_rms, rigid, rotation_angle_deg, rotation_from_vector, twist_between
 from pipeline.session import Session
-from tests.conftest import require_external
-
 
 
 def bunny_folder() -> Path:
     """The Stanford bunny's range scans, real data read in place (skipped when absent)."""
     return require_external("stanford_bunny_range_scans")
-RING = ["bun000", "bun045", "bun090", "bun180", "bun270", "bun315"]
 
 
 # -- helpers ---------------------------------------------------------------------------
@@ -381,15 +382,11 @@ def test_turntable_model_is_the_session_frame_and_its_basis_is_its_derivative():
 
 def load_bunny_scan(name: str) -> np.ndarray:
     """(n, 3) points of one range scan in its scanner frame, mm (the reader is the benchmark's)."""
-    from bench.registration import load_bunny_scan as read_scan
-
     return read_scan(name, bunny_folder())
 
 
 def bunny_conf_poses() -> dict[str, np.ndarray]:
     """bun.conf as 4x4 scan→world poses in mm (the reader is shared with the benchmark)."""
-    from bench.registration import bunny_conf_poses as read_conf
-
     return read_conf(bunny_folder())
 
 
@@ -444,8 +441,6 @@ def test_bun_conf_is_read_in_the_convention_that_makes_the_scans_overlap():
     # SOURCE.md's convention (p_w = Rᵀ·p + t, quaternion x, y, z, w) against the other readings of
     # the same lines (R or Rᵀ, the inverse or not, w first), each scored by the share of the ring
     # pairs' points with a neighbour within 1 mm (measured: 61 % against 1-14 % for every other).
-    from bench.registration import CONF_CONVENTIONS, RING_PAIRS, PairFit, bunny_conf_lines
-
     lines = bunny_conf_lines(bunny_folder())
     points = [load_bunny_scan(n) for n in RING]
     fit = PairFit(points, distance=1.0)

@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 import pytest
 import trimesh
-from conftest import copy_session
+from support import copy_session
 from typer.testing import CliRunner
 
 from pipeline import actions

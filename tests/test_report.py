@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import copy_session
+from support import copy_session
 from typer.testing import CliRunner
 
 from pipeline.formats.ply import read_ply, write_ply
@@ -212,7 +212,7 @@ def test_column_and_line_shift_maps():
 # -- truth ------------------------------------------------------------------------------------------
 
 def test_truth_figures_agree_with_the_accuracy_bench(report, simplified_sample):
-    from bench.accuracy import cloud_accuracy
+    from capture.sim.accuracy import cloud_accuracy
 
     t = report.truth
     assert t is not None and len(t.views) == len(report.summary.views)

@@ -15,7 +15,7 @@ import os
 import cv2
 import numpy as np
 import pytest
-from conftest import copy_session
+from support import copy_session
 
 from pipeline.formats.ply import write_ply
 from pipeline.report_html import ReportOptions, write_report

@@ -15,8 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import copy_session
-from test_fuse import fuse_default, truth_surface, views_with_angles
+from support import copy_session, fuse_default, truth_surface, views_with_angles
 
 from capture.sim.truth import load_truth
 from pipeline import actions

@@ -1,4 +1,6 @@
-"""Per-view accuracy of the clouds of a simulated session against its ground truth."""
+"""Per-view accuracy of the clouds of a simulated session against its ground truth
+(``bench/run.py`` reports it; the tests check it; ``python -m bench.accuracy SESSION``
+prints it)."""
 
 from __future__ import annotations
 
@@ -87,9 +89,3 @@ def cloud_accuracy(session_path: Path, coverage_radius_mm: float = 0.5, max_inci
         rows.append(row)
     return rows
 
-
-if __name__ == "__main__":
-    import sys
-
-    for r in cloud_accuracy(Path(sys.argv[1])):
-        print(r)
