@@ -20,6 +20,7 @@ import argparse
 import json
 import os
 import shutil
+import sys
 import time
 from pathlib import Path
 
@@ -27,6 +28,7 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
+from bench.results import Results, Target
 from capture.sim.calibration_session import capture_calibration_session, load_calibration_truth, merge_sessions
 from capture.sim.params import SimRigParams
 from capture.sim.truth import truth_dir
@@ -39,7 +41,9 @@ from pipeline.register.icp import kabsch
 from pipeline.session import Calibration, Intrinsics, Session
 
 ROOT = Path(__file__).resolve().parent.parent
-TARGETS = {"camera_rms": 0.1, "projector_rms": 0.15, "axis_deg": 0.05, "origin_mm": 0.1, "cloud_um": 20.0}
+#: The issue's targets (the default lens model's figures).
+TARGETS = [Target("camera_rms", "<=", 0.1), Target("projector_rms", "<=", 0.15), Target("axis_deg", "<=", 0.05),
+           Target("origin_mm", "<=", 0.1), Target("fused_um", "<=", 20.0)]
 
 
 def calibration_session(path: Path) -> Path:
@@ -161,7 +165,7 @@ def object_frame_difference(scan: Path, copy: Path, calibration: Path) -> dict[s
     return out
 
 
-def main() -> None:
+def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--calib", type=Path, default=ROOT / "build" / "bench" / "calib-11x8",
                     help="The calibration session (rendered there if missing).")
@@ -233,7 +237,14 @@ def main() -> None:
             for v, na, nb, rms, p99, rig in results[m][1]:
                 print(f"  view {v:03d}: {na} / {nb}, {rms:.2f}, {p99:.2f}, {rig:.2f}")
     (args.work / "results.json").write_text(json.dumps({m: results[m][0] for m in models}, indent=2))
+    # The README's figures are the default lens model's.
+    out = Results("calibration", "make bench-calibration", TARGETS)
+    for key, value in results[models[0]][0].items():
+        if isinstance(value, (int, float)):
+            out.figure(key, value)
+    out.figure("model", models[0])
+    return out.finish()
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -24,12 +24,14 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 import yaml
 
+from bench.results import Results
 from pipeline import actions
 
 NAMES = ["decode", "cloud", "register"]
@@ -98,7 +100,7 @@ def print_table(rows: list[dict]) -> None:
               f"**{r['to_cloud_s']:.1f}** | {r['busy_s']:.1f} | {r['computed']} | {r['left']} |", flush=True)
 
 
-def main() -> None:
+def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--width", type=int, default=1024, help="camera width of the moderate runs (4:3)")
     ap.add_argument("--views", type=int, default=8, help="views per capture")
@@ -126,7 +128,14 @@ def main() -> None:
         print_table(rows)
         if args.keep is None:
             shutil.rmtree(folder, ignore_errors=True)
+    results = Results("capture_overlap", "make bench-capture")
+    for r in rows:
+        how = r["how"].split()[0]  # "after (same views)": the full-resolution run's copy
+        results.figure(f"to_cloud_s_{r['width']}_{how}", r["to_cloud_s"])
+        if r["width"] == 2048:  # the README's: processing while capturing / after, same views
+            results.figure("overlap_s" if how == "process" else "after_s", r["to_cloud_s"])
+    return results.finish()
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -29,6 +29,7 @@ from typing import Callable
 
 import numpy as np
 
+from bench.results import Results, Target
 from bench.run import table
 from pipeline.formats.dxf import write_dxf
 from pipeline.formats.iges import write_iges
@@ -152,7 +153,7 @@ def read_obj(path, vertices, faces, **_):
     return len(read.faces), float(np.abs(read.vertices - vertices).max()) if same else float("inf")
 
 
-def main(argv: list[str] | None = None) -> None:
+def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--points", type=int, default=2_000_000, help="points in the cloud")
     parser.add_argument("--grid", type=int, default=709, help="mesh lattice side (2 (n-1)^2 triangles)")
@@ -191,6 +192,8 @@ def main(argv: list[str] | None = None) -> None:
         ("ply", "mesh.ply", lambda p: write_ply(p, vertices, faces=faces), read_ply_mesh, "trimesh", mesh),
     ]
     rows = []
+    written: list[tuple[str, float, float]] = []  # (format, write s, MB)
+    counts_equal, max_error = True, 0.0
     try:
         for fmt, name, write, read, reader, data in cases:
             path = work / name
@@ -213,19 +216,32 @@ def main(argv: list[str] | None = None) -> None:
                 rs = f"{time.perf_counter() - t:.1f}"
                 got = f"{n:,}" + ("" if n == expected else " MISSING")
                 err = f"{e * 1e3:.4f}" if np.isfinite(e) else "MISMATCH"
+                counts_equal &= n == expected
+                max_error = max(max_error, e * 1e3) if np.isfinite(e) else float("inf")
             rows.append([fmt, name, f"{expected:,}", f"{seconds:.2f}", f"{size:.0f}", f"{peak:.0f}", reader,
                          got, err, rs])
+            written.append((fmt, seconds, size))
             print(f"  {name}: {seconds:.2f} s, {size:.0f} MB", flush=True)
             if not args.out:
                 path.unlink()
+        results = Results("export", "make bench-stages", [Target("counts_equal", ">=", 1),
+                                                          Target("max_error_um", "<=", 0.01)])
         table(f"export: write time (best of {max(1, args.repeat)}), size and read-back",
               ["format", "file", "entities", "write s", "MB", "peak MB", "read back by", "read", "max error µm",
-               "read s"], rows)
+               "read s"], rows, results)
+        fastest, slowest = min(written, key=lambda w: w[1]), max(written, key=lambda w: w[1])
+        for key, value in (("counts_equal", int(counts_equal)), ("max_error_um", max_error),
+                           ("read_back", "all counts equal" if counts_equal else "counts differ"),
+                           ("fastest_s", fastest[1]), ("fastest_format", fastest[0].upper()),
+                           ("slowest_s", slowest[1]), ("slowest_format", slowest[0].upper()),
+                           ("slowest_mb", slowest[2])):
+            results.figure(key, value)
         if args.compare:
             compare(work, vertices, faces, max(1, args.repeat))
     finally:
         if not args.out:
             shutil.rmtree(work, ignore_errors=True)
+    return results.finish()
 
 
 def compare(work: Path, vertices: np.ndarray, faces: np.ndarray, repeat: int = 1) -> None:
@@ -258,4 +274,4 @@ def compare(work: Path, vertices: np.ndarray, faces: np.ndarray, repeat: int = 1
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -26,12 +26,14 @@ import json
 import os
 import shutil
 import statistics
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
+from bench.results import Results, Target
 from capture.sim.truth import load_truth, truth_dir
 from pipeline import actions
 from pipeline.formats.ply import read_ply
@@ -113,7 +115,7 @@ def quality(session: Path, sets: list[str] = ()) -> list[tuple[str, dict]]:
             ("stage output vs views at registered poses", report(signed_reg, views_reg, stage, stage_signed))]
 
 
-def main() -> None:
+def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("source", nargs="?", type=Path, default=ROOT / "build" / "bench" / "full-8v")
     ap.add_argument("--repeat", type=int, default=3)
@@ -122,6 +124,7 @@ def main() -> None:
     ap.add_argument("--set", dest="sets", action="append", default=[],
                     help="a parameter override for the timed runs, e.g. fuse.radius_spacings=1.5 (repeatable)")
     args = ap.parse_args()
+    results = Results("fuse_simplify", "make bench-stages", [Target("total_best_s", "<=", 10.0)])
     with tempfile.TemporaryDirectory(prefix="p3d-bench-") as tmp:
         session = copy_without_images(args.source, Path(tmp) / args.source.name)
         t, cpu = timings(session, args.repeat, args.sets)
@@ -135,6 +138,11 @@ def main() -> None:
         total = [sum(x) for x in zip(*t.values())]
         total_cpu = [sum(x) for x in zip(*cpu.values())]
         print(f"{'total':10} {min(total):7.2f} {statistics.median(total):9.2f} {min(total_cpu):13.2f}   target ≤ 10 s")
+        results.figure("total_best_s", min(total))
+        results.figure("total_median_s", statistics.median(total))
+        results.figure("repeat", args.repeat)
+        for s in STAGES:
+            results.figure(f"{s}_best_s", min(t[s]))
         stamp = json.loads((session / "work" / "fuse" / "stage.stamp.json").read_text())["metrics"]
         print(f"fuse (last run): {stamp['points_in']:,} points in, {stamp['points']:,} out, "
               f"phases {stamp['seconds']}, per step " + ", ".join(f"{s['seconds']:.2f}" for s in stamp["steps"]))
@@ -152,14 +160,19 @@ def main() -> None:
             print(f"{'case':44} {'best view':>9} {'fused':>6} {'thick before→after':>19} "
                   f"{'patch ratio med/p95/max':>24} {'worse':>6} {'noise σ':>7} {'worse > 2σ':>10}"
                   f" {'vs best view: med':>17} {'worse':>6} {'> 2σ':>5}")
-            for name, m in quality(session, args.sets):
+            for k, (name, m) in enumerate(quality(session, args.sets)):
+                if k == 0:  # the README's: fusion alone, views at the true poses
+                    for key in ("rms_best_view_um", "rms_fused_um", "thickness_before_um", "thickness_after_um"):
+                        results.figure(key, m[key])
+                    results.figure("patch_worse_beyond_noise_pct", 100 * m["patch_share_worse_beyond_noise"])
                 print(f"{name:44} {m['rms_best_view_um']:9.1f} {m['rms_fused_um']:6.1f} "
                       f"{m['thickness_before_um']:9.1f} → {m['thickness_after_um']:5.1f}   "
                       f"{m['patch_ratio_median']:6.2f} / {m['patch_ratio_p95']:4.2f} / {m['patch_ratio_max']:4.2f}    "
                       f"{m['patch_share_worse']:5.0%} {m['patch_ratio_noise']:7.3f} "
                       f"{m['patch_share_worse_beyond_noise']:10.0%} {m['patch_vs_best_view_median']:17.2f} "
                       f"{m['patch_vs_best_view_share_worse']:6.0%} {m['patch_vs_best_view_share_worse_beyond_noise']:5.0%}")
+    return results.finish()
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -34,6 +34,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from bench.results import Results, Target
 from pipeline.calibrate.colrow import decode_colrow_files
 from pipeline.geometry import undistort_normalized
 from pipeline.importers.kamino410 import import_kamino410
@@ -167,7 +168,13 @@ def main(argv: list[str] | None = None) -> int:
     print("target: plane RMS <= 1 (SOURCE.md: 3.3 with integer codes)")
     if ev is not None:
         print_evidence(ev)
-    return 0
+    out = Results("kamino410", "python -m bench.kamino410_plane", [Target("edges_plane_rms", "<=", 1.0)])
+    for name, r in results.items():
+        for key in ("plane_rms", "quadric_rms", "smooth_rms", "median_z", "points"):
+            out.figure(f"{name.replace(' ', '_')}_{key}", r[key])
+    if ev is not None:
+        out.figure("corners_out_of_plane", ev["corners_out_of_plane"])
+    return out.finish()
 
 
 def print_evidence(ev: dict) -> None:

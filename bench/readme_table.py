@@ -31,7 +31,7 @@ ROWS: list[tuple[str, str, str]] = [
      "{run[median_um_worst]:.1f} / {run[rms_um_worst]:.1f} µm (`--profile precise`, view 000: "
      "{run[precise_view0_median_um]:.1f} / {run[precise_view0_rms_um]:.1f} µm)",
      "≤ 15 / ≤ 30 µm"),
-    ("points farther than 0.5 mm", "{run[beyond_pct_worst]:g} %", "≤ 0.1 %"),
+    ("points farther than 0.5 mm", "{run[beyond_pct_worst]:.3g} %", "≤ 0.1 %"),
     ("completeness of the lit, visible surface (of the part within 75° of both devices); the most a perfect "
      "decoder of this pattern set reaches (lines one projector column apart)",
      "{run[completeness_pct_min]:.1f}–{run[completeness_pct_max]:.1f} % ({run[completeness_facing_pct_min]:.1f}–"
@@ -83,19 +83,19 @@ ROWS: list[tuple[str, str, str]] = [
      "≤ 40 µm; ≥ 98 %; ≤ 30 s"),
     ("export of a 2 M-point cloud and a 1 M-face mesh, every format read back by another reader",
      "{export[read_back]}, ≤ {export[max_error_um_bound]:g} µm off; {export[fastest_s]:.2f} s "
-     "({export[fastest_format]}) … {export[slowest_s]:.1f} s ({export[slowest_format]}, {export[slowest_peak_mb]:.0f} "
+     "({export[fastest_format]}) … {export[slowest_s]:.1f} s ({export[slowest_format]}, {export[slowest_mb]:.0f} "
      "MB) a file",
      "no truncation"),
     ("render: 18 previews + contact sheet of a 1 M-face mesh and 1 M points", "{render[total_s]:.1f} s", "—"),
     ("calibration (11 × 8 board, 25 poses): camera / projector reprojection RMS; turntable axis / origin",
-     "{calibration[camera_rms_px]:.3f} / {calibration[projector_rms_px]:.3f} px; "
-     "{calibration[axis_error_deg]:.3f}° / {calibration[origin_error_mm]:.3f} mm",
+     "{calibration[camera_rms]:.3f} / {calibration[projector_rms]:.3f} px; "
+     "{calibration[axis_deg]:.3f}° / {calibration[origin_mm]:.3f} mm",
      "≤ 0.1 / 0.15 px; 0.05° / 0.1 mm"),
     ("fused clouds (object frame) with the recovered calibration vs the true one; camera-frame clouds (after a "
      "rigid fit)",
-     "{calibration[fused_rms_um]:.1f} µm RMS ({calibration[fused_true_surface_um]:.1f} / "
-     "{calibration[fused_true_surface_true_calibration_um]:.1f} µm from the true surface); "
-     "{calibration[camera_frame_um]:.0f} µm ({calibration[camera_frame_rigid_um]:.1f} µm)",
+     "{calibration[fused_um]:.1f} µm RMS ({calibration[truth_true_cal_um]:.1f} / "
+     "{calibration[truth_recovered_cal_um]:.1f} µm from the true surface); "
+     "{calibration[cloud_um]:.0f} µm ({calibration[cloud_rigid_um]:.1f} µm)",
      "≤ 20 µm"),
     ("real kamino410 board: plane RMS, integer → sub-pixel codes",
      "{kamino410[integer_plane_rms]:.2f} → {kamino410[edges_plane_rms]:.2f} units (the rest is the reference "

@@ -27,12 +27,14 @@ Open3D is a benchmark-only extra (``pip install .[bench]``), never a dependency 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 from scipy.spatial import cKDTree
 
+from bench.results import Results, Target
 from capture.sim.truth import load_truth
 from pipeline.formats.ply import read_ply
 from pipeline.register import FreeModel, RegisterParams, Scan, initial_poses, run_icp
@@ -94,7 +96,7 @@ def open3d_icp(a, b, start_rel: np.ndarray, distance: float, iterations: int) ->
     return np.asarray(result.transformation), time.perf_counter() - t
 
 
-def main() -> None:
+def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("session", nargs="?", type=Path, default=ROOT / "build" / "bench" / "full-8v")
     ap.add_argument("--views", type=int, nargs=2, default=[0, 1])
@@ -140,15 +142,21 @@ def main() -> None:
     header = f"{'method':8} {'iterations':>10} {'time s':>7} {'RMS µm':>7} {'matched':>7} {'rot err °':>9} {'trans err µm':>12}"
     print(header)
     print("-" * len(header))
+    results = Results("register_vs_open3d", "make bench-stages", [Target("ours_over_open3d", "<=", 1.0)])
     for name, rows in runs.items():
         reached = next((r for r in rows if r[2] <= common), rows[-1])
         k, sec, rms, share, rot, trans = reached
         print(f"{name:8} {k:>10} {sec:7.3f} {rms:7.2f} {share:7.1%} {rot:9.4f} {trans * 1e3:12.1f}")
+        for key, value in (("s", sec), ("iterations", k), ("rms_um", rms), ("rotation_deg", rot),
+                           ("translation_um", trans * 1e3)):
+            results.figure(f"{name}_{key}", value)
+    results.figure("ours_over_open3d", results.figures["ours_s"] / results.figures["open3d_s"])
     print("\nEvery iteration count (time s / RMS µm / rotation error ° / translation error µm):")
     for name, rows in runs.items():
         print(f"  {name}: " + "; ".join(f"{k}: {sec:.2f}/{rms:.2f}/{rot:.4f}/{trans * 1e3:.1f}"
                                         for k, sec, rms, _, rot, trans in rows))
+    return results.finish()
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

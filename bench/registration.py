@@ -133,7 +133,10 @@ def weak_directions(scans, samples, poses, pairs, view: int, params) -> tuple[np
     return vals, vecs
 
 
-def bunny(starts: int = 8) -> None:
+def bunny(starts: int = 8) -> int:
+    """The ring from perturbed starts (module docstring); the first setting's figures go to
+    ``build/bench/results/bunny.json``; returns 1 when they miss the issue's targets."""
+    from bench.results import Results, Target
     from pipeline.register import Scan, register_views
     from pipeline.register.adjust import match_stats
     from pipeline.register.rigid import displacement_rms, invert, rotation_angle_deg, twist_between
@@ -147,7 +150,9 @@ def bunny(starts: int = 8) -> None:
           "seconds per registration on this machine (2 shared cores: noisy)")
     print(f"{'setting':28} {'s':>5} {'failed':>6} {'worst vs bun.conf ° / mm':>25} {'spread over starts ° / mm':>26}"
           f" {'mean pair RMS µm':>16}")
-    for label, changes in BUNNY_SETTINGS.items():
+    results = Results("bunny", "python -m bench.registration --bunny",
+                      [Target("conf_rotation_deg", "<=", 0.1), Target("conf_translation_mm", "<=", 0.2)])
+    for number, (label, changes) in enumerate(BUNNY_SETTINGS.items()):
         params = bunny_params(**changes)
         rng = np.random.default_rng(1)
         solutions, seconds = [], []
@@ -171,6 +176,11 @@ def bunny(starts: int = 8) -> None:
         print(f"{label:28} {np.median(seconds):5.1f} {int((~good).sum()):>3}/{starts:<2} "
               f"{rot[good].max():13.3f} / {tr[good].max():.3f}     {spread_r:13.5f} / {spread_t:.5f}"
               f" {np.mean([r for _, r in stats.values()]) * 1e3:16.2f}")
+        if number == 0:  # the README's: the first setting
+            for key, value in (("setting", label), ("spread_deg", spread_r), ("spread_mm", spread_t),
+                               ("conf_rotation_deg", rot[good].max()), ("conf_translation_mm", tr[good].max()),
+                               ("failed_starts", int((~good).sum())), ("starts", starts)):
+                results.figure(key, value)
     print(f"\nper scan, {label}: worst over the starts against bun.conf (° / mm)")
     print("  " + ", ".join(f"{n} {rot[good][:, k].max():.3f} / {tr[good][:, k].max():.3f}" for k, n in enumerate(RING)))
     for name, poses in (("ours", ref), ("bun.conf", true)):
@@ -190,6 +200,7 @@ def bunny(starts: int = 8) -> None:
         print(f"  {RING[k]}: {rotation_angle_deg(rel[:3, :3]):.3f}°, |Δ| {np.linalg.norm(d):.3f} mm at the lever;"
               f" eigenvalues {' '.join(f'{v:.3g}' for v in vals)}; share of Δ² along the two weakest "
               f"{np.sum(coeff[:2] ** 2):.0%}, the weakest {coeff[0] ** 2:.0%}")
+    return results.finish()
 
 
 # -- a second opinion: Open3D, and bun.conf's convention ----------------------------------
@@ -374,8 +385,10 @@ def bunny_variants() -> None:
 
 
 if __name__ == "__main__":
-    if sys.argv[1] in ("--bunny", "--bunny-open3d"):
-        (bunny if sys.argv[1] == "--bunny" else bunny_open3d)(int(sys.argv[2]) if len(sys.argv) > 2 else 8)
+    if sys.argv[1] == "--bunny":
+        sys.exit(bunny(int(sys.argv[2]) if len(sys.argv) > 2 else 8))
+    elif sys.argv[1] == "--bunny-open3d":
+        bunny_open3d(int(sys.argv[2]) if len(sys.argv) > 2 else 8)
     elif sys.argv[1] == "--bunny-variants":
         bunny_variants()
     else:

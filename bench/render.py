@@ -11,11 +11,13 @@ wall clock mostly measures the other processes.
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 
 import numpy as np
 import trimesh
 
+from bench.results import Results
 from bench.run import table
 from capture.sim.bust import make_bust_mesh
 from pipeline.render.params import RenderParams
@@ -32,7 +34,7 @@ def inputs(spacing_mm: float, n_points: int) -> tuple[Mesh, Cloud]:
     return mesh, Cloud(np.asarray(points), normals, None, "sampled")
 
 
-def main() -> None:
+def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--spacing", type=float, default=0.43, help="mesh spacing of the bust, mm (0.43: 1.04 M faces)")
     parser.add_argument("--points", type=int, default=1_000_000, help="points sampled on the bust")
@@ -53,10 +55,16 @@ def main() -> None:
     rows += [["contact sheet", f"{wall['sheet']:.2f}", f"{cpu_s['sheet']:.2f}", ""],
              [f"all: {len(result.pictures)} pictures + sheet, PNG encoding included", f"{total:.2f}",
               f"{total_cpu:.2f}", ""]]
+    results = Results("render", "make bench-stages")
+    peak = peak_rss_mb()
     table(f"render: {len(mesh.faces)} faces, {len(cloud.points)} points, {params.width}x{params.height}, "
-          f"{n} viewpoints (peak memory {peak_rss_mb():.0f} MB)",
-          ["what", "wall s", "CPU s", "per picture, wall / CPU"], rows)
+          f"{n} viewpoints (peak memory {peak:.0f} MB)",
+          ["what", "wall s", "CPU s", "per picture, wall / CPU"], rows, results)
+    for key, value in (("total_s", total), ("total_cpu_s", total_cpu), ("pictures", len(result.pictures)),
+                       ("faces", len(mesh.faces)), ("points", len(cloud.points)), ("peak_mb", peak)):
+        results.figure(key, value)
+    return results.finish()
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -12,9 +12,12 @@ the viewer's first drawn frame, in a fresh profile each run.
 from __future__ import annotations
 
 import argparse
+import sys
 import tempfile
 import time
 from pathlib import Path
+
+from bench.results import Results, Target
 
 ROOT = Path(__file__).resolve().parent.parent
 SIZE_TARGET_MB = 30.0
@@ -53,7 +56,7 @@ def open_times(path: Path, runs: int) -> list[dict]:
     return out
 
 
-def main() -> None:
+def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("session", nargs="?", default=str(ROOT / "build" / "bench" / "full-8v"))
     ap.add_argument("--runs", type=int, default=3, help="How many times to open the page.")
@@ -94,7 +97,14 @@ def main() -> None:
     print(f"| console errors | {len(errors)} | 0 |")
     for e in errors:
         print("  ", e)
+    results = Results("report", "make bench-stages", [Target("size_mb", "<", SIZE_TARGET_MB),
+                                                      Target("open_s", "<", OPEN_TARGET_S),
+                                                      Target("console_errors", "<=", 0)])
+    for key, value in (("size_mb", size_mb), ("open_s", median("drawn_s")), ("load_s", median("load_s")),
+                       ("build_s", build_s), ("console_errors", len(errors)), ("runs", len(runs))):
+        results.figure(key, value)
+    return results.finish()
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -34,7 +34,7 @@ FRESH = ROOT / "build" / "bench" / "results"
 
 @dataclass(frozen=True)
 class Target:
-    """A figure's bound: ``figure op limit`` must hold (op ``<=`` or ``>=``)."""
+    """A figure's bound: ``figure op limit`` must hold (op ``<=``, ``<``, ``>=`` or ``>``)."""
 
     figure: str
     op: str
@@ -45,6 +45,10 @@ class Target:
             return value <= self.limit
         if self.op == ">=":
             return value >= self.limit
+        if self.op == "<":
+            return value < self.limit
+        if self.op == ">":
+            return value > self.limit
         raise ValueError(f"unknown comparison {self.op!r}")
 
 

@@ -15,11 +15,13 @@ seconds of one PCA simplification (``time.process_time``, all threads).
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+from bench.results import Results
 from capture.sim.truth import load_truth
 from pipeline.formats.ply import read_ply
 from pipeline.metrics import SurfaceDistance
@@ -36,13 +38,14 @@ def voxel_labels_shifted(points: np.ndarray, size: float, offset: np.ndarray) ->
     return np.unique((cell[:, 0] << 42) | (cell[:, 1] << 21) | cell[:, 2], return_inverse=True)[1].reshape(-1)
 
 
-def main() -> None:
+def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("session", nargs="?", type=Path, default=ROOT / "build" / "bench" / "full-8v")
     ap.add_argument("--fused", type=Path, default=None)
     ap.add_argument("--ratios", type=float, nargs="+", default=[0.1, 0.25, 0.5])
     ap.add_argument("--seeds", type=int, default=3)
     args = ap.parse_args()
+    results = Results("simplify_detail", "python -m bench.simplify_detail")
     cloud = read_ply(args.fused or args.session / "work" / "fuse" / "fused.ply")
     points, normals = cloud["points"], cloud["normals"]
     mesh = load_truth(args.session).mesh()
@@ -73,12 +76,16 @@ def main() -> None:
         for name, values in rows.items():
             v = np.array(values)
             m, s = v.mean(axis=0), v.std(axis=0, ddof=1) if len(v) > 1 else np.zeros(v.shape[1])
+            # The README's: the curved regions' RMS and gap, means over the seeds.
+            results.figure(f"{name.lower()}_rms_um_{round(100 * ratio)}", m[1])
+            results.figure(f"{name.lower()}_gap_um_{round(100 * ratio)}", m[4])
             cells = [f"{m[0]:6.2f} ± {s[0]:4.2f}", f"{m[1]:6.2f} ± {s[1]:4.2f}", f"{m[2]:6.1%} ± {s[2]:4.1%}",
                      f"{m[3]:6.0f} ± {s[3]:3.0f}", f"{m[4]:6.0f} ± {s[4]:3.0f}"]
             print(f"{ratio:5.0%} {name:7} {int(np.mean(counts[name])):8,} {cells[0]:>13} {cells[1]:>14} "
                   f"{cells[2]:>13} {cells[3]:>12} {cells[4]:>14} " + (f"{min(cpu):6.2f}" if name == "PCA" else ""),
                   flush=True)
+    return results.finish()
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
