@@ -2,7 +2,8 @@
 
 Every bench that a ``make bench*`` target runs ends with :meth:`Results.finish`: it writes
 ``build/bench/results/<bench>.json`` (:data:`FRESH`) and returns the exit status, 1 when a
-target was missed (each miss printed as one line). The README's "Measured" table is made
+target was missed (each miss printed as one line; ``P3D_BENCH_RESULTS`` names another
+folder, e.g. for a trial run on a small session). The README's "Measured" table is made
 from the checked-in copies under ``bench/results/`` (:data:`CHECKED_IN`) by
 ``python -m bench.readme_table``, which also copies fresh results over them
 (``--update``).
