@@ -1,7 +1,7 @@
 """Processing while capturing: time from the last view's capture to a registered cloud.
 
 ``python -m bench.capture_overlap [--width 1024] [--views 8] [--full]`` captures with the
-virtual rig through the capture flow (``pipeline.actions.capture``), once per way of
+virtual rig through the capture flow (``capture.run.capture_session``), once per way of
 processing, and prints a table:
 
 - ``after``: no background processing; decode → cloud → register run after the last view
@@ -30,6 +30,7 @@ from pathlib import Path
 
 import yaml
 
+from capture.run import capture_session
 from pipeline import actions
 
 NAMES = ["decode", "cloud", "register"]
@@ -61,7 +62,7 @@ def one(folder: Path, width: int, views: int, how: str) -> dict:
     session = folder / f"s-{width}-{how}"
     starts = []
     t0 = time.monotonic()
-    result = actions.capture(session, rig_config=rig_file(folder, width, views), process=how != "after",
+    result = capture_session(session, rig_config=rig_file(folder, width, views), process=how != "after",
                              process_mode=how if how != "after" else "process",
                              progress=lambda i, n: starts.append(time.monotonic()))
     capture_s = result.last_view_at - t0

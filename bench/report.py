@@ -60,12 +60,13 @@ def main() -> None:
     ap.add_argument("--out", default=None, help="Where to write the report.")
     args = ap.parse_args()
 
-    from pipeline.report_html import write_report
+    from capture.sim.truth import find_truth
+    from pipeline.report_html import ReportOptions, write_report
 
     session = Path(args.session)
     out = Path(args.out) if args.out else ROOT / "build" / "bench" / f"report-{session.name}.html"
     started = time.perf_counter()
-    path, report = write_report(session, out)
+    path, report = write_report(session, out, ReportOptions(truth=find_truth))
     build_s = time.perf_counter() - started
     size_mb = path.stat().st_size / 1e6
     runs = open_times(path, args.runs)

@@ -1,20 +1,20 @@
-"""The ``p3d`` command line: parses options, calls plain functions, reports.
+"""The ``p3d`` command line: every command, listed in one place.
 
-No algorithm lives here. Every :class:`~pipeline.errors.P3dError` becomes one
-line on stderr and its exit code; ``--debug`` shows the traceback instead.
+No algorithm lives here, nor in the command functions (``pipeline.commands``): they parse
+options, call plain functions and report. Every :class:`~pipeline.errors.P3dError` becomes
+one line on stderr and its exit code; ``--debug`` shows the traceback instead.
 """
 
 from __future__ import annotations
 
 import sys
-from typing import Annotated, Optional
+from typing import Annotated, Any, Callable
 
 import typer
 
-from pipeline.commands import add_all
-from pipeline.commands.common import (CalibrationOpt, DEBUG, ForceOpt, ProfileOpt, SessionArg, SetOpt,
-                                     fail, run_stage_names)
-from pipeline.errors import P3dError
+from pipeline.commands import calibrate, capture, capture_calibration, export, import_, report, stages
+from pipeline.commands.common import DEBUG
+from pipeline.registry import STAGES
 
 app = typer.Typer(
     name="p3d",
@@ -22,6 +22,8 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    # Click's plain help and usage errors: rich's formatter costs 0.1-0.2 s at every start.
+    rich_markup_mode=None,
 )
 
 
@@ -31,58 +33,24 @@ def _main(debug: Annotated[bool, typer.Option("--debug", help="Show the full tra
     DEBUG["on"] = debug
 
 
-def _stage_command(name: str, help_text: str) -> None:
-    def command(session: SessionArg, profile: ProfileOpt = None, sets: SetOpt = None,
-                force: ForceOpt = False, calibration: CalibrationOpt = None) -> None:
-        run_stage_names(session, [name], profile, sets, force, calibration)
+#: Command name → its function, in the order ``p3d --help`` lists them. A stage without an
+#: entry here gets the generic stage command (``pipeline.commands.stages.stage_command``).
+COMMANDS: dict[str, Callable[..., Any]] = {
+    "calibrate": calibrate.calibrate_command,
+    "capture": capture.capture_command,
+    "capture-calibration": capture_calibration.capture_calibration_command,
+    "export": export.export_command,
+    "import": import_.import_command,
+    "report": report.report_command,
+}
 
-    app.command(name=name, help=help_text)(command)
-
-
-def _register_commands() -> None:
-    """Command modules first; every stage without a command of its own gets the generic one."""
-    from pipeline.all_stages import STAGES
-
-    add_all(app)
-    taken = {c.name for c in app.registered_commands}
-    for spec in STAGES.values():
-        if spec.name not in taken:
-            _stage_command(spec.name, spec.description)
-
-
-_register_commands()
-
-
-@app.command("run")
-def run_command(
-    session: SessionArg,
-    start: Annotated[Optional[str], typer.Option("--from", help="First stage to run (default: the first).")] = None,
-    stop: Annotated[Optional[str], typer.Option("--to", help="Last stage to run (default: the last).")] = None,
-    profile: ProfileOpt = None, sets: SetOpt = None, force: ForceOpt = False,
-    calibration: CalibrationOpt = None,
-) -> None:
-    """Run every stage from --from to --to in order, skipping what is fresh."""
-    from pipeline.stages import select_stages
-
-    try:
-        names = select_stages(start, stop)
-    except P3dError as exc:
-        fail(exc)
-    run_stage_names(session, names, profile, sets, force, calibration)
-
-
-@app.command("status")
-def status_command(session: SessionArg, profile: ProfileOpt = None, sets: SetOpt = None,
-                   calibration: CalibrationOpt = None) -> None:
-    """Show every stage and view as fresh, stale or missing, computing nothing."""
-    from pipeline import actions
-    from pipeline.report import print_status
-
-    try:
-        rows = actions.status(session, profile=profile, sets=sets or [], calibration=calibration)
-    except P3dError as exc:
-        fail(exc)
-    print_status(rows)
+for _name, _function in COMMANDS.items():
+    app.command(_name)(_function)
+for _spec in STAGES.values():
+    if _spec.name not in COMMANDS:
+        app.command(_spec.name, help=_spec.description)(stages.stage_command(_spec.name))
+app.command("run")(stages.run_command)
+app.command("status")(stages.status_command)
 
 
 def main() -> None:  # pragma: no cover - console entry

@@ -10,36 +10,40 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model
 
-from pipeline.cloud.params import CloudParams
-from pipeline.register.params import RegisterParams
-from pipeline.fuse.params import FuseParams
-from pipeline.simplify.params import SimplifyParams
-from pipeline.mesh.params import MeshParams
-from pipeline.export.params import ExportParams
-from pipeline.render.params import RenderParams
-from pipeline.decode.params import DecodeParams
 from pipeline.errors import ConfigError, validation_problem
+from pipeline.registry import STAGES
 
 
-class PipelineConfig(BaseModel):
-    """Every stage's parameters. Sections are named after the stages."""
+class ConfigBase(BaseModel):
+    """What every config has besides the stage sections."""
 
     model_config = ConfigDict(extra="forbid")
 
     schema_version: Literal[1] = Field(1, description="Version of this config layout, for migrating old files.")
-    decode: DecodeParams = Field(default_factory=DecodeParams, description="Parameters of the decode stage.")
-    cloud: CloudParams = Field(default_factory=CloudParams, description="Parameters of the cloud stage.")
-    register: RegisterParams = Field(default_factory=RegisterParams, description="Parameters of the register stage.")
-    fuse: FuseParams = Field(default_factory=FuseParams, description="Parameters of the fuse stage.")
-    simplify: SimplifyParams = Field(default_factory=SimplifyParams, description="Parameters of the simplify stage.")
-    mesh: MeshParams = Field(default_factory=MeshParams, description="Parameters of the mesh stage.")
-    export: ExportParams = Field(default_factory=ExportParams, description="Parameters of the export stage.")
-    render: RenderParams = Field(default_factory=RenderParams, description="Parameters of the render stage.")
+
+    if TYPE_CHECKING:
+        # The sections are made from the registry below; to the type checker each is a model.
+        def __getattr__(self, stage: str) -> Any: ...
+
+
+def _sections() -> dict[str, Any]:
+    """Stage name → (its params model, a field whose default is that model's defaults)."""
+    return {name: (spec.params_model, Field(default_factory=spec.params_model,
+                                            description=f"Parameters of the {name} stage."))
+            for name, spec in STAGES.items()}
+
+
+if TYPE_CHECKING:
+    PipelineConfig = ConfigBase
+else:
+    #: Every stage's parameters; sections are named after the stages, in pipeline order
+    #: (each stage's ``StageSpec.params`` in ``pipeline.registry``).
+    PipelineConfig = create_model("PipelineConfig", __base__=ConfigBase, __module__=__name__, **_sections())
 
 
 def configs_dir() -> Path:

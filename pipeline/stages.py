@@ -1,6 +1,7 @@
-"""Stage registry and runner: content-keyed freshness, atomic commit, provenance stamps.
+"""The stage runner: content-keyed freshness, atomic commit, provenance stamps.
 
-A stage is data (:class:`StageSpec`) plus a work function. Its cache key is the
+A stage is data (:class:`~pipeline.registry.StageSpec`, declared in ``pipeline.registry``)
+plus a work function. Its cache key is the
 sha256 of canonical JSON of (stage name, version, its cache-relevant parameters,
 the content digests of what it reads: raw captured files, upstream outputs as
 recorded in their stamps, the calibration). Per-view stages have one key per
@@ -20,7 +21,7 @@ import time
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Generic, TypeVar
 
 from pydantic import BaseModel
 
@@ -28,16 +29,24 @@ from pipeline import __version__
 from pipeline.cache import canonical_json, digest_file, digest_json, temporary_name, write_json_atomic
 from pipeline.config import PipelineConfig, cache_relevant
 from pipeline.errors import P3dError, StageError
+from pipeline.registry import STAGES, StageSpec, stage_order
 from pipeline.session import Session, view_name
 
 
+P = TypeVar("P", bound=BaseModel)
+
+
 @dataclass
-class StageContext:
-    """What a work function gets: the session, its own parameters, one view (or None)."""
+class StageContext(Generic[P]):
+    """What a work function gets: the session, its own parameters, one view (or None).
+
+    A work function declares its parameter type, ``ctx: StageContext[DecodeParams]``, so
+    its use of them is checked.
+    """
 
     session: Session
-    spec: "StageSpec"
-    params: BaseModel
+    spec: StageSpec
+    params: P
     view: int | None
     views: list[int]
     _temporaries: dict[str, Path] = field(default_factory=dict)
@@ -54,73 +63,6 @@ class StageContext:
         """Final path of an upstream stage's output (already fresh when this runs)."""
         spec = STAGES[stage]
         return spec.output_path(self.session, name, view if spec.per_view else None)
-
-
-@dataclass(frozen=True)
-class StageSpec:
-    """A stage declared as data.
-
-    name : also the config section and the folder under ``work/``.
-    version : bump when the code changes results; it is part of every key.
-    per_view : one unit of work per view (decode, cloud) or one for the session.
-    needs : upstream stages whose outputs it reads.
-    outputs : output name → path template under ``work/<name>/`` (``{view}`` is the view folder
-        name, ``{session}`` the session folder's name).
-    raw_inputs : files it reads from the captured session, per unit (relative digests go in the key).
-    uses_calibration : whether calibration.json is part of the key.
-    work : the function that computes a unit; returns metrics for the stamp.
-    preflight : cheap checks of every unit's inputs, run before any stage computes
-        anything, so bad input is reported without writing a single output.
-    active_outputs : for a stage whose outputs depend on its parameters (export: the
-        chosen formats), the names of ``outputs`` it writes under those parameters.
-    output_root : the folder its outputs go to when not ``work/<name>/`` (export:
-        ``exports/``); stamps stay under ``work/<name>/`` either way.
-    """
-
-    name: str
-    version: int
-    per_view: bool
-    needs: tuple[str, ...]
-    outputs: dict[str, str]
-    work: Callable[[StageContext], dict[str, Any]]
-    raw_inputs: Callable[[Session, int | None], list[Path]] = lambda session, view: []
-    uses_calibration: bool = False
-    description: str = ""
-    preflight: Callable[[Session, list[int]], None] | None = None
-    active_outputs: Callable[[BaseModel], tuple[str, ...]] | None = None
-    output_root: Callable[[Session], Path] | None = None
-
-    def output_names(self, params: BaseModel) -> tuple[str, ...]:
-        """The outputs this stage writes under ``params``."""
-        return tuple(self.active_outputs(params)) if self.active_outputs else tuple(self.outputs)
-
-    def output_path(self, session: Session, name: str, view: int | None) -> Path:
-        template = self.outputs[name]
-        root = self.output_root(session) if self.output_root else session.stage_dir(self.name)
-        return root / template.format(view=view_name(view) if view is not None else "", session=session.name)
-
-    def stamp_path(self, session: Session, view: int | None) -> Path:
-        stem = f"view-{view_name(view)}" if view is not None else "stage"
-        return session.stage_dir(self.name) / f"{stem}.stamp.json"
-
-    def params_for(self, config: PipelineConfig) -> BaseModel:
-        return getattr(config, self.name)
-
-
-#: Registry of stages, in pipeline order. Stage modules add themselves via :func:`register`.
-STAGES: dict[str, StageSpec] = {}
-
-
-def register(spec: StageSpec) -> StageSpec:
-    for need in spec.needs:
-        if need not in STAGES:
-            raise RuntimeError(f"stage {spec.name} needs {need}, which is not registered before it")
-    STAGES[spec.name] = spec
-    return spec
-
-
-def stage_order() -> list[str]:
-    return list(STAGES)
 
 
 # -- keys and stamps -------------------------------------------------------------------

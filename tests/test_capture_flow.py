@@ -22,6 +22,7 @@ from capture.devices.turntable_serial import SerialTurntable
 from capture.flow import CaptureAborted, check_exposure, coverage
 from capture.session_writer import existing_views
 from capture.rig_config import CaptureSettings, load_rig_config
+from capture.run import board_from_text, capture_session
 from capture.sim import SimRigParams, capture_sim_session, load_truth, view_angles
 from pipeline import actions
 from pipeline.cli import app
@@ -54,7 +55,7 @@ def angles(session: Path) -> list[float]:
 def uninterrupted(tmp_path_factory):
     """Four views through the flow with processing in a background process."""
     folder = tmp_path_factory.mktemp("flow")
-    result = actions.capture(folder / "s", rig_config=rig_yaml(folder), process=True)
+    result = capture_session(folder / "s", rig_config=rig_yaml(folder), process=True)
     return folder / "s", result
 
 
@@ -117,21 +118,21 @@ def test_camera_timeout_mid_view_keeps_completed_views_and_resume_completes(unin
         return dataclasses.replace(rig, camera=Failing(rig.camera, "grab", 2 * 20 + 8, timeout))
 
     with pytest.raises(CaptureAborted) as err:
-        actions.capture(folder / "s", rig_config=config, rig_factory=faulty)
+        capture_session(folder / "s", rig_config=config, rig_factory=faulty)
     msg = str(err.value)
     assert "view 002 discarded: no frame from camera /dev/video0 in 2 s" in msg
     assert "views 000–001 are kept" in msg and f"p3d capture {folder / 's'} --resume" in msg
     assert err.value.exit_code == 5
     assert sorted(p.name for p in (folder / "s" / "views").iterdir()) == ["000", "001"]
 
-    result = actions.capture(folder / "s", resume=True)  # the rig config recorded in session.json
+    result = capture_session(folder / "s", resume=True)  # the rig config recorded in session.json
     assert result.views == [2, 3]
     whole, _ = uninterrupted
     assert Session(folder / "s").view_indices() == [0, 1, 2, 3]
     assert angles(folder / "s") == angles(whole)
     for i in (1, 2, 3):
         assert images(folder / "s", i) == images(whole, i), i
-    again = actions.capture(folder / "s", resume=True, say=(said := []).append)
+    again = capture_session(folder / "s", resume=True, say=(said := []).append)
     assert again.views == [] and "already has 4 of 4 views" in said[0]
 
 
@@ -148,7 +149,7 @@ def test_disk_full_discards_the_view_cleanly(tmp_path, monkeypatch):
 
     monkeypatch.setattr(sw.cv2, "imwrite", imwrite)
     with pytest.raises(CaptureAborted, match=r"view 001 discarded: the disk is full .* view 000 is kept"):
-        actions.capture(tmp_path / "s", rig_config=rig_yaml(tmp_path, views=2), process=True, process_mode="thread")
+        capture_session(tmp_path / "s", rig_config=rig_yaml(tmp_path, views=2), process=True, process_mode="thread")
     assert sorted(p.name for p in (tmp_path / "s" / "views").iterdir()) == ["000"]
 
 
@@ -159,7 +160,7 @@ def test_projector_failure_names_the_projector(tmp_path):
         return dataclasses.replace(rig, projector=Failing(rig.projector, "show", 21 + 3, exc))
 
     with pytest.raises(CaptureAborted, match="view 001 discarded: writing to /dev/fb0 failed"):
-        actions.capture(tmp_path / "s", rig_config=rig_yaml(tmp_path, views=3), rig_factory=faulty)
+        capture_session(tmp_path / "s", rig_config=rig_yaml(tmp_path, views=3), rig_factory=faulty)
     assert existing_views(tmp_path / "s") == [0]
     assert not list((tmp_path / "s" / "views").glob(".tmp-*"))
 
@@ -167,7 +168,7 @@ def test_projector_failure_names_the_projector(tmp_path):
 def test_exposure_reject_discards_a_dark_view(tmp_path):
     cfg = rig_yaml(tmp_path, views=2, exposure_check="reject", dark_level=0.99)
     with pytest.raises(CaptureAborted, match=r"view 000 discarded: the exposure check failed \(too dark"):
-        actions.capture(tmp_path / "s", rig_config=cfg)
+        capture_session(tmp_path / "s", rig_config=cfg)
     assert existing_views(tmp_path / "s") == []
 
 
@@ -233,7 +234,7 @@ def test_interactive_with_a_serial_sensor_that_goes_silent(tmp_path):
     cfg = rig_yaml(tmp_path, views=8, mode="interactive")
     try:
         with pytest.raises(CaptureAborted) as err:
-            actions.capture(tmp_path / "s", rig_config=cfg, operator=op, rig_factory=lambda c: _mixed_rig(c, table))
+            capture_session(tmp_path / "s", rig_config=cfg, operator=op, rig_factory=lambda c: _mixed_rig(c, table))
     finally:
         peer.close()
     assert "view 002 discarded: no angle line (A <deg>) from the turntable" in str(err.value)
@@ -276,13 +277,13 @@ def test_table_moved_during_a_view_is_retried_and_auto_needs_a_motor(tmp_path):
 
     op = ScriptedOperator([jolt, "", "", "q"])
     cfg = rig_yaml(tmp_path, views=3, mode="interactive")
-    result = actions.capture(tmp_path / "s", rig_config=cfg, operator=op,
+    result = capture_session(tmp_path / "s", rig_config=cfg, operator=op,
                              rig_factory=lambda c: _mixed_rig(c, table))
     assert result.views == [0]
     assert any("view 000 discarded: the table turned +3.0° while the patterns ran" in s and "try again" in s
                for s in op.said)
     with pytest.raises(CaptureAborted, match="view 001 discarded: auto mode needs a motorised table"):
-        actions.capture(tmp_path / "s", resume=True, mode="auto", rig_factory=lambda c: _mixed_rig(c, table))
+        capture_session(tmp_path / "s", resume=True, mode="auto", rig_factory=lambda c: _mixed_rig(c, table))
     assert existing_views(tmp_path / "s") == [0]
 
 
@@ -432,7 +433,7 @@ def test_calibration_capture_projects_the_42_patterns_and_marks_table_views(tmp_
     mirror = _Mirror((320, 240), (160, 120))
     rig = Rig("bench mirror", _MirrorCamera(mirror), _MirrorProjector(mirror), _FixedTable(), cal)
     settings = CaptureSettings(mode="interactive", views=2, rate_hz=None, settle_s=0.0, exposure_check="off")
-    board = actions.board_from_text("9x6x20")
+    board = board_from_text("9x6x20")
     plan = prepare_session(tmp_path / "cal", rig, settings, resume=False, board=board)
     op = ScriptedOperator(["", "t"])
     CaptureFlow(rig, plan, settings).run_interactive(2, op)
@@ -448,6 +449,6 @@ def test_calibration_capture_projects_the_42_patterns_and_marks_table_views(tmp_
     assert np.array_equal(dec.u[dec.mask], (i // 2)[dec.mask]) and np.array_equal(dec.v[dec.mask], (j // 2)[dec.mask])
 
     with pytest.raises(Exception, match="calibration sessions with `p3d capture-calibration`"):
-        actions.capture(tmp_path / "sim-cal", rig_config=rig_yaml(tmp_path, mode="interactive"), board=board)
+        capture_session(tmp_path / "sim-cal", rig_config=rig_yaml(tmp_path, mode="interactive"), board=board)
     bad = CliRunner().invoke(app, ["capture", str(tmp_path / "x"), "--board", "9x6"])
     assert bad.exit_code == 2 and "must look like 9x6x20" in bad.output

@@ -17,6 +17,7 @@ import pytest
 from conftest import copy_session
 from typer.testing import CliRunner
 
+from capture.sim.truth import find_truth
 from pipeline.formats.ply import read_ply, write_ply
 from pipeline.report_html import ReportOptions, build_report, write_report
 from pipeline.report_html.collect import collect, mesh_summary
@@ -38,7 +39,7 @@ def page_numbers(text: str) -> dict[str, object]:
 @pytest.fixture(scope="module")
 def report(simplified_sample):
     """The sample session through simplify (its truth beside it) and its report, built once."""
-    return build_report(simplified_sample)
+    return build_report(simplified_sample, ReportOptions(truth=find_truth))
 
 
 # -- collect ----------------------------------------------------------------------------------
@@ -73,7 +74,7 @@ def test_collect_copies_the_stamps(simplified_sample):
 
 def test_a_session_through_decode_only_says_what_is_missing(processed_sample, tmp_path):
     s = copy_session(processed_sample, tmp_path / "s", with_work=True)
-    report = build_report(s, ReportOptions(truth=False))
+    report = build_report(s, ReportOptions())
     assert report.summary.missing == ["register", "fuse", "simplify", "mesh", "export", "render"]
     assert "The register stage has not run." in report.html and "The fuse stage has not run." in report.html
     # Per-view clouds without poses cannot be placed together: the viewer has nothing to draw.
@@ -110,7 +111,7 @@ def test_page_is_one_self_contained_file(report, simplified_sample, tmp_path):
     assert not re.search(r'<(script|img|link|iframe)[^>]+(src|href)="(?!data:)', text)
     assert "http://" not in text and "https://" not in text
     assert text.count("data:image/png;base64,") >= 2 * len(report.summary.views)  # column and line maps
-    out, _ = write_report(copy_session(simplified_sample, tmp_path / "s", with_work=True), options=ReportOptions(truth=False))
+    out, _ = write_report(copy_session(simplified_sample, tmp_path / "s", with_work=True), options=ReportOptions())
     assert out == tmp_path / "s" / "report.html" and out.read_text(encoding="utf-8").startswith("<!DOCTYPE html>")
     assert [p.name for p in out.parent.iterdir() if ".tmp-" in p.name] == []
 

@@ -70,7 +70,7 @@ def browser_page(chromium, simplified_sample, tmp_path_factory):
                            with_truth=True)
     mesh = make_bust_mesh(2.0)  # a closed bust in the object frame stands in for the mesh stage
     write_ply(session / "work" / "mesh" / "mesh.ply", mesh.vertices, faces=mesh.faces)
-    out, _ = write_report(session, options=ReportOptions(truth=False))
+    out, _ = write_report(session, options=ReportOptions())
     page, errors = open_page(chromium, out.as_uri())
     page.wait_for_function("() => window.p3dViewer && window.p3dViewer.frames > 0", timeout=30_000)
     yield page, errors, session
@@ -181,7 +181,7 @@ def test_numbers_on_the_page_match_the_stamps(browser_page):
 
 def test_a_session_through_cloud_only_opens_cleanly(chromium, processed_sample, tmp_path):
     session = copy_session(processed_sample, tmp_path / "s", with_work=True)
-    out, _ = write_report(session, options=ReportOptions(truth=False))
+    out, _ = write_report(session, options=ReportOptions())
     page, errors = open_page(chromium, out.as_uri())
     page.wait_for_function("() => window.p3dViewer !== undefined", timeout=30_000)
     assert page.evaluate("() => window.p3dViewer.state().mode") is None

@@ -108,6 +108,13 @@ def load_view_truth(session_path: Path | str, index: int) -> TruthSamples:
                         projector_uv=a["projector_uv"], shadow_pixels=a["shadow_pixels"])
 
 
+def find_truth(session_path: Path | str) -> SimTruth | None:
+    """The truth of a simulated session, or None when the session has none (a real capture)."""
+    if not (truth_dir(session_path) / "truth.json").is_file():
+        return None
+    return load_truth(session_path)
+
+
 def load_truth(session_path: Path | str) -> SimTruth:
     """Read the truth of a simulated session (``truth.json`` and every ``view-NNN.npz``)."""
     root = truth_dir(session_path)

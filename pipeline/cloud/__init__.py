@@ -7,12 +7,32 @@ falls back on), ``working_volume_mask`` crops to a cylinder about the turntable 
 ``build_cloud`` chains them into a :class:`Cloud`. See ``docs/cloud.md``.
 """
 
-from pipeline.cloud.build import Cloud, build_cloud
-from pipeline.cloud.normals import GRID_NORMAL, NO_NORMAL, PCA_NORMAL, estimate_normals
-from pipeline.cloud.params import CloudParams
-from pipeline.cloud.triangulate import triangulate, triangulate_exact
-from pipeline.cloud.volume import to_turntable_frame, working_volume_mask
+# The names below load on first use (pipeline.lazy): importing the package, or its light
+# params module, must not pull in the numerics.
 
-__all__ = ["Cloud", "CloudParams", "GRID_NORMAL", "NO_NORMAL", "PCA_NORMAL", "build_cloud",
-           "estimate_normals", "to_turntable_frame", "triangulate", "triangulate_exact",
-           "working_volume_mask"]
+from __future__ import annotations
+
+from typing import Any
+
+from pipeline.lazy import lazy_attribute
+
+#: Public name → the module that defines it.
+_EXPORTS = {
+    "Cloud": "build",
+    "build_cloud": "build",
+    "GRID_NORMAL": "normals",
+    "NO_NORMAL": "normals",
+    "PCA_NORMAL": "normals",
+    "estimate_normals": "normals",
+    "CloudParams": "params",
+    "triangulate": "triangulate",
+    "triangulate_exact": "triangulate",
+    "to_turntable_frame": "volume",
+    "working_volume_mask": "volume",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    return lazy_attribute(__name__, _EXPORTS, name)

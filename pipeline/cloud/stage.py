@@ -7,7 +7,7 @@ from typing import Any
 from pipeline.cloud.build import build_cloud
 from pipeline.decode.observations import Observations
 from pipeline.formats.ply import write_ply
-from pipeline.stages import StageContext, StageSpec, register
+from pipeline.stages import StageContext
 
 
 def work(ctx: StageContext) -> dict[str, Any]:
@@ -16,11 +16,3 @@ def work(ctx: StageContext) -> dict[str, Any]:
     write_ply(ctx.output("cloud"), cloud.points, normals=cloud.normals, grey=cloud.grey,
               comments=("p3d cloud, camera frame, mm",))
     return {"points": int(len(cloud.points)), **{k: v for k, v in cloud.stats.items()}}
-
-
-SPEC = register(StageSpec(
-    name="cloud", version=1, per_view=True, needs=("decode",),
-    outputs={"cloud": "view-{view}.ply"},
-    work=work, uses_calibration=True,
-    description="Triangulate each view's observations into a point cloud in the camera frame.",
-))

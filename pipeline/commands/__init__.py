@@ -1,25 +1,12 @@
-"""Extra ``p3d`` commands, one module each (calibrate, import, render, …).
+"""The ``p3d`` commands: one module per command, each a plain function whose typed
+parameters are its options (Typer reads them); ``pipeline.cli`` lists them all.
 
-Each module defines ``add_to(app)``, which registers its Typer command(s);
-:func:`add_all` finds them, so adding a command never means editing ``cli.py``.
-A stage with a module of its own here (export, say) gets that command instead of
-the generic stage command.
+- :mod:`.stages`: one command per stage (from the registry), ``run`` and ``status``;
+- :mod:`.capture`, :mod:`.capture_calibration`, :mod:`.calibrate`, :mod:`.import_`,
+  :mod:`.export` (the export stage with its own options), :mod:`.report`;
+- :mod:`.common`: the options every command shares, and error reporting;
+- :mod:`.terminal`: progress bars and result tables.
+
+A command module imports only Typer and these at the top; everything else is imported when
+the command runs, so ``p3d --help`` starts in a fraction of a second.
 """
-
-from __future__ import annotations
-
-import importlib
-import pkgutil
-
-import typer
-
-_SKIP = {"common"}
-
-
-def add_all(app: typer.Typer) -> None:
-    """Register every command module's commands on ``app``, in name order."""
-    for info in sorted(pkgutil.iter_modules(__path__), key=lambda m: m.name):
-        if info.name in _SKIP or info.name.startswith("_"):
-            continue
-        module = importlib.import_module(f"{__name__}.{info.name}")
-        module.add_to(app)

@@ -13,10 +13,6 @@ from pipeline.commands.common import CalibrationOpt, ProfileOpt, SetOpt, fail
 from pipeline.errors import P3dError
 
 
-def add_to(app: typer.Typer) -> None:
-    app.command("capture")(capture_command)
-
-
 def capture_command(
     session: Annotated[Path, typer.Argument(help="The session folder to create (must not hold views yet), or to continue with --resume.")],
     rig: Annotated[str, typer.Option("--rig", help="Which rig captures: configs/rig-<name>.yaml ('sim' is the virtual rig); ignored with --rig-config.")] = "sim",
@@ -37,8 +33,8 @@ def capture_command(
     profile: ProfileOpt = None, sets: SetOpt = None, calibration: CalibrationOpt = None,
 ) -> None:
     """Capture a session: every view's 20 pattern images and its turntable angle."""
-    from pipeline import actions
-    from pipeline.report import CaptureProgress
+    from capture.run import board_from_text, capture_mode, capture_session
+    from pipeline.commands.terminal import CaptureProgress
 
     def say(text: str) -> None:
         typer.echo(text, err=True)
@@ -46,10 +42,10 @@ def capture_command(
     mode = None if interactive is None else ("interactive" if interactive else "auto")
     try:
         # Interactive mode draws its own status line; a progress bar would fight it.
-        board_spec = actions.board_from_text(board) if board is not None else None
-        interactive_run = actions.capture_mode(session, rig, rig_config, resume, mode) == "interactive"
+        board_spec = board_from_text(board) if board is not None else None
+        interactive_run = capture_mode(session, rig, rig_config, resume, mode) == "interactive"
         with (contextlib.nullcontext() if interactive_run else CaptureProgress()) as progress:
-            result = actions.capture(session, rig=rig, views=views, width=width, seed=seed, rig_config=rig_config,
+            result = capture_session(session, rig=rig, views=views, width=width, seed=seed, rig_config=rig_config,
                                      progress=progress, resume=resume, mode=mode, step_deg=step, process=process,
                                      profile=profile, sets=sets or [], calibration=calibration, say=say,
                                      board=board_spec)

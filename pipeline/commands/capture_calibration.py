@@ -11,10 +11,6 @@ from pipeline.commands.common import fail
 from pipeline.errors import P3dError
 
 
-def add_to(app: typer.Typer) -> None:
-    app.command("capture-calibration")(capture_calibration_command)
-
-
 def capture_calibration_command(
     session: Annotated[Path, typer.Argument(help="The calibration session folder to create (must not hold views yet).",
                                             show_default=False)],
@@ -27,15 +23,15 @@ def capture_calibration_command(
 ) -> None:
     """Render a calibration session of the virtual rig (a chessboard under the 42 gray-colrow-inv patterns);
     then `p3d calibrate SESSION -o calibration.json`."""
-    from pipeline import actions
-    from pipeline.report import CaptureProgress
+    from capture.run import capture_calibration_sim
+    from pipeline.commands.terminal import CaptureProgress
     from pipeline.session import Session
 
     angles = {"table_angles_deg": tuple(table_angles)} if table_angles else {}
     try:
         with CaptureProgress() as progress:
-            path = actions.capture_calibration_sim(session, width=width, seed=seed, free_views=free_views,
-                                                   progress=progress, **angles)
+            path = capture_calibration_sim(session, width=width, seed=seed, free_views=free_views,
+                                           progress=progress, **angles)
     except P3dError as exc:
         fail(exc)
     typer.echo(f"captured {path} (calibration, {len(Session(path).view_indices())} views); "

@@ -34,7 +34,7 @@ def run_stage_names(session: Path, names: list[str], profile: str | None, sets: 
                     force: bool, calibration: Path | None) -> None:
     """Run the named stages on ``session`` with progress, then print what each did."""
     from pipeline import actions
-    from pipeline.report import StageProgress, print_results
+    from pipeline.commands.terminal import StageProgress, print_results
 
     try:
         with StageProgress() as progress:

@@ -12,7 +12,7 @@ from pipeline.errors import ConfigError, P3dError
 
 def format_overrides(formats: list[str] | None, ascii_stl: bool) -> list[str]:
     """``--set`` overrides for the chosen formats (checked against the known ones)."""
-    from pipeline.export.params import ALL_FORMATS
+    from pipeline.export.outputs import ALL_FORMATS
 
     sets = []
     if formats:
@@ -27,28 +27,26 @@ def format_overrides(formats: list[str] | None, ascii_stl: bool) -> list[str]:
     return sets
 
 
-def add_to(app: typer.Typer) -> None:
-    @app.command("export")
-    def export_command(
-        session: SessionArg,
-        formats: Annotated[Optional[list[str]], typer.Option(
-            "--format", "-f", help="A format to write (dxf, stl, iges, obj, 3ds, xyz, ply); may be repeated. "
-                                   "Default: export.formats from the config (all seven).")] = None,
-        ascii_stl: Annotated[bool, typer.Option("--ascii-stl", help="Write ASCII STL instead of binary.")] = False,
-        profile: ProfileOpt = None, sets: SetOpt = None, force: ForceOpt = False,
-        calibration: CalibrationOpt = None,
-    ) -> None:
-        """Write the cloud and the mesh to SESSION/exports/ (the files are named after the session)."""
-        from pipeline import actions
-        from pipeline.report import StageProgress, print_results
+def export_command(
+    session: SessionArg,
+    formats: Annotated[Optional[list[str]], typer.Option(
+        "--format", "-f", help="A format to write (dxf, stl, iges, obj, 3ds, xyz, ply); may be repeated. "
+                               "Default: export.formats from the config (all seven).")] = None,
+    ascii_stl: Annotated[bool, typer.Option("--ascii-stl", help="Write ASCII STL instead of binary.")] = False,
+    profile: ProfileOpt = None, sets: SetOpt = None, force: ForceOpt = False,
+    calibration: CalibrationOpt = None,
+) -> None:
+    """Write the cloud and the mesh to SESSION/exports/ (the files are named after the session)."""
+    from pipeline import actions
+    from pipeline.commands.terminal import StageProgress, print_results
 
-        try:
-            extra = format_overrides(formats, ascii_stl)
-            with StageProgress() as progress:
-                results = actions.run(session, ["export"], profile=profile, sets=list(sets or []) + extra,
-                                      force=force, calibration=calibration, progress=progress)
-        except P3dError as exc:
-            fail(exc)
-        print_results(results)
-        for name in results[-1].metrics.get("files", []):
-            typer.echo(f"{'':<10} {session / 'exports' / name}")
+    try:
+        extra = format_overrides(formats, ascii_stl)
+        with StageProgress() as progress:
+            results = actions.run(session, ["export"], profile=profile, sets=list(sets or []) + extra,
+                                  force=force, calibration=calibration, progress=progress)
+    except P3dError as exc:
+        fail(exc)
+    print_results(results)
+    for name in results[-1].metrics.get("files", []):
+        typer.echo(f"{'':<10} {session / 'exports' / name}")

@@ -11,38 +11,34 @@ from pipeline.commands.common import fail
 from pipeline.errors import P3dError, SessionError
 
 
-def add_to(app: typer.Typer) -> None:
-    """Register ``p3d import``."""
+def import_command(
+    source: Annotated[Path, typer.Argument(help="The foreign capture folder (it is only read).",
+                                           show_default=False)],
+    dest: Annotated[Path, typer.Argument(help="The new session folder to create; it must not exist.",
+                                         show_default=False)],
+    kind: Annotated[str, typer.Option("--kind", help="The tool that made the capture: kamino410 "
+                                      "(kamino410/procam-calibration: capture_N/ folders and "
+                                      "calibration_result.xml).")] = "kamino410",
+    projector: Annotated[str, typer.Option("--projector", help="The projector's size in pattern pixels, "
+                                           "WIDTHxHEIGHT.")] = "1024x768",
+    projector_scale: Annotated[float, typer.Option("--projector-scale", help="Projector pixels of the "
+                               "capture's calibration per pattern pixel (2 for the tool's sample data).")] = 2.0,
+    board: Annotated[str, typer.Option("--board", help="The chessboard's inner corners, COLUMNSxROWS.")] = "9x7",
+    square_mm: Annotated[float, typer.Option("--square-mm", help="The chessboard's square side, in the "
+                                             "calibration's length unit.")] = 75.0,
+) -> None:
+    """Import a foreign capture as a new calibration session (written whole or not at all)."""
+    from pipeline.importers import IMPORTERS
 
-    @app.command("import")
-    def import_command(
-        source: Annotated[Path, typer.Argument(help="The foreign capture folder (it is only read).",
-                                               show_default=False)],
-        dest: Annotated[Path, typer.Argument(help="The new session folder to create; it must not exist.",
-                                             show_default=False)],
-        kind: Annotated[str, typer.Option("--kind", help="The tool that made the capture: kamino410 "
-                                          "(kamino410/procam-calibration: capture_N/ folders and "
-                                          "calibration_result.xml).")] = "kamino410",
-        projector: Annotated[str, typer.Option("--projector", help="The projector's size in pattern pixels, "
-                                               "WIDTHxHEIGHT.")] = "1024x768",
-        projector_scale: Annotated[float, typer.Option("--projector-scale", help="Projector pixels of the "
-                                   "capture's calibration per pattern pixel (2 for the tool's sample data).")] = 2.0,
-        board: Annotated[str, typer.Option("--board", help="The chessboard's inner corners, COLUMNSxROWS.")] = "9x7",
-        square_mm: Annotated[float, typer.Option("--square-mm", help="The chessboard's square side, in the "
-                                                 "calibration's length unit.")] = 75.0,
-    ) -> None:
-        """Import a foreign capture as a new calibration session (written whole or not at all)."""
-        from pipeline.importers import IMPORTERS
-
-        try:
-            if kind not in IMPORTERS:
-                raise SessionError(f"unknown capture kind {kind!r}; known: {', '.join(IMPORTERS)}", source)
-            out = IMPORTERS[kind](source, dest, projector_size=_pair(projector, "--projector"),
-                                  projector_scale=projector_scale, inner_corners=_pair(board, "--board"),
-                                  square_mm=square_mm)
-        except P3dError as exc:
-            fail(exc)
-        typer.echo(f"imported {source} as {out}")
+    try:
+        if kind not in IMPORTERS:
+            raise SessionError(f"unknown capture kind {kind!r}; known: {', '.join(IMPORTERS)}", source)
+        out = IMPORTERS[kind](source, dest, projector_size=_pair(projector, "--projector"),
+                              projector_scale=projector_scale, inner_corners=_pair(board, "--board"),
+                              square_mm=square_mm)
+    except P3dError as exc:
+        fail(exc)
+    typer.echo(f"imported {source} as {out}")
 
 
 def _pair(text: str, option: str) -> tuple[int, int]:

@@ -8,40 +8,40 @@ Pure functions on arrays; the stage runner around them lives elsewhere. Entry po
 - :class:`Observations` — the result, with ``save`` / ``load``.
 """
 
-from pipeline.decode.graycode import decode_gray_columns, false_colour, gray_to_binary
-from pipeline.decode.images import iter_view_images, read_image, read_view_stack
-from pipeline.decode.lineshift import (
-    PATTERN_SET,
-    REJECT_REASONS,
-    ViewDecoder,
-    decode_view,
-    decode_view_files,
-    gray_column_map,
-    release_workspaces,
-)
-from pipeline.decode.observations import Observations
-from pipeline.decode.peaks import assign_columns
-from pipeline.decode.params import DecodeParams
-from pipeline.decode.subpixel import SubpixelMethod, subpixel_offsets, window_radius
+# The names below load on first use (pipeline.lazy): importing the package, or its light
+# params module, must not pull in the numerics.
 
-__all__ = [
-    "PATTERN_SET",
-    "REJECT_REASONS",
-    "DecodeParams",
-    "Observations",
-    "SubpixelMethod",
-    "ViewDecoder",
-    "assign_columns",
-    "decode_gray_columns",
-    "decode_view",
-    "decode_view_files",
-    "false_colour",
-    "gray_column_map",
-    "gray_to_binary",
-    "iter_view_images",
-    "read_image",
-    "read_view_stack",
-    "release_workspaces",
-    "subpixel_offsets",
-    "window_radius",
-]
+from __future__ import annotations
+
+from typing import Any
+
+from pipeline.lazy import lazy_attribute
+
+#: Public name → the module that defines it.
+_EXPORTS = {
+    "decode_gray_columns": "graycode",
+    "false_colour": "graycode",
+    "gray_to_binary": "graycode",
+    "iter_view_images": "images",
+    "read_image": "images",
+    "read_view_stack": "images",
+    "PATTERN_SET": "lineshift",
+    "REJECT_REASONS": "lineshift",
+    "ViewDecoder": "lineshift",
+    "decode_view": "lineshift",
+    "decode_view_files": "lineshift",
+    "gray_column_map": "lineshift",
+    "release_workspaces": "lineshift",
+    "Observations": "observations",
+    "DecodeParams": "params",
+    "assign_columns": "peaks",
+    "SubpixelMethod": "subpixel",
+    "subpixel_offsets": "subpixel",
+    "window_radius": "subpixel",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    return lazy_attribute(__name__, _EXPORTS, name)

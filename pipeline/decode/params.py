@@ -6,13 +6,15 @@ Grey-level thresholds are given in 8-bit units whatever the images' depth; for
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
-import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from pipeline.decode.subpixel import SubpixelMethod
+if TYPE_CHECKING:
+    import numpy as np
 
+#: The sub-pixel estimators of ``pipeline.decode.subpixel``, by name.
+SubpixelMethod = Literal["br4", "gaussian3", "parabolic", "centre_of_mass", "blais_rioux4"]
 Channel = Literal["green", "red", "blue", "gray"]
 
 
@@ -60,4 +62,6 @@ class DecodeParams(BaseModel):
 
     def scale(self, dtype: np.dtype) -> float:
         """Factor from 8-bit units to the units of images of ``dtype`` (1 or 257)."""
+        import numpy as np  # here, not at the top: the config loads this module, and needs no numpy
+
         return 257.0 if np.dtype(dtype) == np.uint16 else 1.0

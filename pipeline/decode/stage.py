@@ -8,14 +8,9 @@ from pipeline.decode import decode_view_files
 from pipeline.decode.images import check_png_header
 from pipeline.errors import SessionError
 from pipeline.session import Session
-from pipeline.stages import StageContext, StageSpec, register
+from pipeline.stages import StageContext
 
 SUPPORTED_PATTERN_SETS = ("gray10-lineshift8",)
-
-
-def raw_inputs(session: Session, view: int | None) -> list:
-    assert view is not None
-    return [session.view_manifest_path(view), *session.image_paths(view)]
 
 
 def check_pattern_set(session: Session) -> None:
@@ -43,11 +38,3 @@ def work(ctx: StageContext) -> dict[str, Any]:
                             ctx.params, projector_width=manifest.projector.width)
     obs.save(ctx.output("observations"))
     return {"observations": int(len(obs.x)), "rejected": {k: int(v) for k, v in obs.rejected.items()}}
-
-
-SPEC = register(StageSpec(
-    name="decode", version=5, per_view=True, needs=(),  # 5: equally bright shift images are not dominant (4: profiles normalised in float)
-    outputs={"observations": "view-{view}.npz"},
-    work=work, raw_inputs=raw_inputs, preflight=preflight,
-    description="Decode each view's Gray code and line shifts into sub-pixel observations.",
-))

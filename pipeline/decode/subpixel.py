@@ -27,9 +27,8 @@ from typing import Callable, Literal
 
 import numpy as np
 
+from pipeline.decode.params import SubpixelMethod as SubpixelMethod  # defined with the params, named here too
 from pipeline.jit import kernel
-
-SubpixelMethod = Literal["br4", "gaussian3", "parabolic", "centre_of_mass", "blais_rioux4"]
 
 
 def zero_crossing(g_left: np.ndarray, g_mid: np.ndarray, g_right: np.ndarray, dtype=np.float32) -> np.ndarray:

@@ -6,8 +6,9 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from pipeline.export.outputs import ALL_FORMATS
+
 ExportFormat = Literal["dxf", "stl", "iges", "obj", "3ds", "xyz", "ply"]
-ALL_FORMATS: tuple[str, ...] = ("dxf", "stl", "iges", "obj", "3ds", "xyz", "ply")
 
 
 class ExportParams(BaseModel):

@@ -16,7 +16,8 @@ from typing import Any, Callable
 import numpy as np
 
 from pipeline.errors import StageError
-from pipeline.export.params import ALL_FORMATS, ExportParams
+from pipeline.export.outputs import OUTPUTS, active_outputs
+from pipeline.export.params import ExportParams
 from pipeline.formats.dxf import write_dxf
 from pipeline.formats.iges import write_iges
 from pipeline.formats.obj import write_obj
@@ -25,28 +26,7 @@ from pipeline.formats.stl import write_stl
 from pipeline.formats.tds import write_3ds
 from pipeline.formats.xyz import write_xyz
 from pipeline.session import Session
-from pipeline.stages import StageContext, StageSpec, register
-
-#: Output name → file name template ({session}: the session folder's name).
-OUTPUTS = {
-    "dxf_cloud": "{session}-cloud.dxf", "dxf_mesh": "{session}-mesh.dxf",
-    "stl": "{session}-mesh.stl",
-    "iges": "{session}-cloud.igs",
-    "obj": "{session}-mesh.obj",
-    "3ds": "{session}-mesh.3ds",
-    "xyz": "{session}-cloud.xyz",
-    "ply_cloud": "{session}-cloud.ply", "ply_mesh": "{session}-mesh.ply",
-}
-#: Format → the outputs it writes.
-FORMAT_OUTPUTS = {"dxf": ("dxf_cloud", "dxf_mesh"), "stl": ("stl",), "iges": ("iges",), "obj": ("obj",),
-                  "3ds": ("3ds",), "xyz": ("xyz",), "ply": ("ply_cloud", "ply_mesh")}
-assert set(FORMAT_OUTPUTS) == set(ALL_FORMATS) and {o for v in FORMAT_OUTPUTS.values() for o in v} == set(OUTPUTS)
-
-
-def active_outputs(params: ExportParams) -> tuple[str, ...]:
-    """The outputs written for ``params.formats``, in format order, each once."""
-    return tuple(dict.fromkeys(o for f in params.formats for o in FORMAT_OUTPUTS[f]))
-
+from pipeline.stages import StageContext
 
 def _load_cloud(ctx: StageContext) -> dict[str, np.ndarray]:
     path = ctx.input("fuse", "fused") if ctx.params.cloud == "fused" else ctx.input("simplify", "simplified")
@@ -146,12 +126,3 @@ def preflight(session: Session, views: list[int]) -> None:
     target = folder if folder.is_dir() else session.root
     if not os.access(target, os.W_OK | os.X_OK):
         raise StageError("cannot write the exports (permission denied)", folder)
-
-
-SPEC = register(StageSpec(
-    name="export", version=1, per_view=False,
-    needs=("fuse", "simplify", "mesh"),
-    outputs=OUTPUTS, active_outputs=active_outputs, output_root=lambda s: s.exports_dir,
-    work=work, preflight=preflight,
-    description="Write the cloud and the mesh to exports/ as DXF, STL, IGES, OBJ, 3DS, XYZ and PLY.",
-))

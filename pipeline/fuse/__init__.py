@@ -9,15 +9,38 @@ device's centre-of-gravity-constrained method (``find_pairs``, ``meet_in_the_mid
 ``docs/fuse-and-simplify.md``. The stage itself is ``pipeline.fuse.stage``.
 """
 
-from pipeline.fuse.clean import contradicting
-from pipeline.fuse.cloud import WeightedCloud, incidence_weight, view_in_object_frame
-from pipeline.fuse.fusion import FusionResult, FusionSettings, fuse_into, fuse_views, median_spacing
-from pipeline.fuse.gravity import centre_of_gravity
-from pipeline.fuse.measure import overlap_report
-from pipeline.fuse.overlap import Pairs, find_pairs, meet_in_the_middle
-from pipeline.fuse.params import FuseParams
-from pipeline.fuse.poses import ViewPose, load_poses
+# The names below load on first use (pipeline.lazy): importing the package, or its light
+# params module, must not pull in the numerics.
 
-__all__ = ["FuseParams", "FusionResult", "FusionSettings", "Pairs", "ViewPose", "WeightedCloud",
-           "centre_of_gravity", "contradicting", "find_pairs", "fuse_into", "fuse_views", "incidence_weight",
-           "load_poses", "median_spacing", "meet_in_the_middle", "overlap_report", "view_in_object_frame"]
+from __future__ import annotations
+
+from typing import Any
+
+from pipeline.lazy import lazy_attribute
+
+#: Public name → the module that defines it.
+_EXPORTS = {
+    "contradicting": "clean",
+    "WeightedCloud": "weighted",
+    "incidence_weight": "weighted",
+    "view_in_object_frame": "weighted",
+    "FusionResult": "fusion",
+    "FusionSettings": "fusion",
+    "fuse_into": "fusion",
+    "fuse_views": "fusion",
+    "median_spacing": "fusion",
+    "centre_of_gravity": "gravity",
+    "overlap_report": "measure",
+    "Pairs": "overlap",
+    "find_pairs": "overlap",
+    "meet_in_the_middle": "overlap",
+    "FuseParams": "params",
+    "ViewPose": "poses",
+    "load_poses": "poses",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    return lazy_attribute(__name__, _EXPORTS, name)

@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from pipeline.fuse.cloud import WeightedCloud
+from pipeline.fuse.weighted import WeightedCloud
 
 
 def _plane_distance(cloud: WeightedCloud, query: np.ndarray, j: np.ndarray, w: np.ndarray) -> np.ndarray:

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.sparse import csr_matrix
 
-from pipeline.fuse.cloud import WeightedCloud
+from pipeline.fuse.weighted import WeightedCloud
 
 
 def weighted_median(values: np.ndarray, weights: np.ndarray) -> np.ndarray:

@@ -10,11 +10,11 @@ import numpy as np
 
 from pipeline.errors import StageError
 from pipeline.formats.ply import read_ply, write_ply
-from pipeline.fuse.cloud import WeightedCloud, view_in_object_frame
+from pipeline.fuse.weighted import WeightedCloud, view_in_object_frame
 from pipeline.fuse.fusion import FusionSettings, fuse_views, median_spacing
 from pipeline.fuse.params import FuseParams
 from pipeline.fuse.poses import load_poses
-from pipeline.stages import StageContext, StageSpec, register
+from pipeline.stages import StageContext
 
 
 def read_view_cloud(path: Path) -> dict[str, np.ndarray] | None:
@@ -83,11 +83,3 @@ def work(ctx: StageContext) -> dict[str, Any]:
         "seconds": {"load": round(loaded - started, 3), "fuse": round(fused - loaded, 3),
                     "write": round(time.perf_counter() - fused, 3)},
     }
-
-
-SPEC = register(StageSpec(
-    name="fuse", version=2, per_view=False, needs=("cloud", "register"),
-    outputs={"fused": "fused.ply"},
-    work=work,
-    description="Fuse the registered views' clouds into one, overlaps averaged onto a single layer.",
-))

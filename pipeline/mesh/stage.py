@@ -14,7 +14,7 @@ from pipeline.formats.ply import read_ply, write_ply
 from pipeline.mesh.inputs import check_cloud
 from pipeline.mesh.params import MeshParams
 from pipeline.mesh.reconstruct import Surface, reconstruct
-from pipeline.stages import StageContext, StageSpec, register
+from pipeline.stages import StageContext
 
 
 def _write(path, surface: Surface, comment: str) -> None:
@@ -38,16 +38,3 @@ def work(ctx: StageContext) -> dict[str, Any]:
                f"p3d mesh ({params.method}) trimmed beyond {params.trim_spacings} sample spacings, object "
                "frame, mm")
     return result.stats
-
-
-def _active(params: MeshParams) -> tuple[str, ...]:
-    return ("mesh", "trimmed") if params.method == "poisson" else ("mesh",)
-
-
-SPEC = register(StageSpec(
-    name="mesh", version=1, per_view=False, needs=("simplify",),
-    outputs={"mesh": "mesh.ply", "trimmed": "trimmed.ply"},
-    work=work, active_outputs=_active,
-    description="Mesh the simplified cloud: screened Poisson (watertight, plus a copy trimmed to the data), "
-                "Crust, Cocone or ball pivoting.",
-))

@@ -8,14 +8,42 @@ module (``pipeline.register.stage``) reads the clouds and writes ``poses.json``.
 ``docs/register.md``.
 """
 
-from pipeline.register.icp import Matches, Sample, Scan, kabsch, linearised, match, robust_weights, sample_indices
-from pipeline.register.adjust import FreeModel, run_icp
-from pipeline.register.loop import Axis, PairResult, Registration, register_views, ring_pairs
-from pipeline.register.normals import estimate_normals_pca
-from pipeline.register.params import RegisterParams
-from pipeline.register.turntable import TurntableModel, initial_poses, search_angle, turntable_angle_deg
+# The names below load on first use (pipeline.lazy): importing the package, or its light
+# params module, must not pull in the numerics.
 
-__all__ = ["Axis", "FreeModel", "Matches", "PairResult", "RegisterParams", "Registration", "Sample", "Scan",
-           "TurntableModel", "estimate_normals_pca", "initial_poses", "kabsch", "linearised", "match",
-           "register_views", "ring_pairs", "robust_weights", "run_icp", "sample_indices", "search_angle",
-           "turntable_angle_deg"]
+from __future__ import annotations
+
+from typing import Any
+
+from pipeline.lazy import lazy_attribute
+
+#: Public name → the module that defines it.
+_EXPORTS = {
+    "FreeModel": "adjust",
+    "run_icp": "adjust",
+    "Matches": "icp",
+    "Sample": "icp",
+    "Scan": "icp",
+    "kabsch": "icp",
+    "linearised": "icp",
+    "match": "icp",
+    "robust_weights": "icp",
+    "sample_indices": "icp",
+    "Axis": "loop",
+    "PairResult": "loop",
+    "Registration": "loop",
+    "register_views": "loop",
+    "ring_pairs": "loop",
+    "estimate_normals_pca": "normals",
+    "RegisterParams": "params",
+    "TurntableModel": "turntable",
+    "initial_poses": "turntable",
+    "search_angle": "turntable",
+    "turntable_angle_deg": "turntable",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    return lazy_attribute(__name__, _EXPORTS, name)

@@ -18,14 +18,9 @@ from pipeline.register.params import RegisterParams
 from pipeline.register.rigid import invert
 from pipeline.register.turntable import initial_poses, turntable_angle_deg
 from pipeline.session import Session
-from pipeline.stages import StageContext, StageSpec, register
+from pipeline.stages import StageContext
 
 POSES_FORMAT = "p3d-poses/1"
-
-
-def raw_inputs(session: Session, view: int | None) -> list[Path]:
-    # The reported angles live in view.json: a corrected angle must recompute the poses.
-    return [session.view_manifest_path(v) for v in session.view_indices()]
 
 
 def reported_angles(session: Session, views: list[int]) -> np.ndarray:
@@ -158,11 +153,3 @@ def axis_document(reg: Registration, views: list[int], origin: np.ndarray, axis:
         "shift_mm": _num(np.linalg.norm(on_table[:2])),
         "calibrated": calibrated,
     }
-
-
-SPEC = register(StageSpec(
-    name="register", version=2, per_view=False, needs=("cloud",),
-    outputs={"poses": "poses.json"},
-    work=work, raw_inputs=raw_inputs, preflight=preflight, uses_calibration=True,
-    description="Refine every view's pose by ICP so that all the clouds meet in one object frame.",
-))

@@ -6,10 +6,10 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
+from pipeline.render.outputs import ALL_MODES, ALL_VIEWS
+
 Mode = Literal["points", "wireframe", "surface"]
 View = Literal["front", "left", "back", "right", "top", "three-quarter"]
-ALL_MODES: tuple[str, ...] = ("points", "wireframe", "surface")
-ALL_VIEWS: tuple[str, ...] = ("front", "left", "back", "right", "top", "three-quarter")
 
 
 class RenderParams(BaseModel):

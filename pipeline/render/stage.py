@@ -16,20 +16,11 @@ import numpy as np
 from pipeline.cache import write_bytes_atomic
 from pipeline.errors import StageError
 from pipeline.formats.ply import read_ply
-from pipeline.render.params import ALL_MODES, ALL_VIEWS, RenderParams
+from pipeline.render.params import RenderParams
 from pipeline.render.points import point_spacing
 from pipeline.render.previews import Cloud, Mesh, render_previews
 from pipeline.render.sheet import encode_png
-from pipeline.stages import StageContext, StageSpec, register
-
-OUTPUTS: dict[str, str] = {f"{m}-{v}": f"{m}-{v}.png" for m in ALL_MODES for v in ALL_VIEWS}
-OUTPUTS["contact_sheet"] = "contact-sheet.png"
-
-
-def active_outputs(params: RenderParams) -> tuple[str, ...]:
-    """The pictures the parameters ask for, and the contact sheet."""
-    return tuple(f"{m}-{v}" for m in params.modes for v in params.views) + ("contact_sheet",)
-
+from pipeline.stages import StageContext
 
 def read_mesh(path: Path) -> Mesh:
     """The mesh stage's output as triangles; a missing, empty or inconsistent file is a StageError."""
@@ -85,12 +76,3 @@ def work(ctx: StageContext) -> dict[str, Any]:
     path = ctx.output("contact_sheet")
     write_bytes_atomic(path, encode_png(result.sheet, str(path)), durable=False)
     return result.stats
-
-
-SPEC = register(StageSpec(
-    name="render", version=1, per_view=False,
-    needs=("fuse", "simplify", "mesh"),
-    outputs=OUTPUTS, work=work, active_outputs=active_outputs,
-    description="Draw PNG previews of the cloud and the mesh (points, wireframe, surface) from several "
-                "viewpoints, and a contact sheet of them all.",
-))

@@ -1,7 +1,8 @@
 """How far a virtual-rig session's results lie from its ground truth (``<session>.truth/``).
 
-Only sessions captured with ``--rig sim`` have a truth; for others :func:`truth_report`
-returns None. Distances are to the true bust mesh (``pipeline.metrics.SurfaceDistance``),
+Only sessions captured with ``--rig sim`` have a truth. The report does not know where it
+comes from: it is given a :class:`GroundTruth` (the virtual rig's reader,
+``capture.sim.truth.find_truth``, is passed in by ``p3d report``), or None. Distances are to the true bust mesh (``pipeline.metrics.SurfaceDistance``),
 on a fixed random sample of each cloud (``sample`` points) so a full-resolution report
 stays quick; the sample size is stated on the page.
 
@@ -18,18 +19,46 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol, Sequence
 
 import numpy as np
 
 from pipeline.geometry import object_from_camera, transform
 from pipeline.metrics import SurfaceDistance, completeness, distance_summary
 from pipeline.report_html.viewer.scene import subsample
+from pipeline.session import Calibration
 
 #: Points per cloud whose distance to the truth is measured.
 SAMPLE = 50_000
 #: Meshes with at most this many vertices get every vertex's error (the viewer colours them).
 MESH_ERROR_MAX = 300_000
+
+
+class TruthSamples(Protocol):
+    """One view's true surface points: points (n, 3), object frame, mm."""
+
+    points: np.ndarray
+
+
+class TrueMesh(Protocol):
+    """The true object's surface: vertices (n, 3) mm, faces (m, 3) vertex indices."""
+
+    vertices: Any
+    faces: Any
+
+
+class GroundTruth(Protocol):
+    """What the report compares with: the true angles and calibration, each view's true
+    samples (None where missing) and the true surface. ``capture.sim.truth.SimTruth`` is one."""
+
+    true_angles_deg: np.ndarray
+    reported_angles_deg: np.ndarray
+    calibration: Calibration
+
+    @property
+    def views(self) -> Sequence[TruthSamples | None]: ...
+
+    def mesh(self) -> TrueMesh: ...
 
 
 @dataclass
@@ -62,19 +91,14 @@ def nice_ceiling(value: float) -> float:
     return next(m * k for m in (1, 2, 2.5, 5, 10) if m * k >= value - 1e-12)
 
 
-def truth_report(session_root: Path, clouds: dict[int, dict[str, np.ndarray]],
+def truth_report(truth: GroundTruth, clouds: dict[int, dict[str, np.ndarray]],
                  matrices: dict[int, np.ndarray], merged: dict[str, np.ndarray],
-                 sample: int = SAMPLE) -> TruthReport | None:
-    """Compare with the truth beside the session, or None when there is none.
+                 sample: int = SAMPLE) -> TruthReport:
+    """Compare a session's results with its ground truth.
 
     clouds : view → read_ply dict (camera frame). matrices : registered view → (4, 4).
     merged : "fused" / "simplified" / "mesh" → (n, 3) object-frame points (mesh: vertices).
     """
-    from capture.sim.truth import load_truth, truth_dir
-
-    if not (truth_dir(session_root) / "truth.json").is_file():
-        return None
-    truth = load_truth(session_root)
     mesh = truth.mesh()
     surface = SurfaceDistance(np.asarray(mesh.vertices), np.asarray(mesh.faces))
     tt = truth.calibration.turntable

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.all_stages import STAGES
+from pipeline.registry import STAGES
 from pipeline.errors import SessionError
 from pipeline.session import Session, view_name
 

@@ -13,14 +13,14 @@ import time
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
 from pipeline.cache import write_text_atomic
 from pipeline.geometry import transform
 from pipeline.report_html import sections as h
-from pipeline.report_html.accuracy import TruthReport, truth_report
+from pipeline.report_html.accuracy import GroundTruth, TruthReport, truth_report
 from pipeline.report_html.collect import Summary, collect, mesh_summary
 from pipeline.report_html.layers import layer_thickness
 from pipeline.report_html.sections import esc
@@ -35,13 +35,15 @@ class ReportOptions:
 
     max_points : points drawn per cloud in the viewer (more are thinned at random).
     max_faces : mesh triangles drawn (more are merged by vertex clustering).
-    truth : compare with ``<session>.truth/`` when it exists.
+    truth : where a session's ground truth comes from: a function of the session folder that
+        returns it, or None when there is none (``capture.sim.truth.find_truth`` for the
+        virtual rig); None: no comparison.
     truth_sample : points per cloud measured against the truth.
     """
 
     max_points: int = MAX_POINTS
     max_faces: int = MAX_FACES
-    truth: bool = True
+    truth: Callable[[Path], GroundTruth | None] | None = None
     truth_sample: int = 50_000
 
 
@@ -92,7 +94,8 @@ def build_report(path: Path | str, options: ReportOptions | None = None) -> Repo
     mesh = mesh_summary(s.root / "work" / "mesh" / "mesh.ply")
     if mesh is not None:
         merged["mesh"] = mesh.vertices
-    truth = truth_report(s.root, clouds, matrices, merged, options.truth_sample) if options.truth else None
+    ground = options.truth(s.root) if options.truth is not None else None
+    truth = truth_report(ground, clouds, matrices, merged, options.truth_sample) if ground is not None else None
 
     thickness = None
     if fused is not None and "fused" in fused and "normals" in fused and matrices:

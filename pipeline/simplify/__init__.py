@@ -9,14 +9,37 @@ against a true surface. See ``docs/fuse-and-simplify.md``. The stage itself is
 ``pipeline.simplify.stage``.
 """
 
-from pipeline.simplify.clusters import Simplified, summarise
-from pipeline.simplify.measure import CurvedRegions, curved_regions, detail_report
-from pipeline.simplify.params import SimplifyParams
-from pipeline.simplify.pca import PcaClustering, PcaStats, smallest_eigenvalue_share
-from pipeline.simplify.simplify import SimplifyResult, simplify_cloud
-from pipeline.simplify.target import PcaSearch, pca_for_target
-from pipeline.simplify.voxel import voxel_count, voxel_labels, voxel_size_for
+# The names below load on first use (pipeline.lazy): importing the package, or its light
+# params module, must not pull in the numerics.
 
-__all__ = ["CurvedRegions", "PcaClustering", "PcaSearch", "PcaStats", "Simplified", "SimplifyParams",
-           "SimplifyResult", "curved_regions", "detail_report", "pca_for_target", "simplify_cloud",
-           "smallest_eigenvalue_share", "summarise", "voxel_count", "voxel_labels", "voxel_size_for"]
+from __future__ import annotations
+
+from typing import Any
+
+from pipeline.lazy import lazy_attribute
+
+#: Public name → the module that defines it.
+_EXPORTS = {
+    "Simplified": "clusters",
+    "summarise": "clusters",
+    "CurvedRegions": "measure",
+    "curved_regions": "measure",
+    "detail_report": "measure",
+    "SimplifyParams": "params",
+    "PcaClustering": "pca",
+    "PcaStats": "pca",
+    "smallest_eigenvalue_share": "pca",
+    "SimplifyResult": "simplify",
+    "simplify_cloud": "simplify",
+    "PcaSearch": "target",
+    "pca_for_target": "target",
+    "voxel_count": "voxel",
+    "voxel_labels": "voxel",
+    "voxel_size_for": "voxel",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    return lazy_attribute(__name__, _EXPORTS, name)

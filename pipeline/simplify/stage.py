@@ -9,7 +9,7 @@ import numpy as np
 from pipeline.errors import StageError
 from pipeline.formats.ply import read_ply, write_ply
 from pipeline.simplify.simplify import simplify_cloud
-from pipeline.stages import StageContext, StageSpec, register
+from pipeline.stages import StageContext
 
 
 def work(ctx: StageContext) -> dict[str, Any]:
@@ -29,11 +29,3 @@ def work(ctx: StageContext) -> dict[str, Any]:
               extra={"cluster_size": c.size.astype(np.int32)},
               comments=(f"p3d simplified cloud ({ctx.params.method}), object frame, mm",))
     return result.stats
-
-
-SPEC = register(StageSpec(
-    name="simplify", version=3, per_view=False, needs=("fuse",),
-    outputs={"simplified": "simplified.ply"},
-    work=work,
-    description="Thin the fused cloud: PCA clusters sized by the surface's curvature (or a voxel grid).",
-))

@@ -1,4 +1,4 @@
-"""Terminal reporting: progress bars on a terminal, plain lines otherwise, result tables."""
+"""What the commands print on the terminal: progress bars on a terminal, plain lines otherwise, result tables."""
 
 from __future__ import annotations
 

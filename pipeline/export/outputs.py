@@ -1,0 +1,34 @@
+"""The files the export stage writes: one or two per format, named after the session.
+
+Plain data, no pydantic: the stage registry reads it when ``p3d`` starts.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from pipeline.export.params import ExportParams
+
+#: Every format, in the order the exports are written.
+ALL_FORMATS: tuple[str, ...] = ("dxf", "stl", "iges", "obj", "3ds", "xyz", "ply")
+
+#: Output name → file name template ({session}: the session folder's name).
+OUTPUTS = {
+    "dxf_cloud": "{session}-cloud.dxf", "dxf_mesh": "{session}-mesh.dxf",
+    "stl": "{session}-mesh.stl",
+    "iges": "{session}-cloud.igs",
+    "obj": "{session}-mesh.obj",
+    "3ds": "{session}-mesh.3ds",
+    "xyz": "{session}-cloud.xyz",
+    "ply_cloud": "{session}-cloud.ply", "ply_mesh": "{session}-mesh.ply",
+}
+#: Format → the outputs it writes.
+FORMAT_OUTPUTS = {"dxf": ("dxf_cloud", "dxf_mesh"), "stl": ("stl",), "iges": ("iges",), "obj": ("obj",),
+                  "3ds": ("3ds",), "xyz": ("xyz",), "ply": ("ply_cloud", "ply_mesh")}
+assert set(FORMAT_OUTPUTS) == set(ALL_FORMATS) and {o for v in FORMAT_OUTPUTS.values() for o in v} == set(OUTPUTS)
+
+
+def active_outputs(params: ExportParams) -> tuple[str, ...]:
+    """The outputs written for ``params.formats``, in format order, each once."""
+    return tuple(dict.fromkeys(o for f in params.formats for o in FORMAT_OUTPUTS[f]))
