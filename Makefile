@@ -11,7 +11,7 @@ LOCK   := constraints.txt
 EXTRAS := test,lint
 SCAN   ?= sessions/scan-$(STAMP)
 
-.PHONY: help setup lock scan resume calibrate-sim test bench bench-stages bench-calibration bench-capture samples clean-work system-deps
+.PHONY: help setup lock scan resume calibrate-sim test lint bench bench-stages bench-calibration bench-capture samples clean-work system-deps
 
 ## help: this list of targets.
 help:
@@ -67,9 +67,17 @@ resume: $(VENV)/.installed
 test: system-deps $(VENV)/.installed
 	$(PY) -m pytest --durations=10
 
-## bench: accuracy and speed tables against the issue targets.
+## bench: accuracy and speed tables against the issue targets, and how fast p3d starts.
 bench: $(VENV)/.installed
 	$(PY) -m bench.run
+	$(PY) -m bench.startup
+
+## lint: ruff (lint rules and import order, then the format check) and mypy with the pydantic plugin,
+## as configured in pyproject.toml; CI runs it before the tests.
+lint: $(VENV)/.installed
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+	$(VENV)/bin/mypy
 
 ## bench-stages: the later stages' tables on the same session (register vs Open3D, register+fuse+simplify,
 ## mesh methods, export formats at 2 M points / 1 M faces, render, report size and load time). Needs make bench first.

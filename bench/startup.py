@@ -1,0 +1,82 @@
+"""``make bench`` (part): how fast ``p3d`` starts, against the issue-14 targets.
+
+Each figure is the best of ``--runs`` fresh interpreters (the least disturbed by other
+work on the machine): wall time from start to exit, and the child's peak resident memory.
+
+- ``p3d --help``: ≤ 0.3 s and ≤ 80 MB (the command line loads Typer and the stage
+  registry, nothing of the stages' work);
+- ``import pipeline.config``: the config and every stage's params model (no target; shown
+  because every command that reads a config pays it);
+- the imports of ``p3d status`` (the command line, the runner, the session models): no
+  target of its own here; ``p3d status`` as a whole is timed where its cache is.
+
+Exits non-zero when a target is missed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+P3D = Path(sys.executable).parent / "p3d"
+
+#: (label, command, wall target s or None, RSS target MB or None)
+CASES: list[tuple[str, list[str], float | None, float | None]] = [
+    ("p3d --help", [str(P3D), "--help"], 0.3, 80.0),
+    ("import pipeline.config", [sys.executable, "-c", "import pipeline.config"], None, None),
+    ("imports of p3d status", [sys.executable, "-c", "import pipeline.cli, pipeline.actions, pipeline.commands.terminal"],
+     None, None),
+    ("python -c pass (floor)", [sys.executable, "-c", "pass"], None, None),
+]
+
+
+def run_once(command: list[str]) -> tuple[float, float]:
+    """Wall seconds and peak RSS (MB) of one run of ``command``."""
+    started = time.perf_counter()
+    child = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    _, status, usage = os.wait4(child.pid, 0)
+    wall = time.perf_counter() - started
+    child.returncode = os.waitstatus_to_exitcode(status)
+    if child.returncode != 0:
+        raise SystemExit(f"{' '.join(command)} exited with {child.returncode}")
+    return wall, usage.ru_maxrss / 1024.0  # KiB on Linux
+
+
+def best_of(command: list[str], runs: int) -> tuple[float, float]:
+    """The fastest run's wall time and the smallest peak RSS over ``runs`` runs."""
+    results = [run_once(command) for _ in range(runs)]
+    return min(w for w, _ in results), min(r for _, r in results)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=7, help="Fresh interpreters per figure (the best counts).")
+    args = ap.parse_args()
+    load = os.getloadavg()[0]
+    print(f"start-up, best of {args.runs} (load average {load:.1f} on {os.cpu_count()} cores)")
+    print(f"{'':<26}{'wall s':>8}{'target':>8}{'RSS MB':>8}{'target':>8}  result")
+    missed = []
+    for label, command, wall_target, rss_target in CASES:
+        wall, rss = best_of(command, args.runs)
+        ok = (wall_target is None or wall <= wall_target) and (rss_target is None or rss <= rss_target)
+        if not ok:
+            missed.append(label)
+        result = "-" if wall_target is None and rss_target is None else ("met" if ok else "MISSED")
+        print(f"{label:<26}{wall:>8.3f}{_target(wall_target, '.2f'):>8}{rss:>8.1f}{_target(rss_target, '.0f'):>8}"
+              f"  {result}")
+    if missed:
+        print(f"missed: {', '.join(missed)}" + (" (the machine is loaded: rerun it quiet)" if load > 1.0 else ""))
+    return 1 if missed else 0
+
+
+def _target(value: float | None, fmt: str) -> str:
+    return "" if value is None else f"≤{value:{fmt}}"
+
+
+if __name__ == "__main__":
+    sys.exit(main())
