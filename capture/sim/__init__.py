@@ -5,8 +5,26 @@ contract of ``docs/session-format.md``) and its ground truth beside it, in
 ``<session>.truth`` (``capture.sim.truth``). ``docs/virtual-rig.md`` describes the model.
 """
 
-from capture.sim.capture import capture_sim_session, view_angles
-from capture.sim.params import SimRigParams
-from capture.sim.truth import load_truth, truth_dir
+# The names below load on first use (pipeline.lazy): a rig config names SimRigParams, and
+# reading one must not load the renderer (trimesh, Embree).
 
-__all__ = ["SimRigParams", "capture_sim_session", "load_truth", "truth_dir", "view_angles"]
+from __future__ import annotations
+
+from typing import Any
+
+from pipeline.lazy import lazy_attribute
+
+#: Public name → the module that defines it.
+_EXPORTS = {
+    "capture_sim_session": "capture",
+    "view_angles": "capture",
+    "SimRigParams": "params",
+    "load_truth": "truth",
+    "truth_dir": "truth",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    return lazy_attribute(__name__, _EXPORTS, name)
