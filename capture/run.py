@@ -7,7 +7,7 @@ per-view flow (``capture.flow``) and, optionally, processing in the background (
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Callable
+from typing import Callable
 
 from pipeline.config import configs_dir, resolve_config
 from pipeline.errors import ConfigError

@@ -32,7 +32,6 @@ from pipeline.errors import P3dError, StageError
 from pipeline.registry import STAGES, StageSpec, stage_order
 from pipeline.session import Session, view_name
 
-
 P = TypeVar("P", bound=BaseModel)
 
 

@@ -5,12 +5,13 @@ from __future__ import annotations
 from typing import Any
 
 from pipeline.cloud.build import build_cloud
+from pipeline.cloud.params import CloudParams
 from pipeline.decode.observations import Observations
 from pipeline.formats.ply import write_ply
 from pipeline.stages import StageContext
 
 
-def work(ctx: StageContext) -> dict[str, Any]:
+def work(ctx: StageContext[CloudParams]) -> dict[str, Any]:
     obs = Observations.load(ctx.input("decode", "observations", ctx.view))
     cloud = build_cloud(obs.x, obs.y, obs.column, obs.quality, obs.white, ctx.session.calibration, ctx.params)
     write_ply(ctx.output("cloud"), cloud.points, normals=cloud.normals, grey=cloud.grey,

@@ -6,6 +6,7 @@ from typing import Any
 
 from pipeline.decode import decode_view_files
 from pipeline.decode.images import check_png_header
+from pipeline.decode.params import DecodeParams
 from pipeline.errors import SessionError
 from pipeline.session import Session
 from pipeline.stages import StageContext
@@ -29,7 +30,7 @@ def preflight(session: Session, views: list[int]) -> None:
             check_png_header(path, cam.width, cam.height)
 
 
-def work(ctx: StageContext) -> dict[str, Any]:
+def work(ctx: StageContext[DecodeParams]) -> dict[str, Any]:
     session, view = ctx.session, ctx.view
     manifest = session.manifest
     check_pattern_set(session)

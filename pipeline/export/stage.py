@@ -28,7 +28,8 @@ from pipeline.formats.xyz import write_xyz
 from pipeline.session import Session
 from pipeline.stages import StageContext
 
-def _load_cloud(ctx: StageContext) -> dict[str, np.ndarray]:
+
+def _load_cloud(ctx: StageContext[ExportParams]) -> dict[str, np.ndarray]:
     path = ctx.input("fuse", "fused") if ctx.params.cloud == "fused" else ctx.input("simplify", "simplified")
     cloud = read_ply(path)
     points = cloud.get("points")
@@ -39,7 +40,7 @@ def _load_cloud(ctx: StageContext) -> dict[str, np.ndarray]:
     return {"path": path, **cloud}
 
 
-def _load_mesh(ctx: StageContext) -> dict[str, np.ndarray]:
+def _load_mesh(ctx: StageContext[ExportParams]) -> dict[str, np.ndarray]:
     path = ctx.input("mesh", "trimmed" if ctx.params.mesh == "trimmed" else "mesh")
     if not path.is_file():
         if ctx.params.mesh == "trimmed":
@@ -60,7 +61,7 @@ def _load_mesh(ctx: StageContext) -> dict[str, np.ndarray]:
     return {"path": path, **mesh}
 
 
-def _writers(ctx: StageContext, cloud, mesh) -> dict[str, Callable[[Path], Any]]:
+def _writers(ctx: StageContext[ExportParams], cloud, mesh) -> dict[str, Callable[[Path], Any]]:
     """Output name → a function writing that file to the path it is given."""
     p = ctx.params
     name = ctx.session.name
@@ -88,7 +89,7 @@ def _writers(ctx: StageContext, cloud, mesh) -> dict[str, Callable[[Path], Any]]
 CLOUD_OUTPUTS = {"dxf_cloud", "iges", "xyz", "ply_cloud"}
 
 
-def work(ctx: StageContext) -> dict[str, Any]:
+def work(ctx: StageContext[ExportParams]) -> dict[str, Any]:
     """Write every chosen format to its temporary path; the runner renames them together."""
     names = active_outputs(ctx.params)
     if not names:

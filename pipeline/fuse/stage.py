@@ -10,10 +10,10 @@ import numpy as np
 
 from pipeline.errors import StageError
 from pipeline.formats.ply import read_ply, write_ply
-from pipeline.fuse.weighted import WeightedCloud, view_in_object_frame
 from pipeline.fuse.fusion import FusionSettings, fuse_views, median_spacing
 from pipeline.fuse.params import FuseParams
 from pipeline.fuse.poses import load_poses
+from pipeline.fuse.weighted import WeightedCloud, view_in_object_frame
 from pipeline.stages import StageContext
 
 
@@ -35,7 +35,7 @@ def read_view_cloud(path: Path) -> dict[str, np.ndarray] | None:
     return cloud
 
 
-def load_views(ctx: StageContext, params: FuseParams) -> tuple[list[int], list[WeightedCloud], list[dict]]:
+def load_views(ctx: StageContext[FuseParams], params: FuseParams) -> tuple[list[int], list[WeightedCloud], list[dict]]:
     """The registered, non-empty views in order, in the object frame; and the skipped ones with why."""
     poses_path = ctx.input("register", "poses")
     poses = load_poses(poses_path, ctx.views)
@@ -55,8 +55,8 @@ def load_views(ctx: StageContext, params: FuseParams) -> tuple[list[int], list[W
     return used, clouds, skipped
 
 
-def work(ctx: StageContext) -> dict[str, Any]:
-    params: FuseParams = ctx.params
+def work(ctx: StageContext[FuseParams]) -> dict[str, Any]:
+    params = ctx.params
     started = time.perf_counter()
     used, clouds, skipped = load_views(ctx, params)
     if not clouds:

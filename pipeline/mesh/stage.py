@@ -22,12 +22,12 @@ def _write(path, surface: Surface, comment: str) -> None:
               extra={"support": surface.support.astype("f4")}, comments=(comment,))
 
 
-def work(ctx: StageContext) -> dict[str, Any]:
+def work(ctx: StageContext[MeshParams]) -> dict[str, Any]:
     path = ctx.input("simplify", "simplified")
     cloud = read_ply(path)
     points, normals = cloud.get("points"), cloud.get("normals")
     check_cloud(points, normals, path, needs_normals=True)
-    params: MeshParams = ctx.params
+    params = ctx.params
     result = reconstruct(points, normals, cloud.get("grey"), params)
     if len(result.mesh.faces) == 0:
         raise StageError(f"{params.method} found no surface in the simplified cloud", path)

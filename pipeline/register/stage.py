@@ -59,7 +59,7 @@ def load_scan(path: Path) -> Scan:
     return Scan.build(points, cloud.get("normals"))
 
 
-def work(ctx: StageContext) -> dict[str, Any]:
+def work(ctx: StageContext[RegisterParams]) -> dict[str, Any]:
     session, params = ctx.session, ctx.params
     preflight(session, ctx.views)
     tt = session.calibration.turntable

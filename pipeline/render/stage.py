@@ -22,6 +22,7 @@ from pipeline.render.previews import Cloud, Mesh, render_previews
 from pipeline.render.sheet import encode_png
 from pipeline.stages import StageContext
 
+
 def read_mesh(path: Path) -> Mesh:
     """The mesh stage's output as triangles; a missing, empty or inconsistent file is a StageError."""
     if not path.is_file():
@@ -55,8 +56,8 @@ def read_cloud(path: Path, name: str) -> Cloud:
     return Cloud(points, normals, data.get("grey"), name)
 
 
-def work(ctx: StageContext) -> dict[str, Any]:
-    params: RenderParams = ctx.params
+def work(ctx: StageContext[RenderParams]) -> dict[str, Any]:
+    params = ctx.params
     mesh = cloud = bridged_mm = None
     if {"wireframe", "surface"} & set(params.modes):
         mesh = read_mesh(ctx.input("mesh", "mesh"))

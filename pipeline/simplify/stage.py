@@ -8,11 +8,12 @@ import numpy as np
 
 from pipeline.errors import StageError
 from pipeline.formats.ply import read_ply, write_ply
+from pipeline.simplify.params import SimplifyParams
 from pipeline.simplify.simplify import simplify_cloud
 from pipeline.stages import StageContext
 
 
-def work(ctx: StageContext) -> dict[str, Any]:
+def work(ctx: StageContext[SimplifyParams]) -> dict[str, Any]:
     path = ctx.input("fuse", "fused")
     cloud = read_ply(path)
     points, normals = cloud.get("points"), cloud.get("normals")
