@@ -16,15 +16,16 @@ class Ref:
     """A callable named ``"package.module:attribute"``, imported on its first use.
 
     Calling it calls the attribute; :meth:`resolve` gives the attribute itself (a class, say).
+    Like a function, it answers ``__module__`` with the module that defines its target, so
+    code that asks a stage's functions where they live needs no import to find out.
     """
-
-    __slots__ = ("path", "_target")
 
     def __init__(self, path: str) -> None:
         module, sep, attribute = path.partition(":")
         if not sep or not module or not attribute:
             raise ValueError(f"a Ref names 'package.module:attribute', not {path!r}")
         self.path = path
+        self.__module__ = module
         self._target: Any = None
 
     def resolve(self) -> Any:

@@ -141,3 +141,42 @@ def test_starting_p3d_and_building_the_config_load_no_numerics():
     assert "pydantic" in config  # the check sees what is loaded
     # A stage's work module does load its numerics: the check can fail.
     assert "numpy" in _loaded_after("import pipeline.cloud.stage")
+
+
+def test_a_ref_imports_its_target_on_first_use_only():
+    from pipeline.lazy import Ref, lazy_attribute
+
+    code = ("from pipeline.lazy import Ref\nimport sys\nr = Ref('pipeline.cloud.normals:estimate_normals')\n"
+            "before = 'pipeline.cloud.normals' in sys.modules\nf = r.resolve()\n"
+            "print(before, 'pipeline.cloud.normals' in sys.modules, r.__module__, f.__name__)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT)
+    assert out.stdout.split() == ["False", "True", "pipeline.cloud.normals", "estimate_normals"]
+    assert Ref("os.path:join")("a", "b") == "a/b"
+    try:
+        Ref("os.path.join")
+    except ValueError as exc:
+        assert "package.module:attribute" in str(exc)
+    else:
+        raise AssertionError("a Ref without ':' was accepted")
+    import pipeline.cloud
+
+    assert pipeline.cloud.CloudParams.__name__ == "CloudParams"
+    try:
+        lazy_attribute("pipeline.cloud", {}, "nothing_here")
+    except AttributeError as exc:
+        assert "nothing_here" in str(exc)
+    else:
+        raise AssertionError("an unknown name was found")
+
+
+def test_every_registered_stage_resolves():
+    # Every dotted path in the registry names something that exists (a typo fails here, not in a run).
+    from pydantic import BaseModel
+
+    from pipeline.registry import STAGES
+
+    for spec in STAGES.values():
+        assert issubclass(spec.params_model, BaseModel), spec.name
+        assert callable(spec.work.resolve()), spec.name
+        if spec.preflight is not None and hasattr(spec.preflight, "resolve"):
+            assert callable(spec.preflight.resolve()), spec.name
