@@ -19,15 +19,15 @@ import math
 import os
 from functools import cached_property
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Final, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from pipeline.errors import CalibrationError, SessionError, validation_problem
 
-SESSION_FORMAT = "p3d-session/1"
-CALIBRATION_FORMAT = "p3d-calibration/1"
+SESSION_FORMAT: Final = "p3d-session/1"
+CALIBRATION_FORMAT: Final = "p3d-calibration/1"
 
 #: Number of images in each known pattern set.
 PATTERN_SETS: dict[str, int] = {"gray10-lineshift8": 20, "gray-colrow-inv": 42}

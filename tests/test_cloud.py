@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from pipeline.cloud import (GRID_NORMAL, NO_NORMAL, PCA_NORMAL, CloudParams, build_cloud, estimate_normals,
-                            triangulate, working_volume_mask)
+                            working_volume_mask)
+from pipeline.cloud.triangulate import triangulate
 from pipeline.errors import StageError
 from pipeline.geometry import pixel_rays, project, turntable_basis
 from pipeline.session import Calibration

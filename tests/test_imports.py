@@ -180,3 +180,17 @@ def test_every_registered_stage_resolves():
         assert callable(spec.work.resolve()), spec.name
         if spec.preflight is not None and hasattr(spec.preflight, "resolve"):
             assert callable(spec.preflight.resolve()), spec.name
+
+
+def test_no_lazy_name_is_also_a_submodule():
+    # Importing a submodule binds its name on the package, hiding a lazy name that is the same.
+    import importlib
+    import pkgutil
+
+    for package in ("pipeline.decode", "pipeline.cloud", "pipeline.register", "pipeline.fuse", "pipeline.simplify",
+                    "pipeline.render", "capture.sim"):
+        module = importlib.import_module(package)
+        submodules = {info.name for info in pkgutil.iter_modules(module.__path__)}
+        assert not submodules & set(module._EXPORTS), (package, submodules & set(module._EXPORTS))
+        for name, source in module._EXPORTS.items():
+            assert source in submodules and hasattr(importlib.import_module(f"{package}.{source}"), name), name

@@ -171,8 +171,8 @@ def calibrate_photos(images: list[np.ndarray], inner: tuple[int, int], square: f
     ``outlier_floor_px`` are left out and the fit repeated once. Raises ValueError if fewer
     than 3 photos show the board.
     """
-    other = "sb" if method == "classic" else "classic"
-    corners = []
+    other: CornerMethod = "sb" if method == "classic" else "classic"
+    corners: list[np.ndarray | None] = []
     for img in images:
         c = find_corners(img, inner, method)
         corners.append(c if c is not None else find_corners(img, inner, other))
@@ -181,12 +181,13 @@ def calibrate_photos(images: list[np.ndarray], inner: tuple[int, int], square: f
         raise ValueError(f"the board is found in only {len(used)} photos; at least 3 are needed")
     h, w = np.shape(images[0])[:2]
     obj = board_points(inner, square)
-    fit = calibrate_device([obj] * len(used), [corners[k] for k in used], (w, h), fix_k3)
+    found = {k: c for k, c in enumerate(corners) if c is not None}
+    fit = calibrate_device([obj] * len(used), [found[k] for k in used], (w, h), fix_k3)
     bad = outlier_views(fit.view_rms, outlier_factor, outlier_floor_px)
     outliers = [used[k] for k in bad]
     if outliers and len(used) - len(outliers) >= 3:
         used = [k for k in used if k not in outliers]
-        fit = calibrate_device([obj] * len(used), [corners[k] for k in used], (w, h), fix_k3)
+        fit = calibrate_device([obj] * len(used), [found[k] for k in used], (w, h), fix_k3)
     else:
         outliers = []
     return PhotoCalibration(fit=fit, corners=corners, used=used, outliers=outliers)

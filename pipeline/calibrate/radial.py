@@ -95,7 +95,7 @@ def sweep(board_xy: np.ndarray, views: list[np.ndarray], size: tuple[int, int], 
     R2 = (w * w + h * h) / 4.0
     cx, cy, g = (w - 1) / 2.0, (h - 1) / 2.0, 0.0
     dc, dg = centre_range_frac * w, g_range
-    best = None
+    best = (cx, cy, g, float("inf"))
     for _ in range(levels):
         xs = cx + np.linspace(-dc, dc, grid)
         ys = cy + np.linspace(-dc, dc, grid)

@@ -28,7 +28,14 @@ import cv2
 import numpy as np
 
 from pipeline.cache import write_json_atomic, write_text_atomic
-from pipeline.calibrate.camera import DeviceFit, board_points, calibrate_device, find_corners, outlier_views
+from pipeline.calibrate.camera import (
+    CornerMethod,
+    DeviceFit,
+    board_points,
+    calibrate_device,
+    find_corners,
+    outlier_views,
+)
 from pipeline.calibrate.colrow import PATTERN_SET, decode_colrow_files
 from pipeline.calibrate.params import CalibrateParams
 from pipeline.calibrate.projector import ProjectorCorners, corner_window, map_corners
@@ -138,10 +145,11 @@ def _board_polygon(corners: np.ndarray, inner: tuple[int, int], grow: float) -> 
 def detect_views(session: Session, params: CalibrateParams,
                  progress: Callable[[int, int], None] | None = None) -> list[ViewRecord]:
     """Decode every view and find its corners in the camera and the projector."""
-    m = session.manifest
-    inner = tuple(m.board.inner_corners)
+    m = _check_session(session)
+    assert m.board is not None  # _check_session refuses a session without one
+    inner = (m.board.inner_corners[0], m.board.inner_corners[1])
     proj_size = (m.projector.width, m.projector.height)
-    other = "sb" if params.corner_method == "classic" else "classic"
+    other: CornerMethod = "sb" if params.corner_method == "classic" else "classic"
     records = []
     indices = session.view_indices()
     rng = np.random.default_rng(0)
@@ -201,7 +209,8 @@ def solve(session_path: Path | str, params: CalibrateParams | None = None,
     params = params or CalibrateParams()
     session = Session(session_path)
     m = _check_session(session)
-    inner = tuple(m.board.inner_corners)
+    assert m.board is not None  # _check_session refuses a session without one
+    inner = (m.board.inner_corners[0], m.board.inner_corners[1])
     obj = board_points(inner, m.board.square_mm)
     cam_size = (m.camera.width, m.camera.height)
     prj_size = (m.projector.width, m.projector.height)
@@ -219,19 +228,21 @@ def solve(session_path: Path | str, params: CalibrateParams | None = None,
     if missing:
         warnings.append(f"board not found in views {_views_text(missing)}: left out")
 
+    # The radial model of each device, and (once the intrinsics are known) its Brown equivalent.
+    models: dict[str, RadialModel] = {}
     radial: dict[str, tuple[RadialModel, BrownFit]] = {}
     zero = params.distortion == "radial1"
-    cam_pts: dict[int, np.ndarray] = {r.index: r.corners for r in found}
+    cam_pts: dict[int, np.ndarray] = {r.index: r.corners for r in found if r.corners is not None}
     if zero:
-        model = sweep(obj[:, :2], [r.corners for r in found], cam_size)
-        radial["camera"] = (model, None)
+        model = sweep(obj[:, :2], [cam_pts[r.index] for r in found], cam_size)
+        models["camera"] = model
         cam_pts = {k: model.correct(v) for k, v in cam_pts.items()}
     camera_only, cam_recs = _fit_with_outliers(found, lambda r: cam_pts[r.index], obj, cam_size, params, "camera", zero)
 
     complete = [r for r in cam_recs if r.projector is not None and r.projector.complete]
     partial = [r for r in cam_recs if r not in complete]
     for r in partial:
-        bad = int(np.sum(~np.isfinite(r.projector.uv[:, 0])))
+        bad = len(obj) if r.projector is None else int(np.sum(~np.isfinite(r.projector.uv[:, 0])))
         r.left_out.append(f"{bad} of {len(obj)} corners could not be mapped into the projector (the board is partly "
                           "outside the projector's field, in shadow, or not decoded): left out of the projector")
     if len(complete) < params.min_views:
@@ -242,10 +253,10 @@ def solve(session_path: Path | str, params: CalibrateParams | None = None,
     if partial:
         warnings.append(f"board partly outside the projector's field (or unlit) in views {_views_text(partial)}: "
                         "left out of the projector calibration")
-    prj_pts: dict[int, np.ndarray] = {r.index: r.projector.uv for r in complete}
+    prj_pts: dict[int, np.ndarray] = {r.index: r.projector.uv for r in complete if r.projector is not None}
     if zero:
         model = sweep(obj[:, :2], [prj_pts[r.index] for r in complete], prj_size)
-        radial["projector"] = (model, None)
+        models["projector"] = model
         prj_pts = {k: model.correct(v) for k, v in prj_pts.items()}
     projector_only, prj_recs = _fit_with_outliers(complete, lambda r: prj_pts[r.index], obj, prj_size, params,
                                                   "projector", zero)
@@ -257,13 +268,13 @@ def solve(session_path: Path | str, params: CalibrateParams | None = None,
 
     stereo = run_stereo(prj_recs)
     worst = np.max(stereo.view_rms / np.maximum(np.median(stereo.view_rms, axis=0), 1e-12), axis=1)
-    bad = [k for k in range(len(prj_recs)) if worst[k] > params.outlier_factor
-           and np.max(stereo.view_rms[k]) > params.outlier_floor_px]
-    if bad and len(prj_recs) - len(bad) >= params.min_views:
-        for k in bad:
+    joint_bad = [k for k in range(len(prj_recs)) if worst[k] > params.outlier_factor
+                 and np.max(stereo.view_rms[k]) > params.outlier_floor_px]
+    if joint_bad and len(prj_recs) - len(joint_bad) >= params.min_views:
+        for k in joint_bad:
             prj_recs[k].left_out.append(f"outlier in the joint fit: RMS camera {stereo.view_rms[k, 0]:.3f} px, "
                                         f"projector {stereo.view_rms[k, 1]:.3f} px")
-        prj_recs = [r for k, r in enumerate(prj_recs) if k not in bad]
+        prj_recs = [r for k, r in enumerate(prj_recs) if k not in joint_bad]
         stereo = run_stereo(prj_recs)
     for r, (ec, ep) in zip(prj_recs, stereo.view_rms):
         r.camera_rms, r.projector_rms = float(ec), float(ep)
@@ -271,7 +282,7 @@ def solve(session_path: Path | str, params: CalibrateParams | None = None,
     K_cam, K_prj = stereo.K_cam, stereo.K_prj
     if zero:
         for dev, K, size in (("camera", K_cam, cam_size), ("projector", K_prj, prj_size)):
-            radial[dev] = (radial[dev][0], to_brown(radial[dev][0], K, size))
+            radial[dev] = (models[dev], to_brown(models[dev], K, size))
         dist_cam, dist_prj = radial["camera"][1].dist, radial["projector"][1].dist
     else:
         dist_cam, dist_prj = stereo.dist_cam, stereo.dist_prj
@@ -301,8 +312,12 @@ def _turntable(records: list[ViewRecord], obj: np.ndarray, params: CalibratePara
         else:
             warnings.append("no board-on-turntable views (none has angle_deg): no turntable fitted")
         return None
-    Rs, ts, cam, prj = [], [], [], []
+    Rs: list[np.ndarray] = []
+    ts: list[np.ndarray] = []
+    cam: list[np.ndarray] = []
+    prj: list[np.ndarray | None] = []
     for r in table:
+        assert r.corners is not None  # table views are those with the board found
         ok, rv, tv = cv2.solvePnP(obj, r.corners, K_cam, dist_cam, flags=cv2.SOLVEPNP_ITERATIVE)
         Rs.append(cv2.Rodrigues(rv)[0])
         ts.append(tv.ravel())
@@ -321,7 +336,8 @@ def _turntable(records: list[ViewRecord], obj: np.ndarray, params: CalibratePara
     sign = 1.0 if axis @ fit.axis > 0 else -1.0
     origin = axis_origin(fit.point, axis, plane)
     recovered = sign * fit.angles_deg
-    reported = np.array([r.angle_deg - table[0].angle_deg for r in table])
+    table_angles = [float(r.angle_deg) for r in table if r.angle_deg is not None]  # every table view has one
+    reported = np.array(table_angles) - table_angles[0]
     tilt = float(np.degrees(np.arccos(np.clip(abs(axis @ plane.normal), -1, 1))))
     diff = recovered - reported
     if np.any(np.abs(diff) > 2.0):

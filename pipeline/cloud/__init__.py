@@ -25,7 +25,8 @@ _EXPORTS = {
     "PCA_NORMAL": "normals",
     "estimate_normals": "normals",
     "CloudParams": "params",
-    "triangulate": "triangulate",
+    # Not "triangulate": it is also the submodule's name, which an import of the submodule
+    # binds on the package; import the function from pipeline.cloud.triangulate.
     "triangulate_exact": "triangulate",
     "to_turntable_frame": "volume",
     "working_volume_mask": "volume",

@@ -135,7 +135,9 @@ def register_pair(scans, samples, poses: np.ndarray, thetas: np.ndarray | None, 
                                     params.angle_search_distance_mm)
         Tj = rotation_about_line(axis.point, axis.direction, -np.deg2rad(offset)) @ Tj
     local_scans, local_samples = [scans[i], scans[j]], [samples[i], samples[j]]
+    model: TurntableModel | FreeModel
     if params.mode == "turntable":
+        assert thetas is not None and axis is not None and base is not None  # register_views checks them
         model = TurntableModel(base[0], base[1], np.array([thetas[i], thetas[j] + np.deg2rad(offset)]),
                                axis.point.copy(), axis.direction.copy(), solve=[1])
         closed = False
@@ -145,7 +147,8 @@ def register_pair(scans, samples, poses: np.ndarray, thetas: np.ndarray | None, 
     run_icp(local_scans, local_samples, model, [(0, 1)], params.pair_distances_mm, params, closed_form=closed)
     final = model.poses()
     rel = invert(final[0]) @ final[1]
-    if params.mode == "turntable":
+    if isinstance(model, TurntableModel):
+        assert thetas is not None
         correction = float(np.degrees(model.thetas[1] - thetas[j]))
     else:
         correction = rotation_angle_deg((invert(poses[i]) @ poses[j])[:3, :3].T @ rel[:3, :3])
@@ -299,7 +302,9 @@ def register_views(scans: list[Scan], poses: np.ndarray, params: RegisterParams,
     fixed = active[0] if active else 0
 
     # 2. chaining the pairs into starting poses.
+    model: TurntableModel | FreeModel
     if params.mode == "turntable":
+        assert thetas is not None and axis is not None and base is not None  # turntable mode: checked on entry
         thetas = chain_angles(thetas, pairs, fixed, active)
         model = TurntableModel(base[0], base[1], thetas.copy(), axis.point.copy(), axis.direction.copy(),
                                solve=[v for v in active if v != fixed],
@@ -315,8 +320,10 @@ def register_views(scans: list[Scan], poses: np.ndarray, params: RegisterParams,
     seconds["global"] = time.perf_counter() - clock
     final = model.poses().copy()
 
-    pair_stats, view_stats = match_stats(scans, global_samples, final, edges, params.distances_mm[-1], params) \
-        if edges else ({}, {})
+    pair_stats: dict[tuple[int, int], tuple[float, float]] = {}
+    view_stats: dict[int, tuple[float, float]] = {}
+    if edges:
+        pair_stats, view_stats = match_stats(scans, global_samples, final, edges, params.distances_mm[-1], params)
     rms = np.full(n, np.nan)
     overlap = np.zeros(n)
     for v, (o, r) in view_stats.items():

@@ -63,6 +63,7 @@ def work(ctx: StageContext[RegisterParams]) -> dict[str, Any]:
     session, params = ctx.session, ctx.params
     preflight(session, ctx.views)
     tt = session.calibration.turntable
+    assert tt is not None  # preflight refuses a calibration without one
     angles = reported_angles(session, ctx.views)
     # Two threads: reading a cloud and building its kd-tree release the GIL for most of the time.
     with ThreadPoolExecutor(max_workers=2) as pool:
@@ -149,7 +150,7 @@ def axis_document(reg: Registration, views: list[int], origin: np.ndarray, axis:
         "refined": True,
         "origin": [float(x) for x in to_camera[:3, :3] @ on_table + to_camera[:3, 3]],
         "axis": [float(x) for x in to_camera[:3, :3] @ d],
-        "tilt_deg": _num(np.degrees(np.arccos(np.clip(d[2], -1.0, 1.0)))),
-        "shift_mm": _num(np.linalg.norm(on_table[:2])),
+        "tilt_deg": _num(float(np.degrees(np.arccos(np.clip(d[2], -1.0, 1.0))))),
+        "shift_mm": _num(float(np.linalg.norm(on_table[:2]))),
         "calibrated": calibrated,
     }

@@ -71,7 +71,12 @@ def framing_points(mesh: Mesh | None, cloud: Cloud | None) -> np.ndarray:
 
     The mesh is preferred: a few stray points of a cloud would otherwise shrink the object.
     """
-    source = mesh.vertices if mesh is not None else cloud.points
+    if mesh is not None:
+        source = mesh.vertices
+    elif cloud is not None:
+        source = cloud.points
+    else:
+        raise ValueError("nothing to frame: neither a mesh nor a cloud")
     step = max(1, len(source) // _FRAMING_SAMPLE)
     return np.asarray(source[::step], dtype=np.float64)
 
@@ -95,10 +100,10 @@ def render_previews(params: RenderParams, mesh: Mesh | None = None, cloud: Cloud
         if bridged_mm is not None and mesh is not None and mesh.support is not None:
             bridged = mesh.support > bridged_mm
         display = (DisplayMesh.build(mesh.vertices, mesh.faces, mesh.normals, bridged)
-                   if "surface" in params.modes else None)
+                   if "surface" in params.modes and mesh is not None else None)
         wires = (DisplayWires.build(mesh.vertices, mesh.faces, params.wireframe_max_faces)
-                 if "wireframe" in params.modes else None)
-        if "points" in params.modes:
+                 if "wireframe" in params.modes and mesh is not None else None)
+        if cloud is not None and "points" in params.modes:
             shown = subsample(cloud, params.max_points)
             spacing = point_spacing(shown.points)
             albedo = grey_albedo(shown.grey, len(shown.points), params.grey_weight)
@@ -116,7 +121,7 @@ def render_previews(params: RenderParams, mesh: Mesh | None = None, cloud: Cloud
         if wires.thinned:
             notes.append(f"wireframe: thinned for display to {len(wires.mesh.faces)} of {wires.source_faces} "
                          "faces (vertex clustering)")
-    if "points" in params.modes:
+    if cloud is not None and "points" in params.modes:
         stats.update(points=int(len(cloud.points)), points_drawn=int(len(shown.points)),
                      point_spacing_mm=round(spacing, 4))
         drawn = (f"{len(shown.points)} of {len(cloud.points)}" if len(shown.points) < len(cloud.points)
@@ -131,14 +136,17 @@ def render_previews(params: RenderParams, mesh: Mesh | None = None, cloud: Cloud
         for mode in params.modes:
             with _timed(stats["seconds"], mode):
                 if mode == "surface":
+                    assert display is not None and mesh is not None  # checked on entry: surface needs a mesh
                     rgb, _ = render_surface(display, camera)
                     text = f"surface, {view}: {len(mesh.faces)} faces"
                 elif mode == "wireframe":
+                    assert wires is not None  # checked on entry: wireframe needs a mesh
                     rgb, _ = render_wireframe(wires, camera)
                     shown_faces = len(wires.mesh.faces)
                     text = (f"wireframe, {view}: {shown_faces} of {wires.source_faces} faces (thinned)"
                             if wires.thinned else f"wireframe, {view}: {shown_faces} faces")
                 else:
+                    assert cloud is not None  # checked on entry: points mode needs a cloud
                     radius = params.point_radius_px or splat_radius(
                         spacing, footprint_mm(camera, shown.points), params.point_scale)
                     radii[view] = radius
