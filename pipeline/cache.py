@@ -13,7 +13,7 @@ import json
 import os
 import secrets
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Callable, Iterator
 
 import numpy as np
 
@@ -95,7 +95,8 @@ def write_npz_atomic(path: Path, compressed: bool = False, **arrays: np.ndarray)
             raise TypeError(f"array {name!r} has dtype object; it would need pickle to load")
     with atomic_path(path) as tmp:
         # Straight to the file: an in-memory copy first costs as much as the write.
-        (np.savez_compressed if compressed else np.savez)(tmp, **arrays)
+        save: Callable[..., None] = np.savez_compressed if compressed else np.savez
+        save(tmp, **arrays)
 
 
 def load_npz(path: Path) -> dict[str, np.ndarray]:

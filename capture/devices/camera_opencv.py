@@ -53,7 +53,7 @@ class OpenCVCamera:
         self.buffer_frames, self.flush_frames, self.freshness = buffer_frames, flush_frames, freshness
         self.timeout_s, self.channels = timeout_s, channels
         self._factory = capture_factory or cv2.VideoCapture
-        self._cap = None
+        self._cap: cv2.VideoCapture | None = None
         self._size: tuple[int, int] | None = None
         self._node: str | None = None
 
@@ -66,7 +66,7 @@ class OpenCVCamera:
             raise CameraError(f"could not open camera {self._name()} (api {self.api}); is it plugged in and "
                               "not used by another program?")
         if self.fourcc:
-            cap.set(cv2.CAP_PROP_FOURCC, cv2.VideoWriter_fourcc(*self.fourcc))
+            cap.set(cv2.CAP_PROP_FOURCC, cv2.VideoWriter.fourcc(*self.fourcc))
         if self.width and self.height:
             cap.set(cv2.CAP_PROP_FRAME_WIDTH, self.width)
             cap.set(cv2.CAP_PROP_FRAME_HEIGHT, self.height)
@@ -99,7 +99,7 @@ class OpenCVCamera:
         return self._size
 
     def _gone(self) -> bool:
-        if not self._cap.isOpened():
+        if self._cap is None or not self._cap.isOpened():
             return True
         return self._node is not None and not os.path.exists(self._node)
 

@@ -9,6 +9,8 @@ with a ProjectorError. Tests run it with ``SDL_VIDEODRIVER=dummy``.
 
 from __future__ import annotations
 
+from typing import Any
+
 import os
 
 import numpy as np
@@ -25,8 +27,8 @@ class SDLProjector:
 
     def __init__(self, width: int, height: int, display: int = 0):
         self.width, self.height, self.display = width, height, display
-        self._pg = None
-        self._screen = None
+        self._pg: Any = None  # the pygame module, once open
+        self._screen: Any = None  # its full-screen surface
 
     @property
     def size(self) -> tuple[int, int]:

@@ -53,6 +53,13 @@ class Message:
     kind: str
     value: float | str | None = None
 
+    @property
+    def angle_deg(self) -> float:
+        """The angle of an A or P line, degrees."""
+        if not isinstance(self.value, float):
+            raise ValueError(f"a {self.kind} line carries no angle")
+        return self.value
+
 
 def parse_line(raw: bytes, require_checksum: bool = False) -> Message | None:
     """A message from one line without its ``\\n``, or None if the line is garbage."""
@@ -169,7 +176,7 @@ class SerialTurntable:
                 if msg is not None:
                     self._garbage_run = 0
                     if msg.kind in ("A", "P"):
-                        self._angle, self._angle_at = float(msg.value), time.monotonic()
+                        self._angle, self._angle_at = msg.angle_deg, time.monotonic()
                     return msg
                 self._reject(raw)
                 continue
@@ -219,11 +226,11 @@ class SerialTurntable:
         if self.motorised:
             self._drain()
             self._send("P?")
-            return float(self._await(("P",), self.timeout_s, "reply to P?").value)
+            return self._await(("P",), self.timeout_s, "reply to P?").angle_deg
         self._drain()
         if self._angle is not None and time.monotonic() - self._angle_at <= self.stale_s:
             return self._angle
-        return float(self._await(("A", "P"), self.timeout_s, "angle line (A <deg>)").value)
+        return self._await(("A", "P"), self.timeout_s, "angle line (A <deg>)").angle_deg
 
     def rotate_by(self, degrees: float) -> float:
         if not self.motorised:

@@ -112,6 +112,7 @@ def iter_view_images(
                     if dtype is None:
                         dtype, first_path = image.dtype, paths[index]
                     elif image.dtype != dtype:
+                        assert first_path is not None  # set with dtype
                         raise SessionError(
                             f"image is {_bits(image.dtype)}-bit but {first_path.name} is {_bits(dtype)}-bit; "
                             "all images of a view must have one bit depth",

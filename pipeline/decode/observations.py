@@ -87,7 +87,7 @@ class Observations:
             column=data["column"],
             quality=data["quality"],
             white=data["white"],
-            image_shape=tuple(int(v) for v in data["image_shape"]),
+            image_shape=(int(data["image_shape"][0]), int(data["image_shape"][1])),
             rejected={r: int(c) for r, c in zip(reasons, data["rejected_counts"])},
             valid_pixels=int(data["valid_pixels"]),
             column_preview=data["column_preview"],

@@ -142,18 +142,18 @@ def _float_type(a: np.ndarray) -> type:
 
 def _as_signed(*arrays: np.ndarray) -> list[np.ndarray]:
     """Integer samples as int32 (differences of uint8/uint16 must not wrap); floats unchanged."""
-    arrays = [np.asarray(a) for a in arrays]
-    if all(np.issubdtype(a.dtype, np.floating) for a in arrays):
-        return arrays
-    dtype = np.result_type(*arrays, np.int32)
-    return [a.astype(dtype, copy=False) for a in arrays]
+    as_arrays = [np.asarray(a) for a in arrays]
+    if all(np.issubdtype(a.dtype, np.floating) for a in as_arrays):
+        return as_arrays
+    dtype = np.result_type(*as_arrays, np.int32)
+    return [a.astype(dtype, copy=False) for a in as_arrays]
 
 
 def _as_float(*arrays: np.ndarray) -> list[np.ndarray]:
     """Arrays as float32 (integers and float32) or float64 (float64 stays)."""
     dtype = np.result_type(*[np.asarray(a).dtype for a in arrays], np.float32)
     if not np.issubdtype(dtype, np.floating):
-        dtype = np.float32
+        dtype = np.dtype(np.float32)
     return [np.asarray(a, dtype=dtype) for a in arrays]
 
 

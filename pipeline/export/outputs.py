@@ -5,13 +5,14 @@ Plain data, no pydantic: the stage registry reads it when ``p3d`` starts.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Literal, get_args
 
 if TYPE_CHECKING:
     from pipeline.export.params import ExportParams
 
+ExportFormat = Literal["dxf", "stl", "iges", "obj", "3ds", "xyz", "ply"]
 #: Every format, in the order the exports are written.
-ALL_FORMATS: tuple[str, ...] = ("dxf", "stl", "iges", "obj", "3ds", "xyz", "ply")
+ALL_FORMATS: tuple[ExportFormat, ...] = get_args(ExportFormat)
 
 #: Output name → file name template ({session}: the session folder's name).
 OUTPUTS = {

@@ -6,9 +6,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from pipeline.export.outputs import ALL_FORMATS
-
-ExportFormat = Literal["dxf", "stl", "iges", "obj", "3ds", "xyz", "ply"]
+from pipeline.export.outputs import ALL_FORMATS, ExportFormat
 
 
 class ExportParams(BaseModel):

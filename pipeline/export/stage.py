@@ -29,7 +29,7 @@ from pipeline.session import Session
 from pipeline.stages import StageContext
 
 
-def _load_cloud(ctx: StageContext[ExportParams]) -> dict[str, np.ndarray]:
+def _load_cloud(ctx: StageContext[ExportParams]) -> dict[str, Any]:
     path = ctx.input("fuse", "fused") if ctx.params.cloud == "fused" else ctx.input("simplify", "simplified")
     cloud = read_ply(path)
     points = cloud.get("points")
@@ -40,7 +40,7 @@ def _load_cloud(ctx: StageContext[ExportParams]) -> dict[str, np.ndarray]:
     return {"path": path, **cloud}
 
 
-def _load_mesh(ctx: StageContext[ExportParams]) -> dict[str, np.ndarray]:
+def _load_mesh(ctx: StageContext[ExportParams]) -> dict[str, Any]:
     path = ctx.input("mesh", "trimmed" if ctx.params.mesh == "trimmed" else "mesh")
     if not path.is_file():
         if ctx.params.mesh == "trimmed":
@@ -56,9 +56,10 @@ def _load_mesh(ctx: StageContext[ExportParams]) -> dict[str, np.ndarray]:
     if not np.all(np.isfinite(vertices)):
         raise StageError("the mesh holds non-finite coordinates", path)
     normals = mesh.get("normals")
+    out: dict[str, Any] = {"path": path, **mesh}
     if normals is not None and not np.all(np.isfinite(normals)):
-        mesh["normals"] = None  # OBJ then computes its own
-    return {"path": path, **mesh}
+        out["normals"] = None  # OBJ then computes its own
+    return out
 
 
 def _writers(ctx: StageContext[ExportParams], cloud, mesh) -> dict[str, Callable[[Path], Any]]:

@@ -81,7 +81,7 @@ def write_dxf(path: Path | str, points=None, vertices=None, faces=None) -> Path:
             start = f"  0\n3DFACE\n  8\n{MESH_LAYER}\n".encode("ascii")
             for a, b in text.chunks(len(faces), CHUNK):
                 corner = text.fixed(vertices[faces[a:b]], DECIMALS)  # (m, 3, 3, w)
-                parts: list = [start]
+                parts = [start]
                 for k in range(4):  # the fourth corner repeats the third: a triangle
                     c = corner[:, min(k, 2)]
                     parts += [f" 1{k}\n".encode(), c[:, 0], f"\n 2{k}\n".encode(), c[:, 1],

@@ -34,6 +34,8 @@ PLY_TYPES: dict[str, str] = {
 PLY_NAMES: dict[str, str] = {"i1": "char", "u1": "uchar", "i2": "short", "u2": "ushort",
                              "i4": "int", "u4": "uint", "f4": "float", "f8": "double"}
 FORMATS = {"ascii": None, "binary_little_endian": "<", "binary_big_endian": ">"}
+#: The numpy byte order of each binary format.
+BYTE_ORDER = {"binary_little_endian": "<", "binary_big_endian": ">"}
 
 #: Vertex property names that hold the grey value (the first found is read as "grey").
 GREY_NAMES = ("intensity", "grey", "gray", "scalar_intensity")
@@ -212,7 +214,7 @@ def read_ply(path: Path | str) -> dict[str, np.ndarray]:
             if header.format == "ascii":
                 raw = _read_ascii_body(f, header, path)
             else:
-                raw = _read_binary_body(f, header, FORMATS[header.format], path)
+                raw = _read_binary_body(f, header, BYTE_ORDER[header.format], path)
     except OSError as exc:
         raise PlyError(f"cannot be read ({exc.strerror or exc})", path) from exc
     return _assemble(raw, path)
@@ -350,7 +352,7 @@ def _read_binary_lists(f: BinaryIO, el: PlyElement, order: str, path: Path) -> d
 
 def _first_record_layout(f: BinaryIO, el: PlyElement, order: str, path: Path):
     """A structured dtype for the element assuming every record is shaped like the first."""
-    layout = []
+    layout: list[tuple[str, str] | tuple[str, str, tuple[int]]] = []
     for p in el.properties:
         if p.count_dtype is None:
             size = np.dtype(p.dtype).itemsize

@@ -34,7 +34,7 @@ def _unit(v: np.ndarray) -> np.ndarray:
 
 
 def centre_of_gravity(kernels: np.ndarray, kernel_normals: np.ndarray, moved: np.ndarray, members: WeightedCloud,
-                      from_new: np.ndarray, neighbours: np.ndarray, band: float) -> WeightedCloud:
+                      from_new: np.ndarray, neighbours: np.ndarray, band: float) -> tuple[WeightedCloud, np.ndarray]:
     """One fused point per kernel from the originals behind its neighbourhood.
 
     kernels : (k, 3) mm, the kernels' moved positions (each is a point of ``moved``);

@@ -50,6 +50,7 @@ def load_views(ctx: StageContext[FuseParams], params: FuseParams) -> tuple[list[
             skipped.append({"view": v, "reason": "empty cloud"})
             continue
         used.append(v)
+        assert pose.matrix is not None  # a registered view has its pose
         clouds.append(view_in_object_frame(cloud["points"], cloud["normals"], cloud.get("grey"), pose.matrix,
                                            params.min_weight, params.weighting))
     return used, clouds, skipped

@@ -23,7 +23,7 @@ def cluster_vertices(vertices: np.ndarray, faces: np.ndarray, cell: float) -> tu
     inverse = inverse.ravel()
     k = int(inverse.max()) + 1
     count = np.bincount(inverse, minlength=k).astype(np.float64)
-    merged = np.stack([np.bincount(inverse, weights=v[:, a], minlength=k) for a in range(3)], axis=1)
+    merged: np.ndarray = np.stack([np.bincount(inverse, weights=v[:, a], minlength=k) for a in range(3)], axis=1)
     merged /= np.maximum(count, 1.0)[:, None]
     f = inverse[np.asarray(faces, dtype=np.int64)]
     f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 2] != f[:, 0])]

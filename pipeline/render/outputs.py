@@ -5,13 +5,15 @@ Plain data, no pydantic: the stage registry reads it when ``p3d`` starts.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Literal, get_args
 
 if TYPE_CHECKING:
     from pipeline.render.params import RenderParams
 
-ALL_MODES: tuple[str, ...] = ("points", "wireframe", "surface")
-ALL_VIEWS: tuple[str, ...] = ("front", "left", "back", "right", "top", "three-quarter")
+Mode = Literal["points", "wireframe", "surface"]
+View = Literal["front", "left", "back", "right", "top", "three-quarter"]
+ALL_MODES: tuple[Mode, ...] = get_args(Mode)
+ALL_VIEWS: tuple[View, ...] = get_args(View)
 
 #: Output name → file name: one picture per mode and viewpoint, and the contact sheet.
 OUTPUTS: dict[str, str] = {f"{m}-{v}": f"{m}-{v}.png" for m in ALL_MODES for v in ALL_VIEWS}

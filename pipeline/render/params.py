@@ -6,10 +6,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from pipeline.render.outputs import ALL_MODES, ALL_VIEWS
-
-Mode = Literal["points", "wireframe", "surface"]
-View = Literal["front", "left", "back", "right", "top", "three-quarter"]
+from pipeline.render.outputs import ALL_MODES, ALL_VIEWS, Mode, View
 
 
 class RenderParams(BaseModel):

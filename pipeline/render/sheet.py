@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Sequence
+
 import cv2
 import numpy as np
 
@@ -25,7 +27,7 @@ def caption(image: np.ndarray, text: str) -> np.ndarray:
 
 
 def contact_sheet(tiles: dict[tuple[str, str], np.ndarray], modes: list[str], views: list[str],
-                  tile_width: int, title: str, notes: list[str] = ()) -> np.ndarray:
+                  tile_width: int, title: str, notes: Sequence[str] = ()) -> np.ndarray:
     """One picture: a row per mode, a column per viewpoint, labelled, with a title and notes.
 
     tiles : (mode, view) → (H, W, 3) uint8 BGR picture, every one the same size.

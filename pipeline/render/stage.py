@@ -64,7 +64,7 @@ def work(ctx: StageContext[RenderParams]) -> dict[str, Any]:
     if "points" in params.modes:
         source = ("fuse", "fused") if params.cloud == "fused" else ("simplify", "simplified")
         cloud = read_cloud(ctx.input(*source), params.cloud)
-    if "surface" in params.modes and mesh.support is not None and params.bridged_spacings > 0:
+    if "surface" in params.modes and mesh is not None and mesh.support is not None and params.bridged_spacings > 0:
         # The mesh is made from the simplified cloud: its spacing is the scale of "far from the data".
         data = cloud if params.cloud == "simplified" and cloud is not None else \
             read_cloud(ctx.input("simplify", "simplified"), "simplified")

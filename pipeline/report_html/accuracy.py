@@ -102,6 +102,8 @@ def truth_report(truth: GroundTruth, clouds: dict[int, dict[str, np.ndarray]],
     mesh = truth.mesh()
     surface = SurfaceDistance(np.asarray(mesh.vertices), np.asarray(mesh.faces))
     tt = truth.calibration.turntable
+    if tt is None:
+        raise ValueError("the ground truth's calibration has no turntable: the true poses are unknown")
     true_T = {v: object_from_camera(tt.origin_array, tt.axis_array, truth.true_angles_deg[v])
               for v in clouds if v < len(truth.true_angles_deg)}
     out = TruthReport(sample=sample)

@@ -144,8 +144,8 @@ def stage_run(session: Session, name: str, views: list[int]) -> StageRun | None:
     """The stamps of one stage folded into a :class:`StageRun`, or None if it never ran."""
     folder = session.stage_dir(name)
     if name in PER_VIEW:
-        stamps = {v: read_json(folder / f"view-{view_name(v)}.stamp.json") for v in views}
-        stamps = {v: s for v, s in stamps.items() if s is not None}
+        read = {v: read_json(folder / f"view-{view_name(v)}.stamp.json") for v in views}
+        stamps = {v: s for v, s in read.items() if s is not None}
         if not stamps:
             return None
         first = next(iter(stamps.values()))

@@ -62,7 +62,6 @@ def spread_about_quadrics(points: np.ndarray, centres: np.ndarray, normals: np.n
         for j in range(i, 6):
             A[:, i, j] = A[:, j, i] = np.bincount(owner, phi[:, i] * phi[:, j], m)
     ok = counts >= min_points
-    coef = np.zeros((m, 6))
     A[~ok] = np.eye(6)  # placeholders; their result is NaN below
     coef = np.linalg.solve(A + 1e-12 * np.eye(6), b[:, :, None])[:, :, 0]
     residual = h - np.einsum("ij,ij->i", phi, coef[owner])

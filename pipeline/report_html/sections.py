@@ -417,9 +417,10 @@ def stages_section(s: Summary) -> str:
                      esc(run.created), fmt(run.version)])
     per_view = []
     for name in ("decode", "cloud"):
-        run = s.stages.get(name)
-        if run is None:
+        found = s.stages.get(name)
+        if found is None:
             continue
+        run = found
         for v, (sec, mb) in sorted(run.per_view.items()):
             per_view.append([f"{STAGE_TITLES[name]} {view_name(v)}",
                              num(f"stage.{name}.{view_name(v)}.seconds", sec, 2, unit="s"),
