@@ -120,6 +120,8 @@ class BackgroundProcessor:
         self.report: ProcessingReport | None = None
 
     def start(self) -> "BackgroundProcessor":
+        self._inbox: Any
+        self._outbox: Any  # queue.Queue (thread) or multiprocessing's Queue (process): the same methods
         if self.mode == "thread":
             self._inbox, self._outbox = queue.Queue(), queue.Queue()
             self._worker = threading.Thread(target=worker_loop, args=(*self._args, self._inbox, self._outbox),

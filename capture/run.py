@@ -7,7 +7,7 @@ per-view flow (``capture.flow``) and, optionally, processing in the background (
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Sequence
 
 from pipeline.config import configs_dir, resolve_config
 from pipeline.errors import ConfigError
@@ -64,12 +64,12 @@ def capture_mode(path: Path | str, rig: str = "sim", rig_config: Path | None = N
 
 
 def capture_session(path: Path | str, rig: str = "sim", views: int | None = None, width: int | None = None,
-            seed: int | None = None, rig_config: Path | None = None,
-            progress: Callable[[int, int], None] | None = None, resume: bool = False, mode: str | None = None,
-            step_deg: float | None = None, process: bool = False, process_mode: str = "process",
-            profile: str | None = None, sets: list[str] = (), calibration: Path | str | None = None,
-            say: Callable[[str], None] | None = None, operator=None, rig_factory=None,
-            board: dict | None = None):
+                    seed: int | None = None, rig_config: Path | None = None,
+                    progress: Callable[[int, int], None] | None = None, resume: bool = False,
+                    mode: str | None = None, step_deg: float | None = None, process: bool = False,
+                    process_mode: str = "process", profile: str | None = None, sets: Sequence[str] = (),
+                    calibration: Path | str | None = None, say: Callable[[str], None] | None = None,
+                    operator=None, rig_factory=None, board: dict | None = None):
     """Capture a session at ``path`` with a rig (``docs/capture.md``); returns a ``capture.flow.CaptureResult``.
 
     rig / rig_config : ``configs/rig-<rig>.yaml`` or the given file (on ``resume`` the config

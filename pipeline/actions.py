@@ -7,6 +7,7 @@ Tests, benches and the capture's background worker call these directly; the comm
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Sequence
 
 from pipeline.config import PipelineConfig, resolve_config
 from pipeline.session import Session
@@ -24,7 +25,7 @@ def session_config(session: Session, profile: str | None, sets: list[str]) -> Pi
     return resolve_config(profile, session.config_path, sets)
 
 
-def run(path: Path | str, names: list[str], profile: str | None = None, sets: list[str] = (),
+def run(path: Path | str, names: list[str], profile: str | None = None, sets: Sequence[str] = (),
         force: bool = False, calibration: Path | str | None = None,
         progress: ProgressFn | None = None) -> list[UnitResult]:
     """Run ``names`` (stages, in order) on the session at ``path``."""
@@ -33,7 +34,7 @@ def run(path: Path | str, names: list[str], profile: str | None = None, sets: li
     return run_stages(session, config, names, force=force, progress=progress)
 
 
-def status(path: Path | str, profile: str | None = None, sets: list[str] = (),
+def status(path: Path | str, profile: str | None = None, sets: Sequence[str] = (),
            calibration: Path | str | None = None) -> list[UnitStatus]:
     session = open_session(path, calibration)
     return session_status(session, session_config(session, profile, list(sets)))

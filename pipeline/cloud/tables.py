@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
+from typing import Iterable
 
 import numpy as np
 
@@ -171,8 +172,8 @@ def _camera_table(K, dist, width, height, spacing) -> CameraTable:
     cxn, cyn = undistort_normalized(gx[None, :], gy[:, None], K, dist, iterations=12)
     ix, wx = _cubic_taps(gx, xs)
     # Along x first (to the fine columns), on every coarse row: (len(gy), segments + 1).
-    cxn = sum(w * cxn[:, i] for i, w in zip(ix, wx))
-    cyn = sum(w * cyn[:, i] for i, w in zip(ix, wx))
+    cxn = _sum_of(w * cxn[:, i] for i, w in zip(ix, wx))
+    cyn = _sum_of(w * cyn[:, i] for i, w in zip(ix, wx))
     coef = np.zeros((height, segments, 11))
     node_x, node_y = np.empty((height, segments + 1)), np.empty((height, segments + 1))
     worst_step = 0.0
@@ -180,8 +181,8 @@ def _camera_table(K, dist, width, height, spacing) -> CameraTable:
     for r0 in range(0, height, rows_per_chunk):
         ys = np.arange(r0, min(height, r0 + rows_per_chunk), dtype=np.float64)
         iy, wy = _cubic_taps(gy, ys)
-        xn = sum(w[:, None] * cxn[i] for i, w in zip(iy, wy))
-        yn = sum(w[:, None] * cyn[i] for i, w in zip(iy, wy))
+        xn = _sum_of(w[:, None] * cxn[i] for i, w in zip(iy, wy))
+        yn = _sum_of(w[:, None] * cyn[i] for i, w in zip(iy, wy))
         yd = ((ys - cy) / fy)[:, None]
         xd = (xs - cx - skew * yd) / fx
         for _ in range(8):  # one step normally; more only for a lens far stronger than usual
@@ -238,6 +239,15 @@ def _undistort_step(x, y, xd, yd, dist):
     inv_det = 1.0 / (j11 * j22 - j12 * j12)
     i11, i12, i22 = j22 * inv_det, -j12 * inv_det, j11 * inv_det
     return x - (i11 * ex + i12 * ey), y - (i12 * ex + i22 * ey), (i11, i12, i22)
+
+
+def _sum_of(terms: Iterable[np.ndarray]) -> np.ndarray:
+    """The terms added in order (``sum`` of arrays, typed as the array it is)."""
+    it = iter(terms)
+    total = next(it)
+    for term in it:
+        total = total + term
+    return total
 
 
 def _cubic_taps(nodes: np.ndarray, at: np.ndarray):

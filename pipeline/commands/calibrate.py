@@ -28,7 +28,7 @@ def calibrate_command(
 
     try:
         try:
-            params = CalibrateParams(distortion=distortion, fix_k3=not free_k3)
+            params = CalibrateParams.model_validate({"distortion": distortion, "fix_k3": not free_k3})
         except ValidationError:
             raise ConfigError(f"--distortion must be brown or radial1, not {distortion!r}") from None
         result = solve(session, params)

@@ -27,6 +27,7 @@ def work(ctx: StageContext[MeshParams]) -> dict[str, Any]:
     cloud = read_ply(path)
     points, normals = cloud.get("points"), cloud.get("normals")
     check_cloud(points, normals, path, needs_normals=True)
+    assert points is not None and normals is not None  # check_cloud raised otherwise
     params = ctx.params
     result = reconstruct(points, normals, cloud.get("grey"), params)
     if len(result.mesh.faces) == 0:
