@@ -206,7 +206,7 @@ def weak_directions(scans, samples, poses, pairs, view: int, params) -> tuple[np
     found = _all_matches(scans, samples, poses, [p for p in pairs if view in p], 1.0, min_cos)
     centre = transform(poses[view], scans[view].points).mean(axis=0)
     H = np.zeros((6, 6))
-    for s, t, m in found:
+    for _, _, m in found:
         P = m.P - centre
         J = np.concatenate([np.cross(P, m.N) / LEVER, m.N], axis=1)
         H += J.T @ J

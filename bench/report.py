@@ -38,8 +38,8 @@ def open_times(path: Path, runs: int) -> list[dict]:
                                                                headless=True, viewport={"width": 1280, "height": 900})
                 page = context.new_page()
                 errors = []
-                page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
-                page.on("pageerror", lambda e: errors.append(str(e)))
+                page.on("console", lambda m, errors=errors: errors.append(m.text) if m.type == "error" else None)
+                page.on("pageerror", lambda e, errors=errors: errors.append(str(e)))
                 started = time.perf_counter()
                 page.goto(path.resolve().as_uri(), wait_until="load", timeout=120_000)
                 loaded = time.perf_counter() - started

@@ -155,7 +155,7 @@ def render_default_yaml() -> str:
              "# Override in configs/<profile>.yaml, SESSION/config.yaml or with --set section.key=value.",
              "schema_version: 1"]
     defaults = PipelineConfig()
-    for section, field in PipelineConfig.model_fields.items():
+    for section in PipelineConfig.model_fields:
         if section == "schema_version":
             continue
         model = getattr(defaults, section)

@@ -221,7 +221,7 @@ def render_view(
     images = np.empty((20,) + tuple(shape), np.uint8)
     for index in range(20):
         shift = gray_shift if 2 <= index < 12 else 0.0
-        light = render_pattern(pattern_columns(index), lambda x, y: u(x, y) + shift, shape, blur)
+        light = render_pattern(pattern_columns(index), lambda x, y, shift=shift: u(x, y) + shift, shape, blur)
         value = ambient + albedo * (leak + (1.0 - leak) * light)
         value = value + noise * rng.standard_normal(value.shape)
         images[index] = np.clip(np.round(value), 0, 255)

@@ -181,7 +181,10 @@ def test_unpaired_points_beside_the_overlap_are_fused_too():
     # between the two (nearer the finer one: the centre of gravity counts points, and the
     # old layer now brings all of its own; measured z = 0.023 ± 0.002 mm).
     old, new = grid_plane(0.0, spacing=0.05, n=120, seed=1), grid_plane(0.1, seed=2)
-    inner = lambda c: np.all((c.points[:, :2] > 0.5) & (c.points[:, :2] < 5.4), axis=1)
+
+    def inner(c):
+        return np.all((c.points[:, :2] > 0.5) & (c.points[:, :2] < 5.4), axis=1)
+
     kept = fuse_views([old, new], FusionSettings(max_gap_mm=0.5, radius_mm=0.15, clean=False, absorb=False))
     z = kept.cloud.points[inner(kept.cloud), 2]
     assert np.mean(np.abs(z) < 0.01) > 0.5  # most of the old layer left as it was

@@ -150,7 +150,7 @@ def test_view_clouds_are_thinned_evenly_and_placed_by_their_poses(simplified_sam
     layer = view_clouds_layer(clouds, s.registration.matrices, max_points=20_000)
     assert layer.total == sum(len(c["points"]) for c in clouds.values())
     assert abs(layer.shown - 20_000) <= len(s.views)
-    for view, first, count in layer.ranges:
+    for view, _, count in layer.ranges:
         assert count == pytest.approx(len(clouds[view]["points"]) * 20_000 / layer.total, abs=1)
     # Registered views overlap: a point of view 1 lies within a few spacings of view 0's points.
     from scipy.spatial import cKDTree

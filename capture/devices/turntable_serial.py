@@ -187,7 +187,7 @@ class SerialTurntable:
             if not waiting and time.monotonic() >= deadline:
                 return None
             # What has arrived is read even past the deadline; otherwise wait up to the port's timeout.
-            chunk = self._io(lambda port: port.read(max(1, waiting or 0)))
+            chunk = self._io(lambda port, waiting=waiting: port.read(max(1, waiting or 0)))
             if chunk:
                 self._buffer += chunk
 

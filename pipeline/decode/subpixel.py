@@ -23,7 +23,7 @@ Estimators (``SubpixelMethod`` names):
 
 from __future__ import annotations
 
-from typing import Callable, Literal
+from typing import Callable
 
 import numpy as np
 

@@ -115,7 +115,7 @@ def _write_session(dest: Path, manifest: dict, calibration: Calibration, capture
             ViewManifest.model_validate(view)
             write_json_atomic(session.view_manifest_path(index), view)
         # What we wrote must read back through the pipeline's own checks.
-        Session(tmp).calibration
+        Session(tmp).calibration  # noqa: B018 - reading it validates it
         Session(tmp).view_indices()
     return dest
 

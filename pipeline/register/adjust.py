@@ -98,7 +98,7 @@ def _svd_step(model: FreeModel, found, weights) -> np.ndarray:
     """Point-to-point pairwise step in closed form: move the one solved view by SVD (Kabsch)."""
     (j,) = model.solve
     A, B, W = [], [], []
-    for (s, t, m), w in zip(found, weights):
+    for (s, _, m), w in zip(found, weights):
         if len(m) == 0:
             continue
         moving, fixed = (m.P, m.Q) if s == j else (m.Q, m.P)
@@ -151,7 +151,7 @@ def match_stats(scans, samples, poses, pairs, distance, params: RegisterParams):
     per_pair: dict[tuple[int, int], list] = {p: [0, 0, 0.0] for p in pairs}
     hit: dict[int, np.ndarray] = {}
     sq: dict[int, list] = {}
-    for k, (s, t, m) in enumerate(found):
+    for k, (s, _, m) in enumerate(found):
         r = residuals(m, params.method)
         acc = per_pair[pairs[k // 2]]
         acc[0] += len(m)
