@@ -12,7 +12,7 @@ from typing import Annotated, Any, Callable
 
 import typer
 
-from pipeline.commands import calibrate, capture, capture_calibration, export, import_, report, stages
+from pipeline.commands import calibrate, capture, capture_calibration, export, import_, report, run
 from pipeline.commands.common import DEBUG
 from pipeline.registry import STAGES
 
@@ -34,7 +34,7 @@ def _main(debug: Annotated[bool, typer.Option("--debug", help="Show the full tra
 
 
 #: Command name → its function, in the order ``p3d --help`` lists them. A stage without an
-#: entry here gets the generic stage command (``pipeline.commands.stages.stage_command``).
+#: entry here gets the generic stage command (``pipeline.commands.run.stage_command``).
 COMMANDS: dict[str, Callable[..., Any]] = {
     "calibrate": calibrate.calibrate_command,
     "capture": capture.capture_command,
@@ -48,9 +48,9 @@ for _name, _function in COMMANDS.items():
     app.command(_name)(_function)
 for _spec in STAGES.values():
     if _spec.name not in COMMANDS:
-        app.command(_spec.name, help=_spec.description)(stages.stage_command(_spec.name))
-app.command("run")(stages.run_command)
-app.command("status")(stages.status_command)
+        app.command(_spec.name, help=_spec.description)(run.stage_command(_spec.name))
+app.command("run")(run.run_command)
+app.command("status")(run.status_command)
 
 
 def main() -> None:  # pragma: no cover - console entry

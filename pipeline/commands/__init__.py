@@ -1,7 +1,7 @@
 """The ``p3d`` commands: one module per command, each a plain function whose typed
 parameters are its options (Typer reads them); ``pipeline.cli`` lists them all.
 
-- :mod:`.stages`: one command per stage (from the registry), ``run`` and ``status``;
+- :mod:`.run`: ``run``, ``status`` and one command per stage (from the registry);
 - :mod:`.capture`, :mod:`.capture_calibration`, :mod:`.calibrate`, :mod:`.import_`,
   :mod:`.export` (the export stage with its own options), :mod:`.report`;
 - :mod:`.common`: the options every command shares, and error reporting;

@@ -1,4 +1,4 @@
-"""``p3d <stage>``, ``p3d run`` and ``p3d status``: the commands that run or check the stages."""
+"""``p3d run``, ``p3d status`` and ``p3d <stage>``: the commands that run or check the stages."""
 
 from __future__ import annotations
 
