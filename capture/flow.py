@@ -231,7 +231,7 @@ class CaptureResult:
 
     path: Path
     views: list[int]
-    angles: list[float]
+    angles: list[float | None]  #: None for a board view off the turntable
     last_view_at: float | None  #: time.monotonic() when the last view was renamed into place
     advice: list[str] = field(default_factory=list)
     processing: Any = None       #: a ProcessingReport when views were processed while capturing
@@ -321,7 +321,8 @@ class CaptureFlow:
             self.processor.view_added(index)
         return folder
 
-    def _guarded(self, index: int, total: int, retry_on: tuple[type, ...] = (), on_table: bool = True) -> bool:
+    def _guarded(self, index: int, total: int, retry_on: tuple[type[P3dError], ...] = (),
+                 on_table: bool = True) -> bool:
         """Capture view ``index``; on a fault raise CaptureAborted (or, for ``retry_on``, say why and
         return False so that the operator can try again)."""
         try:

@@ -32,6 +32,7 @@ def preflight(session: Session, views: list[int]) -> None:
 
 def work(ctx: StageContext[DecodeParams]) -> dict[str, Any]:
     session, view = ctx.session, ctx.view
+    assert view is not None  # decode is a per-view stage
     manifest = session.manifest
     check_pattern_set(session)
     # Decoding overlaps reading: each image is worked on as it arrives.

@@ -223,6 +223,6 @@ def _check_image(path: Path, width: int, height: int) -> None:
                            f"says the camera is {width}x{height}", path)
 
 
-def _first_line(exc: Exception) -> str:
+def _first_line(exc: BaseException) -> str:
     text = str(exc).strip().splitlines()
     return text[-1].strip() if text else type(exc).__name__
