@@ -87,7 +87,7 @@ def compare(truth: Calibration, got: Calibration) -> dict[str, float]:
     dR = got.projector_from_camera.R_array @ truth.projector_from_camera.R_array.T
     out["rot_deg"] = float(np.degrees(np.linalg.norm(cv2.Rodrigues(dR)[0])))
     out["t_mm"] = float(np.linalg.norm(got.projector_from_camera.t_array - truth.projector_from_camera.t_array))
-    if got.turntable is not None:
+    if got.turntable is not None and truth.turntable is not None:
         a, at = got.turntable.axis_array, truth.turntable.axis_array
         out["axis_deg"] = float(np.degrees(np.arccos(np.clip(a @ at, -1, 1))))
         out["origin_mm"] = float(np.linalg.norm(got.turntable.origin_array - truth.turntable.origin_array))
@@ -222,10 +222,10 @@ def main() -> None:
         cells = []
         for m in models:
             err = results[m][0]
-            if isinstance(key, tuple):
-                cells.append(" / ".join(f"{err.get(k, float('nan')):.4g}" for k in key))
-            else:
+            if isinstance(key, str):
                 cells.append(f"{err.get(key, float('nan')):.4g}")
+            else:
+                cells.append(" / ".join(f"{err.get(k, float('nan')):.4g}" for k in key))
         print(f"| {label} | " + " | ".join(cells) + f" | {target} |")
     for m in models:
         if results[m][1]:

@@ -25,7 +25,7 @@ import tempfile
 import time
 import tracemalloc
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 
@@ -83,7 +83,7 @@ def assimp_read(path: Path, work: Path, vertices, faces) -> tuple[int, float]:
     subprocess.run(["assimp", "export", str(path), str(out)], check=True, capture_output=True)
     import trimesh
 
-    read = trimesh.load(out, force="mesh", process=False)
+    read = trimesh.load_mesh(out, process=False)
     v = np.asarray(read.vertices)
     v = np.column_stack([v[:, 0], -v[:, 2], v[:, 1]])  # assimp's y-up back to the files' z-up
     out.unlink()
@@ -175,7 +175,7 @@ def main(argv: list[str] | None = None) -> None:
     work.mkdir(parents=True, exist_ok=True)
     cloud = dict(points=points)
     mesh = dict(vertices=vertices, faces=faces)
-    cases: list[tuple[str, str, Callable[[Path], object], Callable | None, str, dict]] = [
+    cases: list[tuple[str, str, Callable[[Path], object], Callable, str, dict[str, Any]]] = [
         ("xyz", "cloud.xyz", lambda p: write_xyz(p, points, normals), read_xyz, "numpy loadtxt", cloud),
         ("ply", "cloud.ply", lambda p: write_ply(p, points, normals=normals, grey=grey), read_ply_trimesh,
          "trimesh", cloud),
@@ -204,7 +204,7 @@ def main(argv: list[str] | None = None) -> None:
                 tracemalloc.stop()
             seconds = min(times)
             size = path.stat().st_size / 2 ** 20
-            expected = len(data.get("faces", data.get("points")))
+            expected = len(data["faces"] if "faces" in data else data["points"])
             if args.no_read or fmt in skip:
                 got, err, rs, reader = "-", "-", "-", "(not read)"
             else:

@@ -29,6 +29,7 @@ import statistics
 import tempfile
 import time
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 
@@ -63,7 +64,7 @@ def copy_without_images(src: Path, dst: Path) -> Path:
     return dst
 
 
-def timings(session: Path, repeat: int, sets: list[str] = ()) -> tuple[dict[str, list[float]], dict[str, list[float]]]:
+def timings(session: Path, repeat: int, sets: Sequence[str] = ()) -> tuple[dict[str, list[float]], dict[str, list[float]]]:
     """Per stage, one entry per repetition: wall seconds as the runner stamped them, and the
     process's CPU seconds (all threads), which a machine busy with other work inflates less."""
     wall: dict[str, list[float]] = {s: [] for s in STAGES}
@@ -83,11 +84,12 @@ def placed_views(clouds: dict[int, dict], matrices: dict[int, np.ndarray]):
             for v, T in sorted(matrices.items())]
 
 
-def quality(session: Path, sets: list[str] = ()) -> list[tuple[str, dict]]:
+def quality(session: Path, sets: Sequence[str] = ()) -> list[tuple[str, dict]]:
     truth = load_truth(session)
     mesh = truth.mesh()
     surface = SurfaceDistance(mesh.vertices, mesh.faces)
     tt = truth.calibration.turntable
+    assert tt is not None  # the virtual rig's calibration always has its turntable
     true = {v: object_from_camera(tt.origin_array, tt.axis_array, a) for v, a in enumerate(truth.true_angles_deg)}
     poses = load_poses(session / "work" / "register" / "poses.json", Session(session).view_indices())
     registered = {v: p.matrix for v, p in poses.items() if p.matrix is not None}

@@ -16,7 +16,6 @@ import json
 import resource
 import shutil
 import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -92,7 +91,7 @@ def main() -> None:
         print(f"simplified {fused:,} fused points to {points:,}")
 
         truth = load_truth(args.session)
-        true_mesh = trimesh.load(truth_dir(args.session) / "object.ply", process=False)
+        true_mesh = trimesh.load_mesh(truth_dir(args.session) / "object.ply", process=False)
         surface = SurfaceDistance(true_mesh.vertices, true_mesh.faces)
         seen = seen_truth(np.asarray(true_mesh.vertices), [v.points for v in truth.views if v is not None])
         print(f"seen true surface: {len(seen):,} of {len(true_mesh.vertices):,} true vertices")
@@ -125,4 +124,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    main()

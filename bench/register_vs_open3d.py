@@ -106,6 +106,7 @@ def main() -> None:
     session, (va, vb), d = args.session, args.views, args.distance
     s = Session(session)
     tt = s.calibration.turntable
+    assert tt is not None  # the virtual rig's calibration always has its turntable
     reported = np.array([s.view_manifest(v).angle_deg for v in (va, vb)])
     truth = load_truth(session)
     start = initial_poses(tt.origin_array, tt.axis_array, reported)
@@ -119,7 +120,7 @@ def main() -> None:
         rms, share = evaluate(rel)
         return rms, share, rotation_angle_deg(rel[:3, :3] @ true_rel[:3, :3].T), displacement_rms(rel, true_rel, b[0])
 
-    runs = {"ours": [], "open3d": []}
+    runs: dict[str, list] = {"ours": [], "open3d": []}
     for k in range(1, args.max_iterations + 1):
         best = {"ours": np.inf, "open3d": np.inf}
         for _ in range(args.repeat):

@@ -40,6 +40,7 @@ import json
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -63,6 +64,7 @@ def registration_errors(session: Path) -> tuple[list[dict], float]:
     seconds = time.perf_counter() - t
     truth = load_truth(session)
     tt = truth.calibration.turntable
+    assert tt is not None  # the virtual rig's calibration always has its turntable
     poses = json.loads((session / "work" / "register" / "poses.json").read_text())["views"]
     rows = []
     for entry in poses:
@@ -182,7 +184,7 @@ def perturbed(true: np.ndarray, rng: np.random.Generator, degrees: float = 5.0, 
 
 #: The parameter sets compared (free mode, the bunny's schedule): the old 12-step cap, the
 #: defaults, and Tukey's weight, which the test uses.
-BUNNY_SETTINGS = {
+BUNNY_SETTINGS: dict[str, dict[str, Any]] = {
     "huber, 12 steps (old default)": {"iterations": 12},
     "huber, 50 steps (default)": {},
     "tukey, 50 steps": {"robust": "tukey", "robust_k": 4.685, "iterations": 50},
@@ -475,7 +477,7 @@ def bunny_variants() -> None:
     print("Ring scans from the first start of --bunny; per scan against bun.conf, rotation ° / translation mm "
           "(translation: RMS over the scan's untrimmed points)")
     print(f"  {'':40}" + "".join(f" {n:>14}" for n in RING[1:]) + "  kept   CPU s")
-    trimmed = {}
+    trimmed: dict[int, list] = {}
     for label, (trim, pca, changes) in BUNNY_VARIANTS.items():
         pts = trimmed.setdefault(trim, [load_bunny_scan(n, trim_px=trim) for n in RING] if trim else points)
         t = time.process_time()

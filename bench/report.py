@@ -37,9 +37,10 @@ def open_times(path: Path, runs: int) -> list[dict]:
                 context = p.chromium.launch_persistent_context(profile, executable_path=chromium, args=CHROMIUM_ARGS,
                                                                headless=True, viewport={"width": 1280, "height": 900})
                 page = context.new_page()
-                errors = []
-                page.on("console", lambda m, errors=errors: errors.append(m.text) if m.type == "error" else None)
-                page.on("pageerror", lambda e, errors=errors: errors.append(str(e)))
+                errors: list[str] = []
+                # The handlers run only while this page is open, inside this iteration.
+                page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)  # noqa: B023
+                page.on("pageerror", lambda e: errors.append(str(e)))  # noqa: B023
                 started = time.perf_counter()
                 page.goto(path.resolve().as_uri(), wait_until="load", timeout=120_000)
                 loaded = time.perf_counter() - started

@@ -102,6 +102,7 @@ def estimators(session: Path) -> None:
     mesh = truth.mesh()
     surface = SurfaceDistance(mesh.vertices, mesh.faces)
     tt = truth.calibration.turntable
+    assert tt is not None  # the virtual rig's calibration always has its turntable
     T = object_from_camera(tt.origin_array, tt.axis_array, truth.true_angles_deg[0])
     config = resolve_config(None)
     images = read_view_stack(s.image_paths(0), s.manifest.camera.width, s.manifest.camera.height, "green")

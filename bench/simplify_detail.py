@@ -55,8 +55,9 @@ def main() -> None:
           f"{'gap µm':>12} {'gap curved µm':>14} {'CPU s':>6}")
     for ratio in args.ratios:
         target = int(round(ratio * len(points)))
-        rows = {"PCA": [], "voxel": []}
-        counts, cpu = {"PCA": [], "voxel": []}, []
+        rows: dict[str, list] = {"PCA": [], "voxel": []}
+        counts: dict[str, list] = {"PCA": [], "voxel": []}
+        cpu: list[float] = []
         for seed in range(args.seeds):
             t = time.process_time()
             found = pca_for_target(points, target, params.cluster_spread, params.tolerance, params.max_evaluations,

@@ -32,6 +32,8 @@ cache (~3x faster than whole-array numpy for its long chains of small operations
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from pipeline.cloud.kernels import fast_points
@@ -91,8 +93,9 @@ def triangulate(x: np.ndarray, y: np.ndarray, column: np.ndarray, calib: Calibra
     through the tables (:func:`triangulate_tables`); the others, and any point the tables
     cannot certify, through :func:`triangulate_exact` (same parameters, same results).
     """
-    opts = dict(tol_px=tol_px, max_camera_error_px=max_camera_error_px, min_angle_deg=min_angle_deg,
-                max_iterations=max_iterations, projector_row_margin_px=projector_row_margin_px)
+    opts: dict[str, Any] = dict(tol_px=tol_px, max_camera_error_px=max_camera_error_px,
+                                min_angle_deg=min_angle_deg, max_iterations=max_iterations,
+                                projector_row_margin_px=projector_row_margin_px)
     x, y, column = _as_observations(x, y, column)
     fast = triangulate_tables(x, y, column, calib, **opts)
     if fast is None:
