@@ -334,7 +334,7 @@ def render_board_view(calib: Calibration, params: SimRigParams, board: BoardSpec
             nd = dc @ n_b
 
             def along(dd: np.ndarray) -> np.ndarray:  # d(λ d)/d(pixel) on the plane n·X = n·t
-                return lam_pix[:, None] * (dd - dc * ((dd @ n_b) / nd)[:, None])
+                return lam_pix[:, None] * (dd - dc * ((dd @ n_b) / nd)[:, None])  # noqa: B023 - called in this iteration only
 
             zero = np.zeros_like(J[0])
             dxi = along(np.stack([J[0], J[2], zero], axis=1))
