@@ -27,7 +27,8 @@ class ConfigBase(BaseModel):
     schema_version: Literal[1] = Field(1, description="Version of this config layout, for migrating old files.")
 
     if TYPE_CHECKING:
-        # The sections are made from the registry below; to the type checker each is a model.
+        # The sections are made from the registry below, so the type checker cannot know their
+        # models: a section reads as Any (work functions get theirs typed, StageContext[XParams]).
         def __getattr__(self, stage: str) -> Any: ...
 
 
