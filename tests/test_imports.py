@@ -194,3 +194,23 @@ def test_no_lazy_name_is_also_a_submodule():
         assert not submodules & set(module._EXPORTS), (package, submodules & set(module._EXPORTS))
         for name, source in module._EXPORTS.items():
             assert source in submodules and hasattr(importlib.import_module(f"{package}.{source}"), name), name
+
+
+def test_the_config_and_the_command_line_follow_the_registry():
+    # One place declares the stages: the config has a section per stage, in order, each its model's
+    # defaults, and every stage has a command.
+    import typer.main
+
+    from pipeline.cli import app
+    from pipeline.config import PipelineConfig
+    from pipeline.registry import STAGES
+
+    sections = [name for name in PipelineConfig.model_fields if name != "schema_version"]
+    assert sections == list(STAGES)
+    defaults = PipelineConfig()
+    for name, spec in STAGES.items():
+        assert type(getattr(defaults, name)) is spec.params_model
+        assert getattr(defaults, name) == spec.params_model()
+    commands = typer.main.get_command(app).commands
+    assert set(STAGES) | {"run", "status"} <= set(commands)
+    assert commands["decode"].help == STAGES["decode"].description
