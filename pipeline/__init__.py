@@ -1,7 +1,8 @@
 """p3d: a structured-light turntable 3D profiler.
 
-Stages transform a session folder step by step; see ``pipeline.stages`` for the
-order and ``pipeline.session`` for the folder layout.
+Stages transform a session folder step by step; ``pipeline.registry`` declares them in
+order, ``pipeline.stages`` runs them, ``pipeline.session`` is the folder layout
+(``CONTRIBUTING.md`` has the whole layout).
 """
 
 import os
