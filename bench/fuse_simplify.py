@@ -35,8 +35,8 @@ import numpy as np
 
 from capture.sim.truth import load_truth, truth_dir
 from pipeline import actions
-from pipeline.formats.ply import read_ply
 from pipeline.config import resolve_config
+from pipeline.formats.ply import read_ply
 from pipeline.fuse import FusionSettings, fuse_views, median_spacing, overlap_report, view_in_object_frame
 from pipeline.fuse.poses import load_poses
 from pipeline.geometry import object_from_camera

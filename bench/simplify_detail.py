@@ -23,8 +23,7 @@ import numpy as np
 from capture.sim.truth import load_truth
 from pipeline.formats.ply import read_ply
 from pipeline.metrics import SurfaceDistance
-from pipeline.simplify import (SimplifyParams, curved_regions, detail_report, pca_for_target, summarise,
-                               voxel_size_for)
+from pipeline.simplify import SimplifyParams, curved_regions, detail_report, pca_for_target, summarise, voxel_size_for
 
 ROOT = Path(__file__).resolve().parent.parent
 KEYS = ("rms_um", "rms_curved_um", "curved_share", "gap_um", "gap_curved_um")

@@ -19,7 +19,15 @@ import numpy as np
 
 from pipeline.cache import write_json_atomic
 from pipeline.errors import SessionError
-from pipeline.session import PATTERN_SETS, SESSION_FORMAT, Calibration, Session, SessionManifest, ViewManifest, view_name
+from pipeline.session import (
+    PATTERN_SETS,
+    SESSION_FORMAT,
+    Calibration,
+    Session,
+    SessionManifest,
+    ViewManifest,
+    view_name,
+)
 
 
 def utc_now() -> str:

@@ -17,8 +17,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from capture.sim.calibration_session import (BoardSpec, board_albedo, capture_calibration_session,
-                                             load_calibration_truth)
+from capture.sim.calibration_session import BoardSpec, board_albedo, capture_calibration_session, load_calibration_truth
 from capture.sim.params import SimRigParams
 from capture.sim.truth import truth_dir
 from pipeline.calibrate.camera import find_corners

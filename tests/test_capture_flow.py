@@ -20,9 +20,9 @@ from capture.devices import build_rig
 from capture.devices.protocols import CameraTimeout, ProjectorError
 from capture.devices.turntable_serial import SerialTurntable
 from capture.flow import CaptureAborted, check_exposure, coverage
-from capture.session_writer import existing_views
 from capture.rig_config import CaptureSettings, load_rig_config
 from capture.run import board_from_text, capture_session
+from capture.session_writer import existing_views
 from capture.sim import SimRigParams, capture_sim_session, load_truth, view_angles
 from pipeline import actions
 from pipeline.cli import app

@@ -10,8 +10,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.cloud import (GRID_NORMAL, NO_NORMAL, PCA_NORMAL, CloudParams, build_cloud, estimate_normals,
-                            working_volume_mask)
+from pipeline.cloud import (
+    GRID_NORMAL,
+    NO_NORMAL,
+    PCA_NORMAL,
+    CloudParams,
+    build_cloud,
+    estimate_normals,
+    working_volume_mask,
+)
 from pipeline.cloud.triangulate import triangulate
 from pipeline.errors import StageError
 from pipeline.geometry import pixel_rays, project, turntable_basis

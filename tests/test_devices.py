@@ -18,12 +18,19 @@ import serial
 from capture.devices.camera_genicam import GenICamCamera
 from capture.devices.camera_opencv import OpenCVCamera
 from capture.devices.patterns import pattern_images
-from pipeline.decode.graycode import gray_to_binary
 from capture.devices.projector_fb import FramebufferProjector
-from capture.devices.protocols import (CameraDisconnected, CameraError, CameraTimeout, ProjectorError,
-                                       TurntableDisconnected, TurntableError, TurntableTimeout)
+from capture.devices.protocols import (
+    CameraDisconnected,
+    CameraError,
+    CameraTimeout,
+    ProjectorError,
+    TurntableDisconnected,
+    TurntableError,
+    TurntableTimeout,
+)
 from capture.devices.turntable_serial import Message, SerialTurntable, checksum, frame, parse_line
 from capture.rig_config import load_rig_config, rig_from_mapping
+from pipeline.decode.graycode import gray_to_binary
 from pipeline.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parent.parent

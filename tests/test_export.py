@@ -20,13 +20,13 @@ from test_formats import TEXT_TOL, assert_same_triangles, assimp_mesh, f32_tol, 
 from typer.testing import CliRunner
 
 from pipeline import actions
-from pipeline.registry import STAGES
 from pipeline.cli import app
 from pipeline.config import resolve_config
 from pipeline.errors import StageError
-from pipeline.export.params import ALL_FORMATS
 from pipeline.export.outputs import OUTPUTS
+from pipeline.export.params import ALL_FORMATS
 from pipeline.formats.ply import read_ply, write_ply
+from pipeline.registry import STAGES
 from pipeline.session import Session
 from pipeline.stages import run_unit
 

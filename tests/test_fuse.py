@@ -21,13 +21,23 @@ from capture.sim.truth import load_truth
 from pipeline import actions
 from pipeline.errors import StageError
 from pipeline.formats.ply import read_ply, write_ply
-from pipeline.fuse import (FuseParams, FusionSettings, WeightedCloud, find_pairs, fuse_into, fuse_views,
-                           load_poses, median_spacing, meet_in_the_middle, overlap_report, view_in_object_frame)
+from pipeline.fuse import (
+    FuseParams,
+    FusionSettings,
+    WeightedCloud,
+    find_pairs,
+    fuse_into,
+    fuse_views,
+    load_poses,
+    median_spacing,
+    meet_in_the_middle,
+    overlap_report,
+    view_in_object_frame,
+)
 from pipeline.fuse.fusion import Accumulator, radius_neighbourhoods
 from pipeline.fuse.gravity import weighted_median
 from pipeline.geometry import object_from_camera
 from pipeline.metrics import SurfaceDistance
-
 
 # -- helpers ---------------------------------------------------------------------------
 

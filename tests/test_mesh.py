@@ -27,7 +27,6 @@ from pipeline.mesh.quality import self_intersections, topology
 from pipeline.mesh.reconstruct import reconstruct
 from pipeline.metrics import SurfaceDistance
 
-
 # -- synthetic shapes -------------------------------------------------------------------------
 
 def sphere(n: int, radius: float = 10.0, noise: float = 0.005, seed: int = 0, upper_only: bool = False):

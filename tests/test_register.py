@@ -25,13 +25,22 @@ from pipeline import actions
 from pipeline.errors import CalibrationError, SessionError, StageError
 from pipeline.formats.ply import read_ply, write_ply
 from pipeline.geometry import object_from_camera, transform, turntable_basis
-from pipeline.register import (Axis, RegisterParams, Scan, TurntableModel, estimate_normals_pca, initial_poses,
-                               kabsch, register_views, robust_weights, turntable_angle_deg)
+from pipeline.register import (
+    Axis,
+    RegisterParams,
+    Scan,
+    TurntableModel,
+    estimate_normals_pca,
+    initial_poses,
+    kabsch,
+    register_views,
+    robust_weights,
+    turntable_angle_deg,
+)
 from pipeline.register.adjust import match_stats
 from pipeline.register.rigid import displacement_rms, rigid, rotation_angle_deg, rotation_from_vector, twist_between
 from pipeline.session import Session
 from tests.conftest import require_external
-
 
 
 def bunny_folder() -> Path:

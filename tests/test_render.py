@@ -21,14 +21,14 @@ from pipeline import actions
 from pipeline.cli import app
 from pipeline.errors import StageError
 from pipeline.formats.ply import read_ply, write_ply
+from pipeline.mesh.display import decimate_for_display
 from pipeline.render.camera import VIEWPOINTS, Camera, framed_camera, viewpoint_rotation
+from pipeline.render.outputs import OUTPUTS
 from pipeline.render.params import ALL_MODES, ALL_VIEWS, RenderParams
 from pipeline.render.points import point_spacing, render_points, splat_radius
 from pipeline.render.previews import footprint_mm
 from pipeline.render.shading import diffuse, specular
-from pipeline.render.outputs import OUTPUTS
 from pipeline.render.surface import CLAY, DisplayMesh, render_surface, vertex_normals
-from pipeline.mesh.display import decimate_for_display
 from pipeline.render.wireframe import DisplayWires, render_wireframe
 
 

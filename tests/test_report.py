@@ -19,10 +19,10 @@ from typer.testing import CliRunner
 
 from capture.sim.truth import find_truth
 from pipeline.formats.ply import read_ply, write_ply
+from pipeline.mesh.display import cluster_vertices
 from pipeline.report_html import ReportOptions, build_report, write_report
 from pipeline.report_html.collect import collect, mesh_summary
 from pipeline.report_html.figures import SHIFT_COLOURS_BGR, column_map, line_shift_detail, line_shift_map, svg_bars
-from pipeline.mesh.display import cluster_vertices
 from pipeline.report_html.viewer.scene import layer_json, quantise, view_clouds_layer
 
 

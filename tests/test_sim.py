@@ -10,15 +10,22 @@ import numpy as np
 import pytest
 from scipy.special import ndtr
 
+from capture.session_writer import SessionWriter
+from capture.sim import SimRigParams, capture_sim_session, load_truth, truth_dir, view_angles
+from capture.sim.bust import (
+    BUST_HEIGHT_MM,
+    RELIEF_CHART_RADIUS,
+    RELIEF_FEATURES,
+    RELIEF_TEXT,
+    base_radius,
+    make_bust_mesh,
+    relief_height,
+)
+from capture.sim.render import build_pattern_table, pattern_columns
+from capture.sim.rig import default_rig_calibration
 from pipeline.errors import SessionError
 from pipeline.geometry import object_from_camera, project, transform
 from pipeline.session import Calibration, Session, SessionManifest
-
-from capture.session_writer import SessionWriter
-from capture.sim import SimRigParams, capture_sim_session, load_truth, truth_dir, view_angles
-from capture.sim.bust import BUST_HEIGHT_MM, RELIEF_CHART_RADIUS, RELIEF_FEATURES, RELIEF_TEXT, base_radius, make_bust_mesh, relief_height
-from capture.sim.render import build_pattern_table, pattern_columns
-from capture.sim.rig import default_rig_calibration
 
 SMALL = dict(camera_width=320, camera_height=240, supersample=2, views=2, mesh_spacing_mm=0.8)
 

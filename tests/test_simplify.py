@@ -22,8 +22,16 @@ from capture.sim.truth import load_truth
 from pipeline import actions
 from pipeline.errors import StageError
 from pipeline.formats.ply import read_ply, write_ply
-from pipeline.simplify import (PcaClustering, SimplifyParams, curved_regions, detail_report, simplify_cloud,
-                               smallest_eigenvalue_share, summarise, voxel_labels)
+from pipeline.simplify import (
+    PcaClustering,
+    SimplifyParams,
+    curved_regions,
+    detail_report,
+    simplify_cloud,
+    smallest_eigenvalue_share,
+    summarise,
+    voxel_labels,
+)
 
 
 @pytest.fixture(scope="module")

@@ -9,9 +9,8 @@ with a ProjectorError. Tests run it with ``SDL_VIDEODRIVER=dummy``.
 
 from __future__ import annotations
 
-from typing import Any
-
 import os
+from typing import Any
 
 import numpy as np
 

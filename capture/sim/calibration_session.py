@@ -39,7 +39,8 @@ from capture.sim.rig import DISC_RADIUS_MM, default_rig_calibration
 from capture.sim.truth import truth_dir
 from pipeline.cache import write_json_atomic
 from pipeline.calibrate.camera import board_points
-from pipeline.calibrate.colrow import N_BITS as GRAY_BITS, N_IMAGES, PATTERN_SET
+from pipeline.calibrate.colrow import N_BITS as GRAY_BITS
+from pipeline.calibrate.colrow import N_IMAGES, PATTERN_SET
 from pipeline.errors import SessionError
 from pipeline.geometry import object_from_camera, project, undistort_normalized
 from pipeline.session import Calibration

@@ -7,15 +7,14 @@ from typing import Callable
 
 import numpy as np
 
-from pipeline.errors import SessionError
-
+from capture.devices.patterns import PATTERN_SET
 from capture.session_writer import SessionWriter, has_views
 from capture.sim import truth
 from capture.sim.bust import albedo, make_bust_mesh
 from capture.sim.params import SimRigParams
-from capture.devices.patterns import PATTERN_SET
 from capture.sim.render import build_scene, render_view
 from capture.sim.rig import DISC_RADIUS_MM, DISC_THICKNESS_MM, default_rig_calibration, turntable_disc_mesh
+from pipeline.errors import SessionError
 
 RIG_NAME = "p3d virtual rig (capture.sim): 2010-style camera, 800x600 DLP projector, 25 cm turntable"
 

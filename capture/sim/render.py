@@ -32,12 +32,11 @@ from embreex import rtcore_scene
 from embreex.mesh_construction import TriangleMesh
 from scipy.special import ndtr
 
-from pipeline.geometry import object_from_camera, project, undistort_normalized
-from pipeline.session import Calibration
-
 from capture.devices.patterns import N_PATTERNS, lit_columns
 from capture.sim.params import SimRigParams
 from capture.sim.rig import projector_aim_distance
+from pipeline.geometry import object_from_camera, project, undistort_normalized
+from pipeline.session import Calibration
 
 _LUT_STEPS_PER_PX = 32    # pattern look-up table: 1/32 projector px, linearly interpolated
 _LUT_SIGMA_STEP = 0.05    # defocus sigma levels (projector px), nearest level used

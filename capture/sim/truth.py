@@ -21,12 +21,11 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
+from capture.sim.params import SimRigParams
+from capture.sim.render import TruthSamples
 from pipeline.cache import atomic_path, load_npz, write_json_atomic, write_npz_atomic
 from pipeline.errors import SessionError
 from pipeline.session import Calibration
-
-from capture.sim.params import SimRigParams
-from capture.sim.render import TruthSamples
 
 TRUTH_FORMAT = "p3d-sim-truth/1"
 

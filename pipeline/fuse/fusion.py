@@ -28,10 +28,10 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from pipeline.fuse.clean import contradicting
-from pipeline.fuse.weighted import WeightedCloud
 from pipeline.fuse.gravity import centre_of_gravity
 from pipeline.fuse.overlap import Pairs, find_pairs, meet_in_the_middle
 from pipeline.fuse.params import FuseParams
+from pipeline.fuse.weighted import WeightedCloud
 
 
 @dataclass

@@ -39,8 +39,7 @@ from pipeline.cache import write_json_atomic
 from pipeline.calibrate.colrow import N_IMAGES, PATTERN_SET
 from pipeline.errors import CalibrationError, ConfigError, SessionError, validation_problem
 from pipeline.importers.staging import staged_folder
-from pipeline.session import (CALIBRATION_FORMAT, SESSION_FORMAT, Calibration, Session, SessionManifest,
-                              ViewManifest)
+from pipeline.session import CALIBRATION_FORMAT, SESSION_FORMAT, Calibration, Session, SessionManifest, ViewManifest
 
 CALIBRATION_FILE = "calibration_result.xml"
 

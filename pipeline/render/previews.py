@@ -18,8 +18,8 @@ import numpy as np
 from pipeline.render.camera import VIEWPOINTS, Camera, framed_camera
 from pipeline.render.params import RenderParams
 from pipeline.render.points import grey_albedo, point_spacing, render_points, splat_radius
-from pipeline.render.sheet import caption, contact_sheet
 from pipeline.render.shading import to_bgr8
+from pipeline.render.sheet import caption, contact_sheet
 from pipeline.render.surface import DisplayMesh, render_surface
 from pipeline.render.wireframe import DisplayWires, render_wireframe
 

@@ -15,8 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.registry import STAGES
 from pipeline.errors import SessionError
+from pipeline.registry import STAGES
 from pipeline.session import Session, view_name
 
 #: Stage order of the full pipeline, and the stages with one stamp per view (the registry's).

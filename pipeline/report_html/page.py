@@ -24,8 +24,15 @@ from pipeline.report_html.accuracy import GroundTruth, TruthReport, truth_report
 from pipeline.report_html.collect import Summary, collect, mesh_summary
 from pipeline.report_html.layers import layer_thickness
 from pipeline.report_html.sections import esc
-from pipeline.report_html.viewer import (MAX_FACES, MAX_POINTS, asset, cloud_layer, mesh_layer, scene_json,
-                                         view_clouds_layer)
+from pipeline.report_html.viewer import (
+    MAX_FACES,
+    MAX_POINTS,
+    asset,
+    cloud_layer,
+    mesh_layer,
+    scene_json,
+    view_clouds_layer,
+)
 from pipeline.session import view_name
 
 
