@@ -40,9 +40,10 @@ def open_times(path: Path, runs: int) -> list[dict]:
                 context = p.chromium.launch_persistent_context(profile, executable_path=chromium, args=CHROMIUM_ARGS,
                                                                headless=True, viewport={"width": 1280, "height": 900})
                 page = context.new_page()
-                errors = []
-                page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
-                page.on("pageerror", lambda e: errors.append(str(e)))
+                errors: list[str] = []
+                # The handlers run only while this page is open, inside this iteration.
+                page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)  # noqa: B023
+                page.on("pageerror", lambda e: errors.append(str(e)))  # noqa: B023
                 started = time.perf_counter()
                 page.goto(path.resolve().as_uri(), wait_until="load", timeout=120_000)
                 loaded = time.perf_counter() - started
@@ -63,12 +64,13 @@ def main() -> int:
     ap.add_argument("--out", default=None, help="Where to write the report.")
     args = ap.parse_args()
 
-    from pipeline.report_html import write_report
+    from capture.sim.truth import find_truth
+    from pipeline.report_html import ReportOptions, write_report
 
     session = Path(args.session)
     out = Path(args.out) if args.out else ROOT / "build" / "bench" / f"report-{session.name}.html"
     started = time.perf_counter()
-    path, report = write_report(session, out)
+    path, report = write_report(session, out, ReportOptions(truth=find_truth))
     build_s = time.perf_counter() - started
     size_mb = path.stat().st_size / 1e6
     runs = open_times(path, args.runs)

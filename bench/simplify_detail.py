@@ -25,8 +25,7 @@ from bench.results import Results
 from capture.sim.truth import load_truth
 from pipeline.formats.ply import read_ply
 from pipeline.metrics import SurfaceDistance
-from pipeline.simplify import (SimplifyParams, curved_regions, detail_report, pca_for_target, summarise,
-                               voxel_size_for)
+from pipeline.simplify import SimplifyParams, curved_regions, detail_report, pca_for_target, summarise, voxel_size_for
 
 ROOT = Path(__file__).resolve().parent.parent
 KEYS = ("rms_um", "rms_curved_um", "curved_share", "gap_um", "gap_curved_um")
@@ -58,8 +57,9 @@ def main() -> int:
           f"{'gap µm':>12} {'gap curved µm':>14} {'CPU s':>6}")
     for ratio in args.ratios:
         target = int(round(ratio * len(points)))
-        rows = {"PCA": [], "voxel": []}
-        counts, cpu = {"PCA": [], "voxel": []}, []
+        rows: dict[str, list] = {"PCA": [], "voxel": []}
+        counts: dict[str, list] = {"PCA": [], "voxel": []}
+        cpu: list[float] = []
         for seed in range(args.seeds):
             t = time.process_time()
             found = pca_for_target(points, target, params.cluster_spread, params.tolerance, params.max_evaluations,

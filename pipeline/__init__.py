@@ -1,7 +1,8 @@
 """p3d: a structured-light turntable 3D profiler.
 
-Stages transform a session folder step by step; see ``pipeline.stages`` for the
-order and ``pipeline.session`` for the folder layout.
+Stages transform a session folder step by step; ``pipeline.registry`` declares them in
+order, ``pipeline.stages`` runs them, ``pipeline.session`` is the folder layout
+(``CONTRIBUTING.md`` has the whole layout).
 """
 
 import os
@@ -13,4 +14,4 @@ import os
 # decode + cloud 12-15 ms less CPU with one thread). Set it to override.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"

@@ -19,13 +19,13 @@ from stl import mesh as stl_mesh
 from typer.testing import CliRunner
 
 from pipeline import actions
-from pipeline.all_stages import STAGES
 from pipeline.cli import app
 from pipeline.config import resolve_config
 from pipeline.errors import StageError
+from pipeline.export.outputs import OUTPUTS
 from pipeline.export.params import ALL_FORMATS
-from pipeline.export.stage import OUTPUTS
 from pipeline.formats.ply import read_ply, write_ply
+from pipeline.registry import STAGES
 from pipeline.session import Session
 from pipeline.stages import run_unit
 

@@ -35,7 +35,6 @@ from pipeline.register.adjust import match_stats
 from pipeline.register.rigid import displacement_rms, rigid, rotation_angle_deg, rotation_from_vector, twist_between
 from pipeline.session import Session
 
-
 def bunny_folder() -> Path:
     """The Stanford bunny's range scans, real data read in place (skipped when absent)."""
     return require_external("stanford_bunny_range_scans")

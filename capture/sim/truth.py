@@ -21,12 +21,11 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
+from capture.sim.params import SimRigParams
+from capture.sim.render import TruthSamples
 from pipeline.cache import atomic_path, load_npz, write_json_atomic, write_npz_atomic
 from pipeline.errors import SessionError
 from pipeline.session import Calibration
-
-from capture.sim.params import SimRigParams
-from capture.sim.render import TruthSamples
 
 TRUTH_FORMAT = "p3d-sim-truth/1"
 
@@ -106,6 +105,13 @@ def load_view_truth(session_path: Path | str, index: int) -> TruthSamples:
     a = load_npz(path)
     return TruthSamples(points=a["points"], normals=a["normals"], pixels=a["pixels"],
                         projector_uv=a["projector_uv"], shadow_pixels=a["shadow_pixels"])
+
+
+def find_truth(session_path: Path | str) -> SimTruth | None:
+    """The truth of a simulated session, or None when the session has none (a real capture)."""
+    if not (truth_dir(session_path) / "truth.json").is_file():
+        return None
+    return load_truth(session_path)
 
 
 def load_truth(session_path: Path | str) -> SimTruth:

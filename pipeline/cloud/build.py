@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from pipeline.cloud.kernels import solve_and_crop
 from pipeline.cloud.normals import GRID_NORMAL, NO_NORMAL, PCA_NORMAL, estimate_normals
 from pipeline.cloud.params import CloudParams
 from pipeline.cloud.kernels import CylinderShape, solve_and_crop

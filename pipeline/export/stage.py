@@ -16,7 +16,8 @@ from typing import Any, Callable
 import numpy as np
 
 from pipeline.errors import StageError
-from pipeline.export.params import ALL_FORMATS, ExportParams
+from pipeline.export.outputs import OUTPUTS, active_outputs
+from pipeline.export.params import ExportParams
 from pipeline.formats.dxf import write_dxf
 from pipeline.formats.iges import write_iges
 from pipeline.formats.obj import write_obj
@@ -25,30 +26,10 @@ from pipeline.formats.stl import write_stl
 from pipeline.formats.tds import write_3ds
 from pipeline.formats.xyz import write_xyz
 from pipeline.session import Session
-from pipeline.stages import StageContext, StageSpec, register
-
-#: Output name → file name template ({session}: the session folder's name).
-OUTPUTS = {
-    "dxf_cloud": "{session}-cloud.dxf", "dxf_mesh": "{session}-mesh.dxf",
-    "stl": "{session}-mesh.stl",
-    "iges": "{session}-cloud.igs",
-    "obj": "{session}-mesh.obj",
-    "3ds": "{session}-mesh.3ds",
-    "xyz": "{session}-cloud.xyz",
-    "ply_cloud": "{session}-cloud.ply", "ply_mesh": "{session}-mesh.ply",
-}
-#: Format → the outputs it writes.
-FORMAT_OUTPUTS = {"dxf": ("dxf_cloud", "dxf_mesh"), "stl": ("stl",), "iges": ("iges",), "obj": ("obj",),
-                  "3ds": ("3ds",), "xyz": ("xyz",), "ply": ("ply_cloud", "ply_mesh")}
-assert set(FORMAT_OUTPUTS) == set(ALL_FORMATS) and {o for v in FORMAT_OUTPUTS.values() for o in v} == set(OUTPUTS)
+from pipeline.stages import StageContext
 
 
-def active_outputs(params: ExportParams) -> tuple[str, ...]:
-    """The outputs written for ``params.formats``, in format order, each once."""
-    return tuple(dict.fromkeys(o for f in params.formats for o in FORMAT_OUTPUTS[f]))
-
-
-def _load_cloud(ctx: StageContext) -> dict[str, np.ndarray]:
+def _load_cloud(ctx: StageContext[ExportParams]) -> dict[str, Any]:
     path = ctx.input("fuse", "fused") if ctx.params.cloud == "fused" else ctx.input("simplify", "simplified")
     cloud = read_ply(path)
     points = cloud.get("points")
@@ -59,7 +40,7 @@ def _load_cloud(ctx: StageContext) -> dict[str, np.ndarray]:
     return {"path": path, **cloud}
 
 
-def _load_mesh(ctx: StageContext) -> dict[str, np.ndarray]:
+def _load_mesh(ctx: StageContext[ExportParams]) -> dict[str, Any]:
     path = ctx.input("mesh", "trimmed" if ctx.params.mesh == "trimmed" else "mesh")
     if not path.is_file():
         if ctx.params.mesh == "trimmed":
@@ -75,12 +56,13 @@ def _load_mesh(ctx: StageContext) -> dict[str, np.ndarray]:
     if not np.all(np.isfinite(vertices)):
         raise StageError("the mesh holds non-finite coordinates", path)
     normals = mesh.get("normals")
+    out: dict[str, Any] = {"path": path, **mesh}
     if normals is not None and not np.all(np.isfinite(normals)):
-        mesh["normals"] = None  # OBJ then computes its own
-    return {"path": path, **mesh}
+        out["normals"] = None  # OBJ then computes its own
+    return out
 
 
-def _writers(ctx: StageContext, cloud, mesh) -> dict[str, Callable[[Path], Any]]:
+def _writers(ctx: StageContext[ExportParams], cloud, mesh) -> dict[str, Callable[[Path], Any]]:
     """Output name → a function writing that file to the path it is given."""
     p = ctx.params
     name = ctx.session.name
@@ -108,7 +90,7 @@ def _writers(ctx: StageContext, cloud, mesh) -> dict[str, Callable[[Path], Any]]
 CLOUD_OUTPUTS = {"dxf_cloud", "iges", "xyz", "ply_cloud"}
 
 
-def work(ctx: StageContext) -> dict[str, Any]:
+def work(ctx: StageContext[ExportParams]) -> dict[str, Any]:
     """Write every chosen format to its temporary path; the runner renames them together."""
     names = active_outputs(ctx.params)
     if not names:
@@ -146,12 +128,3 @@ def preflight(session: Session, views: list[int]) -> None:
     target = folder if folder.is_dir() else session.root
     if not os.access(target, os.W_OK | os.X_OK):
         raise StageError("cannot write the exports (permission denied)", folder)
-
-
-SPEC = register(StageSpec(
-    name="export", version=1, per_view=False,
-    needs=("fuse", "simplify", "mesh"),
-    outputs=OUTPUTS, active_outputs=active_outputs, output_root=lambda s: s.exports_dir,
-    work=work, preflight=preflight,
-    description="Write the cloud and the mesh to exports/ as DXF, STL, IGES, OBJ, 3DS, XYZ and PLY.",
-))

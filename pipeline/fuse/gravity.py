@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.sparse import csr_matrix
 
-from pipeline.fuse.cloud import WeightedCloud
+from pipeline.fuse.weighted import WeightedCloud
 
 
 def weighted_median(values: np.ndarray, weights: np.ndarray) -> np.ndarray:
@@ -34,7 +34,7 @@ def _unit(v: np.ndarray) -> np.ndarray:
 
 
 def centre_of_gravity(kernels: np.ndarray, kernel_normals: np.ndarray, moved: np.ndarray, members: WeightedCloud,
-                      from_new: np.ndarray, neighbours: np.ndarray, band: float) -> WeightedCloud:
+                      from_new: np.ndarray, neighbours: np.ndarray, band: float) -> tuple[WeightedCloud, np.ndarray]:
     """One fused point per kernel from the originals behind its neighbourhood.
 
     kernels : (k, 3) mm, the kernels' moved positions (each is a point of ``moved``);

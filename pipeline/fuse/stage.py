@@ -10,11 +10,11 @@ import numpy as np
 
 from pipeline.errors import StageError
 from pipeline.formats.ply import read_ply, write_ply
-from pipeline.fuse.cloud import WeightedCloud, view_in_object_frame
 from pipeline.fuse.fusion import FusionSettings, fuse_views, median_spacing
 from pipeline.fuse.params import FuseParams
 from pipeline.fuse.poses import load_poses
-from pipeline.stages import StageContext, StageSpec, register
+from pipeline.fuse.weighted import WeightedCloud, view_in_object_frame
+from pipeline.stages import StageContext
 
 
 def read_view_cloud(path: Path) -> dict[str, np.ndarray] | None:
@@ -35,7 +35,7 @@ def read_view_cloud(path: Path) -> dict[str, np.ndarray] | None:
     return cloud
 
 
-def load_views(ctx: StageContext, params: FuseParams) -> tuple[list[int], list[WeightedCloud], list[dict]]:
+def load_views(ctx: StageContext[FuseParams], params: FuseParams) -> tuple[list[int], list[WeightedCloud], list[dict]]:
     """The registered, non-empty views in order, in the object frame; and the skipped ones with why."""
     poses_path = ctx.input("register", "poses")
     poses = load_poses(poses_path, ctx.views)
@@ -50,13 +50,14 @@ def load_views(ctx: StageContext, params: FuseParams) -> tuple[list[int], list[W
             skipped.append({"view": v, "reason": "empty cloud"})
             continue
         used.append(v)
+        assert pose.matrix is not None  # a registered view has its pose
         clouds.append(view_in_object_frame(cloud["points"], cloud["normals"], cloud.get("grey"), pose.matrix,
                                            params.min_weight, params.weighting))
     return used, clouds, skipped
 
 
-def work(ctx: StageContext) -> dict[str, Any]:
-    params: FuseParams = ctx.params
+def work(ctx: StageContext[FuseParams]) -> dict[str, Any]:
+    params = ctx.params
     started = time.perf_counter()
     used, clouds, skipped = load_views(ctx, params)
     if not clouds:
@@ -83,11 +84,3 @@ def work(ctx: StageContext) -> dict[str, Any]:
         "seconds": {"load": round(loaded - started, 3), "fuse": round(fused - loaded, 3),
                     "write": round(time.perf_counter() - fused, 3)},
     }
-
-
-SPEC = register(StageSpec(
-    name="fuse", version=2, per_view=False, needs=("cloud", "register"),
-    outputs={"fused": "fused.ply"},
-    work=work,
-    description="Fuse the registered views' clouds into one, overlaps averaged onto a single layer.",
-))

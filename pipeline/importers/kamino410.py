@@ -39,8 +39,7 @@ from pipeline.cache import write_json_atomic
 from pipeline.calibrate.colrow import N_IMAGES, PATTERN_SET
 from pipeline.errors import CalibrationError, ConfigError, SessionError, validation_problem
 from pipeline.importers.staging import staged_folder
-from pipeline.session import (CALIBRATION_FORMAT, SESSION_FORMAT, Calibration, Session, SessionManifest,
-                              ViewManifest)
+from pipeline.session import CALIBRATION_FORMAT, SESSION_FORMAT, Calibration, Session, SessionManifest, ViewManifest
 
 CALIBRATION_FILE = "calibration_result.xml"
 
@@ -115,7 +114,7 @@ def _write_session(dest: Path, manifest: dict, calibration: Calibration, capture
             ViewManifest.model_validate(view)
             write_json_atomic(session.view_manifest_path(index), view)
         # What we wrote must read back through the pipeline's own checks.
-        Session(tmp).calibration
+        Session(tmp).calibration  # noqa: B018 - reading it validates it
         Session(tmp).view_indices()
     return dest
 
@@ -223,6 +222,6 @@ def _check_image(path: Path, width: int, height: int) -> None:
                            f"says the camera is {width}x{height}", path)
 
 
-def _first_line(exc: Exception) -> str:
+def _first_line(exc: BaseException) -> str:
     text = str(exc).strip().splitlines()
     return text[-1].strip() if text else type(exc).__name__

@@ -18,14 +18,9 @@ from pipeline.register.params import RegisterParams
 from pipeline.register.rigid import invert
 from pipeline.register.turntable import initial_poses, turntable_angle_deg
 from pipeline.session import Session
-from pipeline.stages import StageContext, StageSpec, register
+from pipeline.stages import StageContext
 
 POSES_FORMAT = "p3d-poses/1"
-
-
-def raw_inputs(session: Session, view: int | None) -> list[Path]:
-    # The reported angles live in view.json: a corrected angle must recompute the poses.
-    return [session.view_manifest_path(v) for v in session.view_indices()]
 
 
 def reported_angles(session: Session, views: list[int]) -> np.ndarray:
@@ -64,10 +59,11 @@ def load_scan(path: Path) -> Scan:
     return Scan.build(points, cloud.get("normals"))
 
 
-def work(ctx: StageContext) -> dict[str, Any]:
+def work(ctx: StageContext[RegisterParams]) -> dict[str, Any]:
     session, params = ctx.session, ctx.params
     preflight(session, ctx.views)
     tt = session.calibration.turntable
+    assert tt is not None  # preflight refuses a calibration without one
     angles = reported_angles(session, ctx.views)
     # Two threads: reading a cloud and building its kd-tree release the GIL for most of the time.
     with ThreadPoolExecutor(max_workers=2) as pool:
@@ -154,15 +150,7 @@ def axis_document(reg: Registration, views: list[int], origin: np.ndarray, axis:
         "refined": True,
         "origin": [float(x) for x in to_camera[:3, :3] @ on_table + to_camera[:3, 3]],
         "axis": [float(x) for x in to_camera[:3, :3] @ d],
-        "tilt_deg": _num(np.degrees(np.arccos(np.clip(d[2], -1.0, 1.0)))),
-        "shift_mm": _num(np.linalg.norm(on_table[:2])),
+        "tilt_deg": _num(float(np.degrees(np.arccos(np.clip(d[2], -1.0, 1.0))))),
+        "shift_mm": _num(float(np.linalg.norm(on_table[:2]))),
         "calibrated": calibrated,
     }
-
-
-SPEC = register(StageSpec(
-    name="register", version=2, per_view=False, needs=("cloud",),
-    outputs={"poses": "poses.json"},
-    work=work, raw_inputs=raw_inputs, preflight=preflight, uses_calibration=True,
-    description="Refine every view's pose by ICP so that all the clouds meet in one object frame.",
-))

@@ -6,10 +6,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-Mode = Literal["points", "wireframe", "surface"]
-View = Literal["front", "left", "back", "right", "top", "three-quarter"]
-ALL_MODES: tuple[str, ...] = ("points", "wireframe", "surface")
-ALL_VIEWS: tuple[str, ...] = ("front", "left", "back", "right", "top", "three-quarter")
+from pipeline.render.outputs import ALL_MODES, ALL_VIEWS, Mode, View
 
 
 class RenderParams(BaseModel):

@@ -15,8 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.all_stages import STAGES
 from pipeline.errors import SessionError
+from pipeline.registry import STAGES
 from pipeline.session import Session, view_name
 
 #: Stage order of the full pipeline, and the stages with one stamp per view (the registry's).
@@ -144,8 +144,8 @@ def stage_run(session: Session, name: str, views: list[int]) -> StageRun | None:
     """The stamps of one stage folded into a :class:`StageRun`, or None if it never ran."""
     folder = session.stage_dir(name)
     if name in PER_VIEW:
-        stamps = {v: read_json(folder / f"view-{view_name(v)}.stamp.json") for v in views}
-        stamps = {v: s for v, s in stamps.items() if s is not None}
+        read = {v: read_json(folder / f"view-{view_name(v)}.stamp.json") for v in views}
+        stamps = {v: s for v, s in read.items() if s is not None}
         if not stamps:
             return None
         first = next(iter(stamps.values()))
