@@ -47,8 +47,14 @@ from capture.sim.truth import load_truth
 from pipeline import actions
 from pipeline.formats.ply import read_ply
 from pipeline.geometry import object_from_camera, transform
-from pipeline.importers.stanford_bunny import (CONF_CONVENTIONS, RING, RING_PAIRS, bunny_conf_lines, bunny_conf_poses,
-                                               load_bunny_scan)
+from pipeline.importers.stanford_bunny import (
+    CONF_CONVENTIONS,
+    RING,
+    RING_PAIRS,
+    bunny_conf_lines,
+    bunny_conf_poses,
+    load_bunny_scan,
+)
 from pipeline.measure.pair_fit import PairFit
 
 ROOT = Path(__file__).resolve().parent.parent

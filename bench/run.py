@@ -20,9 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.results import Results, Target
 from capture.sim.accuracy import cloud_accuracy
 from capture.sim.params import SimRigParams
-from bench.results import Results, Target
 from capture.sim.truth import load_truth, truth_dir
 from pipeline import actions
 from pipeline.session import Session

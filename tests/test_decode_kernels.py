@@ -14,8 +14,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.decode.graycode import (N_BITS, binary_to_gray, column_map, decode_gray_columns, gray_threshold,
-                                      gray_to_binary)
+from pipeline.decode.graycode import (
+    N_BITS,
+    binary_to_gray,
+    column_map,
+    decode_gray_columns,
+    gray_threshold,
+    gray_to_binary,
+)
 from pipeline.decode.peaks import TESTS, assign_columns, band_peaks, observation_arrays, peak_columns
 from pipeline.decode.subpixel import zero_crossing
 

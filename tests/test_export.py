@@ -14,8 +14,8 @@ import ezdxf
 import numpy as np
 import pytest
 import trimesh
-from support import TEXT_TOL, assert_same_triangles, assimp_mesh, copy_session, f32_tol, gmsh_points
 from stl import mesh as stl_mesh
+from support import TEXT_TOL, assert_same_triangles, assimp_mesh, copy_session, f32_tol, gmsh_points
 from typer.testing import CliRunner
 
 from pipeline import actions

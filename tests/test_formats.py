@@ -24,7 +24,6 @@ from pipeline.formats.stl import write_stl
 from pipeline.formats.tds import LIMIT, morton_order, split_faces, write_3ds
 from pipeline.formats.xyz import write_xyz
 
-
 # -- fixtures and independent-reader helpers --------------------------------------------------
 
 def cloud(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:

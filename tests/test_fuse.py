@@ -20,8 +20,17 @@ from support import copy_session, fuse_default, truth_surface, views_with_angles
 from pipeline import actions
 from pipeline.errors import StageError
 from pipeline.formats.ply import read_ply, write_ply
-from pipeline.fuse import (FusionSettings, WeightedCloud, find_pairs, fuse_into, fuse_views, load_poses,
-                           median_spacing, meet_in_the_middle, overlap_report)
+from pipeline.fuse import (
+    FusionSettings,
+    WeightedCloud,
+    find_pairs,
+    fuse_into,
+    fuse_views,
+    load_poses,
+    median_spacing,
+    meet_in_the_middle,
+    overlap_report,
+)
 from pipeline.fuse.fusion import Accumulator, radius_neighbourhoods
 from pipeline.fuse.gravity import weighted_median
 

@@ -29,11 +29,22 @@ from pipeline.importers.stanford_bunny import CONF_CONVENTIONS, RING, RING_PAIRS
 from pipeline.importers.stanford_bunny import bunny_conf_poses as read_conf
 from pipeline.importers.stanford_bunny import load_bunny_scan as read_scan
 from pipeline.measure.pair_fit import PairFit
-from pipeline.register import (Axis, RegisterParams, Scan, TurntableModel, estimate_normals_pca, initial_poses,
-                               kabsch, register_views, robust_weights, turntable_angle_deg)
+from pipeline.register import (
+    Axis,
+    RegisterParams,
+    Scan,
+    TurntableModel,
+    estimate_normals_pca,
+    initial_poses,
+    kabsch,
+    register_views,
+    robust_weights,
+    turntable_angle_deg,
+)
 from pipeline.register.adjust import match_stats
 from pipeline.register.rigid import displacement_rms, rigid, rotation_angle_deg, rotation_from_vector, twist_between
 from pipeline.session import Session
+
 
 def bunny_folder() -> Path:
     """The Stanford bunny's range scans, real data read in place (skipped when absent)."""

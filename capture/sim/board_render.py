@@ -16,7 +16,8 @@ from capture.sim.board import BoardSpec, BoardView, board_albedo, card_corners
 from capture.sim.params import SimRigParams
 from capture.sim.render import PatternTable, _defocus_sigma, _focus_mm, _sensor, _subsample_offsets, build_pattern_table
 from capture.sim.rig import DISC_RADIUS_MM
-from pipeline.calibrate.colrow import N_BITS as GRAY_BITS, N_IMAGES
+from pipeline.calibrate.colrow import N_BITS as GRAY_BITS
+from pipeline.calibrate.colrow import N_IMAGES
 from pipeline.geometry import project, undistort_normalized
 from pipeline.session import Calibration
 

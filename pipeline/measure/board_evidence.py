@@ -10,9 +10,18 @@ import cv2
 import numpy as np
 
 from pipeline.calibrate.colrow import decode_colrow_files
-from pipeline.measure.board_plane import (BOARD_CONTRAST, to_normalised, board_region, board_selection,
-                                          conventions, epipolar_residual, fit_plane, normalised, smooth_rms,
-                                          triangulate)
+from pipeline.measure.board_plane import (
+    BOARD_CONTRAST,
+    board_region,
+    board_selection,
+    conventions,
+    epipolar_residual,
+    fit_plane,
+    normalised,
+    smooth_rms,
+    to_normalised,
+    triangulate,
+)
 from pipeline.register.icp import kabsch
 from pipeline.session import Session
 
