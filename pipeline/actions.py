@@ -11,6 +11,7 @@ from typing import Callable
 from pipeline.all_stages import STAGES  # noqa: F401  (registers every stage)
 from pipeline.config import PipelineConfig, configs_dir, resolve_config
 from pipeline.errors import ConfigError
+from pipeline.locking import LockHolder
 from pipeline.session import Session
 from pipeline.stages import ProgressFn, UnitResult, UnitStatus, run_stages, session_status
 
@@ -28,17 +29,23 @@ def session_config(session: Session, profile: str | None, sets: list[str]) -> Pi
 
 def run(path: Path | str, names: list[str], profile: str | None = None, sets: list[str] = (),
         force: bool = False, calibration: Path | str | None = None,
-        progress: ProgressFn | None = None) -> list[UnitResult]:
-    """Run ``names`` (stages, in order) on the session at ``path``."""
+        progress: ProgressFn | None = None, wait: bool = True,
+        on_wait: Callable[[LockHolder], None] | None = None) -> list[UnitResult]:
+    """Run ``names`` (stages, in order) on the session at ``path``, holding its lock.
+
+    wait / on_wait : when another process runs on the session, wait for it (``on_wait`` is
+    told who it is first) or, with ``wait=False``, raise SessionBusyError at once.
+    """
     session = open_session(path, calibration)
     config = session_config(session, profile, list(sets))
-    return run_stages(session, config, names, force=force, progress=progress)
+    return run_stages(session, config, names, force=force, progress=progress, wait=wait, on_wait=on_wait)
 
 
 def status(path: Path | str, profile: str | None = None, sets: list[str] = (),
-           calibration: Path | str | None = None) -> list[UnitStatus]:
+           calibration: Path | str | None = None, verify: bool = False) -> list[UnitStatus]:
+    """Every unit as fresh, stale or missing; ``verify`` re-digests every file (no lock taken)."""
     session = open_session(path, calibration)
-    return session_status(session, session_config(session, profile, list(sets)))
+    return session_status(session, session_config(session, profile, list(sets)), verify=verify)
 
 
 def load_rig(rig: str, rig_config: Path | None, session: Path | None = None, resume: bool = False):

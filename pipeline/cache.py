@@ -3,17 +3,24 @@
 A stage output is written to ``<name>.tmp-<random><suffix>`` and renamed into place with
 ``os.replace``; its provenance stamp is written the same way, last, so a stamp
 on disk proves that every output it lists is whole.
+
+Readers of cache files open them with :func:`open_input`: while the runner watches a file
+(an upstream output whose digest a stamp records), the bytes are hashed as the reader
+reads them, so damage on disk is found at no extra pass over the file.
 """
 
 from __future__ import annotations
 
 import contextlib
+import glob
 import hashlib
+import io
 import json
 import os
 import secrets
+import threading
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, BinaryIO, Iterator
 
 import numpy as np
 
@@ -40,6 +47,10 @@ def digest_file(path: Path) -> str:
         while chunk := f.read(_CHUNK):
             h.update(chunk)
     return h.hexdigest()
+
+
+#: Marks a temporary sibling: ``view-003.tmp-1a2b3c4d.ply``.
+TEMPORARY_MARK = ".tmp-"
 
 
 def temporary_name(path: Path) -> Path:
@@ -100,5 +111,120 @@ def write_npz_atomic(path: Path, compressed: bool = False, **arrays: np.ndarray)
 
 def load_npz(path: Path) -> dict[str, np.ndarray]:
     """Load an .npz written by :func:`write_npz_atomic` (never with pickle)."""
-    with np.load(path, allow_pickle=False) as data:
+    with open_input(path) as f, np.load(f, allow_pickle=False) as data:
         return {k: data[k] for k in data.files}
+
+
+def remove_temporaries(path: Path) -> list[Path]:
+    """Delete the temporaries of ``path`` a killed writer left (``<stem>.tmp-*``); returns them.
+
+    Only for a file no one else is writing now (a stage output under the session lock).
+    """
+    path = Path(path)
+    removed = []
+    for leftover in path.parent.glob(glob.escape(path.stem) + TEMPORARY_MARK + "*"):
+        try:
+            leftover.unlink()
+            removed.append(leftover)
+        except FileNotFoundError:
+            pass
+    return removed
+
+
+# -- reading with a digest ----------------------------------------------------------------
+
+#: Absolute path → the digests its readers saw (one per complete read), while watched.
+_watched: dict[str, list[str]] = {}
+_watch_lock = threading.Lock()
+
+
+@contextlib.contextmanager
+def watch_reads(paths: list[Path]) -> Iterator[dict[str, list[str]]]:
+    """While the block runs, :func:`open_input` of ``paths`` hashes what it reads.
+
+    Yields path (as ``str(Path.absolute())``) → the sha256 of each read of it that was
+    closed; the caller compares them with the digests it expects. Threads see the watch too
+    (a stage may read its inputs from a pool).
+    """
+    keys = [str(Path(p).absolute()) for p in paths]
+    seen: dict[str, list[str]] = {}
+    with _watch_lock:
+        for key in keys:
+            seen[key] = _watched.setdefault(key, [])
+    try:
+        yield seen
+    finally:
+        with _watch_lock:
+            for key in keys:
+                _watched.pop(key, None)
+
+
+def open_input(path: Path | str) -> BinaryIO:
+    """Open a file to read, binary: hashing what is read when the runner watches it."""
+    key = str(Path(path).absolute())
+    with _watch_lock:
+        sink = _watched.get(key)
+    if sink is None:
+        return open(path, "rb")
+    return io.BufferedReader(_HashingReader(path, sink), buffer_size=_CHUNK)
+
+
+class _HashingReader(io.RawIOBase):
+    """A raw file that hashes its bytes as they are read, in any order of reads and seeks.
+
+    Bytes are hashed once, in file order, up to a high-water mark; a read beyond the mark
+    first hashes the gap (a reader that seeks forward, a zip's directory at the end). On
+    close the rest of the file is hashed and the digest handed to the watch.
+    """
+
+    def __init__(self, path: Path | str, sink: list[str]):
+        super().__init__()
+        self._file = open(path, "rb", buffering=0)
+        self._sink = sink
+        self._hash = hashlib.sha256()
+        self._mark = 0  # bytes [0, mark) are hashed
+
+    def readable(self) -> bool:
+        return True
+
+    def seekable(self) -> bool:
+        return True
+
+    def seek(self, offset: int, whence: int = os.SEEK_SET) -> int:
+        return self._file.seek(offset, whence)
+
+    def tell(self) -> int:
+        return self._file.tell()
+
+    def fileno(self) -> int:
+        return self._file.fileno()
+
+    def _hash_to(self, end: int) -> None:
+        fd = self._file.fileno()
+        while self._mark < end:
+            chunk = os.pread(fd, min(_CHUNK, end - self._mark), self._mark)
+            if not chunk:
+                break
+            self._hash.update(chunk)
+            self._mark += len(chunk)
+
+    def readinto(self, buffer) -> int:
+        start = self._file.tell()
+        n = self._file.readinto(buffer)
+        if n:
+            if start > self._mark:
+                self._hash_to(start)
+            if start + n > self._mark >= start:
+                self._hash.update(memoryview(buffer)[self._mark - start:n])
+                self._mark = start + n
+        return n
+
+    def close(self) -> None:
+        if not self.closed:
+            try:
+                self._hash_to(os.fstat(self._file.fileno()).st_size)
+                with _watch_lock:
+                    self._sink.append(self._hash.hexdigest())
+            finally:
+                self._file.close()
+        super().close()

@@ -12,8 +12,8 @@ from typing import Annotated, Optional
 import typer
 
 from pipeline.commands import add_all
-from pipeline.commands.common import (CalibrationOpt, DEBUG, ForceOpt, ProfileOpt, SessionArg, SetOpt,
-                                     fail, run_stage_names)
+from pipeline.commands.common import (CalibrationOpt, DEBUG, ForceOpt, NoWaitOpt, ProfileOpt, SessionArg, SetOpt,
+                                     VerifyOpt, fail, run_stage_names)
 from pipeline.errors import P3dError
 
 app = typer.Typer(
@@ -33,8 +33,8 @@ def _main(debug: Annotated[bool, typer.Option("--debug", help="Show the full tra
 
 def _stage_command(name: str, help_text: str) -> None:
     def command(session: SessionArg, profile: ProfileOpt = None, sets: SetOpt = None,
-                force: ForceOpt = False, calibration: CalibrationOpt = None) -> None:
-        run_stage_names(session, [name], profile, sets, force, calibration)
+                force: ForceOpt = False, calibration: CalibrationOpt = None, no_wait: NoWaitOpt = False) -> None:
+        run_stage_names(session, [name], profile, sets, force, calibration, no_wait)
 
     app.command(name=name, help=help_text)(command)
 
@@ -59,7 +59,7 @@ def run_command(
     start: Annotated[Optional[str], typer.Option("--from", help="First stage to run (default: the first).")] = None,
     stop: Annotated[Optional[str], typer.Option("--to", help="Last stage to run (default: the last).")] = None,
     profile: ProfileOpt = None, sets: SetOpt = None, force: ForceOpt = False,
-    calibration: CalibrationOpt = None,
+    calibration: CalibrationOpt = None, no_wait: NoWaitOpt = False,
 ) -> None:
     """Run every stage from --from to --to in order, skipping what is fresh."""
     from pipeline.stages import select_stages
@@ -68,18 +68,18 @@ def run_command(
         names = select_stages(start, stop)
     except P3dError as exc:
         fail(exc)
-    run_stage_names(session, names, profile, sets, force, calibration)
+    run_stage_names(session, names, profile, sets, force, calibration, no_wait)
 
 
 @app.command("status")
 def status_command(session: SessionArg, profile: ProfileOpt = None, sets: SetOpt = None,
-                   calibration: CalibrationOpt = None) -> None:
+                   calibration: CalibrationOpt = None, verify: VerifyOpt = False) -> None:
     """Show every stage and view as fresh, stale or missing, computing nothing."""
     from pipeline import actions
     from pipeline.report import print_status
 
     try:
-        rows = actions.status(session, profile=profile, sets=sets or [], calibration=calibration)
+        rows = actions.status(session, profile=profile, sets=sets or [], calibration=calibration, verify=verify)
     except P3dError as exc:
         fail(exc)
     print_status(rows)

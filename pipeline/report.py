@@ -83,4 +83,4 @@ def print_results(results: list[UnitResult]) -> None:
 def print_status(rows: list[UnitStatus]) -> None:
     for r in rows:
         where = f"view {view_name(r.view)}" if r.view is not None else "session"
-        print(f"{r.stage:<10} {where:<9} {r.state:<8} {r.reason}".rstrip())
+        print(f"{r.stage:<10} {where:<9} {r.state}{': ' + r.reason if r.reason else ''}")

@@ -1,20 +1,24 @@
 """Stage registry and runner: content-keyed freshness, atomic commit, provenance stamps.
 
 A stage is data (:class:`StageSpec`) plus a work function. Its cache key is the
-sha256 of canonical JSON of (stage name, version, its cache-relevant parameters,
-the content digests of what it reads: raw captured files, upstream outputs as
-recorded in their stamps, the calibration). Per-view stages have one key per
-view. A stage whose key matches its stamp is fresh and skipped.
+sha256 of canonical JSON of (stage name, the digest of its code and the p3d
+version, its cache-relevant parameters, the content digests of what it reads:
+raw captured files, upstream outputs as recorded in their stamps, the
+calibration). Per-view stages have one key per view. A stage whose key matches
+its stamp is fresh and skipped.
 
 Commit protocol for one unit (a view of a per-view stage, or a whole merged
 stage): the work function writes to temporary paths; the runner removes the old
 stamp, renames the outputs into place, then writes the new stamp last. A unit
-that fails leaves its previous outputs and stamp untouched.
+that fails leaves its previous outputs and stamp untouched. The upstream files a
+unit reads are hashed as they are read and checked against their stamps: a file
+changed on disk after it was written is recomputed, never used.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import resource
 import time
 from dataclasses import dataclass, field
@@ -25,9 +29,13 @@ from typing import Any, Callable
 from pydantic import BaseModel
 
 from pipeline import __version__
-from pipeline.cache import canonical_json, digest_file, digest_json, temporary_name, write_json_atomic
+from pipeline.cache import (canonical_json, digest_file, digest_json, remove_temporaries, temporary_name,
+                            watch_reads, write_json_atomic)
+from pipeline.code_digest import code_digest
 from pipeline.config import PipelineConfig, cache_relevant
+from pipeline.digest_index import DigestIndex
 from pipeline.errors import P3dError, StageError
+from pipeline.locking import LockHolder, session_lock
 from pipeline.session import Session, view_name
 
 
@@ -41,6 +49,7 @@ class StageContext:
     view: int | None
     views: list[int]
     _temporaries: dict[str, Path] = field(default_factory=dict)
+    _inputs: set[Path] = field(default_factory=set)  #: upstream files asked for, verified after the work
 
     def output(self, name: str) -> Path:
         """Temporary path to write the declared output ``name`` to (renamed on success)."""
@@ -53,7 +62,9 @@ class StageContext:
     def input(self, stage: str, name: str, view: int | None = None) -> Path:
         """Final path of an upstream stage's output (already fresh when this runs)."""
         spec = STAGES[stage]
-        return spec.output_path(self.session, name, view if spec.per_view else None)
+        path = spec.output_path(self.session, name, view if spec.per_view else None)
+        self._inputs.add(path)
+        return path
 
 
 @dataclass(frozen=True)
@@ -61,7 +72,6 @@ class StageSpec:
     """A stage declared as data.
 
     name : also the config section and the folder under ``work/``.
-    version : bump when the code changes results; it is part of every key.
     per_view : one unit of work per view (decode, cloud) or one for the session.
     needs : upstream stages whose outputs it reads.
     outputs : output name → path template under ``work/<name>/`` (``{view}`` is the view folder
@@ -75,10 +85,12 @@ class StageSpec:
         chosen formats), the names of ``outputs`` it writes under those parameters.
     output_root : the folder its outputs go to when not ``work/<name>/`` (export:
         ``exports/``); stamps stay under ``work/<name>/`` either way.
+
+    The code a unit's key covers is found from the modules that define these functions
+    (:meth:`code_modules`) and everything they import (:mod:`pipeline.code_digest`).
     """
 
     name: str
-    version: int
     per_view: bool
     needs: tuple[str, ...]
     outputs: dict[str, str]
@@ -106,6 +118,15 @@ class StageSpec:
     def params_for(self, config: PipelineConfig) -> BaseModel:
         return getattr(config, self.name)
 
+    def code_modules(self) -> tuple[str, ...]:
+        """The modules whose code (with all they import) computes this stage's units."""
+        functions = (self.work, self.raw_inputs, self.preflight, self.active_outputs, self.output_root)
+        return tuple(sorted({f.__module__ for f in functions if f is not None} | {__name__}))
+
+    def code_digest(self) -> str:
+        """Digest of this stage's code and the p3d version (static analysis, once per process)."""
+        return code_digest(self.code_modules())
+
 
 #: Registry of stages, in pipeline order. Stage modules add themselves via :func:`register`.
 STAGES: dict[str, StageSpec] = {}
@@ -128,9 +149,10 @@ def stage_order() -> list[str]:
 def read_stamp(path: Path) -> dict[str, Any] | None:
     """A stamp, or None when missing or unreadable (an unreadable stamp means: recompute)."""
     try:
-        return json.loads(path.read_text(encoding="utf-8"))
+        stamp = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return None
+    return stamp if isinstance(stamp, dict) and isinstance(stamp.get("outputs"), dict) else None
 
 
 def _calibration_digest(session: Session) -> str:
@@ -138,33 +160,61 @@ def _calibration_digest(session: Session) -> str:
     return digest_json(session.calibration.model_dump(mode="json"))
 
 
-def unit_inputs(spec: StageSpec, session: Session, view: int | None, views: list[int]) -> dict[str, str]:
-    """Relative path → content digest of everything a unit reads.
-
-    Upstream outputs are taken from their stamps (digested when written), so a
-    key is cheap; an upstream unit without a stamp raises StageError.
-    """
-    inputs: dict[str, str] = {}
-    for path in spec.raw_inputs(session, view):
-        if not path.is_file():
-            raise StageError("input file is missing", path)
-        inputs[session.relative(path)] = digest_file(path)
-    if spec.uses_calibration:
-        inputs["calibration"] = _calibration_digest(session)
+def upstream_units(spec: StageSpec, view: int | None, views: list[int]) -> list[tuple[str, int | None]]:
+    """(stage, view) of every upstream unit whose outputs the unit ``view`` of ``spec`` reads."""
+    units = []
     for need in spec.needs:
         up = STAGES[need]
         up_views = [view] if (up.per_view and spec.per_view) else (views if up.per_view else [None])
-        for v in up_views:
-            stamp = read_stamp(up.stamp_path(session, v))
-            if stamp is None:
-                raise StageError(f"stage {need} has not run for {'view ' + view_name(v) if v is not None else 'this session'}; "
-                                 f"run `p3d {need}` first", up.stamp_path(session, v))
-            inputs.update(stamp["outputs"])
-    return inputs
+        units += [(need, v) for v in up_views]
+    return units
+
+
+@dataclass
+class UnitInputs:
+    """What a unit reads: ``digests`` (relative path or ``calibration`` → content digest, the
+    key's inputs) and ``producers`` (each upstream output's relative path → its (stage, view))."""
+
+    digests: dict[str, str]
+    producers: dict[str, tuple[str, int | None]]
+
+
+def gather_inputs(spec: StageSpec, session: Session, view: int | None, views: list[int],
+                  index: DigestIndex | None = None) -> UnitInputs:
+    """Everything a unit reads, with content digests.
+
+    Raw files are digested through ``index`` (re-hashed only when their stat signature
+    changed); upstream outputs are taken from their stamps (digested when written), so a key
+    is cheap. An upstream unit without a stamp raises StageError.
+    """
+    digests: dict[str, str] = {}
+    producers: dict[str, tuple[str, int | None]] = {}
+    for path in spec.raw_inputs(session, view):
+        try:
+            digests[session.relative(path)] = index.digest(path) if index is not None else digest_file(path)
+        except (FileNotFoundError, IsADirectoryError, NotADirectoryError):
+            raise StageError("input file is missing", path) from None
+    if spec.uses_calibration:
+        digests["calibration"] = _calibration_digest(session)
+    for need, v in upstream_units(spec, view, views):
+        up = STAGES[need]
+        stamp = read_stamp(up.stamp_path(session, v))
+        if stamp is None:
+            raise StageError(f"stage {need} has not run for {'view ' + view_name(v) if v is not None else 'this session'}; "
+                             f"run `p3d {need}` first", up.stamp_path(session, v))
+        digests.update(stamp["outputs"])
+        producers.update({rel: (need, v) for rel in stamp["outputs"]})
+    return UnitInputs(digests, producers)
+
+
+def unit_inputs(spec: StageSpec, session: Session, view: int | None, views: list[int],
+                index: DigestIndex | None = None) -> dict[str, str]:
+    """Relative path → content digest of everything a unit reads (see :func:`gather_inputs`)."""
+    return gather_inputs(spec, session, view, views, index).digests
 
 
 def unit_key(spec: StageSpec, params: BaseModel, inputs: dict[str, str]) -> str:
-    return digest_json({"stage": spec.name, "version": spec.version,
+    return digest_json({"stage": spec.name, "code": spec.code_digest(), "p3d": __version__,
                         "params": cache_relevant(params), "inputs": inputs})
 
 
@@ -199,25 +249,113 @@ class UnitResult:
 ProgressFn = Callable[[str, int | None, int, int, str], None]
 
 
+class DamagedInputError(StageError):
+    """Upstream files a unit read differ from the digests their stamps record.
+
+    damaged : relative path → the (stage, view) that wrote it.
+    """
+
+    def __init__(self, session: Session, damaged: dict[str, tuple[str, int | None]]):
+        self.damaged = damaged
+        first = next(iter(damaged))
+        more = f" (and {len(damaged) - 1} more)" if len(damaged) > 1 else ""
+        super().__init__(f"differs from the digest its stamp records (changed on disk after it was written){more}",
+                         session.root / first)
+
+
 def units_of(spec: StageSpec, views: list[int]) -> list[int | None]:
     return list(views) if spec.per_view else [None]
 
 
+def _unit_name(stage: str, view: int | None) -> str:
+    return f"{stage} view {view_name(view)}" if view is not None else stage
+
+
 def run_unit(spec: StageSpec, session: Session, config: PipelineConfig, view: int | None,
-             views: list[int], force: bool = False) -> UnitResult:
-    """Compute one unit if it is not fresh, committing outputs then stamp."""
+             views: list[int], force: bool = False, index: DigestIndex | None = None) -> UnitResult:
+    """Compute one unit if it is not fresh, committing outputs then stamp.
+
+    An upstream file found damaged while the unit reads it (:class:`DamagedInputError`) is
+    recomputed, with its unit, and the unit runs again; damage that survives that stops
+    with the error. Call it holding the session lock (:func:`pipeline.locking.session_lock`).
+    """
+    warnings: list[str] = []
+    for attempt in range(3):
+        try:
+            result = _run_unit_once(spec, session, config, view, views, force, index)
+        except DamagedInputError as exc:
+            if attempt == 2:
+                raise
+            for rel, (stage, v) in dict.fromkeys(exc.damaged.items()):
+                warnings.append(f"{rel} had changed on disk since it was written; recomputed {_unit_name(stage, v)}")
+            for stage, v in dict.fromkeys(exc.damaged.values()):
+                run_unit(STAGES[stage], session, config, v, views, force=True, index=index)
+            continue
+        if warnings:
+            result.metrics = {**result.metrics, "warnings": [*result.metrics.get("warnings", []), *warnings]}
+        return result
+    raise AssertionError("unreachable")
+
+
+def _damaged_inputs(ctx: StageContext, inputs: UnitInputs, seen: dict[str, list[str]]) -> dict[str, tuple]:
+    """The upstream files the work asked for whose content is not what their stamps say.
+
+    Each file's digests come from the reads :func:`pipeline.cache.open_input` hashed; a file
+    asked for but not read that way is digested here (a reader that does not hash).
+    """
+    damaged = {}
+    for path in ctx._inputs:
+        rel = ctx.session.relative(path)
+        if rel not in inputs.producers:
+            continue  # not an output of an upstream stamp (an output of other parameters)
+        expected = inputs.digests[rel]
+        got = seen.get(str(path.absolute()), [])
+        if not got:
+            try:
+                got = [digest_file(path)]
+            except OSError:
+                got = ["missing"]
+        if any(d != expected for d in got):
+            damaged[rel] = inputs.producers[rel]
+    return damaged
+
+
+def _remove_leftovers(spec: StageSpec, session: Session, view: int | None) -> None:
+    """Temporaries of this unit's outputs and stamp that a killed run left behind."""
+    for name in spec.outputs:
+        remove_temporaries(spec.output_path(session, name, view))
+    remove_temporaries(spec.stamp_path(session, view))
+
+
+def _run_unit_once(spec: StageSpec, session: Session, config: PipelineConfig, view: int | None,
+                   views: list[int], force: bool, index: DigestIndex | None) -> UnitResult:
     params = spec.params_for(config)
-    inputs = unit_inputs(spec, session, view, views)
-    key = unit_key(spec, params, inputs)
+    inputs = gather_inputs(spec, session, view, views, index)
+    key = unit_key(spec, params, inputs.digests)
     stamp_path = spec.stamp_path(session, view)
     old = read_stamp(stamp_path)
-    if not force and old is not None and old.get("key") == key and _outputs_present(spec, session, view, old, params):
+    fresh = not force and old is not None and old.get("key") == key and _outputs_present(spec, session, view, old, params)
+    if session.work_dir.is_dir() and os.access(session.work_dir, os.W_OK):
+        _remove_leftovers(spec, session, view)
+    if fresh:
         return UnitResult(spec.name, view, "fresh", metrics=old.get("metrics", {}))
 
     ctx = StageContext(session=session, spec=spec, params=params, view=view, views=views)
     started = time.perf_counter()
+    upstream_files = [session.root / rel for rel in inputs.producers]
     try:
-        metrics = spec.work(ctx) or {}
+        with watch_reads(upstream_files) as seen:
+            try:
+                metrics = spec.work(ctx) or {}
+            except Exception as exc:
+                # The stage may have failed on a damaged file: that is the cause to report.
+                damaged = _damaged_inputs(ctx, inputs, seen)
+                if damaged:
+                    raise DamagedInputError(session, damaged) from exc
+                raise
+            damaged = _damaged_inputs(ctx, inputs, seen)
+        if damaged:
+            raise DamagedInputError(session, damaged)
         missing = [n for n in spec.output_names(params)
                    if n not in ctx._temporaries or not ctx._temporaries[n].is_file()]
         if missing:
@@ -242,8 +380,8 @@ def run_unit(spec: StageSpec, session: Session, config: PipelineConfig, view: in
             if tmp.exists():
                 tmp.unlink()
     stamp = {
-        "stage": spec.name, "version": spec.version, "view": view, "key": key,
-        "params": params.model_dump(mode="json"), "inputs": inputs, "outputs": outputs, "output_sizes": sizes,
+        "stage": spec.name, "view": view, "key": key, "code": spec.code_digest(),
+        "params": params.model_dump(mode="json"), "inputs": inputs.digests, "outputs": outputs, "output_sizes": sizes,
         "metrics": metrics, "seconds": round(seconds, 4), "peak_rss_mb": round(peak_rss_mb(), 1),
         "p3d_version": __version__, "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
     }
@@ -257,13 +395,25 @@ def _outputs_present(spec: StageSpec, session: Session, view: int | None, stamp:
     sizes = stamp.get("output_sizes", {})
     for name in spec.output_names(params):
         path = spec.output_path(session, name, view)
-        if not path.is_file() or path.stat().st_size != sizes.get(session.relative(path), -1):
+        try:
+            size = path.stat().st_size
+        except OSError:
+            return False
+        if size != sizes.get(session.relative(path), -1):
             return False
     return True
 
 
 def save_resolved_config(session: Session, config: PipelineConfig) -> Path:
+    """``work/config.resolved.json``, rewritten only when it changes (a read-only session
+    whose outputs are fresh can still be run)."""
     path = session.work_dir / "config.resolved.json"
+    text = json.dumps(config.model_dump(mode="json"), indent=2, sort_keys=True, allow_nan=False) + "\n"
+    try:
+        if path.read_text(encoding="utf-8") == text:
+            return path
+    except (OSError, ValueError):
+        pass
     write_json_atomic(path, config.model_dump(mode="json"))
     return path
 
@@ -280,9 +430,20 @@ def select_stages(start: str | None = None, stop: str | None = None) -> list[str
     return order[i:j]
 
 
+def raw_index(session: Session, verify: bool = False) -> DigestIndex:
+    """The session's index of captured-file digests (``work/raw-digests.json``)."""
+    return DigestIndex(session.root, session.work_dir, verify=verify)
+
+
 def run_stages(session: Session, config: PipelineConfig, names: list[str], force: bool = False,
-               progress: ProgressFn | None = None) -> list[UnitResult]:
-    """Run the named stages in order over every complete view; fresh units are skipped."""
+               progress: ProgressFn | None = None, wait: bool = True,
+               on_wait: Callable[[LockHolder], None] | None = None) -> list[UnitResult]:
+    """Run the named stages in order over every complete view; fresh units are skipped.
+
+    Checks every input first (nothing is written if one is bad), then holds the session
+    lock while it computes: another process on the session is waited for (``on_wait`` is
+    told who it is) or, with ``wait=False``, SessionBusyError is raised.
+    """
     views = session.view_indices()
     for name in names:
         spec = STAGES[name]
@@ -290,18 +451,25 @@ def run_stages(session: Session, config: PipelineConfig, names: list[str], force
             session.calibration  # noqa: B018 - validate before anything is written
         if spec.preflight is not None:
             spec.preflight(session, views)
-    save_resolved_config(session, config)
-    results = []
-    for name in names:
-        spec = STAGES[name]
-        units = units_of(spec, views)
-        for n, view in enumerate(units):
-            if progress:
-                progress(name, view, n, len(units), "start")
-            res = run_unit(spec, session, config, view, views, force=force)
-            results.append(res)
-            if progress:
-                progress(name, view, n + 1, len(units), res.status)
+    with session_lock(session.root, wait=wait, on_wait=on_wait):
+        save_resolved_config(session, config)
+        index = raw_index(session)
+        if os.access(session.work_dir, os.W_OK):
+            for leftover_of in ("config.resolved.json", index.path.name):
+                remove_temporaries(session.work_dir / leftover_of)
+        results = []
+        for name in names:
+            spec = STAGES[name]
+            units = units_of(spec, views)
+            for n, view in enumerate(units):
+                if progress:
+                    progress(name, view, n, len(units), "start")
+                res = run_unit(spec, session, config, view, views, force=force, index=index)
+                results.append(res)
+                if progress:
+                    progress(name, view, n + 1, len(units), res.status)
+        # Only after success: a failed run leaves work/ as it was.
+        index.save()
     return results
 
 
@@ -315,49 +483,72 @@ class UnitStatus:
     reason: str = ""
 
 
-def session_status(session: Session, config: PipelineConfig) -> list[UnitStatus]:
+def session_status(session: Session, config: PipelineConfig, verify: bool = False) -> list[UnitStatus]:
     """Every stage (and view) as fresh, stale or missing, without computing anything.
 
     A unit whose upstream is not fresh is stale even if its own key still
-    matches: running would recompute upstream and then it.
+    matches: running would recompute upstream and then it. Captured files are digested
+    through the session's index (only those whose stat signature changed are read);
+    ``verify`` reads and digests every captured file and every output again, and an output
+    that differs from its stamp makes its unit stale.
     """
     views = session.view_indices()
+    index = raw_index(session, verify=verify)
     rows: list[UnitStatus] = []
     state_of: dict[tuple[str, int | None], str] = {}
     for name in stage_order():
         spec = STAGES[name]
+        params = spec.params_for(config)
         for view in units_of(spec, views):
             stamp = read_stamp(spec.stamp_path(session, view))
-            ups = []
-            for need in spec.needs:
-                up = STAGES[need]
-                ups += [(need, v) for v in ([view] if up.per_view and spec.per_view else
-                                            (views if up.per_view else [None]))]
-            bad_up = [u for u in ups if state_of.get(u) != "fresh"]
-            if stamp is None or not _outputs_present(spec, session, view, stamp, spec.params_for(config)):
+            bad_up = [u for u in upstream_units(spec, view, views) if state_of.get(u) != "fresh"]
+            if stamp is None or not _outputs_present(spec, session, view, stamp, params):
                 row = UnitStatus(name, view, "missing", "never computed" if stamp is None else "an output is missing")
             elif bad_up:
                 row = UnitStatus(name, view, "stale", f"upstream {bad_up[0][0]} is not fresh")
             else:
                 try:
-                    key = unit_key(spec, spec.params_for(config), unit_inputs(spec, session, view, views))
+                    inputs = unit_inputs(spec, session, view, views, index)
                 except StageError as exc:
                     row = UnitStatus(name, view, "stale", exc.message)
                 else:
-                    if key == stamp.get("key"):
-                        row = UnitStatus(name, view, "fresh")
+                    damaged = _damaged_outputs(session, stamp) if verify else None
+                    if unit_key(spec, params, inputs) != stamp.get("key"):
+                        row = UnitStatus(name, view, "stale", _stale_reason(spec, params, stamp, inputs))
+                    elif damaged:
+                        row = UnitStatus(name, view, "stale", f"{damaged} differs from its stamp "
+                                                              "(changed on disk after it was written)")
                     else:
-                        row = UnitStatus(name, view, "stale", _stale_reason(spec, config, stamp))
+                        row = UnitStatus(name, view, "fresh")
             state_of[(name, view)] = row.state
             rows.append(row)
+    index.save()
     return rows
 
 
-def _stale_reason(spec: StageSpec, config: PipelineConfig, stamp: dict[str, Any]) -> str:
-    if stamp.get("version") != spec.version:
-        return f"stage version {stamp.get('version')} → {spec.version}"
-    relevant = cache_relevant(spec.params_for(config))
+def _damaged_outputs(session: Session, stamp: dict[str, Any]) -> str | None:
+    """The first output (relative path) whose content differs from its stamp's digest."""
+    for rel, digest in stamp["outputs"].items():
+        try:
+            if digest_file(session.root / rel) != digest:
+                return rel
+        except OSError:
+            return rel
+    return None
+
+
+def _stale_reason(spec: StageSpec, params: BaseModel, stamp: dict[str, Any], inputs: dict[str, str]) -> str:
+    if stamp.get("code") != spec.code_digest() or stamp.get("p3d_version") != __version__:
+        if stamp.get("p3d_version") != __version__:
+            return f"code changed (p3d {stamp.get('p3d_version')} → {__version__})"
+        return "code changed"
+    relevant = cache_relevant(params)
     stored = stamp.get("params", {})
     if canonical_json(relevant) != canonical_json({k: stored.get(k) for k in relevant}):
         return "parameters changed"
+    old = stamp.get("inputs", {})
+    changed = sorted(k for k in set(old) | set(inputs) if old.get(k) != inputs.get(k))
+    if changed:
+        more = f" and {len(changed) - 1} more" if len(changed) > 1 else ""
+        return f"inputs changed: {changed[0]}{more}"
     return "inputs changed"

@@ -140,7 +140,7 @@ def test_failed_unit_leaves_previous_outputs_and_stamp(processed_session, monkey
 
 def test_stamp_records_provenance(processed_session):
     stamp = json.loads((processed_session / "work" / "cloud" / "view-002.stamp.json").read_text())
-    assert stamp["stage"] == "cloud" and stamp["view"] == 2 and stamp["version"] == STAGES["cloud"].version
+    assert stamp["stage"] == "cloud" and stamp["view"] == 2 and stamp["code"] == STAGES["cloud"].code_digest()
     assert "calibration" in stamp["inputs"] and "work/decode/view-002.npz" in stamp["inputs"]
     assert list(stamp["outputs"]) == ["work/cloud/view-002.ply"]
     assert stamp["metrics"]["points"] > 1000 and stamp["seconds"] > 0
@@ -167,7 +167,7 @@ def test_outputs_chosen_by_parameters_and_kept_outside_work(raw_session):
             ctx.output(name).write_text(f"{name} at width {ctx.params.width}\n")
         return {}
 
-    spec = StageSpec(name="render", version=1, per_view=False, needs=(), work=work,
+    spec = StageSpec(name="render", per_view=False, needs=(), work=work,
                      outputs={"a": "a.txt", "b": "b.txt"},
                      active_outputs=lambda p: ("a",) if p.width < 1000 else ("a", "b"),
                      output_root=lambda s: s.exports_dir)
@@ -184,13 +184,13 @@ def test_outputs_chosen_by_parameters_and_kept_outside_work(raw_session):
     # so no later stage can read it as if it were current.
     assert run_unit(spec, session, small, None, views).status == "computed"
     assert (session.exports_dir / "b.txt").is_file()
-    in_work = StageSpec(name="render", version=1, per_view=False, needs=(), work=work,
+    in_work = StageSpec(name="render", per_view=False, needs=(), work=work,
                         outputs=spec.outputs, active_outputs=spec.active_outputs)
     run_unit(in_work, session, large, None, views)
     run_unit(in_work, session, small, None, views)
     assert sorted(p.name for p in session.stage_dir("render").glob("*.txt")) == ["a.txt"]
 
-    lazy = StageSpec(name="render", version=2, per_view=False, needs=(), work=lambda ctx: {},
+    lazy = StageSpec(name="render", per_view=False, needs=(), work=lambda ctx: {},
                      outputs=spec.outputs, active_outputs=spec.active_outputs, output_root=spec.output_root)
     with pytest.raises(StageError, match="did not write"):
         run_unit(lazy, session, small, None, views)

@@ -19,7 +19,7 @@ def work(ctx: StageContext) -> dict[str, Any]:
 
 
 SPEC = register(StageSpec(
-    name="cloud", version=1, per_view=True, needs=("decode",),
+    name="cloud", per_view=True, needs=("decode",),
     outputs={"cloud": "view-{view}.ply"},
     work=work, uses_calibration=True,
     description="Triangulate each view's observations into a point cloud in the camera frame.",

@@ -6,7 +6,8 @@ from typing import Annotated, Optional
 
 import typer
 
-from pipeline.commands.common import CalibrationOpt, ForceOpt, ProfileOpt, SessionArg, SetOpt, fail
+from pipeline.commands.common import (CalibrationOpt, ForceOpt, NoWaitOpt, ProfileOpt, SessionArg, SetOpt, fail,
+                                     say_waiting)
 from pipeline.errors import ConfigError, P3dError
 
 
@@ -36,7 +37,7 @@ def add_to(app: typer.Typer) -> None:
                                    "Default: export.formats from the config (all seven).")] = None,
         ascii_stl: Annotated[bool, typer.Option("--ascii-stl", help="Write ASCII STL instead of binary.")] = False,
         profile: ProfileOpt = None, sets: SetOpt = None, force: ForceOpt = False,
-        calibration: CalibrationOpt = None,
+        calibration: CalibrationOpt = None, no_wait: NoWaitOpt = False,
     ) -> None:
         """Write the cloud and the mesh to SESSION/exports/ (the files are named after the session)."""
         from pipeline import actions
@@ -46,7 +47,8 @@ def add_to(app: typer.Typer) -> None:
             extra = format_overrides(formats, ascii_stl)
             with StageProgress() as progress:
                 results = actions.run(session, ["export"], profile=profile, sets=list(sets or []) + extra,
-                                      force=force, calibration=calibration, progress=progress)
+                                      force=force, calibration=calibration, progress=progress,
+                                      wait=not no_wait, on_wait=say_waiting)
         except P3dError as exc:
             fail(exc)
         print_results(results)

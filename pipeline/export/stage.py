@@ -149,7 +149,7 @@ def preflight(session: Session, views: list[int]) -> None:
 
 
 SPEC = register(StageSpec(
-    name="export", version=1, per_view=False,
+    name="export", per_view=False,
     needs=("fuse", "simplify", "mesh"),
     outputs=OUTPUTS, active_outputs=active_outputs, output_root=lambda s: s.exports_dir,
     work=work, preflight=preflight,

@@ -20,7 +20,7 @@ from typing import BinaryIO, Iterable, Mapping
 
 import numpy as np
 
-from pipeline.cache import atomic_path
+from pipeline.cache import atomic_path, open_input
 from pipeline.errors import SessionError
 
 #: PLY scalar type names (both spellings) to numpy type codes, without byte order.
@@ -206,7 +206,7 @@ def read_ply(path: Path | str) -> dict[str, np.ndarray]:
     """
     path = Path(path)
     try:
-        with open(path, "rb") as f:
+        with open_input(path) as f:  # hashed as it is read when the stage runner watches it
             header = _read_header(f, path)
             f.seek(header.data_offset)
             if header.format == "ascii":

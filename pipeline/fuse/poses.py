@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.cache import open_input
 from pipeline.errors import StageError
 
 #: Largest deviation of RᵀR from the identity (and of det R from 1) accepted as a rotation.
@@ -54,7 +55,8 @@ def load_poses(path: Path, views: list[int]) -> dict[int, ViewPose]:
     Excluded views (``"excluded": true``, matrix null) come back with ``matrix`` None.
     """
     try:
-        doc = json.loads(Path(path).read_text(encoding="utf-8"))
+        with open_input(path) as f:  # hashed as it is read when the stage runner watches it
+            doc = json.loads(f.read().decode("utf-8"))
     except FileNotFoundError:
         raise StageError("poses file is missing; run `p3d register` first", path) from None
     except (OSError, ValueError) as exc:

@@ -86,7 +86,7 @@ def work(ctx: StageContext) -> dict[str, Any]:
 
 
 SPEC = register(StageSpec(
-    name="fuse", version=2, per_view=False, needs=("cloud", "register"),
+    name="fuse", per_view=False, needs=("cloud", "register"),
     outputs={"fused": "fused.ply"},
     work=work,
     description="Fuse the registered views' clouds into one, overlaps averaged onto a single layer.",

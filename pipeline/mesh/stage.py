@@ -45,7 +45,7 @@ def _active(params: MeshParams) -> tuple[str, ...]:
 
 
 SPEC = register(StageSpec(
-    name="mesh", version=1, per_view=False, needs=("simplify",),
+    name="mesh", per_view=False, needs=("simplify",),
     outputs={"mesh": "mesh.ply", "trimmed": "trimmed.ply"},
     work=work, active_outputs=_active,
     description="Mesh the simplified cloud: screened Poisson (watertight, plus a copy trimmed to the data), "

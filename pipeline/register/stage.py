@@ -161,7 +161,7 @@ def axis_document(reg: Registration, views: list[int], origin: np.ndarray, axis:
 
 
 SPEC = register(StageSpec(
-    name="register", version=2, per_view=False, needs=("cloud",),
+    name="register", per_view=False, needs=("cloud",),
     outputs={"poses": "poses.json"},
     work=work, raw_inputs=raw_inputs, preflight=preflight, uses_calibration=True,
     description="Refine every view's pose by ICP so that all the clouds meet in one object frame.",

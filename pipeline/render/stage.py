@@ -88,7 +88,7 @@ def work(ctx: StageContext) -> dict[str, Any]:
 
 
 SPEC = register(StageSpec(
-    name="render", version=1, per_view=False,
+    name="render", per_view=False,
     needs=("fuse", "simplify", "mesh"),
     outputs=OUTPUTS, work=work, active_outputs=active_outputs,
     description="Draw PNG previews of the cloud and the mesh (points, wireframe, surface) from several "

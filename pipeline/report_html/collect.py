@@ -34,7 +34,7 @@ class StageRun:
     """
 
     name: str
-    version: int | None
+    version: str | None  #: the first 12 hex digits of the code digest its stamps record
     units: int
     seconds: float
     peak_rss_mb: float
@@ -152,7 +152,7 @@ def stage_run(session: Session, name: str, views: list[int]) -> StageRun | None:
         sizes: dict[str, int] = {}
         for s in stamps.values():
             sizes.update(s.get("output_sizes", {}))
-        return StageRun(name=name, version=first.get("version"), units=len(stamps),
+        return StageRun(name=name, version=(first.get("code") or "")[:12] or None, units=len(stamps),
                         seconds=float(sum(s.get("seconds", 0.0) for s in stamps.values())),
                         peak_rss_mb=float(max(s.get("peak_rss_mb", 0.0) for s in stamps.values())),
                         created=max(s.get("created", "") for s in stamps.values()),
@@ -162,7 +162,7 @@ def stage_run(session: Session, name: str, views: list[int]) -> StageRun | None:
     stamp = read_json(folder / "stage.stamp.json")
     if stamp is None:
         return None
-    return StageRun(name=name, version=stamp.get("version"), units=1, seconds=float(stamp.get("seconds", 0.0)),
+    return StageRun(name=name, version=(stamp.get("code") or "")[:12] or None, units=1, seconds=float(stamp.get("seconds", 0.0)),
                     peak_rss_mb=float(stamp.get("peak_rss_mb", 0.0)), created=stamp.get("created", ""),
                     metrics=stamp.get("metrics", {}) or {}, output_sizes=stamp.get("output_sizes", {}) or {})
 

@@ -427,6 +427,6 @@ def stages_section(s: Summary) -> str:
     return section("stages", "Time and memory",
                    "Per stage, the time spent (summed over views) and the largest peak memory of its runs, from "
                    "the stage stamps.",
-                   table(["stage", "units", "time", "peak memory", "last run", "version"], rows) +
+                   table(["stage", "units", "time", "peak memory", "last run", "code"], rows) +
                    "<details><summary>Per view</summary>" + table(["unit", "time", "peak memory"], per_view) +
                    "</details>")

@@ -32,7 +32,7 @@ def work(ctx: StageContext) -> dict[str, Any]:
 
 
 SPEC = register(StageSpec(
-    name="simplify", version=3, per_view=False, needs=("fuse",),
+    name="simplify", per_view=False, needs=("fuse",),
     outputs={"simplified": "simplified.ply"},
     work=work,
     description="Thin the fused cloud: PCA clusters sized by the surface's curvature (or a voxel grid).",

@@ -1,0 +1,157 @@
+"""The digest of the code that computes a stage: its modules and every p3d module they import.
+
+Found by static analysis of the source files, not of ``sys.modules``: what a stage *can*
+import (top-level, inside functions, under ``TYPE_CHECKING``, or named in a string such as
+``"pipeline.cloud.stage"`` for a lazy import) is part of its code whether or not it has been
+imported in this process. Importing ``a.b.c`` runs ``a/__init__.py`` and ``a/b/__init__.py``
+too, so parent packages count. Only the project's own packages (:data:`PROJECT_PACKAGES`) are
+followed; third-party versions are pinned by ``constraints.txt``.
+
+The digest is the sha256 of the sorted (module, sha256 of the file) pairs of the closure and
+of the p3d version. Change any line of any module a stage can reach (a constant in
+``pipeline/cloud/normals.py``) and the stage's digest changes, so its units are recomputed.
+Over-inclusion (a docstring that looks like an import) only costs a recomputation.
+
+Cost: every file is read and hashed once per process; the import statements are pulled out
+by a line scan and only they are parsed, a few ms for the whole tree.
+"""
+
+from __future__ import annotations
+
+import ast
+import hashlib
+import os
+import re
+from functools import lru_cache
+from pathlib import Path
+from typing import Iterable
+
+import pipeline
+
+#: Top-level packages whose modules are p3d's own code.
+PROJECT_PACKAGES = ("pipeline", "capture")
+#: The folder that holds the project's packages.
+SOURCE_ROOT = Path(pipeline.__file__).resolve().parent.parent
+
+# A line that starts an import statement (its continuation lines are gathered below).
+_IMPORT_LINE = re.compile(rb"^[ \t]*(?:from[ \t]+[\w.]+[ \t]+import\b|import[ \t]+\w)", re.M)
+# A module named in a string: "pipeline.cloud.stage" or "pipeline.cloud.stage:work".
+_MODULE_STRING = re.compile(rb"""["']((?:%s)(?:\.\w+)+)""" % b"|".join(p.encode() for p in PROJECT_PACKAGES))
+
+
+@lru_cache(maxsize=1)
+def _source_files() -> dict[str, str]:
+    """Module name → its file (a package's ``__init__.py``), for every project module: one walk."""
+    files: dict[str, str] = {}
+    for package in PROJECT_PACKAGES:
+        top = SOURCE_ROOT / package
+        for folder, dirs, names in os.walk(top):
+            dirs[:] = [d for d in dirs if d.isidentifier()]  # not __pycache__-like or dotted folders
+            parts = Path(folder).relative_to(SOURCE_ROOT).parts
+            for name in names:
+                if name.endswith(".py") and name[:-3].isidentifier():
+                    module = parts if name == "__init__.py" else (*parts, name[:-3])
+                    files[".".join(module)] = os.path.join(folder, name)
+    return files
+
+
+def module_file(name: str) -> Path | None:
+    """The source file of project module ``name`` (a package's ``__init__.py``), or None."""
+    path = _source_files().get(name)
+    return None if path is None else Path(path)
+
+
+def _statements(source: bytes) -> Iterable[str]:
+    """The import statements of ``source`` as text, each parseable on its own."""
+    for match in _IMPORT_LINE.finditer(source):
+        start = match.start()
+        end = source.find(b"\n", start)
+        end = len(source) if end < 0 else end
+        text = source[start:end]
+        # Parenthesised names, or backslash continuations, run over several lines.
+        while (text.count(b"(") > text.count(b")") or text.rstrip().endswith(b"\\")) and end < len(source):
+            nxt = source.find(b"\n", end + 1)
+            nxt = len(source) if nxt < 0 else nxt
+            text += source[end:nxt]
+            end = nxt
+        yield text.decode("utf-8", errors="replace").strip()
+
+
+def _imported_names(source: bytes, module: str, is_package: bool) -> set[str]:
+    """Every module name ``source`` (of ``module``) may import, absolute, parents included."""
+    names: set[str] = set()
+    package = module if is_package else module.rpartition(".")[0]
+    for text in _statements(source):
+        try:
+            tree = ast.parse(text)
+        except SyntaxError:  # a docstring line that looks like an import
+            continue
+        for node in tree.body:
+            if isinstance(node, ast.Import):
+                names.update(alias.name for alias in node.names)
+            elif isinstance(node, ast.ImportFrom):
+                if node.level:
+                    base_parts = package.split(".")
+                    base_parts = base_parts[:len(base_parts) - (node.level - 1)]
+                    base = ".".join(base_parts + ([node.module] if node.module else []))
+                else:
+                    base = node.module or ""
+                names.add(base)
+                # ``from pkg import name``: name may be a submodule.
+                names.update(f"{base}.{alias.name}" for alias in node.names if alias.name != "*")
+    names.update(m.group(1).decode() for m in _MODULE_STRING.finditer(source))
+    with_parents = set()
+    for name in names:
+        parts = name.split(".")
+        with_parents.update(".".join(parts[:i]) for i in range(1, len(parts) + 1))
+    return with_parents
+
+
+@lru_cache(maxsize=None)
+def _module_record(name: str) -> tuple[str, frozenset[str]] | None:
+    """(sha256 of the file, the project modules it imports) of module ``name``; None if not ours."""
+    files = _source_files()
+    path = files.get(name)
+    if path is None:
+        return None
+    with open(path, "rb") as f:
+        source = f.read()
+    imports = _imported_names(source, name, path.endswith("__init__.py"))
+    return hashlib.sha256(source).hexdigest(), frozenset(m for m in imports if m in files)
+
+
+def module_closure(roots: Iterable[str]) -> dict[str, str]:
+    """Module name → sha256 of its file, for ``roots``, their parents and all they import."""
+    seen: dict[str, str] = {}
+    todo = []
+    for root in roots:
+        parts = root.split(".")
+        todo += [".".join(parts[:i]) for i in range(1, len(parts) + 1)]
+    while todo:
+        name = todo.pop()
+        if name in seen:
+            continue
+        record = _module_record(name)
+        if record is None:
+            continue
+        seen[name], imports = record
+        todo.extend(m for m in imports if m not in seen)
+    return seen
+
+
+@lru_cache(maxsize=None)
+def code_digest(roots: tuple[str, ...]) -> str:
+    """sha256 of the code reachable from modules ``roots`` and of the p3d version.
+
+    Resolved once per process: the files are taken as they were at the first call.
+    """
+    closure = module_closure(roots)
+    text = "\n".join(f"{name} {digest}" for name, digest in sorted(closure.items()))
+    return hashlib.sha256(f"p3d {pipeline.__version__}\n{text}".encode()).hexdigest()
+
+
+def clear_cache() -> None:
+    """Forget every file read so far (tests that edit a module, then ask again)."""
+    _source_files.cache_clear()
+    _module_record.cache_clear()
+    code_digest.cache_clear()
