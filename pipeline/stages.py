@@ -17,6 +17,7 @@ changed on disk after it was written is recomputed, never used.
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import resource
@@ -451,25 +452,41 @@ def run_stages(session: Session, config: PipelineConfig, names: list[str], force
             session.calibration  # noqa: B018 - validate before anything is written
         if spec.preflight is not None:
             spec.preflight(session, views)
-    with session_lock(session.root, wait=wait, on_wait=on_wait):
-        save_resolved_config(session, config)
-        index = raw_index(session)
-        if os.access(session.work_dir, os.W_OK):
-            for leftover_of in ("config.resolved.json", index.path.name):
-                remove_temporaries(session.work_dir / leftover_of)
-        results = []
-        for name in names:
-            spec = STAGES[name]
-            units = units_of(spec, views)
-            for n, view in enumerate(units):
-                if progress:
-                    progress(name, view, n, len(units), "start")
-                res = run_unit(spec, session, config, view, views, force=force, index=index)
-                results.append(res)
-                if progress:
-                    progress(name, view, n + 1, len(units), res.status)
-        # Only after success: a failed run leaves work/ as it was.
-        index.save()
+    try:
+        with session_lock(session.root, wait=wait, on_wait=on_wait):
+            return _run_locked(session, config, names, views, force, progress)
+    except OSError as exc:
+        if exc.errno in _UNWRITABLE:
+            # A read-only session or a full disk: the commit protocol kept the previous outputs.
+            raise StageError(f"cannot write ({exc.strerror})", exc.filename) from exc
+        raise
+
+
+#: errno values that mean "this folder cannot take what is being written".
+_UNWRITABLE = (errno.EROFS, errno.EACCES, errno.EPERM, errno.ENOSPC, errno.EDQUOT, errno.EFBIG)
+
+
+def _run_locked(session: Session, config: PipelineConfig, names: list[str], views: list[int], force: bool,
+                progress: ProgressFn | None) -> list[UnitResult]:
+    """The body of :func:`run_stages`, under the session lock."""
+    save_resolved_config(session, config)
+    index = raw_index(session)
+    if os.access(session.work_dir, os.W_OK):
+        for leftover_of in ("config.resolved.json", index.path.name):
+            remove_temporaries(session.work_dir / leftover_of)
+    results = []
+    for name in names:
+        spec = STAGES[name]
+        units = units_of(spec, views)
+        for n, view in enumerate(units):
+            if progress:
+                progress(name, view, n, len(units), "start")
+            res = run_unit(spec, session, config, view, views, force=force, index=index)
+            results.append(res)
+            if progress:
+                progress(name, view, n + 1, len(units), res.status)
+    # Only after success: a failed run leaves work/ as it was.
+    index.save()
     return results
 
 
@@ -504,9 +521,8 @@ def session_status(session: Session, config: PipelineConfig, verify: bool = Fals
             bad_up = [u for u in upstream_units(spec, view, views) if state_of.get(u) != "fresh"]
             if stamp is None or not _outputs_present(spec, session, view, stamp, params):
                 row = UnitStatus(name, view, "missing", "never computed" if stamp is None else "an output is missing")
-            elif bad_up:
-                row = UnitStatus(name, view, "stale", f"upstream {bad_up[0][0]} is not fresh")
             else:
+                # Its own reason first (code, parameters, inputs), then its upstream's.
                 try:
                     inputs = unit_inputs(spec, session, view, views, index)
                 except StageError as exc:
@@ -518,6 +534,8 @@ def session_status(session: Session, config: PipelineConfig, verify: bool = Fals
                     elif damaged:
                         row = UnitStatus(name, view, "stale", f"{damaged} differs from its stamp "
                                                               "(changed on disk after it was written)")
+                    elif bad_up:
+                        row = UnitStatus(name, view, "stale", f"upstream {_unit_name(*bad_up[0])} is not fresh")
                     else:
                         row = UnitStatus(name, view, "fresh")
             state_of[(name, view)] = row.state
