@@ -11,7 +11,7 @@ LOCK   := constraints.txt
 EXTRAS := test,lint
 SCAN   ?= sessions/scan-$(STAMP)
 
-.PHONY: help setup lock scan resume calibrate-sim test bench bench-stages bench-calibration bench-capture samples clean-work system-deps
+.PHONY: help setup lock scan resume calibrate-sim test test-crash bench-status bench bench-stages bench-calibration bench-capture samples clean-work system-deps
 
 ## help: this list of targets.
 help:
@@ -66,6 +66,19 @@ resume: $(VENV)/.installed
 ## test: the whole test suite (installs the system packages it needs first: see system-deps).
 test: system-deps $(VENV)/.installed
 	$(PY) -m pytest --durations=10
+
+## test-crash: kill p3d run (KILLS times, spread over every stage) and p3d capture --rig sim
+## (CAPTURE_KILLS times) with SIGKILL, rerun, compare with a clean run; prints kills / reruns /
+## identical / leftovers and fails on any difference (about 1 min a kill on 2 cores).
+KILLS ?= 30
+CAPTURE_KILLS ?= 4
+test-crash: $(VENV)/.installed
+	$(PY) tests/crash_harness.py --kills $(KILLS) --capture-kills $(CAPTURE_KILLS)
+
+## bench-status: p3d status on a processed session with and without the raw-digest index
+## (make bench-status SESSION=build/s8: render it with p3d capture build/s8 --views 8, p3d run build/s8).
+bench-status: $(VENV)/.installed
+	$(PY) -m bench.status_speed $(SESSION)
 
 ## bench: accuracy and speed tables against the issue targets.
 bench: $(VENV)/.installed
