@@ -14,7 +14,7 @@ import ezdxf
 import numpy as np
 import pytest
 import trimesh
-from conftest import copy_session
+from conftest import copy_session, restamp
 from stl import mesh as stl_mesh
 from test_formats import TEXT_TOL, assert_same_triangles, assimp_mesh, f32_tol, gmsh_points
 from typer.testing import CliRunner
@@ -223,6 +223,7 @@ def test_a_failing_format_leaves_the_previous_exports_as_they_were(exported, tmp
     cloud = read_ply(path)
     cloud["points"][0] = -5e10
     write_ply(path, cloud["points"], normals=cloud["normals"], grey=cloud["grey"])
+    restamp(path)
     with pytest.raises(StageError, match="64 columns") as err:
         actions.run(s, ["export"], force=True)
     assert err.value.path == s / "exports" / f"{NAME}-cloud.igs"

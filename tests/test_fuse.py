@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import copy_session
+from conftest import copy_session, restamp
 from scipy.spatial import cKDTree
 
 from capture.sim.truth import load_truth
@@ -94,6 +94,7 @@ def edit_poses(session: Path, change) -> None:
     doc = json.loads(poses_path(session).read_text())
     change(doc)
     poses_path(session).write_text(json.dumps(doc))
+    restamp(poses_path(session))
 
 
 # -- the method on synthetic surfaces ------------------------------------------------------
@@ -269,6 +270,7 @@ def test_stage_fuses_registered_views(registered, true_pose_fusion):
 
 def test_an_empty_view_is_skipped_with_its_reason(registered_copy):
     write_ply(registered_copy / "work" / "cloud" / "view-003.ply", np.zeros((0, 3)), normals=np.zeros((0, 3)))
+    restamp(registered_copy / "work" / "cloud" / "view-003.ply")
     res = actions.run(registered_copy, ["fuse"], force=True)
     assert res[-1].metrics["skipped"] == [{"view": 3, "reason": "empty cloud"}]
     assert res[-1].metrics["views"] == [0, 1, 2, 4, 5, 6, 7]
@@ -277,6 +279,7 @@ def test_an_empty_view_is_skipped_with_its_reason(registered_copy):
 def test_no_view_left_is_a_clear_error(registered_copy):
     for v in range(8):
         write_ply(registered_copy / "work" / "cloud" / f"view-{v:03d}.ply", np.zeros((0, 3)))
+        restamp(registered_copy / "work" / "cloud" / f"view-{v:03d}.ply")
     with pytest.raises(StageError, match="no view is left to fuse.*view 000: empty cloud"):
         actions.run(registered_copy, ["fuse"], force=True)
 
@@ -294,6 +297,7 @@ def test_excluded_views_are_skipped(registered_copy):
 def test_a_cloud_without_normals_names_the_file(registered_copy):
     path = registered_copy / "work" / "cloud" / "view-002.ply"
     write_ply(path, read_ply(path)["points"])
+    restamp(path)
     with pytest.raises(StageError, match="no normals") as err:
         actions.run(registered_copy, ["fuse"], force=True)
     assert err.value.path == path

@@ -11,7 +11,7 @@ import json
 
 import numpy as np
 import pytest
-from conftest import copy_session
+from conftest import copy_session, restamp
 from test_fuse import truth_surface
 
 from capture.sim.truth import load_truth
@@ -249,6 +249,7 @@ def test_degenerate_cloud_is_a_clear_error_and_writes_nothing(simplified_sample,
     path = s / "work" / "simplify" / "simplified.ply"
     points = _bad_cloud(kind)
     write_ply(path, points, normals=np.tile([0.0, 0.0, 1.0], (len(points), 1)))
+    restamp(path)
     with pytest.raises(StageError, match=message) as err:
         actions.run(s, ["mesh"])
     assert err.value.path == path
@@ -260,6 +261,7 @@ def test_cloud_without_normals_names_the_file(simplified_sample, tmp_path):
     s = copy_session(simplified_sample, tmp_path / "s", with_work=True)
     path = s / "work" / "simplify" / "simplified.ply"
     write_ply(path, read_ply(path)["points"])
+    restamp(path)
     with pytest.raises(StageError, match="no normals"):
         actions.run(s, ["mesh"])
     assert not (s / "work" / "mesh" / "mesh.ply").exists()

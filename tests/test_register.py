@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import copy_session
+from conftest import copy_session, restamp
 
 from capture.sim.truth import load_truth
 from pipeline import actions
@@ -174,6 +174,7 @@ def test_a_view_that_overlaps_nothing_is_excluded_with_its_reason(registered, tm
     path = session / "work" / "cloud" / "view-005.ply"
     cloud = read_ply(path)
     write_ply(path, cloud["points"] + [400.0, 0.0, 0.0], normals=cloud["normals"])  # far beside the table
+    restamp(path)
     actions.run(session, ["register"], force=True)
     doc = assert_excluded(session, 5, "overlaps no neighbouring view")
     assert [r["index"] for r in doc["views"] if r["status"] == "registered"] == [0, 1, 2, 3, 4, 6, 7]
@@ -197,6 +198,7 @@ def test_a_view_of_something_else_is_excluded(registered, tmp_path):
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     d = d[d[:, 2] < 0]  # the half facing the camera (which looks along +z)
     write_ply(path, centre + 40.0 * d, normals=d)
+    restamp(path)
     actions.run(session, ["register"], force=True)
     doc = assert_excluded(session, 2, "overlaps no neighbouring view")
     errors = pose_errors(session, doc)
@@ -206,6 +208,7 @@ def test_a_view_of_something_else_is_excluded(registered, tmp_path):
 def test_a_view_with_an_empty_cloud_is_excluded(registered, tmp_path):
     session = copy_session(registered, tmp_path / "s", with_work=True, with_truth=True)
     write_ply(session / "work" / "cloud" / "view-003.ply", np.zeros((0, 3)), normals=np.zeros((0, 3)))
+    restamp(session / "work" / "cloud" / "view-003.ply")
     from typer.testing import CliRunner
 
     from pipeline.cli import app
@@ -261,6 +264,7 @@ def test_a_cloud_with_non_finite_points_is_a_clear_error_naming_the_file(process
     cloud = read_ply(path)
     cloud["points"][7] = np.nan
     write_ply(path, cloud["points"], normals=cloud["normals"])
+    restamp(path)
     with pytest.raises(StageError) as err:
         actions.run(processed_session, ["register"])
     assert "view-002.ply" in str(err.value) and "non-finite" in str(err.value)

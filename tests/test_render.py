@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 import pytest
 import trimesh
-from conftest import copy_session
+from conftest import copy_session, restamp
 from typer.testing import CliRunner
 
 from pipeline import actions
@@ -316,6 +316,7 @@ def test_a_mesh_without_faces_is_a_clear_error_and_writes_nothing(rendered, tmp_
     before = {p.name: p.read_bytes() for p in render_dir.iterdir()}
     mesh = copy / "work" / "mesh" / "mesh.ply"
     write_ply(mesh, read_ply(mesh)["points"])  # vertices only
+    restamp(mesh)
     with pytest.raises(StageError, match="no faces"):
         actions.run(copy, ["render"], sets=SMALL + ["render.width=250"], force=True)
     assert {p.name: p.read_bytes() for p in render_dir.iterdir()} == before

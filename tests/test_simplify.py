@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import copy_session
+from conftest import copy_session, restamp
 from test_fuse import fuse_default, truth_surface, views_with_angles
 
 from capture.sim.truth import load_truth
@@ -206,6 +206,7 @@ def test_fused_cloud_without_normals_names_the_file(simplified, tmp_path):
     s = copy_session(simplified, tmp_path / "s", with_work=True)
     path = s / "work" / "fuse" / "fused.ply"
     write_ply(path, read_ply(path)["points"])
+    restamp(path)
     with pytest.raises(StageError, match="no normals") as err:
         actions.run(s, ["simplify"], force=True)
     assert err.value.path == path
@@ -215,6 +216,7 @@ def test_empty_fused_cloud_is_a_clear_error(simplified, tmp_path):
     s = copy_session(simplified, tmp_path / "s", with_work=True)
     path = s / "work" / "fuse" / "fused.ply"
     write_ply(path, np.zeros((0, 3)), normals=np.zeros((0, 3)))
+    restamp(path)
     with pytest.raises(StageError, match="no points") as err:
         actions.run(s, ["simplify"], force=True)
     assert err.value.path == path
