@@ -11,7 +11,8 @@ killed or not, so a crashed run never leaves the session locked. Two different s
 have two different files and never wait for each other.
 
 Within one process the lock is re-entrant (a thread that holds it may take it again) and
-threads of the process take turns, so a runner that calls another runner is safe.
+threads of the process take turns, so a runner that calls another runner is safe. A forked
+child does not inherit the hold: it takes the lock like any other process.
 
 A session whose ``work/.lock`` cannot be created (read-only media) is used without the
 lock: no process can write there either.
@@ -62,6 +63,19 @@ class _ProcessLock:
 
 _locks: dict[str, _ProcessLock] = {}
 _locks_guard = threading.Lock()
+
+
+def _forget_in_child() -> None:
+    # A forked child shares the parent's locked file description: it must neither think it
+    # holds the lock nor keep it alive after the parent lets go.
+    for hold in _locks.values():
+        if hold.fd is not None:
+            with contextlib.suppress(OSError):
+                os.close(hold.fd)
+    _locks.clear()
+
+
+os.register_at_fork(after_in_child=_forget_in_child)
 
 
 def lock_path(session_dir: Path | str) -> Path:

@@ -119,3 +119,20 @@ def test_two_runs_on_one_session_take_turns_and_match_a_serial_run(raw_session, 
     got = _outputs(raw_session)
     assert {k: v for k, v in got.items() if k != "work/raw-digests.json"} == \
         {k: v for k, v in serial.items() if k != "work/raw-digests.json"}
+
+
+def test_a_forked_child_does_not_inherit_the_hold(tmp_path):
+    import os
+
+    session = tmp_path / "s"
+    with session_lock(session):
+        pid = os.fork()
+        if pid == 0:  # the child: the parent holds the lock, so it must be refused
+            try:
+                with session_lock(session, wait=False):
+                    os._exit(1)
+            except SessionBusyError:
+                os._exit(0)
+            os._exit(2)
+        _, status = os.waitpid(pid, 0)
+    assert os.waitstatus_to_exitcode(status) == 0
