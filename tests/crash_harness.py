@@ -37,6 +37,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 SAMPLE = ROOT / "sessions" / "sample-bust"
 P3D = [sys.executable, "-m", "pipeline.cli"]
+#: What the p3d processes run: a frozen copy of the source (see :func:`freeze_source`).
+_RUN_ROOT = [ROOT]
 STAGES = ["decode", "cloud", "register", "fuse", "simplify", "mesh", "export", "render"]
 #: Files whose bytes are meant to differ between runs or copies.
 UNCOMPARED = {"work/raw-digests.json", "work/.lock"}
@@ -131,8 +133,18 @@ def stage_seconds(session: Path) -> dict[str, float]:
     return out
 
 
+def freeze_source(folder: Path) -> None:
+    """Run p3d from a copy of its source taken now: code edited while the trials run (their
+    code digests are in every key) must not make a rerun differ from the reference run."""
+    src = folder / "src"
+    for name in ("pipeline", "capture", "configs"):
+        shutil.copytree(ROOT / name, src / name, ignore=shutil.ignore_patterns("__pycache__"))
+    _RUN_ROOT[0] = src  # ``python -m`` puts the working folder first on sys.path
+
+
 def run_p3d(*args: str, timeout: float = 1800) -> subprocess.CompletedProcess:
-    return subprocess.run([*P3D, *map(str, args)], cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+    return subprocess.run([*P3D, *map(str, args)], cwd=_RUN_ROOT[0], capture_output=True, text=True,
+                          timeout=timeout)
 
 
 def reference_run(folder: Path, run_args: tuple[str, ...] = ()) -> Path:
@@ -162,7 +174,7 @@ def _prepare(ref: Path, dst: Path, stage: str, keep_outputs: bool) -> None:
 def _kill_during(cmd: list[str], begins, delay_s: float, timeout: float = 1800) -> tuple[bool, str]:
     """Start ``cmd``; once ``begins(line)`` is true for a line of its stderr (or at once if ``begins``
     is None), wait ``delay_s`` and SIGKILL it. Returns (killed, its stderr)."""
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+    proc = subprocess.Popen(cmd, cwd=_RUN_ROOT[0], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
     lines = []
     deadline = time.monotonic() + timeout
@@ -200,6 +212,7 @@ def run_kills(kills: int, seed: int = 0, work: Path | None = None, stages: list[
     folder = Path(tempfile.mkdtemp(prefix="p3d-crash-", dir=work))
     tally = Tally()
     try:
+        freeze_source(folder)
         ref = reference_run(folder, run_args)
         expected = session_fingerprint(ref)
         seconds = stage_seconds(ref)
@@ -250,6 +263,7 @@ def run_kills(kills: int, seed: int = 0, work: Path | None = None, stages: list[
                 f"identical {got == expected}  leftovers {len(left)}")
             shutil.rmtree(session.parent)
     finally:
+        _RUN_ROOT[0] = ROOT
         shutil.rmtree(folder, ignore_errors=True)
     return tally
 
@@ -286,9 +300,10 @@ def run_capture_kills(kills: int, seed: int = 0, work: Path | None = None, say=p
     folder = Path(tempfile.mkdtemp(prefix="p3d-crash-capture-", dir=work))
     tally = Tally()
     try:
+        freeze_source(folder)
         ref = folder / "reference"
         started = time.monotonic()
-        proc = subprocess.Popen([*P3D, "capture", str(ref), *CAPTURE_ARGS], cwd=ROOT, text=True,
+        proc = subprocess.Popen([*P3D, "capture", str(ref), *CAPTURE_ARGS], cwd=_RUN_ROOT[0], text=True,
                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         written = [time.monotonic() - started for line in proc.stderr if line.startswith("capture: view ")]
         if proc.wait() != 0 or len(written) < 2:
@@ -339,11 +354,13 @@ def run_capture_kills(kills: int, seed: int = 0, work: Path | None = None, say=p
                 f"identical {got == expected}  leftovers {len(set(left))}")
             shutil.rmtree(session)
     finally:
+        _RUN_ROOT[0] = ROOT
         shutil.rmtree(folder, ignore_errors=True)
     return tally
 
 
 def main(argv: list[str] | None = None) -> int:
+    sys.stdout.reconfigure(line_buffering=True)
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--kills", type=int, default=30, help="pipeline kills (round-robin over the stages)")
     parser.add_argument("--capture-kills", type=int, default=4, help="capture kills")
