@@ -119,7 +119,7 @@ def bad_stamps(session: Path) -> list[str]:
             elif path.stat().st_size != stamp["output_sizes"][rel]:
                 bad.append(f"{stamp_path} names {rel} of {stamp['output_sizes'][rel]} bytes; it holds "
                            f"{path.stat().st_size}")
-            elif _sha(path) != digest:
+            elif hashlib.sha256(path.read_bytes()).hexdigest() != digest:  # the stamp's own digest: unmasked
                 bad.append(f"{stamp_path} names {rel} with another content")
     return bad
 
