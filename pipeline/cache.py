@@ -56,7 +56,7 @@ TEMPORARY_MARK = ".tmp-"
 def temporary_name(path: Path) -> Path:
     """A sibling of ``path`` that no other writer will pick: ``name.tmp-<hex><suffix>``."""
     path = Path(path)
-    return path.with_name(f"{path.stem}.tmp-{secrets.token_hex(4)}{path.suffix}")
+    return path.with_name(f"{path.stem}{TEMPORARY_MARK}{secrets.token_hex(4)}{path.suffix}")
 
 
 @contextlib.contextmanager

@@ -13,7 +13,8 @@ of the p3d version. Change any line of any module a stage can reach (a constant 
 Over-inclusion (a docstring that looks like an import) only costs a recomputation.
 
 Cost: every file is read and hashed once per process; the import statements are pulled out
-by a line scan and only they are parsed, a few ms for the whole tree.
+by a line scan and only they are parsed (parsing whole files costs 0.7 s): 0.06-0.12 s for the
+eight stages' closures on the loaded 2-core machine.
 """
 
 from __future__ import annotations
