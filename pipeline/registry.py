@@ -1,6 +1,6 @@
 """Every stage, declared as data, in pipeline order: the one place a stage is added.
 
-A :class:`StageSpec` says what a stage reads and writes, its version and its parameter
+A :class:`StageSpec` says what a stage reads and writes and its parameter
 model. Its parameter model, work and preflight are named by dotted path
 (:class:`~pipeline.lazy.Ref`) and imported on use: the work only when the stage runs, the
 model when the config is built. So listing the stages (``p3d --help``) loads neither
@@ -11,6 +11,7 @@ them; ``pipeline/<stage>/stage.py`` holds each one's work function.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable
 
@@ -29,6 +30,14 @@ if TYPE_CHECKING:
     from pipeline.stages import StageContext
 
 
+@lru_cache(maxsize=1)
+def _registry_digest() -> str:
+    """sha256 of this file's bytes (read once per process)."""
+    import hashlib
+
+    return hashlib.sha256(Path(__file__).read_bytes()).hexdigest()
+
+
 def _no_raw_inputs(session: Session, view: int | None) -> list[Path]:
     return []
 
@@ -38,7 +47,6 @@ class StageSpec:
     """A stage declared as data.
 
     name : also the config section and the folder under ``work/``.
-    version : bump when the code changes results; it is part of every key (history in CHANGELOG.md).
     per_view : one unit of work per view (decode, cloud) or one for the session.
     needs : upstream stages whose outputs it reads.
     outputs : output name → path template under ``work/<name>/`` (``{view}`` is the view folder
@@ -57,7 +65,6 @@ class StageSpec:
     """
 
     name: str
-    version: int
     per_view: bool
     needs: tuple[str, ...]
     outputs: dict[str, str]
@@ -75,6 +82,25 @@ class StageSpec:
         """The parameter model itself (imported on first use)."""
         model: type[BaseModel] = self.params.resolve()
         return model
+
+    def code_modules(self) -> tuple[str, ...]:
+        """The modules whose code (with all they import) computes this stage's units.
+
+        The modules of its functions (a :class:`~pipeline.lazy.Ref` answers its target's) and
+        the runner. This registry itself is not followed: it names every stage's modules, so
+        following it would tie each stage to all the others' code; its own text is covered
+        by :meth:`code_digest` instead.
+        """
+        functions = (self.work, self.params, self.raw_inputs, self.preflight, self.active_outputs, self.output_root)
+        modules = {f.__module__ for f in functions if f is not None} | {"pipeline.stages"}
+        return tuple(sorted(modules - {__name__}))
+
+    def code_digest(self) -> str:
+        """Digest of this stage's code, this registry's text and the p3d version (static, once per process)."""
+        from pipeline.code_digest import code_digest
+        from pipeline.cache import digest_json
+
+        return digest_json([code_digest(self.code_modules()), _registry_digest()])
 
     def output_names(self, params: BaseModel) -> tuple[str, ...]:
         """The outputs this stage writes under ``params``."""
@@ -132,10 +158,10 @@ def _in_order(specs: list[StageSpec]) -> dict[str, StageSpec]:
     return stages
 
 
-#: Registry of stages, in pipeline order. Versions: see CHANGELOG.md ("Stage versions").
+#: Registry of stages, in pipeline order.
 STAGES: dict[str, StageSpec] = _in_order([
     StageSpec(
-        name="decode", version=5, per_view=True, needs=(),
+        name="decode", per_view=True, needs=(),
         params=Ref("pipeline.decode.params:DecodeParams"),
         outputs={"observations": "view-{view}.npz"},
         work=Ref("pipeline.decode.stage:work"), preflight=Ref("pipeline.decode.stage:preflight"),
@@ -143,14 +169,14 @@ STAGES: dict[str, StageSpec] = _in_order([
         description="Decode each view's Gray code and line shifts into sub-pixel observations.",
     ),
     StageSpec(
-        name="cloud", version=1, per_view=True, needs=("decode",),
+        name="cloud", per_view=True, needs=("decode",),
         params=Ref("pipeline.cloud.params:CloudParams"),
         outputs={"cloud": "view-{view}.ply"},
         work=Ref("pipeline.cloud.stage:work"), uses_calibration=True,
         description="Triangulate each view's observations into a point cloud in the camera frame.",
     ),
     StageSpec(
-        name="register", version=2, per_view=False, needs=("cloud",),
+        name="register", per_view=False, needs=("cloud",),
         params=Ref("pipeline.register.params:RegisterParams"),
         outputs={"poses": "poses.json"},
         work=Ref("pipeline.register.stage:work"), preflight=Ref("pipeline.register.stage:preflight"),
@@ -158,21 +184,21 @@ STAGES: dict[str, StageSpec] = _in_order([
         description="Refine every view's pose by ICP so that all the clouds meet in one object frame.",
     ),
     StageSpec(
-        name="fuse", version=2, per_view=False, needs=("cloud", "register"),
+        name="fuse", per_view=False, needs=("cloud", "register"),
         params=Ref("pipeline.fuse.params:FuseParams"),
         outputs={"fused": "fused.ply"},
         work=Ref("pipeline.fuse.stage:work"),
         description="Fuse the registered views' clouds into one, overlaps averaged onto a single layer.",
     ),
     StageSpec(
-        name="simplify", version=3, per_view=False, needs=("fuse",),
+        name="simplify", per_view=False, needs=("fuse",),
         params=Ref("pipeline.simplify.params:SimplifyParams"),
         outputs={"simplified": "simplified.ply"},
         work=Ref("pipeline.simplify.stage:work"),
         description="Thin the fused cloud: PCA clusters sized by the surface's curvature (or a voxel grid).",
     ),
     StageSpec(
-        name="mesh", version=1, per_view=False, needs=("simplify",),
+        name="mesh", per_view=False, needs=("simplify",),
         params=Ref("pipeline.mesh.params:MeshParams"),
         outputs={"mesh": "mesh.ply", "trimmed": "trimmed.ply"},
         work=Ref("pipeline.mesh.stage:work"), active_outputs=_mesh_outputs,
@@ -180,14 +206,14 @@ STAGES: dict[str, StageSpec] = _in_order([
                     "Crust, Cocone or ball pivoting.",
     ),
     StageSpec(
-        name="export", version=1, per_view=False, needs=("fuse", "simplify", "mesh"),
+        name="export", per_view=False, needs=("fuse", "simplify", "mesh"),
         params=Ref("pipeline.export.params:ExportParams"),
         outputs=EXPORT_OUTPUTS, active_outputs=export_outputs, output_root=_exports_dir,
         work=Ref("pipeline.export.stage:work"), preflight=Ref("pipeline.export.stage:preflight"),
         description="Write the cloud and the mesh to exports/ as DXF, STL, IGES, OBJ, 3DS, XYZ and PLY.",
     ),
     StageSpec(
-        name="render", version=1, per_view=False, needs=("fuse", "simplify", "mesh"),
+        name="render", per_view=False, needs=("fuse", "simplify", "mesh"),
         params=Ref("pipeline.render.params:RenderParams"),
         outputs=RENDER_OUTPUTS, active_outputs=render_outputs,
         work=Ref("pipeline.render.stage:work"),

@@ -9,9 +9,11 @@ import typer
 from pipeline.commands.common import (
     CalibrationOpt,
     ForceOpt,
+    NoWaitOpt,
     ProfileOpt,
     SessionArg,
     SetOpt,
+    VerifyOpt,
     fail,
     run_stage_names,
 )
@@ -22,8 +24,8 @@ def stage_command(name: str) -> Callable[..., None]:
     """The command that runs the one stage ``name`` (every stage without a command of its own)."""
 
     def command(session: SessionArg, profile: ProfileOpt = None, sets: SetOpt = None,
-                force: ForceOpt = False, calibration: CalibrationOpt = None) -> None:
-        run_stage_names(session, [name], profile, sets, force, calibration)
+                force: ForceOpt = False, calibration: CalibrationOpt = None, no_wait: NoWaitOpt = False) -> None:
+        run_stage_names(session, [name], profile, sets, force, calibration, no_wait)
 
     return command
 
@@ -33,7 +35,7 @@ def run_command(
     start: Annotated[Optional[str], typer.Option("--from", help="First stage to run (default: the first).")] = None,
     stop: Annotated[Optional[str], typer.Option("--to", help="Last stage to run (default: the last).")] = None,
     profile: ProfileOpt = None, sets: SetOpt = None, force: ForceOpt = False,
-    calibration: CalibrationOpt = None,
+    calibration: CalibrationOpt = None, no_wait: NoWaitOpt = False,
 ) -> None:
     """Run every stage from --from to --to in order, skipping what is fresh."""
     from pipeline.stages import select_stages
@@ -42,17 +44,17 @@ def run_command(
         names = select_stages(start, stop)
     except P3dError as exc:
         fail(exc)
-    run_stage_names(session, names, profile, sets, force, calibration)
+    run_stage_names(session, names, profile, sets, force, calibration, no_wait)
 
 
 def status_command(session: SessionArg, profile: ProfileOpt = None, sets: SetOpt = None,
-                   calibration: CalibrationOpt = None) -> None:
+                   calibration: CalibrationOpt = None, verify: VerifyOpt = False) -> None:
     """Show every stage and view as fresh, stale or missing, computing nothing."""
     from pipeline import actions
     from pipeline.commands.terminal import print_status
 
     try:
-        rows = actions.status(session, profile=profile, sets=sets or [], calibration=calibration)
+        rows = actions.status(session, profile=profile, sets=sets or [], calibration=calibration, verify=verify)
     except P3dError as exc:
         fail(exc)
     print_status(rows)
