@@ -34,6 +34,11 @@ PROJECT_PACKAGES = ("pipeline", "capture")
 #: The folder that holds the project's packages.
 SOURCE_ROOT = Path(pipeline.__file__).resolve().parent.parent
 
+#: Modules whose module-name strings are not followed: the stage registry names every stage's
+#: modules, so following it would tie each stage to all the others' code. Its real imports are
+#: followed, and ``StageSpec.code_digest`` adds its text to every stage's key.
+STRINGS_NOT_FOLLOWED = frozenset({"pipeline.registry"})
+
 # A line that starts an import statement (its continuation lines are gathered below).
 _IMPORT_LINE = re.compile(rb"^[ \t]*(?:from[ \t]+[\w.]+[ \t]+import\b|import[ \t]+\w)", re.M)
 # A module named in a string: "pipeline.cloud.stage" or "pipeline.cloud.stage:work".
@@ -100,7 +105,8 @@ def _imported_names(source: bytes, module: str, is_package: bool) -> set[str]:
                 names.add(base)
                 # ``from pkg import name``: name may be a submodule.
                 names.update(f"{base}.{alias.name}" for alias in node.names if alias.name != "*")
-    names.update(m.group(1).decode() for m in _MODULE_STRING.finditer(source))
+    if module not in STRINGS_NOT_FOLLOWED:
+        names.update(m.group(1).decode() for m in _MODULE_STRING.finditer(source))
     with_parents = set()
     for name in names:
         parts = name.split(".")
