@@ -16,9 +16,12 @@ from pipeline.stages import ProgressFn, UnitResult, UnitStatus, run_stages, sess
 
 
 def open_session(path: Path | str, calibration: Path | str | None = None) -> Session:
-    """A session, its manifest validated up front so errors name session.json first."""
+    """A session, its manifest validated up front so errors name session.json first, then its
+    calibration if it has one (an impossible calibration is reported now, not by a late stage)."""
     session = Session(path, calibration)
     session.manifest  # noqa: B018 - validate now
+    if calibration is not None or session.calibration_path.is_file():
+        session.calibration  # noqa: B018
     return session
 
 

@@ -12,10 +12,14 @@ import hashlib
 import json
 import os
 import secrets
+import zipfile
+import zlib
 from pathlib import Path
 from typing import Any, Iterator
 
 import numpy as np
+
+from pipeline.errors import P3dError, StageError, one_line, write_failed
 
 _CHUNK = 1 << 20
 
@@ -50,15 +54,24 @@ def temporary_name(path: Path) -> Path:
 
 @contextlib.contextmanager
 def atomic_path(path: Path) -> Iterator[Path]:
-    """Yield a temporary path to write; rename it onto ``path`` only if the block succeeds."""
+    """Yield a temporary path to write; rename it onto ``path`` only if the block succeeds.
+
+    A full disk, a read-only folder or a file-size limit raises :class:`DiskError` naming
+    ``path`` (``path`` itself is then untouched).
+    """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = temporary_name(path)
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
         yield tmp
         os.replace(tmp, path)
+    except OSError as exc:
+        disk = write_failed(exc, path)
+        if disk is None:
+            raise
+        raise disk from None
     finally:
-        if tmp.exists():
+        with contextlib.suppress(OSError):
             tmp.unlink()
 
 
@@ -98,7 +111,88 @@ def write_npz_atomic(path: Path, compressed: bool = False, **arrays: np.ndarray)
         (np.savez_compressed if compressed else np.savez)(tmp, **arrays)
 
 
-def load_npz(path: Path) -> dict[str, np.ndarray]:
-    """Load an .npz written by :func:`write_npz_atomic` (never with pickle)."""
-    with np.load(path, allow_pickle=False) as data:
-        return {k: data[k] for k in data.files}
+#: Largest .npz member accepted, bytes: a cache file of today's sessions holds ~20 MB; a
+#: forged header declaring more is refused before numpy allocates it.
+MAX_NPZ_MEMBER_BYTES = 4 << 30
+
+
+def load_npz(path: Path, error: type[P3dError] = StageError) -> dict[str, np.ndarray]:
+    """Load an .npz written by :func:`write_npz_atomic` (never with pickle).
+
+    Raises ``error`` naming the file, in one line, when it is missing, not a zip archive,
+    damaged (a member's CRC, a truncated member), holds something other than ``.npy``
+    arrays, or a member's header declares a shape its bytes cannot hold. Every member is
+    read whole and checked here, not lazily later.
+    """
+    path = Path(path)
+    try:
+        with zipfile.ZipFile(path) as archive:
+            members = archive.infolist()
+            out: dict[str, np.ndarray] = {}
+            for info in members:
+                name = info.filename
+                if not name.endswith(".npy") or info.flag_bits & 0x1:
+                    raise error(f"holds {name!r}, which is not an .npy array", path)
+                if info.file_size > MAX_NPZ_MEMBER_BYTES:
+                    raise error(f"member {name!r} declares {info.file_size} bytes, over the "
+                                f"{MAX_NPZ_MEMBER_BYTES >> 30} GiB limit", path)
+                with archive.open(info) as member:
+                    out[name[:-4]] = _read_npy_member(member, info.file_size, name, path, error)
+            return out
+    except FileNotFoundError:
+        raise error("file is missing", path) from None
+    except IsADirectoryError:
+        raise error("is a folder, not an .npz file", path) from None
+    except P3dError:
+        raise
+    except (zipfile.BadZipFile, zipfile.LargeZipFile, EOFError, ValueError, OSError, OverflowError,
+            NotImplementedError, RuntimeError, zlib.error) as exc:
+        raise error(f"is damaged or not an .npz file ({one_line(exc, 100)})", path) from None
+
+
+def _read_npy_member(member, size: int, name: str, path: Path, error: type[P3dError]) -> np.ndarray:
+    """One ``.npy`` member: header parsed, declared size checked against ``size``, then read."""
+    version = np.lib.format.read_magic(member)
+    read_header = {(1, 0): np.lib.format.read_array_header_1_0,
+                   (2, 0): np.lib.format.read_array_header_2_0}.get(version)
+    if read_header is None:
+        raise error(f"member {name!r} has .npy format version {version}, which p3d does not write", path)
+    shape, fortran, dtype = read_header(member, max_header_size=10000)
+    if dtype.hasobject:
+        raise error(f"member {name!r} holds Python objects (it would need pickle)", path)
+    count = int(np.prod(shape, dtype=object))
+    header_end = member.tell()
+    if count * dtype.itemsize != size - header_end:
+        raise error(f"member {name!r} declares {shape} {dtype} ({count * dtype.itemsize} bytes) but holds "
+                    f"{size - header_end} bytes", path)
+    array = np.empty(count, dtype=dtype)
+    if count and member.readinto(memoryview(array.view(np.uint8))) != count * dtype.itemsize:
+        raise error(f"member {name!r} is truncated", path)
+    if member.read(1):  # also makes zipfile check the member's CRC, at its end
+        raise error(f"member {name!r} is longer than its header says", path)
+    return array.reshape(shape[::-1]).T if fortran else array.reshape(shape)
+
+
+def require_arrays(data: dict[str, np.ndarray], schema: dict[str, tuple[str, int]], path: Path,
+                   error: type[P3dError] = StageError, same_length: tuple[str, ...] = (),
+                   finite: tuple[str, ...] = ()) -> None:
+    """Check arrays loaded by :func:`load_npz` against what their writer stores.
+
+    schema : name → (dtype kind(s), ndim), e.g. ``"f"`` and 1 for a float vector (``"iu"``
+        for any integer; ``"U"`` text). same_length : names that must share their first axis.
+    finite : float arrays that may hold no NaN or infinity. Raises ``error`` naming the
+    file and the array.
+    """
+    for name, (kinds, ndim) in schema.items():
+        if name not in data:
+            raise error(f"lacks the array {name!r}", path)
+        arr = data[name]
+        if arr.dtype.kind not in kinds or arr.ndim != ndim:
+            raise error(f"array {name!r} is {arr.ndim}-d {arr.dtype}; expected {ndim}-d of kind {kinds!r}", path)
+    lengths = {name: len(data[name]) for name in same_length}
+    if len(set(lengths.values())) > 1:
+        raise error(f"arrays {', '.join(same_length)} differ in length ({', '.join(map(str, lengths.values()))})",
+                    path)
+    for name in finite:
+        if not np.all(np.isfinite(data[name])):
+            raise error(f"array {name!r} holds NaN or infinity", path)

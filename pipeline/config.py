@@ -8,6 +8,7 @@ receives only its own section.
 
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 from typing import Any, Literal
@@ -23,7 +24,7 @@ from pipeline.mesh.params import MeshParams
 from pipeline.export.params import ExportParams
 from pipeline.render.params import RenderParams
 from pipeline.decode.params import DecodeParams
-from pipeline.errors import ConfigError, validation_problem
+from pipeline.errors import ConfigError, one_line, validation_problem
 
 
 class PipelineConfig(BaseModel):
@@ -48,14 +49,100 @@ def configs_dir() -> Path:
     return Path(env) if env else Path(__file__).resolve().parent.parent / "configs"
 
 
-def load_yaml_mapping(path: Path) -> dict[str, Any]:
-    """A YAML file that must hold a mapping (an empty file is an empty mapping)."""
-    if not path.is_file():
-        raise ConfigError("config file is missing", path)
+#: Largest config file read; the shipped ones hold a few KB.
+MAX_CONFIG_BYTES = 1 << 20
+#: Deepest nesting of mappings and lists in a config (the layout needs 3).
+MAX_CONFIG_DEPTH = 32
+
+
+class _ConfigLoader(yaml.SafeLoader):
+    """PyYAML's safe loader without aliases (``*name``: nothing in a config needs them, and
+    they can make a small file expand enormously) and with a nesting limit, so a hostile
+    file fails with a message instead of a RecursionError."""
+
+    _depth = 0
+
+    def compose_node(self, parent, index):  # noqa: D401 - PyYAML's hook
+        if self.check_event(yaml.AliasEvent):
+            raise yaml.composer.ComposerError(None, None, "aliases (*name) are not allowed in a config",
+                                              self.peek_event().start_mark)
+        self._depth += 1
+        try:
+            if self._depth > MAX_CONFIG_DEPTH:
+                raise yaml.composer.ComposerError(None, None, f"nested deeper than {MAX_CONFIG_DEPTH} levels",
+                                                  self.peek_event().start_mark)
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+
+def parse_yaml(text: str) -> Any:
+    """YAML text → Python data; ValueError with a one-line reason for anything wrong.
+
+    Rejects aliases, nesting beyond :data:`MAX_CONFIG_DEPTH`, integers of more digits than
+    Python converts (4 300) and non-finite numbers (``.nan``, ``.inf``).
+    """
     try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+        data = yaml.load(text, Loader=_ConfigLoader)  # noqa: S506 - a SafeLoader subclass
+    except yaml.MarkedYAMLError as exc:
+        mark = exc.problem_mark or exc.context_mark
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        raise ValueError(f"{one_line(exc.problem or exc.context or 'malformed')}{where}") from None
     except yaml.YAMLError as exc:
-        raise ConfigError(f"not valid YAML ({exc})", path) from exc
+        raise ValueError(one_line(exc)) from None
+    except (ValueError, RecursionError) as exc:  # int("9" * 5000), a pathological nesting
+        raise ValueError(one_line(exc)) from None
+    bad = _non_finite(data)
+    if bad is not None:
+        key, value = bad
+        raise ValueError(f"{key or 'the value'} is {value!r}; numbers must be finite")
+    return data
+
+
+def _non_finite(data: Any, key: str = "") -> tuple[str, float] | None:
+    """(dotted key, value) of the first NaN or infinity in ``data``, else None."""
+    if isinstance(data, float) and not math.isfinite(data):
+        return key, data
+    if isinstance(data, dict):
+        items = data.items()
+    elif isinstance(data, list):
+        items = ((f"[{i}]", v) for i, v in enumerate(data))
+    else:
+        return None
+    for k, v in items:
+        sub = f"{key}{k}" if str(k).startswith("[") else (f"{key}.{k}" if key else str(k))
+        found = _non_finite(v, sub)
+        if found is not None:
+            return found
+    return None
+
+
+def load_yaml_mapping(path: Path) -> dict[str, Any]:
+    """A YAML file that must hold a mapping (an empty file is an empty mapping).
+
+    Raises ConfigError naming the file, in one line, when it is missing, a folder, over
+    :data:`MAX_CONFIG_BYTES`, not UTF-8, not YAML (see :func:`parse_yaml`) or not a mapping.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise ConfigError("is a folder, not a config file", path)
+    try:
+        with open(path, "rb") as f:
+            raw = f.read(MAX_CONFIG_BYTES + 1)
+    except FileNotFoundError:
+        raise ConfigError("config file is missing", path) from None
+    except OSError as exc:
+        raise ConfigError(f"cannot be read ({exc.strerror or exc})", path) from None
+    if len(raw) > MAX_CONFIG_BYTES:
+        raise ConfigError(f"is larger than {MAX_CONFIG_BYTES >> 20} MiB; not a config file", path)
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"is not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset {exc.start})", path) from None
+    try:
+        data = parse_yaml(text)
+    except ValueError as exc:
+        raise ConfigError(f"not valid YAML: {exc}", path) from None
     if data is None:
         return {}
     if not isinstance(data, dict):
@@ -83,9 +170,9 @@ def parse_set(assignment: str) -> dict[str, Any]:
     if len(parts) < 2:
         raise ConfigError(f"--set {assignment!r} must name a section and a key, e.g. decode.min_contrast=20")
     try:
-        value = yaml.safe_load(raw) if raw.strip() else ""
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"--set {assignment!r}: the value is not valid ({exc})") from exc
+        value = parse_yaml(raw) if raw.strip() else ""
+    except ValueError as exc:
+        raise ConfigError(f"--set {one_line(repr(assignment), 80)}: the value is not valid YAML ({exc})") from None
     tree: dict[str, Any] = {parts[-1]: value}
     for part in reversed(parts[:-1]):
         tree = {part: tree}
@@ -94,10 +181,15 @@ def parse_set(assignment: str) -> dict[str, Any]:
 
 def _validate(data: dict[str, Any], origin: str) -> PipelineConfig:
     try:
-        return PipelineConfig.model_validate(data)
+        config = PipelineConfig.model_validate(data)
     except ValidationError as exc:
         key, msg = validation_problem(exc)
-        raise ConfigError(f"{msg} (from {origin})", key=key) from exc
+        raise ConfigError(f"{msg} (from {origin})", key=key) from None
+    # A lax float field turns the text "nan" into NaN: no parameter may be non-finite.
+    bad = _non_finite(config.model_dump())
+    if bad is not None:
+        raise ConfigError(f"must be a finite number, got {bad[1]!r} (from {origin})", key=bad[0])
+    return config
 
 
 def resolve_config(profile: str | None = None, session_config: Path | None = None,
@@ -120,7 +212,7 @@ def resolve_config(profile: str | None = None, session_config: Path | None = Non
     if session_config is not None and session_config.is_file():
         layers.append((str(session_config), load_yaml_mapping(session_config)))
     for s in sets:
-        layers.append((f"--set {s}", parse_set(s)))
+        layers.append((f"--set {one_line(s, 80)}", parse_set(s)))
     merged: dict[str, Any] = {}
     for origin, data in layers:
         _validate(data, origin)

@@ -7,6 +7,7 @@ into a one-line message and a non-zero exit code, no traceback.
 
 from __future__ import annotations
 
+import errno
 from pathlib import Path
 
 
@@ -64,17 +65,59 @@ class StageError(P3dError):
     exit_code = 3
 
 
-def validation_problem(exc) -> tuple[str, str]:
+class DiskError(P3dError):
+    """Writing an output failed for a reason of the machine, not of the input: the disk is
+    full, the folder is read-only, a size limit (``ulimit -f``) was reached. Nothing is
+    half-written (outputs go to a temporary name first), so earlier outputs stay valid."""
+
+    exit_code = 4
+
+
+#: errno → what it means for a write, in words.
+WRITE_PROBLEMS: dict[int, str] = {
+    errno.ENOSPC: "no space left on the device",
+    errno.EDQUOT: "the disk quota is exhausted",
+    errno.EROFS: "the file system is read-only",
+    errno.EACCES: "permission denied",
+    errno.EPERM: "operation not permitted",
+    errno.EFBIG: "the file would exceed the size limit (ulimit -f)",
+}
+
+
+def write_failed(exc: OSError, path: Path | str | None = None) -> DiskError | None:
+    """The :class:`DiskError` for an ``OSError`` raised while writing ``path``; None when
+    ``exc`` is not one of :data:`WRITE_PROBLEMS` (then it is a bug, not the machine)."""
+    problem = WRITE_PROBLEMS.get(exc.errno)
+    if problem is None:
+        return None
+    return DiskError(f"cannot write: {problem}; earlier outputs are untouched", path or exc.filename)
+
+
+def one_line(text: object, limit: int = 200) -> str:
+    """``text`` as one line of at most ``limit`` characters (for messages quoting foreign text)."""
+    flat = " ".join(str(text).split())
+    return flat if len(flat) <= limit else flat[: limit - 1] + "…"
+
+
+def validation_problem(exc) -> tuple[str | None, str]:
     """(dotted key, message) of the first problem in a pydantic ``ValidationError``.
 
     One wording for every typed file (manifests, calibration, configs): a missing key,
-    an unknown key, or pydantic's own message for a wrong value.
+    an unknown key, or pydantic's own message for a wrong value followed by the value
+    found (shortened). The key is None for a problem with the whole document.
     """
     first = exc.errors()[0]
-    key = ".".join(str(p) for p in first["loc"]) or "(top level)"
+    key = ".".join(str(p) for p in first["loc"]) or None
     kind = first["type"]
     if kind == "missing":
         return key, "missing required key"
     if kind == "extra_forbidden":
         return key, "unknown key"
-    return key, first["msg"]
+    msg = "holds a non-finite number" if kind == "finite_number" else first["msg"]
+    if kind.startswith("json_"):
+        return key, one_line(msg)
+    if "input" in first and not isinstance(first["input"], (dict, list)) and kind not in ("value_error", "assertion_error"):
+        msg += f", got {one_line(repr(first['input']), 40)}"
+    if kind == "value_error" and msg.startswith("Value error, "):
+        msg = msg[len("Value error, "):]
+    return key, one_line(msg)

@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator
 
 from pipeline.errors import CalibrationError, SessionError, validation_problem
 
@@ -33,21 +33,41 @@ CALIBRATION_FORMAT = "p3d-calibration/1"
 PATTERN_SETS: dict[str, int] = {"gray10-lineshift8": 20, "gray-colrow-inv": 42}
 
 
-class _Manifest(BaseModel):
-    """Manifests keep unknown keys (other tools may add some) and ignore them."""
+#: Largest camera or projector side accepted, pixels (today's largest sensors have ~15 000).
+MAX_SIDE_PX = 100_000
+#: Largest |angle_deg| of a view: ten full turns of the table. A capture records the table's
+#: angle from its start, so a few turns are possible; more is a unit or a typing error.
+MAX_ANGLE_DEG = 3600.0
+#: Focal lengths accepted, as multiples of the image's longer side: 0.1 is a field of view
+#: of 157°, 100 one of 0.57°; anything outside is a unit mix-up, not a lens.
+FOCAL_RANGE = (0.1, 100.0)
+#: How far from orthonormal a rotation may be: |RᵀR − I| (a rounded 9-digit matrix is ~1e-9 off).
+ROTATION_TOLERANCE = 1e-6
 
-    model_config = ConfigDict(extra="allow")
+
+class _Manifest(BaseModel):
+    """Manifests keep unknown keys (other tools may add some) and ignore them; no NaN or
+    infinity in any number."""
+
+    model_config = ConfigDict(extra="allow", allow_inf_nan=False)
 
 
 class Size(_Manifest):
-    width: int = Field(gt=0)
-    height: int = Field(gt=0)
+    width: int = Field(gt=0, le=MAX_SIDE_PX)
+    height: int = Field(gt=0, le=MAX_SIDE_PX)
 
 
 class Board(_Manifest):
     type: Literal["chessboard"]
     inner_corners: tuple[int, int]
     square_mm: float = Field(gt=0)
+
+    @field_validator("inner_corners")
+    @classmethod
+    def _at_least_two(cls, value: tuple[int, int]) -> tuple[int, int]:
+        if min(value) < 2 or max(value) > 1000:
+            raise ValueError(f"a chessboard has 2 … 1000 inner corners each way, got {list(value)}")
+        return value
 
 
 class SessionManifest(_Manifest):
@@ -75,18 +95,19 @@ class SessionManifest(_Manifest):
 
 
 class ViewManifest(_Manifest):
-    """``views/NNN/view.json``."""
+    """``views/NNN/view.json``. ``angle_deg`` : the table's angle, degrees, |angle| ≤ MAX_ANGLE_DEG."""
 
-    index: int = Field(ge=0)
+    index: int = Field(ge=0, le=999)
     angle_deg: float | None = None
     captured_at: str | None = None
     complete: bool
 
     @field_validator("angle_deg")
     @classmethod
-    def _finite_angle(cls, value: float | None) -> float | None:
-        if value is not None and not math.isfinite(value):
-            raise ValueError("angle_deg must be a finite number")
+    def _sane_angle(cls, value: float | None) -> float | None:
+        if value is not None and not (math.isfinite(value) and abs(value) <= MAX_ANGLE_DEG):
+            raise ValueError(f"angle_deg must be a finite angle within ±{MAX_ANGLE_DEG:g}° "
+                             f"(ten turns of the table), got {value:.6g}")
         return value
 
 
@@ -97,26 +118,48 @@ def _finite(values: Any, what: str) -> Any:
     return values
 
 
+def _matrix_3x3(value: list[list[float]], what: str) -> np.ndarray:
+    if len(value) != 3 or any(len(row) != 3 for row in value):
+        raise ValueError(f"{what} must be a 3x3 matrix (three rows of three numbers)")
+    m = np.asarray(value, dtype=float)
+    _finite(m, what)
+    return m
+
+
 class Intrinsics(_Manifest):
     """Pinhole + Brown distortion, OpenCV conventions (pixel centres at integers).
 
-    K : (3, 3) pixels; dist : (5,) k1, k2, p1, p2, k3.
+    K : (3, 3) pixels; dist : (5,) k1, k2, p1, p2, k3. The focal lengths must lie within
+    :data:`FOCAL_RANGE` × the image's longer side and the principal point within one image
+    size of the image (a projector's is often at or beyond its edge: offset projection).
     """
 
-    width: int = Field(gt=0)
-    height: int = Field(gt=0)
+    width: int = Field(gt=0, le=MAX_SIDE_PX)
+    height: int = Field(gt=0, le=MAX_SIDE_PX)
     K: list[list[float]]
     dist: list[float] = Field(default_factory=lambda: [0.0] * 5)
 
     @field_validator("K")
     @classmethod
-    def _check_K(cls, value: list[list[float]]) -> list[list[float]]:
-        _finite(value, "K")
-        k = np.asarray(value, dtype=float)
-        if k.shape != (3, 3):
-            raise ValueError(f"K must be 3x3, got shape {k.shape}")
-        if k[0, 0] <= 0 or k[1, 1] <= 0 or abs(k[2, 2] - 1) > 1e-9 or np.any(k[2, :2] != 0) or k[1, 0] != 0:
-            raise ValueError("K must be [[fx,s,cx],[0,fy,cy],[0,0,1]] with fx, fy > 0")
+    def _check_K(cls, value: list[list[float]], info: ValidationInfo) -> list[list[float]]:
+        k = _matrix_3x3(value, "K")
+        if abs(k[2, 2] - 1) > 1e-9 or np.any(k[2, :2] != 0) or k[1, 0] != 0:
+            raise ValueError("K must be [[fx,s,cx],[0,fy,cy],[0,0,1]]")
+        width, height = info.data.get("width"), info.data.get("height")
+        if width is None or height is None:
+            return value  # their own errors are reported
+        side = max(width, height)
+        low, high = FOCAL_RANGE[0] * side, FOCAL_RANGE[1] * side
+        for name, f in (("fx", k[0, 0]), ("fy", k[1, 1])):
+            if not low <= f <= high:
+                raise ValueError(f"{name} = {f:.6g} px is not a physical focal length for a {width}x{height} "
+                                 f"image (expected {low:g} … {high:g} px)")
+        for name, c, n in (("cx", k[0, 2], width), ("cy", k[1, 2], height)):
+            if not -n <= c <= 2 * n:
+                raise ValueError(f"{name} = {c:.6g} px puts the principal point far outside the image "
+                                 f"(expected {-n} … {2 * n} px for a {width}x{height} image)")
+        if abs(k[0, 1]) > k[0, 0]:
+            raise ValueError(f"skew K[0][1] = {k[0, 1]:.6g} is larger than fx")
         return value
 
     @field_validator("dist")
@@ -141,21 +184,28 @@ class Intrinsics(_Manifest):
 
 
 class RigidPose(_Manifest):
-    """``X_p = R X_c + t``; R (3, 3), t (3,) mm."""
+    """``X_p = R X_c + t``; R (3, 3) a rotation (orthonormal, det +1), t (3,) mm."""
 
     R: list[list[float]]
     t: list[float]
 
-    @model_validator(mode="after")
-    def _check(self) -> "RigidPose":
-        _finite(self.R, "R")
-        _finite(self.t, "t")
-        r = np.asarray(self.R, dtype=float)
-        if r.shape != (3, 3) or len(self.t) != 3:
-            raise ValueError("R must be 3x3 and t must hold 3 numbers")
-        if not np.allclose(r @ r.T, np.eye(3), atol=1e-6) or np.linalg.det(r) < 0:
-            raise ValueError("R is not a rotation matrix (orthonormal, det +1)")
-        return self
+    @field_validator("R")
+    @classmethod
+    def _check_R(cls, value: list[list[float]]) -> list[list[float]]:
+        r = _matrix_3x3(value, "R")
+        err = float(np.abs(r.T @ r - np.eye(3)).max())
+        det = float(np.linalg.det(r))
+        if err > ROTATION_TOLERANCE or det < 0:
+            raise ValueError(f"R is not a rotation matrix (orthonormal, det +1): |RᵀR − I| = {err:.2g}, "
+                             f"det = {det:.6g}")
+        return value
+
+    @field_validator("t")
+    @classmethod
+    def _check_t(cls, value: list[float]) -> list[float]:
+        if len(value) != 3:
+            raise ValueError(f"t must hold 3 numbers, got {len(value)}")
+        return value
 
     @property
     def R_array(self) -> np.ndarray:
@@ -172,16 +222,20 @@ class Turntable(_Manifest):
     origin: list[float]
     axis: list[float]
 
-    @model_validator(mode="after")
-    def _check(self) -> "Turntable":
-        _finite(self.origin, "origin")
-        _finite(self.axis, "axis")
-        if len(self.origin) != 3 or len(self.axis) != 3:
-            raise ValueError("origin and axis must hold 3 numbers each")
-        n = float(np.linalg.norm(self.axis))
+    @field_validator("origin", "axis")
+    @classmethod
+    def _three(cls, value: list[float], info: ValidationInfo) -> list[float]:
+        if len(value) != 3:
+            raise ValueError(f"{info.field_name} must hold 3 numbers, got {len(value)}")
+        return value
+
+    @field_validator("axis")
+    @classmethod
+    def _unit(cls, value: list[float]) -> list[float]:
+        n = float(np.linalg.norm(value))
         if abs(n - 1.0) > 1e-3:
             raise ValueError(f"axis must be a unit vector, its length is {n:.6g}")
-        return self
+        return value
 
     @property
     def origin_array(self) -> np.ndarray:
@@ -204,22 +258,47 @@ class Calibration(_Manifest):
     turntable: Turntable | None = None
 
 
-def load_json_model(path: Path, model: type[BaseModel], error: type[SessionError] | type[CalibrationError] = SessionError):
-    """Read ``path`` as JSON and validate it as ``model``.
+#: Largest manifest read (session.json, view.json, calibration.json); they hold a few KB.
+MAX_MANIFEST_BYTES = 16 << 20
 
-    Raises ``error`` naming the file and the first offending key.
+
+def load_json_model(path: Path, model: type[BaseModel], error: type[SessionError] | type[CalibrationError] = SessionError):
+    """Read ``path`` as JSON and validate it as ``model``, strictly.
+
+    Strict JSON typing: no ``"3"`` or ``true`` for an integer, no ``"yes"`` for a bool, no
+    NaN or Infinity for a number (an integer is a valid float). Raises ``error`` naming the
+    file and the first offending key, in one line, for a missing file, a folder in its
+    place, more than :data:`MAX_MANIFEST_BYTES`, text that is not UTF-8 or not JSON
+    (nesting deeper than 200 included), and every validation problem.
     """
-    if not path.is_file():
-        raise error("file is missing", path)
+    text = read_manifest_text(path, error)
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise error(f"not valid JSON ({exc})", path) from exc
-    try:
-        return model.model_validate(data)
+        return model.model_validate_json(text, strict=True)
     except ValidationError as exc:
         key, msg = validation_problem(exc)
-        raise error(msg, path, key) from exc
+        if exc.errors()[0]["type"] == "json_invalid":
+            raise error(f"not valid JSON ({msg.removeprefix('Invalid JSON: ')})", path) from None
+        raise error(msg, path, key) from None
+
+
+def read_manifest_text(path: Path, error: type[SessionError] | type[CalibrationError] = SessionError) -> str:
+    """The UTF-8 text of a small manifest file; ``error`` naming it for anything else."""
+    path = Path(path)
+    if path.is_dir():
+        raise error("is a folder, not a file", path)
+    try:
+        with open(path, "rb") as f:
+            data = f.read(MAX_MANIFEST_BYTES + 1)
+    except FileNotFoundError:
+        raise error("file is missing", path) from None
+    except OSError as exc:
+        raise error(f"cannot be read ({exc.strerror or exc})", path) from None
+    if len(data) > MAX_MANIFEST_BYTES:
+        raise error(f"is larger than {MAX_MANIFEST_BYTES >> 20} MiB; not a manifest", path)
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise error(f"is not UTF-8 text (byte 0x{data[exc.start]:02x} at offset {exc.start})", path) from None
 
 
 def view_name(index: int) -> str:
@@ -240,7 +319,8 @@ class Session:
         self.root = Path(root)
         self._calibration_path = Path(calibration_path) if calibration_path else None
         if not self.root.is_dir():
-            raise SessionError("session folder does not exist", self.root)
+            what = "is a file, not a session folder" if self.root.exists() else "session folder does not exist"
+            raise SessionError(what, self.root)
 
     # -- paths -----------------------------------------------------------------
     @property

@@ -263,8 +263,16 @@ def _outputs_present(spec: StageSpec, session: Session, view: int | None, stamp:
 
 
 def save_resolved_config(session: Session, config: PipelineConfig) -> Path:
+    """``work/config.resolved.json``, rewritten only when it changes: a processed session on
+    read-only media still runs when everything is fresh."""
     path = session.work_dir / "config.resolved.json"
-    write_json_atomic(path, config.model_dump(mode="json"))
+    value = config.model_dump(mode="json")
+    try:
+        if json.loads(path.read_text(encoding="utf-8")) == value:
+            return path
+    except (OSError, ValueError):
+        pass
+    write_json_atomic(path, value)
     return path
 
 

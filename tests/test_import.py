@@ -148,12 +148,15 @@ W, H = 16, 12
 
 
 def _fake_capture(root: Path, kamino: Path, n_images: int = 42) -> Path:
-    """A tiny capture in the tool's layout: the real XML's numbers with a 16x12 camera."""
+    """A tiny capture in the tool's layout: the real XML's numbers with a 16x12 camera (its
+    intrinsics scaled to that size, so that they stay physical)."""
     src = cv2.FileStorage(str(kamino / "calibration_result.xml"), cv2.FILE_STORAGE_READ)
     root.mkdir()
     fs = cv2.FileStorage(str(root / "calibration_result.xml"), cv2.FILE_STORAGE_WRITE)
     fs.write("img_shape", np.array([[H], [W]], np.float64))
-    for name in ("cam_int", "cam_dist", "proj_int", "proj_dist", "roration", "translation"):
+    columns = src.getNode("img_shape").mat().ravel()[1]
+    fs.write("cam_int", np.diag([W / columns, W / columns, 1.0]) @ src.getNode("cam_int").mat())
+    for name in ("cam_dist", "proj_int", "proj_dist", "roration", "translation"):
         fs.write(name, src.getNode(name).mat())
     fs.release()
     (root / "capture_0").mkdir()

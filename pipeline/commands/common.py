@@ -7,7 +7,7 @@ from typing import Annotated, NoReturn, Optional
 
 import typer
 
-from pipeline.errors import P3dError
+from pipeline.errors import P3dError, write_failed
 
 SessionArg = Annotated[Path, typer.Argument(help="The session folder to work on.", show_default=False)]
 ProfileOpt = Annotated[Optional[str], typer.Option("--profile", "-p",
@@ -43,3 +43,8 @@ def run_stage_names(session: Path, names: list[str], profile: str | None, sets: 
         print_results(results)
     except P3dError as exc:
         fail(exc)
+    except OSError as exc:  # a write outside the cache's atomic writers (they raise DiskError)
+        disk = write_failed(exc, exc.filename or session)
+        if disk is None:
+            raise
+        fail(disk)

@@ -8,6 +8,12 @@ the first images while the others are still being read.
 
 from __future__ import annotations
 
+import contextlib
+import os
+import sys
+import tempfile
+import threading
+import zlib
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
 from pathlib import Path
 from typing import Iterator, Sequence
@@ -43,30 +49,26 @@ def select_channel(image: np.ndarray, channel: Channel, path: Path | str = "") -
 
 
 def read_image(path: Path | str, width: int, height: int, channel: Channel = "green") -> np.ndarray:
-    """Read one pattern image and check it.
+    """Read one pattern image (PNG, or TIFF) and check it.
 
     Returns (height, width) uint8 or uint16. Raises :class:`SessionError` naming the
-    file when it is missing, unreadable, not a decodable image, not 8/16-bit, or
-    not ``width`` × ``height`` pixels.
+    file, in one line, when it is missing, unreadable, not a PNG or TIFF, declares
+    another size than ``width`` × ``height`` (checked in the header, before anything is
+    allocated, so a forged size costs nothing), is truncated or damaged, or is not
+    8/16-bit. What libpng or libtiff would print about a damaged file is swallowed
+    (:func:`native_stderr_quiet`): our message is the only one.
     """
     path = Path(path)
-    # The common case straight from the file (no copy of its bytes first); anything
-    # that fails is read again below to say what is wrong.
-    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED) if path.is_file() else None  # (OpenCV warns on a missing file)
-    if image is not None and image.dtype in (np.uint8, np.uint16) and image.shape[:2] == (height, width):
-        return select_channel(image, channel, path)
-    try:
-        data = np.fromfile(path, dtype=np.uint8)
-    except FileNotFoundError:
-        raise SessionError("image is missing", path) from None
-    except OSError as exc:
-        raise SessionError(f"cannot read image: {exc.strerror or exc}", path) from None
-    try:
-        image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
-    except cv2.error as exc:
-        raise SessionError(f"cannot decode image ({exc.err or 'corrupt data'})", path) from None
+    data = _read_bytes(path)
+    kind = _check_header(data, path, width, height)
+    with native_stderr_quiet():
+        try:
+            image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+        except cv2.error:
+            image = None
     if image is None:
-        raise SessionError("cannot decode image: the file is empty, truncated or not an image", path)
+        problem = png_damage(data) if kind == "png" else None
+        raise SessionError(f"cannot decode image: {problem or 'the compressed pixel data is damaged'}", path)
     if image.dtype not in (np.uint8, np.uint16):
         raise SessionError(f"image samples are {image.dtype}; expected 8-bit or 16-bit", path)
     found_h, found_w = image.shape[:2]
@@ -76,6 +78,141 @@ def read_image(path: Path | str, width: int, height: int, channel: Channel = "gr
             path,
         )
     return select_channel(image, channel, path)
+
+
+def _read_bytes(path: Path) -> np.ndarray:
+    """The file's bytes, (n,) uint8; SessionError for a missing, unreadable or empty file."""
+    if path.is_dir():
+        raise SessionError("is a folder, not an image", path)
+    try:
+        data = np.fromfile(path, dtype=np.uint8)
+    except FileNotFoundError:
+        raise SessionError("image is missing", path) from None
+    except OSError as exc:
+        raise SessionError(f"cannot read image: {exc.strerror or exc}", path) from None
+    if not data.size:
+        raise SessionError("cannot decode image: the file is empty", path)
+    return data
+
+
+def _check_header(data: np.ndarray, path: Path, width: int, height: int) -> str:
+    """``"png"`` or ``"tiff"`` after checking the size the header declares (and, for a PNG,
+    that its chunks are whole); SessionError otherwise."""
+    head = data[:64].tobytes()
+    if head.startswith(_PNG_SIGNATURE):
+        if len(head) < 33 or head[12:16] != b"IHDR":
+            raise SessionError("cannot decode image: the PNG header is truncated or damaged", path)
+        w, h = int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+        kind = "png"
+    elif head[:4] in (b"II*\0", b"MM\0*"):
+        w, h = _tiff_size(data, path)
+        kind = "tiff"
+    else:
+        raise SessionError("is not a PNG image (nor a TIFF): bad signature", path)
+    if (w, h) != (width, height):
+        raise SessionError(f"image is {w}×{h} pixels; expected {width}×{height} (the camera size in session.json)",
+                           path)
+    if kind == "png":
+        problem = png_damage(data, check_crc=False)
+        if problem:
+            raise SessionError(f"cannot decode image: {problem}", path)
+    return kind
+
+
+def png_damage(data: np.ndarray | bytes, check_crc: bool = True) -> str | None:
+    """What is structurally wrong with a PNG's bytes (a chunk running past the end of the
+    file, a missing IEND, a failed CRC when ``check_crc``), or None if nothing is.
+
+    Only the 8-byte chunk headers are visited unless ``check_crc`` (then every chunk is
+    checksummed: about a millisecond a megabyte).
+    """
+    buf = memoryview(np.asarray(data, dtype=np.uint8).reshape(-1)) if not isinstance(data, bytes) else memoryview(data)
+    n, pos = len(buf), len(_PNG_SIGNATURE)
+    while True:
+        if pos + 12 > n:
+            return f"the PNG is truncated (it ends at byte {n} without an IEND chunk)"
+        length = int.from_bytes(buf[pos:pos + 4], "big")
+        kind = bytes(buf[pos + 4:pos + 8])
+        if length > 0x7FFFFFFF or pos + 12 + length > n:
+            name = kind.decode("latin-1") if kind.isalpha() else repr(kind)
+            return (f"the PNG is truncated or damaged (chunk {name} at byte {pos} declares {length} bytes, "
+                    f"the file ends at byte {n})")
+        if check_crc:
+            crc = int.from_bytes(buf[pos + 8 + length:pos + 12 + length], "big")
+            if zlib.crc32(buf[pos + 4:pos + 8 + length]) != crc:
+                name = kind.decode("latin-1") if kind.isalpha() else repr(kind)
+                return f"the PNG is damaged (chunk {name} at byte {pos} fails its CRC check)"
+        pos += 12 + length
+        if kind == b"IEND":
+            return None
+
+
+def _tiff_size(data: np.ndarray, path: Path) -> tuple[int, int]:
+    """(width, height) from a classic TIFF's first image directory; SessionError if it has none."""
+    buf = data.tobytes() if data.size <= 1 << 16 else data[:1 << 16].tobytes()
+    order = "little" if buf[:2] == b"II" else "big"
+    bad = SessionError("cannot decode image: the TIFF header is truncated or damaged", path)
+    if len(buf) < 8:
+        raise bad
+    ifd = int.from_bytes(buf[4:8], order)
+    if ifd + 2 > data.size:
+        raise bad
+    block = data[ifd:ifd + 2 + 12 * 4096].tobytes()
+    count = int.from_bytes(block[:2], order)
+    size: dict[int, int] = {}
+    for i in range(min(count, (len(block) - 2) // 12)):
+        entry = block[2 + 12 * i:14 + 12 * i]
+        tag, kind = int.from_bytes(entry[:2], order), int.from_bytes(entry[2:4], order)
+        if tag in (256, 257) and kind in (3, 4):
+            size[tag] = int.from_bytes(entry[8:10] if kind == 3 else entry[8:12], order)
+    if 256 not in size or 257 not in size:
+        raise bad
+    return size[256], size[257]
+
+
+_QUIET_LOCK = threading.Lock()
+_QUIET = {"depth": 0, "saved": -1, "file": None}
+#: Lines the image libraries print on their own; anything else captured is passed on.
+_NATIVE_NOISE = (b"libpng ", b"libpng:", b"TIFF", b"[ WARN:", b"[ERROR:", b"Warning, ", b"Error, ")
+
+
+@contextlib.contextmanager
+def native_stderr_quiet() -> Iterator[None]:
+    """Swallow what C libraries (libpng, libtiff, OpenCV's logger) print to file descriptor 2.
+
+    They print before we can raise (``libpng error: IHDR: CRC error``), so a user would see
+    two messages for one problem. While any thread is inside, fd 2 points to a temporary
+    file; when the last one leaves it is restored and whatever was captured that is not
+    such library noise is written out after all.
+    """
+    with _QUIET_LOCK:
+        if _QUIET["depth"] == 0:
+            try:
+                sys.stderr.flush()
+            except (AttributeError, ValueError):
+                pass
+            if _QUIET["file"] is None:  # one file for the process: creating one per image costs
+                _QUIET["file"] = tempfile.TemporaryFile()
+            capture = _QUIET["file"]
+            capture.seek(0)
+            capture.truncate()
+            _QUIET["saved"] = os.dup(2)
+            os.dup2(capture.fileno(), 2)
+        _QUIET["depth"] += 1
+    try:
+        yield
+    finally:
+        with _QUIET_LOCK:
+            _QUIET["depth"] -= 1
+            if _QUIET["depth"] == 0:
+                saved, capture = _QUIET["saved"], _QUIET["file"]
+                os.dup2(saved, 2)
+                os.close(saved)
+                capture.seek(0)
+                kept = [line for line in capture.read().splitlines(keepends=True)
+                        if not line.lstrip().startswith(_NATIVE_NOISE)]
+                if kept:
+                    os.write(2, b"".join(kept))
 
 
 def iter_view_images(

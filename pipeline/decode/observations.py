@@ -12,10 +12,14 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.cache import load_npz, write_npz_atomic
+from pipeline.cache import load_npz, require_arrays, write_npz_atomic
 from pipeline.errors import StageError
 
 FORMAT = "p3d-observations/1"
+#: What :meth:`Observations.save` stores: name → (dtype kinds, ndim), checked on load.
+_SCHEMA = {"x": ("f", 1), "y": ("f", 1), "column": ("iu", 1), "quality": ("f", 1), "white": ("f", 1),
+           "image_shape": ("iu", 1), "rejected_reasons": ("U", 1), "rejected_counts": ("iu", 1),
+           "valid_pixels": ("iu", 0), "column_preview": ("iu", 2), "preview_step": ("iu", 0)}
 
 
 @dataclass
@@ -74,12 +78,14 @@ class Observations:
     def load(cls, path: Path | str) -> "Observations":
         """Read a file written by :meth:`save`; raises StageError if it is not one."""
         path = Path(path)
-        try:
-            data = load_npz(path)
-        except (OSError, ValueError) as exc:
-            raise StageError(f"cannot read observations: {exc}", path) from None
-        if data.get("format", np.array("")).item() != FORMAT:
+        data = load_npz(path)  # StageError naming the file for a damaged archive
+        if "format" not in data or data["format"].shape != () or data["format"].item() != FORMAT:
             raise StageError(f"not a {FORMAT} file", path)
+        require_arrays(data, _SCHEMA, path, same_length=("x", "y", "column", "quality", "white"),
+                       finite=("x", "y", "quality", "white"))
+        if len(data["rejected_reasons"]) != len(data["rejected_counts"]) or data["image_shape"].shape != (2,) \
+                or np.any(data["image_shape"] <= 0) or int(data["preview_step"]) <= 0:
+            raise StageError("holds inconsistent metadata (image shape, preview step or rejection counts)", path)
         reasons = [str(r) for r in data["rejected_reasons"]]
         return cls(
             x=data["x"],

@@ -21,7 +21,7 @@ from typing import BinaryIO, Iterable, Mapping
 import numpy as np
 
 from pipeline.cache import atomic_path
-from pipeline.errors import SessionError
+from pipeline.errors import SessionError, one_line
 
 #: PLY scalar type names (both spellings) to numpy type codes, without byte order.
 PLY_TYPES: dict[str, str] = {
@@ -202,20 +202,51 @@ def read_ply(path: Path | str) -> dict[str, np.ndarray]:
     - every other vertex property under its own name (``red``, ``quality``, …), and the
       scalar properties of other elements as ``"<element>.<property>"``.
 
-    Raises :class:`PlyError` naming the file if it is missing, malformed or truncated.
+    Raises :class:`PlyError` naming the file if it is missing, malformed, truncated, longer
+    than its header declares, or holds values no PLY of points may hold: a non-finite
+    coordinate or normal, a face index outside the vertices, a face of fewer than three.
+    The header's counts are checked against the file's size before anything is allocated,
+    so a forged count costs nothing.
     """
     path = Path(path)
+    if path.is_dir():
+        raise PlyError("is a folder, not a PLY file", path)
     try:
         with open(path, "rb") as f:
             header = _read_header(f, path)
+            body = os.fstat(f.fileno()).st_size - header.data_offset
+            _check_declared_size(header, body, path)
             f.seek(header.data_offset)
             if header.format == "ascii":
                 raw = _read_ascii_body(f, header, path)
             else:
                 raw = _read_binary_body(f, header, FORMATS[header.format], path)
+                _check_nothing_follows(f, path)
     except OSError as exc:
-        raise PlyError(f"cannot be read ({exc.strerror or exc})", path) from exc
+        raise PlyError(f"cannot be read ({exc.strerror or exc})", path) from None
     return _assemble(raw, path)
+
+
+def _check_declared_size(header: PlyHeader, body: int, path: Path) -> None:
+    """The smallest body the header's counts need must fit in the ``body`` bytes there are."""
+    need = 0
+    for el in header.elements:
+        if header.format == "ascii":  # a value and its separator take at least two bytes
+            per_record = 2 * len(el.properties)
+        else:
+            per_record = sum(np.dtype(p.count_dtype or p.dtype).itemsize for p in el.properties)
+        need += el.count * per_record
+        if need > body + (1 if header.format == "ascii" else 0):
+            raise PlyError(f"truncated or forged: element {el.name!r} declares {el.count} records, which need "
+                           f"at least {need} bytes; the body holds {body}", path)
+
+
+def _check_nothing_follows(f: BinaryIO, path: Path) -> None:
+    """After the last element of a binary body only line breaks or spaces may follow."""
+    rest = f.read(4097)
+    if rest.strip(b" \r\n\t\0"):
+        raise PlyError(f"{'more than 4096' if len(rest) > 4096 else len(rest)} bytes follow the last element "
+                       "(a count in the header is wrong, or the file is damaged)", path)
 
 
 def read_ply_header(path: Path | str) -> PlyHeader:
@@ -392,7 +423,7 @@ def _read_ascii_body(f: BinaryIO, header: PlyHeader, path: Path) -> dict[str, di
     try:
         values = np.array(tokens, dtype=np.float64)
     except ValueError as exc:
-        raise PlyError(f"malformed ASCII PLY body ({exc})", path) from exc
+        raise PlyError(f"malformed ASCII PLY body ({one_line(exc, 80)})", path) from None
     out: dict[str, dict] = {}
     pos = 0
     for el in header.elements:
@@ -410,6 +441,9 @@ def _read_ascii_body(f: BinaryIO, header: PlyHeader, path: Path) -> dict[str, di
                 if isinstance(exc, PlyError):
                     raise
                 raise PlyError(f"malformed list in element {el.name!r} ({exc})", path) from exc
+    if pos != values.size:
+        raise PlyError(f"{values.size - pos} values follow the last element (a count in the header is wrong, "
+                       "or the file is damaged)", path)
     return out
 
 
@@ -421,7 +455,7 @@ def _ascii_lists(values: np.ndarray, pos: int, el: PlyElement, path: Path):
     for p in el.properties:
         if q >= values.size:
             break
-        k = max(int(values[q]), 0) if p.count_dtype is not None else 0
+        k = int(min(max(values[q], 0), values.size)) if p.count_dtype is not None and np.isfinite(values[q]) else 0
         widths.append(1 + k if p.count_dtype is not None else 1)
         q += widths[-1]
     stride = sum(widths)
@@ -444,9 +478,10 @@ def _ascii_lists(values: np.ndarray, pos: int, el: PlyElement, path: Path):
                 cols[p.name].append(values[pos])
                 pos += 1
             else:
-                k = int(values[pos])
-                if k < 0 or pos + 1 + k > values.size:
+                k = values[pos]
+                if not (0 <= k <= values.size - pos - 1) or k != int(k):
                     raise PlyError(f"truncated inside element {el.name!r}", path)
+                k = int(k)
                 cols[p.name].append(values[pos + 1:pos + 1 + k].astype(p.dtype))
                 pos += 1 + k
     return {p.name: (np.array(cols[p.name], dtype=p.dtype) if p.count_dtype is None else cols[p.name])
@@ -461,8 +496,14 @@ def _assemble(raw: dict[str, dict], path: Path) -> dict[str, np.ndarray]:
         if not {"x", "y", "z"} <= vertex.keys():
             raise PlyError("the vertex element lacks x, y or z", path)
         out["points"] = np.column_stack([vertex[k] for k in "xyz"]).astype(np.float64)
+        if not np.all(np.isfinite(out["points"])):
+            bad = int(np.flatnonzero(~np.isfinite(out["points"]).all(axis=1))[0])
+            raise PlyError(f"vertex {bad} has a non-finite coordinate (the file is damaged)", path)
         if {"nx", "ny", "nz"} <= vertex.keys():
             out["normals"] = _native(np.column_stack([vertex[k] for k in ("nx", "ny", "nz")]))
+            if out["normals"].dtype.kind == "f" and not np.all(np.isfinite(out["normals"])):
+                bad = int(np.flatnonzero(~np.isfinite(out["normals"]).all(axis=1))[0])
+                raise PlyError(f"vertex {bad} has a non-finite normal (the file is damaged)", path)
         grey = next((g for g in GREY_NAMES if g in vertex), None)
         if grey is not None:
             out["grey"] = _native(vertex[grey])
@@ -472,7 +513,12 @@ def _assemble(raw: dict[str, dict], path: Path) -> dict[str, np.ndarray]:
     face = raw.get("face", {})
     key = next((k for k in ("vertex_indices", "vertex_index") if k in face), None)
     if key is not None:
-        out["faces"] = _faces_array(face[key])
+        out["faces"] = _faces_array(face[key], path)
+        n = len(out.get("points", ()))
+        faces = out["faces"]
+        if faces.size and (faces.min() < 0 or faces.max() >= n):
+            raise PlyError(f"a face refers to vertex {int(faces.max() if faces.max() >= n else faces.min())}, "
+                           f"but there are {n} vertices (0 … {n - 1})", path)
     for el, props in raw.items():
         if el in ("vertex", "face"):
             continue
@@ -482,14 +528,30 @@ def _assemble(raw: dict[str, dict], path: Path) -> dict[str, np.ndarray]:
     return out
 
 
-def _faces_array(lists) -> np.ndarray:
-    """(m, k) int64 faces; lists of mixed lengths become triangle fans."""
+def _faces_array(lists, path: Path) -> np.ndarray:
+    """(m, k) int64 faces; lists of mixed lengths become triangle fans. Non-integer or
+    non-finite indices and faces of fewer than three vertices are a PlyError."""
     if isinstance(lists, np.ndarray):
+        if lists.ndim == 2 and 0 < lists.shape[1] < 3:
+            raise PlyError(f"faces have {lists.shape[1]} vertices; a face needs at least 3", path)
+        _integral(lists, path)
         return lists.astype(np.int64).reshape(len(lists), -1)
     if not lists:
         return np.zeros((0, 3), dtype=np.int64)
+    short = next((i for i, f in enumerate(lists) if len(f) < 3), None)
+    if short is not None:
+        raise PlyError(f"face {short} has {len(lists[short])} vertices; a face needs at least 3", path)
+    for f in lists:
+        _integral(f, path)
     tris = [np.stack([np.full(len(f) - 2, f[0]), f[1:-1], f[2:]], axis=1) for f in lists if len(f) >= 3]
     return np.concatenate(tris).astype(np.int64) if tris else np.zeros((0, 3), dtype=np.int64)
+
+
+def _integral(indices: np.ndarray, path: Path) -> None:
+    if indices.dtype.kind == "f" and indices.size and not (np.all(np.isfinite(indices))
+                                                           and np.all(indices == np.round(indices))
+                                                           and np.abs(indices).max() < 2**62):
+        raise PlyError("a face index is not an integer (the file is damaged)", path)
 
 
 def _native(a: np.ndarray) -> np.ndarray:

@@ -160,7 +160,7 @@ def read_calibration_xml(path: Path, projector_size: tuple[int, int], projector_
         return Calibration.model_validate(data)
     except ValidationError as exc:
         key, msg = validation_problem(exc)
-        raise CalibrationError(f"converted calibration is invalid at {key}: {msg}", path) from None
+        raise CalibrationError(f"converted calibration is invalid at {key or 'its top level'}: {msg}", path) from None
 
 
 def _matrix(storage, name: str, path: Path, shape: tuple[int, int]) -> np.ndarray:
