@@ -79,8 +79,8 @@ class _ConfigLoader(yaml.SafeLoader):
 def parse_yaml(text: str) -> Any:
     """YAML text → Python data; ValueError with a one-line reason for anything wrong.
 
-    Rejects aliases, nesting beyond :data:`MAX_CONFIG_DEPTH`, integers of more digits than
-    Python converts (4 300) and non-finite numbers (``.nan``, ``.inf``).
+    Rejects aliases, nesting beyond :data:`MAX_CONFIG_DEPTH` and integers of more digits
+    than Python converts (4 300); :func:`_non_finite` finds NaN and infinities after.
     """
     try:
         data = yaml.load(text, Loader=_ConfigLoader)  # noqa: S506 - a SafeLoader subclass
@@ -92,10 +92,6 @@ def parse_yaml(text: str) -> Any:
         raise ValueError(one_line(exc)) from None
     except (ValueError, RecursionError) as exc:  # int("9" * 5000), a pathological nesting
         raise ValueError(one_line(exc)) from None
-    bad = _non_finite(data)
-    if bad is not None:
-        key, value = bad
-        raise ValueError(f"{key or 'the value'} is {value!r}; numbers must be finite")
     return data
 
 
@@ -143,6 +139,9 @@ def load_yaml_mapping(path: Path) -> dict[str, Any]:
         data = parse_yaml(text)
     except ValueError as exc:
         raise ConfigError(f"not valid YAML: {exc}", path) from None
+    bad = _non_finite(data)
+    if bad is not None:
+        raise ConfigError(f"must be a finite number, got {bad[1]!r}", path, bad[0] or None)
     if data is None:
         return {}
     if not isinstance(data, dict):
@@ -173,6 +172,11 @@ def parse_set(assignment: str) -> dict[str, Any]:
         value = parse_yaml(raw) if raw.strip() else ""
     except ValueError as exc:
         raise ConfigError(f"--set {one_line(repr(assignment), 80)}: the value is not valid YAML ({exc})") from None
+    # "nan" and "inf" are strings to YAML, which a float field would take as numbers.
+    text = value.strip().lower().lstrip("+-.") if isinstance(value, str) else ""
+    if _non_finite(value) is not None or text in ("nan", "inf", "infinity"):
+        raise ConfigError(f"must be a finite number, got {raw.strip()!r} (from --set {one_line(assignment, 80)})",
+                          key=".".join(parts))
     tree: dict[str, Any] = {parts[-1]: value}
     for part in reversed(parts[:-1]):
         tree = {part: tree}

@@ -8,6 +8,7 @@ into a one-line message and a non-zero exit code, no traceback.
 from __future__ import annotations
 
 import errno
+import re
 from pathlib import Path
 
 
@@ -90,7 +91,14 @@ def write_failed(exc: OSError, path: Path | str | None = None) -> DiskError | No
     problem = WRITE_PROBLEMS.get(exc.errno)
     if problem is None:
         return None
-    return DiskError(f"cannot write: {problem}; earlier outputs are untouched", path or exc.filename)
+    target = path or exc.filename
+    if target is not None:  # name the file the user knows, not its temporary sibling (cache.temporary_name)
+        target = Path(target)
+        target = target.with_name(_TEMPORARY.sub("", target.name))
+    return DiskError(f"cannot write: {problem}; earlier outputs are untouched", target)
+
+
+_TEMPORARY = re.compile(r"\.tmp-[0-9a-f]{8}")
 
 
 def one_line(text: object, limit: int = 200) -> str:

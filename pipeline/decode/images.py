@@ -321,3 +321,29 @@ def check_png_header(path: Path | str, width: int, height: int) -> None:
         raise SessionError(f"image is {w}×{h} pixels; expected {width}×{height} (the camera size in session.json)", path)
     if depth not in (8, 16) or colour not in (0, 2, 4, 6):
         raise SessionError(f"PNG is {depth}-bit with colour type {colour}; expected 8- or 16-bit grey or RGB", path)
+    problem = _png_chunks_damage(path)
+    if problem:
+        raise SessionError(f"cannot decode image: {problem}", path)
+
+
+def _png_chunks_damage(path: Path) -> str | None:
+    """:func:`png_damage` without CRCs, reading only the chunk headers (a seek and 8 bytes each)."""
+    try:
+        with open(path, "rb") as f:
+            n = os.fstat(f.fileno()).st_size
+            pos = len(_PNG_SIGNATURE)
+            while True:
+                f.seek(pos)
+                head = f.read(8)
+                if len(head) < 8 or pos + 12 > n:
+                    return f"the PNG is truncated (it ends at byte {n} without an IEND chunk)"
+                length, kind = int.from_bytes(head[:4], "big"), head[4:]
+                if length > 0x7FFFFFFF or pos + 12 + length > n:
+                    name = kind.decode("latin-1") if kind.isalpha() else repr(kind)
+                    return (f"the PNG is truncated or damaged (chunk {name} at byte {pos} declares {length} bytes, "
+                            f"the file ends at byte {n})")
+                pos += 12 + length
+                if kind == b"IEND":
+                    return None
+    except OSError as exc:
+        return f"cannot be read ({exc.strerror or exc})"

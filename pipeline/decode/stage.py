@@ -6,7 +6,7 @@ from typing import Any
 
 from pipeline.decode import decode_view_files
 from pipeline.decode.images import check_png_header
-from pipeline.errors import SessionError
+from pipeline.errors import SessionError, StageError
 from pipeline.session import Session
 from pipeline.stages import StageContext, StageSpec, register
 
@@ -41,6 +41,10 @@ def work(ctx: StageContext) -> dict[str, Any]:
     # Decoding overlaps reading: each image is worked on as it arrives.
     obs = decode_view_files(session.image_paths(view), manifest.camera.width, manifest.camera.height,
                             ctx.params, projector_width=manifest.projector.width)
+    if obs.valid_pixels == 0:  # an all-black or saturated view: a capture fault, not an empty scene
+        raise StageError("no pixel of the view has contrast: the white image is nowhere brighter than the black "
+                         f"one by decode.min_contrast ({ctx.params.min_contrast:g} grey levels); check the "
+                         "projector and the exposure", session.image_path(view, 0))
     obs.save(ctx.output("observations"))
     return {"observations": int(len(obs.x)), "rejected": {k: int(v) for k, v in obs.rejected.items()}}
 
