@@ -10,9 +10,11 @@ from __future__ import annotations
 
 import math
 import os
+import re
 from pathlib import Path
 from typing import Any, Literal
 
+import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
@@ -82,6 +84,7 @@ def parse_yaml(text: str) -> Any:
     Rejects aliases, nesting beyond :data:`MAX_CONFIG_DEPTH` and integers of more digits
     than Python converts (4 300); :func:`_non_finite` finds NaN and infinities after.
     """
+    _check_flow_depth(text)
     try:
         data = yaml.load(text, Loader=_ConfigLoader)  # noqa: S506 - a SafeLoader subclass
     except yaml.MarkedYAMLError as exc:
@@ -93,6 +96,27 @@ def parse_yaml(text: str) -> Any:
     except (ValueError, RecursionError) as exc:  # int("9" * 5000), a pathological nesting
         raise ValueError(one_line(exc)) from None
     return data
+
+
+_QUOTED_OR_COMMENT = re.compile(r'"(?:[^"\\\n]|\\.)*"|\'(?:[^\'\n]|\'\')*\'|#[^\n]*')
+
+
+def _check_flow_depth(text: str) -> None:
+    """ValueError when ``[``/``{`` nest deeper than :data:`MAX_CONFIG_DEPTH` (outside quotes and
+    comments). PyYAML's scanner is quadratic in that depth (5 000 brackets take seconds, a
+    megabyte of them hours), so this linear count runs before it."""
+    if text.count("[") + text.count("{") <= MAX_CONFIG_DEPTH:
+        return
+    bare = _QUOTED_OR_COMMENT.sub(lambda m: " " * len(m.group()), text)
+    codes = np.frombuffer(bare.encode("utf-32-le"), dtype=np.uint32)
+    step = np.isin(codes, (ord("["), ord("{"))).astype(np.int64) - np.isin(codes, (ord("]"), ord("}")))
+    depth = np.cumsum(step)
+    deep = np.flatnonzero(depth > MAX_CONFIG_DEPTH)
+    if deep.size:
+        at = int(deep[0])
+        line = text.count("\n", 0, at)
+        column = at - (text.rfind("\n", 0, at) + 1)
+        raise ValueError(f"nested deeper than {MAX_CONFIG_DEPTH} levels at line {line + 1}, column {column + 1}")
 
 
 def _non_finite(data: Any, key: str = "") -> tuple[str, float] | None:

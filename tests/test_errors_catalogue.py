@@ -376,7 +376,7 @@ CASES: list[Case] = [
          "decode.min_contrast: Input should be a valid number, unable to parse string as a number, got 'high' "
          "(from SESSION/config.yaml)", 2, write_text("config.yaml", "decode:\n  min_contrast: high\n")),
     Case("config-nested", "Config", "nested 5,000 deep", ("decode", *S),
-         "SESSION/config.yaml: not valid YAML: nested deeper than 32 levels at line 1, column 40", 2,
+         "SESSION/config.yaml: not valid YAML: nested deeper than 32 levels at line 1, column 41", 2,
          write_text("config.yaml", "decode: " + DEEP + "\n")),
     Case("config-huge-int", "Config", "an integer of 5,000 digits", ("decode", *S),
          "SESSION/config.yaml: not valid YAML: Exceeds the limit (4300 digits) for integer string conversion: value "

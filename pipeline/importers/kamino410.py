@@ -37,6 +37,7 @@ from pydantic import ValidationError
 
 from pipeline.cache import write_json_atomic
 from pipeline.calibrate.colrow import N_IMAGES, PATTERN_SET
+from pipeline.decode.images import png_header, read_image
 from pipeline.errors import CalibrationError, ConfigError, SessionError, validation_problem
 from pipeline.importers.staging import staged_folder
 from pipeline.session import (CALIBRATION_FORMAT, SESSION_FORMAT, Calibration, Session, SessionManifest,
@@ -164,12 +165,28 @@ def read_calibration_xml(path: Path, projector_size: tuple[int, int], projector_
 
 
 def _matrix(storage, name: str, path: Path, shape: tuple[int, int]) -> np.ndarray:
+    """The ``shape`` matrix ``name`` of the file. Its declared rows and columns are checked
+    against ``shape`` and its data's length before OpenCV builds it (a forged size would
+    make OpenCV allocate what it says)."""
     node = storage.getNode(name)
-    value = None if node.empty() else node.mat()
+    if node.empty() or not node.isMap():
+        raise CalibrationError("missing matrix", path, name)
+    rows, cols, data = node.getNode("rows"), node.getNode("cols"), node.getNode("data")
+    if not (rows.isInt() and cols.isInt() and data.isSeq()):
+        raise CalibrationError("is not an OpenCV matrix (rows, cols, data)", path, name)
+    found = (int(rows.real()), int(cols.real()))
+    if found[0] * found[1] != shape[0] * shape[1]:
+        raise CalibrationError(f"matrix is {found[0]}x{found[1]}; expected {shape[0]}x{shape[1]}", path, name)
+    if data.size() != shape[0] * shape[1]:
+        raise CalibrationError(f"matrix holds {data.size()} numbers; expected {shape[0] * shape[1]}", path, name)
+    try:
+        value = node.mat()
+    except cv2.error as exc:
+        raise CalibrationError(f"is not a readable matrix ({_first_line(exc)})", path, name) from None
     if value is None:
         raise CalibrationError("missing matrix", path, name)
     value = np.asarray(value, dtype=np.float64)
-    if value.shape != shape and value.size != shape[0] * shape[1]:
+    if value.size != shape[0] * shape[1]:
         raise CalibrationError(f"matrix is {value.shape[0]}x{value.shape[1]}; expected {shape[0]}x{shape[1]}",
                                path, name)
     if not np.all(np.isfinite(value)):
@@ -203,24 +220,20 @@ def _check_capture(capture: Path, width: int, height: int) -> None:
 
 
 def _check_image(path: Path, width: int, height: int) -> None:
-    """A whole decode, not just the header: damage deep in a file shows only then."""
+    """A whole decode, not just the header: damage deep in a file shows only then. The size
+    the header declares is checked first, so a forged one allocates nothing."""
     try:
-        data = np.fromfile(path, dtype=np.uint8)
+        with open(path, "rb") as f:
+            head = f.read(8)
     except OSError as exc:
         raise SessionError(f"cannot read image: {exc.strerror or exc}", path) from None
-    if not bytes(data[:8]) == b"\x89PNG\r\n\x1a\n":
+    if head != b"\x89PNG\r\n\x1a\n":
         raise SessionError("is not a PNG image (bad signature)", path)
-    try:
-        image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
-    except cv2.error:
-        image = None
-    if image is None:
-        raise SessionError("cannot decode image: the PNG is truncated or damaged", path)
-    if image.dtype not in (np.uint8, np.uint16):
-        raise SessionError(f"image samples are {image.dtype}; expected 8-bit or 16-bit", path)
-    if image.shape[:2] != (height, width):
-        raise SessionError(f"image is {image.shape[1]}x{image.shape[0]} pixels; {CALIBRATION_FILE}'s img_shape "
-                           f"says the camera is {width}x{height}", path)
+    w, h, _, _ = png_header(path)
+    if (w, h) != (width, height):
+        raise SessionError(f"image is {w}x{h} pixels; {CALIBRATION_FILE}'s img_shape says the camera is "
+                           f"{width}x{height}", path)
+    read_image(path, width, height)  # SessionError naming the file for a truncated or damaged PNG
 
 
 def _first_line(exc: Exception) -> str:
