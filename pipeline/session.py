@@ -193,9 +193,10 @@ class RigidPose(_Manifest):
     @classmethod
     def _check_R(cls, value: list[list[float]]) -> list[list[float]]:
         r = _matrix_3x3(value, "R")
-        err = float(np.abs(r.T @ r - np.eye(3)).max())
-        det = float(np.linalg.det(r))
-        if err > ROTATION_TOLERANCE or det < 0:
+        with np.errstate(over="ignore", invalid="ignore"):  # a huge entry: err is inf, rejected below
+            err = float(np.abs(r.T @ r - np.eye(3)).max())
+            det = float(np.linalg.det(r))
+        if not (err <= ROTATION_TOLERANCE and det > 0):
             raise ValueError(f"R is not a rotation matrix (orthonormal, det +1): |RᵀR − I| = {err:.2g}, "
                              f"det = {det:.6g}")
         return value
@@ -232,8 +233,9 @@ class Turntable(_Manifest):
     @field_validator("axis")
     @classmethod
     def _unit(cls, value: list[float]) -> list[float]:
-        n = float(np.linalg.norm(value))
-        if abs(n - 1.0) > 1e-3:
+        with np.errstate(over="ignore"):
+            n = float(np.linalg.norm(value))
+        if not abs(n - 1.0) <= 1e-3:
             raise ValueError(f"axis must be a unit vector, its length is {n:.6g}")
         return value
 

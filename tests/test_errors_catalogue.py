@@ -642,6 +642,43 @@ def test_case(case: Case, bases, tmp_path, capfd):
             assert not (root / "out").exists() and not (root.parent / "out").exists()
 
 
+def _stamps_vouch_for_their_outputs(root: Path) -> None:
+    """Every stamp names outputs that exist with the size it recorded; no temporary is left."""
+    for stamp_path in (root / "work").rglob("*.stamp.json"):
+        stamp = json.loads(stamp_path.read_text())
+        for rel, size in stamp["output_sizes"].items():
+            assert (root / rel).stat().st_size == size, (stamp_path, rel)
+    leftovers = [p for p in root.rglob("*") if ".tmp-" in p.name]
+    assert not leftovers, leftovers
+
+
+@pytest.mark.skipif(not can_mount(), reason="a full disk needs a tmpfs, and mounting one needs root")
+def test_a_full_disk_at_any_fill_level_is_one_clear_line(bases, tmp_path, capfd):
+    """decode --force with 0 bytes … 1.5 outputs' worth of space free: each run succeeds or
+    stops with the one-line DiskError; either way every stamp still vouches for its outputs."""
+    npz = bases["processed"] / "work" / "decode" / "view-000.npz"
+    size = npz.stat().st_size
+    codes = []
+    for level, free in enumerate((0, 4096, size // 2, size + 8192, 3 * size // 2, 3 * size)):
+        with tmpfs(tmp_path / f"mnt{level}", 4 * sum(p.stat().st_size for p in bases["processed"].rglob("*")
+                                                    if p.is_file()) // 1024 + 1024) as where:
+            root = where / "s"
+            shutil.copytree(bases["processed"], root)
+            fill(where)
+            os.truncate(where / "filler", max(0, (where / "filler").stat().st_size - free))
+            code, err, exc = invoke(["decode", str(root), "--force"], capfd)
+            assert exc is None or isinstance(exc, SystemExit), f"free {free}: uncaught {exc!r}"
+            lines = [line for line in err.splitlines() if not line.startswith("decode view")]
+            if code == 0:
+                assert not lines, err
+            else:
+                assert code == 4 and len(lines) == 1 and "no space left on the device" in lines[0], err
+                assert lines[0].startswith(f"error: {root}/work/"), err
+            _stamps_vouch_for_their_outputs(root)
+            codes.append(code)
+    assert codes[0] == 4 and codes[-1] == 0, codes  # the levels do span failure and success
+
+
 def test_catalogue_covers_the_issue():
     """At least 40 cases, names unique, every kind of bad input the issue lists present."""
     assert len(CASES) >= 40

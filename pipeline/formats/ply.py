@@ -7,8 +7,8 @@ survive at any coordinate; normals and the grey value as ``float``; faces as
 
 ``read_ply`` reads what ``write_ply`` writes and, more generally, ASCII, binary
 little-endian and binary big-endian files with any scalar vertex properties and list
-faces. A malformed or truncated file raises :class:`PlyError` (a ``SessionError`` and a
-``ValueError``) naming the file.
+faces. A malformed, truncated or damaged file raises :class:`PlyError` (a ``StageError``,
+a ``SessionError`` and a ``ValueError``) naming the file.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from typing import BinaryIO, Iterable, Mapping
 import numpy as np
 
 from pipeline.cache import atomic_path
-from pipeline.errors import SessionError, one_line
+from pipeline.errors import SessionError, StageError, one_line
 
 #: PLY scalar type names (both spellings) to numpy type codes, without byte order.
 PLY_TYPES: dict[str, str] = {
@@ -43,8 +43,12 @@ _STANDARD = {"x", "y", "z", "nx", "ny", "nz"}
 MAX_HEADER_BYTES = 1 << 20
 
 
-class PlyError(SessionError, ValueError):
-    """A PLY file is malformed or truncated; the message names the file."""
+class PlyError(StageError, SessionError, ValueError):
+    """A PLY file is malformed, truncated or damaged; the message names the file.
+
+    A :class:`StageError` (exit code 3) because the PLYs p3d reads are mostly stage outputs
+    under ``work/``, and a :class:`SessionError` and ``ValueError`` for callers that read
+    other files."""
 
 
 @dataclass
@@ -433,7 +437,7 @@ def _read_ascii_body(f: BinaryIO, header: PlyHeader, path: Path) -> dict[str, di
                 raise PlyError(f"truncated: element {el.name!r} needs {el.count} lines of {width} values", path)
             block = values[pos:pos + width * el.count].reshape(el.count, width)
             pos += width * el.count
-            out[el.name] = {p.name: block[:, i].astype(p.dtype) for i, p in enumerate(el.properties)}
+            out[el.name] = {p.name: _cast(block[:, i], p.dtype, p.name, path) for i, p in enumerate(el.properties)}
         else:
             try:
                 out[el.name], pos = _ascii_lists(values, pos, el, path)
@@ -445,6 +449,18 @@ def _read_ascii_body(f: BinaryIO, header: PlyHeader, path: Path) -> dict[str, di
         raise PlyError(f"{values.size - pos} values follow the last element (a count in the header is wrong, "
                        "or the file is damaged)", path)
     return out
+
+
+def _cast(values: np.ndarray, dtype: str, name: str, path: Path) -> np.ndarray:
+    """ASCII values (float64) as the property's type; an integer property's values must be
+    integers within its range (a damaged digit must not wrap around silently)."""
+    if np.dtype(dtype).kind in "iu" and values.size:
+        info = np.iinfo(dtype)
+        if not (np.all(np.isfinite(values)) and values.min() >= info.min and values.max() <= info.max
+                and np.all(values == np.round(values))):
+            raise PlyError(f"property {name!r} holds a value that is not a {np.dtype(dtype).name}", path)
+    with np.errstate(over="ignore", invalid="ignore"):  # float narrowing: an overflow becomes inf, checked later
+        return values.astype(dtype)
 
 
 def _ascii_lists(values: np.ndarray, pos: int, el: PlyElement, path: Path):
@@ -468,7 +484,7 @@ def _ascii_lists(values: np.ndarray, pos: int, el: PlyElement, path: Path):
             out = {}
             for p, o, w in zip(el.properties, offsets, widths):
                 part = block[:, o] if p.count_dtype is None else block[:, o + 1:o + w]
-                out[p.name] = part.astype(p.dtype)
+                out[p.name] = _cast(part, p.dtype, p.name, path)
             return out, pos + stride * el.count
     for _ in range(el.count):
         for p in el.properties:
@@ -482,7 +498,7 @@ def _ascii_lists(values: np.ndarray, pos: int, el: PlyElement, path: Path):
                 if not (0 <= k <= values.size - pos - 1) or k != int(k):
                     raise PlyError(f"truncated inside element {el.name!r}", path)
                 k = int(k)
-                cols[p.name].append(values[pos + 1:pos + 1 + k].astype(p.dtype))
+                cols[p.name].append(_cast(values[pos + 1:pos + 1 + k], p.dtype, p.name, path))
                 pos += 1 + k
     return {p.name: (np.array(cols[p.name], dtype=p.dtype) if p.count_dtype is None else cols[p.name])
             for p in el.properties}, pos
@@ -491,25 +507,26 @@ def _ascii_lists(values: np.ndarray, pos: int, el: PlyElement, path: Path):
 def _assemble(raw: dict[str, dict], path: Path) -> dict[str, np.ndarray]:
     """Name the arrays: points, normals, grey, faces, the rest as they are."""
     out: dict[str, np.ndarray] = {}
-    vertex = raw.get("vertex", {})
-    if vertex:
-        if not {"x", "y", "z"} <= vertex.keys():
-            raise PlyError("the vertex element lacks x, y or z", path)
-        out["points"] = np.column_stack([vertex[k] for k in "xyz"]).astype(np.float64)
-        if not np.all(np.isfinite(out["points"])):
-            bad = int(np.flatnonzero(~np.isfinite(out["points"]).all(axis=1))[0])
-            raise PlyError(f"vertex {bad} has a non-finite coordinate (the file is damaged)", path)
-        if {"nx", "ny", "nz"} <= vertex.keys():
-            out["normals"] = _native(np.column_stack([vertex[k] for k in ("nx", "ny", "nz")]))
-            if out["normals"].dtype.kind == "f" and not np.all(np.isfinite(out["normals"])):
-                bad = int(np.flatnonzero(~np.isfinite(out["normals"]).all(axis=1))[0])
-                raise PlyError(f"vertex {bad} has a non-finite normal (the file is damaged)", path)
-        grey = next((g for g in GREY_NAMES if g in vertex), None)
-        if grey is not None:
-            out["grey"] = _native(vertex[grey])
-        for name, values in vertex.items():
-            if name not in _STANDARD and name != grey:
-                out[name] = _native(values) if isinstance(values, np.ndarray) else values
+    if "vertex" not in raw:  # every PLY p3d reads is a cloud or a mesh
+        raise PlyError("has no vertex element", path)
+    vertex = raw["vertex"]
+    if not {"x", "y", "z"} <= vertex.keys():
+        raise PlyError("the vertex element lacks x, y or z", path)
+    out["points"] = np.column_stack([vertex[k] for k in "xyz"]).astype(np.float64)
+    if not np.all(np.isfinite(out["points"])):
+        bad = int(np.flatnonzero(~np.isfinite(out["points"]).all(axis=1))[0])
+        raise PlyError(f"vertex {bad} has a non-finite coordinate (the file is damaged)", path)
+    if {"nx", "ny", "nz"} <= vertex.keys():
+        out["normals"] = _native(np.column_stack([vertex[k] for k in ("nx", "ny", "nz")]))
+        if out["normals"].dtype.kind == "f" and not np.all(np.isfinite(out["normals"])):
+            bad = int(np.flatnonzero(~np.isfinite(out["normals"]).all(axis=1))[0])
+            raise PlyError(f"vertex {bad} has a non-finite normal (the file is damaged)", path)
+    grey = next((g for g in GREY_NAMES if g in vertex), None)
+    if grey is not None:
+        out["grey"] = _native(vertex[grey])
+    for name, values in vertex.items():
+        if name not in _STANDARD and name != grey:
+            out[name] = _native(values) if isinstance(values, np.ndarray) else values
     face = raw.get("face", {})
     key = next((k for k in ("vertex_indices", "vertex_index") if k in face), None)
     if key is not None:
