@@ -69,9 +69,10 @@ class StageError(P3dError):
 class DiskError(P3dError):
     """Writing an output failed for a reason of the machine, not of the input: the disk is
     full, the folder is read-only, a size limit (``ulimit -f``) was reached. Nothing is
-    half-written (outputs go to a temporary name first), so earlier outputs stay valid."""
+    half-written (outputs go to a temporary name first), so earlier outputs stay valid.
+    Exit code 6 (4 and 5 are the capture's device errors)."""
 
-    exit_code = 4
+    exit_code = 6
 
 
 #: errno → what it means for a write, in words.

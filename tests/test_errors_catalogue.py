@@ -427,13 +427,13 @@ CASES: list[Case] = [
          ("run", *S, "--to", "cloud"), "", 0, base="processed", disk="readonly"),
     Case("readonly-force", "Disk", "a processed session on read-only media: --force", ("decode", *S, "--force"),
          "SESSION/work/decode/view-000.npz: cannot write: the file system is read-only; earlier outputs are "
-         "untouched", 4, base="processed", disk="readonly"),
+         "untouched", 6, base="processed", disk="readonly"),
     Case("disk-full", "Disk", "the disk full when decode writes", ("decode", *S, "--force"),
          "SESSION/work/decode/view-000.npz: cannot write: no space left on the device; earlier outputs are "
-         "untouched", 4, base="processed", disk="full"),
+         "untouched", 6, base="processed", disk="full"),
     Case("file-size-limit", "Disk", "a file-size limit (ulimit -f 64) when decode writes",
          ("decode", *S, "--force"), "SESSION/work/decode/view-000.npz: cannot write: the file would exceed the "
-         "size limit (ulimit -f); earlier outputs are untouched", 4, base="processed", disk="fsize"),
+         "size limit (ulimit -f); earlier outputs are untouched", 6, base="processed", disk="fsize"),
     # -- import -------------------------------------------------------------------------------
     Case("import-source-missing", "Import", "a capture folder that does not exist",
          ("import", "SOURCE/nowhere", "SOURCE/out"), "SOURCE/nowhere: capture folder does not exist", 2,
@@ -528,8 +528,9 @@ def render_catalogue() -> str:
         "",
         "Every problem a user can fix is one line on stderr, `error: <file> [<key>]: <what is wrong>`, and an "
         "exit code: **2** bad input (session, views, images, calibration, config), **3** a stage cannot run on "
-        "what it was given, **4** the machine refused a write (disk full, read-only, a size limit), **1** "
-        "anything else p3d reports. Nothing is half-written in any case: outputs are written under a temporary "
+        "what it was given (a damaged file under work/ included), **6** the machine refused a write (disk "
+        "full, read-only, a size limit), **1** anything else p3d reports (4 and 5 are the capture's device "
+        "errors, `docs/capture.md`). Nothing is half-written in any case: outputs are written under a temporary "
         "name and renamed, the stamp last, so the earlier outputs and stamps stay as they were (each case's test "
         "checks that no file under the session changed). `--debug` shows the traceback instead.",
         "",
@@ -672,11 +673,11 @@ def test_a_full_disk_at_any_fill_level_is_one_clear_line(bases, tmp_path, capfd)
             if code == 0:
                 assert not lines, err
             else:
-                assert code == 4 and len(lines) == 1 and "no space left on the device" in lines[0], err
+                assert code == 6 and len(lines) == 1 and "no space left on the device" in lines[0], err
                 assert lines[0].startswith(f"error: {root}/work/"), err
             _stamps_vouch_for_their_outputs(root)
             codes.append(code)
-    assert codes[0] == 4 and codes[-1] == 0, codes  # the levels do span failure and success
+    assert codes[0] == 6 and codes[-1] == 0, codes  # the levels do span failure and success
 
 
 def test_catalogue_covers_the_issue():
