@@ -129,7 +129,7 @@ def read_stamp(path: Path) -> dict[str, Any] | None:
     """A stamp, or None when missing or unreadable (an unreadable stamp means: recompute)."""
     try:
         return json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError):
+    except (OSError, ValueError, RecursionError):  # RecursionError: nested thousands deep
         return None
 
 

@@ -16,6 +16,7 @@ case hang in C code, where no Python timer could interrupt it.
 from __future__ import annotations
 
 import faulthandler
+import json
 import os
 import re
 import struct
@@ -34,7 +35,7 @@ from pipeline.errors import P3dError
 ROOT = Path(__file__).resolve().parent.parent
 SAMPLE = ROOT / "sessions" / "sample-bust"
 #: The seed and the cases per loader; ``P3D_FUZZ_SEED`` / ``P3D_FUZZ_CASES`` change them for a
-#: longer run by hand (CI runs the defaults: 12 loaders × 100 cases).
+#: longer run by hand (CI runs the defaults: 14 loaders × 100 cases).
 SEED = int(os.environ.get("P3D_FUZZ_SEED", 20261222))
 CASES_PER_LOADER = int(os.environ.get("P3D_FUZZ_CASES", 100))
 #: Longest a single case may take, seconds.
@@ -369,6 +370,29 @@ def _load_import_image(path: Path) -> None:
     _check_image(path, 512, 384)
 
 
+def _poses_json(folder: Path) -> Path:
+    path = folder / "poses.json"
+    matrix = [[1.0, 0, 0, 0], [0, 1.0, 0, 0], [0, 0, 1.0, 5.0], [0, 0, 0, 1.0]]
+    path.write_text(json.dumps({"views": [{"index": 0, "status": "registered", "matrix": matrix},
+                                          {"index": 1, "status": "excluded", "excluded": True, "matrix": None,
+                                           "reason": "too few points"}]}, indent=1))
+    return path
+
+
+def _load_poses(path: Path) -> None:
+    from pipeline.fuse.poses import load_poses
+
+    poses = load_poses(path, [0, 1])
+    assert set(poses) >= {0, 1}
+
+
+def _load_stamp(path: Path) -> None:
+    """A provenance stamp: unreadable means "recompute" (None), never an exception."""
+    from pipeline.stages import read_stamp
+
+    read_stamp(path)
+
+
 LOADERS = [
     Loader("session.json", _session_json, _load_manifest("SessionManifest"), (deep_json, nan_json)),
     Loader("view.json", _view_json, _load_manifest("ViewManifest"), (deep_json, nan_json)),
@@ -382,6 +406,8 @@ LOADERS = [
     Loader("npz", _npz, _load_npz, (npz_forged_shape, npz_member_size)),
     Loader("kamino410-xml", _kamino_xml, _load_kamino_xml),
     Loader("kamino410-png", _png, _load_import_image, (huge_png, huge_chunk_png)),
+    Loader("poses.json", _poses_json, _load_poses, (deep_json, nan_json)),
+    Loader("stamp.json", _poses_json, _load_stamp, (deep_json,)),
 ]
 
 
@@ -460,7 +486,8 @@ def test_fuzzed_loader(loader: Loader, tmp_path):
           f"{outcome.accepted} read as valid data, {outcome.unchanged} mutations changed nothing; "
           f"slowest {outcome.slowest * 1e3:.0f} ms, most memory {outcome.most_alloc / 2**20:.1f} MiB")
     assert not failures, "\n".join(failures[:20])
-    assert outcome.rejected > CASES_PER_LOADER // 4  # the mutations do reach the checks
+    if loader.name != "stamp.json":  # a stamp is never refused: unreadable means recompute
+        assert outcome.rejected > CASES_PER_LOADER // 4  # the mutations do reach the checks
 
 
 def test_at_least_a_thousand_cases():

@@ -57,8 +57,8 @@ def load_poses(path: Path, views: list[int]) -> dict[int, ViewPose]:
         doc = json.loads(Path(path).read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise StageError("poses file is missing; run `p3d register` first", path) from None
-    except (OSError, ValueError) as exc:
-        raise StageError(f"is not readable JSON ({exc})", path) from None
+    except (OSError, ValueError, RecursionError) as exc:  # RecursionError: nested thousands deep
+        raise StageError(f"is not readable JSON ({str(exc).splitlines()[0][:120]})", path) from None
     entries = doc.get("views") if isinstance(doc, dict) else None
     if not isinstance(entries, list):
         raise StageError("must hold a list of per-view entries", path, "views")
