@@ -207,15 +207,21 @@ def parse_set(assignment: str) -> dict[str, Any]:
     return tree
 
 
-def _validate(data: dict[str, Any], origin: str) -> PipelineConfig:
+def _validate(data: dict[str, Any], origin: str, path: Path | None = None) -> PipelineConfig:
+    """The config ``data`` validated; ConfigError naming ``path`` (a layer from a file) or
+    quoting ``origin`` (a --set option, the merged layers) and the key."""
     try:
         config = PipelineConfig.model_validate(data)
     except ValidationError as exc:
         key, msg = validation_problem(exc)
+        if path is not None:
+            raise ConfigError(msg, path, key) from None
         raise ConfigError(f"{msg} (from {origin})", key=key) from None
     # A lax float field turns the text "nan" into NaN: no parameter may be non-finite.
     bad = _non_finite(config.model_dump())
     if bad is not None:
+        if path is not None:
+            raise ConfigError(f"must be a finite number, got {bad[1]!r}", path, bad[0])
         raise ConfigError(f"must be a finite number, got {bad[1]!r} (from {origin})", key=bad[0])
     return config
 
@@ -227,23 +233,23 @@ def resolve_config(profile: str | None = None, session_config: Path | None = Non
     Each layer is validated on its own first, so an unknown key is reported with
     the file it came from.
     """
-    layers: list[tuple[str, dict[str, Any]]] = []
+    layers: list[tuple[str, dict[str, Any], Path | None]] = []
     default = configs_dir() / "default.yaml"
     if default.is_file():
-        layers.append((str(default), load_yaml_mapping(default)))
+        layers.append((str(default), load_yaml_mapping(default), default))
     if profile:
         path = configs_dir() / f"{profile}.yaml"
         if not path.is_file():
             known = sorted(p.stem for p in configs_dir().glob("*.yaml") if not p.stem.startswith("rig-"))
             raise ConfigError(f"no such profile {profile!r}; known profiles: {', '.join(known)}", path)
-        layers.append((str(path), load_yaml_mapping(path)))
+        layers.append((str(path), load_yaml_mapping(path), path))
     if session_config is not None and session_config.is_file():
-        layers.append((str(session_config), load_yaml_mapping(session_config)))
+        layers.append((str(session_config), load_yaml_mapping(session_config), Path(session_config)))
     for s in sets:
-        layers.append((f"--set {one_line(s, 80)}", parse_set(s)))
+        layers.append((f"--set {one_line(s, 80)}", parse_set(s), None))
     merged: dict[str, Any] = {}
-    for origin, data in layers:
-        _validate(data, origin)
+    for origin, data, path in layers:
+        _validate(data, origin, path)
         merged = deep_merge(merged, data)
     return _validate(merged, "the merged config")
 

@@ -370,11 +370,11 @@ CASES: list[Case] = [
          "SESSION/config.yaml [decode.min_contrast]: must be a finite number, got inf", 2,
          write_text("config.yaml", "decode:\n  min_contrast: .inf\n")),
     Case("config-unknown-key", "Config", "a misspelt parameter", ("decode", *S),
-         "decode.min_contrats: unknown key (from SESSION/config.yaml)", 2,
+         "SESSION/config.yaml [decode.min_contrats]: unknown key", 2,
          write_text("config.yaml", "decode:\n  min_contrats: 3\n")),
     Case("config-wrong-type", "Config", "a parameter of the wrong type", ("decode", *S),
-         "decode.min_contrast: Input should be a valid number, unable to parse string as a number, got 'high' "
-         "(from SESSION/config.yaml)", 2, write_text("config.yaml", "decode:\n  min_contrast: high\n")),
+         "SESSION/config.yaml [decode.min_contrast]: Input should be a valid number, unable to parse string as a "
+         "number, got 'high'", 2, write_text("config.yaml", "decode:\n  min_contrast: high\n")),
     Case("config-nested", "Config", "nested 5,000 deep", ("decode", *S),
          "SESSION/config.yaml: not valid YAML: nested deeper than 32 levels at line 1, column 41", 2,
          write_text("config.yaml", "decode: " + DEEP + "\n")),
@@ -441,7 +441,10 @@ CASES: list[Case] = [
     Case("import-no-calibration", "Import", "a capture without calibration_result.xml",
          ("import", "SOURCE", "SOURCE/../out"), "SOURCE/calibration_result.xml: calibration file is missing "
          "(expected the tool's calibration_result.xml)", 2, import_source, base="source"),
-    Case("import-dest-exists", "Import", "a destination that exists", ("import", "SOURCE", "SOURCE"),
+    Case("import-dest-exists", "Import", "a destination folder that exists", ("import", "SOURCE", "SOURCE/../taken"),
+         "SOURCE/../taken: already exists; import into a new session folder", 2,
+         both(import_source, lambda r: (r.parent / "taken").mkdir()), base="source"),
+    Case("import-dest-inside", "Import", "a destination inside the capture folder", ("import", "SOURCE", "SOURCE"),
          "SOURCE: is inside the capture folder, which an import never writes to", 2, import_source, base="source"),
 ]
 

@@ -74,6 +74,8 @@ def import_kamino410(source: Path | str, dest: Path | str, *, projector_size: tu
         raise SessionError("capture folder does not exist", source)
     if source.resolve() == dest.resolve() or source.resolve() in dest.resolve().parents:
         raise SessionError("is inside the capture folder, which an import never writes to", dest)
+    if dest.exists() or dest.is_symlink():  # before any work (staged_folder checks again, at the end)
+        raise SessionError("already exists; import into a new session folder", dest)
     xml = source / CALIBRATION_FILE
     calibration = read_calibration_xml(xml, projector_size, projector_scale)
     captures = _captures(source)
