@@ -683,6 +683,20 @@ def test_a_full_disk_at_any_fill_level_is_one_clear_line(bases, tmp_path, capfd)
     assert codes[0] == 6 and codes[-1] == 0, codes  # the levels do span failure and success
 
 
+def test_library_noise_is_swallowed_and_the_rest_kept(capfd):
+    """What C code prints during an image read: libpng's lines go, anything else comes out after."""
+    from pipeline.decode.images import native_stderr_quiet
+
+    capfd.readouterr()
+    with native_stderr_quiet():
+        os.write(2, b"libpng warning: iCCP: known incorrect sRGB profile\n")
+        with native_stderr_quiet():  # nested (another reader thread)
+            os.write(2, b"[ WARN:0@0.048] global grfmt_png.cpp:792 readFromStreamOrBuffer\n")
+        os.write(2, b"something else\n")
+    os.write(2, b"after\n")
+    assert capfd.readouterr().err == "something else\nafter\n"
+
+
 def test_catalogue_covers_the_issue():
     """At least 40 cases, names unique, every kind of bad input the issue lists present."""
     assert len(CASES) >= 40

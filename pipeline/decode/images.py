@@ -173,7 +173,7 @@ def _tiff_size(data: np.ndarray, path: Path) -> tuple[int, int]:
 _QUIET_LOCK = threading.Lock()
 _QUIET = {"depth": 0, "saved": -1, "file": None}
 #: Lines the image libraries print on their own; anything else captured is passed on.
-_NATIVE_NOISE = (b"libpng ", b"libpng:", b"TIFF", b"[ WARN:", b"[ERROR:", b"Warning, ", b"Error, ")
+_NATIVE_NOISE = (b"libpng ", b"libpng:", b"TIFF", b"OpenCV TIFF", b"[ WARN:", b"[ERROR:")
 
 
 @contextlib.contextmanager
