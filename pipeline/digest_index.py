@@ -22,6 +22,7 @@ import time
 from pathlib import Path
 
 from pipeline.cache import digest_file, write_bytes_atomic
+from pipeline.errors import DiskError
 
 INDEX_NAME = "raw-digests.json"
 INDEX_FORMAT = "p3d-raw-digests/1"
@@ -92,7 +93,7 @@ class DigestIndex:
             if not self.path.parent.is_dir():
                 return False  # no work/ yet: nothing computed, nothing worth keeping
             write_bytes_atomic(self.path, json.dumps(doc, separators=(",", ":")).encode(), durable=False)
-        except OSError:
+        except (OSError, DiskError):  # atomic writes report the machine's refusal as DiskError
             return False  # a read-only session: inspected all the same
         self._changed = False
         return True

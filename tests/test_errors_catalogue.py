@@ -452,10 +452,16 @@ CASES: list[Case] = [
 # -- running a case ------------------------------------------------------------------------------
 
 def snapshot(folder: Path) -> dict[str, str]:
-    """Relative path → sha256 (files) or "dir" (folders) of everything under ``folder``."""
+    """Relative path → sha256 (files) or "dir" (folders) of everything under ``folder``.
+
+    ``work/raw-digests.json`` is left out: it caches the digests of the captured files by
+    their stat signature, and any command that reads them may refresh it (it is no output).
+    """
     out = {}
     for p in sorted(folder.rglob("*")):
         rel = p.relative_to(folder).as_posix()
+        if rel == "work/raw-digests.json":
+            continue
         out[rel] = "dir" if p.is_dir() else hashlib.sha256(p.read_bytes()).hexdigest()
     return out
 

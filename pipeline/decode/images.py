@@ -234,7 +234,7 @@ def iter_view_images(
     """
     paths = [Path(p) for p in paths]
     dtype: np.dtype | None = None
-    first_path: Path | None = None
+    seen: dict[int, np.dtype] = {}
     with ThreadPoolExecutor(max_workers=max(1, threads), thread_name_prefix="p3d-read") as pool:
         pending: dict[Future, int] = {
             pool.submit(read_image, p, width, height, channel): i for i, p in enumerate(paths)
@@ -246,15 +246,11 @@ def iter_view_images(
                 for future in sorted(done, key=pending.__getitem__):
                     index = pending.pop(future)
                     image = future.result()
+                    seen[index] = image.dtype
                     if dtype is None:
-                        dtype, first_path = image.dtype, paths[index]
+                        dtype = image.dtype
                     elif image.dtype != dtype:
-                        assert first_path is not None  # set with dtype
-                        raise SessionError(
-                            f"image is {_bits(image.dtype)}-bit but {first_path.name} is {_bits(dtype)}-bit; "
-                            "all images of a view must have one bit depth",
-                            paths[index],
-                        )
+                        raise _mixed_depths(paths, seen, pending)
                     yield index, image
         finally:
             for future in pending:
@@ -282,6 +278,21 @@ def read_view_stack(
     if stack is None:
         return np.empty((0, height, width), dtype=np.uint8)
     return stack
+
+
+def _mixed_depths(paths: list[Path], seen: dict[int, np.dtype], pending: dict[Future, int]) -> SessionError:
+    """The error for a view of mixed bit depths, the same whatever order the reads finished in:
+    the first file (in path order) whose depth differs from the first file's."""
+    for future, index in pending.items():  # an error path: let the started reads finish
+        try:
+            seen[index] = future.result().dtype
+        except Exception:  # noqa: BLE001 - a bad file elsewhere does not decide this message
+            pass
+    order = sorted(seen)
+    reference = seen[order[0]]
+    offender = next(i for i in order if seen[i] != reference)
+    return SessionError(f"image is {_bits(seen[offender])}-bit but {paths[order[0]].name} is {_bits(reference)}-bit; "
+                        "all images of a view must have one bit depth", paths[offender])
 
 
 def _bits(dtype: np.dtype) -> int:
