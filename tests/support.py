@@ -42,6 +42,27 @@ def copy_session(src: Path, dst: Path, with_work: bool = False, with_truth: bool
     return dst
 
 
+def restamp(path: Path) -> Path:
+    """Vouch for a stage output a test replaced by hand: the stamp that lists it takes its new
+    digest and size, as if its stage had written it (the runner would otherwise find it changed
+    on disk since it was written, and recompute it)."""
+    import json
+
+    from pipeline.cache import digest_file
+
+    path = Path(path)
+    root = next(p for p in path.parents if (p / "session.json").is_file())
+    rel = path.relative_to(root).as_posix()
+    for stamp_path in (root / "work").glob("*/*.stamp.json"):
+        stamp = json.loads(stamp_path.read_text())
+        if rel in stamp.get("outputs", {}):
+            stamp["outputs"][rel] = digest_file(path)
+            stamp["output_sizes"][rel] = path.stat().st_size
+            stamp_path.write_text(json.dumps(stamp))
+            return path
+    raise AssertionError(f"no stamp lists {rel}")
+
+
 def require_external(*parts: str) -> Path:
     """A folder of the shared third-party data, read in place.
 
