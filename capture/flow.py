@@ -27,7 +27,7 @@ from typing import Any, Callable, Protocol
 import numpy as np
 
 from capture.devices import Rig
-from capture.devices.patterns import BLACK, CALIBRATION_PATTERN_SET, PATTERN_SET, PROJECTED, WHITE
+from capture.devices.patterns import BLACK, CALIBRATION_PATTERN_SET, PATTERN_SET, WHITE, kinds as pattern_kinds
 from capture.devices.protocols import DeviceError, TurntableError
 from capture.rig_config import CaptureSettings
 from capture.session_writer import SessionWriter, existing_views
@@ -146,12 +146,17 @@ def prepare_session(root: Path, rig: Rig, settings: CaptureSettings, resume: boo
     ``views/.tmp-*``, and continues after the last complete view (views must be 000 … k-1).
     """
     root = Path(root)
-    pattern_set, kind = (CALIBRATION_PATTERN_SET, "calibration") if board else (PATTERN_SET, "scan")
+    pattern_set, kind = (CALIBRATION_PATTERN_SET, "calibration") if board else (settings.pattern_set, "scan")
+    pattern = None if board else settings.pattern
+    if kind not in pattern_kinds(pattern_set):
+        raise SessionError(f"pattern set {pattern_set} is not for {kind} sessions", Session(root).manifest_path,
+                           "pattern_set")
     if resume and Session(root).manifest_path.is_file():
-        pattern_set, kind = Session(root).manifest.pattern_set, Session(root).manifest.kind
+        m = Session(root).manifest
+        pattern_set, kind, pattern = m.pattern_set, m.kind, m.pattern
     writer = ResumableWriter(root, rig.calibration, rig.name, pattern_set=pattern_set, kind=kind,
                              rig_extra={**rig.extra, **(rig_record or {})},
-                             manifest_extra={"board": board} if board else None)
+                             manifest_extra={"board": board} if board else None, pattern=pattern)
     if not resume:
         if existing_views(root):
             raise SessionError("already holds views; capture into a new session folder, or continue this one "
@@ -164,7 +169,7 @@ def prepare_session(root: Path, rig: Rig, settings: CaptureSettings, resume: boo
                            root)
     m = session.manifest
     cal = rig.calibration
-    if m.pattern_set not in PROJECTED or PROJECTED[m.pattern_set][1] != m.kind:
+    if m.kind not in pattern_kinds(m.pattern_set):
         raise SessionError(f"is a {m.kind} session of pattern set {m.pattern_set}, which this capture cannot "
                            f"project", session.manifest_path)
     for dev, size in (("camera", m.camera), ("projector", m.projector)):
@@ -257,7 +262,7 @@ class CaptureFlow:
         self.progress = progress
         self.sleep, self.clock = sleep, clock
         w, h = rig.projector.size
-        self.patterns = PROJECTED[plan.pattern_set][0](w, h)
+        self.patterns = plan.writer.codec.images()
         self.calibrating = plan.pattern_set == CALIBRATION_PATTERN_SET
         self.result = CaptureResult(path=plan.writer.root, views=[], angles=[], last_view_at=None)
         self._angles = self._existing_angles()

@@ -111,6 +111,14 @@ TurntableConfig = Annotated[Union[SimTurntableConfig, SerialTurntableConfig], Fi
 class CaptureSettings(_Section):
     """The capture plan and timing; ``capture.flow`` follows it."""
 
+    @model_validator(mode="after")
+    def _known_pattern_set(self) -> "CaptureSettings":
+        from pipeline import patterns as registry
+
+        if self.pattern_set not in registry.MODULES:
+            raise ValueError(f"unknown pattern set {self.pattern_set!r}; known: {', '.join(registry.NAMES)}")
+        return self
+
     mode: Literal["auto", "interactive"] = Field("auto", description="auto: a motorised table turns step_deg between views; interactive: the operator turns the table and presses Enter for each view.")
     views: int = Field(8, ge=1, description="Views to capture (interactive: the capture ends there, or earlier on q).")
     step_deg: float = Field(45.0, description="Table turn between views in auto mode, degrees (counter-clockwise positive); interactive mode uses it for the coverage display.")
@@ -118,6 +126,8 @@ class CaptureSettings(_Section):
     settle_s: float = Field(0.1, ge=0, description="Seconds between showing a pattern and grabbing its frame (projector latency and the exposure).")
     table_settle_s: float = Field(0.5, ge=0, description="Seconds to wait after the table stopped before a view starts.")
     max_angle_change_deg: float = Field(0.5, ge=0, description="Largest change of the reported angle between a view's first and last pattern; more means the table moved and the view is discarded.")
+    pattern_set: str = Field("gray10-lineshift8", description="The pattern set a scan projects (pipeline.patterns: gray10-lineshift8, phase-gray, gray-colrow-inv; docs/pattern-sets.md).")
+    pattern: Optional[dict[str, Any]] = Field(None, description="The pattern set's parameters, written to session.json's pattern (phase-gray: steps and period, e.g. {steps: 8, period: 8}).")
     exposure_check: Literal["off", "warn", "reject"] = Field("warn", description="What the white/black exposure check does with a bad view: nothing, print advice, or discard it.")
     dark_level: float = Field(0.25, gt=0, lt=1, description="The white frame is too dark when its 99th percentile is below this fraction of full scale.")
     saturated_fraction: float = Field(0.02, gt=0, lt=1, description="The white frame is saturated when more than this fraction of its pixels is at full scale.")

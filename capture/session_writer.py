@@ -19,7 +19,7 @@ import numpy as np
 
 from pipeline.cache import write_json_atomic
 from pipeline.errors import SessionError
-from pipeline.session import PATTERN_SETS, SESSION_FORMAT, Calibration, Session, SessionManifest, ViewManifest, view_name
+from pipeline.session import SESSION_FORMAT, check_pattern, Calibration, Session, SessionManifest, ViewManifest, view_name
 
 
 def utc_now() -> str:
@@ -36,7 +36,8 @@ class SessionWriter:
     calibration : the rig calibration, written as ``calibration.json``; its camera and
         projector sizes are the session's.
     rig_name : free-form device description for ``session.json``'s ``rig.name``.
-    pattern_set : a known pattern set (``pipeline.session.PATTERN_SETS``).
+    pattern_set : a known pattern set (``pipeline.patterns``); pattern : its parameters
+        (session.json's ``pattern`` object; None for sets without any).
     kind : ``scan`` or ``calibration``.
     rig_extra : more keys for ``session.json``'s ``rig`` object.
     manifest_extra : more top-level keys for ``session.json`` (e.g. ``board``).
@@ -44,13 +45,15 @@ class SessionWriter:
 
     def __init__(self, root: Path | str, calibration: Calibration, rig_name: str,
                  pattern_set: str = "gray10-lineshift8", kind: str = "scan",
-                 rig_extra: dict[str, Any] | None = None, manifest_extra: dict[str, Any] | None = None):
+                 rig_extra: dict[str, Any] | None = None, manifest_extra: dict[str, Any] | None = None,
+                 pattern: dict[str, Any] | None = None):
         self.root = Path(root)
         self.calibration = calibration
         manifest = {
             "format": SESSION_FORMAT,
             "kind": kind,
             "pattern_set": pattern_set,
+            **({"pattern": dict(pattern)} if pattern else {}),
             "camera": {"width": calibration.camera.width, "height": calibration.camera.height},
             "projector": {"width": calibration.projector.width, "height": calibration.projector.height},
             "created": utc_now(),
@@ -59,6 +62,7 @@ class SessionWriter:
         }
         # Validate with the pipeline's own model so a backend cannot write what it cannot read.
         self.manifest = SessionManifest.model_validate(manifest)
+        self.codec = check_pattern(self.manifest, Path(root) / "session.json")
         self._manifest_dict = manifest
         self._written: set[int] = set()
         self._session: Session | None = None
@@ -72,7 +76,7 @@ class SessionWriter:
 
     @property
     def image_count(self) -> int:
-        return PATTERN_SETS[self.manifest.pattern_set]
+        return self.codec.image_count
 
     def create(self) -> "SessionWriter":
         """Make the folder, ``views/``, ``session.json`` and ``calibration.json``.

@@ -61,15 +61,28 @@ def load_rig(rig: str, rig_config: Path | None, session: Path | None = None, res
 
 
 def _with_overrides(config, views: int | None, width: int | None, seed: int | None, mode: str | None,
-                    step_deg: float | None, where: Path | None):
-    """The rig config with the command line's overrides applied (and validated again)."""
+                    step_deg: float | None, where: Path | None, pattern_set: str | None = None,
+                    pattern: dict | None = None):
+    """The rig config with the command line's overrides applied (and validated again).
+
+    pattern_set without ``pattern`` takes that set's default parameters (``pipeline.patterns``).
+    """
     from capture.rig_config import dump_rig, rig_from_mapping
+    from pipeline import patterns as pattern_registry
 
     data = dump_rig(config)
     plan = data["capture"]
     for key, value in (("views", views), ("mode", mode), ("step_deg", step_deg)):
         if value is not None:
             plan[key] = value
+    if pattern_set is not None:
+        if pattern_set not in pattern_registry.MODULES:
+            raise ConfigError(f"unknown pattern set {pattern_set!r}; known: {', '.join(pattern_registry.NAMES)}",
+                              None, "--pattern-set")
+        plan["pattern_set"] = pattern_set
+        plan["pattern"] = pattern if pattern is not None else pattern_registry.codec_class(pattern_set).default_pattern
+    elif pattern is not None:
+        plan["pattern"] = pattern
     if width is not None or seed is not None:
         if not config.simulated:
             raise ConfigError("--width and --seed are settings of the virtual rig only", where)
@@ -80,6 +93,24 @@ def _with_overrides(config, views: int | None, width: int | None, seed: int | No
             sim["seed"] = seed
         data["sim"] = sim
     return rig_from_mapping(data, where or "--rig")
+
+
+def pattern_from_text(items: list[str]) -> dict:
+    """``["steps=8", "period=8"]`` → ``{"steps": 8, "period": 8}`` (numbers where they parse)."""
+    out: dict = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"--pattern takes KEY=VALUE, not {item!r}")
+        value = value.strip()
+        for kind in (int, float):
+            try:
+                value = kind(value)
+                break
+            except ValueError:
+                pass
+        out[key.strip()] = value
+    return out
 
 
 def capture_mode(path: Path | str, rig: str = "sim", rig_config: Path | None = None, resume: bool = False,
@@ -96,7 +127,7 @@ def capture(path: Path | str, rig: str = "sim", views: int | None = None, width:
             step_deg: float | None = None, process: bool = False, process_mode: str = "process",
             profile: str | None = None, sets: list[str] = (), calibration: Path | str | None = None,
             say: Callable[[str], None] | None = None, operator=None, rig_factory=None,
-            board: dict | None = None):
+            board: dict | None = None, pattern_set: str | None = None, pattern: dict | None = None):
     """Capture a session at ``path`` with a rig (``docs/capture.md``); returns a ``capture.flow.CaptureResult``.
 
     rig / rig_config : ``configs/rig-<rig>.yaml`` or the given file (on ``resume`` the config
@@ -106,7 +137,8 @@ def capture(path: Path | str, rig: str = "sim", views: int | None = None, width:
     operator : who drives ``interactive`` mode (default: the terminal). rig_factory :
     builds the devices from the config (tests wrap them to inject faults). board : capture a
     calibration session of this board instead of a scan (see :func:`board_from_text`):
-    interactive, the 42 gray-colrow-inv patterns, no background processing.
+    interactive, the 42 gray-colrow-inv patterns, no background processing. pattern_set,
+    pattern : the scan's pattern set and its parameters (override the config's capture.pattern_set).
     """
     from capture.background import BackgroundProcessor
     from capture.devices import build_rig
@@ -115,7 +147,7 @@ def capture(path: Path | str, rig: str = "sim", views: int | None = None, width:
 
     root = Path(path)
     config, config_file = load_rig(rig, rig_config, root, resume)
-    config = _with_overrides(config, views, width, seed, mode, step_deg, config_file)
+    config = _with_overrides(config, views, width, seed, mode, step_deg, config_file, pattern_set, pattern)
     if board is not None:
         if config.simulated:
             raise ConfigError("the virtual rig renders calibration sessions with `p3d capture-calibration`")

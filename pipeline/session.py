@@ -24,13 +24,14 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from pipeline import patterns as pattern_registry
 from pipeline.errors import CalibrationError, SessionError, validation_problem
 
 SESSION_FORMAT = "p3d-session/1"
 CALIBRATION_FORMAT = "p3d-calibration/1"
 
-#: Number of images in each known pattern set.
-PATTERN_SETS: dict[str, int] = {"gray10-lineshift8": 20, "gray-colrow-inv": 42}
+#: The known pattern sets (``pipeline.patterns``: each declares its images and decoder).
+PATTERN_SETS: tuple[str, ...] = pattern_registry.NAMES
 
 
 class _Manifest(BaseModel):
@@ -56,6 +57,7 @@ class SessionManifest(_Manifest):
     format: Literal["p3d-session/1"]
     kind: Literal["scan", "calibration"]
     pattern_set: str
+    pattern: dict[str, Any] | None = None
     camera: Size
     projector: Size
     created: str | None = None
@@ -69,9 +71,14 @@ class SessionManifest(_Manifest):
             raise ValueError(f"unknown pattern set {value!r}; known: {', '.join(PATTERN_SETS)}")
         return value
 
+    def codec(self) -> "pattern_registry.PatternSet":
+        """The pattern set with its ``pattern`` parameters for this projector
+        (``pipeline.patterns``); raises PatternParamsError naming the key."""
+        return pattern_registry.build(self.pattern_set, self.pattern, self.projector.width, self.projector.height)
+
     @property
     def image_count(self) -> int:
-        return PATTERN_SETS[self.pattern_set]
+        return self.codec().image_count
 
 
 class ViewManifest(_Manifest):
@@ -222,6 +229,15 @@ def load_json_model(path: Path, model: type[BaseModel], error: type[SessionError
         raise error(msg, path, key) from exc
 
 
+def check_pattern(manifest: SessionManifest, path: Path) -> "pattern_registry.PatternSet":
+    """The manifest's pattern set with its parameters; SessionError naming ``path`` and the key
+    (``pattern.steps``) when they are missing, out of range or do not suit the projector."""
+    try:
+        return manifest.codec()
+    except pattern_registry.PatternParamsError as exc:
+        raise SessionError(exc.message, path, exc.key) from None
+
+
 def view_name(index: int) -> str:
     """Folder name of a view: ``000``, ``001``, …"""
     return f"{index:03d}"
@@ -302,7 +318,14 @@ class Session:
     # -- manifests -------------------------------------------------------------
     @cached_property
     def manifest(self) -> SessionManifest:
-        return load_json_model(self.manifest_path, SessionManifest)
+        manifest = load_json_model(self.manifest_path, SessionManifest)
+        check_pattern(manifest, self.manifest_path)  # a bad ``pattern`` is an error on first read
+        return manifest
+
+    @cached_property
+    def codec(self) -> "pattern_registry.PatternSet":
+        """The session's pattern set with its parameters (``pipeline.patterns``)."""
+        return check_pattern(self.manifest, self.manifest_path)
 
     @cached_property
     def calibration(self) -> Calibration:
@@ -347,4 +370,10 @@ class Session:
                 raise SessionError(
                     f"view is incomplete: image missing (pattern set {self.manifest.pattern_set} needs "
                     f"{self.manifest.image_count} images)", p)
+        extra = self.image_path(index, self.manifest.image_count)
+        if extra.is_file():
+            # More images than the parameters say: the parameters do not describe this capture.
+            raise SessionError(
+                f"{self.codec.describe()}, but view {view_name(index)} holds more ({extra.name} exists)",
+                self.manifest_path, "pattern" if self.manifest.pattern else "pattern_set")
         return vm

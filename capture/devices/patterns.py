@@ -1,74 +1,46 @@
-"""The projector images of the pattern sets (docs/session-format.md): ``gray10-lineshift8`` for
-scans, ``gray-colrow-inv`` for calibration.
+"""The projector images of the pattern sets, from the registry (``pipeline.patterns``).
 
-Kept here, free of the virtual rig's ray-casting imports, so a device without Embree can project
-them; the virtual rig lights the same columns (``capture.sim.render.pattern_columns``). The tests
-decode them back with the pipeline's decoders.
+``gray10-lineshift8`` and ``phase-gray`` for scans, ``gray-colrow-inv`` for calibration or
+scans: every set declares its own images for any projector size; this module only gives
+the capture tool and the devices the few names they use. Kept free of the virtual rig's
+ray-casting imports, so a device without Embree can project them.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from pipeline.calibrate.colrow import PATTERN_SET as COLROW_PATTERN_SET
-from pipeline.decode.graycode import binary_to_gray
+from pipeline import patterns as registry
+from pipeline.patterns.gray10_lineshift8 import GRAY_BITS, LINE_PERIOD, N_IMAGES as N_PATTERNS, lit_columns  # noqa: F401
 
-PATTERN_SET = "gray10-lineshift8"
-N_PATTERNS = 20
-GRAY_BITS = 10
-LINE_PERIOD = 8
-WHITE, BLACK = 0, 1
+PATTERN_SET = registry.DEFAULT
+CALIBRATION_PATTERN_SET = "gray-colrow-inv"
+WHITE, BLACK = 0, 1  # every pattern set starts with white, black
 
 
-def lit_columns(pattern: int, width: int) -> np.ndarray:
-    """(width,) bool: the projector columns pattern ``pattern`` (0 … 19) lights."""
-    c = np.arange(width)
-    if pattern == WHITE:
-        return np.ones(width, bool)
-    if pattern == BLACK:
-        return np.zeros(width, bool)
-    if 2 <= pattern < 2 + GRAY_BITS:
-        return _gray_bit_planes(width)[pattern - 2]
-    if 2 + GRAY_BITS <= pattern < N_PATTERNS:
-        return c % LINE_PERIOD == pattern - 2 - GRAY_BITS
-    raise ValueError(f"pattern set {PATTERN_SET} has patterns 0…{N_PATTERNS - 1}, not {pattern}")
+def projected_images(pattern_set: str, width: int, height: int, pattern: dict | None = None) -> list[np.ndarray]:
+    """The images of ``pattern_set`` (parameters ``pattern``) for a ``width`` × ``height``
+    projector, in file order, (height, width) uint8 each."""
+    return registry.build(pattern_set, pattern, width, height).images()
 
 
 def pattern_image(pattern: int, width: int, height: int) -> np.ndarray:
-    """(height, width) uint8 image of one pattern: 255 where lit, 0 elsewhere."""
+    """(height, width) uint8 image of one ``gray10-lineshift8`` pattern: 255 where lit, 0 elsewhere."""
     row = np.where(lit_columns(pattern, width), np.uint8(255), np.uint8(0))
     return np.ascontiguousarray(np.broadcast_to(row, (height, width)))
 
 
 def pattern_images(width: int, height: int) -> list[np.ndarray]:
-    """All 20 images in file order (00 white … 19 line shift 7), each (height, width) uint8."""
-    return [pattern_image(k, width, height) for k in range(N_PATTERNS)]
-
-
-# -- gray-colrow-inv (calibration, 42 images; the decoder owns its name) ---------------------
-CALIBRATION_PATTERN_SET = COLROW_PATTERN_SET
-
-
-def _gray_bit_planes(n: int) -> list[np.ndarray]:
-    """(n,) bool per bit of the Gray code of 0 … n-1, most significant of GRAY_BITS first."""
-    gray = binary_to_gray(np.arange(n))
-    return [((gray >> bit) & 1).astype(bool) for bit in range(GRAY_BITS - 1, -1, -1)]
+    """All 20 images of ``gray10-lineshift8`` in file order (00 white … 19 line shift 7)."""
+    return projected_images(PATTERN_SET, width, height)
 
 
 def calibration_pattern_images(width: int, height: int) -> list[np.ndarray]:
-    """The 42 images of ``gray-colrow-inv`` in file order, each (height, width) uint8: white,
-    black, the 10 column Gray bits, the same inverted, the 10 row bits, the same inverted."""
-    def full(lit: np.ndarray, along_rows: bool) -> np.ndarray:
-        values = np.where(lit, np.uint8(255), np.uint8(0))
-        shape = (height, width)
-        return np.ascontiguousarray(np.broadcast_to(values[:, None] if along_rows else values, shape))
-
-    cols = [full(b, False) for b in _gray_bit_planes(width)]
-    rows = [full(b, True) for b in _gray_bit_planes(height)]
-    white, black = np.full((height, width), 255, np.uint8), np.zeros((height, width), np.uint8)
-    return [white, black, *cols, *[255 - c for c in cols], *rows, *[255 - r for r in rows]]
+    """The images of ``gray-colrow-inv`` in file order: white, black, the column Gray bits, the
+    same inverted, the row bits, the same inverted (42 for 800 × 600)."""
+    return projected_images(CALIBRATION_PATTERN_SET, width, height)
 
 
-#: Pattern set → (images for a projector of (width, height), the session kind it belongs to).
-PROJECTED = {PATTERN_SET: (pattern_images, "scan"),
-             CALIBRATION_PATTERN_SET: (calibration_pattern_images, "calibration")}
+def kinds(pattern_set: str) -> tuple[str, ...]:
+    """The session kinds (scan, calibration) ``pattern_set`` serves."""
+    return registry.codec_class(pattern_set).kinds

@@ -1,6 +1,6 @@
 """The virtual rig (``capture.sim``) behind the camera, projector and turntable protocols.
 
-``render_view`` draws all 20 images of a view in one pass: the ray casts and shading are
+``render_view`` draws all the images of a view in one pass: the ray casts and shading are
 shared by every pattern and only the projector's light differs. So the virtual camera
 renders a table position once, on the first frame asked for there, and then hands out the
 frame of whichever pattern the virtual projector shows (recognised by its pixels).
@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from capture.devices.patterns import N_PATTERNS, lit_columns
+from pipeline import patterns as pattern_registry
 from capture.devices.protocols import CameraError, ProjectorError, TurntableError
 from capture.sim.params import SimRigParams
 from capture.sim.rig import default_rig_calibration
@@ -51,29 +51,38 @@ class SimRig:
         self.slot = 0
         self.pattern: int | None = None
         self._rendered: tuple[int, np.ndarray, object] | None = None
-        # Patterns are columns only: one row identifies one.
-        self._rows = {lit_columns(k, params.projector_width).tobytes(): k for k in range(N_PATTERNS)}
+        self.use_pattern_set(pattern_registry.build(pattern_registry.DEFAULT, None, *params.projector_size))
         self.camera = SimCamera(self)
         self.projector = SimProjector(self)
         self.turntable = SimTurntable(self)
 
+    def use_pattern_set(self, codec: "pattern_registry.PatternSet") -> None:
+        """Project ``codec``'s images from now on (recognised by their first row and column)."""
+        self.codec = codec
+        self._rendered = None
+        self._rows = {_signature(image): k for k, image in enumerate(codec.images())}
+
     def frames(self) -> np.ndarray:
-        """The 20 images of the current slot, (20, H, W) uint8, rendered on first use."""
+        """The images of the current slot, (n, H, W) uint8, rendered on first use."""
         if self._rendered is None or self._rendered[0] != self.slot:
             from capture.sim.render import render_view
 
             _, scene = _scene(self.params.mesh_spacing_mm, self.params.disc_albedo)
             rng = np.random.default_rng([self.params.seed, 2, self.slot])  # capture_sim_session's stream
-            images, samples = render_view(scene, self.calibration, self.params, float(self.true_deg[self.slot]), rng)
+            images, samples = render_view(scene, self.calibration, self.params, float(self.true_deg[self.slot]), rng,
+                                          self.codec)
             self._rendered = (self.slot, images, samples)
         return self._rendered[1]
 
     # -- truth beside the session (capture_sim_session's layout) ----------------------------
     def begin_session(self, session_path: Path, resume: bool) -> None:
-        """Write truth.json and object.ply for a new session (kept as they are on --resume)."""
+        """Write truth.json and object.ply for a new session (kept as they are on --resume), and
+        take the session's pattern set."""
         from capture.sim import truth
         from capture.sim.capture import _clear_stale_truth
+        from pipeline.session import Session
 
+        self.use_pattern_set(Session(session_path).codec)
         if resume and (truth.truth_dir(session_path) / "truth.json").is_file():
             return
         mesh, _ = _scene(self.params.mesh_spacing_mm, self.params.disc_albedo)
@@ -116,7 +125,7 @@ class SimCamera(_SimDevice):
 
 
 class SimProjector(_SimDevice):
-    """The virtual projector: it only shows the 20 scan patterns (and remembers which)."""
+    """The virtual projector: it only shows the images of the session's pattern set (and remembers which)."""
 
     @property
     def size(self) -> tuple[int, int]:
@@ -126,9 +135,10 @@ class SimProjector(_SimDevice):
         w, h = self.size
         if image.shape != (h, w):
             raise ProjectorError(f"the virtual projector is {w}x{h}, got an image of shape {image.shape}")
-        self.rig.pattern = self.rig._rows.get((image[0] > 127).tobytes())
+        self.rig.pattern = self.rig._rows.get(_signature(image))
         if self.rig.pattern is None:
-            raise ProjectorError("the virtual projector can only show the 20 patterns of gray10-lineshift8")
+            raise ProjectorError(f"the virtual projector can only show the {self.rig.codec.image_count} images of "
+                                 f"{self.rig.codec.describe()}")
 
 
 class SimTurntable(_SimDevice):
@@ -148,3 +158,9 @@ class SimTurntable(_SimDevice):
                                  f"a turn by {degrees:+.2f}° from slot {self.rig.slot} lands on none")
         self.rig.slot = slot
         return self.angle()
+
+
+def _signature(image: np.ndarray) -> bytes:
+    """What tells the pattern images apart: the first row and the first column (each image is
+    one row or one column repeated)."""
+    return image[0].tobytes() + image[:, 0].tobytes()

@@ -14,6 +14,7 @@ from capture.sim import truth
 from capture.sim.bust import albedo, make_bust_mesh
 from capture.sim.params import SimRigParams
 from capture.devices.patterns import PATTERN_SET
+from pipeline import patterns as pattern_registry
 from capture.sim.render import build_scene, render_view
 from capture.sim.rig import DISC_RADIUS_MM, DISC_THICKNESS_MM, default_rig_calibration, turntable_disc_mesh
 
@@ -40,18 +41,23 @@ def view_angles(params: SimRigParams) -> tuple[np.ndarray, np.ndarray]:
 
 
 def capture_sim_session(session_path: Path, params: SimRigParams,
-                        progress: Callable[[int, int], None] | None = None) -> Path:
+                        progress: Callable[[int, int], None] | None = None,
+                        pattern_set: str = PATTERN_SET, pattern: dict | None = None) -> Path:
     """Render and write a whole simulated session, and its truth in ``<session>.truth``.
 
     session_path : the session folder to create (it must not hold views).
     progress : called as ``progress(view_index, n_views)`` after each view is written.
+    pattern_set, pattern : the pattern set projected and its parameters (``pipeline.patterns``).
     Returns the session folder. Raises SessionError if it already holds views.
     """
     session_path = Path(session_path)
     if has_views(session_path):
         raise SessionError("already holds views; capture into a new session folder", session_path / "views")
     calib = default_rig_calibration(params.camera_size, params.projector_size)
-    writer = SessionWriter(session_path, calib, RIG_NAME, pattern_set=PATTERN_SET, kind="scan",
+    codec = pattern_registry.build(pattern_set, pattern, *params.projector_size)
+    if "scan" not in codec.kinds:
+        raise SessionError(f"pattern set {pattern_set} is not for scans", session_path / "session.json", "pattern_set")
+    writer = SessionWriter(session_path, calib, RIG_NAME, pattern_set=pattern_set, kind="scan", pattern=pattern,
                            rig_extra={"simulated": True, "supersample": params.supersample}).create()
     true, reported = view_angles(params)
 
@@ -64,7 +70,7 @@ def capture_sim_session(session_path: Path, params: SimRigParams,
 
     noise_rngs = [np.random.default_rng([params.seed, 2, i]) for i in range(params.views)]
     for i in range(params.views):
-        images, samples = render_view(scene, calib, params, float(true[i]), noise_rngs[i])
+        images, samples = render_view(scene, calib, params, float(true[i]), noise_rngs[i], codec)
         truth.write_view_truth(session_path, i, samples)  # before the view: a whole view has truth
         writer.write_view(i, images, float(reported[i]))
         if progress is not None:

@@ -41,6 +41,7 @@ class SimRigParams(BaseModel):
 
     # -- radiometry ------------------------------------------------------------------
     exposure: float = Field(1.05, gt=0.0, description="Signal, as a fraction of full scale, of the white pattern on a surface of albedo 1 facing the projector at the reference distance (the focus distance) on the optical axis; 1.05 puts the white image of the bust's mean albedo 0.6 facing the projector at 64 percent of full scale (the bust's median is about 50 percent, its 90th percentile 70-80 percent) and saturates at most 2 percent of its pixels.")
+    projector_gamma: float = Field(2.2, gt=0.0, le=4.0, description="The projector's response: a pixel sent the 8-bit value v gives the light (v / 255) ** gamma of white (real DLPs lie between 1.8 and 2.4 unless set linear; 1 is linear). Only grey-level patterns (phase-gray's fringes) feel it: 0 and 255 give black and white whatever it is, so binary pattern sets render as they did before it existed.")
     projector_black_level: float = Field(0.025, ge=0.0, lt=1.0, description="Light of the black pattern as a fraction of white (a DLP leaks 2-3 percent), inside the projector's field.")
     ambient_level: float = Field(0.02, ge=0.0, description="Ambient room light as a fraction of full scale on a surface of albedo 1, the same on every surface and not shadowed.")
     camera_vignetting: bool = Field(True, description="Whether the camera's natural cos^4 falloff toward the image corners is applied.")

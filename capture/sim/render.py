@@ -1,4 +1,4 @@
-"""Render one view of the virtual rig: the 20 pattern images and the truth samples.
+"""Render one view of the virtual rig: its pattern images and the truth samples.
 
 Image model (``docs/virtual-rig.md`` explains it at length), per camera pixel:
 
@@ -11,6 +11,8 @@ Image model (``docs/virtual-rig.md`` explains it at length), per camera pixel:
 3. the projector's light at the hit comes from its continuous coordinate (u, v):
    each projector pixel is a box of one pixel convolved with a Gaussian defocus whose
    sigma grows with the distance from focus, the black pattern leaks a fraction of white;
+   a pixel sent the 8-bit value ``v`` gives the light ``(v / 255) ** projector_gamma``
+   (the projector's response; 0 and 255 are unaffected, so binary sets render as before);
 4. the sub-samples are averaged (pixel-area integration), the camera's cos⁴ vignetting
    and Gaussian PSF are applied, then Poisson shot noise on electrons, Gaussian read
    noise and 8-bit quantisation.
@@ -35,6 +37,8 @@ from scipy.special import ndtr
 from pipeline.geometry import object_from_camera, project, undistort_normalized
 from pipeline.session import Calibration
 
+from pipeline import patterns as pattern_registry
+
 from capture.devices.patterns import N_PATTERNS, lit_columns
 from capture.sim.params import SimRigParams
 from capture.sim.rig import projector_aim_distance
@@ -58,7 +62,7 @@ def pattern_columns(pattern_index: int, projector_width: int) -> np.ndarray:
 class PatternTable:
     """Projected light of every pattern as a function of (defocus sigma, projector u).
 
-    values : (n_sigma, n_u, 20) float32, fraction of full white, black level included.
+    values : (n_sigma, n_u, n_patterns) float32, fraction of full white, black level included.
     ``u = u_min + i / steps`` for index i; sigma level s is ``sigma_min + s * sigma_step``.
     """
 
@@ -69,26 +73,28 @@ class PatternTable:
     sigma_step: float
 
     def lookup(self, u: np.ndarray, sigma: np.ndarray) -> np.ndarray:
-        """Light of the 20 patterns at projector column coordinate ``u`` with blur ``sigma``.
+        """Light of the patterns at projector column coordinate ``u`` with blur ``sigma``.
 
-        u, sigma : (n,) float32 projector px. Returns (n, 20) float32 (0 outside the field).
+        u, sigma : (n,) float32 projector px. Returns (n, n_patterns) float32 (0 outside the field).
         """
-        n_sigma, n_u, _ = self.values.shape
+        n_sigma, n_u, n_patterns = self.values.shape
         s = np.clip(np.rint((sigma - self.sigma_min) / self.sigma_step), 0, n_sigma - 1).astype(np.int64)
         f = (u - self.u_min) * self.steps
         i = np.clip(np.floor(f), 0, n_u - 2).astype(np.int64)
         frac = np.clip(f - i, 0.0, 1.0).astype(np.float32)[:, None]
-        flat = self.values.reshape(-1, N_PATTERNS)
+        flat = self.values.reshape(-1, n_patterns)
         k = s * n_u + i
         lo = flat[k]
         return lo + frac * (flat[k + 1] - lo)
 
 
 def build_pattern_table(projector_width: int, sigma_min: float, sigma_max: float,
-                        black_level: float) -> PatternTable:
-    """Tabulate the 20 patterns: lit columns as unit boxes convolved with a Gaussian.
+                        black_level: float, light: np.ndarray | None = None) -> PatternTable:
+    """Tabulate patterns: each column's light as a unit box convolved with a Gaussian.
 
-    The light of column set ``lit`` at u is ``sum_c lit[c] B(u - c)`` with the exact
+    light : (n_patterns, projector_width) light of each column as a fraction of white
+        (row 0 must be white); default the 20 lit-column patterns of gray10-lineshift8.
+    The light of pattern ``lit`` at u is ``sum_c lit[c] B(u - c)`` with the exact
     box-Gaussian kernel ``B(x) = Phi((x + 1/2)/sigma) - Phi((x - 1/2)/sigma)`` (column c spans
     [c - 1/2, c + 1/2]). Black leaks: pattern k gives ``b * white + (1 - b) * k``.
     """
@@ -96,8 +102,10 @@ def build_pattern_table(projector_width: int, sigma_min: float, sigma_max: float
     n_sigma = int(np.ceil((sigma_max - sigma_min) / _LUT_SIGMA_STEP)) + 1
     sigmas = sigma_min + _LUT_SIGMA_STEP * np.arange(n_sigma)
     half = int(np.ceil(0.5 + 6.0 * sigmas[-1]))  # kernel support, projector px
-    lit = np.stack([pattern_columns(k, projector_width) for k in range(N_PATTERNS)]).astype(np.float64)
-    lit = _mix_black(lit, black_level)
+    if light is None:
+        light = np.stack([pattern_columns(k, projector_width) for k in range(N_PATTERNS)])
+    lit = _mix_black(np.asarray(light, dtype=np.float64), black_level)
+    n_patterns = len(lit)
     pad = 2 * half + 2
     lit_pad = np.pad(lit, ((0, 0), (pad, pad)))
     m = np.arange(-(half + 1), projector_width + half + 1)  # integer part of u
@@ -109,13 +117,13 @@ def build_pattern_table(projector_width: int, sigma_min: float, sigma_max: float
     kernel = ndtr((x + 0.5) / s) - ndtr((x - 0.5) / s)  # (n_sigma, steps, taps)
     # values[s, m, p, k] = sum_w windows[k, m, w] kernel[s, p, w]
     vals = np.einsum("kmw,spw->smpk", windows, kernel, optimize=True)
-    values = vals.reshape(n_sigma, m.size * steps, N_PATTERNS).astype(np.float32)
+    values = vals.reshape(n_sigma, m.size * steps, n_patterns).astype(np.float32)
     return PatternTable(values=np.ascontiguousarray(values), u_min=float(m[0]), steps=steps,
                         sigma_min=float(sigma_min), sigma_step=_LUT_SIGMA_STEP)
 
 
 def _mix_black(lit: np.ndarray, black_level: float) -> np.ndarray:
-    """Mix the DLP's black-level leak into lit-column patterns: (20, W) → (20, W).
+    """Mix the DLP's black-level leak into lit-column patterns: (n, W) → (n, W).
 
     Row 0 must be the white pattern; the projector's field is where white is lit.
     """
@@ -273,8 +281,38 @@ def _defocus_sigma(z_p: np.ndarray, focus: float, params: SimRigParams) -> np.nd
     return np.sqrt(params.projector_blur_sigma_px ** 2 + d * d)
 
 
-def _pattern_table(scene: SimScene, calib: Calibration, params: SimRigParams) -> PatternTable:
-    """The pattern table covering every depth at which the scene can be (cached)."""
+def projector_light(values: np.ndarray, gamma: float) -> np.ndarray:
+    """Light (fraction of white) of pixels sent 8-bit ``values``: ``(v / 255) ** gamma``, float64."""
+    return (np.asarray(values, dtype=np.float64) / 255.0) ** gamma
+
+
+@dataclass
+class _Patterns:
+    """A pattern set's images as the renderer draws them.
+
+    columns : table of the images that vary along projector columns (white first);
+    rows : table of those that vary along rows (pure: no black leak, no side edges), or None;
+    index : (image_count,) per image its column in the one table it is in;
+    is_row : (image_count,) bool, the image varies along rows.
+    """
+
+    columns: PatternTable
+    rows: PatternTable | None
+    index: np.ndarray
+    is_row: np.ndarray
+
+    @property
+    def count(self) -> int:
+        return len(self.index)
+
+
+def _codec(codec) -> "pattern_registry.PatternSet":
+    return codec if codec is not None else pattern_registry.build(pattern_registry.DEFAULT, None, 800, 600)
+
+
+def _pattern_table(scene: SimScene, calib: Calibration, params: SimRigParams, codec=None) -> _Patterns:
+    """The pattern tables of ``codec``'s images covering every depth at which the scene can be (cached)."""
+    codec = _codec(codec)
     focus = _focus_mm(calib, params)
     # Depth range: a sphere centred on the turntable axis holding the scene, at any angle.
     view = _view_geometry(calib, 0.0)
@@ -283,11 +321,28 @@ def _pattern_table(scene: SimScene, calib: Calibration, params: SimRigParams) ->
     z_c = float((view.R_po @ centre + view.t_po)[2])
     z = np.array([max(z_c - radius, 0.2 * focus), z_c + radius, focus])
     sig = _defocus_sigma(z, focus, params)
-    key = ("patterns", calib.projector.width, params.projector_blur_sigma_px, float(sig.max()),
-           params.projector_black_level)
+    key = ("patterns", calib.projector.width, calib.projector.height, params.projector_blur_sigma_px,
+           float(sig.max()), params.projector_black_level, params.projector_gamma, codec.name,
+           tuple(sorted(codec.params.model_dump().items())))
     if key not in scene._cache:
-        scene._cache[key] = build_pattern_table(calib.projector.width, params.projector_blur_sigma_px,
-                                                float(sig.max()), params.projector_black_level)
+        profiles = pattern_registry.build(codec.name, codec.params.model_dump(), calib.projector.width,
+                                          calib.projector.height).profiles()
+        is_row = np.array([p.axis == "rows" for p in profiles])
+        index = np.zeros(len(profiles), np.int64)
+        index[~is_row] = np.arange(np.count_nonzero(~is_row))
+        index[is_row] = np.arange(np.count_nonzero(is_row))
+
+        def light(which) -> np.ndarray:
+            return np.stack([projector_light(p.values, params.projector_gamma) for p in which])
+
+        cols = build_pattern_table(calib.projector.width, params.projector_blur_sigma_px, float(sig.max()),
+                                   params.projector_black_level,
+                                   light([p for p in profiles if p.axis == "columns"]))
+        rows = None
+        if is_row.any():
+            rows = build_pattern_table(calib.projector.height, params.projector_blur_sigma_px, float(sig.max()),
+                                       0.0, light([p for p in profiles if p.axis == "rows"]))
+        scene._cache[key] = _Patterns(columns=cols, rows=rows, index=index, is_row=is_row)
     return scene._cache[key]
 
 
@@ -376,11 +431,13 @@ def _field_rows(v: np.ndarray, sigma: np.ndarray, height: int) -> np.ndarray:
 
 
 def _render_band(scene: SimScene, calib: Calibration, params: SimRigParams, view: _View,
-                 grid: _CameraGrid, table: PatternTable, j0: int, j1: int) -> tuple[np.ndarray, np.ndarray]:
+                 grid: _CameraGrid, patterns: _Patterns, j0: int, j1: int) -> tuple[np.ndarray, np.ndarray]:
     """Mean signal over each pixel of rows j0…j1-1, before vignetting, PSF and noise.
 
-    Returns projected (20, rows, W) float32 and ambient (rows, W) float32, fractions of full scale.
+    Returns projected (n_images, rows, W) float32 and ambient (rows, W) float32, fractions of full scale.
     """
+    table = patterns.columns
+    n_images = patterns.count
     s = params.supersample
     width = calib.camera.width
     n_pix = (j1 - j0) * width
@@ -388,7 +445,7 @@ def _render_band(scene: SimScene, calib: Calibration, params: SimRigParams, view
     origins = np.broadcast_to(view.cam_centre.astype(np.float32), dirs.shape).copy()
     res = scene.cast(origins, dirs, output=1)
     idx = np.nonzero(res["primID"] >= 0)[0]
-    projected = np.zeros((n_pix * s * s, N_PATTERNS), np.float32)
+    projected = np.zeros((n_pix * s * s, n_images), np.float32)
     ambient = np.zeros(n_pix * s * s, np.float32)
     if idx.size:
         prim = res["primID"][idx].astype(np.int64)
@@ -402,11 +459,22 @@ def _render_band(scene: SimScene, calib: Calibration, params: SimRigParams, view
         if k.size:
             sigma = _defocus_sigma(hits.z_p[k], focus, params).astype(np.float32)
             gain = (params.exposure * focus * focus) * hits.albedo[k] * hits.cos_i[k] / hits.dist2[k]
-            gain *= _field_rows(hits.v[k], sigma, calib.projector.height)
-            projected[idx[k]] = table.lookup(hits.u[k], sigma) * gain[:, None]
-    per_pixel = projected.reshape(n_pix, s * s, N_PATTERNS).mean(axis=1)
+            field = _field_rows(hits.v[k], sigma, calib.projector.height)
+            columns = table.lookup(hits.u[k], sigma)
+            if patterns.rows is None:  # (the same operations as before row patterns existed)
+                gain *= field
+                projected[idx[k]] = columns * gain[:, None]
+            else:
+                light = np.empty((k.size, n_images), np.float32)
+                light[:, ~patterns.is_row] = columns[:, patterns.index[~patterns.is_row]] * (gain * field)[:, None]
+                # A row pattern: the white field across u times its own light along v, black leak mixed in.
+                rows = patterns.rows.lookup(hits.v[k], sigma)[:, patterns.index[patterns.is_row]]
+                b = np.float32(params.projector_black_level)
+                light[:, patterns.is_row] = (columns[:, :1] * gain[:, None]) * (b * field[:, None] + (1 - b) * rows)
+                projected[idx[k]] = light
+    per_pixel = projected.reshape(n_pix, s * s, n_images).mean(axis=1)
     amb = ambient.reshape(n_pix, s * s).mean(axis=1)
-    return per_pixel.T.reshape(N_PATTERNS, j1 - j0, width), amb.reshape(j1 - j0, width)
+    return per_pixel.T.reshape(n_images, j1 - j0, width), amb.reshape(j1 - j0, width)
 
 
 def _sensor(signal: np.ndarray, params: SimRigParams, rng: np.random.Generator) -> np.ndarray:
@@ -492,27 +560,29 @@ def _truth(scene: SimScene, calib: Calibration, view: _View, grid: _CameraGrid) 
 
 # --- entry point -------------------------------------------------------------------------
 def render_view(scene: SimScene, calib: Calibration, params: SimRigParams, angle_deg: float,
-                rng: np.random.Generator) -> tuple[np.ndarray, TruthSamples]:
-    """Render the 20 pattern images of one view with the table at its TRUE angle.
+                rng: np.random.Generator, codec=None) -> tuple[np.ndarray, TruthSamples]:
+    """Render the pattern images of one view with the table at its TRUE angle.
 
     scene : from :func:`build_scene`; calib : the rig's true calibration (its camera size is
     the image size); angle_deg : true turntable angle, degrees; rng : draws the sensor noise.
-    Returns images (20, H, W) uint8 in ``gray10-lineshift8`` order and the view's truth.
+    codec : the pattern set (``pipeline.patterns``; default gray10-lineshift8).
+    Returns images (image_count, H, W) uint8 in the pattern set's order and the view's truth.
     """
     view = _view_geometry(calib, angle_deg)
     grid = _camera_grid(scene, calib)
-    table = _pattern_table(scene, calib, params)
+    table = _pattern_table(scene, calib, params, codec)
+    n_images = table.count
     height, width = grid.xn.shape
     s = params.supersample
     rows = max(1, _SAMPLES_PER_BAND // (width * s * s))
-    signal = np.empty((N_PATTERNS, height, width), np.float32)
+    signal = np.empty((n_images, height, width), np.float32)
     ambient = np.empty((height, width), np.float32)
     for j0 in range(0, height, rows):
         j1 = min(height, j0 + rows)
         signal[:, j0:j1], ambient[j0:j1] = _render_band(scene, calib, params, view, grid, table, j0, j1)
     vig = grid.vignetting if params.camera_vignetting else np.ones_like(ambient)
-    images = np.empty((N_PATTERNS, height, width), np.uint8)
-    for k in range(N_PATTERNS):
+    images = np.empty((n_images, height, width), np.uint8)
+    for k in range(n_images):
         img = (signal[k] + ambient) * vig
         if params.camera_psf_sigma_px > 0:
             img = cv2.GaussianBlur(img, (0, 0), params.camera_psf_sigma_px, borderType=cv2.BORDER_REFLECT)

@@ -1,8 +1,8 @@
 """Decoding pattern set ``gray-colrow-inv``: projector column and row of every camera pixel.
 
-The 42 images (``docs/session-format.md``): 00 white, 01 black, 02-11 the Gray code of the
-projector column, most significant of 10 bits first, 12-21 the same inverted, 22-31 the
-row bits, 32-41 inverted. Each bit is read as ``pattern > inverse``, which needs no
+The images (``docs/session-format.md``; 42 for 800 × 600 and 1024 × 768): 00 white, 01 black,
+then the Gray code of the projector column, most significant of ``Bc = ceil(log2(width))``
+bits first, the same inverted, the ``Br = ceil(log2(height))`` row bits, the same inverted. Each bit is read as ``pattern > inverse``, which needs no
 threshold and is indifferent to the surface's albedo and to blur, and the Gray word is
 turned into the binary column (row).
 
@@ -37,7 +37,7 @@ from pipeline.decode.params import Channel
 from pipeline.errors import SessionError
 
 PATTERN_SET = "gray-colrow-inv"
-N_IMAGES = 42
+N_IMAGES = 42  # for projectors of 513 … 1024 × 513 … 1024 pixels (10 bits per axis)
 N_BITS = 10
 WHITE, BLACK = 0, 1
 COLUMN_BITS, COLUMN_INVERSE = 2, 12  # images 2 … 11 and 12 … 21: column bits 9 … 0
@@ -96,12 +96,14 @@ def decode_colrow(
         fits a least-squares line through the k nearest on each side (less noise, more smoothing).
     Returns a :class:`ColrowDecoding`; a pixel is in ``mask`` only where both u and v are valid.
     """
-    if len(images) != N_IMAGES:
-        raise ValueError(f"gray-colrow-inv needs {N_IMAGES} images, got {len(images)}")
+    width, height = (int(s) for s in projector_size)
+    bits_c, bits_r = layout(width, height, len(images))
+    n_images = 2 + 2 * bits_c + 2 * bits_r
+    if len(images) != n_images:
+        raise ValueError(f"gray-colrow-inv for a {width}x{height} projector needs {n_images} images, got {len(images)}")
     shape = np.shape(images[0])
     if len(shape) != 2 or any(np.shape(im) != shape for im in images):
         raise ValueError("all images must be 2-D and of one size")
-    width, height = (int(s) for s in projector_size)
     scale = 257.0 if np.asarray(images[0]).dtype == np.uint16 else 1.0
 
     white = np.asarray(images[WHITE], dtype=np.float32)
@@ -109,10 +111,11 @@ def decode_colrow(
     bit_t = min_bit_contrast * scale
 
     coords, valid = [], []
-    for first, inverse, size in ((COLUMN_BITS, COLUMN_INVERSE, width), (ROW_BITS, ROW_INVERSE, height)):
-        pos, neg = images[first:first + N_BITS], images[inverse:inverse + N_BITS]
+    first_row = 2 + 2 * bits_c
+    for first, bits, size in ((2, bits_c, width), (first_row, bits_r, height)):
+        pos, neg = images[first:first + bits], images[first + bits:first + 2 * bits]
         gray, ok = _gray_words(pos, neg, bit_t)
-        code = _GRAY_TO_BINARY[gray]
+        code = gray_to_binary(gray)
         ok &= lit & (code < size)
         if not subpixel:
             value = code.astype(np.float32)
@@ -138,12 +141,25 @@ def decode_colrow_files(paths: Sequence[Path], projector_size: tuple[int, int], 
     or wrongly sized image.
     """
     paths = [Path(p) for p in paths]
-    if len(paths) != N_IMAGES:
-        raise SessionError(f"gray-colrow-inv needs {N_IMAGES} images, got {len(paths)}",
+    n_images = 2 + 2 * sum(layout(*projector_size, len(paths)))
+    if len(paths) != n_images:
+        legacy = " (or 42 images in the 10-bit layout)" if n_images < N_IMAGES else ""
+        raise SessionError(f"gray-colrow-inv needs {n_images} images{legacy}, got {len(paths)}",
                            paths[0].parent if paths else None)
     height, width = _image_size(paths[0])
     stack = read_view_stack(paths, width, height, channel, threads)
     return decode_colrow(list(stack), projector_size, **kw)
+
+
+def layout(width: int, height: int, n_images: int | None = None) -> tuple[int, int]:
+    """(column bits, row bits) of ``gray-colrow-inv`` for a projector: ceil(log2) of each size;
+    ``n_images`` 42 for a projector of at most 1024 × 1024 is the older layout of 10 bits each
+    (codes beyond the projector unused), still read."""
+    from pipeline.patterns import bits_for
+
+    if n_images == N_IMAGES and width <= 1 << N_BITS and height <= 1 << N_BITS:
+        return N_BITS, N_BITS
+    return bits_for(width), bits_for(height)
 
 
 def _image_size(path: Path) -> tuple[int, int]:
@@ -164,7 +180,7 @@ def _gray_words(pos: Sequence[np.ndarray], neg: Sequence[np.ndarray], bit_t: flo
                 ) -> tuple[np.ndarray, np.ndarray]:
     """Gray words from pattern/inverse pairs, and where they are reliable.
 
-    pos, neg : 10 arrays (H, W) each, most significant bit first.
+    pos, neg : one array (H, W) per bit each, most significant bit first.
     Returns gray (H, W) int32 and ok (H, W) bool: at most one bit has
     ``|pos - neg| < bit_t``.
     """
@@ -173,7 +189,7 @@ def _gray_words(pos: Sequence[np.ndarray], neg: Sequence[np.ndarray], bit_t: flo
     weak = np.zeros(shape, np.uint8)
     for i, (p, n) in enumerate(zip(pos, neg)):
         d = np.subtract(p, n, dtype=np.float32)
-        gray |= (d > 0).astype(np.int32) << (N_BITS - 1 - i)
+        gray |= (d > 0).astype(np.int32) << (len(pos) - 1 - i)
         weak += np.abs(d) < bit_t
     return gray, weak <= 1
 
@@ -207,8 +223,8 @@ def _scan(code, gray, ok, pos, neg, transpose: bool, edges_per_side: int = 1):
     step = code[:, 1:] - code[:, :-1]
     edge = ok[:, :-1] & ok[:, 1:] & (np.abs(step) == 1)
     line, slot = np.nonzero(edge)
-    flipped = gray[line, slot] ^ gray[line, slot + 1]  # one bit set: 1 << (9 - image index)
-    image_of_edge = (N_BITS - 1) - np.log2(flipped).astype(np.int32)
+    flipped = gray[line, slot] ^ gray[line, slot + 1]  # one bit set: 1 << (bits - 1 - image index)
+    image_of_edge = (len(pos) - 1) - np.log2(flipped).astype(np.int32)
     r0, c0, r1, c1 = (slot, line, slot + 1, line) if transpose else (line, slot, line, slot + 1)
     d0 = np.empty(line.size, np.float32)
     d1 = np.empty(line.size, np.float32)

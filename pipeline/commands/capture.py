@@ -34,9 +34,14 @@ def capture_command(
     board: Annotated[Optional[str], typer.Option("--board",
                      help="Capture a calibration session of this chessboard instead of a scan: inner corners "
                           "across x down x square mm, e.g. 9x6x20 (interactive; t marks a board on the table).")] = None,
+    pattern_set: Annotated[Optional[str], typer.Option("--pattern-set",
+                           help="The pattern set a scan projects: gray10-lineshift8 (default), phase-gray, "
+                                "gray-colrow-inv (docs/pattern-sets.md).")] = None,
+    pattern: Annotated[Optional[list[str]], typer.Option("--pattern",
+                       help="A parameter of the pattern set, KEY=VALUE (phase-gray: steps=8, period=8); repeatable.")] = None,
     profile: ProfileOpt = None, sets: SetOpt = None, calibration: CalibrationOpt = None,
 ) -> None:
-    """Capture a session: every view's 20 pattern images and its turntable angle."""
+    """Capture a session: every view's pattern images and its turntable angle."""
     from pipeline import actions
     from pipeline.report import CaptureProgress
 
@@ -47,12 +52,13 @@ def capture_command(
     try:
         # Interactive mode draws its own status line; a progress bar would fight it.
         board_spec = actions.board_from_text(board) if board is not None else None
+        pattern_params = actions.pattern_from_text(pattern) if pattern else None
         interactive_run = actions.capture_mode(session, rig, rig_config, resume, mode) == "interactive"
         with (contextlib.nullcontext() if interactive_run else CaptureProgress()) as progress:
             result = actions.capture(session, rig=rig, views=views, width=width, seed=seed, rig_config=rig_config,
                                      progress=progress, resume=resume, mode=mode, step_deg=step, process=process,
                                      profile=profile, sets=sets or [], calibration=calibration, say=say,
-                                     board=board_spec)
+                                     board=board_spec, pattern_set=pattern_set, pattern=pattern_params)
     except P3dError as exc:
         fail(exc)
     typer.echo(f"captured {result.path}: {len(result.views)} view(s) written now")
