@@ -1,8 +1,13 @@
-"""Line observations of one view: where in the camera image each projector column was seen.
+"""Observations of one view: where in the camera image which projector column was seen.
 
-One observation is a sub-pixel point ``(x, y)`` on camera row ``y`` where the centre of
-projector column ``column`` lies. Together with the calibration each one gives a 3-D
-point (the camera ray through ``(x, y)`` meets the projector's plane of ``column``).
+Two kinds (``Observations.kind``), both triangulated the same way (the camera ray through
+``(x, y)`` meets the projector's surface of column coordinate ``column``):
+
+- ``"line"``: a sub-pixel point ``(x, y)`` on camera row ``y`` where projector column
+  coordinate ``column`` lies: line centres (gray10-lineshift8, whole columns) and stripe
+  edges (gray-colrow-inv, ``c - 0.5``);
+- ``"pixel"``: an integer camera pixel ``(x, y)`` and the sub-pixel projector column it sees
+  (phase-gray).
 """
 
 from __future__ import annotations
@@ -16,15 +21,18 @@ from pipeline.cache import load_npz, write_npz_atomic
 from pipeline.errors import StageError
 
 FORMAT = "p3d-observations/1"
+KINDS = ("line", "pixel")
 
 
 @dataclass
 class Observations:
-    """Line observations of one view, sorted by (y, column).
+    """Observations of one view, sorted by (y, column) for lines, by (y, x) for pixels.
 
-    x : (n,) float64, camera column of the line centre, sub-pixel (pixel centres at integers).
+    x : (n,) float64, camera column, sub-pixel for lines (pixel centres at integers), an
+        integer value for pixels.
     y : (n,) float64, camera row (an integer value: lines are located along rows).
-    column : (n,) int32, projector column 0 … projector width - 1.
+    column : (n,) int32 projector column 0 … projector width - 1 (line centres), or float64
+        projector column coordinate (stripe edges at ``c - 0.5``, phase: any value).
     quality : (n,) float32 in [0, 1], in steps of 1/255: how far the line's peak rises
         above the brightest other shift image at that pixel, over the pixel's contrast
         (white - black); 1 for a sharp line on a bright surface.
@@ -47,6 +55,17 @@ class Observations:
     valid_pixels: int = 0
     column_preview: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), np.int16))
     preview_step: int = 8
+    kind: str = "line"
+
+    def grid_column(self) -> np.ndarray:
+        """(n,) int32, the index of each observation along its row in the view's grid of
+        observations (what the cloud's grid normals step along): the whole column for lines
+        (an edge ``c - 0.5`` counts as ``c``), the camera column for pixels."""
+        if self.kind == "pixel":
+            return np.rint(self.x).astype(np.int32)
+        if np.issubdtype(self.column.dtype, np.integer):
+            return self.column.astype(np.int32, copy=False)
+        return np.floor(self.column + 0.5).astype(np.int32)
 
     def __len__(self) -> int:
         return int(self.x.shape[0])
@@ -59,7 +78,9 @@ class Observations:
             format=np.array(FORMAT),
             x=self.x.astype(np.float64, copy=False),
             y=self.y.astype(np.float64, copy=False),
-            column=self.column.astype(np.int32, copy=False),
+            column=(self.column.astype(np.int32, copy=False) if np.issubdtype(self.column.dtype, np.integer)
+                    else self.column.astype(np.float64, copy=False)),
+            kind=np.array(self.kind),
             quality=self.quality.astype(np.float32, copy=False),
             white=self.white.astype(np.float32, copy=False),
             image_shape=np.array(self.image_shape, np.int64),
@@ -92,4 +113,5 @@ class Observations:
             valid_pixels=int(data["valid_pixels"]),
             column_preview=data["column_preview"],
             preview_step=int(data["preview_step"]),
+            kind=str(data["kind"].item()) if "kind" in data else "line",  # (files before kinds: lines)
         )

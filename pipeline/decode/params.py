@@ -1,4 +1,4 @@
-"""Parameters of the decode stage (pattern set ``gray10-lineshift8``).
+"""Parameters of the decode stage (every pattern set; the ``phase_`` ones are ``phase-gray``'s).
 
 Grey-level thresholds are given in 8-bit units whatever the images' depth; for
 16-bit images they are multiplied by 257 (65535 / 255), see :meth:`DecodeParams.scale`.
@@ -56,6 +56,28 @@ class DecodeParams(BaseModel):
         ge=0,
         le=3,
         description="The largest accepted distance in projector columns between a line's column and the Gray-code column at its peak; larger means the two codes disagree.",
+    )
+
+    phase_min_modulation: float = Field(
+        0.3,
+        ge=0.0,
+        le=1.0,
+        description="phase-gray: a pixel's fringe modulation over its contrast (white minus black) must reach this fraction of the view's median, else it is blurred, mixed or lit by stray light and rejected.",
+    )
+    phase_max_code_error: float = Field(
+        0.375,
+        gt=0.0,
+        le=0.5,
+        description="phase-gray: the largest accepted distance, in fringe periods, between the Gray code's coarse column (the centre of its half period) and the unwrapped column; correct pixels lie within 0.25 plus their noise.",
+    )
+    phase_window: Literal["3x3", "1x1"] = Field(
+        "3x3",
+        description="phase-gray: 3x3 fits a robust plane to each pixel's unwrapped column and its 8 neighbours (pixels that disagree with their neighbours are rejected); 1x1 keeps every pixel's own value.",
+    )
+    phase_outlier_sigma: float = Field(
+        4.0,
+        gt=0.0,
+        description="phase-gray: a sample of the 3x3 window further from the fitted plane than this many times its own noise (measured on the view, inversely proportional to the modulation) is dropped from the fit.",
     )
 
     def scale(self, dtype: np.dtype) -> float:

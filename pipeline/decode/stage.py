@@ -1,16 +1,17 @@
-"""The decode stage: a view's pattern images → its line observations (.npz)."""
+"""The decode stage: a view's pattern images → its observations (.npz).
+
+The session's pattern set (``pipeline.patterns``, named in session.json) decodes its own
+images: line centres, stripe edges or per-pixel phase.
+"""
 
 from __future__ import annotations
 
 from typing import Any
 
-from pipeline.decode import decode_view_files
 from pipeline.decode.images import check_png_header
 from pipeline.errors import SessionError
 from pipeline.session import Session
 from pipeline.stages import StageContext, StageSpec, register
-
-SUPPORTED_PATTERN_SETS = ("gray10-lineshift8",)
 
 
 def raw_inputs(session: Session, view: int | None) -> list:
@@ -19,10 +20,13 @@ def raw_inputs(session: Session, view: int | None) -> list:
 
 
 def check_pattern_set(session: Session) -> None:
+    """A scan's pattern set with valid parameters (SessionError naming session.json's key)."""
     manifest = session.manifest
-    if manifest.pattern_set not in SUPPORTED_PATTERN_SETS:
-        raise SessionError(f"the decode stage handles pattern set {', '.join(SUPPORTED_PATTERN_SETS)}, "
-                           f"not {manifest.pattern_set!r}", session.manifest_path, "pattern_set")
+    codec = session.codec
+    if manifest.kind != "scan" or "scan" not in codec.kinds:
+        raise SessionError(f"the decode stage decodes scans; this is a {manifest.kind} session of pattern set "
+                           f"{manifest.pattern_set!r}", session.manifest_path,
+                           "kind" if manifest.kind != "scan" else "pattern_set")
 
 
 def preflight(session: Session, views: list[int]) -> None:
@@ -39,15 +43,16 @@ def work(ctx: StageContext) -> dict[str, Any]:
     manifest = session.manifest
     check_pattern_set(session)
     # Decoding overlaps reading: each image is worked on as it arrives.
-    obs = decode_view_files(session.image_paths(view), manifest.camera.width, manifest.camera.height,
-                            ctx.params, projector_width=manifest.projector.width)
+    obs = session.codec.decode_files(session.image_paths(view), manifest.camera.width, manifest.camera.height,
+                                     ctx.params)
     obs.save(ctx.output("observations"))
-    return {"observations": int(len(obs.x)), "rejected": {k: int(v) for k, v in obs.rejected.items()}}
+    return {"observations": int(len(obs.x)), "kind": obs.kind, "pattern_set": session.codec.describe(),
+            "rejected": {k: int(v) for k, v in obs.rejected.items()}}
 
 
 SPEC = register(StageSpec(
-    name="decode", version=5, per_view=True, needs=(),  # 5: equally bright shift images are not dominant (4: profiles normalised in float)
+    name="decode", version=6, per_view=True, needs=(),  # 6: pattern sets from the registry, observations carry their kind (5: equally bright shift images are not dominant)
     outputs={"observations": "view-{view}.npz"},
     work=work, raw_inputs=raw_inputs, preflight=preflight,
-    description="Decode each view's Gray code and line shifts into sub-pixel observations.",
+    description="Decode each view's pattern images (the session's pattern set) into sub-pixel observations.",
 ))

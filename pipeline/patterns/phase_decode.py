@@ -1,0 +1,534 @@
+"""Decoding ``phase-gray``: every camera pixel's sub-pixel projector column.
+
+Per pixel (``docs/pattern-sets.md`` has the method and its figures):
+
+1. **Wrapped phase** from the N fringes: ``S = Σ I_k sin(2πk/N)``, ``C = Σ I_k cos(2πk/N)``,
+   ``φ = atan2(S, C)``, modulation ``M = 2/N · |(S, C)|``. The projector's response (gamma)
+   distorts the sinusoids; its harmonics h alias into the phase only where ``h ≡ ±1 (mod N)``,
+   so N ≥ 6 keeps them out up to the 5th, and what is left (and the staircase of the
+   projector's pixels, whose error has the period of a column) is a function of ``φ`` alone:
+   learned from the view's own data (step 4) and subtracted.
+2. **Unwrapping** by the Gray code, which goes one bit finer than the period: it gives the
+   half period ``g`` the pixel lies in, so the coarse column ``g·P/2 + P/4`` is within P/4 of
+   the truth, and the fringe order is ``m = round((g·P/2 + P/4 − P·φ/2π) / P)``. A Gray bit
+   read wrong at a stripe edge moves the coarse column by P/2 at most, which still rounds
+   to the right order. ``u = P · (m + φ/2π)``. Rejected: ``saturated`` (a fringe sample at
+   the camera's clipping level), ``low_modulation`` (``M / (W − B)`` under a fraction of
+   the view's median: blurred, mixed or stray-lit pixels), ``code_disagreement`` (the
+   coarse column and ``u`` differ by more than ``max_code_error`` of a period: the code and
+   the phase disagree, e.g. a Gray bit wrong away from its edge), ``column_range``.
+3. **The 3 × 3 estimator**: the unwrapped column is a smooth function of the pixel on one
+   surface, its noise independent from pixel to pixel. A plane ``u = a + b·dx + c·dy`` is
+   fitted to the pixel and its 8 neighbours, robustly: started from medians, neighbours
+   whose residual exceeds ``k σ`` (σ the pixel's own noise, ``κ / M`` with κ measured on
+   the view) are dropped and the plane refitted. The pixel keeps ``a`` where at least 5
+   samples, itself among them, agree (5 points of a 3 × 3 grid never lie on a line);
+   otherwise it is rejected as ``inconsistent`` (depth edges, occlusions, mixed pixels).
+   Nothing wider than 3 × 3 is used.
+4. **Phase-error table**: the mean residual of the fits by wrapped phase (64 bins) is the
+   systematic error of step 1; it is subtracted from every pixel and the fits redone.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import numpy as np
+
+from pipeline.decode.graycode import gray_to_binary
+from pipeline.decode.images import iter_view_images
+from pipeline.decode.observations import Observations
+from pipeline.decode.params import DecodeParams
+from pipeline.jit import kernel
+from pipeline.parallel import run_parallel, split_range
+
+#: Reasons a valid pixel gives no observation, in the order they are tested.
+REJECT_REASONS = ("saturated", "low_modulation", "code_disagreement", "column_range", "inconsistent")
+_OK = 0
+_INVALID = 255
+
+#: Bins of the phase-error table over one period of the wrapped phase.
+PHASE_BINS = 64
+
+#: Whether the phase-error table of step 4 is learned and applied.
+PHASE_TABLE = True
+
+#: Samples (the pixel included) of the 3 × 3 window that must agree with the fitted plane.
+MIN_WINDOW_SAMPLES = 5
+
+
+class PhaseDecoder:
+    """Incremental decoder of one ``phase-gray`` view: ``add`` the images in any order after
+    white and black, then ``finish``.
+
+    codec : the ``PhaseGray`` pattern set; shape : (H, W) camera pixels; params : DecodeParams.
+    Working memory: the fringe sums (8 bytes a pixel), the Gray code (2), the per-pixel
+    results (about 16).
+    """
+
+    def __init__(self, codec, shape: tuple[int, int], params: DecodeParams, threads: int = 2):
+        self.codec, self.params, self.threads = codec, params, max(1, int(threads))
+        self.shape = (int(shape[0]), int(shape[1]))
+        self.n = codec.steps
+        self.first_fringe, self.first_bit = 2, 2 + codec.steps
+        self.white = self.black = None
+        self.S = np.zeros(self.shape, np.float32)
+        self.C = np.zeros(self.shape, np.float32)
+        self.peak = None
+        self.code = np.zeros(self.shape, np.uint16)
+        self._seen: set[int] = set()
+        self._waiting: list[tuple[int, np.ndarray]] = []
+
+    def add(self, index: int, image: np.ndarray) -> None:
+        """Image ``index`` (file order) of the view: (H, W) uint8 or uint16."""
+        if image.shape != self.shape:
+            raise ValueError(f"image {index} is {image.shape}, expected {self.shape}")
+        if index in self._seen or not 0 <= index < self.codec.image_count:
+            raise ValueError(f"image {index} given twice or not of the pattern set")
+        self._seen.add(index)
+        image = np.ascontiguousarray(image)
+        if index == 0:
+            self.white = image
+        elif index == 1:
+            self.black = image
+        if self.white is None or self.black is None:
+            if index > 1:
+                self._waiting.append((index, image))
+            return
+        if index <= 1:
+            waiting, self._waiting = self._waiting, []
+            for i, im in waiting:
+                self._process(i, im)
+            return
+        self._process(index, image)
+
+    def _process(self, index: int, image: np.ndarray) -> None:
+        if index < self.first_bit:
+            k = index - self.first_fringe
+            if self.peak is None:
+                self.peak = np.zeros(self.shape, image.dtype)
+            _accumulate(image, np.float32(math.sin(2 * math.pi * k / self.n)),
+                        np.float32(math.cos(2 * math.pi * k / self.n)), self.S, self.C, self.peak)
+        else:
+            bit = self.codec.gray_images - 1 - (index - self.first_bit)  # weight in the truncated word
+            _gray_bit(image, self.white, self.black, np.uint16(1 << bit), self.code)
+
+    def finish(self) -> Observations:
+        missing = sorted(set(range(self.codec.image_count)) - self._seen)
+        if missing:
+            raise ValueError(f"images {missing} of the view were not given")
+        return decode_arrays(self.codec, self.white, self.black, self.S, self.C, self.peak, self.code,
+                             self.params, self.threads)
+
+
+def decode_arrays(codec, white, black, S, C, peak, code, params: DecodeParams, threads: int = 2) -> Observations:
+    """The observations from the accumulated sums (see the module docstring).
+
+    white, black, peak : (H, W) images (peak the brightest fringe sample); S, C : (H, W)
+    float32 fringe sums; code : (H, W) uint16 truncated Gray word (bits B−1 … b−1).
+    """
+    h, w = white.shape
+    scale = params.scale(white.dtype)
+    P = float(codec.period)
+    # Truncated Gray word → half-period index: the word's binary value is c >> (b - 1).
+    g = gray_to_binary(code)
+    u = np.empty((h, w), np.float32)
+    phase = np.empty((h, w), np.float32)
+    ratio = np.empty((h, w), np.float32)
+    status = np.empty((h, w), np.uint8)
+    bands = split_range(h, threads)
+
+    def first(band):
+        a, b = band
+        _unwrap(white[a:b], black[a:b], S[a:b], C[a:b], peak[a:b], g[a:b], np.float32(2.0 / codec.steps), P,
+                np.float32(params.min_contrast * scale), np.float32(params.saturation_level * scale),
+                np.float32(params.phase_max_code_error * P), np.float32(codec.projector_width - 0.5),
+                u[a:b], phase[a:b], ratio[a:b], status[a:b])
+    run_parallel(first, bands, threads, "p3d-phase")
+
+    valid = status != _INVALID
+    n_valid = int(np.count_nonzero(valid))
+    rejected = {r: 0 for r in REJECT_REASONS}
+    if n_valid:
+        # Modulation relative to the view's own: the median over a subsample of valid pixels.
+        sample = ratio[::4, ::4][valid[::4, ::4]]
+        floor = np.float32(params.phase_min_modulation * float(np.median(sample))) if sample.size else 0.0
+        _modulation_test(ratio, floor, status)
+    modulation = np.where(status == _OK, ratio * (white.astype(np.float32) - black), 0).astype(np.float32)
+
+    if params.phase_window == "1x1":
+        fitted, keep = u, status == _OK
+    else:
+        fitted, keep = _fit_view(u, phase, modulation, status, params, bands, threads)
+
+    ys, xs = np.nonzero(keep)
+    for i, reason in enumerate(REJECT_REASONS, start=1):
+        rejected[reason] = int(np.count_nonzero(status == i))
+    col = fitted[ys, xs].astype(np.float64)
+    quality = np.clip(ratio[ys, xs], 0.0, 1.0).astype(np.float32)
+    preview_step = 8
+    preview = np.where(status[::preview_step, ::preview_step] == _OK,
+                       np.rint(u[::preview_step, ::preview_step]), -1).astype(np.int16)
+    return Observations(x=xs.astype(np.float64), y=ys.astype(np.float64), column=col, quality=quality,
+                        white=white[ys, xs].astype(np.float32), image_shape=(h, w), rejected=rejected,
+                        valid_pixels=n_valid, column_preview=preview, preview_step=preview_step, kind="pixel")
+
+
+def _fit_view(u, phase, modulation, status, params: DecodeParams, bands, threads):
+    """Steps 3 and 4 of the module docstring: the robust 3 × 3 fits with the noise scale and the
+    phase-error table measured on the view. Returns fitted (H, W) float32 and keep (H, W) bool;
+    ``status`` gets ``inconsistent`` where the fit fails."""
+    h, w = u.shape
+    # Noise scale κ (σ_u = κ / M): from pixels whose whole window is valid, the centre's
+    # deviation from the window mean (a plane's value at the centre) times its modulation.
+    kappa = _noise_scale(u[::2], modulation[::2], status[::2])
+    if not np.isfinite(kappa) or kappa <= 0:
+        kappa = 1e-3
+    # Each sample's tolerance: k σ with σ = κ / M.
+    tol = (np.float32(params.phase_outlier_sigma * kappa) / np.maximum(modulation, np.float32(1e-3))).astype(np.float32)
+    fitted = np.empty_like(u)
+    residual = np.empty_like(u)
+    used = np.empty((h, w), np.uint8)
+    corrected = u
+    for round_ in range(2):
+        def fit(band, src=corrected):
+            a, b = band
+            _fit3x3(src, tol, status, a, b, fitted, residual, used)
+        run_parallel(fit, bands, threads, "p3d-phase")
+        if round_ == 1:
+            break
+        # Phase-error table: mean residual (pixel − its fitted plane) by wrapped phase.
+        good = used >= 8
+        if not PHASE_TABLE or np.count_nonzero(good) < 100 * PHASE_BINS:
+            break
+        bins = np.minimum((phase[good] * (PHASE_BINS / (2 * np.pi))).astype(np.int64), PHASE_BINS - 1)
+        counts = np.bincount(bins, minlength=PHASE_BINS)
+        sums = np.bincount(bins, weights=residual[good], minlength=PHASE_BINS)
+        table = np.where(counts > 0, sums / np.maximum(counts, 1), 0.0)
+        # The fits average a pixel's error with its neighbours' (other phases): the table
+        # holds the error less its mean over a window, so remove the mean too (it is a shift
+        # of every column, which the table cannot see and the fits do not make).
+        table = (table - table.mean()).astype(np.float32)
+        corrected = u - _interp_periodic(table, phase)
+    keep = (status == _OK) & (used >= MIN_WINDOW_SAMPLES)
+    status[(status == _OK) & ~keep] = REJECT_REASONS.index("inconsistent") + 1
+    return fitted, keep
+
+
+def _interp_periodic(table: np.ndarray, phase: np.ndarray) -> np.ndarray:
+    """Linear interpolation of a table over one period [0, 2π) at ``phase`` (bin centres)."""
+    n = len(table)
+    t = phase * np.float32(n / (2 * np.pi)) - np.float32(0.5)
+    i0 = np.floor(t).astype(np.int64)
+    f = (t - i0).astype(np.float32)
+    ext = np.concatenate([table, table[:1]])
+    i0 %= n
+    return ext[i0] * (1 - f) + ext[i0 + 1] * f
+
+
+def _noise_scale(u, modulation, status) -> float:
+    """κ such that a pixel's column noise is κ / M: 1.4826 · median |centre − window mean| · M,
+    scaled from that deviation's spread to the pixel's own (√(81/72))."""
+    d = _centre_deviation(u, modulation, status)
+    d = d[np.isfinite(d)]
+    if d.size < 100:
+        return float("nan")
+    return float(1.4826 * np.median(d) * math.sqrt(81.0 / 72.0))
+
+
+@kernel
+def _centre_deviation(u, modulation, status):
+    h, w = u.shape
+    out = np.full(h * w, np.nan, np.float32)
+    n = 0
+    for y in range(1, h - 1):
+        for x in range(1, w - 1):
+            full = True
+            s = 0.0
+            for dy in range(-1, 2):
+                for dx in range(-1, 2):
+                    if status[y + dy, x + dx] != 0:
+                        full = False
+                    s += u[y + dy, x + dx]
+            if full:
+                out[n] = abs(u[y, x] - s / 9.0) * modulation[y, x]
+                n += 1
+    return out[:n]
+
+
+@kernel
+def _accumulate(image, s, c, S, C, peak) -> None:
+    """S += s · image, C += c · image, peak = max(peak, image); all (H, W)."""
+    h, w = image.shape
+    for y in range(h):
+        for x in range(w):
+            v = image[y, x]
+            f = np.float32(v)
+            S[y, x] += s * f
+            C[y, x] += c * f
+            if v > peak[y, x]:
+                peak[y, x] = v
+
+
+@kernel
+def _gray_bit(image, white, black, weight, code) -> None:
+    """code |= weight where image > (white + black) / 2 (exactly, in integers)."""
+    h, w = image.shape
+    for y in range(h):
+        for x in range(w):
+            if 2 * np.int32(image[y, x]) > np.int32(white[y, x]) + np.int32(black[y, x]):
+                code[y, x] |= weight
+
+
+@kernel
+def _unwrap(white, black, S, C, peak, g, amp, P, min_contrast, saturation, max_code_error, last_column,
+            u, phase, ratio, status) -> None:
+    """Per pixel: validity, wrapped phase, modulation ratio, fringe order, column and the first
+    rejections (status 255 invalid, 0 kept, else 1 + index into REJECT_REASONS)."""
+    h, w = white.shape
+    two_pi = 2.0 * math.pi
+    for y in range(h):
+        for x in range(w):
+            contrast = np.float32(white[y, x]) - np.float32(black[y, x])
+            if not contrast >= min_contrast:
+                status[y, x] = 255
+                u[y, x] = np.nan
+                phase[y, x] = 0.0
+                ratio[y, x] = 0.0
+                continue
+            s = np.float64(S[y, x])
+            c = np.float64(C[y, x])
+            f = math.atan2(s, c)
+            if f < 0.0:
+                f += two_pi
+            phase[y, x] = f
+            m_abs = amp * math.sqrt(s * s + c * c)
+            ratio[y, x] = m_abs / contrast
+            coarse = g[y, x] * (P * 0.5) + P * 0.25
+            frac = f / two_pi
+            order = math.floor((coarse - P * frac) / P + 0.5)
+            col = P * (order + frac)
+            u[y, x] = col
+            if peak[y, x] >= saturation:
+                status[y, x] = 1
+            elif abs(coarse - col) > max_code_error:
+                status[y, x] = 3
+            elif col < -0.5 or col > last_column:
+                status[y, x] = 4
+            else:
+                status[y, x] = 0
+
+
+@kernel
+def _modulation_test(ratio, floor, status) -> None:
+    h, w = ratio.shape
+    for y in range(h):
+        for x in range(w):
+            if status[y, x] == 0 and ratio[y, x] < floor:
+                status[y, x] = 2
+
+
+@kernel
+def _fit3x3(u, tol, status, row_start, row_stop, fitted, residual, used) -> None:
+    """The robust plane fit of every kept pixel of rows row_start … row_stop − 1 over its 3 × 3
+    window (module docstring, step 3). tol : (H, W) each sample's largest accepted residual;
+    fitted : the plane at the centre (NaN where none); residual : the centre's residual from
+    the plane; used : samples that agree with it (0 where the centre itself does not).
+
+    Most windows are whole and agree with their least-squares plane (whose centre value is
+    then the window's mean): they take the short path; the others the robust one."""
+    h, w = u.shape
+    vals = np.empty(9, np.float64)
+    dxs = np.empty(9, np.float64)
+    dys = np.empty(9, np.float64)
+    tols = np.empty(9, np.float64)
+    inl = np.empty(9, np.bool_)
+    tmp = np.empty(9, np.float64)
+    scratch = np.empty(9, np.float64)
+    for y in range(row_start, row_stop):
+        for x in range(w):
+            fitted[y, x] = np.nan
+            residual[y, x] = 0.0
+            used[y, x] = 0
+            if status[y, x] != 0:
+                continue
+            if y >= 1 and y < h - 1 and x >= 1 and x < w - 1:
+                whole = True
+                s = 0.0
+                sx = 0.0
+                sy = 0.0
+                for dy in range(-1, 2):
+                    for dx in range(-1, 2):
+                        if status[y + dy, x + dx] != 0:
+                            whole = False
+                        v = u[y + dy, x + dx]
+                        s += v
+                        sx += dx * v
+                        sy += dy * v
+                if whole:
+                    a = s / 9.0
+                    b = sx / 6.0
+                    c = sy / 6.0
+                    agree = True
+                    for dy in range(-1, 2):
+                        for dx in range(-1, 2):
+                            if abs(u[y + dy, x + dx] - (a + b * dx + c * dy)) > tol[y + dy, x + dx]:
+                                agree = False
+                    if agree:
+                        fitted[y, x] = a
+                        residual[y, x] = u[y, x] - a
+                        used[y, x] = 9
+                        continue
+            n = 0
+            for dy in range(-1, 2):
+                yy = y + dy
+                if yy < 0 or yy >= h:
+                    continue
+                for dx in range(-1, 2):
+                    xx = x + dx
+                    if xx < 0 or xx >= w or status[yy, xx] != 0:
+                        continue
+                    vals[n] = u[yy, xx]
+                    dxs[n] = dx
+                    dys[n] = dy
+                    tols[n] = tol[yy, xx]
+                    n += 1
+            if n < 5:
+                continue
+            # Robust start: gradients from the medians of the central differences, then the
+            # offset from the median of the values less the gradient terms.
+            gx = _median_pairs(u, status, y, x, h, w, True, tmp, scratch)
+            gy = _median_pairs(u, status, y, x, h, w, False, tmp, scratch)
+            for i in range(n):
+                tmp[i] = vals[i] - gx * dxs[i] - gy * dys[i]
+            a = _median(tmp, n, scratch)
+            b = gx
+            c = gy
+            for _ in range(3):
+                m = 0
+                for i in range(n):
+                    inl[i] = abs(vals[i] - (a + b * dxs[i] + c * dys[i])) <= tols[i]
+                    if inl[i]:
+                        m += 1
+                if m < 5:
+                    break
+                # Least squares plane through the inliers (normal equations, 3 × 3).
+                s1 = sx = sy = sxx = syy = sxy = sv = svx = svy = 0.0
+                for i in range(n):
+                    if inl[i]:
+                        s1 += 1.0
+                        sx += dxs[i]
+                        sy += dys[i]
+                        sxx += dxs[i] * dxs[i]
+                        syy += dys[i] * dys[i]
+                        sxy += dxs[i] * dys[i]
+                        sv += vals[i]
+                        svx += vals[i] * dxs[i]
+                        svy += vals[i] * dys[i]
+                det = (s1 * (sxx * syy - sxy * sxy) - sx * (sx * syy - sxy * sy) + sy * (sx * sxy - sxx * sy))
+                if abs(det) < 1e-9:
+                    m = 0
+                    break
+                a = (sv * (sxx * syy - sxy * sxy) - sx * (svx * syy - sxy * svy) + sy * (svx * sxy - sxx * svy)) / det
+                b = (s1 * (svx * syy - sxy * svy) - sv * (sx * syy - sxy * sy) + sy * (sx * svy - svx * sy)) / det
+                c = (s1 * (sxx * svy - svx * sxy) - sx * (sx * svy - svx * sy) + sv * (sx * sxy - sxx * sy)) / det
+            if m < 5:
+                continue
+            # The centre must agree with its own plane.
+            r = u[y, x] - a
+            if abs(r) > tol[y, x]:
+                continue
+            fitted[y, x] = a
+            residual[y, x] = r
+            final = 0
+            for i in range(n):
+                if abs(vals[i] - (a + b * dxs[i] + c * dys[i])) <= tols[i]:
+                    final += 1
+            used[y, x] = final
+
+
+@kernel(inline="always")
+def _median_pairs(u, status, y, x, h, w, horizontal, tmp, scratch):
+    """Median of the central differences (u[+1] − u[−1]) / 2 across the pixel's window rows
+    (horizontal) or columns; one-sided differences with the centre where a side is missing."""
+    n = 0
+    for o in range(-1, 2):
+        if horizontal:
+            yy, x0, x1 = y + o, x - 1, x + 1
+            if yy < 0 or yy >= h:
+                continue
+            lo = x0 >= 0 and status[yy, x0] == 0
+            hi = x1 < w and status[yy, x1] == 0
+            mid = status[yy, x] == 0
+            if lo and hi:
+                tmp[n] = 0.5 * (u[yy, x1] - u[yy, x0])
+                n += 1
+            elif hi and mid:
+                tmp[n] = u[yy, x1] - u[yy, x]
+                n += 1
+            elif lo and mid:
+                tmp[n] = u[yy, x] - u[yy, x0]
+                n += 1
+        else:
+            xx, y0, y1 = x + o, y - 1, y + 1
+            if xx < 0 or xx >= w:
+                continue
+            lo = y0 >= 0 and status[y0, xx] == 0
+            hi = y1 < h and status[y1, xx] == 0
+            mid = status[y, xx] == 0
+            if lo and hi:
+                tmp[n] = 0.5 * (u[y1, xx] - u[y0, xx])
+                n += 1
+            elif hi and mid:
+                tmp[n] = u[y1, xx] - u[y, xx]
+                n += 1
+            elif lo and mid:
+                tmp[n] = u[y, xx] - u[y0, xx]
+                n += 1
+    if n == 0:
+        return 0.0
+    return _median(tmp, n, scratch)
+
+
+@kernel(inline="always")
+def _median(a, n, b):
+    """Median of a[0:n] (insertion sort into the scratch ``b``: n ≤ 9)."""
+    for i in range(n):
+        v = a[i]
+        j = i - 1
+        while j >= 0 and b[j] > v:
+            b[j + 1] = b[j]
+            j -= 1
+        b[j + 1] = v
+    if n % 2 == 1:
+        return b[n // 2]
+    return 0.5 * (b[n // 2 - 1] + b[n // 2])
+
+
+# -- entry points ---------------------------------------------------------------------------
+
+def decode_phase(codec, images: np.ndarray, params: DecodeParams | None = None, threads: int = 2) -> Observations:
+    """Observations of one view from its images in memory: (image_count, H, W) uint8/uint16."""
+    images = np.asarray(images)
+    if images.ndim != 3 or images.shape[0] != codec.image_count:
+        raise ValueError(f"expected ({codec.image_count}, H, W) images, got shape {images.shape}")
+    decoder = PhaseDecoder(codec, images.shape[1:], params or DecodeParams(), threads)
+    for index, image in enumerate(images):
+        decoder.add(index, image)
+    return decoder.finish()
+
+
+def decode_phase_files(codec, paths: Sequence, width: int, height: int, params: DecodeParams | None = None,
+                       threads: int = 2) -> Observations:
+    """Read and decode one view, each image worked on as it arrives (white and black first)."""
+    from pipeline.decode.lineshift import opencv_single_threaded
+
+    if len(paths) != codec.image_count:
+        raise ValueError(f"{codec.describe()}, got {len(paths)} paths")
+    params = params or DecodeParams()
+    decoder = PhaseDecoder(codec, (height, width), params, threads)
+    with opencv_single_threaded():
+        for index, image in iter_view_images(list(paths), width, height, params.channel, threads):
+            decoder.add(index, image)
+    return decoder.finish()
