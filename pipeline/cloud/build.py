@@ -17,7 +17,8 @@ import numpy as np
 from pipeline.cloud.normals import GRID_NORMAL, NO_NORMAL, PCA_NORMAL, estimate_normals
 from pipeline.cloud.params import CloudParams
 from pipeline.cloud.kernels import CylinderShape, solve_and_crop
-from pipeline.cloud.triangulate import fast_rig, kernel_columns, triangulate_exact
+from pipeline.cloud.pixels import triangulate_pixels
+from pipeline.cloud.triangulate import fast_rig, kernel_columns
 from pipeline.cloud.volume import Cylinder
 from pipeline.errors import StageError
 from pipeline.parallel import DEFAULT_THREADS, run_parallel, split_range
@@ -52,11 +53,16 @@ class Cloud:
 
 def build_cloud(x: np.ndarray, y: np.ndarray, column: np.ndarray, quality: np.ndarray,
                 white: np.ndarray, calib: Calibration, params: CloudParams | None = None,
-                threads: int = DEFAULT_THREADS) -> Cloud:
+                threads: int = DEFAULT_THREADS, grid_column: np.ndarray | None = None) -> Cloud:
     """The cloud of one view's decoded observations.
 
     x : (n,) float64 camera column, sub-pixel; y : (n,) float64 camera row (integer-valued);
-    column : (n,) int32 projector column; quality : (n,) float32; white : (n,) float32 grey.
+    column : (n,) int32 projector column, or float64 column coordinate (stripe edges, phase:
+    their points come from the compiled exact solver, ``pipeline.cloud.pixels``);
+    quality : (n,) float32; white : (n,) float32 grey.
+    grid_column : (n,) int, each observation's index along its row in the grid the normals
+        step along (``Observations.grid_column``: the column for lines, the camera column
+        for pixels); default the column.
     calib : the rig calibration; params : the stage's settings (defaults if None).
     threads : threads for the compiled passes (does not change the result).
 
@@ -75,7 +81,7 @@ def build_cloud(x: np.ndarray, y: np.ndarray, column: np.ndarray, quality: np.nd
     timings["triangulate_and_crop"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    row, col = np.take(y, keep), np.take(column, keep)
+    row, col = np.take(y, keep), np.take(column if grid_column is None else np.asarray(grid_column).ravel(), keep)
     normals, source = estimate_normals(
         points, row, col, max_edge_mm=params.normal_max_edge_mm,
         min_sine=params.normal_min_sine, pca_neighbours=params.pca_neighbours,
@@ -122,7 +128,8 @@ def _triangulate_and_crop(x, y, column, calib: Calibration, params: CloudParams,
     turntable = calib.turntable
     cylinder = Cylinder(turntable, params.radius_mm, params.z_min_mm, params.z_max_mm) \
         if turntable is not None else None
-    rig = fast_rig(calib, **opts) if n else None
+    # Tables for whole columns only (a column coordinate such as c - 0.5 or a phase is not one).
+    rig = fast_rig(calib, **opts) if n and np.issubdtype(column.dtype, np.integer) else None
     if rig is None:  # the tables are not usable (or nothing to do): all to the exact solver
         points, keep, redo = np.empty((0, 3)), np.empty(0, dtype=np.intp), np.arange(n)
     else:
@@ -150,8 +157,7 @@ def _triangulate_and_crop(x, y, column, calib: Calibration, params: CloudParams,
         points, keep, redo = points[:m], keep[:m], redo[:r]
     n_valid = n - len(redo)
     if len(redo):  # left to the exact solver: counted and cropped as the others
-        pr, vr = triangulate_exact(x[redo], y[redo], column[redo], calib,
-                                   max_iterations=params.max_iterations, **opts)
+        pr, vr = _exact(x[redo], y[redo], column[redo], calib, params, opts, threads)
         n_valid += int(np.count_nonzero(vr))
         if cylinder is not None:
             ir = np.empty(len(redo), dtype=bool)
@@ -167,6 +173,21 @@ def _triangulate_and_crop(x, y, column, calib: Calibration, params: CloudParams,
         volume_stats = {"volume": "not cropped: the calibration has no turntable",
                         "outside_radius": 0, "below": 0, "above": 0}
     return points, keep, n_valid, volume_stats
+
+
+def _exact(x, y, column, calib: Calibration, params: CloudParams, opts: dict, threads: int):
+    """The exact solver's points and validity, (m, 3) and (m,): compiled for observations on
+    the pixel grid (``pipeline.cloud.pixels``, the same results), numpy for the others; in
+    ``threads`` pieces."""
+    n = len(x)
+    points, valid = np.empty((n, 3)), np.empty(n, dtype=bool)
+
+    def solve(piece: tuple[int, int]) -> None:
+        a, b = piece
+        points[a:b], valid[a:b] = triangulate_pixels(x[a:b], y[a:b], column[a:b], calib,
+                                                     max_iterations=params.max_iterations, **opts)
+    run_parallel(solve, split_range(n, threads), threads, "p3d-cloud")
+    return points, valid
 
 
 #: :attr:`Cylinder.shape` of a cylinder without bounds: every finite point is inside.

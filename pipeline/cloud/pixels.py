@@ -1,21 +1,19 @@
-"""Triangulating pixel observations: an integer camera pixel with a sub-pixel projector column.
+"""Triangulating observations whose projector column is not a whole column.
 
-Phase decoding (``phase-gray``) gives every camera pixel a column coordinate that is not a
-whole column, which the per-column tables of ``pipeline.cloud.tables`` cannot take. This
-is the exact solver of :func:`pipeline.cloud.triangulate.triangulate_exact` as one compiled
-pass over the observations (the same equations, checks and tolerances, scalar per point):
-the camera ray of each pixel comes from a per-calibration map of the undistorted pixel
-grid (built once with the exact solver's own undistortion and reprojection check), then
-Newton's method on the projector's Brown model along the ray's epipolar line solves
+Phase decoding (``phase-gray``: an integer camera pixel, a sub-pixel column) and stripe
+edges (``gray-colrow-inv``: columns ``c - 0.5``) give column coordinates that the
+per-column tables of ``pipeline.cloud.tables`` cannot take. This is the exact solver of
+:func:`pipeline.cloud.triangulate.triangulate_exact` as one compiled pass over the
+observations (the same equations, checks and tolerances, scalar per point): the camera
+ray by Newton's method on the camera's Brown model (checked by reprojection, as there),
+then Newton's method on the projector's model along the ray's epipolar line solves
 ``u = c``. A point that does not converge within the steps goes back to the numpy solver,
 which decides.
 """
 
 from __future__ import annotations
 
-import json
 import math
-from functools import lru_cache
 
 import numpy as np
 
@@ -25,31 +23,8 @@ from pipeline.session import Calibration
 #: Newton steps on the projector column before a point is handed back.
 MAX_STEPS = 8
 
-
-class _CameraMap:
-    """Undistorted normalised coordinates of every camera pixel centre.
-
-    xn, yn : (H, W) float64; ok : (H, W) bool, the pixel reprojects within the tolerance.
-    """
-
-    def __init__(self, xn, yn, ok):
-        self.xn, self.yn, self.ok = xn, yn, ok
-
-
-@lru_cache(maxsize=2)
-def _camera_map(key: str, max_camera_error_px: float) -> _CameraMap:
-    from pipeline.cloud.triangulate import _Rig, _undistort_camera
-
-    calib = Calibration.model_validate(json.loads(key))
-    w, h = calib.camera.width, calib.camera.height
-    j, i = np.mgrid[0:h, 0:w].astype(np.float64)
-    xn, yn, ok = _undistort_camera(i.ravel(), j.ravel(), _Rig(calib), max_camera_error_px)
-    return _CameraMap(xn.reshape(h, w), yn.reshape(h, w), ok.reshape(h, w))
-
-
-def camera_map(calib: Calibration, max_camera_error_px: float) -> _CameraMap:
-    """The (cached) pixel-grid rays of ``calib``'s camera."""
-    return _camera_map(json.dumps(calib.model_dump(mode="json"), sort_keys=True), float(max_camera_error_px))
+#: Newton steps on the camera model: tried first, and at most (``triangulate``'s).
+CAMERA_STEPS, CAMERA_STEPS_MAX = 2, 20
 
 
 def triangulate_pixels(x: np.ndarray, y: np.ndarray, column: np.ndarray, calib: Calibration, *,
@@ -58,8 +33,8 @@ def triangulate_pixels(x: np.ndarray, y: np.ndarray, column: np.ndarray, calib: 
                        ) -> tuple[np.ndarray, np.ndarray]:
     """Points of pixel observations (parameters and returns as ``triangulate``'s).
 
-    x, y : (n,) float64 integer-valued camera pixel inside the image; column : (n,) float64.
-    Observations off the pixel grid, and the few the compiled pass cannot settle, go to
+    x, y : (n,) float64 camera position; column : (n,) float64 column coordinate. The few
+    observations the compiled pass cannot settle go to
     :func:`pipeline.cloud.triangulate.triangulate_exact`.
     """
     from pipeline.cloud.triangulate import triangulate_exact
@@ -72,9 +47,9 @@ def triangulate_pixels(x: np.ndarray, y: np.ndarray, column: np.ndarray, calib: 
     valid = np.zeros(n, dtype=bool)
     settled = np.zeros(n, dtype=bool)
     if n:
-        cam = camera_map(calib, max_camera_error_px)
         pose = calib.projector_from_camera
-        _pixel_points(cam.xn, cam.yn, cam.ok, x, y, c, pose.R_array, pose.t_array, calib.projector.K_array,
+        _pixel_points(calib.camera.K_array, calib.camera.dist_array, float(max_camera_error_px), x, y, c,
+                      pose.R_array, pose.t_array, calib.projector.K_array,
                       calib.projector.dist_array, float(tol_px), math.sin(math.radians(min_angle_deg)),
                       min(MAX_STEPS, int(max_iterations)), float(projector_row_margin_px),
                       float(calib.projector.height), points, valid, settled)
@@ -89,11 +64,10 @@ def triangulate_pixels(x: np.ndarray, y: np.ndarray, column: np.ndarray, calib: 
 
 
 @kernel
-def _pixel_points(xn_map, yn_map, ok_map, x, y, c, R, t, K, dist, tol_px, sin_min, steps, row_margin, height,
+def _pixel_points(Kc, dc, cam_tol, x, y, c, R, t, K, dist, tol_px, sin_min, steps, row_margin, height,
                   points, valid, settled) -> None:
     """Per observation: points (n, 3) (NaN where not valid), valid (n,), settled (n,) (False:
-    off the grid or not converged in ``steps``, for the numpy solver)."""
-    h, w = xn_map.shape
+    not converged in ``steps``, for the numpy solver)."""
     k1, k2, p1, p2, k3 = dist[0], dist[1], dist[2], dist[3], dist[4]
     fx, skew, cx = K[0, 0], K[0, 1], K[0, 2]
     fy, cy = K[1, 1], K[1, 2]
@@ -104,14 +78,10 @@ def _pixel_points(xn_map, yn_map, ok_map, x, y, c, R, t, K, dist, tol_px, sin_mi
         points[i, 2] = nan
         valid[i] = False
         settled[i] = False
-        xi, yi = x[i], y[i]
-        if not (math.floor(xi) == xi and math.floor(yi) == yi and xi >= 0 and yi >= 0 and xi < w and yi < h):
-            continue
-        row, col = int(yi), int(xi)
         settled[i] = True
-        if not ok_map[row, col]:
+        xn, yn, cam_ok = _undistort(x[i], y[i], Kc, dc, cam_tol)
+        if not cam_ok:
             continue
-        xn, yn = xn_map[row, col], yn_map[row, col]
         ax = R[0, 0] * xn + R[0, 1] * yn + R[0, 2]
         ay = R[1, 0] * xn + R[1, 1] * yn + R[1, 2]
         az = R[2, 0] * xn + R[2, 1] * yn + R[2, 2]
@@ -169,3 +139,39 @@ def _pixel_points(xn_map, yn_map, ok_map, x, y, c, R, t, K, dist, tol_px, sin_mi
             points[i, 1] = z * yn
             points[i, 2] = z
             valid[i] = True
+
+
+@kernel(inline="always")
+def _undistort(u, v, K, dist, tol):
+    """Ideal normalised coordinates of camera pixel (u, v) and whether they reproject onto it
+    within ``tol`` px: ``undistort_normalized``'s Newton steps, CAMERA_STEPS first, up to
+    CAMERA_STEPS_MAX where the reprojection is not yet there (``triangulate``'s rule)."""
+    k1, k2, p1, p2, k3 = dist[0], dist[1], dist[2], dist[3], dist[4]
+    fx, s, cx = K[0, 0], K[0, 1], K[0, 2]
+    fy, cy = K[1, 1], K[1, 2]
+    yd = (v - cy) / fy
+    xd = (u - cx - s * yd) / fx
+    x, y = xd, yd
+    for step in range(CAMERA_STEPS_MAX):
+        r2 = x * x + y * y
+        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        dradial = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
+        fxd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+        fyd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+        if step >= CAMERA_STEPS:
+            # Reprojection check (distorted pixel back onto (u, v)).
+            if abs(fx * fxd + s * fyd + cx - u) <= tol and abs(fy * fyd + cy - v) <= tol:
+                return x, y, True
+        j11 = radial + 2.0 * x * x * dradial + 2.0 * p1 * y + 6.0 * p2 * x
+        j12 = 2.0 * x * y * dradial + 2.0 * p1 * x + 2.0 * p2 * y
+        j22 = radial + 2.0 * y * y * dradial + 6.0 * p1 * y + 2.0 * p2 * x
+        ex, ey = fxd - xd, fyd - yd
+        inv_det = 1.0 / (j11 * j22 - j12 * j12)
+        x = x - (j22 * ex - j12 * ey) * inv_det
+        y = y - (j11 * ey - j12 * ex) * inv_det
+    r2 = x * x + y * y
+    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    fxd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+    fyd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+    ok = abs(fx * fxd + s * fyd + cx - u) <= tol and abs(fy * fyd + cy - v) <= tol
+    return x, y, ok

@@ -12,7 +12,8 @@ from pipeline.stages import StageContext, StageSpec, register
 
 def work(ctx: StageContext) -> dict[str, Any]:
     obs = Observations.load(ctx.input("decode", "observations", ctx.view))
-    cloud = build_cloud(obs.x, obs.y, obs.column, obs.quality, obs.white, ctx.session.calibration, ctx.params)
+    cloud = build_cloud(obs.x, obs.y, obs.column, obs.quality, obs.white, ctx.session.calibration, ctx.params,
+                        grid_column=obs.grid_column())
     write_ply(ctx.output("cloud"), cloud.points, normals=cloud.normals, grey=cloud.grey,
               comments=("p3d cloud, camera frame, mm",))
     return {"points": int(len(cloud.points)), **{k: v for k, v in cloud.stats.items()}}

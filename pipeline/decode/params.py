@@ -64,6 +64,12 @@ class DecodeParams(BaseModel):
         le=1.0,
         description="phase-gray: a pixel's fringe modulation over its contrast (white minus black) must reach this fraction of the view's median, else it is blurred, mixed or lit by stray light and rejected.",
     )
+    phase_min_local_modulation: float = Field(
+        0.8,
+        ge=0.0,
+        le=1.0,
+        description="phase-gray: a pixel's modulation ratio must reach this fraction of the largest among its 8 neighbours; the light of two surfaces of different phase mixed in one pixel (a depth edge, an occlusion) partly cancels.",
+    )
     phase_max_code_error: float = Field(
         0.375,
         gt=0.0,

@@ -154,7 +154,7 @@ def decode_arrays(codec, white, black, S, C, peak, code, params: DecodeParams, t
         # Modulation relative to the view's own: the median over a subsample of valid pixels.
         sample = ratio[::4, ::4][valid[::4, ::4]]
         floor = np.float32(params.phase_min_modulation * float(np.median(sample))) if sample.size else 0.0
-        _modulation_test(ratio, floor, status)
+        _modulation_test(ratio, floor, np.float32(params.phase_min_local_modulation), status)
     modulation = np.where(status == _OK, ratio * (white.astype(np.float32) - black), 0).astype(np.float32)
 
     if params.phase_window == "1x1":
@@ -321,11 +321,31 @@ def _unwrap(white, black, S, C, peak, g, amp, P, min_contrast, saturation, max_c
 
 
 @kernel
-def _modulation_test(ratio, floor, status) -> None:
+def _modulation_test(ratio, floor, local, status) -> None:
+    """low_modulation where the ratio is under ``floor`` or under ``local`` times the largest
+    ratio of its valid 8 neighbours (phasors of two surfaces mixed in one pixel cancel in
+    part: the ratio drops where the pixel sees a depth edge)."""
     h, w = ratio.shape
     for y in range(h):
         for x in range(w):
-            if status[y, x] == 0 and ratio[y, x] < floor:
+            if status[y, x] != 0:
+                continue
+            r = ratio[y, x]
+            if r < floor:
+                status[y, x] = 2
+                continue
+            best = 0.0
+            for dy in range(-1, 2):
+                yy = y + dy
+                if yy < 0 or yy >= h:
+                    continue
+                for dx in range(-1, 2):
+                    xx = x + dx
+                    if xx < 0 or xx >= w or status[yy, xx] == 255:
+                        continue
+                    if ratio[yy, xx] > best:
+                        best = ratio[yy, xx]
+            if r < local * best:
                 status[y, x] = 2
 
 
