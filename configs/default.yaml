@@ -25,6 +25,33 @@ decode:
   # The largest accepted distance in projector columns between a line's column and the Gray-code
   # column at its peak; larger means the two codes disagree.
   max_code_offset: 2
+  # phase-gray: a pixel's fringe modulation over its contrast (white minus black) must reach
+  # this fraction of the view's median, else it is blurred, mixed or lit by stray light and
+  # rejected.
+  phase_min_modulation: 0.3
+  # phase-gray: a pixel is decoded where the white image exceeds the black image by at least
+  # this many grey levels (8-bit units); lower than min_contrast because a phase needs no peak
+  # to stand out and the 3x3 fit rejects the pixels noise spoils (3 decodes the virtual rig's
+  # bust at grazing light, lifting completeness from 98.6 to 99.3 percent of view 000).
+  phase_min_contrast: 3.0
+  # phase-gray: a pixel's modulation ratio must reach this fraction of the largest among its 8
+  # neighbours; the light of two surfaces of different phase mixed in one pixel (a depth edge,
+  # an occlusion) partly cancels. 0 (off) by default: on the virtual rig 0.8 lowers the RMS from
+  # 8.9 to 6.9 micrometres but also completeness from 99.7 to 99.3 percent, as grazing surfaces
+  # lose modulation without mixing.
+  phase_min_local_modulation: 0.0
+  # phase-gray: the largest accepted distance, in fringe periods, between the Gray code's coarse
+  # column (the centre of its half period) and the unwrapped column; correct pixels lie within
+  # 0.25 plus their noise.
+  phase_max_code_error: 0.375
+  # phase-gray: 3x3 fits a robust plane to each pixel's unwrapped column and its 8 neighbours
+  # (pixels that disagree with their neighbours are rejected); 1x1 keeps every pixel's own
+  # value.
+  phase_window: 3x3
+  # phase-gray: a sample of the 3x3 window further from the fitted plane than this many times
+  # its own noise (measured on the view, inversely proportional to the modulation) is dropped
+  # from the fit.
+  phase_outlier_sigma: 4.0
 
 cloud:
   # A triangulated point is kept only if its projection into the projector lies within this many

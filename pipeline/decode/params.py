@@ -64,11 +64,16 @@ class DecodeParams(BaseModel):
         le=1.0,
         description="phase-gray: a pixel's fringe modulation over its contrast (white minus black) must reach this fraction of the view's median, else it is blurred, mixed or lit by stray light and rejected.",
     )
+    phase_min_contrast: float = Field(
+        3.0,
+        ge=1.0,
+        description="phase-gray: a pixel is decoded where the white image exceeds the black image by at least this many grey levels (8-bit units); lower than min_contrast because a phase needs no peak to stand out and the 3x3 fit rejects the pixels noise spoils (3 decodes the virtual rig's bust at grazing light, lifting completeness from 98.6 to 99.3 percent of view 000).",
+    )
     phase_min_local_modulation: float = Field(
-        0.8,
+        0.0,
         ge=0.0,
         le=1.0,
-        description="phase-gray: a pixel's modulation ratio must reach this fraction of the largest among its 8 neighbours; the light of two surfaces of different phase mixed in one pixel (a depth edge, an occlusion) partly cancels.",
+        description="phase-gray: a pixel's modulation ratio must reach this fraction of the largest among its 8 neighbours; the light of two surfaces of different phase mixed in one pixel (a depth edge, an occlusion) partly cancels. 0 (off) by default: on the virtual rig 0.8 lowers the RMS from 8.9 to 6.9 micrometres but also completeness from 99.7 to 99.3 percent, as grazing surfaces lose modulation without mixing.",
     )
     phase_max_code_error: float = Field(
         0.375,

@@ -142,7 +142,7 @@ def decode_arrays(codec, white, black, S, C, peak, code, params: DecodeParams, t
     def first(band):
         a, b = band
         _unwrap(white[a:b], black[a:b], S[a:b], C[a:b], peak[a:b], g[a:b], np.float32(2.0 / codec.steps), P,
-                np.float32(params.min_contrast * scale), np.float32(params.saturation_level * scale),
+                np.float32(params.phase_min_contrast * scale), np.float32(params.saturation_level * scale),
                 np.float32(params.phase_max_code_error * P), np.float32(codec.projector_width - 0.5),
                 u[a:b], phase[a:b], ratio[a:b], status[a:b])
     run_parallel(first, bands, threads, "p3d-phase")

@@ -124,6 +124,8 @@ class Summary:
     renders: list[Path]
     calibration_report: str | None = None
     calibration_views: list[dict[str, Any]] = field(default_factory=list)
+    #: The pattern set with its parameters and image count (``pipeline.patterns``).
+    pattern_set: str = ""
 
     def metrics(self, stage: str) -> dict[str, Any]:
         run = self.stages.get(stage)
@@ -312,7 +314,8 @@ def collect(path: Path | str) -> Summary:
                    angles_deg=angles, stages=stages, missing=[n for n in PIPELINE_ORDER if n not in stages],
                    decode=decode, cloud=cloud, registration=registration(session) if "register" in stages else None,
                    calibration=calibration_quality(session), exports=exports(session, stages.get("export")),
-                   renders=renders(session, stages.get("render")), calibration_report=cal_text, calibration_views=cal_views)
+                   renders=renders(session, stages.get("render")), calibration_report=cal_text, calibration_views=cal_views,
+                   pattern_set=session.codec.describe())
 
 
 @dataclass

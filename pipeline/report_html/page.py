@@ -139,6 +139,7 @@ def build_report(path: Path | str, options: ReportOptions | None = None) -> Repo
         f'<header><h1>Scan report: {esc(s.name)}</h1><div class="sub">{len(s.views)} views · camera '
         f'{s.manifest["camera"]["width"]}×{s.manifest["camera"]["height"]} · projector '
         f'{s.manifest["projector"]["width"]}×{s.manifest["projector"]["height"]}'
+        f'{" · patterns " + esc(s.pattern_set) if s.pattern_set else ""}'
         f'{" · " + esc(rig) if rig else ""} · report made {esc(created)}</div></header>'
         f"<nav>{nav}</nav><main>{body}</main>"
         f'<script type="application/json" id="p3d-scene">{scene_text}</script>'
