@@ -18,7 +18,7 @@ from pipeline.cloud.normals import GRID_NORMAL, NO_NORMAL, PCA_NORMAL, estimate_
 from pipeline.cloud.params import CloudParams
 from pipeline.cloud.kernels import CylinderShape, solve_and_crop
 from pipeline.cloud.pixels import triangulate_pixels
-from pipeline.cloud.triangulate import fast_rig, kernel_columns
+from pipeline.cloud.triangulate import fast_rig, kernel_columns, triangulate_exact
 from pipeline.cloud.volume import Cylinder
 from pipeline.errors import StageError
 from pipeline.parallel import DEFAULT_THREADS, run_parallel, split_range
@@ -157,7 +157,11 @@ def _triangulate_and_crop(x, y, column, calib: Calibration, params: CloudParams,
         points, keep, redo = points[:m], keep[:m], redo[:r]
     n_valid = n - len(redo)
     if len(redo):  # left to the exact solver: counted and cropped as the others
-        pr, vr = _exact(x[redo], y[redo], column[redo], calib, params, opts, threads)
+        if np.issubdtype(column.dtype, np.integer):  # what the tables left: triangulate()'s own fallback
+            pr, vr = triangulate_exact(x[redo], y[redo], column[redo], calib,
+                                       max_iterations=params.max_iterations, **opts)
+        else:
+            pr, vr = _exact(x[redo], y[redo], column[redo], calib, params, opts, threads)
         n_valid += int(np.count_nonzero(vr))
         if cylinder is not None:
             ir = np.empty(len(redo), dtype=bool)
