@@ -21,7 +21,6 @@ import numpy as np
 
 from pipeline.cloud.build import build_cloud
 from pipeline.config import resolve_config
-from pipeline.decode import decode_view_files
 from pipeline.formats.ply import write_ply
 from pipeline.session import Session
 from pipeline.stages import peak_rss_mb
@@ -41,14 +40,14 @@ def decode_and_cloud(session: Session, view: int, out: Path) -> tuple[float, flo
     config = resolve_config(None, session.config_path)
     m = session.manifest
     t = time.perf_counter()
-    obs = decode_view_files(session.image_paths(view), m.camera.width, m.camera.height, config.decode,
-                            projector_width=m.projector.width)
+    obs = session.codec.decode_files(session.image_paths(view), m.camera.width, m.camera.height, config.decode)
     t_decode = time.perf_counter() - t
     t = time.perf_counter()
     obs.save(out / "obs.npz")
     t_write = time.perf_counter() - t
     t = time.perf_counter()
-    cloud = build_cloud(obs.x, obs.y, obs.column, obs.quality, obs.white, session.calibration, config.cloud)
+    cloud = build_cloud(obs.x, obs.y, obs.column, obs.quality, obs.white, session.calibration, config.cloud,
+                        grid_column=obs.grid_column())
     t_cloud = time.perf_counter() - t
     t = time.perf_counter()
     write_ply(out / "cloud.ply", cloud.points, normals=cloud.normals, grey=cloud.grey)

@@ -14,6 +14,7 @@ which decides.
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
 import numpy as np
 
@@ -25,6 +26,32 @@ MAX_STEPS = 8
 
 #: Newton steps on the camera model: tried first, and at most (``triangulate``'s).
 CAMERA_STEPS, CAMERA_STEPS_MAX = 2, 20
+
+
+@lru_cache(maxsize=2)
+def _ray_map(K: tuple, dist: tuple, tol: float, width: int, height: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The camera rays of every pixel centre: xn, yn (H, W) float64 and ok (H, W) bool (the
+    ray reprojects within ``tol``), cached per camera model like the line tables (about 17
+    bytes a pixel)."""
+    xn = np.empty((height, width))
+    yn = np.empty((height, width))
+    ok = np.empty((height, width), dtype=bool)
+    _undistort_grid(np.array(K), np.array(dist), tol, xn, yn, ok)
+    return xn, yn, ok
+
+
+def ray_map(calib: Calibration, tol: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    cam = calib.camera
+    return _ray_map(tuple(map(tuple, cam.K_array.tolist())), tuple(cam.dist_array.tolist()), float(tol),
+                    cam.width, cam.height)
+
+
+@kernel
+def _undistort_grid(K, dist, tol, xn, yn, ok) -> None:
+    h, w = xn.shape
+    for j in range(h):
+        for i in range(w):
+            xn[j, i], yn[j, i], ok[j, i] = _undistort(float(i), float(j), K, dist, tol)
 
 
 def triangulate_pixels(x: np.ndarray, y: np.ndarray, column: np.ndarray, calib: Calibration, *,
@@ -48,7 +75,9 @@ def triangulate_pixels(x: np.ndarray, y: np.ndarray, column: np.ndarray, calib: 
     settled = np.zeros(n, dtype=bool)
     if n:
         pose = calib.projector_from_camera
-        _pixel_points(calib.camera.K_array, calib.camera.dist_array, float(max_camera_error_px), x, y, c,
+        xn_map, yn_map, ok_map = ray_map(calib, max_camera_error_px)
+        _pixel_points(xn_map, yn_map, ok_map, calib.camera.K_array, calib.camera.dist_array,
+                      float(max_camera_error_px), x, y, c,
                       pose.R_array, pose.t_array, calib.projector.K_array,
                       calib.projector.dist_array, float(tol_px), math.sin(math.radians(min_angle_deg)),
                       min(MAX_STEPS, int(max_iterations)), float(projector_row_margin_px),
@@ -64,14 +93,20 @@ def triangulate_pixels(x: np.ndarray, y: np.ndarray, column: np.ndarray, calib: 
 
 
 @kernel
-def _pixel_points(Kc, dc, cam_tol, x, y, c, R, t, K, dist, tol_px, sin_min, steps, row_margin, height,
-                  points, valid, settled) -> None:
+def _pixel_points(xn_map, yn_map, ok_map, Kc, dc, cam_tol, x, y, c, R, t, K, dist, tol_px, sin_min, steps,
+                  row_margin, height, points, valid, settled) -> None:
     """Per observation: points (n, 3) (NaN where not valid), valid (n,), settled (n,) (False:
-    not converged in ``steps``, for the numpy solver)."""
+    not converged in ``steps``, for the numpy solver). A camera pixel centre takes its ray
+    from the map, any other position is undistorted here."""
     k1, k2, p1, p2, k3 = dist[0], dist[1], dist[2], dist[3], dist[4]
+    mh, mw = xn_map.shape
     fx, skew, cx = K[0, 0], K[0, 1], K[0, 2]
     fy, cy = K[1, 1], K[1, 2]
     nan = np.nan
+    # Warm start: observations come in (row, x) order, so the previous one's solution along its
+    # own epipolar line, moved by the column difference, starts the next within ~1e-3 px.
+    have_prev = False
+    prev_px = prev_c = prev_slope = 0.0
     for i in range(x.size):
         points[i, 0] = nan
         points[i, 1] = nan
@@ -79,7 +114,11 @@ def _pixel_points(Kc, dc, cam_tol, x, y, c, R, t, K, dist, tol_px, sin_min, step
         valid[i] = False
         settled[i] = False
         settled[i] = True
-        xn, yn, cam_ok = _undistort(x[i], y[i], Kc, dc, cam_tol)
+        xi, yi = x[i], y[i]
+        if math.floor(xi) == xi and math.floor(yi) == yi and xi >= 0 and yi >= 0 and xi < mw and yi < mh:
+            xn, yn, cam_ok = xn_map[int(yi), int(xi)], yn_map[int(yi), int(xi)], ok_map[int(yi), int(xi)]
+        else:
+            xn, yn, cam_ok = _undistort(xi, yi, Kc, dc, cam_tol)
         if not cam_ok:
             continue
         ax = R[0, 0] * xn + R[0, 1] * yn + R[0, 2]
@@ -94,6 +133,11 @@ def _pixel_points(Kc, dc, cam_tol, x, y, c, R, t, K, dist, tol_px, sin_min, step
         beta = -l0 / l1
         ci = c[i]
         px = (ci - cx - skew * alpha) / (fx + skew * beta)
+        if have_prev:
+            guess = prev_px + (ci - prev_c) / prev_slope
+            if abs(guess - px) < 0.05:  # (a neighbour, not a jump to another surface)
+                px = guess
+        have_prev = False
         # Newton on u(px, alpha + beta px) = c (the numpy solver's model and Jacobian).
         done = False
         res = 0.0
@@ -124,6 +168,8 @@ def _pixel_points(Kc, dc, cam_tol, x, y, c, R, t, K, dist, tol_px, sin_min, step
         if not done:
             settled[i] = False
             continue
+        have_prev = slope > 0
+        prev_px, prev_c, prev_slope = px, ci, slope
         z = (t[0] - px * t[2]) / (px * az - ax)
         z_proj = z * az + t[2]
         py = alpha + beta * px

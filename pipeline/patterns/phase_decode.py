@@ -36,7 +36,6 @@ from typing import Sequence
 
 import numpy as np
 
-from pipeline.decode.graycode import gray_to_binary
 from pipeline.decode.images import iter_view_images
 from pipeline.decode.observations import Observations
 from pipeline.decode.params import DecodeParams
@@ -131,9 +130,8 @@ def decode_arrays(codec, white, black, S, C, peak, code, params: DecodeParams, t
     h, w = white.shape
     scale = params.scale(white.dtype)
     P = float(codec.period)
-    # Truncated Gray word → half-period index: the word's binary value is c >> (b - 1).
-    g = gray_to_binary(code)
     u = np.empty((h, w), np.float32)
+    modulation = np.empty((h, w), np.float32)
     phase = np.empty((h, w), np.float32)
     ratio = np.empty((h, w), np.float32)
     status = np.empty((h, w), np.uint8)
@@ -141,10 +139,10 @@ def decode_arrays(codec, white, black, S, C, peak, code, params: DecodeParams, t
 
     def first(band):
         a, b = band
-        _unwrap(white[a:b], black[a:b], S[a:b], C[a:b], peak[a:b], g[a:b], np.float32(2.0 / codec.steps), P,
+        _unwrap(white[a:b], black[a:b], S[a:b], C[a:b], peak[a:b], code[a:b], np.float32(2.0 / codec.steps), P,
                 np.float32(params.phase_min_contrast * scale), np.float32(params.saturation_level * scale),
                 np.float32(params.phase_max_code_error * P), np.float32(codec.projector_width - 0.5),
-                u[a:b], phase[a:b], ratio[a:b], status[a:b])
+                u[a:b], phase[a:b], ratio[a:b], modulation[a:b], status[a:b])
     run_parallel(first, bands, threads, "p3d-phase")
 
     valid = status != _INVALID
@@ -155,7 +153,6 @@ def decode_arrays(codec, white, black, S, C, peak, code, params: DecodeParams, t
         sample = ratio[::4, ::4][valid[::4, ::4]]
         floor = np.float32(params.phase_min_modulation * float(np.median(sample))) if sample.size else 0.0
         _modulation_test(ratio, floor, np.float32(params.phase_min_local_modulation), status)
-    modulation = np.where(status == _OK, ratio * (white.astype(np.float32) - black), 0).astype(np.float32)
 
     if params.phase_window == "1x1":
         fitted, keep = u, status == _OK
@@ -190,41 +187,72 @@ def _fit_view(u, phase, modulation, status, params: DecodeParams, bands, threads
     fitted = np.empty_like(u)
     residual = np.empty_like(u)
     used = np.empty((h, w), np.uint8)
-    corrected = u
-    for round_ in range(2):
-        def fit(band, src=corrected):
-            a, b = band
-            _fit3x3(src, tol, status, a, b, fitted, residual, used)
-        run_parallel(fit, bands, threads, "p3d-phase")
-        if round_ == 1:
-            break
-        # Phase-error table: mean residual (pixel − its fitted plane) by wrapped phase.
-        good = used >= 8
-        if not PHASE_TABLE or np.count_nonzero(good) < 100 * PHASE_BINS:
-            break
-        bins = np.minimum((phase[good] * (PHASE_BINS / (2 * np.pi))).astype(np.int64), PHASE_BINS - 1)
-        counts = np.bincount(bins, minlength=PHASE_BINS)
-        sums = np.bincount(bins, weights=residual[good], minlength=PHASE_BINS)
-        table = np.where(counts > 0, sums / np.maximum(counts, 1), 0.0)
-        # The fits average a pixel's error with its neighbours' (other phases): the table
-        # holds the error less its mean over a window, so remove the mean too (it is a shift
-        # of every column, which the table cannot see and the fits do not make).
-        table = (table - table.mean()).astype(np.float32)
-        corrected = u - _interp_periodic(table, phase)
+
+    def fit(band):
+        a, b = band
+        _fit3x3(u, tol, status, a, b, fitted, residual, used)
+    run_parallel(fit, bands, threads, "p3d-phase")
+    if PHASE_TABLE:
+        # Phase-error table: mean residual (pixel − its fitted plane) by wrapped phase, over
+        # the pixels whose whole window agreed.
+        sums, counts = _table_sums(phase, residual, used, PHASE_BINS)
+        if counts.sum() >= 100 * PHASE_BINS:
+            table = np.where(counts > 0, sums / np.maximum(counts, 1), 0.0)
+            # The fits average a pixel's error with its neighbours' (other phases): the table
+            # holds the error less its mean over a window; its own mean is a shift of every
+            # column, which the table cannot see, so it is removed.
+            table = (table - table.mean()).astype(np.float32)
+            # The fit is linear in the samples: the fit of the corrected samples is the fit
+            # less the fit of the corrections, which over a window of small, smooth
+            # corrections is their mean over the window's samples.
+            _correct(fitted, phase, status, used, table)
     keep = (status == _OK) & (used >= MIN_WINDOW_SAMPLES)
     status[(status == _OK) & ~keep] = REJECT_REASONS.index("inconsistent") + 1
     return fitted, keep
 
 
-def _interp_periodic(table: np.ndarray, phase: np.ndarray) -> np.ndarray:
-    """Linear interpolation of a table over one period [0, 2π) at ``phase`` (bin centres)."""
-    n = len(table)
-    t = phase * np.float32(n / (2 * np.pi)) - np.float32(0.5)
-    i0 = np.floor(t).astype(np.int64)
-    f = (t - i0).astype(np.float32)
-    ext = np.concatenate([table, table[:1]])
-    i0 %= n
-    return ext[i0] * (1 - f) + ext[i0 + 1] * f
+@kernel
+def _table_sums(phase, residual, used, bins):
+    """Sums and counts of the residuals of whole agreeing windows by phase bin."""
+    h, w = phase.shape
+    sums = np.zeros(bins, np.float64)
+    counts = np.zeros(bins, np.int64)
+    scale = bins / (2.0 * np.pi)
+    for y in range(h):
+        for x in range(w):
+            if used[y, x] >= 8:
+                k = int(phase[y, x] * scale)
+                if k >= bins:
+                    k = bins - 1
+                sums[k] += residual[y, x]
+                counts[k] += 1
+    return sums, counts
+
+
+@kernel
+def _correct(fitted, phase, status, used, table) -> None:
+    """fitted -= the mean over the pixel's 3 × 3 window (kept samples) of the table's value at
+    each sample's phase (linear between bin centres, periodic)."""
+    h, w = phase.shape
+    n = table.size
+    scale = n / (2.0 * np.pi)
+    for y in range(h):
+        for x in range(w):
+            if used[y, x] == 0:
+                continue
+            s = 0.0
+            m = 0
+            for yy in range(max(y - 1, 0), min(y + 2, h)):
+                for xx in range(max(x - 1, 0), min(x + 2, w)):
+                    if status[yy, xx] != 0:
+                        continue
+                    t = phase[yy, xx] * scale - 0.5
+                    i0 = int(np.floor(t))
+                    f = t - i0
+                    s += table[i0 % n] * (1.0 - f) + table[(i0 + 1) % n] * f
+                    m += 1
+            if m:
+                fitted[y, x] -= s / m
 
 
 def _noise_scale(u, modulation, status) -> float:
@@ -282,10 +310,12 @@ def _gray_bit(image, white, black, weight, code) -> None:
 
 
 @kernel
-def _unwrap(white, black, S, C, peak, g, amp, P, min_contrast, saturation, max_code_error, last_column,
-            u, phase, ratio, status) -> None:
-    """Per pixel: validity, wrapped phase, modulation ratio, fringe order, column and the first
-    rejections (status 255 invalid, 0 kept, else 1 + index into REJECT_REASONS)."""
+def _unwrap(white, black, S, C, peak, code, amp, P, min_contrast, saturation, max_code_error, last_column,
+            u, phase, ratio, modulation, status) -> None:
+    """Per pixel: validity, wrapped phase, modulation (grey levels) and its ratio to the
+    contrast, fringe order, column and the first rejections (status 255 invalid, 0 kept, else
+    1 + index into REJECT_REASONS). code : the truncated Gray word, whose binary value is the
+    half period ``c >> (b − 1)``."""
     h, w = white.shape
     two_pi = 2.0 * math.pi
     for y in range(h):
@@ -296,6 +326,7 @@ def _unwrap(white, black, S, C, peak, g, amp, P, min_contrast, saturation, max_c
                 u[y, x] = np.nan
                 phase[y, x] = 0.0
                 ratio[y, x] = 0.0
+                modulation[y, x] = 0.0
                 continue
             s = np.float64(S[y, x])
             c = np.float64(C[y, x])
@@ -305,7 +336,13 @@ def _unwrap(white, black, S, C, peak, g, amp, P, min_contrast, saturation, max_c
             phase[y, x] = f
             m_abs = amp * math.sqrt(s * s + c * c)
             ratio[y, x] = m_abs / contrast
-            coarse = g[y, x] * (P * 0.5) + P * 0.25
+            modulation[y, x] = m_abs
+            g = np.int64(code[y, x])
+            shift = 1
+            while shift < 16:  # Gray → binary: prefix XOR of the higher bits
+                g ^= g >> shift
+                shift <<= 1
+            coarse = g * (P * 0.5) + P * 0.25
             frac = f / two_pi
             order = math.floor((coarse - P * frac) / P + 0.5)
             col = P * (order + frac)
@@ -333,6 +370,8 @@ def _modulation_test(ratio, floor, local, status) -> None:
             r = ratio[y, x]
             if r < floor:
                 status[y, x] = 2
+                continue
+            if local <= 0.0:
                 continue
             best = 0.0
             for dy in range(-1, 2):

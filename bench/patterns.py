@@ -1,0 +1,174 @@
+"""The pattern-set table: each pattern set (and a few phase-gray N, P) on one view of the virtual rig.
+
+``python -m bench.patterns`` (``make bench-patterns``, part of ``make bench``) renders, where
+missing, one full-resolution view (view 000 of the default rig, projector gamma 2.2) per
+configuration under ``build/bench/patterns/`` (3–6 minutes each on 2 cores), then per
+configuration: images per view, capture time at the device's 5 patterns a second, points
+and their spacing, median / RMS distance to the true surface, the share beyond 0.5 mm,
+completeness (share of the lit, visible true surface with a point within 0.5 mm), and the
+time of read + decode + cloud against only reading the images (best of ``--repeat``,
+alternating). Clouds are cropped at 0.5 mm above the table for every set (the default
+1 mm leaves the object's lowest millimetre uncovered, the same for every set; the
+completeness at the default crop is given too). The targets of issue 16 stand beside the
+phase-gray N = 8, P = 8 row; the exit status is non-zero when it misses one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from bench.one_view import read_only
+from pipeline.cloud.build import build_cloud
+from pipeline.cloud.params import CloudParams
+from pipeline.decode.params import DecodeParams
+from pipeline.geometry import object_from_camera, transform
+from pipeline.metrics import SurfaceDistance, completeness, distance_summary
+from pipeline.session import Session
+
+ROOT = Path("build/bench/patterns")
+RATE_HZ = 5.0
+#: Cloud crop for every set (see the module docstring).
+Z_MIN_MM = 0.5
+DEFAULT_Z_MIN_MM = CloudParams().z_min_mm
+
+#: Issue 16's targets for phase-gray, N = 8, P = 8 (18 images).
+TARGETS = {"completeness": 0.995, "median_um": 8.0, "rms_um": 16.0, "beyond_share": 0.0005, "ratio": 1.5}
+
+
+@dataclass(frozen=True)
+class Config:
+    label: str
+    pattern_set: str
+    pattern: dict | None = None
+    decode: dict | None = None  # DecodeParams overrides
+    session: str = ""  # session folder name (configurations may share one)
+    target: bool = False
+
+
+CONFIGS = (
+    Config("gray10-lineshift8 (original)", "gray10-lineshift8", session="gray10-lineshift8"),
+    Config("gray-colrow-inv, stripe edges", "gray-colrow-inv", session="gray-colrow-inv"),
+    Config("phase-gray N=8 P=8", "phase-gray", {"steps": 8, "period": 8}, session="phase-gray-n8-p8", target=True),
+    Config("phase-gray N=8 P=8, 1x1 (no window)", "phase-gray", {"steps": 8, "period": 8},
+           {"phase_window": "1x1"}, session="phase-gray-n8-p8"),
+    Config("phase-gray N=4 P=16", "phase-gray", {"steps": 4, "period": 16}, session="phase-gray-n4-p16"),
+    Config("phase-gray N=16 P=8", "phase-gray", {"steps": 16, "period": 8}, session="phase-gray-n16-p8"),
+)
+
+
+def session_path(config: Config, width: int) -> Path:
+    return ROOT / f"{config.session}-{width}"
+
+
+def ensure_session(config: Config, width: int) -> Path:
+    """The configuration's one-view session, rendered if missing."""
+    path = session_path(config, width)
+    if not (path / "views" / "000" / "view.json").is_file():
+        from capture.sim.capture import capture_sim_session
+        from capture.sim.params import SimRigParams
+
+        print(f"rendering {path} (one view, {width} px wide) …", file=sys.stderr, flush=True)
+        params = SimRigParams(camera_width=width, camera_height=width * 3 // 4, views=1)
+        capture_sim_session(path, params, pattern_set=config.pattern_set, pattern=config.pattern)
+    return path
+
+
+def measure(config: Config, width: int, repeat: int) -> dict:
+    """One row of the table (module docstring)."""
+    from capture.sim.truth import load_truth
+
+    path = ensure_session(config, width)
+    session = Session(path)
+    m, codec = session.manifest, session.codec
+    decode = DecodeParams(**(config.decode or {}))
+    cloud_params = CloudParams(z_min_mm=Z_MIN_MM)
+    paths = session.image_paths(0)
+    reads, wholes = [], []
+    cloud = None
+    for _ in range(repeat):  # alternating, so both see the same load
+        reads.append(read_only(paths))
+        t = time.perf_counter()
+        obs = codec.decode_files(paths, m.camera.width, m.camera.height, decode)
+        cloud = build_cloud(obs.x, obs.y, obs.column, obs.quality, obs.white, session.calibration, cloud_params,
+                            grid_column=obs.grid_column())
+        wholes.append(time.perf_counter() - t)
+    truth = load_truth(path)
+    tt = truth.calibration.turntable
+    T = object_from_camera(tt.origin_array, tt.axis_array, truth.true_angles_deg[0])
+    points = transform(T, cloud.points)
+    mesh = truth.mesh()
+    dist, _ = SurfaceDistance(mesh.vertices, mesh.faces)(points)
+    true_points = truth.views[0].points.astype(np.float64)
+    sample = points[:: max(1, len(points) // 20000)]
+    spacing, _ = cKDTree(points).query(sample, k=2)
+    return {
+        "label": config.label, "target": config.target, "images": codec.image_count,
+        "capture_s": codec.image_count / RATE_HZ, "points": len(points),
+        "spacing_mm": float(np.median(spacing[:, 1])), **distance_summary(dist),
+        "completeness": completeness(true_points, points, 0.5),
+        "completeness_default_crop": completeness(true_points, points[points[:, 2] >= DEFAULT_Z_MIN_MM], 0.5),
+        "read_s": min(reads), "decode_cloud_s": min(wholes), "ratio": min(wholes) / min(reads),
+    }
+
+
+def misses(row: dict) -> list[str]:
+    """The targets a row misses (only the target row has targets)."""
+    if not row["target"]:
+        return []
+    out = []
+    for key, limit in TARGETS.items():
+        value = row[key]
+        ok = value >= limit if key == "completeness" else value <= limit
+        if not ok:
+            out.append(key)
+    return out
+
+
+def print_table(rows: list[dict]) -> None:
+    t = TARGETS
+    print(f"\nPattern sets on view 000 of the virtual rig (projector gamma 2.2), clouds cropped {Z_MIN_MM} mm "
+          f"above the table; targets (phase-gray N=8 P=8): completeness >= {100 * t['completeness']:.1f} %, "
+          f"median <= {t['median_um']:g} um, RMS <= {t['rms_um']:g} um, beyond 0.5 mm <= "
+          f"{100 * t['beyond_share']:.2f} %, decode+cloud <= {t['ratio']:g} x read")
+    head = ("| set | images | capture at 5 fps | points | spacing mm | median um | RMS um | beyond 0.5 mm | "
+            "completeness (default crop) | read s | read+decode+cloud s | ratio | misses |")
+    print(head)
+    print("|" + "---|" * (head.count("|") - 1))
+    for r in rows:
+        miss = misses(r)
+        print(f"| {r['label']} | {r['images']} | {r['capture_s']:.1f} s | {r['points']:,} | {r['spacing_mm']:.3f} | "
+              f"{r['median_um']:.1f} | {r['rms_um']:.1f} | {100 * r['beyond_share']:.3f} % | "
+              f"{100 * r['completeness']:.2f} % ({100 * r['completeness_default_crop']:.2f} %) | {r['read_s']:.3f} | "
+              f"{r['decode_cloud_s']:.3f} | {r['ratio']:.2f} | "
+              f"{(', '.join(miss) or 'none') if r['target'] else ''} |")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--width", type=int, default=2048, help="camera width of the rendered views (full: 2048)")
+    ap.add_argument("--repeat", type=int, default=3, help="timing runs per configuration (best taken)")
+    ap.add_argument("--only", nargs="*", help="labels (substrings) of the configurations to run")
+    args = ap.parse_args(argv)
+    rows = []
+    for config in CONFIGS:
+        if args.only and not any(o in config.label for o in args.only):
+            continue
+        rows.append(measure(config, args.width, args.repeat))
+        print(rows[-1], file=sys.stderr, flush=True)
+    print_table(rows)
+    missed = ["%s (%s)" % (r["label"], ", ".join(misses(r))) for r in rows if misses(r)]
+    if missed:
+        print("targets missed: " + "; ".join(missed))
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
