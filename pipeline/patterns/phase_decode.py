@@ -196,7 +196,7 @@ def _fit_view(u, phase, modulation, status, params: DecodeParams, bands, threads
         # Phase-error table: mean residual (pixel − its fitted plane) by wrapped phase, over
         # the pixels whose whole window agreed.
         sums, counts = _table_sums(phase, residual, used, PHASE_BINS)
-        if counts.sum() >= 100 * PHASE_BINS:
+        if counts.sum() >= 20 * PHASE_BINS:
             table = np.where(counts > 0, sums / np.maximum(counts, 1), 0.0)
             # The fits average a pixel's error with its neighbours' (other phases): the table
             # holds the error less its mean over a window; its own mean is a shift of every
@@ -498,12 +498,26 @@ def _fit3x3(u, tol, status, row_start, row_stop, fitted, residual, used) -> None
             r = u[y, x] - a
             if abs(r) > tol[y, x]:
                 continue
-            fitted[y, x] = a
-            residual[y, x] = r
+            # The plane must be held on both sides along both axes (an interpolation, not an
+            # extrapolation): beside a depth edge the samples of one side alone fit any slope,
+            # so a pixel whose light is mixed with the other surface's would pass.
             final = 0
+            sides = 0
             for i in range(n):
                 if abs(vals[i] - (a + b * dxs[i] + c * dys[i])) <= tols[i]:
                     final += 1
+                    if dxs[i] < 0:
+                        sides |= 1
+                    elif dxs[i] > 0:
+                        sides |= 2
+                    if dys[i] < 0:
+                        sides |= 4
+                    elif dys[i] > 0:
+                        sides |= 8
+            if sides != 15:
+                continue
+            fitted[y, x] = a
+            residual[y, x] = r
             used[y, x] = final
 
 
