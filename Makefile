@@ -5,13 +5,14 @@ PY     := $(VENV)/bin/python
 P3D    := $(VENV)/bin/p3d
 RIG    ?= configs/rig-sim.yaml
 VIEWS  ?= 8
+PATTERNS ?= gray10-lineshift8
 STAMP  := $(shell date +%Y%m%d-%H%M%S)
 #: Every package of the resolved environment, pinned (`make lock` refreshes it).
 LOCK   := constraints.txt
 EXTRAS := test,lint
 SCAN   ?= sessions/scan-$(STAMP)
 
-.PHONY: help setup lock scan resume calibrate-sim test bench bench-stages bench-calibration bench-capture samples clean-work system-deps
+.PHONY: help setup lock scan resume calibrate-sim test bench bench-patterns bench-stages bench-calibration bench-capture samples clean-work system-deps
 
 ## help: this list of targets.
 help:
@@ -38,9 +39,10 @@ lock:
 	  build/lock-venv/bin/python -m pip freeze --all --exclude-editable | LC_ALL=C sort -f; } > $(LOCK)
 	rm -rf build/lock-venv
 
-## scan: capture a session with the rig (virtual by default), then run every stage.
+## scan: capture a session with the rig (virtual by default), then run every stage
+## (PATTERNS=phase-gray or gray-colrow-inv for another pattern set: docs/pattern-sets.md).
 scan: $(VENV)/.installed
-	$(P3D) capture $(SCAN) --rig-config $(RIG) --views $(VIEWS) --process
+	$(P3D) capture $(SCAN) --rig-config $(RIG) --views $(VIEWS) --pattern-set $(PATTERNS) --process
 	$(P3D) run $(SCAN)
 	$(P3D) status $(SCAN)
 	$(P3D) report $(SCAN)
@@ -70,6 +72,11 @@ test: system-deps $(VENV)/.installed
 ## bench: accuracy and speed tables against the issue targets.
 bench: $(VENV)/.installed
 	$(PY) -m bench.run
+	$(PY) -m bench.patterns
+
+## bench-patterns: the pattern-set table alone (renders one full-resolution view per set on first use).
+bench-patterns: $(VENV)/.installed
+	$(PY) -m bench.patterns
 
 ## bench-stages: the later stages' tables on the same session (register vs Open3D, register+fuse+simplify,
 ## mesh methods, export formats at 2 M points / 1 M faces, render, report size and load time). Needs make bench first.
