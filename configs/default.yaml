@@ -36,9 +36,10 @@ decode:
   phase_min_contrast: 3.0
   # phase-gray: a pixel's modulation ratio must reach this fraction of the largest among its 8
   # neighbours; the light of two surfaces of different phase mixed in one pixel (a depth edge,
-  # an occlusion) partly cancels. 0 (off) by default: on the virtual rig 0.8 lowers the RMS from
-  # 8.9 to 6.9 micrometres but also completeness from 99.7 to 99.3 percent, as grazing surfaces
-  # lose modulation without mixing.
+  # an occlusion) partly cancels. 0 (off) by default: on the virtual rig 0.8 lowered the RMS
+  # from 8.9 to 6.9 micrometres but also completeness from 99.7 to 99.3 percent (measured before
+  # the 3x3 plane had to be held on both sides), as grazing surfaces lose modulation without
+  # mixing.
   phase_min_local_modulation: 0.0
   # phase-gray: the largest accepted distance, in fringe periods, between the Gray code's coarse
   # column (the centre of its half period) and the unwrapped column; correct pixels lie within

@@ -22,11 +22,13 @@ Per pixel (``docs/pattern-sets.md`` has the method and its figures):
    fitted to the pixel and its 8 neighbours, robustly: started from medians, neighbours
    whose residual exceeds ``k σ`` (σ the pixel's own noise, ``κ / M`` with κ measured on
    the view) are dropped and the plane refitted. The pixel keeps ``a`` where at least 5
-   samples, itself among them, agree (5 points of a 3 × 3 grid never lie on a line);
-   otherwise it is rejected as ``inconsistent`` (depth edges, occlusions, mixed pixels).
-   Nothing wider than 3 × 3 is used.
-4. **Phase-error table**: the mean residual of the fits by wrapped phase (64 bins) is the
-   systematic error of step 1; it is subtracted from every pixel and the fits redone.
+   samples, itself among them, agree (5 points of a 3 × 3 grid never lie on a line) and
+   agreeing samples lie on both sides of it along both axes (no extrapolation); otherwise
+   it is rejected as ``inconsistent`` (depth edges, occlusions, mixed pixels). Nothing
+   wider than 3 × 3 is used.
+4. **Phase-error table**: the mean residual of the whole agreeing windows' fits by wrapped
+   phase (64 bins) is the systematic error of step 1; the fit being linear in its samples,
+   each fit is corrected by the mean of the table over its window's samples.
 """
 
 from __future__ import annotations
