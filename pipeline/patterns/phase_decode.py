@@ -147,37 +147,70 @@ def decode_arrays(codec, white, black, S, C, peak, code, params: DecodeParams, t
                 u[a:b], phase[a:b], ratio[a:b], modulation[a:b], status[a:b])
     run_parallel(first, bands, threads, "p3d-phase")
 
-    valid = status != _INVALID
-    n_valid = int(np.count_nonzero(valid))
+    sub = status[::4, ::4]
     rejected = {r: 0 for r in REJECT_REASONS}
-    if n_valid:
+    if (sub != _INVALID).any():
         # Modulation relative to the view's own: the median over a subsample of valid pixels.
-        sample = ratio[::4, ::4][valid[::4, ::4]]
+        sample = ratio[::4, ::4][sub != _INVALID]
         floor = np.float32(params.phase_min_modulation * float(np.median(sample))) if sample.size else 0.0
         _modulation_test(ratio, floor, np.float32(params.phase_min_local_modulation), status)
 
     if params.phase_window == "1x1":
-        fitted, keep = u, status == _OK
+        fitted, used = u, np.full((h, w), 9, np.uint8)
     else:
-        fitted, keep = _fit_view(u, phase, modulation, status, params, bands, threads)
+        fitted, used = _fit_view(u, phase, modulation, status, params, bands, threads)
 
-    ys, xs = np.nonzero(keep)
+    counts = np.zeros(256, np.int64)
+    xs, ys, col, quality, grey = _outputs(status, fitted, used, ratio, white, np.uint8(MIN_WINDOW_SAMPLES),
+                                          np.uint8(REJECT_REASONS.index("inconsistent") + 1), counts)
     for i, reason in enumerate(REJECT_REASONS, start=1):
-        rejected[reason] = int(np.count_nonzero(status == i))
-    col = fitted[ys, xs].astype(np.float64)
-    quality = np.clip(ratio[ys, xs], 0.0, 1.0).astype(np.float32)
+        rejected[reason] = int(counts[i])
     preview_step = 8
     preview = np.where(status[::preview_step, ::preview_step] == _OK,
                        np.rint(u[::preview_step, ::preview_step]), -1).astype(np.int16)
-    return Observations(x=xs.astype(np.float64), y=ys.astype(np.float64), column=col, quality=quality,
-                        white=white[ys, xs].astype(np.float32), image_shape=(h, w), rejected=rejected,
-                        valid_pixels=n_valid, column_preview=preview, preview_step=preview_step, kind="pixel")
+    return Observations(x=xs, y=ys, column=col, quality=quality, white=grey, image_shape=(h, w), rejected=rejected,
+                        valid_pixels=int(counts.sum() - counts[_INVALID]), column_preview=preview,
+                        preview_step=preview_step, kind="pixel")
+
+
+@kernel
+def _outputs(status, fitted, used, ratio, white, min_used, inconsistent, counts):
+    """Kept pixels (status OK, fitted by at least ``min_used`` samples) in (row, x) order:
+    x, y (float64), column (float64), quality (clipped ratio), white; the others counted by
+    status (``inconsistent`` marked where the fit failed)."""
+    h, w = status.shape
+    n = 0
+    for y in range(h):
+        for x in range(w):
+            if status[y, x] == 0 and used[y, x] < min_used:
+                status[y, x] = inconsistent
+            counts[status[y, x]] += 1
+            if status[y, x] == 0:
+                n += 1
+    xs = np.empty(n, np.float64)
+    ys = np.empty(n, np.float64)
+    col = np.empty(n, np.float64)
+    quality = np.empty(n, np.float32)
+    grey = np.empty(n, np.float32)
+    i = 0
+    for y in range(h):
+        for x in range(w):
+            if status[y, x] == 0:
+                xs[i] = x
+                ys[i] = y
+                col[i] = fitted[y, x]
+                q = ratio[y, x]
+                quality[i] = 0.0 if q < 0.0 else (1.0 if q > 1.0 else q)
+                grey[i] = white[y, x]
+                i += 1
+    return xs, ys, col, quality, grey
 
 
 def _fit_view(u, phase, modulation, status, params: DecodeParams, bands, threads):
     """Steps 3 and 4 of the module docstring: the robust 3 × 3 fits with the noise scale and the
-    phase-error table measured on the view. Returns fitted (H, W) float32 and keep (H, W) bool;
-    ``status`` gets ``inconsistent`` where the fit fails."""
+    phase-error table measured on the view.
+    Returns fitted (H, W) float32 and used (H, W) uint8, the samples that agree with each
+    pixel's plane (0 where it has none)."""
     h, w = u.shape
     # Noise scale κ (σ_u = κ / M): from pixels whose whole window is valid, the centre's
     # deviation from the window mean (a plane's value at the centre) times its modulation.
@@ -208,9 +241,7 @@ def _fit_view(u, phase, modulation, status, params: DecodeParams, bands, threads
             # less the fit of the corrections, which over a window of small, smooth
             # corrections is their mean over the window's samples.
             _correct(fitted, phase, status, used, table)
-    keep = (status == _OK) & (used >= MIN_WINDOW_SAMPLES)
-    status[(status == _OK) & ~keep] = REJECT_REASONS.index("inconsistent") + 1
-    return fitted, keep
+    return fitted, used
 
 
 @kernel
