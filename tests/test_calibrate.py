@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from capture.sim.calibration_session import (BoardSpec, board_albedo, capture_calibration_session,
-                                             load_calibration_truth)
+from capture.sim.board import BoardSpec, board_albedo
+from capture.sim.calibration_session import capture_calibration_session, load_calibration_truth
 from capture.sim.params import SimRigParams
 from capture.sim.truth import truth_dir
 from pipeline.calibrate.camera import find_corners
@@ -258,7 +258,7 @@ def test_board_partly_outside_the_projector(calib_session, tmp_path):
 
 
 def test_scan_session_is_refused(tmp_path):
-    from conftest import SAMPLE
+    from support import SAMPLE
 
     msg = _fails(SAMPLE, tmp_path)
     assert "session.json [kind]" in msg and "calibration session" in msg
