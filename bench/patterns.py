@@ -25,6 +25,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from bench.one_view import read_only
+from bench.results import Results, Target
 from pipeline.cloud.build import build_cloud
 from pipeline.cloud.params import CloudParams
 from pipeline.decode.params import DecodeParams
@@ -40,6 +41,12 @@ DEFAULT_Z_MIN_MM = CloudParams().z_min_mm
 
 #: Issue 16's targets for phase-gray, N = 8, P = 8 (18 images).
 TARGETS = {"completeness": 0.995, "median_um": 8.0, "rms_um": 16.0, "beyond_share": 0.0005, "ratio": 1.5}
+#: The same as bench.results targets on the figures this bench records.
+RESULT_TARGETS = [Target("phase_gray_completeness_pct", ">=", 99.5), Target("phase_gray_median_um", "<=", 8.0),
+                  Target("phase_gray_rms_um", "<=", 16.0), Target("phase_gray_beyond_pct", "<=", 0.05),
+                  Target("phase_gray_speed_ratio", "<=", 1.5)]
+HEADER = ["set", "images", "capture at 5 fps", "points", "spacing mm", "median um", "RMS um", "beyond 0.5 mm",
+          "completeness (default crop)", "read s", "read+decode+cloud s", "ratio", "misses"]
 
 
 @dataclass(frozen=True)
@@ -131,23 +138,33 @@ def misses(row: dict) -> list[str]:
     return out
 
 
-def print_table(rows: list[dict]) -> None:
+def table_title() -> str:
     t = TARGETS
-    print(f"\nPattern sets on view 000 of the virtual rig (projector gamma 2.2), clouds cropped {Z_MIN_MM} mm "
-          f"above the table; targets (phase-gray N=8 P=8): completeness >= {100 * t['completeness']:.1f} %, "
-          f"median <= {t['median_um']:g} um, RMS <= {t['rms_um']:g} um, beyond 0.5 mm <= "
-          f"{100 * t['beyond_share']:.2f} %, decode+cloud <= {t['ratio']:g} x read")
-    head = ("| set | images | capture at 5 fps | points | spacing mm | median um | RMS um | beyond 0.5 mm | "
-            "completeness (default crop) | read s | read+decode+cloud s | ratio | misses |")
-    print(head)
-    print("|" + "---|" * (head.count("|") - 1))
+    return (f"Pattern sets on view 000 of the virtual rig (projector gamma 2.2), clouds cropped {Z_MIN_MM} mm "
+            f"above the table; targets (phase-gray N=8 P=8): completeness >= {100 * t['completeness']:.1f} %, "
+            f"median <= {t['median_um']:g} um, RMS <= {t['rms_um']:g} um, beyond 0.5 mm <= "
+            f"{100 * t['beyond_share']:.2f} %, decode+cloud <= {t['ratio']:g} x read")
+
+
+def table_rows(rows: list[dict]) -> list[list[str]]:
+    out = []
     for r in rows:
         miss = misses(r)
-        print(f"| {r['label']} | {r['images']} | {r['capture_s']:.1f} s | {r['points']:,} | {r['spacing_mm']:.3f} | "
-              f"{r['median_um']:.1f} | {r['rms_um']:.1f} | {100 * r['beyond_share']:.3f} % | "
-              f"{100 * r['completeness']:.2f} % ({100 * r['completeness_default_crop']:.2f} %) | {r['read_s']:.3f} | "
-              f"{r['decode_cloud_s']:.3f} | {r['ratio']:.2f} | "
-              f"{(', '.join(miss) or 'none') if r['target'] else ''} |")
+        out.append([r["label"], str(r["images"]), f"{r['capture_s']:.1f} s", f"{r['points']:,}",
+                    f"{r['spacing_mm']:.3f}", f"{r['median_um']:.1f}", f"{r['rms_um']:.1f}",
+                    f"{100 * r['beyond_share']:.3f} %",
+                    f"{100 * r['completeness']:.2f} % ({100 * r['completeness_default_crop']:.2f} %)",
+                    f"{r['read_s']:.3f}", f"{r['decode_cloud_s']:.3f}", f"{r['ratio']:.2f}",
+                    (", ".join(miss) or "none") if r["target"] else ""])
+    return out
+
+
+def print_table(rows: list[dict]) -> None:
+    print("\n" + table_title())
+    print("| " + " | ".join(HEADER) + " |")
+    print("|" + "---|" * len(HEADER))
+    for cells in table_rows(rows):
+        print("| " + " | ".join(cells) + " |")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -163,11 +180,18 @@ def main(argv: list[str] | None = None) -> int:
         rows.append(measure(config, args.width, args.repeat))
         print(rows[-1], file=sys.stderr, flush=True)
     print_table(rows)
-    missed = ["%s (%s)" % (r["label"], ", ".join(misses(r))) for r in rows if misses(r)]
-    if missed:
-        print("targets missed: " + "; ".join(missed))
-        return 1
-    return 0
+    results = Results("patterns", "make bench-patterns", RESULT_TARGETS if not args.only else [])
+    results.table(table_title(), HEADER, table_rows(rows))
+    for r in rows:
+        if r["target"]:
+            results.figure("phase_gray_completeness_pct", 100 * r["completeness"])
+            results.figure("phase_gray_completeness_default_crop_pct", 100 * r["completeness_default_crop"])
+            results.figure("phase_gray_median_um", r["median_um"])
+            results.figure("phase_gray_rms_um", r["rms_um"])
+            results.figure("phase_gray_beyond_pct", 100 * r["beyond_share"])
+            results.figure("phase_gray_speed_ratio", r["ratio"])
+            results.figure("phase_gray_points", r["points"])
+    return results.finish()
 
 
 if __name__ == "__main__":

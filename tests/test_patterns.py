@@ -238,7 +238,7 @@ def test_capture_rejects_an_unknown_pattern_set(tmp_path):
 def test_phase_gray_scan_with_the_virtual_rig_end_to_end(tmp_path):
     """p3d capture --pattern-set phase-gray on a small virtual rig, then decode and cloud: every
     pixel of the bust measured, close to the true surface."""
-    from bench.accuracy import cloud_accuracy
+    from capture.sim.accuracy import cloud_accuracy
     from pipeline import actions
 
     rig = tmp_path / "rig.yaml"
