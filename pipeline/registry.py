@@ -166,7 +166,7 @@ STAGES: dict[str, StageSpec] = _in_order([
         outputs={"observations": "view-{view}.npz"},
         work=Ref("pipeline.decode.stage:work"), preflight=Ref("pipeline.decode.stage:preflight"),
         raw_inputs=_view_files,
-        description="Decode each view's Gray code and line shifts into sub-pixel observations.",
+        description="Decode each view's pattern images (the session's pattern set) into sub-pixel observations.",
     ),
     StageSpec(
         name="cloud", per_view=True, needs=("decode",),
