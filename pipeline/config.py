@@ -14,7 +14,6 @@ import re
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
-import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model
 
@@ -103,6 +102,7 @@ def parse_yaml(text: str) -> Any:
     return data
 
 
+_BRACKET = re.compile(r"[\[\]{}]")
 _QUOTED_OR_COMMENT = re.compile(r'"(?:[^"\\\n]|\\.)*"|\'(?:[^\'\n]|\'\')*\'|#[^\n]*')
 
 
@@ -113,12 +113,12 @@ def _check_flow_depth(text: str) -> None:
     if text.count("[") + text.count("{") <= MAX_CONFIG_DEPTH:
         return
     bare = _QUOTED_OR_COMMENT.sub(lambda m: " " * len(m.group()), text)
-    codes = np.frombuffer(bare.encode("utf-32-le"), dtype=np.uint32)
-    step = np.isin(codes, (ord("["), ord("{"))).astype(np.int64) - np.isin(codes, (ord("]"), ord("}")))
-    depth = np.cumsum(step)
-    deep = np.flatnonzero(depth > MAX_CONFIG_DEPTH)
-    if deep.size:
-        at = int(deep[0])
+    depth = 0
+    for bracket in _BRACKET.finditer(bare):  # only the brackets: linear, and no numpy at start-up
+        depth += 1 if bracket.group() in "[{" else -1
+        if depth <= MAX_CONFIG_DEPTH:
+            continue
+        at = bracket.start()
         line = text.count("\n", 0, at)
         column = at - (text.rfind("\n", 0, at) + 1)
         raise ValueError(f"nested deeper than {MAX_CONFIG_DEPTH} levels at line {line + 1}, column {column + 1}")

@@ -238,6 +238,7 @@ def test_capture_rejects_an_unknown_pattern_set(tmp_path):
 def test_phase_gray_scan_with_the_virtual_rig_end_to_end(tmp_path):
     """p3d capture --pattern-set phase-gray on a small virtual rig, then decode and cloud: every
     pixel of the bust measured, close to the true surface."""
+    from capture.run import capture_session
     from capture.sim.accuracy import cloud_accuracy
     from pipeline import actions
 
@@ -248,7 +249,7 @@ def test_phase_gray_scan_with_the_virtual_rig_end_to_end(tmp_path):
         "sim": dict(camera_width=384, camera_height=288, supersample=2, mesh_spacing_mm=0.8, seed=11),
         "capture": {"views": 1, "rate_hz": None, "settle_s": 0.0, "table_settle_s": 0.0}}))
     root = tmp_path / "scan"
-    actions.capture(root, rig_config=rig, pattern_set="phase-gray")
+    capture_session(root, rig_config=rig, pattern_set="phase-gray")
     s = Session(root)
     assert (s.manifest.pattern_set, s.manifest.pattern) == ("phase-gray", {"steps": 8, "period": 8})
     assert len(list((root / "views" / "000").glob("*.png"))) == 18

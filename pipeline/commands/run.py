@@ -55,6 +55,8 @@ def status_command(session: SessionArg, profile: ProfileOpt = None, sets: SetOpt
 
     try:
         rows = actions.status(session, profile=profile, sets=sets or [], calibration=calibration, verify=verify)
+        pattern = actions.open_session(session, calibration).codec.describe()
     except P3dError as exc:
         fail(exc)
+    print(f"{'patterns':<10} {'session':<9} {pattern}")
     print_status(rows)

@@ -24,7 +24,7 @@ FORMAT = "p3d-observations/1"
 KINDS = ("line", "pixel")
 
 #: What :meth:`Observations.save` stores: name → (dtype kinds, ndim), checked on load.
-_SCHEMA = {"x": ("f", 1), "y": ("f", 1), "column": ("iu", 1), "quality": ("f", 1), "white": ("f", 1),
+_SCHEMA = {"x": ("f", 1), "y": ("f", 1), "column": ("fiu", 1), "quality": ("f", 1), "white": ("f", 1),
            "image_shape": ("iu", 1), "rejected_reasons": ("U", 1), "rejected_counts": ("iu", 1),
            "valid_pixels": ("iu", 0), "column_preview": ("iu", 2), "preview_step": ("iu", 0)}
 
@@ -108,6 +108,9 @@ class Observations:
         if len(data["rejected_reasons"]) != len(data["rejected_counts"]) or data["image_shape"].shape != (2,) \
                 or np.any(data["image_shape"] <= 0) or int(data["preview_step"]) <= 0:
             raise StageError("holds inconsistent metadata (image shape, preview step or rejection counts)", path)
+        kind = str(data["kind"].item()) if "kind" in data and data["kind"].shape == () else "line"
+        if kind not in KINDS:
+            raise StageError(f"holds observations of kind {kind!r}; known: {', '.join(KINDS)}", path)
         reasons = [str(r) for r in data["rejected_reasons"]]
         return cls(
             x=data["x"],
@@ -120,5 +123,5 @@ class Observations:
             valid_pixels=int(data["valid_pixels"]),
             column_preview=data["column_preview"],
             preview_step=int(data["preview_step"]),
-            kind=str(data["kind"].item()) if "kind" in data else "line",  # (files before kinds: lines)
+            kind=kind,  # files written before kinds hold lines
         )
