@@ -34,6 +34,8 @@ import trimesh
 from scipy.ndimage import map_coordinates
 from scipy.special import ndtr
 
+from capture.sim.grid import star_grid_mesh
+
 # --- overall shape (mm) ------------------------------------------------------------------
 HEAD_CENTRE_Z = 118.0
 HEAD_HALF_HEIGHT = 34.0
@@ -195,39 +197,6 @@ def relief_height(phi: np.ndarray, z: np.ndarray) -> np.ndarray:
     return h
 
 
-def _side_heights(spacing_mm: float) -> np.ndarray:
-    """Heights z_j (mm) of the side rings, j = 0 (z = 0) … last (the top pole).
-
-    Spaced so that the meridian arc length between rings, at the azimuth where it is
-    longest, is about ``spacing_mm``.
-    """
-    tau = np.linspace(0.0, 1.0, 8001)
-    # z = H (1 - (1 - tau)^2): fine steps near the pole, where rho ~ sqrt(H - z).
-    z = BUST_HEIGHT_MM * (1.0 - (1.0 - tau) ** 2)
-    phi = np.linspace(-np.pi, np.pi, 144, endpoint=False)
-    rho = base_radius(z[:, None], phi[None, :])
-    step = np.sqrt(np.diff(z)[:, None] ** 2 + np.diff(rho, axis=0) ** 2).max(axis=1)
-    s = np.concatenate([[0.0], np.cumsum(step)])
-    n = int(np.ceil(s[-1] / spacing_mm))
-    return np.interp(np.linspace(0.0, s[-1], n + 1), s, z)
-
-
-def _grid_faces(n_rings: int, n_phi: int, first: int) -> np.ndarray:
-    """Two triangles per quad between consecutive rings (vertex ``first + ring * n_phi + k``).
-
-    Wound so that (d/dphi) x (d/dt) — the outward normal — is the triangle normal.
-    """
-    r = np.arange(n_rings - 1)[:, None]
-    k = np.arange(n_phi)[None, :]
-    a = first + r * n_phi + k
-    b = first + r * n_phi + (k + 1) % n_phi
-    c = b + n_phi
-    d = a + n_phi
-    tri1 = np.stack([a, b, c], axis=-1).reshape(-1, 3)
-    tri2 = np.stack([a, c, d], axis=-1).reshape(-1, 3)
-    return np.concatenate([tri1, tri2])
-
-
 def make_bust_mesh(spacing_mm: float = 0.25, bottom_rings: int = 24) -> trimesh.Trimesh:
     """Build the bust as a closed, consistently wound triangle mesh.
 
@@ -237,29 +206,8 @@ def make_bust_mesh(spacing_mm: float = 0.25, bottom_rings: int = 24) -> trimesh.
     bottom_rings : rings of the flat bottom (it stands on the table and is never seen).
     Returns a ``trimesh.Trimesh`` (object frame, mm), not processed (no vertex merging).
     """
-    n_phi = int(np.ceil(2 * np.pi * 60.0 / spacing_mm / 8.0)) * 8  # spacing met at radius 60 mm
-    phi = np.arange(n_phi) * (2 * np.pi / n_phi)
-    z_side = _side_heights(spacing_mm)[:-1]  # the last height is the top pole: one vertex
-    zz, pp = np.meshgrid(z_side, phi, indexing="ij")
-    rho = base_radius(zz, pp)
-    side = np.stack([rho * np.cos(pp), rho * np.sin(pp), zz], axis=-1)  # (rings, n_phi, 3)
-    side = _displace_relief(side, pp, zz)
-    side[0, :, 2] = 0.0  # the bottom edge stays on the table
-
-    f = np.arange(1, bottom_rings)[:, None, None] / bottom_rings
-    bottom = side[0][None, :, :] * f  # rings of the flat bottom (z = 0), inward of the edge
-    rings = np.concatenate([bottom, side], axis=0)
-    n_rings = rings.shape[0]
-    vertices = np.concatenate([[[0.0, 0.0, 0.0]], rings.reshape(-1, 3), [[0.0, 0.0, BUST_HEIGHT_MM]]])
-    top = vertices.shape[0] - 1
-
-    k = np.arange(n_phi)
-    k1 = (k + 1) % n_phi
-    bottom_fan = np.stack([np.zeros(n_phi, int), 1 + k1, 1 + k], axis=1)
-    last = 1 + (n_rings - 1) * n_phi
-    top_fan = np.stack([last + k, last + k1, np.full(n_phi, top)], axis=1)
-    faces = np.concatenate([bottom_fan, _grid_faces(n_rings, n_phi, 1), top_fan]).astype(np.int64)
-    return trimesh.Trimesh(vertices=vertices, faces=faces, process=False, validate=False)
+    return star_grid_mesh(base_radius, BUST_HEIGHT_MM, spacing_mm, displace=_displace_relief,
+                          bottom_rings=bottom_rings)
 
 
 def _displace_relief(side: np.ndarray, phi: np.ndarray, z: np.ndarray) -> np.ndarray:

@@ -11,11 +11,11 @@ from pipeline.errors import SessionError
 
 from capture.session_writer import SessionWriter, has_views
 from capture.sim import truth
-from capture.sim.bust import albedo, make_bust_mesh
+from capture.sim.objects import make_object
 from capture.sim.params import SimRigParams
 from capture.devices.patterns import PATTERN_SET
 from capture.sim.render import build_scene, render_view
-from capture.sim.rig import DISC_RADIUS_MM, DISC_THICKNESS_MM, default_rig_calibration, turntable_disc_mesh
+from capture.sim.rig import DISC_RADIUS_MM, DISC_THICKNESS_MM, rig_calibration, turntable_disc_mesh
 
 RIG_NAME = "p3d virtual rig (capture.sim): 2010-style camera, 800x600 DLP projector, 25 cm turntable"
 
@@ -50,14 +50,15 @@ def capture_sim_session(session_path: Path, params: SimRigParams,
     session_path = Path(session_path)
     if has_views(session_path):
         raise SessionError("already holds views; capture into a new session folder", session_path / "views")
-    calib = default_rig_calibration(params.camera_size, params.projector_size)
+    calib = rig_calibration(params)
     writer = SessionWriter(session_path, calib, RIG_NAME, pattern_set=PATTERN_SET, kind="scan",
                            rig_extra={"simulated": True, "supersample": params.supersample}).create()
     true, reported = view_angles(params)
 
-    mesh = make_bust_mesh(params.mesh_spacing_mm)
+    obj = make_object(params)
+    mesh = obj.mesh(params.mesh_spacing_mm)
     disc = turntable_disc_mesh(DISC_RADIUS_MM, DISC_THICKNESS_MM)
-    scene = build_scene(mesh, disc, params.disc_albedo, albedo)
+    scene = build_scene(mesh, disc, params.disc_albedo, obj.albedo)
     _clear_stale_truth(session_path)
     truth.write_truth_manifest(session_path, true, reported, params, calib)
     truth.write_object(session_path, mesh)

@@ -7,6 +7,8 @@ field's description and in ``docs/virtual-rig.md``.
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 
@@ -29,8 +31,23 @@ class SimRigParams(BaseModel):
     reported_angle_step_deg: float = Field(1.0, gt=0.0, description="Resolution of the angle the turntable reports in view.json: the true angle rounded to a multiple of this, in degrees.")
     disc_albedo: float = Field(0.8, ge=0.0, le=1.0, description="Diffuse reflectance of the light-grey turntable disc (radius and thickness in capture.sim.rig).")
 
+    # -- rig geometry (capture.sim.rig; the defaults are the 2010 device) --------------
+    triangulation_angle_deg: float = Field(20.0, ge=5.0, le=45.0, description="Angle between the camera's and the projector's viewing directions at the aim point, degrees (real rigs: 12-30).")
+    projector_side: Literal["right", "left"] = Field("right", description="Side of the camera (as it looks) on which the projector sits, on a baseline along the camera's x axis.")
+    camera_tilt_deg: float = Field(12.0, ge=0.0, le=60.0, description="Downward tilt of the camera's optical axis to the table top, degrees (real rigs: 10-30); the projector aims at the same point.")
+    camera_distance_mm: float = Field(500.0, gt=100.0, description="Horizontal distance from the camera centre to the turntable axis, mm.")
+    camera_k1: float = Field(-0.14, ge=-0.5, le=0.5, description="Radial distortion k1 of the camera lens (Brown model); k2 is camera_k2.")
+    camera_k2: float = Field(0.09, ge=-0.5, le=0.5, description="Radial distortion k2 of the camera lens.")
+    projector_k1: float = Field(-0.05, ge=-0.5, le=0.5, description="Radial distortion k1 of the projector lens (Brown model).")
+    projector_k2: float = Field(0.02, ge=-0.5, le=0.5, description="Radial distortion k2 of the projector lens.")
+
     # -- object ----------------------------------------------------------------------
-    mesh_spacing_mm: float = Field(0.25, gt=0.0, description="Target edge length of the bust's triangle grid in mm; 0.25 gives about 3 M faces and a chord error under 0.3 micrometres on the smooth parts.")
+    object: str = Field("bust", description="The object on the turntable, a name of capture.sim.objects.OBJECTS: bust (152 mm, no symmetry) or vase (nearly a surface of revolution; knobs and a box break the symmetry).")
+    object_height_mm: float | None = Field(None, gt=10.0, le=300.0, description="Height of the object in mm, the shape scaled uniformly; None keeps its natural height (bust 152 mm, vase 180 mm). The aim height and both fields of view scale with it (the rig is set up for the object).")
+    albedo_mean: float = Field(0.6, gt=0.0, lt=1.0, description="Mean diffuse reflectance of the object's paint (0.15 dark, 0.6 the bust's grey, 0.85 bright).")
+    albedo_amplitude: float = Field(0.3, ge=0.0, lt=1.0, description="Amplitude of the smooth albedo blotches (10-35 mm across) about albedo_mean, clipped to (0.02, 0.98).")
+    albedo_texture: float = Field(0.0, ge=0.0, lt=1.0, description="Relative amplitude of a fine albedo texture (grain 0.5-3 mm, like printed paper or wood) multiplying the blotches; 0 is none.")
+    mesh_spacing_mm: float = Field(0.25, gt=0.0, description="Target edge length of the object's triangle grid in mm; 0.25 gives about 3 M faces and a chord error under 0.3 micrometres on the smooth parts.")
 
     # -- sampling and optics ---------------------------------------------------------
     supersample: int = Field(3, ge=1, le=8, description="Sub-samples per camera pixel along each axis (supersample squared rays per pixel) to integrate over the pixel's area.")

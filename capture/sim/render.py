@@ -37,7 +37,7 @@ from pipeline.session import Calibration
 
 from capture.devices.patterns import N_PATTERNS, lit_columns
 from capture.sim.params import SimRigParams
-from capture.sim.rig import projector_aim_distance
+from capture.sim.rig import projector_aim_distance, rig_geometry
 
 _LUT_STEPS_PER_PX = 32    # pattern look-up table: 1/32 projector px, linearly interpolated
 _LUT_SIGMA_STEP = 0.05    # defocus sigma levels (projector px), nearest level used
@@ -264,7 +264,7 @@ def _camera_grid(scene: SimScene, calib: Calibration) -> _CameraGrid:
 
 
 def _focus_mm(calib: Calibration, params: SimRigParams) -> float:
-    return params.projector_focus_mm or projector_aim_distance(calib)
+    return params.projector_focus_mm or projector_aim_distance(calib, rig_geometry(params).aim_height_mm)
 
 
 def _defocus_sigma(z_p: np.ndarray, focus: float, params: SimRigParams) -> np.ndarray:

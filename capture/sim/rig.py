@@ -13,9 +13,15 @@ Set-up (turntable frame: origin on the axis at the table top, z up, x toward the
 - Brown distortion on both: camera k1 = -0.14, k2 = 0.09 (about 1.5 % barrel in the
   corners), a little decentring; the projector about a third of that;
 - a turntable disc 250 mm across and 4 mm thick, light grey, top face on z = 0.
+
+``RigGeometry`` varies the set-up (triangulation angle, projector side, tilt, distance,
+distortion, and a scale for taller or smaller objects); ``rig_calibration(params)`` gives the
+calibration a ``SimRigParams`` asks for, ``default_rig_calibration()`` the 2010 device's.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 import trimesh
@@ -44,6 +50,9 @@ _CAMERA_PP_OFFSET = (6.0, -4.5)
 _PROJECTOR_PP_OFFSET = (4.0, 12.0)
 _NOMINAL_CAMERA = (2048, 1536)
 _NOMINAL_PROJECTOR = (800, 600)
+
+#: Height of the object the nominal fields of view and aim height are set for (the bust), mm.
+REFERENCE_OBJECT_HEIGHT_MM = 152.0
 
 #: Turntable disc: radius and thickness (mm). Its albedo is a SimRigParams field.
 DISC_RADIUS_MM = 125.0
@@ -80,23 +89,68 @@ def _intrinsics(size: tuple[int, int], nominal: tuple[int, int], fov_mm: float, 
     return Intrinsics(width=w, height=h, K=[[f, 0.0, cx], [0.0, f, cy], [0.0, 0.0, 1.0]], dist=list(dist))
 
 
+@dataclass(frozen=True)
+class RigGeometry:
+    """The virtual rig's set-up (defaults: the 2010 device, the module docstring).
+
+    Lengths in mm, angles in degrees; ``scale`` multiplies the aim height and both fields of
+    view (the rig set up for an object ``scale`` times the bust's height). Distortion
+    tuples are OpenCV's (k1, k2, p1, p2, k3).
+    """
+
+    triangulation_angle_deg: float = TRIANGULATION_ANGLE_DEG
+    projector_side: str = "right"
+    camera_tilt_deg: float = CAMERA_TILT_DEG
+    camera_distance_mm: float = CAMERA_DISTANCE_MM
+    camera_dist: tuple[float, ...] = CAMERA_DIST
+    projector_dist: tuple[float, ...] = PROJECTOR_DIST
+    scale: float = 1.0
+
+    @property
+    def aim_height_mm(self) -> float:
+        return AIM_HEIGHT_MM * self.scale
+
+
+def rig_geometry(params) -> RigGeometry:
+    """The geometry a ``SimRigParams`` asks for (its rig and object fields)."""
+    from capture.sim.objects import object_height_mm
+
+    height = object_height_mm(params)
+    return RigGeometry(
+        triangulation_angle_deg=params.triangulation_angle_deg, projector_side=params.projector_side,
+        camera_tilt_deg=params.camera_tilt_deg, camera_distance_mm=params.camera_distance_mm,
+        camera_dist=(params.camera_k1, params.camera_k2) + CAMERA_DIST[2:],
+        projector_dist=(params.projector_k1, params.projector_k2) + PROJECTOR_DIST[2:],
+        scale=height / REFERENCE_OBJECT_HEIGHT_MM)
+
+
+def rig_calibration(params) -> Calibration:
+    """The true calibration of the rig that ``params`` (a ``SimRigParams``) describes."""
+    return default_rig_calibration(params.camera_size, params.projector_size, rig_geometry(params))
+
+
 def default_rig_calibration(camera_size: tuple[int, int] = (2048, 1536),
-                            projector_size: tuple[int, int] = (800, 600)) -> Calibration:
+                            projector_size: tuple[int, int] = (800, 600),
+                            geometry: RigGeometry | None = None) -> Calibration:
     """The true calibration of the virtual rig (module docstring), in camera coordinates.
 
     camera_size, projector_size : (width, height) px. Reduced sizes keep the field of view.
+    geometry : the set-up; None is the 2010 device's.
     Returns a ``pipeline.session.Calibration`` with the turntable set.
     """
+    g = geometry or RigGeometry()
     # Build the rig in the turntable frame T (z up, x toward the camera), then express
     # everything in camera coordinates.
     up = np.array([0.0, 0.0, 1.0])
-    aim = np.array([0.0, 0.0, AIM_HEIGHT_MM])
-    tilt = np.deg2rad(CAMERA_TILT_DEG)
-    cam_c = np.array([CAMERA_DISTANCE_MM, 0.0, AIM_HEIGHT_MM + CAMERA_DISTANCE_MM * np.tan(tilt)])
+    aim = np.array([0.0, 0.0, g.aim_height_mm])
+    tilt = np.deg2rad(g.camera_tilt_deg)
+    d = g.camera_distance_mm
+    cam_c = np.array([d, 0.0, g.aim_height_mm + d * np.tan(tilt)])
     r_cam = _look_at(cam_c, aim, up)  # camera-from-T rotation
     aim_dist = float(np.linalg.norm(aim - cam_c))
-    baseline = aim_dist * np.tan(np.deg2rad(TRIANGULATION_ANGLE_DEG))
-    proj_c = cam_c + baseline * r_cam[0]  # along the camera's x axis (to its right)
+    baseline = aim_dist * np.tan(np.deg2rad(g.triangulation_angle_deg))
+    side = 1.0 if g.projector_side == "right" else -1.0
+    proj_c = cam_c + side * baseline * r_cam[0]  # along the camera's x axis
     r_proj = _look_at(proj_c, aim, up, PROJECTOR_ROLL_DEG)
     proj_dist = float(np.linalg.norm(aim - proj_c))
 
@@ -106,9 +160,10 @@ def default_rig_calibration(camera_size: tuple[int, int] = (2048, 1536),
     origin_c = r_cam @ (np.zeros(3) - cam_c)
     axis_c = r_cam @ up
 
-    camera = _intrinsics(camera_size, _NOMINAL_CAMERA, CAMERA_FOV_MM, aim_dist, _CAMERA_PP_OFFSET, CAMERA_DIST)
-    projector = _intrinsics(projector_size, _NOMINAL_PROJECTOR, PROJECTOR_FOV_MM, proj_dist,
-                            _PROJECTOR_PP_OFFSET, PROJECTOR_DIST)
+    camera = _intrinsics(camera_size, _NOMINAL_CAMERA, CAMERA_FOV_MM * g.scale, aim_dist, _CAMERA_PP_OFFSET,
+                         g.camera_dist)
+    projector = _intrinsics(projector_size, _NOMINAL_PROJECTOR, PROJECTOR_FOV_MM * g.scale, proj_dist,
+                            _PROJECTOR_PP_OFFSET, g.projector_dist)
     return Calibration(
         format=CALIBRATION_FORMAT,
         camera=camera,
@@ -118,14 +173,14 @@ def default_rig_calibration(camera_size: tuple[int, int] = (2048, 1536),
     )
 
 
-def projector_aim_distance(calib: Calibration) -> float:
+def projector_aim_distance(calib: Calibration, aim_height_mm: float = AIM_HEIGHT_MM) -> float:
     """Distance (mm) from the projector centre to the turntable axis point the rig aims at.
 
     Used as the default focus distance and reference distance of the light falloff.
     """
     R, t = calib.projector_from_camera.R_array, calib.projector_from_camera.t_array
     proj_c = -R.T @ t
-    aim = calib.turntable.origin_array + AIM_HEIGHT_MM * calib.turntable.axis_array
+    aim = calib.turntable.origin_array + aim_height_mm * calib.turntable.axis_array
     return float(np.linalg.norm(aim - proj_c))
 
 

@@ -85,7 +85,7 @@ class SimTruth:
     views: list[TruthSamples | None]
 
     def mesh(self) -> trimesh.Trimesh:
-        """The bust (loaded on demand: it is large).
+        """The object's mesh (loaded on demand: it is large).
 
         Checked-in sample sessions leave ``object.ply`` out (tens of MB); the mesh is
         then rebuilt by the same deterministic code that rendered the session.
@@ -93,9 +93,9 @@ class SimTruth:
         path = self.path / "object.ply"
         if path.is_file():
             return trimesh.load(path, process=False)
-        from capture.sim.bust import make_bust_mesh
+        from capture.sim.objects import make_object
 
-        return make_bust_mesh(self.params.mesh_spacing_mm)
+        return make_object(self.params).mesh(self.params.mesh_spacing_mm)
 
 
 def load_view_truth(session_path: Path | str, index: int) -> TruthSamples:
