@@ -26,6 +26,7 @@ Differences of samples are floored at 0, as OpenCV's saturating operations on th
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -54,6 +55,47 @@ class BandPeaks:
     rejected: dict[str, int]
 
 
+class PeakMaps(NamedTuple):
+    """The per-pixel maps :func:`_band_peaks` reads (one compiled argument, built by name).
+
+    label : (H, W) uint8; peak_value, first, second, black, contrast : (H, W) image dtype;
+    window_valid : (H, W) uint8; lines : (8, H * W) image dtype (the line images, flat);
+    black_flat, contrast_flat : (H * W,) flat views of black and contrast.
+    """
+
+    label: np.ndarray
+    peak_value: np.ndarray
+    first: np.ndarray
+    second: np.ndarray
+    black: np.ndarray
+    contrast: np.ndarray
+    window_valid: np.ndarray
+    lines: np.ndarray
+    black_flat: np.ndarray
+    contrast_flat: np.ndarray
+
+
+class PeakTests(NamedTuple):
+    """The limits of the tests: dominance factor, saturation and full scale (image units),
+    and the estimator's window radius (samples each side)."""
+
+    min_dominance: float
+    saturation: float
+    full: float
+    radius: int
+
+
+class PeakOutputs(NamedTuple):
+    """Where :func:`_band_peaks` writes: x, row (n_max,) int32; quality (n_max,) image dtype;
+    window (n_max, 2R + 1) float32; counts (len(TESTS),) int64."""
+
+    x: np.ndarray
+    row: np.ndarray
+    quality: np.ndarray
+    window: np.ndarray
+    counts: np.ndarray
+
+
 def band_peaks(rows: slice, cols: slice, *, label: np.ndarray, peak_value: np.ndarray, first: np.ndarray,
                second: np.ndarray, black: np.ndarray, contrast: np.ndarray, window_valid: np.ndarray,
                lines: np.ndarray, min_dominance: float, saturation: float, radius: int,
@@ -72,25 +114,29 @@ def band_peaks(rows: slice, cols: slice, *, label: np.ndarray, peak_value: np.nd
     """
     h, w = label.shape
     n_max = max(int(capacity), 0)
-    x = np.empty(n_max, np.int32)
-    row = np.empty(n_max, np.int32)
-    quality = np.empty(n_max, peak_value.dtype)
-    window = np.empty((n_max, 2 * radius + 1), np.float32)
-    counts = np.zeros(len(TESTS), np.int64)
-    full = float(np.iinfo(peak_value.dtype).max)
-    n = _band_peaks(rows.start, rows.stop, cols.start, cols.stop, label, peak_value, first, second, black,
-                    contrast, window_valid, lines.reshape(lines.shape[0], h * w), black.reshape(h * w),
-                    contrast.reshape(h * w), float(min_dominance),
-                    float(saturation), full, radius, x, row, quality, window, counts)
-    x, row = x[:n], row[:n]
+    outputs = PeakOutputs(x=np.empty(n_max, np.int32), row=np.empty(n_max, np.int32),
+                          quality=np.empty(n_max, peak_value.dtype),
+                          window=np.empty((n_max, 2 * radius + 1), np.float32),
+                          counts=np.zeros(len(TESTS), np.int64))
+    maps = PeakMaps(label=label, peak_value=peak_value, first=first, second=second, black=black,
+                    contrast=contrast, window_valid=window_valid, lines=lines.reshape(lines.shape[0], h * w),
+                    black_flat=black.reshape(h * w), contrast_flat=contrast.reshape(h * w))
+    tests = PeakTests(min_dominance=float(min_dominance), saturation=float(saturation),
+                      full=float(np.iinfo(peak_value.dtype).max), radius=int(radius))
+    n = _band_peaks(rows.start, rows.stop, cols.start, cols.stop, maps, tests, outputs)
+    x, row = outputs.x[:n], outputs.row[:n]
     idx = row.astype(np.int64) * w + x
-    return BandPeaks(x=x, row=row, idx=idx, label=label.ravel().take(idx), quality=quality[:n], window=window[:n],
-                     rejected={name: int(c) for name, c in zip(TESTS, counts)})
+    return BandPeaks(x=x, row=row, idx=idx, label=label.ravel().take(idx), quality=outputs.quality[:n],
+                     window=outputs.window[:n], rejected={name: int(c) for name, c in zip(TESTS, outputs.counts)})
 
 
 @kernel
-def _band_peaks(r0, r1, c0, c1, label, peak_value, first, second, black, contrast, window_valid, lines,
-                black_flat, contrast_flat, min_dominance, saturation, full, radius, x, row, quality, window, counts):  # pragma: no cover
+def _band_peaks(r0, r1, c0, c1, maps, tests, out):  # pragma: no cover
+    label, peak_value, first, second = maps.label, maps.peak_value, maps.first, maps.second
+    black, contrast, window_valid, lines = maps.black, maps.contrast, maps.window_valid, maps.lines
+    black_flat, contrast_flat = maps.black_flat, maps.contrast_flat
+    min_dominance, saturation, full, radius = tests.min_dominance, tests.saturation, tests.full, tests.radius
+    x, row, quality, window, counts = out.x, out.row, out.quality, out.window, out.counts
     w = label.shape[1]
     n = 0
     for r in range(r0, r1):
