@@ -17,8 +17,6 @@ three), in bands of rows on parallel threads. ``docs/decode.md`` describes the m
 
 from __future__ import annotations
 
-import threading
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Sequence
 
@@ -31,6 +29,14 @@ from pipeline.decode.observations import Observations
 from pipeline.decode.params import DecodeParams
 from pipeline.decode.peaks import COLUMN_TESTS, band_peaks, observation_arrays, peak_columns
 from pipeline.decode.subpixel import subpixel_offsets, window_radius
+from pipeline.decode.workspace import (  # noqa: F401  (release_workspaces, STRIP_ROWS: public here too)
+    STRIP_ROWS,
+    Workspace,
+    opencv_single_threaded,
+    release_workspaces,
+    row_bands,
+    strip_rois,
+)
 from pipeline.parallel import run_parallel
 
 PATTERN_SET = "gray10-lineshift8"
@@ -55,9 +61,6 @@ REJECT_REASONS = (
 #: Order in which decode_view_files reads a view: white, black, lines, Gray bits.
 READ_ORDER = (WHITE, BLACK, *range(FIRST_LINE, N_IMAGES), *range(FIRST_BIT, FIRST_LINE))
 
-#: Rows processed together in the per-image passes (their scratch fits in L2 cache).
-STRIP_ROWS = 128
-
 #: Gray code word → column, for every 10-bit word.
 _GRAY_LUT = gray_to_binary(np.arange(1 << N_BITS, dtype=np.int32))
 
@@ -80,7 +83,7 @@ class ViewDecoder:
 
     Working memory is about 25 bytes a pixel (77 MB at 2048×1536, 8-bit), a third of
     it copies of the eight line images for the estimator, held in a workspace that the
-    next decoder reuses (see ``_Workspace``; ``release_workspaces`` frees it). Of the
+    next decoder reuses (see ``Workspace``; ``release_workspaces`` frees it). Of the
     images only white and black are kept.
     """
 
@@ -105,7 +108,7 @@ class ViewDecoder:
         self._dtype: np.dtype | None = None
         self._started = False
         self._closed = False
-        self._ws: _Workspace | None = None
+        self._ws: Workspace | None = None
 
     # -- feeding -----------------------------------------------------------------
 
@@ -150,7 +153,7 @@ class ViewDecoder:
         h, w = self.shape
         dtype = self._dtype
         signed = np.int16 if dtype == np.uint8 else np.int32
-        self._ws = ws = _Workspace.acquire()
+        self._ws = ws = Workspace.acquire()
         self._contrast = cv2.subtract(white, black, dst=ws.get("contrast", (h, w), dtype))
         self._valid = cv2.compare(
             self._contrast, p.min_contrast * p.scale(dtype), cv2.CMP_GE, dst=ws.get("valid", (h, w), np.uint8)
@@ -187,7 +190,7 @@ class ViewDecoder:
         # The line images' samples that the estimator reads at the end, one plane per
         # shift. Only read inside the strips' regions, so never initialised elsewhere.
         self._planes = ws.get("lines", (N_SHIFTS, h, w), dtype)
-        self._rois = _strip_rois(self._valid, STRIP_ROWS, margin=self._radius + 1)
+        self._rois = strip_rois(self._valid, STRIP_ROWS, margin=self._radius + 1)
         # Scratch for one strip: whole-frame passes would stream every intermediate
         # through memory; a strip's stay in cache.
         size = min(STRIP_ROWS, h) * w
@@ -333,7 +336,7 @@ class ViewDecoder:
         kept = cv2.compare(self._label, 0, cv2.CMP_GT, dst=self._ws.get("kept", self.shape, np.uint8))
         # Peaks lost to a brighter shift image at the same pixel.
         self._lost = self._candidates - cv2.countNonZero(kept)
-        parts = [_Band(*rows) for rows in _row_bands(kept, threads)]
+        parts = [_Band(*rows) for rows in row_bands(kept, threads)]
         run_parallel(lambda part: self._band_peaks(kept, part), parts, threads, "p3d-decode")
         return parts
 
@@ -393,83 +396,6 @@ class _Band:
         self.rejected: dict[str, int] = {}
         # Per peak: flat pixel index, x and row (int32), shift + 1, offset, quality / 255.
         self.idx = self.x = self.row = self.label = self.delta = self.quality = None
-
-
-class _Workspace:
-    """Named arrays kept from one view to the next.
-
-    Fresh pages cost page faults and, for numpy's large arrays (which ask for huge
-    pages), kernel memory compaction: at 2048×1536 that is often more than the decode
-    itself. A decoder takes a workspace in ``_start`` and gives it back when done.
-    """
-
-    _pool: list["_Workspace"] = []
-    _lock = threading.Lock()
-    KEEP = 2  # workspaces kept for reuse (views decoded at the same time)
-
-    def __init__(self) -> None:
-        self._arrays: dict[str, np.ndarray] = {}
-
-    @classmethod
-    def acquire(cls) -> "_Workspace":
-        with cls._lock:
-            return cls._pool.pop() if cls._pool else cls()
-
-    def release(self) -> None:
-        with self._lock:
-            if len(self._pool) < self.KEEP:
-                self._pool.append(self)
-
-    def get(self, name: str, shape: tuple[int, ...], dtype) -> np.ndarray:
-        """Array ``name`` of this shape and dtype, contents undefined."""
-        array = self._arrays.get(name)
-        if array is None or array.shape != shape or array.dtype != dtype:
-            array = self._arrays[name] = np.empty(shape, dtype)
-        return array
-
-    def zeros(self, name: str, shape: tuple[int, ...], dtype) -> np.ndarray:
-        array = self.get(name, shape, dtype)
-        array.fill(0)
-        return array
-
-
-def release_workspaces() -> None:
-    """Free the arrays kept between views (about 80 MB at 2048×1536)."""
-    with _Workspace._lock:
-        _Workspace._pool.clear()
-
-
-def _strip_rois(valid: np.ndarray, strip_rows: int, margin: int) -> list[tuple[slice, slice]]:
-    """(rows, columns) of each strip of rows, cut to the columns holding valid pixels.
-
-    valid : (H, W) uint8 mask. Each strip's column span is widened by ``margin``
-    (at least 1) so that filters at its valid pixels stay inside; strips without a
-    valid pixel are left out.
-    """
-    h, w = valid.shape
-    rois = []
-    for start in range(0, h, strip_rows):
-        rows = slice(start, min(start + strip_rows, h))
-        cols = np.flatnonzero(cv2.reduce(valid[rows], 0, cv2.REDUCE_MAX).ravel())
-        if cols.size:
-            lo, hi = max(int(cols[0]) - margin, 0), min(int(cols[-1]) + 1 + margin, w)
-            if hi - lo >= 3:
-                rois.append((rows, slice(lo, hi)))
-    return rois
-
-
-def _row_bands(mask: np.ndarray, n: int) -> list[tuple[int, int]]:
-    """Split rows, at strip boundaries, into up to ``n`` bands of about equal numbers
-    of set pixels of ``mask`` (H, W) uint8."""
-    h = mask.shape[0]
-    starts = list(range(0, h, STRIP_ROWS))
-    if n <= 1 or len(starts) < 2:
-        return [(0, h)]
-    counts = np.array([cv2.countNonZero(mask[s : s + STRIP_ROWS]) for s in starts], np.int64)
-    cumulative = np.cumsum(counts)
-    cuts = np.searchsorted(cumulative, cumulative[-1] * np.arange(1, n) / n, side="right")
-    edges = sorted({0, h, *(starts[c] for c in cuts if 0 < c < len(starts))})
-    return list(zip(edges[:-1], edges[1:]))
 
 
 def _sort_unique(key: np.ndarray, x: np.ndarray, quality: np.ndarray,
@@ -557,34 +483,6 @@ def decode_view_files(
             return decoder.finish()
     finally:
         decoder.close()
-
-
-_cv_threads_lock = threading.Lock()
-_cv_threads_users = 0
-_cv_threads_saved = 0
-
-
-@contextmanager
-def opencv_single_threaded():
-    """Run the block with OpenCV's own thread pool off (process-wide, nestable).
-
-    While images are read, the reader threads already fill the cores; OpenCV's pool
-    then only adds hand-offs and spinning workers (measured on 2 cores: decode with
-    reading 308 → 270 ms, and 550 → 474 ms of CPU).
-    """
-    global _cv_threads_users, _cv_threads_saved
-    with _cv_threads_lock:
-        if _cv_threads_users == 0:
-            _cv_threads_saved = cv2.getNumThreads()
-            cv2.setNumThreads(1)
-        _cv_threads_users += 1
-    try:
-        yield
-    finally:
-        with _cv_threads_lock:
-            _cv_threads_users -= 1
-            if _cv_threads_users == 0:
-                cv2.setNumThreads(_cv_threads_saved)
 
 
 def gray_column_map(images: np.ndarray, params: DecodeParams | None = None) -> tuple[np.ndarray, np.ndarray]:
