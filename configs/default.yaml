@@ -13,15 +13,25 @@ decode:
   # A line whose peak sample reaches this grey level (8-bit units) is treated as clipped by the
   # camera and rejected.
   saturation_level: 250.0
-  # The estimator of a line's sub-pixel centre: br4 (the original device's), gaussian3,
-  # parabolic, centre_of_mass or blais_rioux4.
-  subpixel: br4
+  # The estimator of a line's sub-pixel centre: adaptive (a box derivative whose length follows
+  # the line width measured per 32-pixel tile of the view), br4 (the original device's),
+  # gaussian3, parabolic, centre_of_mass or blais_rioux4.
+  subpixel: adaptive
+  # Each line centre is refitted with the same line's centres on up to this many rows above and
+  # below (a straight line through them by least squares, rows off it by more than 4 times the
+  # view's measured scatter left out); 0 keeps every row's own estimate.
+  along_line_rows: 3
   # A line peak must rise above the black image by at least this fraction of the pixel's
   # contrast (white minus black).
   min_line_strength: 0.2
   # A line peak, black subtracted, must be at least this many times brighter than the same pixel
   # in every other line-shift image.
-  min_dominance: 1.25
+  min_dominance: 1.05
+  # A line peak short of min_dominance is still kept where it rises above the second brightest
+  # line-shift image by this many times the noise of that difference, measured in the view
+  # (wide, blurred lines: the neighbouring column is nearly as bright at the centre); 0 turns
+  # this off.
+  dominance_noise_sigmas: 5.0
   # The largest accepted distance in projector columns between a line's column and the Gray-code
   # column at its peak; larger means the two codes disagree.
   max_code_offset: 2

@@ -34,14 +34,15 @@ def row_starts(y: np.ndarray, height: int) -> np.ndarray:
 
 def smooth_along_lines(x: np.ndarray, y: np.ndarray, column: np.ndarray, height: int,
                        radius: int = DEFAULT_RADIUS, max_step_px: float = 1.5, k_sigma: float = 4.0,
-                       min_rows: int = 3, drop_outliers: bool = False) -> tuple[np.ndarray, np.ndarray, float]:
+                       min_rows: int = 3, outliers: str = "keep") -> tuple[np.ndarray, np.ndarray, float]:
     """Centres fitted along each line's course (module docstring).
 
     x : (n,) float64 camera column; y : (n,) float64 integer rows; column : (n,) int32
     projector column; sorted by (y, column) as ``Observations`` are. height : image rows.
-    Returns the new x (n,) float64, keep (n,) bool (False: an outlier, only with
-    ``drop_outliers``; otherwise an outlier takes its neighbours' line) and the scatter
-    sigma (px) of one row's centre about its neighbours' line.
+    outliers : what becomes of a centre farther than ``k_sigma`` spreads from its
+        neighbours' line: ``keep`` it as measured, ``replace`` it by that line, ``drop`` it.
+    Returns the new x (n,) float64, keep (n,) bool (False: a dropped outlier) and the
+    scatter sigma (px) of one row's centre about its neighbours' line.
     """
     n = len(x)
     if n == 0:
@@ -65,7 +66,7 @@ def smooth_along_lines(x: np.ndarray, y: np.ndarray, column: np.ndarray, height:
     out = x.copy()
     keep = np.ones(n, bool)
     _fit(x, up, down, int(radius), float(k_sigma * spread), float(k_sigma * sigma), int(min_rows),
-         bool(drop_outliers), out, keep)
+         {"keep": 0, "replace": 1, "drop": 2}[outliers], out, keep)
     return out, keep, sigma
 
 
@@ -197,9 +198,9 @@ def _fit(x, up, down, radius, out_thr, row_thr, min_rows, drop, out, keep):  # p
                 use[worst] = False
                 a, k = _line_at_zero(dd, xx, use, m)
         if abs(x[i] - a) > out_thr:
-            if drop:
+            if drop == 2:
                 keep[i] = False
-            else:
+            elif drop == 1:
                 out[i] = a  # the line of its neighbours there
             continue
         # The centre joins its neighbours: the fit of all of them at row 0.

@@ -23,12 +23,14 @@ from typing import Sequence
 import cv2
 import numpy as np
 
+from pipeline.decode.along import smooth_along_lines
 from pipeline.decode.graycode import N_BITS, gray_threshold, gray_to_binary
 from pipeline.decode.images import iter_view_images
+from pipeline.decode.noise import measure_noise
 from pipeline.decode.observations import Observations
 from pipeline.decode.params import DecodeParams
 from pipeline.decode.peaks import COLUMN_TESTS, band_peaks, observation_arrays, peak_columns
-from pipeline.decode.subpixel import subpixel_offsets, window_radius
+from pipeline.decode.subpixel import adaptive_offsets, required_radius, subpixel_offsets, window_radius
 from pipeline.decode.workspace import (  # noqa: F401  (release_workspaces, STRIP_ROWS: public here too)
     STRIP_ROWS,
     Workspace,
@@ -100,7 +102,8 @@ class ViewDecoder:
         self.params = params
         self.projector_width = int(projector_width)
         self.preview_step = int(preview_step)
-        self._radius = window_radius(params.subpixel)
+        self._radius = window_radius(params.subpixel)  # samples read each side of a peak
+        self._required = required_radius(params.subpixel)  # … of which must be valid
         self._seen: set[int] = set()
         self._pending: list[tuple[int, np.ndarray]] = []
         self._white: np.ndarray | None = None
@@ -159,7 +162,7 @@ class ViewDecoder:
             self._contrast, p.min_contrast * p.scale(dtype), cv2.CMP_GE, dst=ws.get("valid", (h, w), np.uint8)
         )
         # An estimator window (2R + 1 samples along the row) must lie on valid pixels.
-        kernel = np.ones((1, 2 * self._radius + 1), np.uint8)
+        kernel = np.ones((1, 2 * self._required + 1), np.uint8)
         self._window_valid = cv2.erode(
             self._valid, kernel, dst=ws.get("window_valid", (h, w), np.uint8),
             borderType=cv2.BORDER_CONSTANT, borderValue=0,
@@ -171,6 +174,7 @@ class ViewDecoder:
         smooth = cv2.compare(low, cv2.multiply(high, MIN_CONTRAST_RATIO, dst=high), cv2.CMP_GE,
                              dst=ws.get("mask_b", (h, w), np.uint8))
         cv2.bitwise_and(self._window_valid, smooth, dst=self._window_valid)
+        self._noise = measure_noise(white, black, self._valid)
         self._threshold = gray_threshold(white, black, dst=ws.get("threshold", (h, w), dtype))
         # Strong peak: f >= round(s * contrast), i.e. I > round(B + s C - 1), and at least
         # I > B. Invalid pixels get the full-scale value, which no sample exceeds.
@@ -190,7 +194,7 @@ class ViewDecoder:
         # The line images' samples that the estimator reads at the end, one plane per
         # shift. Only read inside the strips' regions, so never initialised elsewhere.
         self._planes = ws.get("lines", (N_SHIFTS, h, w), dtype)
-        self._rois = strip_rois(self._valid, STRIP_ROWS, margin=self._radius + 1)
+        self._rois = strip_rois(self._valid, STRIP_ROWS, margin=self._required + 1)
         # Scratch for one strip: whole-frame passes would stream every intermediate
         # through memory; a strip's stay in cache.
         size = min(STRIP_ROWS, h) * w
@@ -318,6 +322,10 @@ class ViewDecoder:
             joined = {name: getattr(parts[0], name) for name in _Band.ARRAYS}
         else:
             joined = {name: np.concatenate([getattr(part, name) for part in parts]) for name in _Band.ARRAYS}
+        if self.params.along_line_rows > 0 and len(joined["x"]):
+            # One line is a curve across rows: its centres are fitted along its course.
+            joined["x"], _, _ = smooth_along_lines(joined["x"], joined["y"], joined["column"], self.shape[0],
+                                                   radius=self.params.along_line_rows)
         return Observations(
             **joined,
             image_shape=self.shape,
@@ -352,11 +360,16 @@ class ViewDecoder:
             black=self._black, contrast=self._contrast, window_valid=self._window_valid, lines=self._planes,
             min_dominance=p.min_dominance, saturation=p.saturation_level * p.scale(self._dtype),
             radius=self._radius, capacity=cv2.countNonZero(kept[rows, cols]) if cols.stop > cols.start else 0,
+            valid=self._valid, required=self._required, min_ratio=MIN_CONTRAST_RATIO,
+            noise_gain=self._noise.gain, noise_floor=self._noise.floor, k_noise=p.dominance_noise_sigmas,
         )
         for reason, count in found.rejected.items():
             band.rejected[reason] = band.rejected.get(reason, 0) + count
         band.x, band.row, band.idx, band.label, band.quality = found.x, found.row, found.idx, found.label, found.quality
-        band.delta = subpixel_offsets(found.window, p.subpixel)
+        if p.subpixel == "adaptive":
+            band.delta = adaptive_offsets(found.window, found.x, found.row)
+        else:
+            band.delta = subpixel_offsets(found.window, p.subpixel)
 
     def _assign_columns(self, band: "_Band") -> None:
         """Columns from the Gray code, the remaining tests, order and outputs of a band."""

@@ -37,8 +37,14 @@ class DecodeParams(BaseModel):
         description="A line whose peak sample reaches this grey level (8-bit units) is treated as clipped by the camera and rejected.",
     )
     subpixel: SubpixelMethod = Field(
-        "br4",
-        description="The estimator of a line's sub-pixel centre: br4 (the original device's), gaussian3, parabolic, centre_of_mass or blais_rioux4.",
+        "adaptive",
+        description="The estimator of a line's sub-pixel centre: adaptive (a box derivative whose length follows the line width measured per 32-pixel tile of the view), br4 (the original device's), gaussian3, parabolic, centre_of_mass or blais_rioux4.",
+    )
+    along_line_rows: int = Field(
+        3,
+        ge=0,
+        le=8,
+        description="Each line centre is refitted with the same line's centres on up to this many rows above and below (a straight line through them by least squares, rows off it by more than 4 times the view's measured scatter left out); 0 keeps every row's own estimate.",
     )
     min_line_strength: float = Field(
         0.2,
@@ -47,9 +53,14 @@ class DecodeParams(BaseModel):
         description="A line peak must rise above the black image by at least this fraction of the pixel's contrast (white minus black).",
     )
     min_dominance: float = Field(
-        1.25,
+        1.05,
         ge=1.0,
         description="A line peak, black subtracted, must be at least this many times brighter than the same pixel in every other line-shift image.",
+    )
+    dominance_noise_sigmas: float = Field(
+        5.0,
+        ge=0.0,
+        description="A line peak short of min_dominance is still kept where it rises above the second brightest line-shift image by this many times the noise of that difference, measured in the view (wide, blurred lines: the neighbouring column is nearly as bright at the centre); 0 turns this off.",
     )
     max_code_offset: int = Field(
         2,

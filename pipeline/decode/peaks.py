@@ -60,7 +60,8 @@ class PeakMaps(NamedTuple):
 
     label : (H, W) uint8; peak_value, first, second, black, contrast : (H, W) image dtype;
     window_valid : (H, W) uint8; lines : (8, H * W) image dtype (the line images, flat);
-    black_flat, contrast_flat : (H * W,) flat views of black and contrast.
+    black_flat, contrast_flat : (H * W,) flat views of black and contrast;
+    valid_flat : (H * W,) uint8, non-zero where the pixel has enough contrast.
     """
 
     label: np.ndarray
@@ -73,16 +74,29 @@ class PeakMaps(NamedTuple):
     lines: np.ndarray
     black_flat: np.ndarray
     contrast_flat: np.ndarray
+    valid_flat: np.ndarray
 
 
 class PeakTests(NamedTuple):
     """The limits of the tests: dominance factor, saturation and full scale (image units),
-    and the estimator's window radius (samples each side)."""
+    the estimator's window radius (samples each side) and how many of them ``window_valid``
+    vouches for (``required``); samples beyond that are NaN where their pixel is invalid,
+    past the image's edge, or of a contrast under ``min_ratio`` times the peak's (and so
+    is every sample farther out). A peak short of ``min_dominance`` is still dominant when it
+    rises above the second brightest image by ``k_noise`` times the noise of that
+    difference, ``sqrt(noise_gain · (peak + second) + noise_floor)`` (image units: shot
+    noise grows with the signal; a wide line's neighbour column is nearly as bright, yet the
+    line is decided where the difference is well above the noise)."""
 
     min_dominance: float
     saturation: float
     full: float
     radius: int
+    required: int
+    min_ratio: float
+    noise_gain: float
+    noise_floor: float
+    k_noise: float
 
 
 class PeakOutputs(NamedTuple):
@@ -99,7 +113,9 @@ class PeakOutputs(NamedTuple):
 def band_peaks(rows: slice, cols: slice, *, label: np.ndarray, peak_value: np.ndarray, first: np.ndarray,
                second: np.ndarray, black: np.ndarray, contrast: np.ndarray, window_valid: np.ndarray,
                lines: np.ndarray, min_dominance: float, saturation: float, radius: int,
-               capacity: int) -> BandPeaks:
+               capacity: int, valid: np.ndarray | None = None, required: int | None = None,
+               min_ratio: float = 0.6, noise_gain: float = 0.0, noise_floor: float = 0.0,
+               k_noise: float = 0.0) -> BandPeaks:
     """Test the peaks in ``[rows, cols]`` and gather what the estimator needs.
 
     label : (H, W) uint8, 1 + shift of the kept peak, 0 where none.
@@ -111,8 +127,16 @@ def band_peaks(rows: slice, cols: slice, *, label: np.ndarray, peak_value: np.nd
     min_dominance : the dominance factor; saturation : the saturation level (image units).
     radius : estimator samples each side of the peak; capacity : at least the number of
         peaks in the rectangle (sizes the outputs).
+    valid, required, min_ratio : (H, W) uint8 valid pixels, and the samples each side that
+        ``window_valid`` vouches for (default all); outer samples are checked one by one
+        (:class:`PeakTests`).
+    noise_gain, noise_floor, k_noise : the noise model of the dominance test's second
+        chance (:class:`PeakTests`); k_noise 0 turns it off.
     """
     h, w = label.shape
+    required = radius if required is None else int(required)
+    if valid is None:
+        valid = window_valid
     n_max = max(int(capacity), 0)
     outputs = PeakOutputs(x=np.empty(n_max, np.int32), row=np.empty(n_max, np.int32),
                           quality=np.empty(n_max, peak_value.dtype),
@@ -120,9 +144,12 @@ def band_peaks(rows: slice, cols: slice, *, label: np.ndarray, peak_value: np.nd
                           counts=np.zeros(len(TESTS), np.int64))
     maps = PeakMaps(label=label, peak_value=peak_value, first=first, second=second, black=black,
                     contrast=contrast, window_valid=window_valid, lines=lines.reshape(lines.shape[0], h * w),
-                    black_flat=black.reshape(h * w), contrast_flat=contrast.reshape(h * w))
+                    black_flat=black.reshape(h * w), contrast_flat=contrast.reshape(h * w),
+                    valid_flat=valid.reshape(h * w))
     tests = PeakTests(min_dominance=float(min_dominance), saturation=float(saturation),
-                      full=float(np.iinfo(peak_value.dtype).max), radius=int(radius))
+                      full=float(np.iinfo(peak_value.dtype).max), radius=int(radius), required=required,
+                      min_ratio=float(min_ratio), noise_gain=float(noise_gain), noise_floor=float(noise_floor),
+                      k_noise=float(k_noise))
     n = _band_peaks(rows.start, rows.stop, cols.start, cols.stop, maps, tests, outputs)
     x, row = outputs.x[:n], outputs.row[:n]
     idx = row.astype(np.int64) * w + x
@@ -134,8 +161,10 @@ def band_peaks(rows: slice, cols: slice, *, label: np.ndarray, peak_value: np.nd
 def _band_peaks(r0, r1, c0, c1, maps, tests, out):  # pragma: no cover
     label, peak_value, first, second = maps.label, maps.peak_value, maps.first, maps.second
     black, contrast, window_valid, lines = maps.black, maps.contrast, maps.window_valid, maps.lines
-    black_flat, contrast_flat = maps.black_flat, maps.contrast_flat
+    black_flat, contrast_flat, valid_flat = maps.black_flat, maps.contrast_flat, maps.valid_flat
     min_dominance, saturation, full, radius = tests.min_dominance, tests.saturation, tests.full, tests.radius
+    required, min_ratio = tests.required, tests.min_ratio
+    noise_gain, noise_floor, k_noise = tests.noise_gain, tests.noise_floor, tests.k_noise
     x, row, quality, window, counts = out.x, out.row, out.quality, out.window, out.counts
     w = label.shape[1]
     n = 0
@@ -154,9 +183,15 @@ def _band_peaks(r0, r1, c0, c1, maps, tests, out):  # pragma: no cover
             # To the grey level, and strictly brighter: two shift images equally bright
             # here leave the line undecidable (and which of them was kept would depend
             # on the order the images arrived in).
-            if f_peak <= f_other or f_peak < min(np.rint(f_other * min_dominance), full):
+            if f_peak <= f_other:
                 counts[0] += 1
                 continue
+            if f_peak < min(np.rint(f_other * min_dominance), full):
+                second_chance = k_noise > 0 and (f_peak - f_other) >= k_noise * np.sqrt(
+                    noise_gain * np.float64(peak + np.int64(second[r, c])) + noise_floor)
+                if not second_chance:
+                    counts[0] += 1
+                    continue
             if window_valid[r, c] == 0:
                 counts[1] += 1
                 continue
@@ -167,12 +202,26 @@ def _band_peaks(r0, r1, c0, c1, maps, tests, out):  # pragma: no cover
             row[n] = r
             cr = np.float64(contrast[r, c])
             quality[n] = min(np.rint((f_peak - f_other) * 255.0 / cr), full) if cr > 0 else 0
-            flat = r * w + c - radius
+            flat = r * w + c
             plane = lines[k - 1]
-            for j in range(2 * radius + 1):
+            for j in range(-required, required + 1):
                 p = flat + j
-                window[n, j] = (np.float32(np.int64(plane[p]) - np.int64(black_flat[p]))
-                                / np.float32(contrast_flat[p]))
+                window[n, radius + j] = (np.float32(np.int64(plane[p]) - np.int64(black_flat[p]))
+                                         / np.float32(contrast_flat[p]))
+            # Outer samples, outward from the vouched ones, while they stay usable.
+            low = min_ratio * cr
+            for side in (-1, 1):
+                ok = True
+                for j in range(required + 1, radius + 1):
+                    cc = c + side * j
+                    p = flat + side * j
+                    if ok and (cc < 0 or cc >= w or valid_flat[p] == 0 or np.float64(contrast_flat[p]) < low):
+                        ok = False
+                    if ok:
+                        window[n, radius + side * j] = (np.float32(np.int64(plane[p]) - np.int64(black_flat[p]))
+                                                        / np.float32(contrast_flat[p]))
+                    else:
+                        window[n, radius + side * j] = np.nan
             n += 1
     return n
 

@@ -46,7 +46,7 @@ def work(ctx: StageContext) -> dict[str, Any]:
 
 
 SPEC = register(StageSpec(
-    name="decode", version=5, per_view=True, needs=(),  # 5: equally bright shift images are not dominant (4: profiles normalised in float)
+    name="decode", version=6, per_view=True, needs=(),  # 6: adaptive estimator, centres fitted along lines, noise-aware dominance (5: equally bright shift images are not dominant)
     outputs={"observations": "view-{view}.npz"},
     work=work, raw_inputs=raw_inputs, preflight=preflight,
     description="Decode each view's Gray code and line shifts into sub-pixel observations.",

@@ -19,6 +19,11 @@ Estimators (``SubpixelMethod`` names):
   through ``log f``). 3 samples.
 - ``parabolic``: a parabola through the three samples. 3 samples.
 - ``centre_of_mass``: the intensity centroid of 5 samples (negative samples count 0).
+- ``adaptive`` (the default): the zero crossing of a box derivative
+  ``g(x) = sum_{j=1..s} f(x-j) - f(x+j)`` whose half-span ``s`` (1 … 4) follows the
+  width of the lines measured in the view (:func:`adaptive_offsets`): ``br4`` is s = 1,
+  ``blais_rioux4`` s = 2; a wider line takes a longer filter, which averages more noise
+  while its response stays odd about the centre. Up to 11 samples, of which 5 must be valid.
 """
 
 from __future__ import annotations
@@ -29,7 +34,7 @@ import numpy as np
 
 from pipeline.jit import kernel
 
-SubpixelMethod = Literal["br4", "gaussian3", "parabolic", "centre_of_mass", "blais_rioux4"]
+SubpixelMethod = Literal["adaptive", "br4", "gaussian3", "parabolic", "centre_of_mass", "blais_rioux4"]
 
 
 def zero_crossing(g_left: np.ndarray, g_mid: np.ndarray, g_right: np.ndarray, dtype=np.float32) -> np.ndarray:
@@ -159,7 +164,100 @@ def _as_float(*arrays: np.ndarray) -> list[np.ndarray]:
 
 
 #: Samples each side of the peak that an estimator reads.
-RADIUS: dict[str, int] = {"br4": 2, "blais_rioux4": 3, "gaussian3": 1, "parabolic": 1, "centre_of_mass": 2}
+RADIUS: dict[str, int] = {"adaptive": 7, "br4": 2, "blais_rioux4": 3, "gaussian3": 1, "parabolic": 1,
+                          "centre_of_mass": 2}
+#: Samples each side that must be valid for the estimator to run (the rest may be NaN).
+REQUIRED: dict[str, int] = {**RADIUS, "adaptive": 2}
+
+#: Side of the square tiles (camera px) over which ``adaptive`` measures the line width.
+WIDTH_TILE_PX = 32
+#: Half-span s of the adaptive box derivative per unit of the measured line sigma (camera px).
+SPAN_PER_SIGMA = 0.75
+MAX_SPAN = 6
+
+
+def line_sigma(window: np.ndarray) -> np.ndarray:
+    """Gaussian sigma (camera px) of each peak's normalised profile, from f(0) and f(±2).
+
+    window : (n, 2R+1), R ≥ 2. A Gaussian gives f(±2)/f(0) = exp(-2/sigma²). Returns (n,)
+    float32, NaN where the samples give no width (noise, a flank at or below zero).
+    """
+    c = window.shape[1] // 2
+    f0 = window[:, c].astype(np.float32)
+    side = 0.5 * (window[:, c - 2] + window[:, c + 2]).astype(np.float32)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = side / f0
+        sigma = np.sqrt(-2.0 / np.log(np.clip(ratio, 1e-3, 0.999)))
+    return np.where((f0 > 0) & np.isfinite(ratio), sigma, np.nan).astype(np.float32)
+
+
+def tile_spans(sigma: np.ndarray, x: np.ndarray, row: np.ndarray, tile: int | None = None,
+               per_sigma: float | None = None, max_span: int | None = None) -> np.ndarray:
+    """Half-span of the box derivative per peak, from the mean line sigma of its tile.
+
+    sigma : (n,) float32 from :func:`line_sigma`; x, row : (n,) int peak pixel. Widths are
+    averaged over ``tile`` × ``tile`` px (one peak's width is noisy; the lines' width changes
+    slowly across the image). Returns (n,) int32 in 1 … max_span.
+    """
+    tile = WIDTH_TILE_PX if tile is None else tile
+    per_sigma = SPAN_PER_SIGMA if per_sigma is None else per_sigma
+    max_span = MAX_SPAN if max_span is None else max_span
+    if len(sigma) == 0:
+        return np.zeros(0, np.int32)
+    tx = np.asarray(x, np.int64) // tile
+    ty = np.asarray(row, np.int64) // tile
+    ty -= ty.min()
+    key = ty * (int(tx.max()) + 1) + tx
+    ok = np.isfinite(sigma)
+    s = np.clip(np.where(ok, sigma, 0.0), 0.0, 8.0)
+    total = np.bincount(key, weights=s, minlength=int(key.max()) + 1)
+    count = np.bincount(key, weights=ok.astype(np.float64), minlength=int(key.max()) + 1)
+    mean = np.where(count > 0, total / np.maximum(count, 1), 1.0)[key]
+    return np.clip(np.rint(per_sigma * mean), 1, max_span).astype(np.int32)
+
+
+def box_derivative_offsets(window: np.ndarray, span: np.ndarray) -> np.ndarray:
+    """Zero crossing of ``g(x) = sum_{j=1..s} f(x-j) - f(x+j)`` next to each peak.
+
+    window : (n, 2R+1) float samples, NaN where unusable (then s shrinks to what is
+    there); span : (n,) int half-spans s ≥ 1 (at most R - 1). Returns (n,) float32 offsets.
+    """
+    window = np.ascontiguousarray(window, dtype=np.float32)
+    out = np.empty(window.shape[0], np.float32)
+    _box_derivative(window, np.ascontiguousarray(span, dtype=np.int32), out)
+    return out
+
+
+@kernel
+def _box_derivative(window, span, out):  # pragma: no cover - compiled
+    c = window.shape[1] // 2
+    for i in range(window.shape[0]):
+        s = min(span[i], c - 1)
+        # Shrink s until every sample it needs is there: c - s - 1 … c + s + 1.
+        while s > 1 and not (np.isfinite(window[i, c - s - 1]) and np.isfinite(window[i, c + s + 1])):
+            s -= 1
+        gl = 0.0
+        gm = 0.0
+        gr = 0.0
+        for j in range(1, s + 1):
+            gl += window[i, c - 1 - j] - window[i, c - 1 + j]
+            gm += window[i, c - j] - window[i, c + j]
+            gr += window[i, c + 1 - j] - window[i, c + 1 + j]
+        if gm == 0:
+            out[i] = 0.0
+        elif gm < 0:
+            out[i] = gm / (gm - gr)
+        else:
+            out[i] = gl / (gl - gm) - 1.0
+
+
+def adaptive_offsets(window: np.ndarray, x: np.ndarray, row: np.ndarray) -> np.ndarray:
+    """The ``adaptive`` estimator: line widths measured per tile, then the box derivative.
+
+    window : (n, 11) normalised samples (NaN where unusable); x, row : (n,) peak pixels.
+    Returns (n,) float32 offsets in camera pixels.
+    """
+    return box_derivative_offsets(window, tile_spans(line_sigma(window), x, row))
 
 _FROM_WINDOW: dict[str, Callable[[np.ndarray, int], np.ndarray]] = {
     "br4": lambda w, c: br4(*(w[:, c + j] for j in range(-2, 3))),
@@ -167,15 +265,24 @@ _FROM_WINDOW: dict[str, Callable[[np.ndarray, int], np.ndarray]] = {
     "gaussian3": lambda w, c: gaussian3(w[:, c - 1], w[:, c], w[:, c + 1]),
     "parabolic": lambda w, c: parabolic(w[:, c - 1], w[:, c], w[:, c + 1]),
     "centre_of_mass": lambda w, c: centre_of_mass(w[:, c - 2 : c + 3]),
+    "adaptive": lambda w, c: box_derivative_offsets(
+        w[:, c - 7 : c + 8], tile_spans(line_sigma(w[:, c - 7 : c + 8]), np.zeros(len(w), np.int64),
+                                        np.zeros(len(w), np.int64), tile=1 << 30)),
 }
 
 
 def window_radius(method: str) -> int:
-    """How many samples each side of the peak ``method`` needs."""
+    """How many samples each side of the peak ``method`` reads."""
     try:
         return RADIUS[method]
     except KeyError:
         raise ValueError(f"unknown sub-pixel method {method!r}; known: {', '.join(RADIUS)}") from None
+
+
+def required_radius(method: str) -> int:
+    """How many samples each side of the peak must be valid for ``method`` to run."""
+    window_radius(method)
+    return REQUIRED[method]
 
 
 def subpixel_offsets(window: np.ndarray, method: str = "br4") -> np.ndarray:
@@ -183,7 +290,8 @@ def subpixel_offsets(window: np.ndarray, method: str = "br4") -> np.ndarray:
 
     window : (n, 2R+1) samples f(x-R) … f(x+R) centred on each peak, black subtracted;
         R must be at least ``window_radius(method)`` (wider windows are cut down).
-    method : one of ``SubpixelMethod``.
+    method : one of ``SubpixelMethod`` (``adaptive`` needs the peaks' pixels: use
+        :func:`adaptive_offsets`; here it measures the width over all the peaks at once).
     Returns (n,) float32 (float64 for float64 input) offsets in camera pixels.
     """
     window = np.asarray(window)
