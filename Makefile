@@ -11,7 +11,7 @@ LOCK   := constraints.txt
 EXTRAS := test,lint
 SCAN   ?= sessions/scan-$(STAMP)
 
-.PHONY: help setup lock scan resume calibrate-sim test bench bench-stages bench-calibration bench-capture samples clean-work system-deps
+.PHONY: help setup lock scan resume calibrate-sim test bench bench-family bench-stages bench-calibration bench-capture samples clean-work system-deps
 
 ## help: this list of targets.
 help:
@@ -70,6 +70,12 @@ test: system-deps $(VENV)/.installed
 ## bench: accuracy and speed tables against the issue targets.
 bench: $(VENV)/.installed
 	$(PY) -m bench.run
+
+## bench-family: the pipeline's defaults on the family of virtual rigs (bench/family.py; renders
+## and caches each under build/family/; FAMILY_ARGS="--width 1024 --views 2" for a quick look).
+FAMILY_ARGS ?= --width 2048 --views 8 --held-out
+bench-family: $(VENV)/.installed
+	$(PY) -m bench.family $(FAMILY_ARGS)
 
 ## bench-stages: the later stages' tables on the same session (register vs Open3D, register+fuse+simplify,
 ## mesh methods, export formats at 2 M points / 1 M faces, render, report size and load time). Needs make bench first.
