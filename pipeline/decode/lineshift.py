@@ -190,6 +190,9 @@ class ViewDecoder:
         self._label = ws.zeros("label", (h, w), np.uint8)  # 1 + shift of the kept peak, 0 = none
         self._peak_value = ws.zeros("peak_value", (h, w), dtype)  # image value of the kept peak
         self._first = ws.zeros("first", (h, w), dtype)  # brightest of the shift images
+        # Sum of the eight line images, black subtracted: every column is lit once, so it is
+        # the contrast again, from images far below saturation (used where white clips).
+        self._line_sum = ws.zeros("line_sum", (h, w), signed)
         self._second = ws.zeros("second", (h, w), dtype)  # second brightest
         # The line images' samples that the estimator reads at the end, one plane per
         # shift. Only read inside the strips' regions, so never initialised elsewhere.
@@ -243,6 +246,8 @@ class ViewDecoder:
         cv2.subtract(part, self._black[rows, cols], dst=f, dtype=signed)
         # The samples for the estimator, which normalises them only at the peaks.
         np.copyto(self._planes[k, rows, cols], part)
+        total = self._line_sum[rows, cols]
+        cv2.add(total, f, dst=total)
         # Peaks are looked for one column in from the region's edges (which are invalid).
         inner = slice(cols.start + 1, cols.stop - 1)
         shape = (part.shape[0], part.shape[1] - 2)
@@ -362,6 +367,7 @@ class ViewDecoder:
             radius=self._radius, capacity=cv2.countNonZero(kept[rows, cols]) if cols.stop > cols.start else 0,
             valid=self._valid, required=self._required, min_ratio=MIN_CONTRAST_RATIO,
             noise_gain=self._noise.gain, noise_floor=self._noise.floor, k_noise=p.dominance_noise_sigmas,
+            white=self._white, line_sum=self._line_sum,
         )
         for reason, count in found.rejected.items():
             band.rejected[reason] = band.rejected.get(reason, 0) + count

@@ -61,7 +61,10 @@ class PeakMaps(NamedTuple):
     label : (H, W) uint8; peak_value, first, second, black, contrast : (H, W) image dtype;
     window_valid : (H, W) uint8; lines : (8, H * W) image dtype (the line images, flat);
     black_flat, contrast_flat : (H * W,) flat views of black and contrast;
-    valid_flat : (H * W,) uint8, non-zero where the pixel has enough contrast.
+    valid_flat : (H * W,) uint8, non-zero where the pixel has enough contrast;
+    white_flat : (H * W,) image dtype, the white image; line_sum_flat : (H * W,) signed, the
+    sum of the eight line images minus eight black (the contrast, measured without white:
+    it divides the profile where white reaches the saturation level).
     """
 
     label: np.ndarray
@@ -75,6 +78,8 @@ class PeakMaps(NamedTuple):
     black_flat: np.ndarray
     contrast_flat: np.ndarray
     valid_flat: np.ndarray
+    white_flat: np.ndarray
+    line_sum_flat: np.ndarray
 
 
 class PeakTests(NamedTuple):
@@ -115,7 +120,8 @@ def band_peaks(rows: slice, cols: slice, *, label: np.ndarray, peak_value: np.nd
                lines: np.ndarray, min_dominance: float, saturation: float, radius: int,
                capacity: int, valid: np.ndarray | None = None, required: int | None = None,
                min_ratio: float = 0.6, noise_gain: float = 0.0, noise_floor: float = 0.0,
-               k_noise: float = 0.0) -> BandPeaks:
+               k_noise: float = 0.0, white: np.ndarray | None = None,
+               line_sum: np.ndarray | None = None) -> BandPeaks:
     """Test the peaks in ``[rows, cols]`` and gather what the estimator needs.
 
     label : (H, W) uint8, 1 + shift of the kept peak, 0 where none.
@@ -132,11 +138,17 @@ def band_peaks(rows: slice, cols: slice, *, label: np.ndarray, peak_value: np.nd
         (:class:`PeakTests`).
     noise_gain, noise_floor, k_noise : the noise model of the dominance test's second
         chance (:class:`PeakTests`); k_noise 0 turns it off.
+    white, line_sum : (H, W) the white image and the black-subtracted sum of the line images;
+        samples whose white reaches ``saturation`` are divided by line_sum (default: contrast
+        everywhere).
     """
     h, w = label.shape
     required = radius if required is None else int(required)
     if valid is None:
         valid = window_valid
+    if white is None or line_sum is None:
+        white = np.zeros_like(peak_value)  # never saturated
+        line_sum = contrast
     n_max = max(int(capacity), 0)
     outputs = PeakOutputs(x=np.empty(n_max, np.int32), row=np.empty(n_max, np.int32),
                           quality=np.empty(n_max, peak_value.dtype),
@@ -145,7 +157,8 @@ def band_peaks(rows: slice, cols: slice, *, label: np.ndarray, peak_value: np.nd
     maps = PeakMaps(label=label, peak_value=peak_value, first=first, second=second, black=black,
                     contrast=contrast, window_valid=window_valid, lines=lines.reshape(lines.shape[0], h * w),
                     black_flat=black.reshape(h * w), contrast_flat=contrast.reshape(h * w),
-                    valid_flat=valid.reshape(h * w))
+                    valid_flat=valid.reshape(h * w), white_flat=white.reshape(h * w),
+                    line_sum_flat=line_sum.reshape(h * w))
     tests = PeakTests(min_dominance=float(min_dominance), saturation=float(saturation),
                       full=float(np.iinfo(peak_value.dtype).max), radius=int(radius), required=required,
                       min_ratio=float(min_ratio), noise_gain=float(noise_gain), noise_floor=float(noise_floor),
@@ -157,6 +170,15 @@ def band_peaks(rows: slice, cols: slice, *, label: np.ndarray, peak_value: np.nd
                      window=outputs.window[:n], rejected={name: int(c) for name, c in zip(TESTS, outputs.counts)})
 
 
+@kernel(inline="always")
+def _normalised(plane, black_flat, contrast_flat, white_flat, line_sum_flat, p, saturation):  # pragma: no cover
+    """(line − black) / contrast at flat pixel p; where white clips, over the lines' sum."""
+    f = np.float32(np.int64(plane[p]) - np.int64(black_flat[p]))
+    if np.float64(white_flat[p]) >= saturation and line_sum_flat[p] > 0:
+        return f / np.float32(line_sum_flat[p])
+    return f / np.float32(contrast_flat[p])
+
+
 @kernel
 def _band_peaks(r0, r1, c0, c1, maps, tests, out):  # pragma: no cover
     label, peak_value, first, second = maps.label, maps.peak_value, maps.first, maps.second
@@ -164,6 +186,7 @@ def _band_peaks(r0, r1, c0, c1, maps, tests, out):  # pragma: no cover
     black_flat, contrast_flat, valid_flat = maps.black_flat, maps.contrast_flat, maps.valid_flat
     min_dominance, saturation, full, radius = tests.min_dominance, tests.saturation, tests.full, tests.radius
     required, min_ratio = tests.required, tests.min_ratio
+    white_flat, line_sum_flat = maps.white_flat, maps.line_sum_flat
     noise_gain, noise_floor, k_noise = tests.noise_gain, tests.noise_floor, tests.k_noise
     x, row, quality, window, counts = out.x, out.row, out.quality, out.window, out.counts
     w = label.shape[1]
@@ -206,8 +229,8 @@ def _band_peaks(r0, r1, c0, c1, maps, tests, out):  # pragma: no cover
             plane = lines[k - 1]
             for j in range(-required, required + 1):
                 p = flat + j
-                window[n, radius + j] = (np.float32(np.int64(plane[p]) - np.int64(black_flat[p]))
-                                         / np.float32(contrast_flat[p]))
+                window[n, radius + j] = _normalised(plane, black_flat, contrast_flat, white_flat,
+                                                    line_sum_flat, p, saturation)
             # Outer samples, outward from the vouched ones, while they stay usable.
             low = min_ratio * cr
             for side in (-1, 1):
@@ -218,8 +241,8 @@ def _band_peaks(r0, r1, c0, c1, maps, tests, out):  # pragma: no cover
                     if ok and (cc < 0 or cc >= w or valid_flat[p] == 0 or np.float64(contrast_flat[p]) < low):
                         ok = False
                     if ok:
-                        window[n, radius + side * j] = (np.float32(np.int64(plane[p]) - np.int64(black_flat[p]))
-                                                        / np.float32(contrast_flat[p]))
+                        window[n, radius + side * j] = _normalised(plane, black_flat, contrast_flat,
+                                                                   white_flat, line_sum_flat, p, saturation)
                     else:
                         window[n, radius + side * j] = np.nan
             n += 1
