@@ -10,6 +10,10 @@ decode:
   # grey levels (8-bit units); 8 decodes the virtual rig's bust where it is lit at up to about
   # 85 degrees incidence, and the line tests still reject the peaks that noise makes there.
   min_contrast: 8.0
+  # The contrast threshold is lowered from min_contrast to this many times the noise of white
+  # minus black measured in the view (its shot and read noise), but not below 3 grey levels; 0
+  # keeps min_contrast fixed.
+  min_contrast_sigmas: 5.0
   # A line whose peak sample reaches this grey level (8-bit units) is treated as clipped by the
   # camera and rejected.
   saturation_level: 250.0

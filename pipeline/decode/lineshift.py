@@ -26,7 +26,7 @@ import numpy as np
 from pipeline.decode.along import smooth_along_lines
 from pipeline.decode.graycode import N_BITS, gray_threshold, gray_to_binary
 from pipeline.decode.images import iter_view_images
-from pipeline.decode.noise import measure_noise
+from pipeline.decode.noise import contrast_threshold, measure_noise
 from pipeline.decode.observations import Observations
 from pipeline.decode.params import DecodeParams
 from pipeline.decode.peaks import COLUMN_TESTS, band_peaks, observation_arrays, peak_columns
@@ -161,6 +161,11 @@ class ViewDecoder:
         self._valid = cv2.compare(
             self._contrast, p.min_contrast * p.scale(dtype), cv2.CMP_GE, dst=ws.get("valid", (h, w), np.uint8)
         )
+        self._noise = measure_noise(white, black, self._valid)
+        # The contrast threshold follows the measured noise (never above min_contrast).
+        self.min_contrast = contrast_threshold(self._noise, black, self._valid, p, dtype)
+        if self.min_contrast < p.min_contrast * p.scale(dtype):
+            cv2.compare(self._contrast, self.min_contrast, cv2.CMP_GE, dst=self._valid)
         # An estimator window (2R + 1 samples along the row) must lie on valid pixels.
         kernel = np.ones((1, 2 * self._required + 1), np.uint8)
         self._window_valid = cv2.erode(
@@ -174,7 +179,6 @@ class ViewDecoder:
         smooth = cv2.compare(low, cv2.multiply(high, MIN_CONTRAST_RATIO, dst=high), cv2.CMP_GE,
                              dst=ws.get("mask_b", (h, w), np.uint8))
         cv2.bitwise_and(self._window_valid, smooth, dst=self._window_valid)
-        self._noise = measure_noise(white, black, self._valid)
         self._threshold = gray_threshold(white, black, dst=ws.get("threshold", (h, w), dtype))
         # Strong peak: f >= round(s * contrast), i.e. I > round(B + s C - 1), and at least
         # I > B. Invalid pixels get the full-scale value, which no sample exceeds.
@@ -366,7 +370,8 @@ class ViewDecoder:
             min_dominance=p.min_dominance, saturation=p.saturation_level * p.scale(self._dtype),
             radius=self._radius, capacity=cv2.countNonZero(kept[rows, cols]) if cols.stop > cols.start else 0,
             valid=self._valid, required=self._required, min_ratio=MIN_CONTRAST_RATIO,
-            noise_gain=self._noise.gain, noise_floor=self._noise.floor, k_noise=p.dominance_noise_sigmas,
+            noise_gain=self._noise.gain, noise_floor=self._noise.floor,
+            k_noise=p.dominance_noise_sigmas if np.isfinite(self._noise.gain) else 0.0,
             white=self._white, line_sum=self._line_sum,
         )
         for reason, count in found.rejected.items():

@@ -30,6 +30,11 @@ class DecodeParams(BaseModel):
         ge=1.0,
         description="A pixel is decoded only where the white image exceeds the black image by at least this many grey levels (8-bit units); 8 decodes the virtual rig's bust where it is lit at up to about 85 degrees incidence, and the line tests still reject the peaks that noise makes there.",
     )
+    min_contrast_sigmas: float = Field(
+        5.0,
+        ge=0.0,
+        description="The contrast threshold is lowered from min_contrast to this many times the noise of white minus black measured in the view (its shot and read noise), but not below 3 grey levels; 0 keeps min_contrast fixed.",
+    )
     saturation_level: float = Field(
         250.0,
         gt=0.0,

@@ -164,7 +164,7 @@ def _as_float(*arrays: np.ndarray) -> list[np.ndarray]:
 
 
 #: Samples each side of the peak that an estimator reads.
-RADIUS: dict[str, int] = {"adaptive": 7, "br4": 2, "blais_rioux4": 3, "gaussian3": 1, "parabolic": 1,
+RADIUS: dict[str, int] = {"adaptive": 9, "br4": 2, "blais_rioux4": 3, "gaussian3": 1, "parabolic": 1,
                           "centre_of_mass": 2}
 #: Samples each side that must be valid for the estimator to run (the rest may be NaN).
 REQUIRED: dict[str, int] = {**RADIUS, "adaptive": 2}
@@ -172,8 +172,8 @@ REQUIRED: dict[str, int] = {**RADIUS, "adaptive": 2}
 #: Side of the square tiles (camera px) over which ``adaptive`` measures the line width.
 WIDTH_TILE_PX = 32
 #: Half-span s of the adaptive box derivative per unit of the measured line sigma (camera px).
-SPAN_PER_SIGMA = 0.75
-MAX_SPAN = 6
+SPAN_PER_SIGMA = 1.5
+MAX_SPAN = 8
 
 
 def line_sigma(window: np.ndarray) -> np.ndarray:
@@ -266,7 +266,7 @@ _FROM_WINDOW: dict[str, Callable[[np.ndarray, int], np.ndarray]] = {
     "parabolic": lambda w, c: parabolic(w[:, c - 1], w[:, c], w[:, c + 1]),
     "centre_of_mass": lambda w, c: centre_of_mass(w[:, c - 2 : c + 3]),
     "adaptive": lambda w, c: box_derivative_offsets(
-        w[:, c - 7 : c + 8], tile_spans(line_sigma(w[:, c - 7 : c + 8]), np.zeros(len(w), np.int64),
+        w[:, c - 9 : c + 10], tile_spans(line_sigma(w[:, c - 9 : c + 10]), np.zeros(len(w), np.int64),
                                         np.zeros(len(w), np.int64), tile=1 << 30)),
 }
 
