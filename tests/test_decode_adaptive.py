@@ -133,10 +133,10 @@ def test_contrast_threshold_follows_the_noise():
     black = np.full((64, 64), 6, np.uint8)
     valid = np.ones((64, 64), np.uint8)
     p = DecodeParams()
-    quiet = contrast_threshold(Noise(0.01, 0.1), black, valid, p, np.uint8)
+    quiet = contrast_threshold(Noise(0.03, 0.3), black, valid, p, np.uint8)
     loud = contrast_threshold(Noise(0.1, 1.0), black, valid, p, np.uint8)
     assert 3.0 <= quiet < loud <= 8.0  # never above min_contrast, never below 3 grey levels
     # 5 sigma of white - black at the threshold, sigma² = gain (2 b + c) + 2 floor.
-    assert quiet == pytest.approx(5 * np.sqrt(0.01 * (12 + quiet) + 0.2), rel=1e-3)
+    assert quiet == pytest.approx(5 * np.sqrt(0.03 * (12 + quiet) + 0.6), rel=1e-3)
     assert contrast_threshold(Noise(float("nan"), float("nan")), black, valid, p, np.uint8) == 8.0
     assert contrast_threshold(Noise(0.01, 0.1), black, valid, DecodeParams(min_contrast_sigmas=0), np.uint8) == 8.0
