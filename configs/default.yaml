@@ -22,14 +22,17 @@ decode:
   # gaussian3, parabolic, centre_of_mass or blais_rioux4.
   subpixel: adaptive
   # Each line centre is refitted with the same line's centres on up to this many rows above and
-  # below (a straight line through them by least squares, rows off it by more than 4 times the
-  # view's measured scatter left out); 0 keeps every row's own estimate.
-  along_line_rows: 3
+  # below (a parabola through them by least squares, so the line's curvature biases nothing; a
+  # row off its neighbours' line by more than 4 times the view's measured scatter left out); 0
+  # keeps every row's own estimate.
+  along_line_rows: 5
   # A line peak must rise above the black image by at least this fraction of the pixel's
   # contrast (white minus black).
   min_line_strength: 0.2
   # A line peak, black subtracted, must be at least this many times brighter than the same pixel
-  # in every other line-shift image.
+  # in every other line-shift image, where a projector column spans 2 camera pixels or more
+  # (measured in the view); toward 1 pixel a column the factor rises to 1.25, since neighbouring
+  # lines then share pixels.
   min_dominance: 1.05
   # A line peak short of min_dominance is still kept where it rises above the second brightest
   # line-shift image by this many times the noise of that difference, measured in the view

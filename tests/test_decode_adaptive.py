@@ -78,12 +78,28 @@ def _lines(n_rows: int = 200, n_cols: int = 40, noise: float = 0.1, seed: int = 
 
 def test_fit_along_lines_averages_the_row_noise():
     x, y, column, true = _lines()
-    fitted, keep, sigma = smooth_along_lines(x, y, column, 200, radius=3)
+    before = np.sqrt(np.mean((x - true) ** 2))
+    straight, keep, sigma = smooth_along_lines(x, y, column, 200, radius=3, curved=False)
     assert keep.all()
     assert sigma == pytest.approx(0.1, rel=0.2)  # the scatter measured from the data
-    before = np.sqrt(np.mean((x - true) ** 2))
-    after = np.sqrt(np.mean((fitted - true) ** 2))
-    assert after < 0.5 * before  # 7 rows: about 1/sqrt(7) in the middle, less at the ends
+    # 7 rows, a straight line: 1/sqrt(7) of the noise in the middle, less gain at the ends.
+    assert np.sqrt(np.mean((straight - true) ** 2)) < 0.5 * before
+    # 11 rows, a parabola (the default): about 0.46 of it.
+    curved, _, _ = smooth_along_lines(x, y, column, 200, radius=5)
+    assert np.sqrt(np.mean((curved - true) ** 2)) < 0.6 * before
+
+
+def test_a_parabola_follows_a_curved_line_without_bias():
+    rows, cols = np.meshgrid(np.arange(100), np.arange(5), indexing="ij")
+    true = (40.0 * cols + 0.004 * (rows - 50.0) ** 2).ravel()  # x = 0.004 px · (row offset)²
+    y, column = rows.ravel().astype(np.float64), cols.ravel().astype(np.int32)
+    noise = 0.02 * np.random.default_rng(8).standard_normal(true.shape)
+    curved, _, _ = smooth_along_lines(true + noise, y, column, 100, radius=5)
+    straight, _, _ = smooth_along_lines(true + noise, y, column, 100, radius=5, curved=False)
+    inner = (y >= 5) & (y < 95)
+    # A straight line over ±5 rows sits 0.004 · mean(d²) = 0.004 · 10 = 0.04 px inside the curve.
+    assert np.mean((straight - true)[inner]) == pytest.approx(0.04, abs=0.005)
+    assert abs(np.mean((curved - true)[inner])) < 0.005
 
 
 def test_fit_along_lines_leaves_outliers_and_breaks_alone():

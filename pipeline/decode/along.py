@@ -24,7 +24,7 @@ import numpy as np
 from pipeline.jit import kernel
 
 #: Rows each side of an observation whose centres enter its fit.
-DEFAULT_RADIUS = 2
+DEFAULT_RADIUS = 5
 
 
 def row_starts(y: np.ndarray, height: int) -> np.ndarray:
@@ -34,11 +34,15 @@ def row_starts(y: np.ndarray, height: int) -> np.ndarray:
 
 def smooth_along_lines(x: np.ndarray, y: np.ndarray, column: np.ndarray, height: int,
                        radius: int = DEFAULT_RADIUS, max_step_px: float = 1.5, k_sigma: float = 4.0,
-                       min_rows: int = 3, outliers: str = "keep") -> tuple[np.ndarray, np.ndarray, float]:
+                       min_rows: int = 3, outliers: str = "keep",
+                       curved: bool = True) -> tuple[np.ndarray, np.ndarray, float]:
     """Centres fitted along each line's course (module docstring).
 
     x : (n,) float64 camera column; y : (n,) float64 integer rows; column : (n,) int32
     projector column; sorted by (y, column) as ``Observations`` are. height : image rows.
+    curved : fit a parabola (a line's curvature across rows then biases nothing; a straight
+        line over ±R rows is off by the curvature times the mean squared row offset) where
+        at least 4 rows are there, a straight line elsewhere.
     outliers : what becomes of a centre farther than ``k_sigma`` spreads from its
         neighbours' line: ``keep`` it as measured, ``replace`` it by that line, ``drop`` it.
     Returns the new x (n,) float64, keep (n,) bool (False: a dropped outlier) and the
@@ -66,7 +70,7 @@ def smooth_along_lines(x: np.ndarray, y: np.ndarray, column: np.ndarray, height:
     out = x.copy()
     keep = np.ones(n, bool)
     _fit(x, up, down, int(radius), float(k_sigma * spread), float(k_sigma * sigma), int(min_rows),
-         {"keep": 0, "replace": 1, "drop": 2}[outliers], out, keep)
+         {"keep": 0, "replace": 1, "drop": 2}[outliers], bool(curved), out, keep)
     return out, keep, sigma
 
 
@@ -114,6 +118,40 @@ def _gather(x, up, down, i, radius, dd, xx):  # pragma: no cover - compiled
 
 
 @kernel(inline="always")
+def _parabola_at_zero(dd, xx, use, m):  # pragma: no cover - compiled
+    """Least-squares parabola through (dd, xx)[use] (at least 4 points on both sides): its
+    value at 0 and the count; a straight line where the parabola is not determined."""
+    s0 = 0.0
+    s1 = 0.0
+    s2 = 0.0
+    s3 = 0.0
+    s4 = 0.0
+    t0 = 0.0
+    t1 = 0.0
+    t2 = 0.0
+    k = 0
+    for j in range(m):
+        if use[j]:
+            d = dd[j]
+            d2 = d * d
+            s0 += 1.0
+            s1 += d
+            s2 += d2
+            s3 += d2 * d
+            s4 += d2 * d2
+            t0 += xx[j]
+            t1 += d * xx[j]
+            t2 += d2 * xx[j]
+            k += 1
+    # Cramer's rule for [[s0 s1 s2] [s1 s2 s3] [s2 s3 s4]] (a b c) = (t0 t1 t2), a only.
+    det = s0 * (s2 * s4 - s3 * s3) - s1 * (s1 * s4 - s3 * s2) + s2 * (s1 * s3 - s2 * s2)
+    if k < 4 or abs(det) <= 1e-9 * max(s4 * s4 * s0, 1.0):
+        return _line_at_zero(dd, xx, use, m)
+    a = (t0 * (s2 * s4 - s3 * s3) - s1 * (t1 * s4 - s3 * t2) + s2 * (t1 * s3 - s2 * t2)) / det
+    return a, k
+
+
+@kernel(inline="always")
 def _line_at_zero(dd, xx, use, m):  # pragma: no cover - compiled
     """Least-squares straight line through (dd, xx)[use]: its value at 0 and the count."""
     s0 = 0.0
@@ -156,7 +194,7 @@ def _leave_one_out(x, up, down, radius, every, resid):  # pragma: no cover - com
 
 
 @kernel
-def _fit(x, up, down, radius, out_thr, row_thr, min_rows, drop, out, keep):  # pragma: no cover - compiled
+def _fit(x, up, down, radius, out_thr, row_thr, min_rows, drop, curved, out, keep):  # pragma: no cover - compiled
     size = 2 * radius + 1
     dd = np.empty(size)
     xx = np.empty(size)
@@ -207,5 +245,8 @@ def _fit(x, up, down, radius, out_thr, row_thr, min_rows, drop, out, keep):  # p
         dd[m] = 0.0
         xx[m] = x[i]
         use[m] = True
-        a, k = _line_at_zero(dd, xx, use, m + 1)
+        if curved:
+            a, k = _parabola_at_zero(dd, xx, use, m + 1)
+        else:
+            a, k = _line_at_zero(dd, xx, use, m + 1)
         out[i] = a

@@ -29,7 +29,7 @@ from pipeline.decode.images import iter_view_images
 from pipeline.decode.noise import contrast_threshold, measure_noise
 from pipeline.decode.observations import Observations
 from pipeline.decode.params import DecodeParams
-from pipeline.decode.peaks import COLUMN_TESTS, band_peaks, observation_arrays, peak_columns
+from pipeline.decode.peaks import COLUMN_TESTS, band_peaks, column_pitch_px, dominance_for_pitch, observation_arrays, peak_columns
 from pipeline.decode.subpixel import adaptive_offsets, required_radius, subpixel_offsets, window_radius
 from pipeline.decode.workspace import (  # noqa: F401  (release_workspaces, STRIP_ROWS: public here too)
     STRIP_ROWS,
@@ -351,6 +351,9 @@ class ViewDecoder:
         are still being read); :meth:`_assign_columns` does the rest.
         """
         kept = cv2.compare(self._label, 0, cv2.CMP_GT, dst=self._ws.get("kept", self.shape, np.uint8))
+        # Lines narrower than two camera pixels apart need a clearer dominance.
+        self.column_pitch_px = column_pitch_px(self._label)
+        self.min_dominance = dominance_for_pitch(self.column_pitch_px, self.params.min_dominance)
         # Peaks lost to a brighter shift image at the same pixel.
         self._lost = self._candidates - cv2.countNonZero(kept)
         parts = [_Band(*rows) for rows in row_bands(kept, threads)]
@@ -367,7 +370,7 @@ class ViewDecoder:
         found = band_peaks(
             rows, cols, label=self._label, peak_value=self._peak_value, first=self._first, second=self._second,
             black=self._black, contrast=self._contrast, window_valid=self._window_valid, lines=self._planes,
-            min_dominance=p.min_dominance, saturation=p.saturation_level * p.scale(self._dtype),
+            min_dominance=self.min_dominance, saturation=p.saturation_level * p.scale(self._dtype),
             radius=self._radius, capacity=cv2.countNonZero(kept[rows, cols]) if cols.stop > cols.start else 0,
             valid=self._valid, required=self._required, min_ratio=MIN_CONTRAST_RATIO,
             noise_gain=self._noise.gain, noise_floor=self._noise.floor,

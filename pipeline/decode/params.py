@@ -46,10 +46,10 @@ class DecodeParams(BaseModel):
         description="The estimator of a line's sub-pixel centre: adaptive (a box derivative whose length follows the line width measured per 32-pixel tile of the view), br4 (the original device's), gaussian3, parabolic, centre_of_mass or blais_rioux4.",
     )
     along_line_rows: int = Field(
-        3,
+        5,
         ge=0,
         le=8,
-        description="Each line centre is refitted with the same line's centres on up to this many rows above and below (a straight line through them by least squares, rows off it by more than 4 times the view's measured scatter left out); 0 keeps every row's own estimate.",
+        description="Each line centre is refitted with the same line's centres on up to this many rows above and below (a parabola through them by least squares, so the line's curvature biases nothing; a row off its neighbours' line by more than 4 times the view's measured scatter left out); 0 keeps every row's own estimate.",
     )
     min_line_strength: float = Field(
         0.2,
@@ -60,7 +60,7 @@ class DecodeParams(BaseModel):
     min_dominance: float = Field(
         1.05,
         ge=1.0,
-        description="A line peak, black subtracted, must be at least this many times brighter than the same pixel in every other line-shift image.",
+        description="A line peak, black subtracted, must be at least this many times brighter than the same pixel in every other line-shift image, where a projector column spans 2 camera pixels or more (measured in the view); toward 1 pixel a column the factor rises to 1.25, since neighbouring lines then share pixels.",
     )
     dominance_noise_sigmas: float = Field(
         5.0,

@@ -249,6 +249,41 @@ def _band_peaks(r0, r1, c0, c1, maps, tests, out):  # pragma: no cover
     return n
 
 
+def column_pitch_px(label: np.ndarray, row_step: int = 16, n_shifts: int = 8) -> float:
+    """Camera pixels per projector column along the rows, from the kept line peaks.
+
+    label : (H, W) uint8, 1 + shift of the kept peak (0 none). Consecutive peaks of one
+    shift image on a row lie ``n_shifts`` columns apart: the median of those gaps over
+    every ``row_step``-th row, over ``n_shifts``. NaN with too few peaks.
+    """
+    rows = label[::row_step]
+    r, c = np.nonzero(rows)
+    if r.size < 100:
+        return float("nan")
+    lab = rows[r, c]
+    order = np.lexsort((c, lab, r))
+    r, c, lab = r[order], c[order], lab[order]
+    same = (r[1:] == r[:-1]) & (lab[1:] == lab[:-1])
+    gaps = np.diff(c)[same]
+    gaps = gaps[gaps > 0]
+    return float(np.median(gaps)) / n_shifts if gaps.size >= 50 else float("nan")
+
+
+def dominance_for_pitch(pitch_px: float, sharp: float, unresolved: float = 1.25) -> float:
+    """The dominance factor a view's column pitch asks for.
+
+    Where a projector column spans 2 camera pixels or more, a line and its neighbouring
+    column's line are apart in the image, and being strictly brighter (``sharp``) decides
+    which one a peak is. At 1 pixel or less they share pixels and only a clear margin
+    (``unresolved``, the 2010 decoder's 1.25) keeps noise from picking the wrong line;
+    linear in between. NaN (too few peaks to measure) gives ``unresolved``.
+    """
+    if not np.isfinite(pitch_px):
+        return max(sharp, unresolved)
+    t = float(np.clip(pitch_px - 1.0, 0.0, 1.0))
+    return max(sharp, unresolved + t * (sharp - unresolved))
+
+
 def assign_columns(shift: np.ndarray, gray: np.ndarray) -> np.ndarray:
     """Projector column of line peaks: ``shift + 8 m`` nearest to the Gray column.
 
