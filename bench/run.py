@@ -106,7 +106,7 @@ def estimators(session: Path) -> None:
     config = resolve_config(None)
     images = read_view_stack(s.image_paths(0), s.manifest.camera.width, s.manifest.camera.height, "green")
     rows = []
-    for method in ("br4", "blais_rioux4", "gaussian3", "parabolic", "centre_of_mass"):
+    for method in ("adaptive", "br4", "blais_rioux4", "gaussian3", "parabolic", "centre_of_mass"):
         params = config.decode.model_copy(update={"subpixel": method})
         obs = decode_view(images, params)
         cloud = build_cloud(obs.x, obs.y, obs.column, obs.quality, obs.white, s.calibration, config.cloud)
