@@ -94,7 +94,7 @@ def _links(x, col, start, max_step, up, down):  # pragma: no cover - compiled
                 j += 1
 
 
-@kernel
+@kernel(inline="always")
 def _gather(x, up, down, i, radius, dd, xx):  # pragma: no cover - compiled
     """Neighbours of observation i along its line: offsets dd and centres xx; returns count."""
     m = 0
