@@ -39,7 +39,7 @@ def line_centre_points(samples, width: int, max_gap_mm: float = 1.5, max_step_co
     for step in range(int(np.ceil(max_step_columns))):
         c = np.ceil(lo) + step
         sel = (c <= hi) & (hi > lo)
-        t = ((c - ua) / (ub - ua))[sel]
+        t = (c - ua)[sel] / (ub - ua)[sel]  # only where u moves: hi > lo
         out.append(points[a[sel]] + t[:, None] * (points[b[sel]] - points[a[sel]]))
     return np.concatenate(out) if out else np.zeros((0, 3))
 
