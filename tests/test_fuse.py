@@ -223,13 +223,16 @@ def test_fused_cloud_is_no_worse_than_the_best_view_patch_by_patch(true_pose_fus
     # median 0.80, 95th percentile 1.12, worst 2.62, worse than some view in 11 % of patches
     # (where one view is locally much better than the others it is averaged with), worse by
     # more than the ratio's own noise (2σ, σ from two interleaved halves of each patch) in 5 %.
+    # Since decode version 6 each view's centres are fitted along the lines (their noise is
+    # lower and correlated over ±5 rows), so averaging views gains less: 95th percentile 1.41,
+    # worse than some view in 27 % of patches, beyond the noise in 13.6 %.
     assert m["patches_measured"] > 300
     assert m["patch_ratio_median"] < 0.9, m
-    assert m["patch_ratio_p95"] < 1.3, m
+    assert m["patch_ratio_p95"] < 1.55, m
     assert m["patch_ratio_max"] < 3.0, m
-    assert m["patch_share_worse"] < 0.2, m
+    assert m["patch_share_worse"] < 0.32, m
     assert 0.01 < m["patch_ratio_noise"] < 0.2, m
-    assert m["patch_share_worse_beyond_noise"] < 0.12, m
+    assert m["patch_share_worse_beyond_noise"] < 0.17, m
 
 
 def test_layers_get_thinner(true_pose_fusion):

@@ -34,7 +34,7 @@ def test_status_missing_then_fresh_and_rerun_does_nothing(raw_session):
 
 def test_resolved_config_is_saved(processed_session):
     saved = json.loads((processed_session / "work" / "config.resolved.json").read_text())
-    assert saved["decode"]["subpixel"] == "br4"
+    assert saved["decode"]["subpixel"] == "adaptive"
 
 
 def test_cloud_parameter_recomputes_cloud_only(processed_session):
