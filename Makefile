@@ -12,7 +12,7 @@ LOCK   := constraints.txt
 EXTRAS := test,lint
 SCAN   ?= sessions/scan-$(STAMP)
 
-.PHONY: help setup lock scan resume calibrate-sim test lint test-crash bench-status bench bench-patterns bench-stages bench-calibration bench-capture samples clean-work system-deps
+.PHONY: help setup lock scan resume calibrate-sim test lint test-crash bench-status bench bench-patterns bench-family bench-stages bench-calibration bench-capture samples clean-work system-deps
 
 ## help: this list of targets.
 help:
@@ -98,6 +98,12 @@ lint: $(VENV)/.installed
 ## bench-patterns: the pattern-set table alone (renders one full-resolution view per set on first use).
 bench-patterns: $(VENV)/.installed
 	$(PY) -m bench.patterns
+
+## bench-family: the pipeline's defaults on the family of virtual rigs (bench/family.py; renders
+## and caches each under build/family/; FAMILY_ARGS="--width 1024 --views 2" for a quick look).
+FAMILY_ARGS ?= --width 2048 --views 8 --held-out
+bench-family: $(VENV)/.installed
+	$(PY) -m bench.family $(FAMILY_ARGS)
 
 ## bench-stages: the later stages' tables on the same session (register vs Open3D, register+fuse+simplify,
 ## mesh methods, export formats at 2 M points / 1 M faces, render, report size and load time). Needs make bench first.

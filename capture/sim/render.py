@@ -37,7 +37,7 @@ from scipy.special import ndtr
 from capture.devices.patterns import N_PATTERNS, lit_columns
 from pipeline import patterns as pattern_registry
 from capture.sim.params import SimRigParams
-from capture.sim.rig import projector_aim_distance
+from capture.sim.rig import projector_aim_distance, rig_geometry
 from pipeline.geometry import object_from_camera, project, undistort_normalized
 from pipeline.session import Calibration
 
@@ -270,7 +270,7 @@ def _camera_grid(scene: SimScene, calib: Calibration) -> _CameraGrid:
 
 
 def _focus_mm(calib: Calibration, params: SimRigParams) -> float:
-    return params.projector_focus_mm or projector_aim_distance(calib)
+    return params.projector_focus_mm or projector_aim_distance(calib, rig_geometry(params).aim_height_mm)
 
 
 def _defocus_sigma(z_p: np.ndarray, focus: float, params: SimRigParams) -> np.ndarray:

@@ -17,20 +17,28 @@ three), in bands of rows on parallel threads. ``docs/decode.md`` describes the m
 
 from __future__ import annotations
 
-import threading
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Sequence
 
 import cv2
 import numpy as np
 
+from pipeline.decode.along import smooth_along_lines
 from pipeline.decode.graycode import N_BITS, gray_threshold, gray_to_binary
 from pipeline.decode.images import iter_view_images
+from pipeline.decode.noise import contrast_threshold, measure_noise
 from pipeline.decode.observations import Observations
 from pipeline.decode.params import DecodeParams
-from pipeline.decode.peaks import COLUMN_TESTS, band_peaks, observation_arrays, peak_columns
-from pipeline.decode.subpixel import subpixel_offsets, window_radius
+from pipeline.decode.peaks import COLUMN_TESTS, band_peaks, column_pitch_px, dominance_for_pitch, observation_arrays, peak_columns
+from pipeline.decode.subpixel import adaptive_offsets, required_radius, subpixel_offsets, window_radius
+from pipeline.decode.workspace import (  # noqa: F401  (release_workspaces, STRIP_ROWS: public here too)
+    STRIP_ROWS,
+    Workspace,
+    opencv_single_threaded,
+    release_workspaces,
+    row_bands,
+    strip_rois,
+)
 from pipeline.parallel import run_parallel
 
 PATTERN_SET = "gray10-lineshift8"
@@ -55,9 +63,6 @@ REJECT_REASONS = (
 #: Order in which decode_view_files reads a view: white, black, lines, Gray bits.
 READ_ORDER = (WHITE, BLACK, *range(FIRST_LINE, N_IMAGES), *range(FIRST_BIT, FIRST_LINE))
 
-#: Rows processed together in the per-image passes (their scratch fits in L2 cache).
-STRIP_ROWS = 128
-
 #: Gray code word → column, for every 10-bit word.
 _GRAY_LUT = gray_to_binary(np.arange(1 << N_BITS, dtype=np.int32))
 
@@ -80,7 +85,7 @@ class ViewDecoder:
 
     Working memory is about 25 bytes a pixel (77 MB at 2048×1536, 8-bit), a third of
     it copies of the eight line images for the estimator, held in a workspace that the
-    next decoder reuses (see ``_Workspace``; ``release_workspaces`` frees it). Of the
+    next decoder reuses (see ``Workspace``; ``release_workspaces`` frees it). Of the
     images only white and black are kept.
     """
 
@@ -97,7 +102,8 @@ class ViewDecoder:
         self.params = params
         self.projector_width = int(projector_width)
         self.preview_step = int(preview_step)
-        self._radius = window_radius(params.subpixel)
+        self._radius = window_radius(params.subpixel)  # samples read each side of a peak
+        self._required = required_radius(params.subpixel)  # … of which must be valid
         self._seen: set[int] = set()
         self._pending: list[tuple[int, np.ndarray]] = []
         self._white: np.ndarray | None = None
@@ -105,7 +111,7 @@ class ViewDecoder:
         self._dtype: np.dtype | None = None
         self._started = False
         self._closed = False
-        self._ws: _Workspace | None = None
+        self._ws: Workspace | None = None
 
     # -- feeding -----------------------------------------------------------------
 
@@ -150,13 +156,18 @@ class ViewDecoder:
         h, w = self.shape
         dtype = self._dtype
         signed = np.int16 if dtype == np.uint8 else np.int32
-        self._ws = ws = _Workspace.acquire()
+        self._ws = ws = Workspace.acquire()
         self._contrast = cv2.subtract(white, black, dst=ws.get("contrast", (h, w), dtype))
         self._valid = cv2.compare(
             self._contrast, p.min_contrast * p.scale(dtype), cv2.CMP_GE, dst=ws.get("valid", (h, w), np.uint8)
         )
+        self._noise = measure_noise(white, black, self._valid)
+        # The contrast threshold follows the measured noise (never above min_contrast).
+        self.min_contrast = contrast_threshold(self._noise, black, self._valid, p, dtype)
+        if self.min_contrast < p.min_contrast * p.scale(dtype):
+            cv2.compare(self._contrast, self.min_contrast, cv2.CMP_GE, dst=self._valid)
         # An estimator window (2R + 1 samples along the row) must lie on valid pixels.
-        kernel = np.ones((1, 2 * self._radius + 1), np.uint8)
+        kernel = np.ones((1, 2 * self._required + 1), np.uint8)
         self._window_valid = cv2.erode(
             self._valid, kernel, dst=ws.get("window_valid", (h, w), np.uint8),
             borderType=cv2.BORDER_CONSTANT, borderValue=0,
@@ -183,11 +194,14 @@ class ViewDecoder:
         self._label = ws.zeros("label", (h, w), np.uint8)  # 1 + shift of the kept peak, 0 = none
         self._peak_value = ws.zeros("peak_value", (h, w), dtype)  # image value of the kept peak
         self._first = ws.zeros("first", (h, w), dtype)  # brightest of the shift images
+        # Sum of the eight line images, black subtracted: every column is lit once, so it is
+        # the contrast again, from images far below saturation (used where white clips).
+        self._line_sum = ws.zeros("line_sum", (h, w), signed)
         self._second = ws.zeros("second", (h, w), dtype)  # second brightest
         # The line images' samples that the estimator reads at the end, one plane per
         # shift. Only read inside the strips' regions, so never initialised elsewhere.
         self._planes = ws.get("lines", (N_SHIFTS, h, w), dtype)
-        self._rois = _strip_rois(self._valid, STRIP_ROWS, margin=self._radius + 1)
+        self._rois = strip_rois(self._valid, STRIP_ROWS, margin=self._required + 1)
         # Scratch for one strip: whole-frame passes would stream every intermediate
         # through memory; a strip's stay in cache.
         size = min(STRIP_ROWS, h) * w
@@ -236,6 +250,8 @@ class ViewDecoder:
         cv2.subtract(part, self._black[rows, cols], dst=f, dtype=signed)
         # The samples for the estimator, which normalises them only at the peaks.
         np.copyto(self._planes[k, rows, cols], part)
+        total = self._line_sum[rows, cols]
+        cv2.add(total, f, dst=total)
         # Peaks are looked for one column in from the region's edges (which are invalid).
         inner = slice(cols.start + 1, cols.stop - 1)
         shape = (part.shape[0], part.shape[1] - 2)
@@ -315,6 +331,10 @@ class ViewDecoder:
             joined = {name: getattr(parts[0], name) for name in _Band.ARRAYS}
         else:
             joined = {name: np.concatenate([getattr(part, name) for part in parts]) for name in _Band.ARRAYS}
+        if self.params.along_line_rows > 0 and len(joined["x"]):
+            # One line is a curve across rows: its centres are fitted along its course.
+            joined["x"], _, _ = smooth_along_lines(joined["x"], joined["y"], joined["column"], self.shape[0],
+                                                   radius=self.params.along_line_rows)
         return Observations(
             **joined,
             image_shape=self.shape,
@@ -331,9 +351,12 @@ class ViewDecoder:
         are still being read); :meth:`_assign_columns` does the rest.
         """
         kept = cv2.compare(self._label, 0, cv2.CMP_GT, dst=self._ws.get("kept", self.shape, np.uint8))
+        # Lines narrower than two camera pixels apart need a clearer dominance.
+        self.column_pitch_px = column_pitch_px(self._label)
+        self.min_dominance = dominance_for_pitch(self.column_pitch_px, self.params.min_dominance)
         # Peaks lost to a brighter shift image at the same pixel.
         self._lost = self._candidates - cv2.countNonZero(kept)
-        parts = [_Band(*rows) for rows in _row_bands(kept, threads)]
+        parts = [_Band(*rows) for rows in row_bands(kept, threads)]
         run_parallel(lambda part: self._band_peaks(kept, part), parts, threads, "p3d-decode")
         return parts
 
@@ -347,13 +370,20 @@ class ViewDecoder:
         found = band_peaks(
             rows, cols, label=self._label, peak_value=self._peak_value, first=self._first, second=self._second,
             black=self._black, contrast=self._contrast, window_valid=self._window_valid, lines=self._planes,
-            min_dominance=p.min_dominance, saturation=p.saturation_level * p.scale(self._dtype),
+            min_dominance=self.min_dominance, saturation=p.saturation_level * p.scale(self._dtype),
             radius=self._radius, capacity=cv2.countNonZero(kept[rows, cols]) if cols.stop > cols.start else 0,
+            valid=self._valid, required=self._required, min_ratio=MIN_CONTRAST_RATIO,
+            noise_gain=self._noise.gain, noise_floor=self._noise.floor,
+            k_noise=p.dominance_noise_sigmas if np.isfinite(self._noise.gain) else 0.0,
+            white=self._white, line_sum=self._line_sum,
         )
         for reason, count in found.rejected.items():
             band.rejected[reason] = band.rejected.get(reason, 0) + count
         band.x, band.row, band.idx, band.label, band.quality = found.x, found.row, found.idx, found.label, found.quality
-        band.delta = subpixel_offsets(found.window, p.subpixel)
+        if p.subpixel == "adaptive":
+            band.delta = adaptive_offsets(found.window, found.x, found.row)
+        else:
+            band.delta = subpixel_offsets(found.window, p.subpixel)
 
     def _assign_columns(self, band: "_Band") -> None:
         """Columns from the Gray code, the remaining tests, order and outputs of a band."""
@@ -393,83 +423,6 @@ class _Band:
         self.rejected: dict[str, int] = {}
         # Per peak: flat pixel index, x and row (int32), shift + 1, offset, quality / 255.
         self.idx = self.x = self.row = self.label = self.delta = self.quality = None
-
-
-class _Workspace:
-    """Named arrays kept from one view to the next.
-
-    Fresh pages cost page faults and, for numpy's large arrays (which ask for huge
-    pages), kernel memory compaction: at 2048×1536 that is often more than the decode
-    itself. A decoder takes a workspace in ``_start`` and gives it back when done.
-    """
-
-    _pool: list["_Workspace"] = []
-    _lock = threading.Lock()
-    KEEP = 2  # workspaces kept for reuse (views decoded at the same time)
-
-    def __init__(self) -> None:
-        self._arrays: dict[str, np.ndarray] = {}
-
-    @classmethod
-    def acquire(cls) -> "_Workspace":
-        with cls._lock:
-            return cls._pool.pop() if cls._pool else cls()
-
-    def release(self) -> None:
-        with self._lock:
-            if len(self._pool) < self.KEEP:
-                self._pool.append(self)
-
-    def get(self, name: str, shape: tuple[int, ...], dtype) -> np.ndarray:
-        """Array ``name`` of this shape and dtype, contents undefined."""
-        array = self._arrays.get(name)
-        if array is None or array.shape != shape or array.dtype != dtype:
-            array = self._arrays[name] = np.empty(shape, dtype)
-        return array
-
-    def zeros(self, name: str, shape: tuple[int, ...], dtype) -> np.ndarray:
-        array = self.get(name, shape, dtype)
-        array.fill(0)
-        return array
-
-
-def release_workspaces() -> None:
-    """Free the arrays kept between views (about 80 MB at 2048×1536)."""
-    with _Workspace._lock:
-        _Workspace._pool.clear()
-
-
-def _strip_rois(valid: np.ndarray, strip_rows: int, margin: int) -> list[tuple[slice, slice]]:
-    """(rows, columns) of each strip of rows, cut to the columns holding valid pixels.
-
-    valid : (H, W) uint8 mask. Each strip's column span is widened by ``margin``
-    (at least 1) so that filters at its valid pixels stay inside; strips without a
-    valid pixel are left out.
-    """
-    h, w = valid.shape
-    rois = []
-    for start in range(0, h, strip_rows):
-        rows = slice(start, min(start + strip_rows, h))
-        cols = np.flatnonzero(cv2.reduce(valid[rows], 0, cv2.REDUCE_MAX).ravel())
-        if cols.size:
-            lo, hi = max(int(cols[0]) - margin, 0), min(int(cols[-1]) + 1 + margin, w)
-            if hi - lo >= 3:
-                rois.append((rows, slice(lo, hi)))
-    return rois
-
-
-def _row_bands(mask: np.ndarray, n: int) -> list[tuple[int, int]]:
-    """Split rows, at strip boundaries, into up to ``n`` bands of about equal numbers
-    of set pixels of ``mask`` (H, W) uint8."""
-    h = mask.shape[0]
-    starts = list(range(0, h, STRIP_ROWS))
-    if n <= 1 or len(starts) < 2:
-        return [(0, h)]
-    counts = np.array([cv2.countNonZero(mask[s : s + STRIP_ROWS]) for s in starts], np.int64)
-    cumulative = np.cumsum(counts)
-    cuts = np.searchsorted(cumulative, cumulative[-1] * np.arange(1, n) / n, side="right")
-    edges = sorted({0, h, *(starts[c] for c in cuts if 0 < c < len(starts))})
-    return list(zip(edges[:-1], edges[1:]))
 
 
 def _sort_unique(key: np.ndarray, x: np.ndarray, quality: np.ndarray,
@@ -557,34 +510,6 @@ def decode_view_files(
             return decoder.finish()
     finally:
         decoder.close()
-
-
-_cv_threads_lock = threading.Lock()
-_cv_threads_users = 0
-_cv_threads_saved = 0
-
-
-@contextmanager
-def opencv_single_threaded():
-    """Run the block with OpenCV's own thread pool off (process-wide, nestable).
-
-    While images are read, the reader threads already fill the cores; OpenCV's pool
-    then only adds hand-offs and spinning workers (measured on 2 cores: decode with
-    reading 308 → 270 ms, and 550 → 474 ms of CPU).
-    """
-    global _cv_threads_users, _cv_threads_saved
-    with _cv_threads_lock:
-        if _cv_threads_users == 0:
-            _cv_threads_saved = cv2.getNumThreads()
-            cv2.setNumThreads(1)
-        _cv_threads_users += 1
-    try:
-        yield
-    finally:
-        with _cv_threads_lock:
-            _cv_threads_users -= 1
-            if _cv_threads_users == 0:
-                cv2.setNumThreads(_cv_threads_saved)
 
 
 def gray_column_map(images: np.ndarray, params: DecodeParams | None = None) -> tuple[np.ndarray, np.ndarray]:

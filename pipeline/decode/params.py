@@ -14,7 +14,7 @@ if TYPE_CHECKING:
     import numpy as np
 
 #: The sub-pixel estimators of ``pipeline.decode.subpixel``, by name.
-SubpixelMethod = Literal["br4", "gaussian3", "parabolic", "centre_of_mass", "blais_rioux4"]
+SubpixelMethod = Literal["adaptive", "br4", "gaussian3", "parabolic", "centre_of_mass", "blais_rioux4"]
 Channel = Literal["green", "red", "blue", "gray"]
 
 
@@ -32,6 +32,11 @@ class DecodeParams(BaseModel):
         ge=1.0,
         description="A pixel is decoded only where the white image exceeds the black image by at least this many grey levels (8-bit units); 8 decodes the virtual rig's bust where it is lit at up to about 85 degrees incidence, and the line tests still reject the peaks that noise makes there.",
     )
+    min_contrast_sigmas: float = Field(
+        5.0,
+        ge=0.0,
+        description="The contrast threshold is lowered from min_contrast to this many times the noise of white minus black measured in the view (its shot and read noise), but not below 3 grey levels; 0 keeps min_contrast fixed.",
+    )
     saturation_level: float = Field(
         250.0,
         gt=0.0,
@@ -39,8 +44,14 @@ class DecodeParams(BaseModel):
         description="A line whose peak sample reaches this grey level (8-bit units) is treated as clipped by the camera and rejected.",
     )
     subpixel: SubpixelMethod = Field(
-        "br4",
-        description="The estimator of a line's sub-pixel centre: br4 (the original device's), gaussian3, parabolic, centre_of_mass or blais_rioux4.",
+        "adaptive",
+        description="The estimator of a line's sub-pixel centre: adaptive (a box derivative whose length follows the line width measured per 32-pixel tile of the view), br4 (the original device's), gaussian3, parabolic, centre_of_mass or blais_rioux4.",
+    )
+    along_line_rows: int = Field(
+        5,
+        ge=0,
+        le=8,
+        description="Each line centre is refitted with the same line's centres on up to this many rows above and below (a parabola through them by least squares, so the line's curvature biases nothing; a row off its neighbours' line by more than 4 times the view's measured scatter left out); 0 keeps every row's own estimate.",
     )
     min_line_strength: float = Field(
         0.2,
@@ -49,9 +60,14 @@ class DecodeParams(BaseModel):
         description="A line peak must rise above the black image by at least this fraction of the pixel's contrast (white minus black).",
     )
     min_dominance: float = Field(
-        1.25,
+        1.05,
         ge=1.0,
-        description="A line peak, black subtracted, must be at least this many times brighter than the same pixel in every other line-shift image.",
+        description="A line peak, black subtracted, must be at least this many times brighter than the same pixel in every other line-shift image, where a projector column spans 2 camera pixels or more (measured in the view); toward 1 pixel a column the factor rises to 1.25, since neighbouring lines then share pixels.",
+    )
+    dominance_noise_sigmas: float = Field(
+        5.0,
+        ge=0.0,
+        description="A line peak short of min_dominance is still kept where it rises above the second brightest line-shift image by this many times the noise of that difference, measured in the view (wide, blurred lines: the neighbouring column is nearly as bright at the centre); 0 turns this off.",
     )
     max_code_offset: int = Field(
         2,

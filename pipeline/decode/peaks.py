@@ -26,6 +26,7 @@ Differences of samples are floored at 0, as OpenCV's saturating operations on th
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -54,10 +55,73 @@ class BandPeaks:
     rejected: dict[str, int]
 
 
+class PeakMaps(NamedTuple):
+    """The per-pixel maps :func:`_band_peaks` reads (one compiled argument, built by name).
+
+    label : (H, W) uint8; peak_value, first, second, black, contrast : (H, W) image dtype;
+    window_valid : (H, W) uint8; lines : (8, H * W) image dtype (the line images, flat);
+    black_flat, contrast_flat : (H * W,) flat views of black and contrast;
+    valid_flat : (H * W,) uint8, non-zero where the pixel has enough contrast;
+    white_flat : (H * W,) image dtype, the white image; line_sum_flat : (H * W,) signed, the
+    sum of the eight line images minus eight black (the contrast, measured without white:
+    it divides the profile where white reaches the saturation level).
+    """
+
+    label: np.ndarray
+    peak_value: np.ndarray
+    first: np.ndarray
+    second: np.ndarray
+    black: np.ndarray
+    contrast: np.ndarray
+    window_valid: np.ndarray
+    lines: np.ndarray
+    black_flat: np.ndarray
+    contrast_flat: np.ndarray
+    valid_flat: np.ndarray
+    white_flat: np.ndarray
+    line_sum_flat: np.ndarray
+
+
+class PeakTests(NamedTuple):
+    """The limits of the tests: dominance factor, saturation and full scale (image units),
+    the estimator's window radius (samples each side) and how many of them ``window_valid``
+    vouches for (``required``); samples beyond that are NaN where their pixel is invalid,
+    past the image's edge, or of a contrast under ``min_ratio`` times the peak's (and so
+    is every sample farther out). A peak short of ``min_dominance`` is still dominant when it
+    rises above the second brightest image by ``k_noise`` times the noise of that
+    difference, ``sqrt(noise_gain · (peak + second) + noise_floor)`` (image units: shot
+    noise grows with the signal; a wide line's neighbour column is nearly as bright, yet the
+    line is decided where the difference is well above the noise)."""
+
+    min_dominance: float
+    saturation: float
+    full: float
+    radius: int
+    required: int
+    min_ratio: float
+    noise_gain: float
+    noise_floor: float
+    k_noise: float
+
+
+class PeakOutputs(NamedTuple):
+    """Where :func:`_band_peaks` writes: x, row (n_max,) int32; quality (n_max,) image dtype;
+    window (n_max, 2R + 1) float32; counts (len(TESTS),) int64."""
+
+    x: np.ndarray
+    row: np.ndarray
+    quality: np.ndarray
+    window: np.ndarray
+    counts: np.ndarray
+
+
 def band_peaks(rows: slice, cols: slice, *, label: np.ndarray, peak_value: np.ndarray, first: np.ndarray,
                second: np.ndarray, black: np.ndarray, contrast: np.ndarray, window_valid: np.ndarray,
                lines: np.ndarray, min_dominance: float, saturation: float, radius: int,
-               capacity: int) -> BandPeaks:
+               capacity: int, valid: np.ndarray | None = None, required: int | None = None,
+               min_ratio: float = 0.6, noise_gain: float = 0.0, noise_floor: float = 0.0,
+               k_noise: float = 0.0, white: np.ndarray | None = None,
+               line_sum: np.ndarray | None = None) -> BandPeaks:
     """Test the peaks in ``[rows, cols]`` and gather what the estimator needs.
 
     label : (H, W) uint8, 1 + shift of the kept peak, 0 where none.
@@ -69,28 +133,62 @@ def band_peaks(rows: slice, cols: slice, *, label: np.ndarray, peak_value: np.nd
     min_dominance : the dominance factor; saturation : the saturation level (image units).
     radius : estimator samples each side of the peak; capacity : at least the number of
         peaks in the rectangle (sizes the outputs).
+    valid, required, min_ratio : (H, W) uint8 valid pixels, and the samples each side that
+        ``window_valid`` vouches for (default all); outer samples are checked one by one
+        (:class:`PeakTests`).
+    noise_gain, noise_floor, k_noise : the noise model of the dominance test's second
+        chance (:class:`PeakTests`); k_noise 0 turns it off.
+    white, line_sum : (H, W) the white image and the black-subtracted sum of the line images;
+        samples whose white reaches ``saturation`` are divided by line_sum (default: contrast
+        everywhere).
     """
     h, w = label.shape
+    required = radius if required is None else int(required)
+    if valid is None:
+        valid = window_valid
+    if white is None or line_sum is None:
+        white = np.zeros_like(peak_value)  # never saturated
+        line_sum = contrast
     n_max = max(int(capacity), 0)
-    x = np.empty(n_max, np.int32)
-    row = np.empty(n_max, np.int32)
-    quality = np.empty(n_max, peak_value.dtype)
-    window = np.empty((n_max, 2 * radius + 1), np.float32)
-    counts = np.zeros(len(TESTS), np.int64)
-    full = float(np.iinfo(peak_value.dtype).max)
-    n = _band_peaks(rows.start, rows.stop, cols.start, cols.stop, label, peak_value, first, second, black,
-                    contrast, window_valid, lines.reshape(lines.shape[0], h * w), black.reshape(h * w),
-                    contrast.reshape(h * w), float(min_dominance),
-                    float(saturation), full, radius, x, row, quality, window, counts)
-    x, row = x[:n], row[:n]
+    outputs = PeakOutputs(x=np.empty(n_max, np.int32), row=np.empty(n_max, np.int32),
+                          quality=np.empty(n_max, peak_value.dtype),
+                          window=np.empty((n_max, 2 * radius + 1), np.float32),
+                          counts=np.zeros(len(TESTS), np.int64))
+    maps = PeakMaps(label=label, peak_value=peak_value, first=first, second=second, black=black,
+                    contrast=contrast, window_valid=window_valid, lines=lines.reshape(lines.shape[0], h * w),
+                    black_flat=black.reshape(h * w), contrast_flat=contrast.reshape(h * w),
+                    valid_flat=valid.reshape(h * w), white_flat=white.reshape(h * w),
+                    line_sum_flat=line_sum.reshape(h * w))
+    tests = PeakTests(min_dominance=float(min_dominance), saturation=float(saturation),
+                      full=float(np.iinfo(peak_value.dtype).max), radius=int(radius), required=required,
+                      min_ratio=float(min_ratio), noise_gain=float(noise_gain), noise_floor=float(noise_floor),
+                      k_noise=float(k_noise))
+    n = _band_peaks(rows.start, rows.stop, cols.start, cols.stop, maps, tests, outputs)
+    x, row = outputs.x[:n], outputs.row[:n]
     idx = row.astype(np.int64) * w + x
-    return BandPeaks(x=x, row=row, idx=idx, label=label.ravel().take(idx), quality=quality[:n], window=window[:n],
-                     rejected={name: int(c) for name, c in zip(TESTS, counts)})
+    return BandPeaks(x=x, row=row, idx=idx, label=label.ravel().take(idx), quality=outputs.quality[:n],
+                     window=outputs.window[:n], rejected={name: int(c) for name, c in zip(TESTS, outputs.counts)})
+
+
+@kernel(inline="always")
+def _normalised(plane, black_flat, contrast_flat, white_flat, line_sum_flat, p, saturation):  # pragma: no cover
+    """(line − black) / contrast at flat pixel p; where white clips, over the lines' sum."""
+    f = np.float32(np.int64(plane[p]) - np.int64(black_flat[p]))
+    if np.float64(white_flat[p]) >= saturation and line_sum_flat[p] > 0:
+        return f / np.float32(line_sum_flat[p])
+    return f / np.float32(contrast_flat[p])
 
 
 @kernel
-def _band_peaks(r0, r1, c0, c1, label, peak_value, first, second, black, contrast, window_valid, lines,
-                black_flat, contrast_flat, min_dominance, saturation, full, radius, x, row, quality, window, counts):  # pragma: no cover
+def _band_peaks(r0, r1, c0, c1, maps, tests, out):  # pragma: no cover
+    label, peak_value, first, second = maps.label, maps.peak_value, maps.first, maps.second
+    black, contrast, window_valid, lines = maps.black, maps.contrast, maps.window_valid, maps.lines
+    black_flat, contrast_flat, valid_flat = maps.black_flat, maps.contrast_flat, maps.valid_flat
+    min_dominance, saturation, full, radius = tests.min_dominance, tests.saturation, tests.full, tests.radius
+    required, min_ratio = tests.required, tests.min_ratio
+    white_flat, line_sum_flat = maps.white_flat, maps.line_sum_flat
+    noise_gain, noise_floor, k_noise = tests.noise_gain, tests.noise_floor, tests.k_noise
+    x, row, quality, window, counts = out.x, out.row, out.quality, out.window, out.counts
     w = label.shape[1]
     n = 0
     for r in range(r0, r1):
@@ -108,9 +206,15 @@ def _band_peaks(r0, r1, c0, c1, label, peak_value, first, second, black, contras
             # To the grey level, and strictly brighter: two shift images equally bright
             # here leave the line undecidable (and which of them was kept would depend
             # on the order the images arrived in).
-            if f_peak <= f_other or f_peak < min(np.rint(f_other * min_dominance), full):
+            if f_peak <= f_other:
                 counts[0] += 1
                 continue
+            if f_peak < min(np.rint(f_other * min_dominance), full):
+                second_chance = k_noise > 0 and (f_peak - f_other) >= k_noise * np.sqrt(
+                    noise_gain * np.float64(peak + np.int64(second[r, c])) + noise_floor)
+                if not second_chance:
+                    counts[0] += 1
+                    continue
             if window_valid[r, c] == 0:
                 counts[1] += 1
                 continue
@@ -121,14 +225,63 @@ def _band_peaks(r0, r1, c0, c1, label, peak_value, first, second, black, contras
             row[n] = r
             cr = np.float64(contrast[r, c])
             quality[n] = min(np.rint((f_peak - f_other) * 255.0 / cr), full) if cr > 0 else 0
-            flat = r * w + c - radius
+            flat = r * w + c
             plane = lines[k - 1]
-            for j in range(2 * radius + 1):
+            for j in range(-required, required + 1):
                 p = flat + j
-                window[n, j] = (np.float32(np.int64(plane[p]) - np.int64(black_flat[p]))
-                                / np.float32(contrast_flat[p]))
+                window[n, radius + j] = _normalised(plane, black_flat, contrast_flat, white_flat,
+                                                    line_sum_flat, p, saturation)
+            # Outer samples, outward from the vouched ones, while they stay usable.
+            low = min_ratio * cr
+            for side in (-1, 1):
+                ok = True
+                for j in range(required + 1, radius + 1):
+                    cc = c + side * j
+                    p = flat + side * j
+                    if ok and (cc < 0 or cc >= w or valid_flat[p] == 0 or np.float64(contrast_flat[p]) < low):
+                        ok = False
+                    if ok:
+                        window[n, radius + side * j] = _normalised(plane, black_flat, contrast_flat,
+                                                                   white_flat, line_sum_flat, p, saturation)
+                    else:
+                        window[n, radius + side * j] = np.nan
             n += 1
     return n
+
+
+def column_pitch_px(label: np.ndarray, row_step: int = 16, n_shifts: int = 8) -> float:
+    """Camera pixels per projector column along the rows, from the kept line peaks.
+
+    label : (H, W) uint8, 1 + shift of the kept peak (0 none). Consecutive peaks of one
+    shift image on a row lie ``n_shifts`` columns apart: the median of those gaps over
+    every ``row_step``-th row, over ``n_shifts``. NaN with too few peaks.
+    """
+    rows = label[::row_step]
+    r, c = np.nonzero(rows)
+    if r.size < 100:
+        return float("nan")
+    lab = rows[r, c]
+    order = np.lexsort((c, lab, r))
+    r, c, lab = r[order], c[order], lab[order]
+    same = (r[1:] == r[:-1]) & (lab[1:] == lab[:-1])
+    gaps = np.diff(c)[same]
+    gaps = gaps[gaps > 0]
+    return float(np.median(gaps)) / n_shifts if gaps.size >= 50 else float("nan")
+
+
+def dominance_for_pitch(pitch_px: float, sharp: float, unresolved: float = 1.25) -> float:
+    """The dominance factor a view's column pitch asks for.
+
+    Where a projector column spans 2 camera pixels or more, a line and its neighbouring
+    column's line are apart in the image, and being strictly brighter (``sharp``) decides
+    which one a peak is. At 1 pixel or less they share pixels and only a clear margin
+    (``unresolved``, the 2010 decoder's 1.25) keeps noise from picking the wrong line;
+    linear in between. NaN (too few peaks to measure) gives ``unresolved``.
+    """
+    if not np.isfinite(pitch_px):
+        return max(sharp, unresolved)
+    t = float(np.clip(pitch_px - 1.0, 0.0, 1.0))
+    return max(sharp, unresolved + t * (sharp - unresolved))
 
 
 def assign_columns(shift: np.ndarray, gray: np.ndarray) -> np.ndarray:
