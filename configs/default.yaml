@@ -246,8 +246,9 @@ mesh:
   self_intersections: true
 
 export:
-  # The formats to write to exports/ (dxf, stl, iges, obj, 3ds, xyz, ply); dxf and ply write
-  # both the cloud and the mesh, iges and xyz the cloud, stl, obj and 3ds the mesh.
+  # The formats to write to exports/ (dxf, stl, iges, obj, 3ds, xyz, ply, e57, glb, 3mf); dxf
+  # and ply write both the cloud and the mesh, iges, xyz and e57 the cloud, stl, obj, 3ds, glb
+  # (glTF 2.0 binary, in metres) and 3mf the mesh.
   formats: [dxf, stl, iges, obj, 3ds, xyz, ply]
   # Which cloud the point formats carry: simplified (the cloud the mesh was built from) or fused
   # (every fused point, about four times as many).
@@ -298,3 +299,52 @@ render:
   tile_width: 320
   # Print the mode, viewpoint and counts in the corner of every picture.
   captions: true
+
+verify:
+  # Maximum permissible probing error of form PF (range of the radial residuals of a sphere fit
+  # with free radius), micrometres.
+  mpe_form_um: 60.0
+  # Maximum permissible probing error of size |PS| (fitted minus calibrated diameter),
+  # micrometres.
+  mpe_size_um: 10.0
+  # Maximum permissible sphere-spacing error |SD| (fitted minus calibrated centre distance of a
+  # ball bar), micrometres.
+  mpe_spacing_um: 20.0
+  # Maximum permissible flatness measurement error F (range of the signed distances to the
+  # fitted plane), micrometres.
+  mpe_flatness_um: 60.0
+  # Share of the points with the largest residuals left out before the ranges PF and F are taken
+  # (the guideline allows 0.3 percent); the count left out is reported.
+  exclude_fraction: 0.003
+  # An artefact's points are those within this many robust sigmas (1.4826 MAD) of its refined
+  # fit; farther points near it (post, rod, table) are background.
+  band_sigmas: 10.0
+  # RANSAC counts a point as on a candidate within this many local-noise sigmas (from quadric
+  # fits to 24 neighbours).
+  ransac_sigmas: 10.0
+  # Minimal samples RANSAC tries per shape.
+  ransac_iterations: 2000
+  # Colour scale of the residual maps, plus and minus this many micrometres.
+  map_limit_um: 30.0
+
+compare:
+  # What is compared with the reference: the fused cloud, the simplified cloud or the mesh's
+  # vertices.
+  scan: fused
+  # A point is within tolerance when its signed deviation lies within plus and minus this many
+  # micrometres; the share within is reported.
+  tolerance_um: 50.0
+  # Best-fit alignment of the scan to the reference: icp (robust point-to-plane ICP from where
+  # the scan is), initial+icp (first a coarse alignment of the principal axes, for scans in
+  # another frame), none.
+  align: icp
+  # ICP ignores pairs farther apart than this, mm, in its first iteration; later iterations
+  # narrow it to the robust spread of the deviations.
+  max_distance_mm: 2.0
+  # Share of the scan's points that must lie within max_distance_mm of the reference after
+  # alignment; less means the two do not overlap.
+  min_overlap: 0.5
+  # Colour scale of the deviation maps, plus and minus this many micrometres.
+  map_limit_um: 50.0
+  # Most scan points used by the alignment (all are measured).
+  sample: 400000

@@ -23,6 +23,7 @@ from pipeline.mesh.params import MeshParams
 from pipeline.export.params import ExportParams
 from pipeline.render.params import RenderParams
 from pipeline.decode.params import DecodeParams
+from pipeline.metrology.params import CompareParams, VerifyParams
 from pipeline.errors import ConfigError, validation_problem
 
 
@@ -40,6 +41,8 @@ class PipelineConfig(BaseModel):
     mesh: MeshParams = Field(default_factory=MeshParams, description="Parameters of the mesh stage.")
     export: ExportParams = Field(default_factory=ExportParams, description="Parameters of the export stage.")
     render: RenderParams = Field(default_factory=RenderParams, description="Parameters of the render stage.")
+    verify: VerifyParams = Field(default_factory=VerifyParams, description="Parameters of p3d verify (artefacts).")
+    compare: CompareParams = Field(default_factory=CompareParams, description="Parameters of p3d compare.")
 
 
 def configs_dir() -> Path:

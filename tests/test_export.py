@@ -24,14 +24,15 @@ from pipeline.all_stages import STAGES
 from pipeline.cli import app
 from pipeline.config import resolve_config
 from pipeline.errors import StageError
-from pipeline.export.params import ALL_FORMATS
-from pipeline.export.stage import OUTPUTS
+from pipeline.export.params import ALL_FORMATS, ExportParams
+from pipeline.export.stage import OUTPUTS, active_outputs
 from pipeline.formats.ply import read_ply, write_ply
 from pipeline.session import Session
 from pipeline.stages import run_unit
 
 NAME = "bust"
-EXPECTED = sorted(t.format(session=NAME) for t in OUTPUTS.values())
+#: The default formats' files (e57, glb, 3mf are written on request: tests/test_exchange_formats.py).
+EXPECTED = sorted(OUTPUTS[o].format(session=NAME) for o in active_outputs(ExportParams()))
 
 
 @pytest.fixture(scope="module")

@@ -32,8 +32,8 @@ def add_to(app: typer.Typer) -> None:
     def export_command(
         session: SessionArg,
         formats: Annotated[Optional[list[str]], typer.Option(
-            "--format", "-f", help="A format to write (dxf, stl, iges, obj, 3ds, xyz, ply); may be repeated. "
-                                   "Default: export.formats from the config (all seven).")] = None,
+            "--format", "-f", help="A format to write (dxf, stl, iges, obj, 3ds, xyz, ply, e57, glb, 3mf); may be repeated. "
+                                   "Default: export.formats from the config (the first seven).")] = None,
         ascii_stl: Annotated[bool, typer.Option("--ascii-stl", help="Write ASCII STL instead of binary.")] = False,
         profile: ProfileOpt = None, sets: SetOpt = None, force: ForceOpt = False,
         calibration: CalibrationOpt = None,

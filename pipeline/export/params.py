@@ -6,8 +6,10 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-ExportFormat = Literal["dxf", "stl", "iges", "obj", "3ds", "xyz", "ply"]
-ALL_FORMATS: tuple[str, ...] = ("dxf", "stl", "iges", "obj", "3ds", "xyz", "ply")
+ExportFormat = Literal["dxf", "stl", "iges", "obj", "3ds", "xyz", "ply", "e57", "glb", "3mf"]
+ALL_FORMATS: tuple[str, ...] = ("dxf", "stl", "iges", "obj", "3ds", "xyz", "ply", "e57", "glb", "3mf")
+#: Written unless export.formats says otherwise (the exchange formats e57, glb, 3mf on request).
+DEFAULT_FORMATS: tuple[str, ...] = ("dxf", "stl", "iges", "obj", "3ds", "xyz", "ply")
 
 
 class ExportParams(BaseModel):
@@ -16,9 +18,10 @@ class ExportParams(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     formats: list[ExportFormat] = Field(
-        default_factory=lambda: list(ALL_FORMATS),
-        description="The formats to write to exports/ (dxf, stl, iges, obj, 3ds, xyz, ply); dxf and ply "
-                    "write both the cloud and the mesh, iges and xyz the cloud, stl, obj and 3ds the mesh.")
+        default_factory=lambda: list(DEFAULT_FORMATS),
+        description="The formats to write to exports/ (dxf, stl, iges, obj, 3ds, xyz, ply, e57, glb, 3mf); dxf "
+                    "and ply write both the cloud and the mesh, iges, xyz and e57 the cloud, stl, obj, 3ds, glb "
+                    "(glTF 2.0 binary, in metres) and 3mf the mesh.")
     cloud: Literal["simplified", "fused"] = Field(
         "simplified",
         description="Which cloud the point formats carry: simplified (the cloud the mesh was built "

@@ -18,11 +18,14 @@ import numpy as np
 from pipeline.errors import StageError
 from pipeline.export.params import ALL_FORMATS, ExportParams
 from pipeline.formats.dxf import write_dxf
+from pipeline.formats.e57 import write_e57
+from pipeline.formats.gltf import write_glb
 from pipeline.formats.iges import write_iges
 from pipeline.formats.obj import write_obj
 from pipeline.formats.ply import read_ply, write_ply
 from pipeline.formats.stl import write_stl
 from pipeline.formats.tds import write_3ds
+from pipeline.formats.tmf import write_3mf
 from pipeline.formats.xyz import write_xyz
 from pipeline.session import Session
 from pipeline.stages import StageContext, StageSpec, register
@@ -36,10 +39,12 @@ OUTPUTS = {
     "3ds": "{session}-mesh.3ds",
     "xyz": "{session}-cloud.xyz",
     "ply_cloud": "{session}-cloud.ply", "ply_mesh": "{session}-mesh.ply",
+    "e57": "{session}-cloud.e57", "glb": "{session}-mesh.glb", "3mf": "{session}-mesh.3mf",
 }
 #: Format → the outputs it writes.
 FORMAT_OUTPUTS = {"dxf": ("dxf_cloud", "dxf_mesh"), "stl": ("stl",), "iges": ("iges",), "obj": ("obj",),
-                  "3ds": ("3ds",), "xyz": ("xyz",), "ply": ("ply_cloud", "ply_mesh")}
+                  "3ds": ("3ds",), "xyz": ("xyz",), "ply": ("ply_cloud", "ply_mesh"),
+                  "e57": ("e57",), "glb": ("glb",), "3mf": ("3mf",)}
 assert set(FORMAT_OUTPUTS) == set(ALL_FORMATS) and {o for v in FORMAT_OUTPUTS.values() for o in v} == set(OUTPUTS)
 
 
@@ -93,6 +98,7 @@ def _writers(ctx: StageContext, cloud, mesh) -> dict[str, Callable[[Path], Any]]
         w["xyz"] = lambda path: write_xyz(path, points, normals)
         w["ply_cloud"] = lambda path: write_ply(path, points, normals=normals, grey=grey,
                                                 comments=(f"p3d {p.cloud} cloud, object frame, mm",))
+        w["e57"] = lambda path: write_e57(path, points, normals, grey, name=name)
     if mesh is not None:
         vertices, faces, vnormals = mesh["points"], mesh["faces"], mesh.get("normals")
         w["dxf_mesh"] = lambda path: write_dxf(path, vertices=vertices, faces=faces)
@@ -102,10 +108,12 @@ def _writers(ctx: StageContext, cloud, mesh) -> dict[str, Callable[[Path], Any]]
         w["3ds"] = lambda path: write_3ds(path, vertices, faces)
         w["ply_mesh"] = lambda path: write_ply(path, vertices, normals=vnormals, grey=mesh.get("grey"),
                                                faces=faces, comments=(f"p3d {p.mesh} mesh, object frame, mm",))
+        w["glb"] = lambda path: write_glb(path, vertices, faces, vnormals, name=name)
+        w["3mf"] = lambda path: write_3mf(path, vertices, faces, name=name)
     return w
 
 
-CLOUD_OUTPUTS = {"dxf_cloud", "iges", "xyz", "ply_cloud"}
+CLOUD_OUTPUTS = {"dxf_cloud", "iges", "xyz", "ply_cloud", "e57"}
 
 
 def work(ctx: StageContext) -> dict[str, Any]:
@@ -153,5 +161,5 @@ SPEC = register(StageSpec(
     needs=("fuse", "simplify", "mesh"),
     outputs=OUTPUTS, active_outputs=active_outputs, output_root=lambda s: s.exports_dir,
     work=work, preflight=preflight,
-    description="Write the cloud and the mesh to exports/ as DXF, STL, IGES, OBJ, 3DS, XYZ and PLY.",
+    description="Write the cloud and the mesh to exports/ as DXF, STL, IGES, OBJ, 3DS, XYZ and PLY (E57, glTF, 3MF on request).",
 ))

@@ -19,6 +19,7 @@ import numpy as np
 
 from pipeline.cache import write_text_atomic
 from pipeline.geometry import transform
+from pipeline.metrology.report import metrology_section
 from pipeline.report_html import sections as h
 from pipeline.report_html.accuracy import TruthReport, truth_report
 from pipeline.report_html.collect import Summary, collect, mesh_summary
@@ -121,13 +122,15 @@ def build_report(path: Path | str, options: ReportOptions | None = None) -> Repo
         h.overview(s, truth, mesh), h.viewer_section(scene["layers"], mesh is not None), h.decode_section(s),
         h.calibration_section(s), h.cloud_section(s), h.register_section(s, truth), h.fuse_section(s, thickness),
         h.simplify_section(s), h.mesh_section(s, mesh), h.export_section(s), h.render_section(s),
-        h.truth_section(s, truth, simplified["points"] if simplified is not None else None), h.stages_section(s),
+        h.truth_section(s, truth, simplified["points"] if simplified is not None else None),
+        metrology_section(s.root), h.stages_section(s),
     ])
     created = datetime.now(timezone.utc).isoformat(timespec="seconds")
     nav = "".join(f'<a href="#{sid}">{t}</a>' for sid, t in (
         ("overview", "Overview"), ("viewer", "3-D"), ("decode", "Decode"), ("calibration", "Calibration"),
         ("cloud", "Cloud"), ("register", "Registration"), ("fuse", "Fusion"), ("simplify", "Simplify"),
-        ("mesh", "Mesh"), ("exports", "Exports"), ("truth", "Accuracy"), ("stages", "Time")))
+        ("mesh", "Mesh"), ("exports", "Exports"), ("truth", "Accuracy"), ("metrology", "Metrology"),
+        ("stages", "Time")))
     rig = s.manifest.get("rig", {}).get("name", "")
     scene_text = json.dumps(scene, separators=(",", ":")).replace("</", "<\\/")
     page = (
