@@ -11,7 +11,7 @@ LOCK   := constraints.txt
 EXTRAS := test,lint
 SCAN   ?= sessions/scan-$(STAMP)
 
-.PHONY: help setup lock scan resume calibrate-sim test bench bench-stages bench-calibration bench-capture samples clean-work system-deps
+.PHONY: help setup lock scan resume calibrate-sim test bench bench-stages bench-calibration bench-capture verify-sim samples clean-work system-deps
 
 ## help: this list of targets.
 help:
@@ -88,6 +88,12 @@ bench-calibration: $(VENV)/.installed
 	$(PY) -m bench.calibration
 bench-capture: $(VENV)/.installed
 	$(PY) -m bench.capture_overlap --width 1024 --views 8 --full
+
+## verify-sim: the acceptance test of VDI/VDE 2634 Part 2 on the virtual rig: renders a sphere (3 positions),
+## a ball bar (7) and a plate (6), one view each at 2048x1536, runs p3d verify on each (default decoder and
+## --profile precise) and prints PF, PS, SD, F against their targets (long: about 20 minutes on 2 cores).
+verify-sim: $(VENV)/.installed
+	$(PY) -m bench.verify --profile default --profile precise
 
 ## samples: re-render the small checked-in sample sessions under sessions/.
 samples: $(VENV)/.installed

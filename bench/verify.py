@@ -70,22 +70,14 @@ def truth_check(path: Path, view: dict) -> str:
     return "/".join(f"{e:.1f}" for e in errs)
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--width", type=int, default=2048)
-    ap.add_argument("--supersample", type=int, default=3)
-    ap.add_argument("--out", type=Path, default=Path("build/verify-sim"))
-    ap.add_argument("--only", nargs="*", default=[])
-    args = ap.parse_args(argv)
-
+def report(sessions, args, profile: str) -> bool:
+    """Verify every session with ``profile`` and print its two tables; True if a target is missed."""
     from pipeline.metrology.actions import run_verify
 
-    started = time.perf_counter()
-    sessions = render(args.out, args.width, args.supersample, args.only)
     rows, worst = [], {}
     for name, path in sessions:
         t = time.perf_counter()
-        _, result = run_verify(path)
+        _, result = run_verify(path, profile=None if profile == "default" else profile)
         v = result["views"][0]
         feats = [v["sphere"]] if "sphere" in v else v.get("spheres") or [v["plane"]]
         pts = "/".join(str(f["points"]) for f in feats)
@@ -101,8 +93,8 @@ def main(argv: list[str] | None = None) -> int:
             if base not in worst or abs(value) > abs(worst[base][0]):
                 sigma = max(f["rms_um"] for f in feats)
                 worst[base] = (value, name, sigma)
-    table(f"VDI/VDE 2634-2 on the virtual rig, one view each, {args.width}x{args.width * 3 // 4}, supersample "
-          f"{args.supersample}: every placement",
+    table(f"VDI/VDE 2634-2 on the virtual rig, profile {profile}, one view each, {args.width}x{args.width * 3 // 4}, "
+          f"supersample {args.supersample}: every placement",
           ["placement", "quantity", "µm", "target µm", "met", "points", "left out (0.3 %)", "RMS resid. µm",
            "centre vs truth µm", "s"], rows)
     summary, missed = [], False
@@ -120,8 +112,27 @@ def main(argv: list[str] | None = None) -> int:
             seen = f"RMS resid. {sigma:.1f} µm"
         summary.append([base, f"|{base}| ≤ {target:g} µm" if base in ("PS", "SD") else f"{base} ≤ {target:g} µm",
                         f"{value:+.1f} µm ({name})", "yes" if ok else "NO", implied, seen])
-    table("Worst placement per quantity against the target", ["quantity", "target", "worst measured", "met",
-                                                              "noise the target implies", "noise measured"], summary)
+    table(f"Profile {profile}: the worst placement per quantity against the target",
+          ["quantity", "target", "worst measured", "met", "noise the target implies", "noise measured"], summary)
+    return missed
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--width", type=int, default=2048)
+    ap.add_argument("--supersample", type=int, default=3)
+    ap.add_argument("--out", type=Path, default=Path("build/verify-sim"))
+    ap.add_argument("--only", nargs="*", default=[])
+    ap.add_argument("--profile", action="append", default=None,
+                    help="A config profile to verify with (repeatable; 'default' is configs/default.yaml alone).")
+    args = ap.parse_args(argv)
+    profiles = args.profile or ["default"]
+
+    started = time.perf_counter()
+    sessions = render(args.out, args.width, args.supersample, args.only)
+    missed = False
+    for profile in profiles:
+        missed |= report(sessions, args, profile)
     print(f"\n{len(sessions)} sessions in {time.perf_counter() - started:.0f} s under {args.out}")
     return 1 if missed else 0
 

@@ -238,6 +238,23 @@ mesh:
   # ball_pivoting: the ball radii in sample spacings, smallest first; each pass adds faces where
   # the previous left holes.
   ball_radii: [1.5, 3.0]
+  # Finishing: remove every connected piece whose bounding-box diagonal is under this many mm
+  # (floating islands of noise); 0 keeps all.
+  remove_pieces_mm: 0.0
+  # Finishing: fill every hole up to about this diameter in mm (a boundary loop of up to pi
+  # times it), with new faces the size of the mesh's edges; 0 fills none.
+  fill_holes_mm: 0.0
+  # Finishing: Taubin smoothing steps (each a shrink by taubin_lambda and an inflate by
+  # taubin_mu, so the surface does not shrink); 0 smooths nothing.
+  taubin_steps: 0
+  # Finishing: Taubin smoothing's shrink factor.
+  taubin_lambda: 0.5
+  # Finishing: Taubin smoothing's inflate factor (negative, a little larger in magnitude than
+  # taubin_lambda).
+  taubin_mu: -0.53
+  # Finishing: decimate each surface to about this many faces by quadric edge collapse
+  # (boundaries and topology kept); 0 keeps every face.
+  target_faces: 0
   # poisson: worker threads of the reconstruction (its OpenMP threads spin while waiting, so
   # more threads than free cores is many times slower).
   threads: 1

@@ -236,9 +236,10 @@ def test_compare_on_the_virtual_rig_agrees_with_truth(simplified_sample):
     assert np.median(np.abs(as_is.deviation_mm - truth_signed)) * 1e3 < 1.0
     assert abs(as_is.summary["median_um"] - np.median(truth_signed) * 1e3) < 1.0
     # Best-fit alignment from a start 0.3° / 0.3 mm off lands where it lands from the truth's pose.
-    fitted = compare_points(pts, ref, np.asarray(mesh.vertices), CompareParams())
+    params = CompareParams(sample=20_000)  # the alignment needs no more; all points are measured
+    fitted = compare_points(pts, ref, np.asarray(mesh.vertices), params)
     T = rigid(rotation_from_vector(np.radians([0.2, -0.1, 0.3])), np.array([0.2, 0.1, -0.2]))
-    moved = compare_points(transform(T, pts), ref, np.asarray(mesh.vertices), CompareParams())
+    moved = compare_points(transform(T, pts), ref, np.asarray(mesh.vertices), params)
     assert np.median(np.abs(moved.deviation_mm - fitted.deviation_mm)) * 1e3 < 1.0
 
 

@@ -54,6 +54,25 @@ class MeshParams(BaseModel):
         [1.5, 3.0], min_length=1, max_length=8,
         description="ball_pivoting: the ball radii in sample spacings, smallest first; each pass adds "
                     "faces where the previous left holes.")
+    remove_pieces_mm: float = Field(
+        0.0, ge=0,
+        description="Finishing: remove every connected piece whose bounding-box diagonal is under this "
+                    "many mm (floating islands of noise); 0 keeps all.")
+    fill_holes_mm: float = Field(
+        0.0, ge=0,
+        description="Finishing: fill every hole up to about this diameter in mm (a boundary loop of up to "
+                    "pi times it), with new faces the size of the mesh's edges; 0 fills none.")
+    taubin_steps: int = Field(
+        0, ge=0, le=200,
+        description="Finishing: Taubin smoothing steps (each a shrink by taubin_lambda and an inflate by "
+                    "taubin_mu, so the surface does not shrink); 0 smooths nothing.")
+    taubin_lambda: float = Field(0.5, gt=0, lt=1, description="Finishing: Taubin smoothing's shrink factor.")
+    taubin_mu: float = Field(-0.53, gt=-1, lt=0, description="Finishing: Taubin smoothing's inflate factor "
+                             "(negative, a little larger in magnitude than taubin_lambda).")
+    target_faces: int = Field(
+        0, ge=0,
+        description="Finishing: decimate each surface to about this many faces by quadric edge collapse "
+                    "(boundaries and topology kept); 0 keeps every face.")
     threads: int = Field(
         1, ge=1, le=64, json_schema_extra={"affects_result": False},
         description="poisson: worker threads of the reconstruction (its OpenMP threads spin while "

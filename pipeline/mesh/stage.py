@@ -31,6 +31,7 @@ def work(ctx: StageContext) -> dict[str, Any]:
     result = reconstruct(points, normals, cloud.get("grey"), params)
     if len(result.mesh.faces) == 0:
         raise StageError(f"{params.method} found no surface in the simplified cloud", path)
+    result = _finished(result, params)
     _write(ctx.output("mesh"), result.mesh, f"p3d mesh ({params.method}), object frame, mm; support = "
                                             "distance to the nearest sample, mm")
     if result.trimmed is not None:
@@ -38,6 +39,20 @@ def work(ctx: StageContext) -> dict[str, Any]:
                f"p3d mesh ({params.method}) trimmed beyond {params.trim_spacings} sample spacings, object "
                "frame, mm")
     return result.stats
+
+
+def _finished(result, params: MeshParams):
+    """The reconstruction with the finishing steps applied to each surface (none by default)."""
+    from pipeline.mesh.finish import finish, is_active
+
+    if not is_active(params):
+        return result
+    result.mesh, stats = finish(result.mesh, params)
+    result.stats["finish"] = {"mesh": stats}
+    if result.trimmed is not None:
+        result.trimmed, stats = finish(result.trimmed, params)
+        result.stats["finish"]["trimmed"] = stats
+    return result
 
 
 def _active(params: MeshParams) -> tuple[str, ...]:
