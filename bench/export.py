@@ -9,9 +9,10 @@ mesh: a wavy height field on a ``--grid`` × ``--grid`` lattice (709: 502,681 ve
 split). Each file is written by our writer (the best time of ``--repeat`` writes, size, peak
 of the memory numpy and Python allocate, from tracemalloc) and read back whole by a reader that is not ours (ezdxf and
 assimp for DXF, numpy-stl for STL, gmsh's OpenCASCADE for IGES, trimesh for OBJ and PLY,
-assimp for 3DS, numpy's loadtxt for XYZ); the table gives the count read and the largest
-coordinate difference against the written precision (6 decimals in text, float32 in STL and
-3DS). ``--compare`` times trimesh's OBJ and STL writers and pymeshlab's DXF writer on the
+assimp for 3DS, numpy's loadtxt for XYZ, pye57 for E57, pygltflib for glTF, lib3mf for 3MF);
+the table gives the count read and the largest coordinate difference against the written
+precision (6 decimals in text, float32 in STL and 3DS, float32 about the box centre in glTF,
+lib3mf's own float32 for 3MF). ``--compare`` times trimesh's OBJ and STL writers and pymeshlab's DXF writer on the
 same mesh. Reading the 2 M-point IGES file back takes OpenCASCADE minutes and gigabytes.
 """
 
@@ -31,11 +32,14 @@ import numpy as np
 
 from bench.run import table
 from pipeline.formats.dxf import write_dxf
+from pipeline.formats.e57 import write_e57
+from pipeline.formats.gltf import write_glb
 from pipeline.formats.iges import write_iges
 from pipeline.formats.obj import write_obj
 from pipeline.formats.ply import write_ply
 from pipeline.formats.stl import write_stl
 from pipeline.formats.tds import write_3ds
+from pipeline.formats.tmf import write_3mf
 from pipeline.formats.xyz import write_xyz
 
 TEXT_TOL = 5e-7
@@ -152,6 +156,47 @@ def read_obj(path, vertices, faces, **_):
     return len(read.faces), float(np.abs(read.vertices - vertices).max()) if same else float("inf")
 
 
+def read_e57_pye57(path, points, **_):
+    import pye57
+
+    e = pye57.E57(str(path))
+    raw = e.read_scan_raw(0, ignore_unsupported_fields=True)
+    e.close()
+    found = np.column_stack([raw["cartesianX"], raw["cartesianY"], raw["cartesianZ"]]) * 1e3  # metres → mm
+    return len(found), float(np.abs(found - points).max()) if len(found) == len(points) else float("inf")
+
+
+def read_glb_pygltflib(path, vertices, faces, **_):
+    import pygltflib
+
+    g = pygltflib.GLTF2().load(str(path))
+    prim, blob = g.meshes[0].primitives[0], g.binary_blob()
+
+    def accessor(i, dtype, width):
+        a = g.accessors[i]
+        view = g.bufferViews[a.bufferView]
+        return np.frombuffer(blob, dtype, a.count * width, view.byteOffset + (a.byteOffset or 0)).reshape(a.count, width)
+
+    found = (accessor(prim.attributes.POSITION, "<f4", 3) + np.asarray(g.nodes[0].translation)) * 1e3  # m → mm
+    tri = accessor(prim.indices, "<u4", 1).reshape(-1, 3)
+    same = np.array_equal(tri, faces)
+    return len(tri), float(np.abs(found - vertices).max()) if same else float("inf")
+
+
+def read_3mf_lib3mf(path, vertices, faces, **_):
+    import lib3mf
+
+    model = lib3mf.get_wrapper().CreateModel()
+    model.QueryReader("3mf").ReadFromFile(str(path))
+    objects = model.GetMeshObjects()
+    objects.MoveNext()
+    obj = objects.GetCurrentMeshObject()
+    tri = np.array([t.Indices[0:3] for t in obj.GetTriangleIndices()])
+    found = np.array([p.Coordinates[0:3] for p in obj.GetVertices()])
+    same = np.array_equal(tri, faces)
+    return len(tri), float(np.abs(found - vertices).max()) if same else float("inf")
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--points", type=int, default=2_000_000, help="points in the cloud")
@@ -189,6 +234,10 @@ def main(argv: list[str] | None = None) -> None:
         ("3ds", "mesh.3ds", lambda p: write_3ds(p, vertices, faces),
          lambda p, **kw: assimp_read(p, work, **kw), "assimp", mesh),
         ("ply", "mesh.ply", lambda p: write_ply(p, vertices, faces=faces), read_ply_mesh, "trimesh", mesh),
+        ("e57", "cloud.e57", lambda p: write_e57(p, points, normals, grey), read_e57_pye57,
+         "pye57 (libE57Format)", cloud),
+        ("glb", "mesh.glb", lambda p: write_glb(p, vertices, faces), read_glb_pygltflib, "pygltflib", mesh),
+        ("3mf", "mesh.3mf", lambda p: write_3mf(p, vertices, faces), read_3mf_lib3mf, "lib3mf (float32)", mesh),
     ]
     rows = []
     try:

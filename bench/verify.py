@@ -64,9 +64,9 @@ def truth_check(path: Path, view: dict) -> str:
     T = object_from_camera(cal.turntable.origin_array, cal.turntable.axis_array, 0.0)
     fitted = [view["sphere"]] if "sphere" in view else view["spheres"]
     errs = []
-    for f, true in zip(fitted, art["centres_mm"]):
+    for f in fitted:  # each fitted sphere against the nearest true one (A and B are alike)
         c = T[:3, :3] @ np.asarray(f["centre_mm"]) + T[:3, 3]
-        errs.append(np.linalg.norm(c - np.asarray(true)) * 1e3)
+        errs.append(min(np.linalg.norm(c - np.asarray(true)) for true in art["centres_mm"]) * 1e3)
     return "/".join(f"{e:.1f}" for e in errs)
 
 

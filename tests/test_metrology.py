@@ -168,6 +168,11 @@ def test_p3d_verify_on_a_rendered_sphere(sphere_session):
     # The post below the sphere was seen and set aside, not fitted.
     assert view["sphere"]["background_near"] > 0
     assert (view["PF"]["pass"] and view["PS"]["pass"]) == (result.exit_code == 0)
+    # The report shows the quantities and the residual map.
+    from pipeline.report_html.page import build_report
+
+    page = build_report(sphere_session).html
+    assert 'id="metrology"' in page and "Acceptance test: sphere" in page and 'alt="residuals of view 000' in page
 
 
 def test_p3d_verify_unknown_artefact_writes_nothing(sphere_session, tmp_path):
