@@ -29,8 +29,8 @@ def pieces(faces: np.ndarray, n_vertices: int) -> int:
     e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]]])
     g = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n_vertices, n_vertices))
     used = np.unique(faces)
-    n, labels = connected_components(g, directed=False)
-    return int(len(np.unique(labels[used])))
+    _, labels = connected_components(g, directed=False)
+    return len(np.unique(labels[used]))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
 import trimesh
 
 from pipeline.mesh.finish import _boundary_loops, finish, is_active
@@ -47,7 +46,7 @@ def test_fill_holes_closes_holes_up_to_the_size():
     assert stats["boundary_edges_after"] == 0 and stats["hole_faces_added"] > 0
     # The patch lies near the sphere it closes (a flat patch over a 4 mm cap: < 0.15 mm).
     assert np.abs(np.linalg.norm(closed.vertices, axis=1) - 20.0).max() < 0.15
-    kept, stats = finish(s, MeshParams(fill_holes_mm=1.0))  # smaller than the hole: left open
+    _, stats = finish(s, MeshParams(fill_holes_mm=1.0))  # smaller than the hole: left open
     assert stats["boundary_edges_after"] == stats["boundary_edges_before"]
 
 

@@ -10,7 +10,7 @@ import pytest
 import trimesh
 from typer.testing import CliRunner
 
-from pipeline.errors import SessionError, StageError
+from pipeline.errors import SessionError
 from pipeline.metrology.artefact import BallBarArtefact, PlaneArtefact, SphereArtefact, parse_artefact
 from pipeline.metrology.compare import MeshDistance, compare_points, transform
 from pipeline.metrology.fit import fit_plane, fit_sphere

@@ -14,15 +14,13 @@ truth beside it adds ``artefact.json`` with the true centres, the plane and the 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 import trimesh
-
-from pipeline.cache import write_json_atomic
-from pipeline.errors import SessionError
 
 from capture.devices.patterns import PATTERN_SET
 from capture.session_writer import SessionWriter, has_views
@@ -30,6 +28,8 @@ from capture.sim import truth
 from capture.sim.params import SimRigParams
 from capture.sim.render import build_scene, render_view
 from capture.sim.rig import DISC_RADIUS_MM, DISC_THICKNESS_MM, default_rig_calibration, turntable_disc_mesh
+from pipeline.cache import write_json_atomic
+from pipeline.errors import SessionError
 
 RIG_NAME = "p3d virtual rig (capture.sim), artefact acceptance test"
 #: Diffuse reflectance of the artefacts: matte white-grey coating, like a sprayed sphere.

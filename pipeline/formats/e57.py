@@ -59,7 +59,7 @@ def _write(imf, libe57, xyz: np.ndarray, normals, grey, name: str) -> None:
     if normals is not None:
         imf.extensionsAdd("nor", NORMALS_URI)
     root.set("formatName", libe57.StringNode(imf, "ASTM E57 3D Imaging Data File"))
-    root.set("guid", libe57.StringNode(imf, "{%s}" % uuid.uuid4()))
+    root.set("guid", libe57.StringNode(imf, f"{{{uuid.uuid4()}}}"))
     root.set("versionMajor", libe57.IntegerNode(imf, 1))
     root.set("versionMinor", libe57.IntegerNode(imf, 0))
     root.set("coordinateMetadata", libe57.StringNode(imf, ""))
@@ -68,7 +68,7 @@ def _write(imf, libe57, xyz: np.ndarray, normals, grey, name: str) -> None:
     root.set("images2D", libe57.VectorNode(imf, True))
 
     scan = libe57.StructureNode(imf)
-    scan.set("guid", libe57.StringNode(imf, "{%s}" % uuid.uuid4()))
+    scan.set("guid", libe57.StringNode(imf, f"{{{uuid.uuid4()}}}"))
     scan.set("name", libe57.StringNode(imf, name))
     scan.set("description", libe57.StringNode(imf, "p3d structured-light scan, object frame"))
     lo, hi = xyz.min(axis=0), xyz.max(axis=0)

@@ -46,7 +46,7 @@ def write_3mf(path: Path | str, vertices, faces, name: str = "p3d") -> Path:
             f.write(('<?xml version="1.0" encoding="UTF-8"?>\n<model unit="millimeter" xml:lang="en-US" '
                      'xmlns="http://schemas.microsoft.com/3dmanufacturing/core/2015/02">\n'
                      f'<metadata name="Application">p3d</metadata>\n<resources>\n'
-                     f'<object id="1" type="model" name="{safe}">\n<mesh>\n<vertices>\n').encode("utf-8"))
+                     f'<object id="1" type="model" name="{safe}">\n<mesh>\n<vertices>\n').encode())
             for a, b in text.chunks(len(vertices), CHUNK):
                 block = text.fixed(vertices[a:b], DECIMALS)
                 parts = [b'<vertex x="', block[:, 0], b'" y="', block[:, 1], b'" z="', block[:, 2], b'"/>\n']

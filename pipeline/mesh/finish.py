@@ -40,7 +40,7 @@ def finish(surface, params: MeshParams):
 
     from pipeline.mesh.reconstruct import Surface
 
-    stats: dict[str, Any] = {"faces_before": int(len(surface.faces)),
+    stats: dict[str, Any] = {"faces_before": len(surface.faces),
                              "boundary_edges_before": _boundary_loops(surface.faces)}
     ms = ml.MeshSet()
     ms.add_mesh(ml.Mesh(vertex_matrix=np.asarray(surface.vertices, np.float64),
@@ -54,7 +54,7 @@ def finish(surface, params: MeshParams):
         stats["piece_faces_removed"] = int(before - ms.current_mesh().face_number())
     if params.fill_holes_mm:
         # A hole of diameter d has a boundary of about pi * d: that many edges of median length.
-        edges = max(3, int(math.ceil(math.pi * params.fill_holes_mm / max(edge, 1e-9))))
+        edges = max(3, math.ceil(math.pi * params.fill_holes_mm / max(edge, 1e-9)))
         before = ms.current_mesh().face_number()
         ms.apply_filter("meshing_close_holes", maxholesize=edges, selfintersection=False, refinehole=True,
                         refineholeedgelen=ml.PureValue(edge))
@@ -76,5 +76,5 @@ def finish(surface, params: MeshParams):
     _, near = cKDTree(surface.vertices).query(vertices, workers=-1)
     out = Surface(vertices, faces, normals, None if surface.grey is None else surface.grey[near],
                   surface.support[near])
-    stats.update(faces_after=int(len(faces)), boundary_edges_after=_boundary_loops(faces))
+    stats.update(faces_after=len(faces), boundary_edges_after=_boundary_loops(faces))
     return out, stats

@@ -169,7 +169,7 @@ def run_compare(path: Path | str, reference_path: Path | str, units: str = "mm",
     out = {
         "format": COMPARE_FORMAT,
         "reference": str(Path(reference_path).resolve()), "units": units,
-        "reference_triangles": int(len(reference.faces)),
+        "reference_triangles": len(reference.faces),
         "scan": session.relative(scan_path), "scan_kind": params.scan,
         "params": params.model_dump(mode="json"),
         "alignment": {"matrix": np.round(result.alignment.matrix, 12).tolist(),

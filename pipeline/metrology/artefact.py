@@ -11,7 +11,7 @@ The sizes are the calibrated (certified) values of the artefact, mm.
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal, Union
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
@@ -42,7 +42,7 @@ class PlaneArtefact(_Artefact):
     width_mm: float = Field(gt=0, description="Width of the flat face, mm.")
 
 
-Artefact = Annotated[Union[SphereArtefact, BallBarArtefact, PlaneArtefact], Field(discriminator="type")]
+Artefact = Annotated[SphereArtefact | BallBarArtefact | PlaneArtefact, Field(discriminator="type")]
 _ADAPTER: TypeAdapter = TypeAdapter(Artefact)
 
 

@@ -147,7 +147,7 @@ def deviation_summary(dev_mm: np.ndarray, tolerance_um: float) -> dict[str, floa
     """Statistics of signed deviations (µm) and the share within ±tolerance."""
     d = dev_mm * 1e3
     p = np.percentile(d, [1, 5, 50, 95, 99])
-    return {"n": int(len(d)), "mean_um": float(d.mean()), "std_um": float(d.std()),
+    return {"n": len(d), "mean_um": float(d.mean()), "std_um": float(d.std()),
             "rms_um": float(np.sqrt(np.mean(d ** 2))), "median_um": float(p[2]),
             "median_abs_um": float(np.median(np.abs(d))), "p1_um": float(p[0]), "p5_um": float(p[1]),
             "p95_um": float(p[3]), "p99_um": float(p[4]), "min_um": float(d.min()), "max_um": float(d.max()),

@@ -33,7 +33,7 @@ def camera_view_map(points: np.ndarray, residual_mm: np.ndarray, limit_um: float
     grid = np.full((gh, gw, 3), 255, np.uint8)
     grid[gv[order], gu[order]] = colours[order]
     s = (size - 2 * pad) / max(gw, gh)
-    w, h = int(round(gw * s)), int(round(gh * s))
+    w, h = round(gw * s), round(gh * s)
     img = np.full((h + pad + top, w + 2 * pad, 3), 255, np.uint8)
     img[top:top + h, pad:pad + w] = cv2.resize(grid, (w, h), interpolation=cv2.INTER_NEAREST)
     h = img.shape[0]

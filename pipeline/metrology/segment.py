@@ -149,7 +149,7 @@ def find_sphere(points: np.ndarray, nominal_radius_mm: float, *, ransac_k: float
     shape, keep, sigma = _band(points[near], lambda p, s: fit_sphere(p, s), lambda s, p: s.residuals(p),
                                start, first, band_k)
     return Segment(indices=near[keep], shape=shape, sigma_local_um=sigma0 * 1e3, sigma_fit_um=sigma * 1e3,
-                   band_um=band_k * sigma * 1e3, candidates=int(len(near)))
+                   band_um=band_k * sigma * 1e3, candidates=len(near))
 
 
 def find_plane(points: np.ndarray, *, ransac_k: float = 10.0, band_k: float = 10.0, iterations: int = 1000,
@@ -165,7 +165,7 @@ def find_plane(points: np.ndarray, *, ransac_k: float = 10.0, band_k: float = 10
             return None
         return (probe - p) @ nrm
 
-    best, count = _ransac(points, 3, planes_through, score, threshold, iterations, rng)
+    best, _ = _ransac(points, 3, planes_through, score, threshold, iterations, rng)
     if best is None:
         return None
     (pts, normals), j = best
@@ -176,4 +176,4 @@ def find_plane(points: np.ndarray, *, ransac_k: float = 10.0, band_k: float = 10
     shape, keep, sigma = _band(points, lambda p, s: fit_plane(p), lambda s, p: s.residuals(p),
                                start, first, band_k)
     return Segment(indices=np.nonzero(keep)[0], shape=shape, sigma_local_um=sigma0 * 1e3,
-                   sigma_fit_um=sigma * 1e3, band_um=band_k * sigma * 1e3, candidates=int(len(points)))
+                   sigma_fit_um=sigma * 1e3, band_um=band_k * sigma * 1e3, candidates=len(points))

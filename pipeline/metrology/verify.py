@@ -65,7 +65,7 @@ def _verdict(value_um: float, mpe_um: float) -> dict[str, Any]:
 def _feature_record(e: Evaluated) -> dict[str, Any]:
     r = e.residuals * 1e3
     rec = {
-        "points": int(len(e.indices)), "excluded": int(len(e.excluded)),
+        "points": len(e.indices), "excluded": len(e.excluded),
         "background_near": int(e.segment.candidates - len(e.segment.indices)),
         "rms_um": round(float(np.sqrt(np.mean(r ** 2))), 3),
         "range_um": round(float(r.max() - r.min()), 3),
@@ -100,7 +100,7 @@ def verify_view(points: np.ndarray, artefact, params: VerifyParams, where: str =
     if len(points) < 100:
         raise StageError(f"the cloud holds {len(points)} points; too few to find an artefact", where)
     sigma = local_noise(points)
-    out: dict[str, Any] = {"points_in_cloud": int(len(points)), "sigma_local_um": round(sigma * 1e3, 3)}
+    out: dict[str, Any] = {"points_in_cloud": len(points), "sigma_local_um": round(sigma * 1e3, 3)}
     feats: list[Evaluated] = []
     if isinstance(artefact, SphereArtefact):
         e = evaluate(points, _sphere(points, artefact.diameter_mm, params, sigma, 0, where), params.exclude_fraction)
