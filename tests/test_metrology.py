@@ -315,3 +315,28 @@ def test_p3d_compare_bad_reference_names_it_and_writes_nothing(case, simplified_
     assert result.exit_code != 0
     assert str(ref) in result.output and expect in result.output, result.output
     assert not (s / "work" / "compare").exists()
+
+
+def test_step_reference_through_gmsh(tmp_path):
+    """A STEP solid (a 40 × 30 × 20 mm box written by gmsh's OpenCASCADE) read as triangles, in mm or in."""
+    import gmsh
+
+    from pipeline.metrology.reference import read_reference
+
+    path = tmp_path / "box.step"
+    gmsh.initialize(["-noenv"], readConfigFiles=False)
+    try:
+        gmsh.option.setNumber("General.Terminal", 0)
+        gmsh.model.occ.addBox(0, 0, 0, 40, 30, 20)
+        gmsh.model.occ.synchronize()
+        gmsh.write(str(path))
+    finally:
+        gmsh.finalize()
+    ref = read_reference(path)
+    assert len(ref.faces) >= 12
+    assert np.allclose(ref.vertices.min(axis=0), 0, atol=1e-6) and np.allclose(ref.vertices.max(axis=0), [40, 30, 20])
+    # The top face is at z = 20 exactly: distances of points above it are exact.
+    p = np.column_stack([np.random.default_rng(0).uniform(5, 25, (200, 2)), np.full(200, 20.5)])
+    assert np.allclose(MeshDistance(ref.vertices, ref.faces).closest(p)[2], 0.5, atol=1e-9)
+    inches = read_reference(path, units="in")
+    assert np.allclose(inches.vertices.max(axis=0), [40 * 25.4, 30 * 25.4, 20 * 25.4])
