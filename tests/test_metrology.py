@@ -208,7 +208,7 @@ def test_compare_recovers_a_misplaced_scan():
 
     mesh = make_bust_mesh(1.0)
     rng = np.random.default_rng(10)
-    pts, face = trimesh.sample.sample_surface(mesh, 60000, seed=1)
+    pts, face = trimesh.sample.sample_surface(mesh, 30000, seed=1)
     noise = rng.normal(scale=0.01, size=len(pts))
     scan = pts + mesh.face_normals[face] * noise[:, None]
     keep = scan[:, 0] > -20  # a partial scan: the front and sides
@@ -216,13 +216,13 @@ def test_compare_recovers_a_misplaced_scan():
     T = rigid(rotation_from_vector(np.radians([0.4, -0.3, 0.5])), np.array([0.4, -0.3, 0.2]))
     moved = transform(T, scan)
     ref = MeshDistance(mesh.vertices, mesh.faces)
-    res = compare_points(moved, ref, np.asarray(mesh.vertices), CompareParams())
+    res = compare_points(moved, ref, np.asarray(mesh.vertices), CompareParams(sample=10_000))
     # Deviations agree with the truth (the noise put in) point by point.
     assert np.median(np.abs(res.deviation_mm - noise)) * 1e3 < 1.0
     assert res.summary["within_tolerance"] > 0.99
     # From far away the features' (principal axes') start is needed, and finds it.
     far = transform(rigid(rotation_from_vector(np.radians([0, 0, 30])), np.array([5.0, 3.0, -4.0])), scan)
-    res2 = compare_points(far, ref, np.asarray(mesh.vertices), CompareParams(align="initial+icp"))
+    res2 = compare_points(far, ref, np.asarray(mesh.vertices), CompareParams(align="initial+icp", sample=10_000))
     assert np.median(np.abs(res2.deviation_mm - noise)) * 1e3 < 1.0
 
 

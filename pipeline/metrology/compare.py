@@ -1,7 +1,7 @@
 """Deviation of a scan from a reference model: best-fit alignment, then signed distances.
 
 1. **Distance to the reference.** The reference's triangles are split until no edge is longer
-   than 1/200 of its size (a CAD STL has huge facets), their centroids go in a kd-tree, and
+   than 1/100 of its size (a CAD STL has huge facets), their centroids go in a kd-tree, and
    each point's closest point is the exact one over its 8 nearest centroids' triangles
    (:func:`pipeline.metrics.closest_points_on_triangles`); the sign is that of the closest
    triangle's normal (+ outside the reference's material).
@@ -30,14 +30,14 @@ from pipeline.register.rigid import apply_twist, rotation_angle_deg
 class MeshDistance:
     """Closest points and signed distances to a triangle mesh.
 
-    vertices : (v, 3) float64 mm; faces : (f, 3) int. ``max_edge_mm`` (default: 1/200 of the
+    vertices : (v, 3) float64 mm; faces : (f, 3) int. ``max_edge_mm`` (default: 1/100 of the
     bounding-box diagonal) bounds the facets, so the nearest centroids hold the nearest facet.
     """
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, max_edge_mm: float | None = None, k: int = 8):
         vertices = np.asarray(vertices, dtype=np.float64)
         faces = np.asarray(faces, dtype=np.int64)
-        limit = max_edge_mm or float(np.linalg.norm(np.ptp(vertices, axis=0))) / 200.0
+        limit = max_edge_mm or float(np.linalg.norm(np.ptp(vertices, axis=0))) / 100.0
         tri = vertices[faces]
         long = np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2).max(axis=1) > limit
         if long.any():  # split only the long facets (topology does not matter for distances)
@@ -186,9 +186,13 @@ def compare_points(points: np.ndarray, reference: MeshDistance, reference_vertic
                 sample, reference_vertices)]
             starts = [min(trials, key=lambda a: (-a.pairs / len(coarse) // 0.05, a.rms_um)).matrix]
         al = icp(sample, reference, starts[0], params.max_distance_mm)
-    aligned = transform(al.matrix, points)
-    _, _, dev = reference.closest(aligned)
+    # The overlap on the sample first: a reference far from the scan is refused without measuring it all.
+    _, _, dev = reference.closest(transform(al.matrix, sample[:: max(1, len(sample) // 5000)]))
     overlap = float(np.mean(np.abs(dev) <= params.max_distance_mm))
+    if overlap >= params.min_overlap:
+        aligned = transform(al.matrix, points)
+        _, _, dev = reference.closest(aligned)
+        overlap = float(np.mean(np.abs(dev) <= params.max_distance_mm))
     if overlap < params.min_overlap:
         raise StageError(f"does not overlap the scan: after alignment only {overlap:.1%} of the scan's points lie "
                          f"within {params.max_distance_mm:g} mm of it (compare.min_overlap is "
