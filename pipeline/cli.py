@@ -12,7 +12,7 @@ from typing import Annotated, Any, Callable
 
 import typer
 
-from pipeline.commands import calibrate, capture, capture_calibration, export, import_, report, run
+from pipeline.commands import calibrate, capture, capture_calibration, compare, export, import_, report, run, verify
 from pipeline.commands.common import DEBUG
 from pipeline.registry import STAGES
 
@@ -42,6 +42,8 @@ COMMANDS: dict[str, Callable[..., Any]] = {
     "export": export.export_command,
     "import": import_.import_command,
     "report": report.report_command,
+    "verify": verify.verify_command,
+    "compare": compare.compare_command,
 }
 
 for _name, _function in COMMANDS.items():

@@ -18,7 +18,13 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model
 
 from pipeline.errors import ConfigError, one_line, validation_problem
+from pipeline.lazy import Ref
 from pipeline.registry import STAGES
+
+#: Config sections of commands that are not stages (``p3d verify``, ``p3d compare``), after the
+#: stages' sections: name → its params model.
+TOOL_SECTIONS = {"verify": Ref("pipeline.metrology.params:VerifyParams"),
+                 "compare": Ref("pipeline.metrology.params:CompareParams")}
 
 
 class ConfigBase(BaseModel):
@@ -38,7 +44,9 @@ def _sections() -> dict[str, Any]:
     """Stage name → (its params model, a field whose default is that model's defaults)."""
     return {name: (spec.params_model, Field(default_factory=spec.params_model,
                                             description=f"Parameters of the {name} stage."))
-            for name, spec in STAGES.items()}
+            for name, spec in STAGES.items()} | {
+        name: (ref.resolve(), Field(default_factory=ref.resolve(), description=f"Parameters of p3d {name}."))
+        for name, ref in TOOL_SECTIONS.items()}
 
 
 if TYPE_CHECKING:

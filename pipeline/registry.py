@@ -210,7 +210,7 @@ STAGES: dict[str, StageSpec] = _in_order([
         params=Ref("pipeline.export.params:ExportParams"),
         outputs=EXPORT_OUTPUTS, active_outputs=export_outputs, output_root=_exports_dir,
         work=Ref("pipeline.export.stage:work"), preflight=Ref("pipeline.export.stage:preflight"),
-        description="Write the cloud and the mesh to exports/ as DXF, STL, IGES, OBJ, 3DS, XYZ and PLY.",
+        description="Write the cloud and the mesh to exports/ as DXF, STL, IGES, OBJ, 3DS, XYZ and PLY (E57, glTF, 3MF on request).",
     ),
     StageSpec(
         name="render", per_view=False, needs=("fuse", "simplify", "mesh"),

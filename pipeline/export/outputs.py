@@ -10,9 +10,11 @@ from typing import TYPE_CHECKING, Literal, get_args
 if TYPE_CHECKING:
     from pipeline.export.params import ExportParams
 
-ExportFormat = Literal["dxf", "stl", "iges", "obj", "3ds", "xyz", "ply"]
+ExportFormat = Literal["dxf", "stl", "iges", "obj", "3ds", "xyz", "ply", "e57", "glb", "3mf"]
 #: Every format, in the order the exports are written.
 ALL_FORMATS: tuple[ExportFormat, ...] = get_args(ExportFormat)
+#: Written unless export.formats says otherwise (the exchange formats e57, glb, 3mf on request).
+DEFAULT_FORMATS: tuple[ExportFormat, ...] = ("dxf", "stl", "iges", "obj", "3ds", "xyz", "ply")
 
 #: Output name → file name template ({session}: the session folder's name).
 OUTPUTS = {
@@ -23,10 +25,12 @@ OUTPUTS = {
     "3ds": "{session}-mesh.3ds",
     "xyz": "{session}-cloud.xyz",
     "ply_cloud": "{session}-cloud.ply", "ply_mesh": "{session}-mesh.ply",
+    "e57": "{session}-cloud.e57", "glb": "{session}-mesh.glb", "3mf": "{session}-mesh.3mf",
 }
 #: Format → the outputs it writes.
 FORMAT_OUTPUTS = {"dxf": ("dxf_cloud", "dxf_mesh"), "stl": ("stl",), "iges": ("iges",), "obj": ("obj",),
-                  "3ds": ("3ds",), "xyz": ("xyz",), "ply": ("ply_cloud", "ply_mesh")}
+                  "3ds": ("3ds",), "xyz": ("xyz",), "ply": ("ply_cloud", "ply_mesh"),
+                  "e57": ("e57",), "glb": ("glb",), "3mf": ("3mf",)}
 assert set(FORMAT_OUTPUTS) == set(ALL_FORMATS) and {o for v in FORMAT_OUTPUTS.values() for o in v} == set(OUTPUTS)
 
 

@@ -19,11 +19,14 @@ from pipeline.errors import StageError
 from pipeline.export.outputs import OUTPUTS, active_outputs
 from pipeline.export.params import ExportParams
 from pipeline.formats.dxf import write_dxf
+from pipeline.formats.e57 import write_e57
+from pipeline.formats.gltf import write_glb
 from pipeline.formats.iges import write_iges
 from pipeline.formats.obj import write_obj
 from pipeline.formats.ply import read_ply, write_ply
 from pipeline.formats.stl import write_stl
 from pipeline.formats.tds import write_3ds
+from pipeline.formats.tmf import write_3mf
 from pipeline.formats.xyz import write_xyz
 from pipeline.session import Session
 from pipeline.stages import StageContext
@@ -75,6 +78,7 @@ def _writers(ctx: StageContext[ExportParams], cloud, mesh) -> dict[str, Callable
         w["xyz"] = lambda path: write_xyz(path, points, normals)
         w["ply_cloud"] = lambda path: write_ply(path, points, normals=normals, grey=grey,
                                                 comments=(f"p3d {p.cloud} cloud, object frame, mm",))
+        w["e57"] = lambda path: write_e57(path, points, normals, grey, name=name)
     if mesh is not None:
         vertices, faces, vnormals = mesh["points"], mesh["faces"], mesh.get("normals")
         w["dxf_mesh"] = lambda path: write_dxf(path, vertices=vertices, faces=faces)
@@ -84,10 +88,12 @@ def _writers(ctx: StageContext[ExportParams], cloud, mesh) -> dict[str, Callable
         w["3ds"] = lambda path: write_3ds(path, vertices, faces)
         w["ply_mesh"] = lambda path: write_ply(path, vertices, normals=vnormals, grey=mesh.get("grey"),
                                                faces=faces, comments=(f"p3d {p.mesh} mesh, object frame, mm",))
+        w["glb"] = lambda path: write_glb(path, vertices, faces, vnormals, name=name)
+        w["3mf"] = lambda path: write_3mf(path, vertices, faces, name=name)
     return w
 
 
-CLOUD_OUTPUTS = {"dxf_cloud", "iges", "xyz", "ply_cloud"}
+CLOUD_OUTPUTS = {"dxf_cloud", "iges", "xyz", "ply_cloud", "e57"}
 
 
 def work(ctx: StageContext[ExportParams]) -> dict[str, Any]:
