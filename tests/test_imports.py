@@ -202,11 +202,11 @@ def test_the_config_and_the_command_line_follow_the_registry():
     import typer.main
 
     from pipeline.cli import app
-    from pipeline.config import PipelineConfig
+    from pipeline.config import TOOL_SECTIONS, PipelineConfig
     from pipeline.registry import STAGES
 
     sections = [name for name in PipelineConfig.model_fields if name != "schema_version"]
-    assert sections == list(STAGES)
+    assert sections == list(STAGES) + list(TOOL_SECTIONS)  # the stages in order, then verify, compare
     defaults = PipelineConfig()
     for name, spec in STAGES.items():
         assert type(getattr(defaults, name)) is spec.params_model
