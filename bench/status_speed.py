@@ -70,9 +70,7 @@ def main(argv: list[str] | None = None) -> int:
     imports = _best_wall([sys.executable, "-c", "import pipeline.cli"], args.repeat)
     wall = _best_wall([sys.executable, "-m", "pipeline.cli", "status", str(session)], args.repeat)
     # In-process: the code digests are resolved once per process, like a real command's.
-    from pipeline import code_digest, digest_index
-
-    from pipeline import actions
+    from pipeline import actions, code_digest, digest_index
     from pipeline.registry import STAGES
 
     code_digest.clear_cache()

@@ -27,7 +27,8 @@ from typing import Any, Callable, Protocol
 import numpy as np
 
 from capture.devices import Rig
-from capture.devices.patterns import BLACK, CALIBRATION_PATTERN_SET, PATTERN_SET, WHITE, kinds as pattern_kinds
+from capture.devices.patterns import BLACK, CALIBRATION_PATTERN_SET, PATTERN_SET, WHITE
+from capture.devices.patterns import kinds as pattern_kinds
 from capture.devices.protocols import DeviceError, TurntableError
 from capture.rig_config import CaptureSettings
 from capture.session_writer import SessionWriter, existing_views

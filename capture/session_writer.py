@@ -20,13 +20,12 @@ import numpy as np
 from pipeline.cache import write_json_atomic
 from pipeline.errors import SessionError
 from pipeline.session import (
-    PATTERN_SETS,
-    check_pattern,
     SESSION_FORMAT,
     Calibration,
     Session,
     SessionManifest,
     ViewManifest,
+    check_pattern,
     view_name,
 )
 

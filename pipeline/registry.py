@@ -97,8 +97,8 @@ class StageSpec:
 
     def code_digest(self) -> str:
         """Digest of this stage's code, this registry's text and the p3d version (static, once per process)."""
-        from pipeline.code_digest import code_digest
         from pipeline.cache import digest_json
+        from pipeline.code_digest import code_digest
 
         return digest_json([code_digest(self.code_modules()), _registry_digest()])
 

@@ -14,7 +14,6 @@ Layout (``docs/session-format.md`` describes it in full)::
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from functools import cached_property

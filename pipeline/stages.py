@@ -30,9 +30,15 @@ from typing import Any, Callable, Generic, TypeVar
 from pydantic import BaseModel
 
 from pipeline import __version__
-from pipeline.cache import (canonical_json, digest_file, digest_json, remove_temporaries, temporary_name,
-                            watch_reads, write_json_atomic)
-from pipeline.code_digest import code_digest
+from pipeline.cache import (
+    canonical_json,
+    digest_file,
+    digest_json,
+    remove_temporaries,
+    temporary_name,
+    watch_reads,
+    write_json_atomic,
+)
 from pipeline.config import PipelineConfig, cache_relevant
 from pipeline.digest_index import DigestIndex
 from pipeline.errors import P3dError, StageError

@@ -10,7 +10,6 @@ from pipeline.decode import DecodeParams, decode_view
 from pipeline.decode.along import smooth_along_lines
 from pipeline.decode.noise import measure_noise
 from pipeline.decode.subpixel import box_derivative_offsets, line_sigma, subpixel_offsets, tile_spans
-
 from tests.test_decode import line_profile, render_view, x_errors
 
 

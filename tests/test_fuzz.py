@@ -440,7 +440,7 @@ class Outcome:
     most_alloc: int = 0
 
 
-@pytest.mark.parametrize("loader", LOADERS, ids=[l.name for l in LOADERS])
+@pytest.mark.parametrize("loader", LOADERS, ids=[ld.name for ld in LOADERS])
 def test_fuzzed_loader(loader: Loader, tmp_path):
     rng = np.random.default_rng([SEED, LOADERS.index(loader)])
     good = loader.seed(tmp_path)

@@ -197,7 +197,7 @@ def test_bad_pattern_parameters_name_session_json_and_the_key(raw_session, tmp_p
 
     root = phase_session(raw_session, tmp_path, pattern)
     with pytest.raises(SessionError) as err:
-        Session(root).manifest
+        _ = Session(root).manifest
     assert err.value.path.name == "session.json" and err.value.key == key and words in err.value.message
     result = CliRunner().invoke(app, ["run", str(root)])
     assert result.exit_code != 0 and "session.json" in result.output and key in result.output
@@ -240,7 +240,6 @@ def test_phase_gray_scan_with_the_virtual_rig_end_to_end(tmp_path):
     pixel of the bust measured, close to the true surface."""
     from capture.run import capture_session
     from capture.sim.accuracy import cloud_accuracy
-    from pipeline import actions
 
     rig = tmp_path / "rig.yaml"
     rig.write_text(yaml.safe_dump({

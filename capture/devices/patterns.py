@@ -11,7 +11,8 @@ from __future__ import annotations
 import numpy as np
 
 from pipeline import patterns as registry
-from pipeline.patterns.gray10_lineshift8 import GRAY_BITS, LINE_PERIOD, N_IMAGES as N_PATTERNS, lit_columns  # noqa: F401
+from pipeline.patterns.gray10_lineshift8 import GRAY_BITS, LINE_PERIOD, lit_columns  # noqa: F401
+from pipeline.patterns.gray10_lineshift8 import N_IMAGES as N_PATTERNS  # noqa: F401  (capture.sim.render imports it from here)
 
 PATTERN_SET = registry.DEFAULT
 CALIBRATION_PATTERN_SET = "gray-colrow-inv"

@@ -21,10 +21,10 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline import patterns as pattern_registry
 from capture.devices.protocols import CameraError, ProjectorError, TurntableError
 from capture.sim.params import SimRigParams
 from capture.sim.rig import default_rig_calibration
+from pipeline import patterns as pattern_registry
 
 
 @lru_cache(maxsize=1)

@@ -111,7 +111,7 @@ def render_board_view(calib: Calibration, params: SimRigParams, board: BoardSpec
             dc = np.stack([xn.reshape(-1), yn.reshape(-1), np.ones(len(lam_pix))], axis=1)
             nd = dc @ n_b
 
-            def along(dd: np.ndarray) -> np.ndarray:  # d(λ d)/d(pixel) on the plane n·X = n·t
+            def along(dd: np.ndarray, lam_pix=lam_pix, dc=dc, nd=nd) -> np.ndarray:  # d(λ d)/d(pixel) on the plane n·X = n·t
                 return lam_pix[:, None] * (dd - dc * ((dd @ n_b) / nd)[:, None])
 
             zero = np.zeros_like(J[0])

@@ -52,7 +52,7 @@ RIG_NAME = "p3d virtual rig (capture.sim), calibration session with a printed ch
 
 
 # --- session -------------------------------------------------------------------------------
-def capture_calibration_session(session_path: Path, params: SimRigParams | None = None, board: BoardSpec = BoardSpec(),
+def capture_calibration_session(session_path: Path, params: SimRigParams | None = None, board: BoardSpec = BoardSpec(),  # noqa: B008  (frozen)
                                 free_views: int = 14, table_angles_deg: tuple[float, ...] = (-40, -20, 0, 20, 40),
                                 progress: Callable[[int, int], None] | None = None,
                                 views: list[BoardView] | None = None, max_tilt_deg: float = 40.0,

@@ -12,9 +12,9 @@ from capture.session_writer import SessionWriter, has_views
 from capture.sim import truth
 from capture.sim.objects import make_object
 from capture.sim.params import SimRigParams
-from pipeline import patterns as pattern_registry
 from capture.sim.render import build_scene, render_view
 from capture.sim.rig import DISC_RADIUS_MM, DISC_THICKNESS_MM, rig_calibration, turntable_disc_mesh
+from pipeline import patterns as pattern_registry
 from pipeline.errors import SessionError
 
 RIG_NAME = "p3d virtual rig (capture.sim): 2010-style camera, 800x600 DLP projector, 25 cm turntable"

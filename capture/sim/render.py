@@ -35,9 +35,9 @@ from embreex.mesh_construction import TriangleMesh
 from scipy.special import ndtr
 
 from capture.devices.patterns import N_PATTERNS, lit_columns
-from pipeline import patterns as pattern_registry
 from capture.sim.params import SimRigParams
 from capture.sim.rig import projector_aim_distance, rig_geometry
+from pipeline import patterns as pattern_registry
 from pipeline.geometry import object_from_camera, project, undistort_normalized
 from pipeline.session import Calibration
 

@@ -17,7 +17,6 @@ import numpy as np
 from pipeline.cloud.kernels import CylinderShape, solve_and_crop
 from pipeline.cloud.normals import GRID_NORMAL, NO_NORMAL, PCA_NORMAL, estimate_normals
 from pipeline.cloud.params import CloudParams
-from pipeline.cloud.kernels import CylinderShape, solve_and_crop
 from pipeline.cloud.pixels import triangulate_pixels
 from pipeline.cloud.triangulate import fast_rig, kernel_columns, triangulate_exact
 from pipeline.cloud.volume import Cylinder

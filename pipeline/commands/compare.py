@@ -21,8 +21,8 @@ def compare_command(
 ) -> None:
     """Align the scan to REFERENCE (robust ICP) and measure every point's signed deviation; writes
     SESSION/work/compare/compare.json, a colour map, a histogram and the deviations."""
-    from pipeline.metrology.actions import run_compare
     from pipeline.commands.terminal import StageProgress
+    from pipeline.metrology.actions import run_compare
 
     try:
         with StageProgress() as progress:

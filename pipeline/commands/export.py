@@ -6,8 +6,16 @@ from typing import Annotated, Optional
 
 import typer
 
-from pipeline.commands.common import (CalibrationOpt, ForceOpt, NoWaitOpt, ProfileOpt, SessionArg, SetOpt, fail,
-                                     say_waiting)
+from pipeline.commands.common import (
+    CalibrationOpt,
+    ForceOpt,
+    NoWaitOpt,
+    ProfileOpt,
+    SessionArg,
+    SetOpt,
+    fail,
+    say_waiting,
+)
 from pipeline.errors import ConfigError, P3dError
 
 

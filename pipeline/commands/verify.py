@@ -12,8 +12,8 @@ def verify_command(session: SessionArg, profile: ProfileOpt = None, sets: SetOpt
                    force: ForceOpt = False, calibration: CalibrationOpt = None) -> None:
     """Fit the artefact named in session.json (sphere, ball_bar, plane) in every view and report PF, PS, SD
     or F against their maximum permissible errors; writes SESSION/work/verify/verify.json and residual maps."""
-    from pipeline.metrology.actions import quantity_rows, run_verify
     from pipeline.commands.terminal import StageProgress
+    from pipeline.metrology.actions import quantity_rows, run_verify
 
     try:
         with StageProgress() as progress:

@@ -29,7 +29,14 @@ from pipeline.decode.images import iter_view_images
 from pipeline.decode.noise import contrast_threshold, measure_noise
 from pipeline.decode.observations import Observations
 from pipeline.decode.params import DecodeParams
-from pipeline.decode.peaks import COLUMN_TESTS, band_peaks, column_pitch_px, dominance_for_pitch, observation_arrays, peak_columns
+from pipeline.decode.peaks import (
+    COLUMN_TESTS,
+    band_peaks,
+    column_pitch_px,
+    dominance_for_pitch,
+    observation_arrays,
+    peak_columns,
+)
 from pipeline.decode.subpixel import adaptive_offsets, required_radius, subpixel_offsets, window_radius
 from pipeline.decode.workspace import (  # noqa: F401  (release_workspaces, STRIP_ROWS: public here too)
     STRIP_ROWS,

@@ -6,7 +6,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from pipeline.export.outputs import ALL_FORMATS, DEFAULT_FORMATS, ExportFormat
+from pipeline.export.outputs import ALL_FORMATS, DEFAULT_FORMATS, ExportFormat  # noqa: F401  (ALL_FORMATS: public here too)
 
 
 class ExportParams(BaseModel):

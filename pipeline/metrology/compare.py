@@ -98,7 +98,7 @@ def icp(points: np.ndarray, reference: MeshDistance, T0: np.ndarray, max_distanc
     dmax = max_distance_mm
     scale = float(np.linalg.norm(np.ptp(points, axis=0))) or 1.0
     rms, used, it = float("nan"), 0, 0
-    for it in range(1, iterations + 1):
+    for it in range(1, iterations + 1):  # noqa: B007  (it: the count reported after the loop)
         X = transform(T, points)
         _, n, s = reference.closest(X)
         ok = np.abs(s) < dmax
