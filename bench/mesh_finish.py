@@ -16,6 +16,7 @@ import shutil
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -61,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     t_mesh = time.perf_counter() - t
     truth = load_truth(work).mesh()
     distance = SurfaceDistance(truth.vertices, truth.faces)
-    variants = [("defaults (none)", {}), ("remove_pieces_mm=5", {"remove_pieces_mm": 5.0}),
+    variants: list[tuple[str, dict[str, Any]]] = [("defaults (none)", {}), ("remove_pieces_mm=5", {"remove_pieces_mm": 5.0}),
                 ("fill_holes_mm=3", {"fill_holes_mm": 3.0}), ("taubin_steps=10", {"taubin_steps": 10}),
                 ("target_faces=50000", {"target_faces": 50_000}),
                 ("all four", {"remove_pieces_mm": 5.0, "fill_holes_mm": 3.0, "taubin_steps": 10,

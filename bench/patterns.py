@@ -108,6 +108,7 @@ def measure(config: Config, width: int, repeat: int) -> dict:
         wholes.append(time.perf_counter() - t)
     truth = load_truth(path)
     tt = truth.calibration.turntable
+    assert tt is not None and cloud is not None and truth.views[0] is not None  # the virtual rig has all three
     T = object_from_camera(tt.origin_array, tt.axis_array, truth.true_angles_deg[0])
     points = transform(T, cloud.points)
     mesh = truth.mesh()

@@ -26,7 +26,7 @@ import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 ROOT = Path(__file__).resolve().parent.parent
 CHECKED_IN = ROOT / "bench" / "results"
@@ -62,7 +62,7 @@ def load(bench: str, folder: Path = CHECKED_IN) -> dict[str, Any] | None:
 class Results:
     """Collects one bench run's figures and tables; :meth:`finish` writes them and checks the targets."""
 
-    def __init__(self, bench: str, command: str, targets: list[Target] = (), fresh: Path | None = None,
+    def __init__(self, bench: str, command: str, targets: Sequence[Target] = (), fresh: Path | None = None,
                  checked_in: Path = CHECKED_IN):
         self.bench, self.command, self.targets = bench, command, list(targets)
         self.fresh = fresh or Path(os.environ.get("P3D_BENCH_RESULTS", FRESH))

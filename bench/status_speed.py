@@ -46,7 +46,7 @@ def _best_in_process(session: Path, repeat: int, **kw) -> tuple[float, int]:
         hashed.append(self.hashed - before)
         return out
 
-    digest_index.DigestIndex.digest = counting
+    digest_index.DigestIndex.digest = counting  # type: ignore[method-assign]  # the bench counts the hashing
     try:
         best = float("inf")
         for _ in range(repeat):
@@ -55,7 +55,7 @@ def _best_in_process(session: Path, repeat: int, **kw) -> tuple[float, int]:
             actions.status(session, **kw)
             best = min(best, time.perf_counter() - started)
     finally:
-        digest_index.DigestIndex.digest = real
+        digest_index.DigestIndex.digest = real  # type: ignore[method-assign]  # restore
     return best, sum(hashed)
 
 
@@ -91,11 +91,11 @@ def main(argv: list[str] | None = None) -> int:
         real_load(self, root, work_dir, verify=True)  # trust no entry: hash every captured file
         self.save = lambda: True  # and keep the index as it was
 
-    digest_index.DigestIndex.__init__ = ignoring_index
+    digest_index.DigestIndex.__init__ = ignoring_index  # type: ignore[method-assign]  # the bench ignores the index
     try:
         no_index, no_index_n = _best_in_process(session, max(1, args.repeat // 2))
     finally:
-        digest_index.DigestIndex.__init__ = real_load
+        digest_index.DigestIndex.__init__ = real_load  # type: ignore[method-assign]  # restore
     verify, _n = _best_in_process(session, 1, verify=True)
 
     rows = [

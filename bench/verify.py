@@ -19,6 +19,7 @@ import shutil
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -61,6 +62,7 @@ def truth_check(path: Path, view: dict) -> str:
     if "centres_mm" not in art:
         return ""
     cal = load_truth(path).calibration
+    assert cal.turntable is not None  # the virtual rig always has a turntable
     T = object_from_camera(cal.turntable.origin_array, cal.turntable.axis_array, 0.0)
     fitted = [view["sphere"]] if "sphere" in view else view["spheres"]
     errs = []
@@ -74,7 +76,8 @@ def report(sessions, args, profile: str) -> bool:
     """Verify every session with ``profile`` and print its two tables; True if a target is missed."""
     from pipeline.metrology.actions import run_verify
 
-    rows, worst = [], {}
+    rows: list[Any] = []
+    worst: dict[str, Any] = {}
     for name, path in sessions:
         t = time.perf_counter()
         _, result = run_verify(path, profile=None if profile == "default" else profile)

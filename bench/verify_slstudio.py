@@ -53,10 +53,17 @@ def phase(frames: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     return np.mod(np.arctan2(im, re), 2 * np.pi), np.hypot(re, im)
 
 
+def _grey(path: Path) -> np.ndarray:
+    """The image at ``path`` as (H, W) float64 grey levels."""
+    image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if image is None:
+        raise FileNotFoundError(f"{path}: cannot read the image")
+    return image.astype(np.float64)
+
+
 def decode_columns(folder: Path) -> tuple[np.ndarray, np.ndarray]:
     """Projector column ``up`` (H, W) float64 and shading of a calseq folder."""
-    frames = [cv2.imread(str(folder / f"frameSeq_{k:02d}.png"), cv2.IMREAD_GRAYSCALE).astype(np.float64)
-              for k in range(6)]
+    frames = [_grey(folder / f"frameSeq_{k:02d}.png") for k in range(6)]
     phi, shading = phase(frames[0:3])
     cue, _ = phase(frames[3:6])
     periods = np.clip(np.rint((N_PHASES * cue - phi) / (2 * np.pi)), 0, 255)

@@ -75,14 +75,15 @@ def pattern_from_text(items: list[str]) -> dict:
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
             raise ConfigError(f"--pattern takes KEY=VALUE, not {item!r}")
-        value = value.strip()
+        text = value.strip()
+        parsed: str | int | float = text
         for kind in (int, float):
             try:
-                value = kind(value)
+                parsed = kind(text)
                 break
             except ValueError:
                 pass
-        out[key.strip()] = value
+        out[key.strip()] = parsed
     return out
 
 

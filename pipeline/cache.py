@@ -178,7 +178,7 @@ def _read_npy_member(member, size: int, name: str, path: Path, error: type[P3dEr
         raise error(f"member {name!r} declares {shape} {dtype} ({count * dtype.itemsize} bytes) but holds "
                     f"{size - header_end} bytes", path)
     array = np.empty(count, dtype=dtype)
-    if count and member.readinto(memoryview(array.view(np.uint8))) != count * dtype.itemsize:
+    if count and member.readinto(array.view(np.uint8).data) != count * dtype.itemsize:
         raise error(f"member {name!r} is truncated", path)
     if member.read(1):  # also makes zipfile check the member's CRC, at its end
         raise error(f"member {name!r} is longer than its header says", path)

@@ -107,7 +107,7 @@ def _imported_names(source: bytes, module: str, is_package: bool) -> set[str]:
                 names.update(f"{base}.{alias.name}" for alias in node.names if alias.name != "*")
     if module not in STRINGS_NOT_FOLLOWED:
         names.update(m.group(1).decode() for m in _MODULE_STRING.finditer(source))
-    with_parents = set()
+    with_parents: set[str] = set()
     for name in names:
         parts = name.split(".")
         with_parents.update(".".join(parts[:i]) for i in range(1, len(parts) + 1))

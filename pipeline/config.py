@@ -12,7 +12,7 @@ import math
 import os
 import re
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Any, Iterable, Literal
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model
@@ -137,7 +137,7 @@ def _non_finite(data: Any, key: str = "") -> tuple[str, float] | None:
     if isinstance(data, float) and not math.isfinite(data):
         return key, data
     if isinstance(data, dict):
-        items = data.items()
+        items: Iterable[tuple[str, Any]] = data.items()
     elif isinstance(data, list):
         items = ((f"[{i}]", v) for i, v in enumerate(data))
     else:
@@ -261,8 +261,8 @@ def resolve_config(profile: str | None = None, session_config: Path | None = Non
     for s in sets:
         layers.append((f"--set {one_line(s, 80)}", parse_set(s), None))
     merged: dict[str, Any] = {}
-    for origin, data, path in layers:
-        _validate(data, origin, path)
+    for origin, data, layer_path in layers:
+        _validate(data, origin, layer_path)
         merged = deep_merge(merged, data)
     return _validate(merged, "the merged config")
 

@@ -89,7 +89,7 @@ WRITE_PROBLEMS: dict[int, str] = {
 def write_failed(exc: OSError, path: Path | str | None = None) -> DiskError | None:
     """The :class:`DiskError` for an ``OSError`` raised while writing ``path``; None when
     ``exc`` is not one of :data:`WRITE_PROBLEMS` (then it is a bug, not the machine)."""
-    problem = WRITE_PROBLEMS.get(exc.errno)
+    problem = WRITE_PROBLEMS.get(exc.errno) if exc.errno is not None else None
     if problem is None:
         return None
     target = path or exc.filename

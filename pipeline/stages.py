@@ -275,6 +275,7 @@ def _run_unit_once(spec: StageSpec, session: Session, config: PipelineConfig, vi
     if session.work_dir.is_dir() and os.access(session.work_dir, os.W_OK):
         _remove_leftovers(spec, session, view)
     if fresh:
+        assert old is not None  # fresh needs an old stamp
         return UnitResult(spec.name, view, "fresh", metrics=old.get("metrics", {}))
 
     ctx = StageContext(session=session, spec=spec, params=params, view=view, views=views)

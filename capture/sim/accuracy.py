@@ -64,6 +64,7 @@ def cloud_accuracy(session_path: Path, coverage_radius_mm: float = 0.5, max_inci
     mesh = truth.mesh()
     surface = SurfaceDistance(mesh.vertices, mesh.faces)
     tt = truth.calibration.turntable
+    assert tt is not None  # the virtual rig always has a turntable
     rows = []
     for view in session.view_indices():
         cloud = read_ply(session.stage_dir("cloud") / f"view-{view:03d}.ply")
@@ -72,6 +73,7 @@ def cloud_accuracy(session_path: Path, coverage_radius_mm: float = 0.5, max_inci
         dist, signed = surface(pts)
         row = {"view": view, **distance_summary(dist), "bias_um": float(np.median(signed) * 1e3)}
         samples = truth.views[view]
+        assert samples is not None  # truth is written for every rendered view
         true_pts = samples.points.astype(np.float64)
         row["completeness"] = completeness(true_pts, pts, coverage_radius_mm)
         cal = truth.calibration

@@ -17,7 +17,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import trimesh
@@ -132,6 +132,11 @@ def plate_mesh(centre, normal, long_axis, length_mm: float, width_mm: float, thi
     return front, box
 
 
+def _joined(meshes: list[trimesh.Trimesh]) -> trimesh.Trimesh:
+    """One mesh of ``meshes`` (trimesh types its concatenation as any Geometry; of meshes it is a mesh)."""
+    return cast(trimesh.Trimesh, trimesh.util.concatenate(meshes))
+
+
 def _post(top, radius_clear_mm: float = 0.0) -> trimesh.Trimesh:
     """A vertical post from the table top up to ``top`` (3,) mm."""
     top = np.asarray(top, float)
@@ -155,17 +160,17 @@ def artefact_meshes(pose: ArtefactPose) -> tuple[trimesh.Trimesh, trimesh.Trimes
         da, db = (float(x) for x in pose.sizes["diameters_mm"])
         half = float(pose.sizes["centre_distance_mm"]) / 2.0
         a, b = c - half * d, c + half * d
-        obj = trimesh.util.concatenate([sphere_mesh(a, da), sphere_mesh(b, db)])
+        obj = _joined([sphere_mesh(a, da), sphere_mesh(b, db)])
         rod = cylinder_between(a, b, ROD_DIAMETER_MM)
         post = _post(c - [0, 0, ROD_DIAMETER_MM / 4])
-        return obj, trimesh.util.concatenate([rod, post]), {"centres_mm": [a.tolist(), b.tolist()],
+        return obj, _joined([rod, post]), {"centres_mm": [a.tolist(), b.tolist()],
                                                              "diameters_mm": [da, db],
                                                              "centre_distance_mm": 2 * half}
     if pose.kind == "plane":
         front, box = plate_mesh(c, d, pose.long_axis, float(pose.sizes["length_mm"]),
                                 float(pose.sizes["width_mm"]), float(pose.sizes.get("thickness_mm", 6.0)))
         back_centre = c - d * float(pose.sizes.get("thickness_mm", 6.0))
-        clutter = trimesh.util.concatenate([box, _post(back_centre - [0, 0, 1.0])])
+        clutter = _joined([box, _post(back_centre - [0, 0, 1.0])])
         return front, clutter, {"plane": {"point_mm": c.tolist(), "normal": d.tolist()}}
     raise SessionError(f"unknown artefact type {pose.kind!r}; known: sphere, ball_bar, plane")
 
@@ -189,7 +194,7 @@ def capture_artefact_session(session_path: Path, pose: ArtefactPose, params: Sim
     writer = SessionWriter(session_path, calib, RIG_NAME, pattern_set=PATTERN_SET, kind="scan",
                            rig_extra={"simulated": True, "supersample": params.supersample},
                            manifest_extra={"artefact": pose.manifest()}).create()
-    disc = trimesh.util.concatenate([turntable_disc_mesh(DISC_RADIUS_MM, DISC_THICKNESS_MM), clutter])
+    disc = _joined([turntable_disc_mesh(DISC_RADIUS_MM, DISC_THICKNESS_MM), clutter])
     scene = build_scene(obj, disc, params.disc_albedo, _constant_albedo(ARTEFACT_ALBEDO))
     truth.write_truth_manifest(session_path, np.zeros(1), np.zeros(1), params, calib)
     truth.write_object(session_path, obj)

@@ -6,13 +6,14 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+from numpy.typing import ArrayLike
 
 from capture.sim.board import BoardSpec, BoardView, card_corners
 from pipeline.geometry import object_from_camera, project, undistort_normalized
 from pipeline.session import Calibration
 
 
-def _rotation(axis: np.ndarray, angle_rad: float) -> np.ndarray:
+def _rotation(axis: ArrayLike, angle_rad: float) -> np.ndarray:
     return cv2.Rodrigues(np.asarray(axis, float) / np.linalg.norm(axis) * angle_rad)[0]
 
 
@@ -105,6 +106,7 @@ def table_poses(calib: Calibration, board: BoardSpec, nominal_deg: list[float], 
                 jitter_deg: float = 0.6, reported_step_deg: float = 1.0) -> list[BoardView]:
     """Board-on-turntable views at ``nominal_deg`` plus a jitter; reported angles rounded."""
     tt = calib.turntable
+    assert tt is not None  # board-on-table views need the rig's turntable
     B = table_board_pose(board)
     views = []
     for a in nominal_deg:

@@ -126,6 +126,7 @@ def render_board_view(calib: Calibration, params: SimRigParams, board: BoardSpec
         normal = np.broadcast_to(-n_b, (n, 3))  # printed side faces the camera
         hit = on_card.copy()
         if table:
+            assert tt is not None  # a board on the table needs the rig's turntable
             lam_t = _plane_hit(d, tt.axis_array, tt.origin_array)
             Xt = d * np.where(np.isfinite(lam_t), lam_t, 0.0)[:, None]
             r = Xt - tt.origin_array
@@ -168,19 +169,19 @@ def render_board_view(calib: Calibration, params: SimRigParams, board: BoardSpec
     vig = (1.0 / (1.0 + xn_all ** 2 + yn_all ** 2)) ** 2 if params.camera_vignetting else np.ones((H, W))
     vig = vig.astype(np.float32)
     images = np.empty((N_IMAGES, H, W), np.uint8)
-    for k in range(N_IMAGES):
-        img = (signal[k] + ambient) * vig
+    for i in range(N_IMAGES):
+        img = (signal[i] + ambient) * vig
         if params.camera_psf_sigma_px > 0:
             img = cv2.GaussianBlur(img, (0, 0), params.camera_psf_sigma_px, borderType=cv2.BORDER_REFLECT)
-        images[k] = _sensor(img, params, rng)
+        images[i] = _sensor(img, params, rng)
     return images
 
 
 def sigma_max(calib: Calibration, params: SimRigParams, board: BoardSpec, views: list[BoardView]) -> float:
     focus = _focus_mm(calib, params)
-    z = []
+    zs = []
     for v in views:
         pts = card_corners(board) @ v.R.T + v.t
-        z.append((pts @ calib.projector_from_camera.R_array.T + calib.projector_from_camera.t_array)[:, 2])
-    z = np.concatenate(z)
+        zs.append((pts @ calib.projector_from_camera.R_array.T + calib.projector_from_camera.t_array)[:, 2])
+    z = np.concatenate(zs)
     return float(_defocus_sigma(np.array([z.min() * 0.9, z.max() * 1.1]), focus, params).max()) + 0.1

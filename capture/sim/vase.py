@@ -19,6 +19,8 @@ self-intersection.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import trimesh
 from scipy.special import ndtr
@@ -33,7 +35,7 @@ _LID_START_Z = 160.0  # the dome of the lid starts here and closes at VASE_HEIGH
 KNOBS = ((62.0, 0.35, 6.0, 5.0), (118.0, 2.4, 5.0, 4.0), (40.0, -1.9, 7.0, 6.0))
 #: The box: azimuth of its face's centre (rad), half width (mm, along the face), z range
 #: (mm), how far its face stands proud of the belly's widest radius (mm), edge rounding (mm).
-BOX = {"phi": -0.6, "half_width_mm": 17.0, "z_mm": (55.0, 85.0), "proud_mm": 10.0, "edge_mm": 1.0}
+BOX: dict[str, Any] = {"phi": -0.6, "half_width_mm": 17.0, "z_mm": (55.0, 85.0), "proud_mm": 10.0, "edge_mm": 1.0}
 
 
 def profile_radius(z: np.ndarray) -> np.ndarray:

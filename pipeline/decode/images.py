@@ -16,7 +16,7 @@ import threading
 import zlib
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
 from pathlib import Path
-from typing import Iterator, Sequence
+from typing import Any, Iterator, Literal, Sequence
 
 import cv2
 import numpy as np
@@ -126,7 +126,7 @@ def png_damage(data: np.ndarray | bytes, check_crc: bool = True) -> str | None:
     Only the 8-byte chunk headers are visited unless ``check_crc`` (then every chunk is
     checksummed: about a millisecond a megabyte).
     """
-    buf = memoryview(np.asarray(data, dtype=np.uint8).reshape(-1)) if not isinstance(data, bytes) else memoryview(data)
+    buf = np.asarray(data, dtype=np.uint8).reshape(-1).data if not isinstance(data, bytes) else memoryview(data)
     n, pos = len(buf), len(_PNG_SIGNATURE)
     while True:
         if pos + 12 > n:
@@ -150,7 +150,7 @@ def png_damage(data: np.ndarray | bytes, check_crc: bool = True) -> str | None:
 def _tiff_size(data: np.ndarray, path: Path) -> tuple[int, int]:
     """(width, height) from a classic TIFF's first image directory; SessionError if it has none."""
     buf = data.tobytes() if data.size <= 1 << 16 else data[:1 << 16].tobytes()
-    order = "little" if buf[:2] == b"II" else "big"
+    order: Literal["little", "big"] = "little" if buf[:2] == b"II" else "big"
     bad = SessionError("cannot decode image: the TIFF header is truncated or damaged", path)
     if len(buf) < 8:
         raise bad
@@ -171,7 +171,7 @@ def _tiff_size(data: np.ndarray, path: Path) -> tuple[int, int]:
 
 
 _QUIET_LOCK = threading.Lock()
-_QUIET = {"depth": 0, "saved": -1, "file": None}
+_QUIET: dict[str, Any] = {"depth": 0, "saved": -1, "file": None}
 #: Lines the image libraries print on their own; anything else captured is passed on.
 _NATIVE_NOISE = (b"libpng ", b"libpng:", b"TIFF", b"OpenCV TIFF", b"[ WARN:", b"[ERROR:")
 

@@ -12,6 +12,8 @@ from __future__ import annotations
 import zipfile
 from pathlib import Path
 
+import numpy as np
+
 from pipeline.cache import atomic_path
 from pipeline.formats import text
 from pipeline.formats._common import DECIMALS, check_points, check_triangles
@@ -49,7 +51,7 @@ def write_3mf(path: Path | str, vertices, faces, name: str = "p3d") -> Path:
                      f'<object id="1" type="model" name="{safe}">\n<mesh>\n<vertices>\n').encode())
             for a, b in text.chunks(len(vertices), CHUNK):
                 block = text.fixed(vertices[a:b], DECIMALS)
-                parts = [b'<vertex x="', block[:, 0], b'" y="', block[:, 1], b'" z="', block[:, 2], b'"/>\n']
+                parts: list[bytes | np.ndarray] = [b'<vertex x="', block[:, 0], b'" y="', block[:, 1], b'" z="', block[:, 2], b'"/>\n']
                 f.write(text.squeeze(text.join(b - a, parts)))
             f.write(b"</vertices>\n<triangles>\n")
             for a, b in text.chunks(len(faces), CHUNK):

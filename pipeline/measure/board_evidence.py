@@ -33,6 +33,14 @@ def _pnp(obj: np.ndarray, img: np.ndarray, K: np.ndarray, dist: np.ndarray):
     return cv2.Rodrigues(rvec)[0], tvec.ravel(), proj.reshape(-1, 2) - img
 
 
+def _grey(path: Path) -> np.ndarray:
+    """The image at ``path`` as (H, W) uint8 grey levels."""
+    image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if image is None:
+        raise FileNotFoundError(f"{path}: cannot read the image")
+    return image
+
+
 def _rms(r: np.ndarray) -> float:
     """RMS length of (n, 2) residual vectors."""
     return float(np.sqrt(np.mean(np.sum(r ** 2, axis=1))))
@@ -41,7 +49,7 @@ def _rms(r: np.ndarray) -> float:
 def _released(obj: list[np.ndarray], img: list[np.ndarray], size: tuple[int, int], fixed: int):
     """calibrateCameraRO: RMS px, board heights about their best plane (n,), rvecs, tvecs."""
     criteria = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 30, 1e-9)  # OpenCV's default eps is DBL_EPSILON
-    out = cv2.calibrateCameraRO(obj, img, size, fixed, None, None, criteria=criteria)
+    out = cv2.calibrateCameraRO(obj, img, size, fixed, None, None, criteria=criteria)  # type: ignore[call-overload]  # None: estimate K and dist (the stubs want arrays)
     rms, rvecs, tvecs, board = float(out[0]), out[3], out[4], out[5].reshape(-1, 3).astype(np.float64)
     A = np.c_[np.ones(len(board)), board[:, :2]]
     return rms, board[:, 2] - A @ np.linalg.lstsq(A, board[:, 2], rcond=None)[0], rvecs, tvecs
@@ -61,12 +69,12 @@ def _released_board(white_paths: list[Path], inner: tuple[int, int], square: flo
     """
     from pipeline.calibrate.camera import board_points, find_corners
 
-    corners = [find_corners(cv2.imread(str(p), cv2.IMREAD_GRAYSCALE), inner, "classic") for p in white_paths]
-    corners = [c for c in corners if c is not None]
+    found = [find_corners(_grey(p), inner, "classic") for p in white_paths]
+    corners = [c for c in found if c is not None]
     flat = board_points(inner, square)
     obj = [flat.astype(np.float32)] * len(corners)
     img = [c.astype(np.float32).reshape(-1, 1, 2) for c in corners]
-    size = cv2.imread(str(white_paths[0]), cv2.IMREAD_GRAYSCALE).shape[::-1]
+    size = _grey(white_paths[0]).shape[::-1]
     rms, heights, rvecs, tvecs = _released(obj, img, size, inner[0] - 1)
     bowed = flat.copy()
     bowed[:, 2] = test_heights
@@ -119,7 +127,8 @@ def evidence(session_root: Path, data: Path | None = None, view: int = 0) -> dic
     session = Session(session_root)
     calib, board = session.calibration, session.manifest.board
     paths = session.image_paths(view)
-    black = cv2.imread(str(paths[1]), cv2.IMREAD_GRAYSCALE).astype(np.float32)
+    assert board is not None, f"{session_root}: not a board session"
+    black = _grey(paths[1]).astype(np.float32)
     d = decode_colrow_files(paths, (session.manifest.projector.width, session.manifest.projector.height))
     region = board_region(d.white, board.inner_corners)
     scale = float(session.manifest.rig.get("projector_scale", 1.0))
@@ -139,6 +148,8 @@ def evidence(session_root: Path, data: Path | None = None, view: int = 0) -> dic
     R, T = calib.projector_from_camera.R_array, calib.projector_from_camera.t_array
     obj = board_points(board.inner_corners, board.square_mm)
     cam = find_corners(d.white, board.inner_corners, "classic")
+    if cam is None:
+        raise RuntimeError("the board's corners are not found in the white image")
     lit = d.mask & (d.white - black > BOARD_CONTRAST)
     half = int(np.ceil(calib.camera.width / 180))  # the tool's patch_size_half
     prj = map_corners(cam, d.u, d.v, lit, half).uv

@@ -16,6 +16,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -192,7 +193,7 @@ def smooth_rms(pixels: np.ndarray, residual: np.ndarray, shape: tuple[int, int],
     return float(np.sqrt(np.mean(smooth[pixels[:, 1], pixels[:, 0]] ** 2)))
 
 
-METHODS = {"integer": dict(subpixel=False), "edges": dict(subpixel=True, method="edges"),
+METHODS: dict[str, dict[str, Any]] = {"integer": dict(subpixel=False), "edges": dict(subpixel=True, method="edges"),
            "edges 2+2": dict(subpixel=True, method="edges", edges_per_side=2),
            "plane 7x7": dict(subpixel=True, method="plane", plane_radius=3)}
 
@@ -202,7 +203,9 @@ def measure(session_root: Path, methods: dict[str, dict] = METHODS, view: int = 
     session = Session(session_root)
     calib, board = session.calibration, session.manifest.board
     paths = session.image_paths(view)
-    black = cv2.imread(str(paths[1]), cv2.IMREAD_GRAYSCALE).astype(np.float32)
+    image = cv2.imread(str(paths[1]), cv2.IMREAD_GRAYSCALE)
+    assert image is not None and board is not None, f"{paths[1]}: a readable view of a board session"
+    black = image.astype(np.float32)
     out, region = {}, None
     for name, kw in methods.items():
         t0 = time.perf_counter()

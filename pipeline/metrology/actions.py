@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 from pipeline.cache import write_bytes_atomic, write_json_atomic
 from pipeline.errors import StageError
@@ -32,7 +32,7 @@ def verify_dir(session: Session) -> Path:
     return session.work_dir / "verify"
 
 
-def run_verify(path: Path | str, profile: str | None = None, sets: list[str] = (), force: bool = False,
+def run_verify(path: Path | str, profile: str | None = None, sets: Sequence[str] = (), force: bool = False,
                calibration: Path | str | None = None, progress=None) -> tuple[Path, dict[str, Any]]:
     """Verify the session at ``path``; returns (verify.json's path, its content).
 
@@ -86,8 +86,8 @@ def run_verify(path: Path | str, profile: str | None = None, sets: list[str] = (
         "seconds": round(time.perf_counter() - started, 3),
     }
     folder = verify_dir(session)
-    for name, data in pictures.items():
-        write_bytes_atomic(folder / name, data, durable=False)
+    for name, png in pictures.items():
+        write_bytes_atomic(folder / name, png, durable=False)
     out = folder / "verify.json"
     write_json_atomic(out, result)
     return out, result
@@ -119,7 +119,7 @@ def compare_dir(session: Session) -> Path:
 
 
 def run_compare(path: Path | str, reference_path: Path | str, units: str = "mm", profile: str | None = None,
-                sets: list[str] = (), force: bool = False, calibration: Path | str | None = None,
+                sets: Sequence[str] = (), force: bool = False, calibration: Path | str | None = None,
                 progress=None) -> tuple[Path, dict[str, Any]]:
     """Compare the session's scan with a reference model; returns (compare.json's path, content).
 
@@ -184,8 +184,8 @@ def run_compare(path: Path | str, reference_path: Path | str, units: str = "mm",
     folder = compare_dir(session)
     write_npz_atomic(folder / "deviations.npz", points=result.aligned.astype(np.float32),
                      deviation_mm=result.deviation_mm.astype(np.float32))
-    for name, data in encoded.items():
-        write_bytes_atomic(folder / name, data, durable=False)
+    for name, png in encoded.items():
+        write_bytes_atomic(folder / name, png, durable=False)
     final = folder / "compare.json"
     write_json_atomic(final, out)
     return final, out

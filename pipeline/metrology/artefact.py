@@ -65,5 +65,5 @@ def parse_artefact(data: Any, path) -> SphereArtefact | BallBarArtefact | PlaneA
         return _ADAPTER.validate_python(data)
     except ValidationError as exc:
         key, msg = validation_problem(exc)
-        key = ".".join(part for part in key.split(".") if part not in ARTEFACT_TYPES)
-        raise SessionError(msg, path, f"artefact.{key}") from exc
+        key = ".".join(part for part in (key or "").split(".") if part not in ARTEFACT_TYPES)
+        raise SessionError(msg, path, f"artefact.{key}" if key else "artefact") from exc

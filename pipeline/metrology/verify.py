@@ -46,16 +46,28 @@ def evaluate(points: np.ndarray, segment: Segment, exclude_fraction: float) -> E
     """Fit the segment's points, leave out the ``exclude_fraction`` largest |residuals|, refit."""
     idx = segment.indices
     p = points[idx]
-    is_sphere = isinstance(segment.shape, Sphere)
-    shape = fit_sphere(p, segment.shape) if is_sphere else fit_plane(p)
+    prior = segment.shape
+    shape = fit_sphere(p, prior) if isinstance(prior, Sphere) else fit_plane(p)
     r = shape.residuals(p)
     n_out = int(np.floor(exclude_fraction * len(idx)))
     order = np.argsort(np.abs(r))
     keep, out = np.sort(order[: len(idx) - n_out]), order[len(idx) - n_out:]
     if n_out:
-        shape = fit_sphere(p[keep], shape) if is_sphere else fit_plane(p[keep])
+        shape = fit_sphere(p[keep], shape) if isinstance(shape, Sphere) else fit_plane(p[keep])
     return Evaluated(shape=shape, indices=idx[keep], residuals=shape.residuals(p[keep]), excluded=idx[out],
                      segment=segment)
+
+
+def _as_sphere(shape: Sphere | Plane) -> Sphere:
+    """``shape`` of a feature found as a sphere (its type says only sphere or plane)."""
+    assert isinstance(shape, Sphere)
+    return shape
+
+
+def _as_plane(shape: Sphere | Plane) -> Plane:
+    """``shape`` of a feature found as a plane."""
+    assert isinstance(shape, Plane)
+    return shape
 
 
 def _verdict(value_um: float, mpe_um: float) -> dict[str, Any]:
@@ -64,7 +76,7 @@ def _verdict(value_um: float, mpe_um: float) -> dict[str, Any]:
 
 def _feature_record(e: Evaluated) -> dict[str, Any]:
     r = e.residuals * 1e3
-    rec = {
+    rec: dict[str, Any] = {
         "points": len(e.indices), "excluded": len(e.excluded),
         "background_near": int(e.segment.candidates - len(e.segment.indices)),
         "rms_um": round(float(np.sqrt(np.mean(r ** 2))), 3),
@@ -107,7 +119,7 @@ def verify_view(points: np.ndarray, artefact, params: VerifyParams, where: str =
         feats.append(e)
         out["sphere"] = _feature_record(e)
         out["PF"] = _verdict(out["sphere"]["range_um"], params.mpe_form_um)
-        out["PS"] = _verdict((2 * e.shape.radius - artefact.diameter_mm) * 1e3, params.mpe_size_um)
+        out["PS"] = _verdict((2 * _as_sphere(e.shape).radius - artefact.diameter_mm) * 1e3, params.mpe_size_um)
     elif isinstance(artefact, BallBarArtefact):
         remaining = np.arange(len(points))
         for k, dia in enumerate(artefact.diameters_mm):
@@ -115,31 +127,32 @@ def verify_view(points: np.ndarray, artefact, params: VerifyParams, where: str =
             # Back to the cloud's indices; the sphere's region is then taken out for the next one.
             seg.indices = remaining[seg.indices]
             feats.append(evaluate(points, seg, params.exclude_fraction))
-            near = np.linalg.norm(points[remaining] - seg.shape.centre, axis=1) < seg.shape.radius * 1.2
+            ball = _as_sphere(seg.shape)
+            near = np.linalg.norm(points[remaining] - ball.centre, axis=1) < ball.radius * 1.2
             remaining = remaining[~near]
         # Sphere A is the one nearer the cloud's first sphere in the manifest order: match by size when
         # they differ, otherwise keep the order found.
         if artefact.diameters_mm[0] != artefact.diameters_mm[1]:
-            d = [2 * f.shape.radius for f in feats]
+            d = [2 * _as_sphere(f.shape).radius for f in feats]
             if abs(d[0] - artefact.diameters_mm[1]) + abs(d[1] - artefact.diameters_mm[0]) < \
                     abs(d[0] - artefact.diameters_mm[0]) + abs(d[1] - artefact.diameters_mm[1]):
                 feats.reverse()
         out["spheres"] = [_feature_record(f) for f in feats]
-        distance = float(np.linalg.norm(feats[0].shape.centre - feats[1].shape.centre))
+        distance = float(np.linalg.norm(_as_sphere(feats[0].shape).centre - _as_sphere(feats[1].shape).centre))
         out["centre_distance_mm"] = round(distance, 6)
         out["SD"] = _verdict((distance - artefact.centre_distance_mm) * 1e3, params.mpe_spacing_um)
         for k, (f, dia) in enumerate(zip(feats, artefact.diameters_mm)):
             out[f"PF_{'AB'[k]}"] = _verdict(out["spheres"][k]["range_um"], params.mpe_form_um)
-            out[f"PS_{'AB'[k]}"] = _verdict((2 * f.shape.radius - dia) * 1e3, params.mpe_size_um)
+            out[f"PS_{'AB'[k]}"] = _verdict((2 * _as_sphere(f.shape).radius - dia) * 1e3, params.mpe_size_um)
     elif isinstance(artefact, PlaneArtefact):
-        seg = find_plane(points, ransac_k=params.ransac_sigmas, band_k=params.band_sigmas,
-                         iterations=params.ransac_iterations, sigma_local_mm=sigma)
-        if seg is None:
+        found = find_plane(points, ransac_k=params.ransac_sigmas, band_k=params.band_sigmas,
+                           iterations=params.ransac_iterations, sigma_local_mm=sigma)
+        if found is None:
             raise StageError("no plane found in the cloud", where)
-        e = evaluate(points, seg, params.exclude_fraction)
+        e = evaluate(points, found, params.exclude_fraction)
         feats.append(e)
         out["plane"] = _feature_record(e)
-        p = points[e.indices] - e.shape.point
+        p = points[e.indices] - _as_plane(e.shape).point
         u = np.linalg.svd(p, full_matrices=False)[2]
         extent = np.ptp(p @ u[:2].T, axis=0)
         out["plane"]["extent_mm"] = [round(float(x), 3) for x in extent]

@@ -73,10 +73,11 @@ class PhaseDecoder:
         self.shape = (int(shape[0]), int(shape[1]))
         self.n = codec.steps
         self.first_fringe, self.first_bit = 2, 2 + codec.steps
-        self.white = self.black = None
+        self.white: np.ndarray | None = None
+        self.black: np.ndarray | None = None
         self.S = np.zeros(self.shape, np.float32)
         self.C = np.zeros(self.shape, np.float32)
-        self.peak = None
+        self.peak: np.ndarray | None = None
         self.code = np.zeros(self.shape, np.uint16)
         self._seen: set[int] = set()
         self._waiting: list[tuple[int, np.ndarray]] = []

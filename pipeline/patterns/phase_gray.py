@@ -45,6 +45,7 @@ class PhaseGray(PatternSet):
     name = "phase-gray"
     kinds = ("scan",)
     Params = PhaseGrayParams
+    params: PhaseGrayParams  # what PatternSet's constructor is given for this set
     observation_kind = "pixel"
     default_pattern = {"steps": 8, "period": 8}
     summary = "N-step phase shift of period P, unwrapped by a Gray code one bit finer than the period"
