@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from functools import lru_cache
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -25,6 +26,9 @@ from capture.devices.protocols import CameraError, ProjectorError, TurntableErro
 from capture.sim.params import SimRigParams
 from capture.sim.rig import default_rig_calibration
 from pipeline import patterns as pattern_registry
+
+if TYPE_CHECKING:
+    from capture.sim.render import TruthSamples
 
 
 @lru_cache(maxsize=1)
@@ -50,7 +54,7 @@ class SimRig:
         self.true_deg, self.reported_deg = view_angles(params)
         self.slot = 0
         self.pattern: int | None = None
-        self._rendered: tuple[int, np.ndarray, object] | None = None
+        self._rendered: tuple[int, np.ndarray, TruthSamples] | None = None
         self.use_pattern_set(pattern_registry.build(pattern_registry.DEFAULT, None, *params.projector_size))
         self.camera = SimCamera(self)
         self.projector = SimProjector(self)

@@ -90,7 +90,7 @@ def _wrap(angle: np.ndarray) -> np.ndarray:
     return (angle + np.pi) % (2 * np.pi) - np.pi
 
 
-def _superellipse_radius(phi: np.ndarray, a: np.ndarray, b: np.ndarray, n: float) -> np.ndarray:
+def _superellipse_radius(phi: np.ndarray, a: np.ndarray | float, b: np.ndarray | float, n: float) -> np.ndarray:
     """Radius at azimuth ``phi`` of |x/a|^n + |y/b|^n = 1 (a along x, b along y)."""
     c = np.abs(np.cos(phi)) / a
     s = np.abs(np.sin(phi)) / b

@@ -230,6 +230,7 @@ class _View:
 
 def _view_geometry(calib: Calibration, angle_deg: float) -> _View:
     tt = calib.turntable
+    assert tt is not None  # the virtual rig always has a turntable
     T_oc = object_from_camera(tt.origin_array, tt.axis_array, angle_deg)
     T_co = np.linalg.inv(T_oc)
     R_pc, t_pc = calib.projector_from_camera.R_array, calib.projector_from_camera.t_array

@@ -180,6 +180,7 @@ def projector_aim_distance(calib: Calibration, aim_height_mm: float = AIM_HEIGHT
     """
     R, t = calib.projector_from_camera.R_array, calib.projector_from_camera.t_array
     proj_c = -R.T @ t
+    assert calib.turntable is not None  # the virtual rig always has a turntable
     aim = calib.turntable.origin_array + aim_height_mm * calib.turntable.axis_array
     return float(np.linalg.norm(aim - proj_c))
 

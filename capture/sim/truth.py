@@ -17,6 +17,7 @@ import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 import trimesh
@@ -91,7 +92,7 @@ class SimTruth:
         """
         path = self.path / "object.ply"
         if path.is_file():
-            return trimesh.load(path, process=False)
+            return cast(trimesh.Trimesh, trimesh.load(path, process=False))  # object.ply: a mesh (write_object)
         from capture.sim.objects import make_object
 
         return make_object(self.params).mesh(self.params.mesh_spacing_mm)

@@ -364,7 +364,7 @@ def observation_arrays(keep: np.ndarray, x: np.ndarray, row: np.ndarray, column:
     (float32, the white image at the peak pixel), each (len(keep),).
     """
     m = len(keep)
-    out = {"x": np.empty(m), "y": np.empty(m), "column": np.empty(m, np.int32),
+    out: dict[str, np.ndarray] = {"x": np.empty(m), "y": np.empty(m), "column": np.empty(m, np.int32),
            "quality": np.empty(m, np.float32), "white": np.empty(m, np.float32)}
     _observation_arrays(keep, x, row, column, delta, quality, idx, white.reshape(-1), out["x"], out["y"],
                         out["column"], out["quality"], out["white"])

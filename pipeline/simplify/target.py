@@ -77,5 +77,6 @@ def pca_for_target(points: np.ndarray, target: int, spread: float = 3.0, toleran
         if later <= 0:
             break  # the first round alone gives this count: the model cannot be refined
         f = max(clustering.first_round_free(tau) / later, 1.0)
+    assert best is not None  # the first evaluation sets it
     labels, stats, tau = best
     return PcaSearch(labels, stats, tau, k_max, evaluations)
