@@ -162,17 +162,18 @@ class ViewDecoder:
         p, white, black = self.params, self._white, self._black
         h, w = self.shape
         dtype = self._dtype
+        assert white is not None and black is not None and dtype is not None  # _start runs once both are in
         signed = np.int16 if dtype == np.uint8 else np.int32
         self._ws = ws = Workspace.acquire()
         self._contrast = cv2.subtract(white, black, dst=ws.get("contrast", (h, w), dtype))
-        self._valid = cv2.compare(
+        self._valid = cv2.compare(  # type: ignore[call-overload]  # a scalar operand: OpenCV takes it, its stubs do not
             self._contrast, p.min_contrast * p.scale(dtype), cv2.CMP_GE, dst=ws.get("valid", (h, w), np.uint8)
         )
         self._noise = measure_noise(white, black, self._valid)
         # The contrast threshold follows the measured noise (never above min_contrast).
         self.min_contrast = contrast_threshold(self._noise, black, self._valid, p, dtype)
         if self.min_contrast < p.min_contrast * p.scale(dtype):
-            cv2.compare(self._contrast, self.min_contrast, cv2.CMP_GE, dst=self._valid)
+            cv2.compare(self._contrast, self.min_contrast, cv2.CMP_GE, dst=self._valid)  # type: ignore[call-overload]  # a scalar operand: OpenCV takes it, its stubs do not
         # An estimator window (2R + 1 samples along the row) must lie on valid pixels.
         kernel = np.ones((1, 2 * self._required + 1), np.uint8)
         self._window_valid = cv2.erode(
@@ -254,6 +255,7 @@ class ViewDecoder:
         part = image[rows, cols]
         f = self._buffer("f", part.shape)
         signed = cv2.CV_16S if f.dtype == np.int16 else cv2.CV_32S
+        assert self._black is not None  # lines are added after _start
         cv2.subtract(part, self._black[rows, cols], dst=f, dtype=signed)
         # The samples for the estimator, which normalises them only at the peaks.
         np.copyto(self._planes[k, rows, cols], part)
@@ -277,8 +279,8 @@ class ViewDecoder:
         cv2.bitwise_and(mask, tmp, dst=mask)
         cv2.copyTo(image, mask, peak_value)
         label = self._label[rows, inner]
-        cv2.bitwise_and(label, 0, dst=label, mask=mask)
-        cv2.bitwise_or(label, k + 1, dst=label, mask=mask)
+        cv2.bitwise_and(label, 0, dst=label, mask=mask)  # type: ignore[call-overload]  # a scalar operand: OpenCV takes it, its stubs do not
+        cv2.bitwise_or(label, k + 1, dst=label, mask=mask)  # type: ignore[call-overload]  # a scalar operand: OpenCV takes it, its stubs do not
         # Brightest and second brightest shift image per pixel, for the dominance test.
         first, second = self._first[rows, inner], self._second[rows, inner]
         smaller = cv2.min(first, image, dst=self._buffer("img", shape))
@@ -357,7 +359,8 @@ class ViewDecoder:
         Runs as soon as the last line image is in (often while the Gray-code images
         are still being read); :meth:`_assign_columns` does the rest.
         """
-        kept = cv2.compare(self._label, 0, cv2.CMP_GT, dst=self._ws.get("kept", self.shape, np.uint8))
+        assert self._ws is not None  # acquired in _start
+        kept = cv2.compare(self._label, 0, cv2.CMP_GT, dst=self._ws.get("kept", self.shape, np.uint8))  # type: ignore[call-overload]  # a scalar operand: OpenCV takes it, its stubs do not
         # Lines narrower than two camera pixels apart need a clearer dominance.
         self.column_pitch_px = column_pitch_px(self._label)
         self.min_dominance = dominance_for_pitch(self.column_pitch_px, self.params.min_dominance)
@@ -374,6 +377,7 @@ class ViewDecoder:
         spans = [c for r, c in self._rois if band.row_start <= r.start < band.row_stop]
         cols = slice(min(c.start for c in spans), max(c.stop for c in spans)) if spans else slice(0, 0)
         p = self.params
+        assert self._black is not None and self._dtype is not None  # peaks are found after _start
         found = band_peaks(
             rows, cols, label=self._label, peak_value=self._peak_value, first=self._first, second=self._second,
             black=self._black, contrast=self._contrast, window_valid=self._window_valid, lines=self._planes,
@@ -395,6 +399,8 @@ class ViewDecoder:
     def _assign_columns(self, band: "_Band") -> None:
         """Columns from the Gray code, the remaining tests, order and outputs of a band."""
         p = self.params
+        assert band.idx is not None and band.label is not None and band.row is not None  # set by _band_peaks
+        assert band.delta is not None and band.x is not None and band.quality is not None and self._white is not None
         column, key, reason = peak_columns(band.idx, band.label, band.row, band.delta, self._code, _GRAY_LUT,
                                            self.projector_width, p.max_code_offset, MAX_SUBPIXEL_OFFSET)
         keep = None  # all, in order
@@ -429,7 +435,12 @@ class _Band:
         self.row_start, self.row_stop = row_start, row_stop
         self.rejected: dict[str, int] = {}
         # Per peak: flat pixel index, x and row (int32), shift + 1, offset, quality / 255.
-        self.idx = self.x = self.row = self.label = self.delta = self.quality = None
+        self.idx: np.ndarray | None = None
+        self.x: np.ndarray | None = None
+        self.row: np.ndarray | None = None
+        self.label: np.ndarray | None = None
+        self.delta: np.ndarray | None = None
+        self.quality: np.ndarray | None = None
 
 
 def _sort_unique(key: np.ndarray, x: np.ndarray, quality: np.ndarray,
