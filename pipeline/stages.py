@@ -30,9 +30,15 @@ from typing import Any, Callable, Generic, TypeVar
 from pydantic import BaseModel
 
 from pipeline import __version__
-from pipeline.cache import (canonical_json, digest_file, digest_json, remove_temporaries, temporary_name,
-                            watch_reads, write_json_atomic)
-from pipeline.code_digest import code_digest
+from pipeline.cache import (
+    canonical_json,
+    digest_file,
+    digest_json,
+    remove_temporaries,
+    temporary_name,
+    watch_reads,
+    write_json_atomic,
+)
 from pipeline.config import PipelineConfig, cache_relevant
 from pipeline.digest_index import DigestIndex
 from pipeline.errors import P3dError, StageError
@@ -269,6 +275,7 @@ def _run_unit_once(spec: StageSpec, session: Session, config: PipelineConfig, vi
     if session.work_dir.is_dir() and os.access(session.work_dir, os.W_OK):
         _remove_leftovers(spec, session, view)
     if fresh:
+        assert old is not None  # fresh needs an old stamp
         return UnitResult(spec.name, view, "fresh", metrics=old.get("metrics", {}))
 
     ctx = StageContext(session=session, spec=spec, params=params, view=view, views=views)

@@ -35,9 +35,9 @@ from embreex.mesh_construction import TriangleMesh
 from scipy.special import ndtr
 
 from capture.devices.patterns import N_PATTERNS, lit_columns
-from pipeline import patterns as pattern_registry
 from capture.sim.params import SimRigParams
 from capture.sim.rig import projector_aim_distance, rig_geometry
+from pipeline import patterns as pattern_registry
 from pipeline.geometry import object_from_camera, project, undistort_normalized
 from pipeline.session import Calibration
 
@@ -230,6 +230,7 @@ class _View:
 
 def _view_geometry(calib: Calibration, angle_deg: float) -> _View:
     tt = calib.turntable
+    assert tt is not None  # the virtual rig always has a turntable
     T_oc = object_from_camera(tt.origin_array, tt.axis_array, angle_deg)
     T_co = np.linalg.inv(T_oc)
     R_pc, t_pc = calib.projector_from_camera.R_array, calib.projector_from_camera.t_array
