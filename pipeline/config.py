@@ -20,6 +20,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model
 from pipeline.errors import ConfigError, one_line, validation_problem
 from pipeline.lazy import Ref
 from pipeline.registry import STAGES
+from pipeline.textfiles import read_small_text
 
 #: Config sections of commands that are not stages (``p3d verify``, ``p3d compare``), after the
 #: stages' sections: name → its params model.
@@ -156,22 +157,8 @@ def load_yaml_mapping(path: Path) -> dict[str, Any]:
     Raises ConfigError naming the file, in one line, when it is missing, a folder, over
     :data:`MAX_CONFIG_BYTES`, not UTF-8, not YAML (see :func:`parse_yaml`) or not a mapping.
     """
-    path = Path(path)
-    if path.is_dir():
-        raise ConfigError("is a folder, not a config file", path)
-    try:
-        with open(path, "rb") as f:
-            raw = f.read(MAX_CONFIG_BYTES + 1)
-    except FileNotFoundError:
-        raise ConfigError("config file is missing", path) from None
-    except OSError as exc:
-        raise ConfigError(f"cannot be read ({exc.strerror or exc})", path) from None
-    if len(raw) > MAX_CONFIG_BYTES:
-        raise ConfigError(f"is larger than {MAX_CONFIG_BYTES >> 20} MiB; not a config file", path)
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise ConfigError(f"is not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset {exc.start})", path) from None
+    text = read_small_text(path, MAX_CONFIG_BYTES, ConfigError, "a config file", missing="config file is missing",
+                           folder="a config file")
     try:
         data = parse_yaml(text)
     except ValueError as exc:

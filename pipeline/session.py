@@ -25,6 +25,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationIn
 
 from pipeline import patterns as pattern_registry
 from pipeline.errors import CalibrationError, SessionError, validation_problem
+from pipeline.textfiles import read_small_text
 
 SESSION_FORMAT: Final = "p3d-session/1"
 CALIBRATION_FORMAT: Final = "p3d-calibration/1"
@@ -291,22 +292,7 @@ def load_json_model(path: Path, model: type[BaseModel], error: type[SessionError
 
 def read_manifest_text(path: Path, error: type[SessionError] | type[CalibrationError] = SessionError) -> str:
     """The UTF-8 text of a small manifest file; ``error`` naming it for anything else."""
-    path = Path(path)
-    if path.is_dir():
-        raise error("is a folder, not a file", path)
-    try:
-        with open(path, "rb") as f:
-            data = f.read(MAX_MANIFEST_BYTES + 1)
-    except FileNotFoundError:
-        raise error("file is missing", path) from None
-    except OSError as exc:
-        raise error(f"cannot be read ({exc.strerror or exc})", path) from None
-    if len(data) > MAX_MANIFEST_BYTES:
-        raise error(f"is larger than {MAX_MANIFEST_BYTES >> 20} MiB; not a manifest", path)
-    try:
-        return data.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise error(f"is not UTF-8 text (byte 0x{data[exc.start]:02x} at offset {exc.start})", path) from None
+    return read_small_text(path, MAX_MANIFEST_BYTES, error, "a manifest")
 
 
 def check_pattern(manifest: SessionManifest, path: Path) -> "pattern_registry.PatternSet":
