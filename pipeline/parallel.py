@@ -13,9 +13,22 @@ from typing import Callable, Sequence, TypeVar
 T = TypeVar("T")
 R = TypeVar("R")
 
-#: Threads a job splits into by default: the machine's cores, at most 2 (the target
-#: device has 2; more pieces only add hand-offs there).
-DEFAULT_THREADS = max(1, min(2, os.cpu_count() or 1))
+
+
+def _cores() -> int:
+    """The cores this process may use: ``P3D_THREADS`` when set (a batch worker's share of
+    the machine, set by ``p3d batch``), else the machine's."""
+    share = os.environ.get("P3D_THREADS", "").strip()
+    if share.isdigit() and int(share) > 0:
+        return int(share)
+    return os.cpu_count() or 1
+
+
+#: Cores this process may use (see :func:`_cores`).
+CORES = _cores()
+#: Threads a job splits into by default: its cores, at most 2 (the target device has 2;
+#: more pieces only add hand-offs there).
+DEFAULT_THREADS = max(1, min(2, CORES))
 
 
 def run_parallel(work: Callable[[T], R], items: Sequence[T], threads: int = DEFAULT_THREADS,

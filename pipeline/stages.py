@@ -445,13 +445,7 @@ def run_stages(session: Session, config: PipelineConfig, names: list[str], force
     lock while it computes: another process on the session is waited for (``on_wait`` is
     told who it is) or, with ``wait=False``, SessionBusyError is raised.
     """
-    views = session.view_indices()
-    for name in names:
-        spec = STAGES[name]
-        if spec.uses_calibration:
-            session.calibration  # noqa: B018 - validate before anything is written
-        if spec.preflight is not None:
-            spec.preflight(session, views)
+    views = check_inputs(session, names)
     try:
         with session_lock(session.root, wait=wait, on_wait=on_wait):
             return _run_locked(session, config, names, views, force, progress)
@@ -475,13 +469,13 @@ def _run_locked(session: Session, config: PipelineConfig, names: list[str], view
         for leftover_of in ("config.resolved.json", index.path.name):
             remove_temporaries(session.work_dir / leftover_of)
     results = []
+    plan = plan_units(names, views)
     for name in names:
-        spec = STAGES[name]
-        units = units_of(spec, views)
+        units = [u.view for u in plan if u.stage == name]
         for n, view in enumerate(units):
             if progress:
                 progress(name, view, n, len(units), "start")
-            res = run_unit(spec, session, config, view, views, force=force, index=index)
+            res = run_unit(STAGES[name], session, config, view, views, force=force, index=index)
             results.append(res)
             if progress:
                 progress(name, view, n + 1, len(units), res.status)
@@ -570,3 +564,67 @@ def _stale_reason(spec: StageSpec, params: BaseModel, stamp: dict[str, Any], inp
         more = f" and {len(changed) - 1} more" if len(changed) > 1 else ""
         return f"inputs changed: {changed[0]}{more}"
     return "inputs changed"
+
+
+# -- one unit at a time: the plan and the unit call that p3d batch distributes ---------
+
+@dataclass(frozen=True)
+class PlannedUnit:
+    """One unit of a run: ``stage``, ``view`` (None for a merged stage) and ``needs``, the
+    (stage, view) of the units of the same run whose outputs it reads."""
+
+    stage: str
+    view: int | None
+    needs: tuple[tuple[str, int | None], ...]
+
+    @property
+    def name(self) -> str:
+        return _unit_name(self.stage, self.view)
+
+
+def plan_units(names: list[str], views: list[int]) -> list[PlannedUnit]:
+    """The units of a run of the stages ``names`` over ``views``, in an order that runs each
+    after what it needs. Upstream units of stages outside ``names`` are not dependencies: their
+    stamps must exist already (:func:`gather_inputs` says so otherwise)."""
+    chosen = set(names)
+    return [PlannedUnit(name, view, tuple(u for u in upstream_units(STAGES[name], view, views) if u[0] in chosen))
+            for name in names for view in units_of(STAGES[name], views)]
+
+
+def check_inputs(session: Session, names: list[str]) -> list[int]:
+    """The pre-flight checks of :func:`run_stages` (calibration, each stage's ``preflight``):
+    bad input raises before anything is written. Returns the session's complete views."""
+    views = session.view_indices()
+    for name in names:
+        spec = STAGES[name]
+        if spec.uses_calibration:
+            session.calibration  # noqa: B018 - validate before anything is written
+        if spec.preflight is not None:
+            spec.preflight(session, views)
+    return views
+
+
+def run_planned_unit(session: Session, config: PipelineConfig, stage: str, view: int | None,
+                     force: bool = False, wait: bool = True,
+                     on_wait: Callable[[LockHolder], None] | None = None) -> UnitResult:
+    """Compute one unit if it is not fresh (outputs committed, stamp last), from any process.
+
+    Holds the session's lock shared and the unit's own lock (:mod:`pipeline.unit_locks`) for
+    the unit: units of one session run in several processes at once, one process at a time
+    per unit, and never beside a ``p3d run`` of the session. Freshness is decided under those
+    locks, so a unit another process has just committed is skipped.
+    """
+    from pipeline.unit_locks import shared_session_lock, unit_lock
+
+    views = session.view_indices()
+    try:
+        with shared_session_lock(session.root, wait=wait, on_wait=on_wait), unit_lock(session.root, stage, view):
+            save_resolved_config(session, config)
+            index = raw_index(session)
+            result = run_unit(STAGES[stage], session, config, view, views, force=force, index=index)
+            index.save()
+            return result
+    except OSError as exc:
+        if exc.errno in _UNWRITABLE:
+            raise StageError(f"cannot write ({exc.strerror})", exc.filename) from exc
+        raise

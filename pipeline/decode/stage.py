@@ -7,6 +7,7 @@ from typing import Any
 from pipeline.decode import decode_view_files
 from pipeline.decode.images import check_png_header
 from pipeline.errors import SessionError
+from pipeline.parallel import DEFAULT_THREADS
 from pipeline.session import Session
 from pipeline.stages import StageContext, StageSpec, register
 
@@ -40,7 +41,7 @@ def work(ctx: StageContext) -> dict[str, Any]:
     check_pattern_set(session)
     # Decoding overlaps reading: each image is worked on as it arrives.
     obs = decode_view_files(session.image_paths(view), manifest.camera.width, manifest.camera.height,
-                            ctx.params, projector_width=manifest.projector.width)
+                            ctx.params, projector_width=manifest.projector.width, threads=DEFAULT_THREADS)
     obs.save(ctx.output("observations"))
     return {"observations": int(len(obs.x)), "rejected": {k: int(v) for k, v in obs.rejected.items()}}
 

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from pipeline.parallel import CORES
 from pipeline.register.normals import estimate_normals_pca
 
 #: Robust spread of residuals is never taken below this (mm): a perfect fit must not
@@ -129,9 +130,9 @@ class Sample:
 
 
 def workers_for(n_queries: int) -> int:
-    """kd-tree query threads: all cores for large queries; one for small ones, where
+    """kd-tree query threads: all its cores (:data:`pipeline.parallel.CORES`) for large queries; one for small ones, where
     starting threads costs more than it saves (a busy machine makes that worse)."""
-    return -1 if n_queries >= 16384 else 1
+    return CORES if n_queries >= 16384 else 1
 
 
 def sample_indices(n: int, m: int, rng: np.random.Generator) -> np.ndarray:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from pipeline.parallel import CORES
 from pipeline.sym3 import smallest_eigen, upper_triangle
 
 
@@ -30,7 +31,7 @@ def estimate_normals_pca(points: np.ndarray, neighbours: int = 12, viewpoint: np
         return np.tile([0.0, 0.0, 1.0], (n, 1))
     k = int(min(max(neighbours, 3), n))
     tree = tree if tree is not None else cKDTree(points)
-    _, idx = tree.query(points, k=k, workers=-1)
+    _, idx = tree.query(points, k=k, workers=CORES)
     nb = points[idx]                                   # (n, k, 3)
     centred = nb - nb.mean(axis=1, keepdims=True)
     cov = np.einsum("nki,nkj->nij", centred, centred)  # (n, 3, 3), unnormalised: eigenvectors only

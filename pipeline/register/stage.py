@@ -12,6 +12,7 @@ from pipeline.cache import write_json_atomic
 from pipeline.errors import CalibrationError, SessionError, StageError
 from pipeline.formats.ply import read_ply
 from pipeline.geometry import turntable_basis
+from pipeline.parallel import DEFAULT_THREADS
 from pipeline.register.icp import Scan
 from pipeline.register.loop import Axis, Registration, register_views
 from pipeline.register.params import RegisterParams
@@ -69,8 +70,9 @@ def work(ctx: StageContext) -> dict[str, Any]:
     preflight(session, ctx.views)
     tt = session.calibration.turntable
     angles = reported_angles(session, ctx.views)
-    # Two threads: reading a cloud and building its kd-tree release the GIL for most of the time.
-    with ThreadPoolExecutor(max_workers=2) as pool:
+    # Two threads (one on a single core): reading a cloud and building its kd-tree release the
+    # GIL for most of the time.
+    with ThreadPoolExecutor(max_workers=DEFAULT_THREADS) as pool:
         scans = list(pool.map(load_scan, [ctx.input("cloud", "cloud", v) for v in ctx.views]))
     poses = initial_poses(tt.origin_array, tt.axis_array, angles)
     # In the object frame the calibrated axis is z through the origin (session format, Frames).
