@@ -1,0 +1,71 @@
+"""What a batch worker runs: one unit of one session, or a note that its upstream failed.
+
+A task returns a small dict (never raises for a :class:`~pipeline.errors.P3dError`: bad input
+is not retried, and its dependents see the failure and are skipped). Anything else raised
+(a bug, memory) propagates, so Dask retries the task; a worker lost mid-task has its task
+rescheduled by the scheduler. Either way the unit's commit protocol leaves no half-written
+output: temporaries are removed by the next run of the unit, the stamp is written last.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from typing import Any
+
+_threads_set = False
+
+
+def _follow_worker_share() -> None:
+    """Once per process: OpenCV's pool and numba's threads follow ``P3D_THREADS`` (the
+    worker's share of the cores, set by the cluster), as :mod:`pipeline.parallel` does."""
+    global _threads_set
+    if _threads_set:
+        return
+    _threads_set = True
+    from pipeline.parallel import CORES
+
+    import cv2
+    import numba
+
+    cv2.setNumThreads(CORES)
+    numba.set_num_threads(min(CORES, numba.config.NUMBA_NUM_THREADS))
+
+
+def run_unit_task(session_dir: str, config: dict[str, Any], stage: str, view: int | None, force: bool,
+                  *upstream: dict[str, Any]) -> dict[str, Any]:
+    """Run one planned unit (:func:`pipeline.stages.run_planned_unit`) on this worker.
+
+    upstream : the results of the units it needs (passed so Dask orders the tasks); if one
+    failed or was skipped, this unit is skipped. Returns ``status`` (computed, fresh, failed,
+    skipped), ``seconds`` (its work, when computed), ``wall`` (the task's own time),
+    ``metrics``, ``error`` and ``exit_code`` (failed), ``pid`` (the worker process).
+    """
+    began = time.perf_counter()
+    base = {"stage": stage, "view": view, "pid": os.getpid()}
+    blocked = [u for u in upstream if u["status"] in ("failed", "skipped")]
+    if blocked:
+        return {**base, "status": "skipped", "error": blocked[0].get("root", _name(blocked[0])) + " failed",
+                "root": blocked[0].get("root", _name(blocked[0])), "wall": 0.0}
+    _follow_worker_share()
+    from pipeline.all_stages import STAGES  # noqa: F401  (registers every stage)
+    from pipeline.config import PipelineConfig
+    from pipeline.errors import P3dError
+    from pipeline.session import Session
+    from pipeline.stages import run_planned_unit
+
+    try:
+        result = run_planned_unit(Session(session_dir), PipelineConfig.model_validate(config), stage, view,
+                                  force=force)
+    except P3dError as exc:
+        return {**base, "status": "failed", "error": str(exc), "exit_code": exc.exit_code,
+                "wall": time.perf_counter() - began}
+    return {**base, "status": result.status, "seconds": result.seconds, "metrics": result.metrics,
+            "wall": time.perf_counter() - began}
+
+
+def _name(result: dict[str, Any]) -> str:
+    from pipeline.session import view_name
+
+    view = result.get("view")
+    return result["stage"] + (f" view {view_name(view)}" if view is not None else "")
