@@ -45,6 +45,7 @@ class UnitOutcome:
     error: str | None = None
     exit_code: int = 0
     metrics: dict[str, Any] = field(default_factory=dict)
+    pid: int | None = None  #: the worker process that ran it (None: it never ran)
 
     @property
     def name(self) -> str:
@@ -138,6 +139,8 @@ def run_batch(paths: list[Path | str], names: list[str], profile: str | None = N
     pre-flight checks runs nothing; a unit that fails stops its session's dependents only.
     """
     plans = plan_batch([Path(p) for p in paths], names, profile, list(sets))
+    if all(plan.error for plan in plans):
+        return BatchResult(plans, [], 0.0, "none started: no session can run")
     if client is not None:
         return _run(client, str(client.scheduler.address), plans, force, progress, retries)
     with open_client(scheduler, workers, threads_per_worker) as (opened, description):
@@ -194,7 +197,7 @@ def _outcome(i: int, path: Path, unit: Any, future: Any) -> UnitOutcome:
     if future.status == "finished":
         r = future.result()
         return UnitOutcome(i, path, unit.stage, unit.view, r["status"], r.get("seconds", 0.0), r.get("wall", 0.0),
-                           r.get("error"), r.get("exit_code", 0), r.get("metrics", {}))
+                           r.get("error"), r.get("exit_code", 0), r.get("metrics", {}), r.get("pid"))
     exc = future.exception()
     if type(exc).__name__ == "KilledWorker":
         error = "its worker died every time it ran (out of memory, or killed)"

@@ -53,10 +53,12 @@ def key_figures(session_dir: Path) -> dict[str, str]:
     """Label → value of every stage's key figures, from the session's stamps (none: no entry)."""
     from pipeline.session import Session
 
-    session = Session(session_dir)
+    from pipeline.errors import P3dError
+
     try:
+        session = Session(session_dir)
         views = session.view_indices()
-    except Exception:  # a session that cannot be read has no figures  # noqa: BLE001
+    except P3dError:  # a session that cannot be read has no figures
         return {}
     figures: dict[str, str] = {}
     for name, spec in STAGES.items():
