@@ -19,7 +19,7 @@ import pytest
 from support import ROOT, SAMPLE, copy_session
 
 from pipeline import actions
-from pipeline.batch.run import run_batch, worker_environment
+from pipeline.batch.run import PRELOAD, run_batch, worker_environment
 from pipeline.batch.summary import key_figures, summary_rows, write_batch_html
 from pipeline.errors import SessionError
 from pipeline.locking import SessionBusyError, session_lock
@@ -57,7 +57,8 @@ def client():
     from distributed import Client, LocalCluster
 
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
-                      silence_logs=50, env=worker_environment(1)) as cluster, Client(cluster) as c:
+                      silence_logs=50, env=worker_environment(1), preload=[PRELOAD]) as cluster, \
+            Client(cluster) as c:
         yield c
 
 

@@ -28,6 +28,8 @@ from pipeline.session import view_name
 #: the same way every time). A worker lost mid-task is rescheduled by the scheduler itself, up
 #: to ``distributed.scheduler.allowed-failures`` times.
 RETRIES = 2
+#: The module a worker imports when it starts (``dask worker --preload``).
+PRELOAD = "pipeline.batch.preload"
 
 
 @dataclass
@@ -122,7 +124,8 @@ def open_client(scheduler: str | None = None, workers: int | None = None,
         return
     n = workers or max(1, (os.cpu_count() or 1) // threads_per_worker)
     with LocalCluster(n_workers=n, threads_per_worker=threads_per_worker, processes=True, dashboard_address=None,
-                      silence_logs=logging.ERROR, env=worker_environment(threads_per_worker)) as cluster, \
+                      silence_logs=logging.ERROR, env=worker_environment(threads_per_worker),
+                      preload=[PRELOAD]) as cluster, \
             Client(cluster) as client:
         yield client, f"local: {n} worker process{'es' if n > 1 else ''} × {threads_per_worker} thread" \
                       f"{'s' if threads_per_worker > 1 else ''}"

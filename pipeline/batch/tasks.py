@@ -47,8 +47,9 @@ def run_unit_task(session_dir: str, config: dict[str, Any], stage: str, view: in
     if blocked:
         return {**base, "status": "skipped", "error": blocked[0].get("root", _name(blocked[0])) + " failed",
                 "root": blocked[0].get("root", _name(blocked[0])), "wall": 0.0}
+    from pipeline.batch import preload  # noqa: F401  (every stage; workers should preload it: see there)
+
     _follow_worker_share()
-    from pipeline.all_stages import STAGES  # noqa: F401  (registers every stage)
     from pipeline.config import PipelineConfig
     from pipeline.errors import P3dError
     from pipeline.session import Session
