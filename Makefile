@@ -11,7 +11,7 @@ LOCK   := constraints.txt
 EXTRAS := test,lint
 SCAN   ?= sessions/scan-$(STAMP)
 
-.PHONY: help setup lock scan resume calibrate-sim test test-crash bench-status bench bench-stages bench-calibration bench-capture samples clean-work system-deps
+.PHONY: help setup lock scan resume calibrate-sim test test-crash bench-status bench-batch bench bench-stages bench-calibration bench-capture samples clean-work system-deps
 
 ## help: this list of targets.
 help:
@@ -79,6 +79,14 @@ test-crash: $(VENV)/.installed
 ## (make bench-status SESSION=build/s8: render it with p3d capture build/s8 --views 8, p3d run build/s8).
 bench-status: $(VENV)/.installed
 	$(PY) -m bench.status_speed $(SESSION)
+
+## bench-batch: p3d batch throughput on copies of the sample session: 1 and 2 worker processes
+## (speed-up target >= 1.7), and the default layout against p3d run one session after another
+## (overhead <= 5 %); make bench-batch BATCH_SESSIONS=6 BATCH_TO=register.
+BATCH_SESSIONS ?= 6
+BATCH_TO ?= register
+bench-batch: $(VENV)/.installed
+	$(PY) -m bench.batch --sessions $(BATCH_SESSIONS) --to $(BATCH_TO)
 
 ## bench: accuracy and speed tables against the issue targets.
 bench: $(VENV)/.installed

@@ -21,10 +21,16 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import os
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Callable, Iterator
 
-from pipeline.locking import LockHolder, SessionBusyError, _open_lock_file, _read_holder, lock_path
+from pipeline.locking import (
+    LockHolder,
+    SessionBusyError,
+    _open_lock_file,
+    _read_holder,
+    lock_path,
+)
 from pipeline.session import view_name
 
 

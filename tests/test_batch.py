@@ -19,7 +19,7 @@ import pytest
 from support import ROOT, SAMPLE, copy_session
 
 from pipeline import actions
-from pipeline.batch.run import PRELOAD, run_batch, worker_environment
+from pipeline.batch.run import local_cluster, run_batch
 from pipeline.batch.summary import key_figures, summary_rows, write_batch_html
 from pipeline.errors import SessionError
 from pipeline.locking import SessionBusyError, session_lock
@@ -54,11 +54,9 @@ def corrupt(session: Path) -> Path:
 
 @pytest.fixture(scope="module")
 def client():
-    from distributed import Client, LocalCluster
+    from distributed import Client
 
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
-                      silence_logs=50, env=worker_environment(1), preload=[PRELOAD]) as cluster, \
-            Client(cluster) as c:
+    with local_cluster(2, 1) as cluster, Client(cluster) as c:
         yield c
 
 
@@ -189,10 +187,9 @@ def test_unit_tasks_share_the_session_lock_and_exclude_p3d_run(tmp_path):
         with pytest.raises(SessionBusyError):
             with session_lock(session, wait=False):
                 pass
-    with session_lock(session):
-        with pytest.raises(SessionBusyError):
-            with shared_session_lock(session, wait=False):
-                pass
+    with session_lock(session), pytest.raises(SessionBusyError):
+        with shared_session_lock(session, wait=False):
+            pass
     # One holder per unit: a second waits until the first lets go.
     order = []
     with unit_lock(session, "decode", 3):
@@ -213,7 +210,8 @@ def test_cli_reports_sessions_that_cannot_run_without_starting_a_cluster(tmp_pat
     page = tmp_path / "out" / "batch.html"
     page.parent.mkdir()
     run = subprocess.run([sys.executable, "-m", "pipeline.cli", "batch", str(bad), str(missing), "--to", "cloud",
-                          "--html", str(page)], cwd=ROOT, capture_output=True, text=True, timeout=120)
+                          "--html", str(page)], cwd=ROOT, capture_output=True, text=True, timeout=120,
+                         check=False)
     assert run.returncode == SessionError.exit_code, run.stderr
     assert f"failed: {bad}: {bad / 'session.json'}" in run.stderr
     assert f"failed: {missing}:" in run.stderr
@@ -223,4 +221,4 @@ def test_cli_reports_sessions_that_cannot_run_without_starting_a_cluster(tmp_pat
 
 def test_the_cli_does_not_load_dask_until_a_batch_runs():
     code = "import sys, pipeline.cli; sys.exit(int(any(m in sys.modules for m in ('dask', 'distributed'))))"
-    assert subprocess.run([sys.executable, "-c", code], cwd=ROOT).returncode == 0
+    assert subprocess.run([sys.executable, "-c", code], cwd=ROOT, check=False).returncode == 0

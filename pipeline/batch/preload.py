@@ -11,4 +11,4 @@ same, the order that is safe on any thread.
 
 import pymeshlab  # noqa: F401  (first: see above)
 
-import pipeline.all_stages  # noqa: E402,F401  (registers every stage)
+import pipeline.all_stages  # noqa: F401  (registers every stage)

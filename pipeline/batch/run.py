@@ -16,9 +16,11 @@ import logging
 import os
 import secrets
 import time
+import warnings
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any
 
 from pipeline.batch.plan import SessionPlan, plan_batch
 from pipeline.errors import ConfigError, P3dError
@@ -106,7 +108,7 @@ def open_client(scheduler: str | None = None, workers: int | None = None,
     Else a local cluster of ``workers`` processes (default: the machine's cores divided by
     ``threads_per_worker``) of ``threads_per_worker`` threads each.
     """
-    from distributed import Client, LocalCluster
+    from distributed import Client
 
     if threads_per_worker < 1 or (workers is not None and workers < 1):
         raise ConfigError("--workers and --threads-per-worker must be at least 1")
@@ -123,12 +125,35 @@ def open_client(scheduler: str | None = None, workers: int | None = None,
             yield client, f"{scheduler} ({n} workers)"
         return
     n = workers or max(1, (os.cpu_count() or 1) // threads_per_worker)
-    with LocalCluster(n_workers=n, threads_per_worker=threads_per_worker, processes=True, dashboard_address=None,
-                      silence_logs=logging.ERROR, env=worker_environment(threads_per_worker),
-                      preload=[PRELOAD]) as cluster, \
-            Client(cluster) as client:
+    with local_cluster(n, threads_per_worker) as cluster, Client(cluster) as client:
         yield client, f"local: {n} worker process{'es' if n > 1 else ''} × {threads_per_worker} thread" \
                       f"{'s' if threads_per_worker > 1 else ''}"
+
+
+@contextlib.contextmanager
+def local_cluster(workers: int, threads_per_worker: int = 1) -> Iterator[Any]:
+    """A ``distributed.LocalCluster`` of ``workers`` processes on this machine, for the block.
+
+    Each worker has ``threads_per_worker`` threads, the environment of
+    :func:`worker_environment` and the preload :data:`PRELOAD`. Workers are forked from a
+    server that has imported every stage once (on its main thread, as the preload needs),
+    rather than spawned and importing it all each: measured on the loaded 2-core machine, the
+    cluster is up in 10.2 s instead of 11.1-11.9 s and down in 0.2 s instead of 2.0-2.2 s. A
+    worker restarted after a loss comes from the same server.
+    """
+    import multiprocessing
+
+    import dask
+    from distributed import LocalCluster
+
+    # The scheduler's HTTP server (health checks; no dashboard) moves off a taken port itself.
+    warnings.filterwarnings("ignore", message="Port .* is already in use", category=UserWarning)
+    multiprocessing.set_forkserver_preload([PRELOAD, "distributed"])
+    with dask.config.set({"distributed.worker.multiprocessing-method": "forkserver"}), \
+            LocalCluster(n_workers=workers, threads_per_worker=threads_per_worker, processes=True,
+                         dashboard_address=None, silence_logs=logging.ERROR,
+                         env=worker_environment(threads_per_worker), preload=[PRELOAD]) as cluster:
+        yield cluster
 
 
 def run_batch(paths: list[Path | str], names: list[str], profile: str | None = None, sets: list[str] = (),

@@ -9,10 +9,9 @@ from __future__ import annotations
 import html
 import os
 from pathlib import Path
-from typing import Any
 
-from pipeline.batch.run import BatchResult
 from pipeline.all_stages import STAGES
+from pipeline.batch.run import BatchResult
 from pipeline.stages import read_stamp, units_of
 
 #: The figures of a stage that say whether a session went well: (metric, label, how the
@@ -51,9 +50,8 @@ SUMMARY_HEADER = ["session", "stage", "computed", "fresh", "failed", "seconds", 
 
 def key_figures(session_dir: Path) -> dict[str, str]:
     """Label → value of every stage's key figures, from the session's stamps (none: no entry)."""
-    from pipeline.session import Session
-
     from pipeline.errors import P3dError
+    from pipeline.session import Session
 
     try:
         session = Session(session_dir)

@@ -17,19 +17,18 @@ _threads_set = False
 
 
 def _follow_worker_share() -> None:
-    """Once per process: OpenCV's pool and numba's threads follow ``P3D_THREADS`` (the
-    worker's share of the cores, set by the cluster), as :mod:`pipeline.parallel` does."""
+    """Once per process: OpenCV's pool follows ``P3D_THREADS`` (the worker's share of the
+    cores, set by the cluster), as :mod:`pipeline.parallel` does. numba's pool is sized by
+    ``NUMBA_NUM_THREADS`` in the worker's environment (no kernel runs in parallel today)."""
     global _threads_set
     if _threads_set:
         return
     _threads_set = True
+    import cv2
+
     from pipeline.parallel import CORES
 
-    import cv2
-    import numba
-
     cv2.setNumThreads(CORES)
-    numba.set_num_threads(min(CORES, numba.config.NUMBA_NUM_THREADS))
 
 
 def run_unit_task(session_dir: str, config: dict[str, Any], stage: str, view: int | None, force: bool,

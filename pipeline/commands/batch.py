@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import Annotated, Any, Optional
+from typing import Annotated
 
 import typer
 
@@ -16,18 +16,24 @@ class BatchProgress:
     """One display over the whole batch: a bar with units done / total and the ETA on a
     terminal; otherwise a line per unit."""
 
-    def __enter__(self) -> "BatchProgress":
+    def __enter__(self) -> BatchProgress:
         self._bar = self._task = None
         if sys.stderr.isatty():
-            from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn,
-                                       TimeRemainingColumn)
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeElapsedColumn,
+                TimeRemainingColumn,
+            )
 
             self._bar = Progress(TextColumn("batch"), BarColumn(), MofNCompleteColumn(), TextColumn("units"),
                                  TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn())
             self._bar.__enter__()
         return self
 
-    def __exit__(self, *exc: Any) -> None:
+    def __exit__(self, *exc: object) -> None:
         if self._bar is not None:
             self._bar.__exit__(*exc)
 
@@ -62,14 +68,14 @@ def add_to(app: typer.Typer) -> None:
     @app.command("batch")
     def batch_command(
         sessions: Annotated[list[Path], typer.Argument(help="The session folders to run.", show_default=False)],
-        start: Annotated[Optional[str], typer.Option("--from", help="First stage to run (default: the first).")]
+        start: Annotated[str | None, typer.Option("--from", help="First stage to run (default: the first).")]
         = None,
-        stop: Annotated[Optional[str], typer.Option("--to", help="Last stage to run (default: the last).")] = None,
+        stop: Annotated[str | None, typer.Option("--to", help="Last stage to run (default: the last).")] = None,
         profile: ProfileOpt = None, sets: SetOpt = None, force: ForceOpt = False,
-        scheduler: Annotated[Optional[str], typer.Option("--scheduler",
+        scheduler: Annotated[str | None, typer.Option("--scheduler",
                              help="Address of a running Dask scheduler (tcp://host:8786); default: a local "
                                   "cluster on this machine.")] = None,
-        workers: Annotated[Optional[int], typer.Option("--workers", min=1,
+        workers: Annotated[int | None, typer.Option("--workers", min=1,
                            help="Worker processes of the local cluster (default: cores / threads per worker).")]
         = None,
         threads: Annotated[int, typer.Option("--threads-per-worker", min=1,
