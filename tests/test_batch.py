@@ -180,6 +180,13 @@ def test_a_batch_waits_for_p3d_run_on_the_same_session(client, reference, tmp_pa
     assert done["result"].failed == []
     assert stamps(session) == only(reference, ("decode",))
 
+    # Run again with --report: nothing recomputed, the report written and linked from batch.html.
+    again = run_batch([session], ["decode"], client=client, reports=True)
+    assert {o.status for o in again.outcomes} == {"fresh"} and again.report_errors == {}
+    assert (session / "report.html").is_file()
+    page = write_batch_html(again, tmp_path / "batch.html").read_text(encoding="utf-8")
+    assert '<a href="s/report.html">' in page
+
 
 def test_unit_tasks_share_the_session_lock_and_exclude_p3d_run(tmp_path):
     session = copy_session(SAMPLE, tmp_path / "s")

@@ -64,6 +64,8 @@ class BatchResult:
     outcomes: list[UnitOutcome]
     seconds: float
     cluster: str
+    #: session index → why its report was not written (``--report``; absent: written or not asked)
+    report_errors: dict[int, str] = field(default_factory=dict)
 
     def session_error(self, i: int) -> str | None:
         """The one line saying why session ``i`` failed (its plan's, else its first failed unit's)."""
@@ -159,31 +161,33 @@ def local_cluster(workers: int, threads_per_worker: int = 1) -> Iterator[Any]:
 def run_batch(paths: list[Path | str], names: list[str], profile: str | None = None, sets: list[str] = (),
               force: bool = False, client: Any = None, scheduler: str | None = None, workers: int | None = None,
               threads_per_worker: int = 1, progress: BatchProgressFn | None = None,
-              retries: int = RETRIES) -> BatchResult:
+              retries: int = RETRIES, reports: bool = False) -> BatchResult:
     """Run the stages ``names`` on every session at ``paths``; returns every unit's outcome.
 
     client : a Dask client to use (tests, benches); else one is opened by :func:`open_client`
     from ``scheduler`` / ``workers`` / ``threads_per_worker``. A session that fails its
     pre-flight checks runs nothing; a unit that fails stops its session's dependents only.
+    reports : write each session's ``report.html`` after its units (not when one failed).
     """
     plans = plan_batch([Path(p) for p in paths], names, profile, list(sets))
     if all(plan.error for plan in plans):
         return BatchResult(plans, [], 0.0, "none started: no session can run")
     if client is not None:
-        return _run(client, str(client.scheduler.address), plans, force, progress, retries)
+        return _run(client, str(client.scheduler.address), plans, force, progress, retries, reports)
     with open_client(scheduler, workers, threads_per_worker) as (opened, description):
-        return _run(opened, description, plans, force, progress, retries)
+        return _run(opened, description, plans, force, progress, retries, reports)
 
 
 def _run(client: Any, description: str, plans: list[SessionPlan], force: bool, progress: BatchProgressFn | None,
-         retries: int) -> BatchResult:
+         retries: int, reports: bool = False) -> BatchResult:
     from distributed import as_completed
 
-    from pipeline.batch.tasks import run_unit_task
+    from pipeline.batch.tasks import report_task, run_unit_task
 
     started = time.perf_counter()
     token = secrets.token_hex(4)  # two batches of the same units are two sets of tasks
     futures: dict[Any, tuple[int, Any]] = {}
+    report_futures: dict[int, Any] = {}
     for i, plan in enumerate(plans):
         if plan.error:
             continue
@@ -195,6 +199,9 @@ def _run(client: Any, description: str, plans: list[SessionPlan], force: bool, p
                                    *[by_unit[n] for n in unit.needs], key=key, retries=retries, pure=False)
             by_unit[(unit.stage, unit.view)] = future
             futures[future] = (i, unit)
+        if reports:
+            report_futures[i] = client.submit(report_task, root, *by_unit.values(), key=f"p3d-report-s{i}-{token}",
+                                              retries=retries, pure=False)
     total = len(futures)
     if progress:
         progress(0, total, None)
@@ -206,8 +213,9 @@ def _run(client: Any, description: str, plans: list[SessionPlan], force: bool, p
             outcomes[(i, unit.stage, unit.view)] = outcome
             if progress:
                 progress(done, total, outcome)
+        report_errors = {i: _report_error(f) for i, f in report_futures.items()}
     except BaseException:
-        client.cancel(list(futures))
+        client.cancel([*futures, *report_futures.values()])
         raise
     ordered = []
     for i, plan in enumerate(plans):
@@ -218,7 +226,17 @@ def _run(client: Any, description: str, plans: list[SessionPlan], force: bool, p
                                                   for n in unit.needs):
                 outcome.status, outcome.error, outcome.exit_code = "skipped", "upstream failed", 0
             ordered.append(outcome)
-    return BatchResult(plans, ordered, time.perf_counter() - started, description)
+    return BatchResult(plans, ordered, time.perf_counter() - started, description,
+                       {i: e for i, e in report_errors.items() if e})
+
+
+def _report_error(future: Any) -> str | None:
+    """Why a session's report was not written, or None when it was."""
+    try:
+        r = future.result()
+    except Exception as exc:  # noqa: BLE001 - the batch's outcome stands; the report is an extra
+        return f"{type(exc).__name__}: {exc}".splitlines()[0]
+    return {"written": None, "skipped": "a unit failed"}.get(r["status"], r.get("error"))
 
 
 def _outcome(i: int, path: Path, unit: Any, future: Any) -> UnitOutcome:

@@ -69,3 +69,21 @@ def _name(result: dict[str, Any]) -> str:
 
     view = result.get("view")
     return result["stage"] + (f" view {view_name(view)}" if view is not None else "")
+
+
+def report_task(session_dir: str, *units: dict[str, Any]) -> dict[str, Any]:
+    """Write the session's ``report.html`` once its units are done (``p3d batch --report``).
+
+    Returns ``status`` written (with ``path``), skipped (a unit failed) or failed (``error``).
+    """
+    if any(u["status"] in ("failed", "skipped") for u in units):
+        return {"status": "skipped"}
+    from pipeline.batch import preload  # noqa: F401
+    from pipeline.errors import P3dError
+    from pipeline.report_html import write_report
+
+    try:
+        path, _report = write_report(session_dir)
+    except P3dError as exc:
+        return {"status": "failed", "error": str(exc)}
+    return {"status": "written", "path": str(path)}

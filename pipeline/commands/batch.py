@@ -59,6 +59,9 @@ def print_summary(result) -> None:
     failed = result.failed
     for i in failed:
         print(f"failed: {result.plans[i].path}: {result.session_error(i)}", file=sys.stderr)
+    for i, error in result.report_errors.items():
+        if i not in failed:
+            print(f"report not written: {result.plans[i].path}: {error}", file=sys.stderr)
     n = len(result.plans)
     print(f"{n - len(failed)} of {n} sessions ok, {len(result.outcomes)} units in {result.seconds:.1f} s "
           f"({result.cluster})")
@@ -81,6 +84,8 @@ def add_to(app: typer.Typer) -> None:
         threads: Annotated[int, typer.Option("--threads-per-worker", min=1,
                            help="Threads (and cores) of each local worker; a unit's own threads follow it.")] = 1,
         html: Annotated[Path, typer.Option("--html", help="Where to write the batch's page.")] = Path("batch.html"),
+        report: Annotated[bool, typer.Option("--report",
+                          help="Write each session's report.html (p3d report) once its stages are done.")] = False,
     ) -> None:
         """Run the stages of many sessions at once on Dask, skipping what is fresh; a session
         with bad input fails alone. Writes a summary table and batch.html."""
@@ -92,7 +97,8 @@ def add_to(app: typer.Typer) -> None:
             names = select_stages(start, stop)
             with BatchProgress() as progress:
                 result = run_batch(sessions, names, profile, sets or [], force=force, scheduler=scheduler,
-                                   workers=workers, threads_per_worker=threads, progress=progress)
+                                   workers=workers, threads_per_worker=threads, progress=progress,
+                                   reports=report)
             page = write_batch_html(result, html)
         except P3dError as exc:
             fail(exc)
