@@ -14,7 +14,7 @@ to ``--to`` on all of them, every unit recomputed (``--force``), timing:
   5 % slower.
 
 The compared runs alternate within each repeat (the same minute on a shared machine), best
-of ``--repeat``. Prints the table with the targets beside, writes ``batch.json`` (see
+of ``--repeat``; one cluster runs at a time. Prints the table with the targets beside, writes ``batch.json`` (see
 ``bench/results.py``), exits 1 on a missed target.
 """
 
@@ -87,20 +87,21 @@ def main(argv: list[str] | None = None) -> int:
           f"{cores} cores, best of {args.repeat}", flush=True)
     p3d("run", paths[0], "--to", args.to)  # compiled kernels cached, as in any later run
 
-    # Scaling: clusters started first, their batches alternate.
+    # Scaling: one cluster at a time (two idle clusters side by side slowed the second's batch
+    # twofold), each timed after a first batch that did every worker's imports; the two
+    # alternate in each repeat.
     best = {1: float("inf"), 2: float("inf")}
     work: dict[str, float] = {}
-    with open_client(workers=1, threads_per_worker=1) as (one, _), open_client(workers=2, threads_per_worker=1) as (two, _):
-        for client in (one, two):
-            timed_batch(client, sessions[:1], names)  # every worker's first task: imports done
-        for _ in range(args.repeat):
-            for w, client in ((1, one), (2, two)):
+    for repeat in range(args.repeat):
+        for w in (1, 2) if repeat % 2 == 0 else (2, 1):
+            with open_client(workers=w, threads_per_worker=1) as (client, _):
+                timed_batch(client, sessions[:w], names)
                 wall, stage_work = timed_batch(client, sessions, names)
-                print(f"  batch, {w} worker(s) x 1 thread: {wall:.2f} s", flush=True)
-                if wall < best[w]:
-                    best[w] = wall
-                    if w == 1:
-                        work = stage_work
+            print(f"  batch, {w} worker(s) x 1 thread: {wall:.2f} s", flush=True)
+            if wall < best[w]:
+                best[w] = wall
+                if w == 1:
+                    work = stage_work
     speedup = best[1] / best[2]
 
     # Overhead: the default layout as a user runs it, against p3d run one session after another.
