@@ -82,8 +82,8 @@ bench-status: $(VENV)/.installed
 
 ## bench-batch: p3d batch throughput on copies of the sample session: 1 and 2 worker processes
 ## (speed-up target >= 1.7), and the default layout against p3d run one session after another
-## (overhead <= 5 %); make bench-batch BATCH_SESSIONS=6 BATCH_TO=register.
-BATCH_SESSIONS ?= 6
+## (overhead <= 5 %); make bench-batch BATCH_SESSIONS=8 BATCH_TO=register.
+BATCH_SESSIONS ?= 8
 BATCH_TO ?= register
 bench-batch: $(VENV)/.installed
 	$(PY) -m bench.batch --sessions $(BATCH_SESSIONS) --to $(BATCH_TO)

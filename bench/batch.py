@@ -1,6 +1,6 @@
 """``p3d batch`` throughput: scaling over worker processes, and its overhead against ``p3d run``.
 
-    python -m bench.batch [--sessions 6] [--to register] [--repeat 2] [--source sessions/sample-bust]
+    python -m bench.batch [--sessions 8] [--to register] [--repeat 2] [--source sessions/sample-bust]
 
 Copies ``--source`` ``--sessions`` times under ``build/bench/batch/`` and runs the stages up
 to ``--to`` on all of them, every unit recomputed (``--force``), timing:
@@ -67,7 +67,7 @@ def timed_batch(client, sessions: list[Path], names: list[str]) -> tuple[float, 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--sessions", type=int, default=6)
+    parser.add_argument("--sessions", type=int, default=8)
     parser.add_argument("--to", default="register", help="last stage (default register)")
     parser.add_argument("--repeat", type=int, default=2)
     parser.add_argument("--source", type=Path, default=ROOT / "sessions" / "sample-bust")

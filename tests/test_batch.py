@@ -186,6 +186,9 @@ def test_a_batch_waits_for_p3d_run_on_the_same_session(client, reference, tmp_pa
     assert (session / "report.html").is_file()
     page = write_batch_html(again, tmp_path / "batch.html").read_text(encoding="utf-8")
     assert '<a href="s/report.html">' in page
+    # The same through --scheduler: an existing cluster, named by its address.
+    remote = run_batch([session], ["decode"], scheduler=client.scheduler.address)
+    assert {o.status for o in remote.outcomes} == {"fresh"} and remote.cluster.endswith("(2 workers)")
 
 
 def test_unit_tasks_share_the_session_lock_and_exclude_p3d_run(tmp_path):
