@@ -108,6 +108,12 @@ ROWS: list[tuple[str, str, str]] = [
      "{report[size_mb]:.1f} MB through simplify ({report[size_with_mesh_mb]:.1f} MB with a "
      "{report[mesh_faces_k]:.0f}k-face mesh); {report[open_s]:.1f} s ({report[open_with_mesh_s]:.1f} s)",
      "< 30 MB; < 5 s"),
+    ("p3d batch, 8 copies of the sample session (512×384, decode → register): 2 single-thread worker processes "
+     "against 1; the default layout against `p3d run` on each session one after another",
+     "{batch[speedup_2_workers]:.2f} × ({batch[sessions_per_min_1_worker]:.1f} → "
+     "{batch[sessions_per_min_2_workers]:.1f} sessions/min); {batch[overhead_pct]:+.1f} % "
+     "({batch[seconds_p3d_batch_default]:.1f} vs {batch[seconds_p3d_run_sequential]:.1f} s)",
+     "≥ 1.7 ×; ≤ +5 %"),
 ]
 
 
