@@ -11,6 +11,7 @@ from typing import Any
 from pipeline.decode.images import check_png_header
 from pipeline.decode.params import DecodeParams
 from pipeline.errors import SessionError, StageError
+from pipeline.parallel import DEFAULT_THREADS
 from pipeline.session import Session
 from pipeline.stages import StageContext
 
@@ -41,7 +42,7 @@ def work(ctx: StageContext[DecodeParams]) -> dict[str, Any]:
     check_pattern_set(session)
     # Decoding overlaps reading: each image is worked on as it arrives.
     obs = session.codec.decode_files(session.image_paths(view), manifest.camera.width, manifest.camera.height,
-                                     ctx.params)
+                                     ctx.params, threads=DEFAULT_THREADS)
     if obs.valid_pixels == 0:  # an all-black or saturated view: a capture fault, not an empty scene
         raise StageError("no pixel of the view has contrast: the white image is nowhere brighter than the black "
                          f"one by decode.min_contrast ({ctx.params.min_contrast:g} grey levels); check the "
