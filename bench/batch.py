@@ -74,7 +74,6 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--folder", type=Path, default=ROOT / "build" / "bench" / "batch")
     args = parser.parse_args(argv)
 
-    from pipeline.all_stages import STAGES  # noqa: F401  (registers every stage)
     from pipeline.batch.run import open_client
     from pipeline.stages import select_stages
 

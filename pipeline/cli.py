@@ -12,7 +12,18 @@ from typing import Annotated, Any, Callable
 
 import typer
 
-from pipeline.commands import calibrate, capture, capture_calibration, compare, export, import_, report, run, verify
+from pipeline.commands import (
+    batch,
+    calibrate,
+    capture,
+    capture_calibration,
+    compare,
+    export,
+    import_,
+    report,
+    run,
+    verify,
+)
 from pipeline.commands.common import DEBUG
 from pipeline.registry import STAGES
 
@@ -44,6 +55,7 @@ COMMANDS: dict[str, Callable[..., Any]] = {
     "report": report.report_command,
     "verify": verify.verify_command,
     "compare": compare.compare_command,
+    "batch": batch.batch_command,
 }
 
 for _name, _function in COMMANDS.items():

@@ -85,10 +85,11 @@ def test_batch_equals_p3d_run_and_a_bad_session_fails_alone(client, reference, t
     assert result.exit_code == SessionError.exit_code
     error = result.session_error(1)
     assert str(broken) in error and "truncated" in error and "\n" not in error
+    # The pre-flight checks find the truncated PNG before any unit runs (as for `p3d run`), so
+    # no unit of that session computed anything; the others' did.
     by_unit = {(o.stage, o.view): o.status for o in result.outcomes if o.session == 1}
-    assert by_unit[("decode", 2)] == "failed"
-    assert by_unit[("cloud", 2)] == "skipped" and by_unit[("register", None)] == "skipped"
-    assert all(by_unit[(s, v)] == "computed" for s in ("decode", "cloud") for v in (0, 1, 3, 4, 5, 6, 7))
+    assert all(status != "computed" for status in by_unit.values()), by_unit
+    assert not (bad / "work" / "decode").exists() or not any((bad / "work" / "decode").glob("*.npz"))
     # Nothing half-written: the failed unit has no stamp and no output, no temporary is left.
     assert not (bad / "work" / "decode" / "view-002.stamp.json").exists()
     assert not (bad / "work" / "decode" / "view-002.npz").exists()
@@ -99,8 +100,7 @@ def test_batch_equals_p3d_run_and_a_bad_session_fails_alone(client, reference, t
     assert len(pids) == 2
     rows = {(r[0], r[1]): r for r in summary_rows(result)}
     assert rows[(str(good[0]), "decode")][2:5] == ["8", "0", "0"]
-    assert rows[(str(bad), "decode")][2:5] == ["7", "0", "1"]
-    assert rows[(str(bad), "register")][4] == "1" and rows[(str(bad), "register")][6] == "upstream failed"
+    assert not any(row[2] not in ("", "0") for key, row in rows.items() if key[0] == str(bad)), rows
 
     page = write_batch_html(result, tmp_path / "batch.html").read_text(encoding="utf-8")
     assert page.count('class="ok"') == 2 and page.count('class="bad"') == 1
@@ -109,11 +109,10 @@ def test_batch_equals_p3d_run_and_a_bad_session_fails_alone(client, reference, t
     assert figures["register: views registered"] == "8"
     assert figures["decode: observations"] in page
 
-    # A rerun recomputes nothing that is fresh: only the bad session's blocked units run again
-    # (and fail the same way).
+    # A rerun recomputes nothing that is fresh; the bad session fails its pre-flight again.
     again = run_batch([good[0], bad, good[1]], STAGES, client=client)
     assert {o.status for o in again.outcomes if o.session != 1} == {"fresh"}
-    assert [o.name for o in again.outcomes if o.status == "failed"] == ["decode view 002"]
+    assert again.failed == [1] and str(broken) in again.session_error(1)
     assert [o.name for o in again.outcomes if o.session == 1 and o.status == "computed"] == []
 
 

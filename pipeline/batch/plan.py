@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 from pipeline.errors import P3dError
 from pipeline.stages import PlannedUnit, check_inputs, plan_units
@@ -38,7 +38,7 @@ def plan_session(path: Path, names: list[str], profile: str | None, sets: list[s
 
 
 def plan_batch(paths: list[Path], names: list[str], profile: str | None = None,
-               sets: list[str] = ()) -> list[SessionPlan]:
+               sets: Sequence[str] = ()) -> list[SessionPlan]:
     """A plan per distinct session (the same folder named twice is planned once), in order."""
     seen, plans = set(), []
     for path in map(Path, paths):

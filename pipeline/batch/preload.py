@@ -9,6 +9,11 @@ runs on the worker's main thread, where that does not happen. pymeshlab comes fi
 same, the order that is safe on any thread.
 """
 
+import importlib
+
 import pymeshlab  # noqa: F401  (first: see above)
 
-import pipeline.all_stages  # noqa: F401  (registers every stage)
+from pipeline.registry import STAGES
+
+for _spec in STAGES.values():  # every stage's work module, with its numerics
+    importlib.import_module(_spec.work.__module__)

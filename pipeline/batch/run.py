@@ -20,7 +20,7 @@ import warnings
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 from pipeline.batch.plan import SessionPlan, plan_batch
 from pipeline.errors import ConfigError, P3dError
@@ -158,7 +158,7 @@ def local_cluster(workers: int, threads_per_worker: int = 1) -> Iterator[Any]:
         yield cluster
 
 
-def run_batch(paths: list[Path | str], names: list[str], profile: str | None = None, sets: list[str] = (),
+def run_batch(paths: Sequence[Path | str], names: list[str], profile: str | None = None, sets: Sequence[str] = (),
               force: bool = False, client: Any = None, scheduler: str | None = None, workers: int | None = None,
               threads_per_worker: int = 1, progress: BatchProgressFn | None = None,
               retries: int = RETRIES, reports: bool = False) -> BatchResult:

@@ -10,8 +10,8 @@ import html
 import os
 from pathlib import Path
 
-from pipeline.all_stages import STAGES
 from pipeline.batch.run import BatchResult
+from pipeline.registry import STAGES
 from pipeline.stages import read_stamp, units_of
 
 #: The figures of a stage that say whether a session went well: (metric, label, how the

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -17,7 +17,8 @@ class BatchProgress:
     terminal; otherwise a line per unit."""
 
     def __enter__(self) -> BatchProgress:
-        self._bar = self._task = None
+        self._bar: Any = None
+        self._task: Any = None
         if sys.stderr.isatty():
             from rich.progress import (
                 BarColumn,
@@ -33,7 +34,7 @@ class BatchProgress:
             self._bar.__enter__()
         return self
 
-    def __exit__(self, *exc: object) -> None:
+    def __exit__(self, *exc: Any) -> None:
         if self._bar is not None:
             self._bar.__exit__(*exc)
 
@@ -67,43 +68,41 @@ def print_summary(result) -> None:
           f"({result.cluster})")
 
 
-def add_to(app: typer.Typer) -> None:
-    @app.command("batch")
-    def batch_command(
-        sessions: Annotated[list[Path], typer.Argument(help="The session folders to run.", show_default=False)],
-        start: Annotated[str | None, typer.Option("--from", help="First stage to run (default: the first).")]
-        = None,
-        stop: Annotated[str | None, typer.Option("--to", help="Last stage to run (default: the last).")] = None,
-        profile: ProfileOpt = None, sets: SetOpt = None, force: ForceOpt = False,
-        scheduler: Annotated[str | None, typer.Option("--scheduler",
-                             help="Address of a running Dask scheduler (tcp://host:8786); default: a local "
-                                  "cluster on this machine.")] = None,
-        workers: Annotated[int | None, typer.Option("--workers", min=1,
-                           help="Worker processes of the local cluster (default: cores / threads per worker).")]
-        = None,
-        threads: Annotated[int, typer.Option("--threads-per-worker", min=1,
-                           help="Threads (and cores) of each local worker; a unit's own threads follow it.")] = 1,
-        html: Annotated[Path, typer.Option("--html", help="Where to write the batch's page.")] = Path("batch.html"),
-        report: Annotated[bool, typer.Option("--report",
-                          help="Write each session's report.html (p3d report) once its stages are done.")] = False,
-    ) -> None:
-        """Run the stages of many sessions at once on Dask, skipping what is fresh; a session
-        with bad input fails alone. Writes a summary table and batch.html."""
-        from pipeline.batch.run import run_batch
-        from pipeline.batch.summary import write_batch_html
-        from pipeline.stages import select_stages
+def batch_command(
+    sessions: Annotated[list[Path], typer.Argument(help="The session folders to run.", show_default=False)],
+    start: Annotated[str | None, typer.Option("--from", help="First stage to run (default: the first).")]
+    = None,
+    stop: Annotated[str | None, typer.Option("--to", help="Last stage to run (default: the last).")] = None,
+    profile: ProfileOpt = None, sets: SetOpt = None, force: ForceOpt = False,
+    scheduler: Annotated[str | None, typer.Option("--scheduler",
+                         help="Address of a running Dask scheduler (tcp://host:8786); default: a local "
+                              "cluster on this machine.")] = None,
+    workers: Annotated[int | None, typer.Option("--workers", min=1,
+                       help="Worker processes of the local cluster (default: cores / threads per worker).")]
+    = None,
+    threads: Annotated[int, typer.Option("--threads-per-worker", min=1,
+                       help="Threads (and cores) of each local worker; a unit's own threads follow it.")] = 1,
+    html: Annotated[Path, typer.Option("--html", help="Where to write the batch's page.")] = Path("batch.html"),
+    report: Annotated[bool, typer.Option("--report",
+                      help="Write each session's report.html (p3d report) once its stages are done.")] = False,
+) -> None:
+    """Run the stages of many sessions at once on Dask, skipping what is fresh; a session
+    with bad input fails alone. Writes a summary table and batch.html."""
+    from pipeline.batch.run import run_batch
+    from pipeline.batch.summary import write_batch_html
+    from pipeline.stages import select_stages
 
-        try:
-            names = select_stages(start, stop)
-            with BatchProgress() as progress:
-                result = run_batch(sessions, names, profile, sets or [], force=force, scheduler=scheduler,
-                                   workers=workers, threads_per_worker=threads, progress=progress,
-                                   reports=report)
-            page = write_batch_html(result, html)
-        except P3dError as exc:
-            fail(exc)
-        print_summary(result)
-        print(f"page: {page}")
-        if result.exit_code:
-            raise typer.Exit(result.exit_code)
+    try:
+        names = select_stages(start, stop)
+        with BatchProgress() as progress:
+            result = run_batch(sessions, names, profile, sets or [], force=force, scheduler=scheduler,
+                               workers=workers, threads_per_worker=threads, progress=progress,
+                               reports=report)
+        page = write_batch_html(result, html)
+    except P3dError as exc:
+        fail(exc)
+    print_summary(result)
+    print(f"page: {page}")
+    if result.exit_code:
+        raise typer.Exit(result.exit_code)
 
