@@ -37,7 +37,7 @@ LOCK_NAME = ".lock"
 class SessionBusyError(P3dError):
     """Another process holds the session's lock (``--no-wait``)."""
 
-    exit_code = 4
+    exit_code = 7
 
 
 class LockHolder:

@@ -538,8 +538,8 @@ def render_catalogue() -> str:
         "Every problem a user can fix is one line on stderr, `error: <file> [<key>]: <what is wrong>`, and an "
         "exit code: **2** bad input (session, views, images, calibration, config), **3** a stage cannot run on "
         "what it was given (a damaged file under work/ included), **6** the machine refused a write (disk "
-        "full, read-only, a size limit), **1** anything else p3d reports (4 and 5 are the capture's device "
-        "errors, `docs/capture.md`). Nothing is half-written in any case: outputs are written under a temporary "
+        "full, read-only, a size limit), **7** the session is in use by another p3d process (`--no-wait`), "
+        "**1** anything else p3d reports (4 and 5 are the capture's device errors, `docs/capture.md`). Nothing is half-written in any case: outputs are written under a temporary "
         "name and renamed, the stamp last, so the earlier outputs and stamps stay as they were (each case's test "
         "checks that no file under the session changed). `--debug` shows the traceback instead.",
         "",

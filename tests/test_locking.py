@@ -89,7 +89,7 @@ def test_no_wait_fails_at_once_through_the_cli(raw_session):
         started = time.monotonic()
         res = subprocess.run([*P3D, "run", str(raw_session), "--no-wait"], capture_output=True, text=True,
                              cwd=ROOT, timeout=120)
-        assert res.returncode == 4
+        assert res.returncode == 7
         assert res.stderr.strip() == (f"error: the session is in use by p3d process {holder.pid} "
                                       f"(lock {raw_session / 'work' / '.lock'})")
         assert time.monotonic() - started < 60

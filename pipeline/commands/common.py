@@ -18,7 +18,7 @@ ForceOpt = Annotated[bool, typer.Option("--force", help="Recompute even the unit
 CalibrationOpt = Annotated[Optional[Path], typer.Option("--calibration", "-c",
                            help="Use this calibration.json instead of the session's own.")]
 NoWaitOpt = Annotated[bool, typer.Option("--no-wait",
-                      help="Fail at once (exit 4) if another p3d process is running on the session, "
+                      help="Fail at once (exit 7) if another p3d process is running on the session, "
                            "instead of waiting for it.")]
 VerifyOpt = Annotated[bool, typer.Option("--verify",
                       help="Read and digest every captured file and every output again, trusting no "
