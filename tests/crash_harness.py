@@ -202,6 +202,19 @@ def _kill_during(cmd: list[str], begins, delay_s: float, timeout: float = 1800) 
         proc.stderr.close()
 
 
+
+def _score_rerun(tally, label: str, rerun, got: dict[str, str], expected: dict[str, str]) -> None:
+    """Count a rerun that succeeded and left what a clean run leaves; name what differs."""
+    if rerun.returncode == 0:
+        tally.reruns += 1
+    else:
+        tally.problems.append(f"{label}: rerun failed: {rerun.stderr.strip()[-300:]}")
+    if got == expected:
+        tally.identical += 1
+    else:
+        diff = sorted(k for k in set(got) | set(expected) if got.get(k) != expected.get(k))
+        tally.problems.append(f"{label}: differs from the clean run in {diff[:5]}")
+
 def run_kills(kills: int, seed: int = 0, work: Path | None = None, stages: list[str] | None = None,
               stop: str | None = None, say=print) -> Tally:
     """``kills`` pipeline trials, round-robin over ``stages`` (default: all eight, or up to ``stop``);
@@ -246,16 +259,8 @@ def run_kills(kills: int, seed: int = 0, work: Path | None = None, stages: list[
             tally.bad_stamps += len(bad)
             tally.problems += bad
             rerun = run_p3d("run", session, *run_args)
-            if rerun.returncode == 0:
-                tally.reruns += 1
-            else:
-                tally.problems.append(f"trial {trial} ({stage}): rerun failed: {rerun.stderr.strip()[-300:]}")
             got = session_fingerprint(session)
-            if got == expected:
-                tally.identical += 1
-            else:
-                diff = sorted(k for k in set(got) | set(expected) if got.get(k) != expected.get(k))
-                tally.problems.append(f"trial {trial} ({stage}): differs from the clean run in {diff[:5]}")
+            _score_rerun(tally, f"trial {trial} ({stage})", rerun, got, expected)
             left = temporaries(session)
             tally.leftovers += len(left)
             tally.problems += [f"trial {trial} ({stage}): left {p}" for p in left]
@@ -338,16 +343,8 @@ def run_capture_kills(kills: int, seed: int = 0, work: Path | None = None, say=p
                     tally.problems.append(f"capture trial {trial}: view {v:03d} is listed but not whole")
             resume = ["--resume"] if (session / "session.json").is_file() else []
             rerun = run_p3d("capture", session, *CAPTURE_ARGS, *resume)
-            if rerun.returncode == 0:
-                tally.reruns += 1
-            else:
-                tally.problems.append(f"capture trial {trial}: rerun failed: {rerun.stderr.strip()[-300:]}")
             got = _capture_fingerprint(session)
-            if got == expected:
-                tally.identical += 1
-            else:
-                diff = sorted(k for k in set(got) | set(expected) if got.get(k) != expected.get(k))
-                tally.problems.append(f"capture trial {trial}: differs from the clean capture in {diff[:5]}")
+            _score_rerun(tally, f"capture trial {trial}", rerun, got, expected)
             left = temporaries(session) + [p for p in (session / "views").glob(".tmp-*")]
             tally.leftovers += len(set(left))
             say(f"capture kill {tally.kills:3d}: after {delay:5.2f} s  resume rc {rerun.returncode}  "
