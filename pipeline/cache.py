@@ -22,11 +22,12 @@ import threading
 import zipfile
 import zlib
 from pathlib import Path
-from typing import Any, BinaryIO, Callable, Iterator
-
-import numpy as np
+from typing import TYPE_CHECKING, Any, BinaryIO, Callable, Iterator
 
 from pipeline.errors import P3dError, StageError, one_line, write_failed
+
+if TYPE_CHECKING:  # numpy is imported where arrays are read or written: p3d status needs none
+    import numpy as np
 
 _CHUNK = 1 << 20
 
@@ -114,6 +115,8 @@ def write_npz_atomic(path: Path, compressed: bool = False, **arrays: np.ndarray)
     Uncompressed by default: loading is then ~10x faster, which matters for caches
     read by every downstream stage; ``compressed`` suits archives such as truth.
     """
+    import numpy as np
+
     for name, arr in arrays.items():
         if np.asarray(arr).dtype == object:
             raise TypeError(f"array {name!r} has dtype object; it would need pickle to load")
@@ -136,6 +139,7 @@ def load_npz(path: Path, error: type[P3dError] = StageError) -> dict[str, np.nda
     arrays, or a member's header declares a shape its bytes cannot hold. Every member is
     read whole and checked here, not lazily later.
     """
+
     path = Path(path)
     try:
         with open_input(path) as f, zipfile.ZipFile(f) as archive:
@@ -164,6 +168,8 @@ def load_npz(path: Path, error: type[P3dError] = StageError) -> dict[str, np.nda
 
 def _read_npy_member(member, size: int, name: str, path: Path, error: type[P3dError]) -> np.ndarray:
     """One ``.npy`` member: header parsed, declared size checked against ``size``, then read."""
+    import numpy as np
+
     version = np.lib.format.read_magic(member)
     read_header = {(1, 0): np.lib.format.read_array_header_1_0,
                    (2, 0): np.lib.format.read_array_header_2_0}.get(version)
@@ -195,6 +201,8 @@ def require_arrays(data: dict[str, np.ndarray], schema: dict[str, tuple[str, int
     finite : float arrays that may hold no NaN or infinity. Raises ``error`` naming the
     file and the array.
     """
+    import numpy as np
+
     for name, (kinds, ndim) in schema.items():
         if name not in data:
             raise error(f"lacks the array {name!r}", path)

@@ -7,10 +7,15 @@ one line on stderr and its exit code; ``--debug`` shows the traceback instead.
 
 from __future__ import annotations
 
+import os
 import sys
 from typing import Annotated, Any, Callable
 
-import typer
+# p3d's models use no pydantic plugin; looking for them scans every installed package's entry
+# points (~30 ms of each command's start). A user who sets the variable keeps their choice.
+os.environ.setdefault("PYDANTIC_DISABLE_PLUGINS", "__all__")
+
+import typer  # noqa: E402 - after the variable above
 
 from pipeline.commands import (
     batch,

@@ -18,14 +18,16 @@ import math
 import os
 from functools import cached_property
 from pathlib import Path
-from typing import Any, Final, Literal
+from typing import TYPE_CHECKING, Any, Final, Literal
 
-import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator
 
 from pipeline import patterns as pattern_registry
 from pipeline.errors import CalibrationError, SessionError, validation_problem
 from pipeline.textfiles import read_small_text
+
+if TYPE_CHECKING:
+    import numpy as np
 
 SESSION_FORMAT: Final = "p3d-session/1"
 CALIBRATION_FORMAT: Final = "p3d-calibration/1"
@@ -118,19 +120,48 @@ class ViewManifest(_Manifest):
         return value
 
 
+def _flat(values: Any) -> list[float]:
+    """Every number of a (nested) list, as floats."""
+    if isinstance(values, (list, tuple)):
+        return [x for v in values for x in _flat(v)]
+    return [float(values)]
+
+
 def _finite(values: Any, what: str) -> Any:
-    arr = np.asarray(values, dtype=float)
-    if not np.all(np.isfinite(arr)):
+    if not all(math.isfinite(x) for x in _flat(values)):
         raise ValueError(f"{what} holds a non-finite number")
     return values
 
 
-def _matrix_3x3(value: list[list[float]], what: str) -> np.ndarray:
+# The manifest checks use plain floats, not numpy: validating a session is on the path of
+# ``p3d status``, which must not pay for importing numpy.
+Matrix3 = list[list[float]]
+
+
+def _matrix_3x3(value: Matrix3, what: str) -> Matrix3:
     if len(value) != 3 or any(len(row) != 3 for row in value):
         raise ValueError(f"{what} must be a 3x3 matrix (three rows of three numbers)")
-    m = np.asarray(value, dtype=float)
+    m = [[float(x) for x in row] for row in value]
     _finite(m, what)
     return m
+
+
+def _det3(m: Matrix3) -> float:
+    return (m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+            - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+            + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0]))
+
+
+def _orthonormality_error(r: Matrix3) -> float:
+    """max |RᵀR − I| (inf or nan for entries so large that the products overflow)."""
+    worst = 0.0
+    for i in range(3):
+        for j in range(3):
+            dot = sum(r[k][i] * r[k][j] for k in range(3))
+            err = abs(dot - (1.0 if i == j else 0.0))
+            if not err <= worst:  # a nan propagates, as numpy's max does
+                worst = err
+    return worst
 
 
 class Intrinsics(_Manifest):
@@ -150,23 +181,23 @@ class Intrinsics(_Manifest):
     @classmethod
     def _check_K(cls, value: list[list[float]], info: ValidationInfo) -> list[list[float]]:
         k = _matrix_3x3(value, "K")
-        if abs(k[2, 2] - 1) > 1e-9 or np.any(k[2, :2] != 0) or k[1, 0] != 0:
+        if abs(k[2][2] - 1) > 1e-9 or k[2][0] != 0 or k[2][1] != 0 or k[1][0] != 0:
             raise ValueError("K must be [[fx,s,cx],[0,fy,cy],[0,0,1]]")
         width, height = info.data.get("width"), info.data.get("height")
         if width is None or height is None:
             return value  # their own errors are reported
         side = max(width, height)
         low, high = FOCAL_RANGE[0] * side, FOCAL_RANGE[1] * side
-        for name, f in (("fx", k[0, 0]), ("fy", k[1, 1])):
+        for name, f in (("fx", k[0][0]), ("fy", k[1][1])):
             if not low <= f <= high:
                 raise ValueError(f"{name} = {f:.6g} px is not a physical focal length for a {width}x{height} "
                                  f"image (expected {low:g} … {high:g} px)")
-        for name, c, n in (("cx", k[0, 2], width), ("cy", k[1, 2], height)):
+        for name, c, n in (("cx", k[0][2], width), ("cy", k[1][2], height)):
             if not -n <= c <= 2 * n:
                 raise ValueError(f"{name} = {c:.6g} px puts the principal point far outside the image "
                                  f"(expected {-n} … {2 * n} px for a {width}x{height} image)")
-        if abs(k[0, 1]) > k[0, 0]:
-            raise ValueError(f"skew K[0][1] = {k[0, 1]:.6g} is larger than fx")
+        if abs(k[0][1]) > k[0][0]:
+            raise ValueError(f"skew K[0][1] = {k[0][1]:.6g} is larger than fx")
         return value
 
     @field_validator("dist")
@@ -180,11 +211,13 @@ class Intrinsics(_Manifest):
     @property
     def K_array(self) -> np.ndarray:
         """(3, 3) float64, pixels."""
+        import numpy as np
         return np.asarray(self.K, dtype=np.float64)
 
     @property
     def dist_array(self) -> np.ndarray:
         """(5,) float64: k1, k2, p1, p2, k3 (padded with zeros)."""
+        import numpy as np
         d = np.zeros(5)
         d[: min(5, len(self.dist))] = self.dist[:5]
         return d
@@ -200,9 +233,7 @@ class RigidPose(_Manifest):
     @classmethod
     def _check_R(cls, value: list[list[float]]) -> list[list[float]]:
         r = _matrix_3x3(value, "R")
-        with np.errstate(over="ignore", invalid="ignore"):  # a huge entry: err is inf, rejected below
-            err = float(np.abs(r.T @ r - np.eye(3)).max())
-            det = float(np.linalg.det(r))
+        err, det = _orthonormality_error(r), _det3(r)  # a huge entry: inf or nan, rejected below
         if not (err <= ROTATION_TOLERANCE and det > 0):
             raise ValueError(f"R is not a rotation matrix (orthonormal, det +1): |RᵀR − I| = {err:.2g}, "
                              f"det = {det:.6g}")
@@ -217,10 +248,12 @@ class RigidPose(_Manifest):
 
     @property
     def R_array(self) -> np.ndarray:
+        import numpy as np
         return np.asarray(self.R, dtype=np.float64)
 
     @property
     def t_array(self) -> np.ndarray:
+        import numpy as np
         return np.asarray(self.t, dtype=np.float64)
 
 
@@ -240,18 +273,19 @@ class Turntable(_Manifest):
     @field_validator("axis")
     @classmethod
     def _unit(cls, value: list[float]) -> list[float]:
-        with np.errstate(over="ignore"):
-            n = float(np.linalg.norm(value))
+        n = math.sqrt(sum(float(x) * float(x) for x in value))  # inf when the squares overflow
         if not abs(n - 1.0) <= 1e-3:
             raise ValueError(f"axis must be a unit vector, its length is {n:.6g}")
         return value
 
     @property
     def origin_array(self) -> np.ndarray:
+        import numpy as np
         return np.asarray(self.origin, dtype=np.float64)
 
     @property
     def axis_array(self) -> np.ndarray:
+        import numpy as np
         a = np.asarray(self.axis, dtype=np.float64)
         return a / np.linalg.norm(a)
 

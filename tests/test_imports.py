@@ -143,6 +143,28 @@ def test_starting_p3d_and_building_the_config_load_no_numerics():
     assert "numpy" in _loaded_after("import pipeline.cloud.stage")
 
 
+def test_status_of_a_processed_session_loads_no_numerics():
+    """``p3d status`` validates the manifest and calibration and reads stamps: plain Python only
+    (numpy alone is a third of its start-up), yet it does open the calibration it checks."""
+    session = ROOT / "sessions" / "sample-bust"
+    loaded = _loaded_after(f"from pipeline import actions\nrows = actions.status({str(session)!r})\n"
+                           "assert len(rows) > 8, rows")
+    assert not loaded & set(HEAVY), loaded & set(HEAVY)
+    # An impossible calibration is still refused on that path (the checks run without numpy).
+    code = ("import json, shutil, tempfile, pathlib\n"
+            f"src = pathlib.Path({str(session)!r})\n"
+            "dst = pathlib.Path(tempfile.mkdtemp()) / 's'\n"
+            "shutil.copytree(src, dst, ignore=shutil.ignore_patterns('work', 'views', 'exports'))\n"
+            "cal = json.loads((dst / 'calibration.json').read_text())\n"
+            "cal['projector_from_camera']['R'][0][0] *= 1.5\n"
+            "(dst / 'calibration.json').write_text(json.dumps(cal))\n"
+            "from pipeline import actions\n"
+            "from pipeline.errors import P3dError\n"
+            "try:\n    actions.open_session(dst)\nexcept P3dError as exc:\n    print('REFUSED', exc)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT)
+    assert "REFUSED" in out.stdout and "not a rotation matrix" in out.stdout, out.stdout + out.stderr
+
+
 def test_a_ref_imports_its_target_on_first_use_only():
     from pipeline.lazy import Ref, lazy_attribute
 

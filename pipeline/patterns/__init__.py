@@ -24,10 +24,12 @@ from __future__ import annotations
 import importlib
 import math
 from dataclasses import dataclass
-from typing import Any, ClassVar, Literal, Sequence
+from typing import TYPE_CHECKING, Any, ClassVar, Literal, Sequence
 
-import numpy as np
 from pydantic import BaseModel, ConfigDict, ValidationError
+
+if TYPE_CHECKING:
+    import numpy as np
 
 #: Pattern set name → the module that defines it.
 MODULES: dict[str, str] = {
@@ -106,6 +108,8 @@ class PatternSet:
 
     def images(self) -> list[np.ndarray]:
         """The images sent to the projector, in file order: (height, width) uint8 each."""
+        import numpy as np
+
         h, w = self.projector_height, self.projector_width
         out = []
         for p in self.profiles():
@@ -166,6 +170,8 @@ def bits_for(n: int) -> int:
 def gray_bit_planes(n: int, bits: int, lowest: int = 0) -> list[np.ndarray]:
     """(n,) bool per bit of the Gray code of 0 … n-1, bit ``bits - 1`` first down to ``lowest``:
     lit where that bit of ``c ^ (c >> 1)`` is 1."""
+    import numpy as np
+
     c = np.arange(n)
     gray = c ^ (c >> 1)
     return [((gray >> b) & 1).astype(bool) for b in range(bits - 1, lowest - 1, -1)]
@@ -173,4 +179,6 @@ def gray_bit_planes(n: int, bits: int, lowest: int = 0) -> list[np.ndarray]:
 
 def on_off(lit: np.ndarray) -> np.ndarray:
     """bool → uint8 255 / 0."""
+    import numpy as np
+
     return np.where(lit, np.uint8(255), np.uint8(0))

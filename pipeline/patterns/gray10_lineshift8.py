@@ -8,11 +8,12 @@ each at an integer projector column.
 
 from __future__ import annotations
 
-from typing import Sequence
-
-import numpy as np
+from typing import TYPE_CHECKING, Sequence
 
 from pipeline.patterns import PatternParamsError, PatternSet, Profile, gray_bit_planes, on_off
+
+if TYPE_CHECKING:
+    import numpy as np
 
 GRAY_BITS = 10
 LINE_PERIOD = 8
@@ -21,6 +22,8 @@ N_IMAGES = 2 + GRAY_BITS + LINE_PERIOD
 
 def lit_columns(pattern: int, width: int) -> np.ndarray:
     """(width,) bool: the projector columns pattern ``pattern`` (0 … 19) lights."""
+    import numpy as np  # here: a session's status builds this codec and must not import numpy
+
     if pattern == 0:
         return np.ones(width, bool)
     if pattern == 1:
