@@ -139,7 +139,6 @@ def load_npz(path: Path, error: type[P3dError] = StageError) -> dict[str, np.nda
     arrays, or a member's header declares a shape its bytes cannot hold. Every member is
     read whole and checked here, not lazily later.
     """
-
     path = Path(path)
     try:
         with open_input(path) as f, zipfile.ZipFile(f) as archive:
