@@ -7,10 +7,12 @@ work on the machine): wall time from start to exit, and the child's peak residen
   registry, nothing of the stages' work);
 - ``import pipeline.config``: the config and every stage's params model (no target; shown
   because every command that reads a config pays it);
-- the imports of ``p3d status`` (the command line, the runner, the session models): no
-  target of its own here; ``p3d status`` as a whole is timed where its cache is.
+- the imports of ``p3d status`` (the command line, the runner, the session models);
+- ``p3d status`` on the checked-in sample session (8 views): ≤ 0.3 s, start-up included (its
+  raw-file digests come from the session's index after the first run; ``make bench-status``
+  times it on a full-resolution session, where the images are 40× larger).
 
-Exits non-zero when a target is missed.
+Writes ``startup.json`` (``bench.results``) and exits non-zero when a target is missed.
 """
 
 from __future__ import annotations
@@ -22,6 +24,8 @@ import sys
 import time
 from pathlib import Path
 
+from bench.results import Results, Target
+
 ROOT = Path(__file__).resolve().parent.parent
 P3D = Path(sys.executable).parent / "p3d"
 
@@ -31,8 +35,13 @@ CASES: list[tuple[str, list[str], float | None, float | None]] = [
     ("import pipeline.config", [sys.executable, "-c", "import pipeline.config"], None, None),
     ("imports of p3d status", [sys.executable, "-c", "import pipeline.cli, pipeline.actions, pipeline.commands.terminal"],
      None, None),
+    ("p3d status (sample, 8 views)", [str(P3D), "status", str(ROOT / "sessions" / "sample-bust")], 0.3, None),
     ("python -c pass (floor)", [sys.executable, "-c", "pass"], None, None),
 ]
+#: The figure name of each case in startup.json.
+FIGURES = {"p3d --help": "help", "import pipeline.config": "import_config",
+           "imports of p3d status": "status_imports", "p3d status (sample, 8 views)": "status_sample",
+           "python -c pass (floor)": "python_floor"}
 
 
 def run_once(command: list[str]) -> tuple[float, float]:
@@ -59,19 +68,29 @@ def main() -> int:
     args = ap.parse_args()
     load = os.getloadavg()[0]
     print(f"start-up, best of {args.runs} (load average {load:.1f} on {os.cpu_count()} cores)")
-    print(f"{'':<26}{'wall s':>8}{'target':>8}{'RSS MB':>8}{'target':>8}  result")
+    print(f"{'':<30}{'wall s':>8}{'target':>8}{'RSS MB':>8}{'target':>8}  result")
     missed = []
+    targets = [Target(f"{FIGURES[label]}_s", "<=", w) for label, _, w, _ in CASES if w is not None]
+    targets += [Target(f"{FIGURES[label]}_mb", "<=", r) for label, _, _, r in CASES if r is not None]
+    results = Results("startup", "make bench", targets)
+    rows = []
     for label, command, wall_target, rss_target in CASES:
         wall, rss = best_of(command, args.runs)
+        results.figure(f"{FIGURES[label]}_s", round(wall, 3))
+        results.figure(f"{FIGURES[label]}_mb", round(rss, 1))
+        rows.append([label, f"{wall:.3f}", _target(wall_target, ".2f"), f"{rss:.1f}", _target(rss_target, ".0f")])
         ok = (wall_target is None or wall <= wall_target) and (rss_target is None or rss <= rss_target)
         if not ok:
             missed.append(label)
         result = "-" if wall_target is None and rss_target is None else ("met" if ok else "MISSED")
-        print(f"{label:<26}{wall:>8.3f}{_target(wall_target, '.2f'):>8}{rss:>8.1f}{_target(rss_target, '.0f'):>8}"
+        print(f"{label:<30}{wall:>8.3f}{_target(wall_target, '.2f'):>8}{rss:>8.1f}{_target(rss_target, '.0f'):>8}"
               f"  {result}")
     if missed:
         print(f"missed: {', '.join(missed)}" + (" (the machine is loaded: rerun it quiet)" if load > 1.0 else ""))
-    return 1 if missed else 0
+    results.figure("load_average", round(load, 1))
+    results.table(f"start-up, best of {args.runs} fresh interpreters (load average {load:.1f})",
+                  ["", "wall s", "target", "RSS MB", "target"], rows)
+    return results.finish()
 
 
 def _target(value: float | None, fmt: str) -> str:
