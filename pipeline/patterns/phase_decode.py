@@ -60,76 +60,53 @@ MIN_WINDOW_SAMPLES = 5
 
 
 class PhaseDecoder:
-    """Incremental decoder of one ``phase-gray`` view: ``add`` the images in any order after
-    white and black, then ``finish``.
+    """Decoder of one ``phase-gray`` view: ``add`` the images in any order, then ``finish``.
 
     codec : the ``PhaseGray`` pattern set; shape : (H, W) camera pixels; params : DecodeParams.
-    Working memory: the fringe sums (8 bytes a pixel), the Gray code (2), the per-pixel
-    results (about 16).
+    The images are held until ``finish`` (one byte a pixel each, two for 16-bit), which reads
+    them once per pixel in row bands (:func:`_unwrap`): the fringes and Gray bits of
+    pixels without contrast (the background, about half a view) are never read, and no
+    full-image sums are written. Working memory besides the images: the per-pixel results
+    (about 17 bytes a pixel).
     """
 
     def __init__(self, codec, shape: tuple[int, int], params: DecodeParams, threads: int = 2):
         self.codec, self.params, self.threads = codec, params, max(1, int(threads))
         self.shape = (int(shape[0]), int(shape[1]))
-        self.n = codec.steps
-        self.first_fringe, self.first_bit = 2, 2 + codec.steps
-        self.white: np.ndarray | None = None
-        self.black: np.ndarray | None = None
-        self.S = np.zeros(self.shape, np.float32)
-        self.C = np.zeros(self.shape, np.float32)
-        self.peak: np.ndarray | None = None
-        self.code = np.zeros(self.shape, np.uint16)
-        self._seen: set[int] = set()
-        self._waiting: list[tuple[int, np.ndarray]] = []
+        self.images: list[np.ndarray | None] = [None] * codec.image_count
 
     def add(self, index: int, image: np.ndarray) -> None:
         """Image ``index`` (file order) of the view: (H, W) uint8 or uint16."""
         if image.shape != self.shape:
             raise ValueError(f"image {index} is {image.shape}, expected {self.shape}")
-        if index in self._seen or not 0 <= index < self.codec.image_count:
+        if not 0 <= index < self.codec.image_count or self.images[index] is not None:
             raise ValueError(f"image {index} given twice or not of the pattern set")
-        self._seen.add(index)
-        image = np.ascontiguousarray(image)
-        if index == 0:
-            self.white = image
-        elif index == 1:
-            self.black = image
-        if self.white is None or self.black is None:
-            if index > 1:
-                self._waiting.append((index, image))
-            return
-        if index <= 1:
-            waiting, self._waiting = self._waiting, []
-            for i, im in waiting:
-                self._process(i, im)
-            return
-        self._process(index, image)
-
-    def _process(self, index: int, image: np.ndarray) -> None:
-        if index < self.first_bit:
-            k = index - self.first_fringe
-            if self.peak is None:
-                self.peak = np.zeros(self.shape, image.dtype)
-            _accumulate(image, np.float32(math.sin(2 * math.pi * k / self.n)),
-                        np.float32(math.cos(2 * math.pi * k / self.n)), self.S, self.C, self.peak)
-        else:
-            bit = self.codec.gray_images - 1 - (index - self.first_bit)  # weight in the truncated word
-            _gray_bit(image, self.white, self.black, np.uint16(1 << bit), self.code)
+        held = next((im for im in self.images if im is not None), None)
+        if held is not None and image.dtype != held.dtype:
+            raise ValueError(f"image {index} is {image.dtype}, the others {held.dtype}")
+        self.images[index] = np.ascontiguousarray(image)
 
     def finish(self) -> Observations:
-        missing = sorted(set(range(self.codec.image_count)) - self._seen)
+        missing = [i for i, im in enumerate(self.images) if im is None]
         if missing:
             raise ValueError(f"images {missing} of the view were not given")
-        return decode_arrays(self.codec, self.white, self.black, self.S, self.C, self.peak, self.code,
-                             self.params, self.threads)
+        return decode_images(self.codec, self.images, self.params, self.threads)
 
 
-def decode_arrays(codec, white, black, S, C, peak, code, params: DecodeParams, threads: int = 2) -> Observations:
-    """The observations from the accumulated sums (see the module docstring).
+def fringe_weights(steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """sin(2πk/N), cos(2πk/N) for k = 0 … N − 1: (N,) float32 each (fringe k's weights in S, C)."""
+    k = np.arange(steps)
+    return (np.array([math.sin(2 * math.pi * i / steps) for i in k], np.float32),
+            np.array([math.cos(2 * math.pi * i / steps) for i in k], np.float32))
 
-    white, black, peak : (H, W) images (peak the brightest fringe sample); S, C : (H, W)
-    float32 fringe sums; code : (H, W) uint16 truncated Gray word (bits B−1 … b−1).
+
+def decode_images(codec, images: Sequence[np.ndarray], params: DecodeParams, threads: int = 2) -> Observations:
+    """The observations of one view (see the module docstring).
+
+    images : the view's image_count (H, W) images in file order (white, black, the N
+    fringes, the Gray bits from the highest), uint8 or uint16, one dtype.
     """
+    white, black = images[0], images[1]
     h, w = white.shape
     scale = params.scale(white.dtype)
     P = float(codec.period)
@@ -140,12 +117,15 @@ def decode_arrays(codec, white, black, S, C, peak, code, params: DecodeParams, t
     status = np.empty((h, w), np.uint8)
     bands = split_range(h, threads)
 
+    fringes = _image_list(images[2:2 + codec.steps])
+    bits = _image_list(images[2 + codec.steps:])
+    sin_k, cos_k = fringe_weights(codec.steps)
+
     def first(band):
-        a, b = band
-        _unwrap(white[a:b], black[a:b], S[a:b], C[a:b], peak[a:b], code[a:b], np.float32(2.0 / codec.steps), P,
+        _unwrap(white, black, fringes, bits, sin_k, cos_k, np.float32(2.0 / codec.steps), P,
                 np.float32(params.phase_min_contrast * scale), np.float32(params.saturation_level * scale),
                 np.float32(params.phase_max_code_error * P), np.float32(codec.projector_width - 0.5),
-                u[a:b], phase[a:b], ratio[a:b], modulation[a:b], status[a:b])
+                band[0], band[1], u, phase, ratio, modulation, status)
     run_parallel(first, bands, threads, "p3d-phase")
 
     sub = status[::4, ::4]
@@ -161,9 +141,7 @@ def decode_arrays(codec, white, black, S, C, peak, code, params: DecodeParams, t
     else:
         fitted, used = _fit_view(u, phase, modulation, status, params, bands, threads)
 
-    counts = np.zeros(256, np.int64)
-    xs, ys, col, quality, grey = _outputs(status, fitted, used, ratio, white, np.uint8(MIN_WINDOW_SAMPLES),
-                                          np.uint8(REJECT_REASONS.index("inconsistent") + 1), counts)
+    xs, ys, col, quality, grey, counts = _outputs(status, fitted, used, ratio, white, bands, threads)
     for i, reason in enumerate(REJECT_REASONS, start=1):
         rejected[reason] = int(counts[i])
     preview_step = 8
@@ -174,27 +152,43 @@ def decode_arrays(codec, white, black, S, C, peak, code, params: DecodeParams, t
                         preview_step=preview_step, kind="pixel")
 
 
+def _outputs(status, fitted, used, ratio, white, bands, threads):
+    """Kept pixels (status OK, fitted by at least :data:`MIN_WINDOW_SAMPLES` samples) in (row, x)
+    order: x, y (float64), column (float64), quality (clipped ratio), white (float32); and
+    counts (256,) int64 of the pixels by status (``inconsistent`` marked where the fit
+    failed). Two passes over the row bands in parallel: count, then fill each band's share."""
+    inconsistent = np.uint8(REJECT_REASONS.index("inconsistent") + 1)
+    band_counts = np.zeros((len(bands), 256), np.int64)
+    run_parallel(lambda i: _mark_and_count(status, used, np.uint8(MIN_WINDOW_SAMPLES), inconsistent, bands[i][0],
+                                           bands[i][1], band_counts[i]), range(len(bands)), threads, "p3d-phase")
+    kept = band_counts[:, _OK]
+    n = int(kept.sum())
+    starts = np.concatenate([[0], np.cumsum(kept)[:-1]])
+    xs, ys, col = np.empty(n), np.empty(n), np.empty(n)
+    quality, grey = np.empty(n, np.float32), np.empty(n, np.float32)
+    run_parallel(lambda i: _fill(status, fitted, ratio, white, bands[i][0], bands[i][1], int(starts[i]), xs, ys, col,
+                                 quality, grey), range(len(bands)), threads, "p3d-phase")
+    return xs, ys, col, quality, grey, band_counts.sum(axis=0)
+
+
 @kernel
-def _outputs(status, fitted, used, ratio, white, min_used, inconsistent, counts):
-    """Kept pixels (status OK, fitted by at least ``min_used`` samples) in (row, x) order:
-    x, y (float64), column (float64), quality (clipped ratio), white; the others counted by
-    status (``inconsistent`` marked where the fit failed)."""
-    h, w = status.shape
-    n = 0
-    for y in range(h):
+def _mark_and_count(status, used, min_used, inconsistent, row_start, row_stop, counts) -> None:
+    """Rows row_start … row_stop − 1: kept pixels fitted by fewer than ``min_used`` samples
+    become ``inconsistent``; counts (256,) += the pixels by status."""
+    w = status.shape[1]
+    for y in range(row_start, row_stop):
         for x in range(w):
             if status[y, x] == 0 and used[y, x] < min_used:
                 status[y, x] = inconsistent
             counts[status[y, x]] += 1
-            if status[y, x] == 0:
-                n += 1
-    xs = np.empty(n, np.float64)
-    ys = np.empty(n, np.float64)
-    col = np.empty(n, np.float64)
-    quality = np.empty(n, np.float32)
-    grey = np.empty(n, np.float32)
-    i = 0
-    for y in range(h):
+
+
+@kernel
+def _fill(status, fitted, ratio, white, row_start, row_stop, start, xs, ys, col, quality, grey) -> None:
+    """The kept pixels of rows row_start … row_stop − 1, written from index ``start`` on."""
+    w = status.shape[1]
+    i = start
+    for y in range(row_start, row_stop):
         for x in range(w):
             if status[y, x] == 0:
                 xs[i] = x
@@ -204,7 +198,6 @@ def _outputs(status, fitted, used, ratio, white, min_used, inconsistent, counts)
                 quality[i] = 0.0 if q < 0.0 else (1.0 if q > 1.0 else q)
                 grey[i] = white[y, x]
                 i += 1
-    return xs, ys, col, quality, grey
 
 
 def _fit_view(u, phase, modulation, status, params: DecodeParams, bands, threads):
@@ -219,7 +212,9 @@ def _fit_view(u, phase, modulation, status, params: DecodeParams, bands, threads
     if not np.isfinite(kappa) or kappa <= 0:
         kappa = 1e-3
     # Each sample's tolerance: k σ with σ = κ / M.
-    tol = (np.float32(params.phase_outlier_sigma * kappa) / np.maximum(modulation, np.float32(1e-3))).astype(np.float32)
+    tol = np.empty_like(modulation)
+    k_sigma = np.float32(params.phase_outlier_sigma * kappa)
+    run_parallel(lambda band: _tolerance(modulation, k_sigma, band[0], band[1], tol), bands, threads, "p3d-phase")
     fitted = np.empty_like(u)
     residual = np.empty_like(u)
     used = np.empty((h, w), np.uint8)
@@ -241,8 +236,23 @@ def _fit_view(u, phase, modulation, status, params: DecodeParams, bands, threads
             # The fit is linear in the samples: the fit of the corrected samples is the fit
             # less the fit of the corrections, which over a window of small, smooth
             # corrections is their mean over the window's samples.
-            _correct(fitted, phase, status, used, table)
+
+            def correct(band):
+                _correct(fitted, phase, status, used, table, band[0], band[1])
+            run_parallel(correct, bands, threads, "p3d-phase")
     return fitted, used
+
+
+@kernel
+def _tolerance(modulation, k_sigma, row_start, row_stop, tol) -> None:
+    """Rows row_start … row_stop − 1: tol = k_sigma / max(modulation, 1e-3), float32 (each
+    sample's largest accepted residual, k σ with σ = κ / M)."""
+    w = modulation.shape[1]
+    least = np.float32(1e-3)
+    for y in range(row_start, row_stop):
+        for x in range(w):
+            m = modulation[y, x]
+            tol[y, x] = k_sigma / (m if m > least else least)
 
 
 @kernel
@@ -263,30 +273,51 @@ def _table_sums(phase, residual, used, bins):
     return sums, counts
 
 
+#: Rows of table values :func:`_correct` holds at a time (its window needs one more above
+#: and below): small enough to stay in cache, large enough that the extra rows cost little.
+CORRECT_CHUNK_ROWS = 32
+
+
 @kernel
-def _correct(fitted, phase, status, used, table) -> None:
-    """fitted -= the mean over the pixel's 3 × 3 window (kept samples) of the table's value at
-    each sample's phase (linear between bin centres, periodic)."""
+def _correct(fitted, phase, status, used, table, row_start, row_stop) -> None:
+    """Rows row_start … row_stop − 1: fitted −= the mean over the pixel's 3 × 3 window (kept
+    samples) of the table's value at each sample's phase (linear between bin centres,
+    periodic). Each kept pixel's table value is computed once, for a chunk of rows at a time
+    (:data:`CORRECT_CHUNK_ROWS` and one row either side, float64), then summed in window order:
+    the same sums as evaluating the table nine times per pixel."""
     h, w = phase.shape
     n = table.size
     scale = n / (2.0 * np.pi)
-    for y in range(h):
-        for x in range(w):
-            if used[y, x] == 0:
-                continue
-            s = 0.0
-            m = 0
-            for yy in range(max(y - 1, 0), min(y + 2, h)):
-                for xx in range(max(x - 1, 0), min(x + 2, w)):
-                    if status[yy, xx] != 0:
-                        continue
-                    t = phase[yy, xx] * scale - 0.5
-                    i0 = int(np.floor(t))
-                    f = t - i0
-                    s += table[i0 % n] * (1.0 - f) + table[(i0 + 1) % n] * f
-                    m += 1
-            if m:
-                fitted[y, x] -= s / m
+    chunk = CORRECT_CHUNK_ROWS
+    values = np.zeros((chunk + 2, w), np.float64)
+    for y0 in range(row_start, row_stop, chunk):
+        y1 = min(y0 + chunk, row_stop)
+        top = max(y0 - 1, 0)
+        bottom = min(y1 + 1, h)
+        for yy in range(top, bottom):  # the table's value at every kept sample (0 elsewhere)
+            row = values[yy - top]
+            for xx in range(w):
+                if status[yy, xx] != 0:
+                    row[xx] = 0.0
+                    continue
+                t = phase[yy, xx] * scale - 0.5
+                i0 = int(np.floor(t))
+                f = t - i0
+                row[xx] = table[i0 % n] * (1.0 - f) + table[(i0 + 1) % n] * f
+        for y in range(y0, y1):
+            for x in range(w):
+                if used[y, x] == 0:
+                    continue
+                s = 0.0
+                m = 0
+                for yy in range(max(y - 1, 0), min(y + 2, h)):
+                    for xx in range(max(x - 1, 0), min(x + 2, w)):
+                        if status[yy, xx] != 0:
+                            continue
+                        s += values[yy - top, xx]
+                        m += 1
+                if m:
+                    fitted[y, x] -= s / m
 
 
 def _noise_scale(u, modulation, status) -> float:
@@ -319,42 +350,66 @@ def _centre_deviation(u, modulation, status):
     return out[:n]
 
 
-@kernel
-def _accumulate(image, s, c, S, C, peak) -> None:
-    """S += s · image, C += c · image, peak = max(peak, image); all (H, W)."""
-    h, w = image.shape
-    for y in range(h):
-        for x in range(w):
-            v = image[y, x]
-            f = np.float32(v)
-            S[y, x] += s * f
-            C[y, x] += c * f
-            if v > peak[y, x]:
-                peak[y, x] = v
+def _image_list(images: Sequence[np.ndarray]):
+    """The images as a numba typed list (one compiled kernel for any count)."""
+    from numba.typed import List
+
+    out = List()
+    for image in images:
+        out.append(image)
+    return out
 
 
 @kernel
-def _gray_bit(image, white, black, weight, code) -> None:
-    """code |= weight where image > (white + black) / 2 (exactly, in integers)."""
-    h, w = image.shape
-    for y in range(h):
-        for x in range(w):
-            if 2 * np.int32(image[y, x]) > np.int32(white[y, x]) + np.int32(black[y, x]):
-                code[y, x] |= weight
+def _unwrap(white, black, fringes, bits, sin_k, cos_k, amp, P, min_contrast, saturation, max_code_error,
+            last_column, row_start, row_stop, u, phase, ratio, modulation, status) -> None:
+    """Rows row_start … row_stop − 1, per pixel: validity, the fringe sums, the Gray word,
+    wrapped phase, modulation (grey levels) and its ratio to the contrast, fringe order,
+    column and the first rejections (status 255 invalid, 0 kept, else 1 + index into
+    REJECT_REASONS). Only a valid pixel's fringes and bits are read.
 
-
-@kernel
-def _unwrap(white, black, S, C, peak, code, amp, P, min_contrast, saturation, max_code_error, last_column,
-            u, phase, ratio, modulation, status) -> None:
-    """Per pixel: validity, wrapped phase, modulation (grey levels) and its ratio to the
-    contrast, fringe order, column and the first rejections (status 255 invalid, 0 kept, else
-    1 + index into REJECT_REASONS). code : the truncated Gray word, whose binary value is the
-    half period ``c >> (b − 1)``."""
+    fringes : N (H, W) images; bits : the Gray-bit images from the highest bit down;
+    sin_k, cos_k : (N,) float32 fringe weights. The sums ``S = Σ sin_k · I_k``,
+    ``C = Σ cos_k · I_k`` are float32, accumulated in fringe order. The truncated Gray
+    word's binary value is the half period ``c >> (b − 1)``."""
     h, w = white.shape
+    n = len(fringes)
+    nb = len(bits)
     two_pi = 2.0 * math.pi
-    for y in range(h):
+    # One row at a time: the sums, the brightest sample and the Gray word of the whole row
+    # in tight loops over x (vectorised by the compiler, the row in cache), then the
+    # per-pixel part for the valid pixels only.
+    S_row = np.empty(w, np.float32)
+    C_row = np.empty(w, np.float32)
+    peak_row = np.empty(w, white.dtype)
+    mid_row = np.empty(w, np.int32)
+    code_row = np.empty(w, np.int64)
+    for y in range(row_start, row_stop):
+        wr = white[y]
+        br = black[y]
+        first = fringes[0][y]
         for x in range(w):
-            contrast = np.float32(white[y, x]) - np.float32(black[y, x])
+            S_row[x] = 0.0
+            C_row[x] = 0.0
+            peak_row[x] = first[x]
+            mid_row[x] = np.int32(wr[x]) + np.int32(br[x])
+            code_row[x] = 0
+        for k in range(n):
+            img = fringes[k][y]
+            sk = sin_k[k]
+            ck = cos_k[k]
+            for x in range(w):
+                fv = np.float32(img[x])
+                S_row[x] += sk * fv
+                C_row[x] += ck * fv
+                if img[x] > peak_row[x]:
+                    peak_row[x] = img[x]
+        for j in range(nb):  # Gray bit: image > (white + black) / 2, exactly, in integers
+            img = bits[j][y]
+            for x in range(w):
+                code_row[x] = (code_row[x] << 1) | (1 if 2 * np.int32(img[x]) > mid_row[x] else 0)
+        for x in range(w):
+            contrast = np.float32(wr[x]) - np.float32(br[x])
             if not contrast >= min_contrast:
                 status[y, x] = 255
                 u[y, x] = np.nan
@@ -362,8 +417,12 @@ def _unwrap(white, black, S, C, peak, code, amp, P, min_contrast, saturation, ma
                 ratio[y, x] = 0.0
                 modulation[y, x] = 0.0
                 continue
-            s = np.float64(S[y, x])
-            c = np.float64(C[y, x])
+            S = S_row[x]
+            C = C_row[x]
+            peak = peak_row[x]
+            g = code_row[x]
+            s = np.float64(S)
+            c = np.float64(C)
             f = math.atan2(s, c)
             if f < 0.0:
                 f += two_pi
@@ -371,7 +430,6 @@ def _unwrap(white, black, S, C, peak, code, amp, P, min_contrast, saturation, ma
             m_abs = amp * math.sqrt(s * s + c * c)
             ratio[y, x] = m_abs / contrast
             modulation[y, x] = m_abs
-            g = np.int64(code[y, x])
             shift = 1
             while shift < 16:  # Gray → binary: prefix XOR of the higher bits
                 g ^= g >> shift
@@ -381,7 +439,7 @@ def _unwrap(white, black, S, C, peak, code, amp, P, min_contrast, saturation, ma
             order = math.floor((coarse - P * frac) / P + 0.5)
             col = P * (order + frac)
             u[y, x] = col
-            if peak[y, x] >= saturation:
+            if peak >= saturation:
                 status[y, x] = 1
             elif abs(coarse - col) > max_code_error:
                 status[y, x] = 3
