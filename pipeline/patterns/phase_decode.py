@@ -310,6 +310,12 @@ def _correct(fitted, phase, status, used, table, row_start, row_stop) -> None:
                     continue
                 s = 0.0
                 m = 0
+                if used[y, x] == 9:  # a whole agreeing window (most): every sample is kept
+                    for yy in range(y - 1, y + 2):
+                        for xx in range(x - 1, x + 2):
+                            s += values[yy - top, xx]
+                    fitted[y, x] -= s / 9
+                    continue
                 for yy in range(max(y - 1, 0), min(y + 2, h)):
                     for xx in range(max(x - 1, 0), min(x + 2, w)):
                         if status[yy, xx] != 0:
