@@ -12,7 +12,7 @@ LOCK   := constraints.txt
 EXTRAS := test,lint
 SCAN   ?= sessions/scan-$(STAMP)
 
-.PHONY: help setup lock scan resume calibrate-sim test lint test-crash bench-status bench-batch bench bench-patterns bench-family bench-stages bench-calibration bench-capture verify-sim samples clean-work system-deps
+.PHONY: help setup lock scan resume calibrate-sim test lint test-crash bench-status bench-batch bench bench-patterns bench-patterns-family bench-family bench-stages bench-calibration bench-capture verify-sim samples clean-work system-deps
 
 ## help: this list of targets.
 help:
@@ -106,6 +106,10 @@ lint: $(VENV)/.installed
 ## bench-patterns: the pattern-set table alone (renders one full-resolution view per set on first use).
 bench-patterns: $(VENV)/.installed
 	$(PY) -m bench.patterns
+
+## bench-patterns-family: phase-gray N=8 P=8 on one full-resolution view of each rig of bench/family.py and the held-out one (renders them on first use).
+bench-patterns-family: $(VENV)/.installed
+	$(PY) -m bench.patterns --family --held-out
 
 ## bench-family: the pipeline's defaults on the family of virtual rigs (bench/family.py; renders
 ## and caches each under build/family/; FAMILY_ARGS="--width 1024 --views 2" for a quick look).

@@ -11,6 +11,13 @@ alternating). Clouds are cropped at 0.5 mm above the table for every set (the de
 1 mm leaves the object's lowest millimetre uncovered, the same for every set; the
 completeness at the default crop is given too). The targets of issue 16 stand beside the
 phase-gray N = 8, P = 8 row; the exit status is non-zero when it misses one.
+
+``--family`` (``make bench-patterns-family``) runs phase-gray N = 8, P = 8 instead on one
+full-resolution view of each rig of ``bench.family.CONFIGS`` (rendered where missing under
+``build/bench/patterns/family-*``, 1–4 minutes each), the same figures per rig with the
+targets checked on every one; ``--held-out`` adds ``bench.family.HELD_OUT`` on its own line
+(kept out of all tuning; its misses count too). Results: ``build/bench/results/patterns.json``
+or ``patterns_family.json``.
 """
 
 from __future__ import annotations
@@ -87,11 +94,31 @@ def ensure_session(config: Config, width: int) -> Path:
     return path
 
 
-def measure(config: Config, width: int, repeat: int) -> dict:
-    """One row of the table (module docstring)."""
+#: The configuration the family table runs on every rig.
+FAMILY_CONFIG = next(c for c in CONFIGS if c.target)
+
+
+def family_session(rig, width: int) -> Path:
+    """One view of ``rig`` (a ``bench.family.RigConfig``) captured with FAMILY_CONFIG's pattern
+    set, rendered if missing."""
+    from bench.family import sim_params
+
+    path = ROOT / f"family-{rig.name}-{FAMILY_CONFIG.session}-{width}"
+    if not (path / "views" / "000" / "view.json").is_file():
+        from capture.sim.capture import capture_sim_session
+
+        print(f"rendering {path} (one view, {width} px wide) …", file=sys.stderr, flush=True)
+        capture_sim_session(path, sim_params(rig, width, 1), pattern_set=FAMILY_CONFIG.pattern_set,
+                            pattern=FAMILY_CONFIG.pattern)
+    return path
+
+
+def measure(config: Config, width: int, repeat: int, path: Path | None = None) -> dict:
+    """One row of the table (module docstring); ``path``: the one-view session (default
+    the configuration's own on the default rig)."""
     from capture.sim.truth import load_truth
 
-    path = ensure_session(config, width)
+    path = path or ensure_session(config, width)
     session = Session(path)
     m, codec = session.manifest, session.codec
     decode = DecodeParams(**(config.decode or {}))
@@ -168,12 +195,58 @@ def print_table(rows: list[dict]) -> None:
         print("| " + " | ".join(cells) + " |")
 
 
+FAMILY_HEADER = ["rig", *HEADER[1:]]
+#: The figures recorded per rig, with the TARGETS key and comparison each is checked by.
+FAMILY_FIGURES = (("completeness_pct", "completeness", ">=", 100.0), ("median_um", "median_um", "<=", 1.0),
+                  ("rms_um", "rms_um", "<=", 1.0), ("beyond_pct", "beyond_share", "<=", 100.0),
+                  ("speed_ratio", "ratio", "<=", 1.0))
+
+
+def family_main(args) -> int:
+    """The family table (module docstring): one row per rig, the targets on every row."""
+    from bench.family import CONFIGS as RIGS, HELD_OUT
+
+    rigs = [r for r in RIGS if not args.only or any(o in r.name for o in args.only)]
+    if args.held_out:
+        rigs.append(HELD_OUT)
+    rows = []
+    for rig in rigs:
+        row = measure(FAMILY_CONFIG, args.width, args.repeat, family_session(rig, args.width))
+        row["label"] = rig.name + (" (held out)" if rig is HELD_OUT else "")
+        row["rig"] = rig.name
+        rows.append(row)
+        print(row, file=sys.stderr, flush=True)
+    title = table_title().replace("on view 000 of the virtual rig", f"{FAMILY_CONFIG.label}, one view of each rig "
+                                  "of the family (bench.family)")
+    cells = table_rows(rows)
+    print("\n" + title)
+    print("| " + " | ".join(FAMILY_HEADER) + " |")
+    print("|" + "---|" * len(FAMILY_HEADER))
+    for c in cells:
+        print("| " + " | ".join(c) + " |")
+    targets = [Target(f"{r['rig']}_{name}", op, scale * TARGETS[key])
+               for r in rows for name, key, op, scale in FAMILY_FIGURES]
+    results = Results("patterns_family", "make bench-patterns-family", targets)
+    results.table(title, FAMILY_HEADER, cells)
+    for r in rows:
+        for name, key, _, scale in FAMILY_FIGURES:
+            results.figure(f"{r['rig']}_{name}", scale * r[key])
+        results.figure(f"{r['rig']}_points", r["points"])
+        results.figure(f"{r['rig']}_spacing_mm", r["spacing_mm"])
+        results.figure(f"{r['rig']}_completeness_default_crop_pct", 100 * r["completeness_default_crop"])
+    return results.finish()
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--width", type=int, default=2048, help="camera width of the rendered views (full: 2048)")
     ap.add_argument("--repeat", type=int, default=3, help="timing runs per configuration (best taken)")
-    ap.add_argument("--only", nargs="*", help="labels (substrings) of the configurations to run")
+    ap.add_argument("--only", nargs="*", help="labels (substrings) of the configurations (or rigs) to run")
+    ap.add_argument("--family", action="store_true", help="phase-gray N=8 P=8 on each rig of bench.family")
+    ap.add_argument("--held-out", action="store_true", help="with --family: add the held-out rig")
     args = ap.parse_args(argv)
+    if args.family:
+        return family_main(args)
     rows = []
     for config in CONFIGS:
         if args.only and not any(o in config.label for o in args.only):
