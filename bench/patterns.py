@@ -9,7 +9,9 @@ completeness (share of the lit, visible true surface with a point within 0.5 mm)
 time of read + decode + cloud against only reading the images (best of ``--repeat``,
 alternating). Clouds are cropped at 0.5 mm above the table for every set (the default
 1 mm leaves the object's lowest millimetre uncovered, the same for every set; the
-completeness at the default crop is given too). The targets of issue 16 stand beside the
+completeness at the default crop is given too, and over the steeply lit surface alone: the
+true samples the projector lights within 78° of their normal, which leaves out the grazed
+surface whose pixels get under 3 grey levels of contrast). The targets of issue 16 stand beside the
 phase-gray N = 8, P = 8 row; the exit status is non-zero when it misses one.
 
 ``--family`` (``make bench-patterns-family``) runs phase-gray N = 8, P = 8 instead on one
@@ -53,7 +55,8 @@ RESULT_TARGETS = [Target("phase_gray_completeness_pct", ">=", 99.5), Target("pha
                   Target("phase_gray_rms_um", "<=", 16.0), Target("phase_gray_beyond_pct", "<=", 0.05),
                   Target("phase_gray_speed_ratio", "<=", 1.5)]
 HEADER = ["set", "images", "capture at 5 fps", "points", "spacing mm", "median um", "RMS um", "beyond 0.5 mm",
-          "completeness (default crop)", "read s", "read+decode+cloud s", "ratio", "misses"]
+          "completeness (default crop)", "completeness of the steeply lit surface (its share)", "read s",
+          "read+decode+cloud s", "ratio", "misses"]
 
 
 @dataclass(frozen=True)
@@ -141,6 +144,7 @@ def measure(config: Config, width: int, repeat: int, path: Path | None = None) -
     mesh = truth.mesh()
     dist, _ = SurfaceDistance(mesh.vertices, mesh.faces)(points)
     true_points = truth.views[0].points.astype(np.float64)
+    steep = steeply_lit(truth, T)
     sample = points[:: max(1, len(points) // 20000)]
     spacing, _ = cKDTree(points).query(sample, k=2)
     return {
@@ -149,8 +153,25 @@ def measure(config: Config, width: int, repeat: int, path: Path | None = None) -
         "spacing_mm": float(np.median(spacing[:, 1])), **distance_summary(dist),
         "completeness": completeness(true_points, points, 0.5),
         "completeness_default_crop": completeness(true_points, points[points[:, 2] >= DEFAULT_Z_MIN_MM], 0.5),
+        "completeness_steep": completeness(true_points[steep], points, 0.5), "steep_share": float(steep.mean()),
         "read_s": min(reads), "decode_cloud_s": min(wholes), "ratio": min(wholes) / min(reads),
     }
+
+
+#: Cosine of the projector's incidence above which a true surface sample counts as steeply lit
+#: (78°): the extra completeness column leaves out the surface the projector grazes, whose
+#: pixels get a few grey levels of contrast at most (the decoders' floor, not the rig's).
+STEEP_COS = 0.2
+
+
+def steeply_lit(truth, object_from_cam: np.ndarray) -> np.ndarray:
+    """(n,) bool over view 000's true samples: lit by the projector within 78° of their normal."""
+    pose = truth.calibration.projector_from_camera
+    centre = transform(object_from_cam, (-pose.R_array.T @ pose.t_array)[None])[0]
+    view = truth.views[0]
+    to_projector = centre - view.points
+    cos = np.abs(np.sum(to_projector * view.normals, axis=1)) / np.linalg.norm(to_projector, axis=1)
+    return cos >= STEEP_COS
 
 
 def misses(row: dict) -> list[str]:
@@ -182,6 +203,7 @@ def table_rows(rows: list[dict]) -> list[list[str]]:
                     f"{r['spacing_mm']:.3f}", f"{r['median_um']:.1f}", f"{r['rms_um']:.1f}",
                     f"{100 * r['beyond_share']:.3f} %",
                     f"{100 * r['completeness']:.2f} % ({100 * r['completeness_default_crop']:.2f} %)",
+                    f"{100 * r['completeness_steep']:.2f} % ({100 * r['steep_share']:.2f} %)",
                     f"{r['read_s']:.3f}", f"{r['decode_cloud_s']:.3f}", f"{r['ratio']:.2f}",
                     (", ".join(miss) or "none") if r["target"] else ""])
     return out
@@ -234,6 +256,7 @@ def family_main(args) -> int:
         results.figure(f"{r['rig']}_points", r["points"])
         results.figure(f"{r['rig']}_spacing_mm", r["spacing_mm"])
         results.figure(f"{r['rig']}_completeness_default_crop_pct", 100 * r["completeness_default_crop"])
+        results.figure(f"{r['rig']}_completeness_steep_pct", 100 * r["completeness_steep"])
     return results.finish()
 
 
