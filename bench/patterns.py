@@ -226,7 +226,8 @@ FAMILY_FIGURES = (("completeness_pct", "completeness", ">=", 100.0), ("median_um
 
 def family_main(args) -> int:
     """The family table (module docstring): one row per rig, the targets on every row."""
-    from bench.family import CONFIGS as RIGS, HELD_OUT
+    from bench.family import CONFIGS as RIGS
+    from bench.family import HELD_OUT
 
     rigs = [r for r in RIGS if not args.only or any(o in r.name for o in args.only)]
     if args.held_out:

@@ -90,7 +90,7 @@ class PhaseDecoder:
         missing = [i for i, im in enumerate(self.images) if im is None]
         if missing:
             raise ValueError(f"images {missing} of the view were not given")
-        return decode_images(self.codec, self.images, self.params, self.threads)
+        return decode_images(self.codec, [im for im in self.images if im is not None], self.params, self.threads)
 
 
 def fringe_weights(steps: int) -> tuple[np.ndarray, np.ndarray]:
@@ -692,7 +692,7 @@ def decode_phase(codec, images: np.ndarray, params: DecodeParams | None = None, 
 
 def decode_phase_files(codec, paths: Sequence, width: int, height: int, params: DecodeParams | None = None,
                        threads: int = 2) -> Observations:
-    """Read and decode one view, each image worked on as it arrives (white and black first)."""
+    """Read and decode one view: the images are read in parallel and held, then decoded in one pass."""
     from pipeline.decode.lineshift import opencv_single_threaded
 
     if len(paths) != codec.image_count:
