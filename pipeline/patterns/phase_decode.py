@@ -64,10 +64,9 @@ class PhaseDecoder:
 
     codec : the ``PhaseGray`` pattern set; shape : (H, W) camera pixels; params : DecodeParams.
     The images are held until ``finish`` (one byte a pixel each, two for 16-bit), which reads
-    them once per pixel in row bands (:func:`_unwrap`): the fringes and Gray bits of
-    pixels without contrast (the background, about half a view) are never read, and no
-    full-image sums are written. Working memory besides the images: the per-pixel results
-    (about 17 bytes a pixel).
+    each once, a row at a time, in row bands (:func:`_unwrap`); no full-image sums are
+    written. Working memory besides the images: the per-pixel results (about 17 bytes a
+    pixel).
     """
 
     def __init__(self, codec, shape: tuple[int, int], params: DecodeParams, threads: int = 2):
@@ -372,7 +371,8 @@ def _unwrap(white, black, fringes, bits, sin_k, cos_k, amp, P, min_contrast, sat
     """Rows row_start … row_stop − 1, per pixel: validity, the fringe sums, the Gray word,
     wrapped phase, modulation (grey levels) and its ratio to the contrast, fringe order,
     column and the first rejections (status 255 invalid, 0 kept, else 1 + index into
-    REJECT_REASONS). Only a valid pixel's fringes and bits are read.
+    REJECT_REASONS). The row's sums and Gray words are formed for every pixel (vectorised
+    loops), the rest for the pixels with contrast only.
 
     fringes : N (H, W) images; bits : the Gray-bit images from the highest bit down;
     sin_k, cos_k : (N,) float32 fringe weights. The sums ``S = Σ sin_k · I_k``,
