@@ -9,8 +9,17 @@ completeness (share of the lit, visible true surface with a point within 0.5 mm)
 time of read + decode + cloud against only reading the images (best of ``--repeat``,
 alternating). Clouds are cropped at 0.5 mm above the table for every set (the default
 1 mm leaves the object's lowest millimetre uncovered, the same for every set; the
-completeness at the default crop is given too). The targets of issue 16 stand beside the
+completeness at the default crop is given too, and over the steeply lit surface alone: the
+true samples the projector lights within 78° of their normal, which leaves out the grazed
+surface whose pixels get under 3 grey levels of contrast). The targets of issue 16 stand beside the
 phase-gray N = 8, P = 8 row; the exit status is non-zero when it misses one.
+
+``--family`` (``make bench-patterns-family``) runs phase-gray N = 8, P = 8 instead on one
+full-resolution view of each rig of ``bench.family.CONFIGS`` (rendered where missing under
+``build/bench/patterns/family-*``, 1–4 minutes each), the same figures per rig with the
+targets checked on every one; ``--held-out`` adds ``bench.family.HELD_OUT`` on its own line
+(kept out of all tuning; its misses count too). Results: ``build/bench/results/patterns.json``
+or ``patterns_family.json``.
 """
 
 from __future__ import annotations
@@ -46,7 +55,8 @@ RESULT_TARGETS = [Target("phase_gray_completeness_pct", ">=", 99.5), Target("pha
                   Target("phase_gray_rms_um", "<=", 16.0), Target("phase_gray_beyond_pct", "<=", 0.05),
                   Target("phase_gray_speed_ratio", "<=", 1.5)]
 HEADER = ["set", "images", "capture at 5 fps", "points", "spacing mm", "median um", "RMS um", "beyond 0.5 mm",
-          "completeness (default crop)", "read s", "read+decode+cloud s", "ratio", "misses"]
+          "completeness (default crop)", "completeness of the steeply lit surface (its share)", "read s",
+          "read+decode+cloud s", "ratio", "misses"]
 
 
 @dataclass(frozen=True)
@@ -87,11 +97,31 @@ def ensure_session(config: Config, width: int) -> Path:
     return path
 
 
-def measure(config: Config, width: int, repeat: int) -> dict:
-    """One row of the table (module docstring)."""
+#: The configuration the family table runs on every rig.
+FAMILY_CONFIG = next(c for c in CONFIGS if c.target)
+
+
+def family_session(rig, width: int) -> Path:
+    """One view of ``rig`` (a ``bench.family.RigConfig``) captured with FAMILY_CONFIG's pattern
+    set, rendered if missing."""
+    from bench.family import sim_params
+
+    path = ROOT / f"family-{rig.name}-{FAMILY_CONFIG.session}-{width}"
+    if not (path / "views" / "000" / "view.json").is_file():
+        from capture.sim.capture import capture_sim_session
+
+        print(f"rendering {path} (one view, {width} px wide) …", file=sys.stderr, flush=True)
+        capture_sim_session(path, sim_params(rig, width, 1), pattern_set=FAMILY_CONFIG.pattern_set,
+                            pattern=FAMILY_CONFIG.pattern)
+    return path
+
+
+def measure(config: Config, width: int, repeat: int, path: Path | None = None) -> dict:
+    """One row of the table (module docstring); ``path``: the one-view session (default
+    the configuration's own on the default rig)."""
     from capture.sim.truth import load_truth
 
-    path = ensure_session(config, width)
+    path = path or ensure_session(config, width)
     session = Session(path)
     m, codec = session.manifest, session.codec
     decode = DecodeParams(**(config.decode or {}))
@@ -114,6 +144,7 @@ def measure(config: Config, width: int, repeat: int) -> dict:
     mesh = truth.mesh()
     dist, _ = SurfaceDistance(mesh.vertices, mesh.faces)(points)
     true_points = truth.views[0].points.astype(np.float64)
+    steep = steeply_lit(truth, T)
     sample = points[:: max(1, len(points) // 20000)]
     spacing, _ = cKDTree(points).query(sample, k=2)
     return {
@@ -122,8 +153,25 @@ def measure(config: Config, width: int, repeat: int) -> dict:
         "spacing_mm": float(np.median(spacing[:, 1])), **distance_summary(dist),
         "completeness": completeness(true_points, points, 0.5),
         "completeness_default_crop": completeness(true_points, points[points[:, 2] >= DEFAULT_Z_MIN_MM], 0.5),
+        "completeness_steep": completeness(true_points[steep], points, 0.5), "steep_share": float(steep.mean()),
         "read_s": min(reads), "decode_cloud_s": min(wholes), "ratio": min(wholes) / min(reads),
     }
+
+
+#: Cosine of the projector's incidence above which a true surface sample counts as steeply lit
+#: (78°): the extra completeness column leaves out the surface the projector grazes, whose
+#: pixels get a few grey levels of contrast at most (the decoders' floor, not the rig's).
+STEEP_COS = 0.2
+
+
+def steeply_lit(truth, object_from_cam: np.ndarray) -> np.ndarray:
+    """(n,) bool over view 000's true samples: lit by the projector within 78° of their normal."""
+    pose = truth.calibration.projector_from_camera
+    centre = transform(object_from_cam, (-pose.R_array.T @ pose.t_array)[None])[0]
+    view = truth.views[0]
+    to_projector = centre - view.points
+    cos = np.abs(np.sum(to_projector * view.normals, axis=1)) / np.linalg.norm(to_projector, axis=1)
+    return cos >= STEEP_COS
 
 
 def misses(row: dict) -> list[str]:
@@ -155,6 +203,7 @@ def table_rows(rows: list[dict]) -> list[list[str]]:
                     f"{r['spacing_mm']:.3f}", f"{r['median_um']:.1f}", f"{r['rms_um']:.1f}",
                     f"{100 * r['beyond_share']:.3f} %",
                     f"{100 * r['completeness']:.2f} % ({100 * r['completeness_default_crop']:.2f} %)",
+                    f"{100 * r['completeness_steep']:.2f} % ({100 * r['steep_share']:.2f} %)",
                     f"{r['read_s']:.3f}", f"{r['decode_cloud_s']:.3f}", f"{r['ratio']:.2f}",
                     (", ".join(miss) or "none") if r["target"] else ""])
     return out
@@ -168,12 +217,60 @@ def print_table(rows: list[dict]) -> None:
         print("| " + " | ".join(cells) + " |")
 
 
+FAMILY_HEADER = ["rig", *HEADER[1:]]
+#: The figures recorded per rig, with the TARGETS key and comparison each is checked by.
+FAMILY_FIGURES = (("completeness_pct", "completeness", ">=", 100.0), ("median_um", "median_um", "<=", 1.0),
+                  ("rms_um", "rms_um", "<=", 1.0), ("beyond_pct", "beyond_share", "<=", 100.0),
+                  ("speed_ratio", "ratio", "<=", 1.0))
+
+
+def family_main(args) -> int:
+    """The family table (module docstring): one row per rig, the targets on every row."""
+    from bench.family import CONFIGS as RIGS
+    from bench.family import HELD_OUT
+
+    rigs = [r for r in RIGS if not args.only or any(o in r.name for o in args.only)]
+    if args.held_out:
+        rigs.append(HELD_OUT)
+    rows = []
+    for rig in rigs:
+        row = measure(FAMILY_CONFIG, args.width, args.repeat, family_session(rig, args.width))
+        row["label"] = rig.name + (" (held out)" if rig is HELD_OUT else "")
+        row["rig"] = rig.name
+        rows.append(row)
+        print(row, file=sys.stderr, flush=True)
+    title = table_title().replace("on view 000 of the virtual rig", f"{FAMILY_CONFIG.label}, one view of each rig "
+                                  "of the family (bench.family)")
+    cells = table_rows(rows)
+    print("\n" + title)
+    print("| " + " | ".join(FAMILY_HEADER) + " |")
+    print("|" + "---|" * len(FAMILY_HEADER))
+    for c in cells:
+        print("| " + " | ".join(c) + " |")
+    targets = [Target(f"{r['rig']}_{name}", op, scale * TARGETS[key])
+               for r in rows for name, key, op, scale in FAMILY_FIGURES]
+    results = Results("patterns_family", "make bench-patterns-family", targets)
+    results.table(title, FAMILY_HEADER, cells)
+    for r in rows:
+        for name, key, _, scale in FAMILY_FIGURES:
+            results.figure(f"{r['rig']}_{name}", scale * r[key])
+        results.figure(f"{r['rig']}_points", r["points"])
+        results.figure(f"{r['rig']}_spacing_mm", r["spacing_mm"])
+        results.figure(f"{r['rig']}_completeness_default_crop_pct", 100 * r["completeness_default_crop"])
+        results.figure(f"{r['rig']}_completeness_steep_pct", 100 * r["completeness_steep"])
+    return results.finish()
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--width", type=int, default=2048, help="camera width of the rendered views (full: 2048)")
     ap.add_argument("--repeat", type=int, default=3, help="timing runs per configuration (best taken)")
-    ap.add_argument("--only", nargs="*", help="labels (substrings) of the configurations to run")
+    ap.add_argument("--only", nargs="*", help="labels (substrings) of the configurations (or rigs) to run")
+    ap.add_argument("--family", action="store_true", help="phase-gray N=8 P=8 on each rig of bench.family")
+    ap.add_argument("--held-out", action="store_true", help="with --family: add the held-out rig")
     args = ap.parse_args(argv)
+    if args.family:
+        return family_main(args)
     rows = []
     for config in CONFIGS:
         if args.only and not any(o in config.label for o in args.only):
