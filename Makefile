@@ -12,7 +12,7 @@ LOCK   := constraints.txt
 EXTRAS := test,lint
 SCAN   ?= sessions/scan-$(STAMP)
 
-.PHONY: help setup lock scan resume calibrate-sim test lint test-crash bench-status bench-batch bench bench-patterns bench-family bench-stages bench-calibration bench-capture verify-sim samples clean-work system-deps
+.PHONY: help setup lock scan resume calibrate-sim test lint test-crash bench-status bench-batch bench-real bench bench-patterns bench-family bench-stages bench-calibration bench-capture verify-sim samples clean-work system-deps
 
 ## help: this list of targets.
 help:
@@ -89,6 +89,11 @@ BATCH_SESSIONS ?= 8
 BATCH_TO ?= register
 bench-batch: $(VENV)/.installed
 	$(PY) -m bench.batch --sessions $(BATCH_SESSIONS) --to $(BATCH_TO)
+
+## bench-real: SLStudio's real skull (Gray, 2x3, 3ps) against the authors' cloud, and its six
+## calibration poses as boards (needs the shared data: ../shared/data/external or P3D_EXTERNAL_DATA).
+bench-real: $(VENV)/.installed
+	$(PY) -m bench.real
 
 ## bench: accuracy and speed tables against the issue targets, and how fast p3d starts.
 bench: $(VENV)/.installed

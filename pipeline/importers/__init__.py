@@ -8,6 +8,7 @@ names them for ``p3d import --kind``.
 from __future__ import annotations
 
 from pipeline.importers.kamino410 import import_kamino410
+from pipeline.importers.slstudio import import_slstudio
 
 #: ``--kind`` name → importer function ``(source, dest, **options) -> dest``.
-IMPORTERS = {"kamino410": import_kamino410}
+IMPORTERS = {"kamino410": import_kamino410, "slstudio": import_slstudio}

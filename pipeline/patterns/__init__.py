@@ -34,6 +34,10 @@ MODULES: dict[str, str] = {
     "gray10-lineshift8": "pipeline.patterns.gray10_lineshift8",
     "phase-gray": "pipeline.patterns.phase_gray",
     "gray-colrow-inv": "pipeline.patterns.gray_colrow_inv",
+    "gray-noinv": "pipeline.patterns.gray_noinv",
+    "fringe-cue": "pipeline.patterns.fringe_cue",
+    "fringe-single": "pipeline.patterns.fringe_single",
+    "fringe-cue-colrow": "pipeline.patterns.fringe_cue_colrow",
 }
 NAMES: tuple[str, ...] = tuple(MODULES)
 DEFAULT = "gray10-lineshift8"

@@ -1,0 +1,183 @@
+"""Decoding ``gray-noinv``: sub-pixel stripe edges on camera rows, without inverse images.
+
+Each bit image ``I_k`` is read against the pixel's own mid-level: ``d_k = 2·I_k − W − B``
+(W, B the white and black images) is the pattern-minus-inverse difference an inverse image
+would have given (``W − B`` where lit, ``−(W − B)`` where dark), so the edge finder of
+``gray-colrow-inv`` (:func:`pipeline.patterns.colrow_edges._edges`) runs on it unchanged:
+between two neighbouring valid pixels of a row whose stripes are ``s`` and ``s + 1`` exactly one
+Gray bit flips, and the zero crossing of that bit's ``d_k / (W − B)``, linearly interpolated
+between the two samples, is the camera ``x`` of the stripe edge. Its projector coordinate is
+``u = (s + 1) · 2^d − 0.5`` (:meth:`GrayNoInv.edge_coordinate`). Rejections as for
+``gray-colrow-inv`` (``weak_bits``, ``weak_edge``, ``column_range``, ``duplicate``); there is no
+row code, so ``row_inconsistent`` stays 0.
+
+Two refinements, both measured on the view itself:
+
+- **Bit offsets** (:func:`bit_offsets`): the edges of the finest shown bit (stripes two
+  mirrors wide, blurred by their neighbours' edges) lie off the line of the wider stripes'
+  edges by a fraction of a stripe; on each row an edge between its two neighbours should sit
+  at their midpoint, and the mean residual per flipping bit, solved by least squares against
+  the wider stripes' edges, is subtracted from each edge's projector coordinate.
+- **Along the edge** (:func:`pipeline.decode.along.smooth_along_lines`, ``along_line_rows``
+  rows each side): an edge is a smooth curve across camera rows whose crossings have
+  independent noise; each crossing is replaced by the parabola through its edge's crossings
+  on the neighbouring rows, and one farther than 4 spreads from it is dropped (``off_line``).
+
+The mid-level threshold assumes the projector's dark and lit levels are those of the
+black and white images at the same pixel, which holds where the camera sees each pixel lit by
+one surface point (no interreflection between the stripes).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pipeline.decode.along import smooth_along_lines
+from pipeline.decode.graycode import gray_to_binary
+from pipeline.decode.observations import Observations
+from pipeline.decode.params import DecodeParams
+from pipeline.patterns.colrow_edges import REJECT_REASONS, _edges
+
+#: ``|2·I_k − W − B|`` under which a bit counts as weak, 8-bit grey levels: 1, i.e. only exact
+#: ties. Without inverses the finest bits' stripes are two projector mirrors wide, and a bit
+#: one stripe from its own edge is dimmed by the blur; the test that the two pixels' stripes
+#: differ by exactly one already rejects a misread bit (on SLStudio's skull a threshold of 4,
+#: ``gray-colrow-inv``'s, left 88.5 % of the authors' points covered, 1 leaves 94.9 %).
+MIN_BIT_CONTRAST = 1.0
+
+
+def decode_gray_noinv_edges(images: np.ndarray, codec, params: DecodeParams | None = None,
+                            bit_contrast: float = MIN_BIT_CONTRAST, outliers: str = "drop") -> Observations:
+    """Stripe-edge observations of one view.
+
+    images : (2 + bits, H, W) uint8/uint16 in file order (white, black, bits most significant first).
+    codec : the session's :class:`pipeline.patterns.gray_noinv.GrayNoInv`.
+    Returns line observations: x sub-pixel camera column, y camera row, column the edge's
+    projector coordinate (float64), quality ``|a − b| / 2`` of the normalised samples, white grey.
+    """
+    params = params or DecodeParams()
+    images = np.asarray(images)
+    if images.ndim != 3 or images.shape[0] != codec.image_count:
+        raise ValueError(f"expected ({codec.image_count}, H, W) images, got shape {images.shape}")
+    nb = codec.params.bits
+    white, black = images[0], images[1]
+    h, w = white.shape
+    scale = params.scale(white.dtype)
+    contrast = white.astype(np.float32) - black
+    valid = contrast >= params.min_contrast * scale
+    mid = white.astype(np.float32) + black
+
+    diff = np.empty((nb, h, w), np.float32)
+    gray = np.zeros((h, w), np.int32)
+    for k in range(nb):
+        np.subtract(2.0 * images[2 + k].astype(np.float32), mid, out=diff[k])
+        gray |= (diff[k] > 0).astype(np.int32) << (nb - 1 - k)
+    stripe = gray_to_binary(gray)
+
+    n_max = h * (w - 1)
+    xs = np.empty(n_max, np.float64)
+    ys = np.empty(n_max, np.float64)
+    cols = np.empty(n_max, np.float64)
+    qual = np.empty(n_max, np.float32)
+    whites = np.empty(n_max, np.float32)
+    counts = np.zeros(len(REJECT_REASONS), np.int64)
+    no_row = np.zeros((h, w), np.int32)  # no row code: every valid pixel passes the row test
+    n = _edges(diff, stripe, gray, valid, no_row, valid, contrast, white, np.float32(bit_contrast * scale),
+               np.int32(codec.stripes), xs, ys, cols, qual, whites, counts)
+    xs, ys, cols, qual, whites = xs[:n], ys[:n], cols[:n], qual[:n], whites[:n]
+    # cols holds s + 0.5 for the edge between stripes s and s + 1; sort by (row, edge) and
+    # drop (row, edge) pairs found more than once (noise flipping a bit away from its edge).
+    key = ys.astype(np.int64) * (codec.stripes + 1) + np.floor(cols).astype(np.int64)
+    order = np.argsort(key, kind="stable")
+    key = key[order]
+    dup = np.zeros(key.size, bool)
+    same = key[1:] == key[:-1]
+    dup[1:] |= same
+    dup[:-1] |= same
+    counts[REJECT_REASONS.index("duplicate")] += int(np.count_nonzero(dup))
+    keep = order[~dup]
+    x_fit, edge = xs[keep], np.floor(cols[keep]).astype(np.int32)
+    offsets, _ = bit_offsets(x_fit, ys[keep], edge)
+    # Each edge moved by its bit's offset against the wider stripes' edges (module docstring).
+    shift = offsets[flipping_bit(edge)] * codec.stripe_width
+    if params.along_line_rows > 0 and len(keep):
+        # An edge is a curve across rows; its rows' crossings have independent noise.
+        x_fit, kept, _ = smooth_along_lines(x_fit, ys[keep], edge, h, radius=params.along_line_rows,
+                                            outliers=outliers)
+        counts_outlier = int(np.count_nonzero(~kept))
+        kept_all = kept
+        keep, x_fit, edge = keep[kept], x_fit[kept], edge[kept]
+    else:
+        counts_outlier = 0
+    step = 8
+    preview = np.where(valid[::step, ::step], stripe[::step, ::step] * codec.stripe_width, -1).astype(np.int16)
+    rejected = {r: int(c) for r, c in zip(REJECT_REASONS, counts)}
+    rejected["off_line"] = counts_outlier
+    if counts_outlier:
+        shift = shift[kept_all]
+    return Observations(x=x_fit, y=ys[keep], column=codec.edge_coordinate(edge) + shift,
+                        quality=qual[keep], white=whites[keep], image_shape=(h, w), rejected=rejected,
+                        valid_pixels=int(np.count_nonzero(valid)), column_preview=preview, preview_step=step,
+                        kind="line")
+
+
+#: Triples whose middle edge lies farther than this many stripes from its neighbours' midpoint
+#: (a misread stripe, a depth edge) do not enter the offsets.
+MAX_TRIPLE_RESIDUAL = 0.5
+#: A bit's offset is measured where at least this many triples have it in the middle.
+MIN_TRIPLES = 50
+
+
+def flipping_bit(edge: np.ndarray) -> np.ndarray:
+    """(n,) int: the bit (0 = the lowest shown) that flips between stripes ``edge`` and ``edge + 1``."""
+    a = np.asarray(edge, np.int64)
+    b = a + 1
+    g = (a ^ (a >> 1)) ^ (b ^ (b >> 1))
+    return np.log2(g & -g).astype(np.int64)
+
+
+def bit_offsets(x: np.ndarray, y: np.ndarray, edge: np.ndarray, bits: int = 16) -> tuple[np.ndarray, np.ndarray]:
+    """Each bit's edge offset, in stripes, against the edges of the wider stripes (bits ≥ 1).
+
+    x, y : (n,) sub-pixel camera column and row of each edge, sorted by (row, edge); edge : (n,)
+    the left stripe s of each. On one row, an edge between two neighbours (stripes s − 1 and
+    s + 1) lies at their midpoint on a smooth surface; its residual over the local stripe
+    spacing, ``r = (x_s − (x_{s−1} + x_{s+1}) / 2) / ((x_{s+1} − x_{s−1}) / 2)``, is
+    ``o_k − (o_{k−} + o_{k+}) / 2`` for the offsets ``o`` of the three edges' flipping bits.
+    The offsets are the least-squares solution with the count-weighted mean of bits ≥ 1 held
+    at zero: those edges lie between stripes at least two mirrors wide on both sides, where the
+    blur of the next edge does not reach; the lowest bit's stripes are the narrowest. The
+    measured figures are in ``docs/real-data.md``.
+    Returns offsets (bits,) float64 (0 where unmeasured) and the triples per bit (bits,) int.
+    """
+    offsets = np.zeros(bits)
+    counts = np.zeros(bits, np.int64)
+    if len(x) < 3:
+        return offsets, counts
+    same = (y[1:-1] == y[:-2]) & (y[1:-1] == y[2:]) & (edge[:-2] == edge[1:-1] - 1) & (edge[2:] == edge[1:-1] + 1)
+    i = np.flatnonzero(same) + 1
+    spacing = 0.5 * (x[i + 1] - x[i - 1])
+    ok = np.abs(spacing) > 1e-6
+    i, spacing = i[ok], spacing[ok]
+    r = (x[i] - 0.5 * (x[i - 1] + x[i + 1])) / spacing
+    ok = np.abs(r) < MAX_TRIPLE_RESIDUAL
+    i, r = i[ok], r[ok]
+    k, km, kp = flipping_bit(edge[i]), flipping_bit(edge[i - 1]), flipping_bit(edge[i + 1])
+    k, km, kp = (np.minimum(a, bits - 1) for a in (k, km, kp))
+    counts = np.bincount(k, minlength=bits)[:bits]
+    measured = np.flatnonzero(counts >= MIN_TRIPLES)
+    if len(measured) < 2 or 0 not in measured:
+        return offsets, counts
+    use = np.isin(k, measured) & np.isin(km, measured) & np.isin(kp, measured)
+    col = {b: j for j, b in enumerate(measured)}
+    design = np.zeros((int(use.sum()) + 1, len(measured)))
+    rows = np.arange(int(use.sum()))
+    np.add.at(design, (rows, np.vectorize(col.get)(k[use])), 1.0)
+    np.add.at(design, (rows, np.vectorize(col.get)(km[use])), -0.5)
+    np.add.at(design, (rows, np.vectorize(col.get)(kp[use])), -0.5)
+    weight = np.array([counts[b] if b >= 1 else 0 for b in measured], np.float64)
+    design[-1] = weight / weight.sum() * np.sqrt(len(rows))  # the constraint, weighted like all rows
+    rhs = np.r_[r[use], 0.0]
+    solution, *_ = np.linalg.lstsq(design, rhs, rcond=None)
+    offsets[measured] = solution
+    return offsets, counts
