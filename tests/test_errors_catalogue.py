@@ -290,7 +290,8 @@ CASES: list[Case] = [
          set_key("session.json", "format", "p3d-session/2")),
     Case("session-pattern-set", "session.json", "an unknown pattern set", ("decode", *S),
          "SESSION/session.json [pattern_set]: unknown pattern set 'gray12'; known: gray10-lineshift8, phase-gray, "
-         "gray-colrow-inv", 2, set_key("session.json", "pattern_set", "gray12")),
+         "gray-colrow-inv, gray-noinv, fringe-cue, fringe-single, fringe-cue-colrow", 2,
+         set_key("session.json", "pattern_set", "gray12")),
     Case("session-nested", "session.json", "an unknown key nested 5,000 deep", ("decode", *S),
          "SESSION/session.json: not valid JSON (recursion limit exceeded at line 1 column 210)", 2,
          replace_in("session.json", "{", '{"deep": ' + DEEP + ",")),

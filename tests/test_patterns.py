@@ -34,7 +34,8 @@ def test_image_counts_follow_the_contract():
         images = codec.images()
         assert len(images) == codec.image_count and all(im.shape == (600, 800) and im.dtype == np.uint8
                                                         for im in images)
-        assert (images[0] == 255).all() and (images[1] == 0).all()  # white, black
+        if not name.startswith("fringe-"):  # SLStudio's phase sets have no white or black image
+            assert (images[0] == 255).all() and (images[1] == 0).all()  # white, black
 
 
 def test_phase_gray_images_are_the_contracts_formula():

@@ -130,7 +130,7 @@ def import_slstudio(source: Path | str, dest: Path | str, *, codec: str | None =
     from pipeline.patterns import PatternParamsError
 
     try:
-        parsed.codec  # noqa: B018 - building it checks the coding space against the pattern set
+        parsed.codec()  # building it checks the coding space against the pattern set
     except PatternParamsError as exc:
         raise CalibrationError(f"the coding space {width} x {height} does not fit SLStudio's {pattern_set} "
                                f"patterns: {exc.message}", xml, "screenResX") from None
