@@ -17,8 +17,7 @@ from pipeline.cloud.params import CloudParams
 from pipeline.decode.params import DecodeParams
 from pipeline.errors import CalibrationError, SessionError
 from pipeline.importers.slstudio import import_slstudio, read_calibration_xml
-from pipeline.importers.slstudio_reference import (board_corners, load_point_cloud_mat, nearest_distances,
-                                                   quadric_noise)
+from pipeline.importers.slstudio_reference import board_corners, load_point_cloud_mat, nearest_distances, quadric_noise
 from pipeline.patterns.gray_noinv_edges import bit_offsets, flipping_bit
 from pipeline.session import Session
 from tests.support import require_external
