@@ -119,21 +119,26 @@ def skull(data: Path, work: Path, results: Results) -> None:
 def board_poses(data: Path, results: Results) -> None:
     import cv2
 
-    from pipeline import patterns
     from pipeline.cloud.pixels import triangulate_pixels
-    from pipeline.importers.slstudio import CALIBRATION_CODEC, DEFAULT_BOARD, read_calibration_xml
+    from pipeline.importers.slstudio import (
+        BOARD_INNER_CORNERS,
+        BOARD_SQUARE_MM,
+        CALIBRATION_CODEC,
+        read_calibration_xml,
+    )
     from pipeline.importers.slstudio_reference import board_corners, column_at, plane_rms
+    from pipeline.patterns.fringe_cue_colrow import FringeCueColRow, FringeCueColRowParams
 
     folder = data / "calibration"
     cal_ignored, (pw, ph) = read_calibration_xml(folder / "calibration.xml", "ignored")
     cal_xml, _ = read_calibration_xml(folder / "calibration.xml", "xml")
-    codec = patterns.build(CALIBRATION_CODEC[1], CALIBRATION_CODEC[2], pw, ph)
-    cols, rws = DEFAULT_BOARD["inner_corners"]
-    square = DEFAULT_BOARD["square_mm"]
+    codec = FringeCueColRow(FringeCueColRowParams.model_validate(CALIBRATION_CODEC[2]), pw, ph)
+    cols, rws = BOARD_INNER_CORNERS
+    square = BOARD_SQUARE_MM
     rows = []
     for k in range(1, 7):
-        images = np.stack([cv2.imread(str(folder / f"calseq{k}" / f"frameSeq_{i:02d}.png"), cv2.IMREAD_GRAYSCALE)
-                           for i in range(codec.image_count)])
+        images = np.stack([np.asarray(cv2.imread(str(folder / f"calseq{k}" / f"frameSeq_{i:02d}.png"),
+                                                 cv2.IMREAD_GRAYSCALE)) for i in range(codec.image_count)])
         u, _, shading, _ = codec.decode_uv(images)
         corners, detector = board_corners(shading, (cols, rws))
         if corners is None:
@@ -152,9 +157,9 @@ def board_poses(data: Path, results: Results) -> None:
             cp, cok = triangulate_pixels(corners[good, 0], corners[good, 1], cu[good], cal)
             grid = np.full((len(corners), 3), np.nan)
             grid[np.flatnonzero(good)[cok]] = cp[cok]
-            grid = grid.reshape(rws, cols, 3)
-            steps = np.concatenate([np.linalg.norm(np.diff(grid, axis=1), axis=2).ravel(),
-                                    np.linalg.norm(np.diff(grid, axis=0), axis=2).ravel()])
+            board = grid.reshape(rws, cols, 3)
+            steps = np.concatenate([np.linalg.norm(np.diff(board, axis=1), axis=2).ravel(),
+                                    np.linalg.norm(np.diff(board, axis=0), axis=2).ravel()])
             steps = steps[np.isfinite(steps)]
             scale = (float(np.mean(steps)) / square - 1.0) * 100.0
             cells.append((rms, scale))

@@ -36,18 +36,21 @@ def import_command(
                                     "'xml' keeps the file's kp.")] = "ignored",
 ) -> None:
     """Import a foreign capture as a new calibration session (written whole or not at all)."""
+    from typing import Any
+
     from pipeline.importers import IMPORTERS
 
     try:
         if kind not in IMPORTERS:
             raise SessionError(f"unknown capture kind {kind!r}; known: {', '.join(IMPORTERS)}", source)
+        importer: Any = IMPORTERS[kind]  # each importer takes its own options
         if kind == "slstudio":  # its board defaults to the example's (13 x 9 inner corners, 10 mm)
             chosen = {"type": "chessboard", "inner_corners": list(_pair(board, "--board")), "square_mm": square_mm}
-            out = IMPORTERS[kind](source, dest, codec=codec, calibration_xml=calibration_xml,
+            out = importer(source, dest, codec=codec, calibration_xml=calibration_xml,
                                   projector_distortion=projector_distortion,
                                   board=chosen if (board, square_mm) != ("9x7", 75.0) else None)
         else:
-            out = IMPORTERS[kind](source, dest, projector_size=_pair(projector, "--projector"),
+            out = importer(source, dest, projector_size=_pair(projector, "--projector"),
                                   projector_scale=projector_scale, inner_corners=_pair(board, "--board"),
                                   square_mm=square_mm)
     except P3dError as exc:

@@ -57,7 +57,9 @@ CODECS: dict[str, tuple[int, str, dict]] = {
 }
 CALIBRATION_CODEC = (12, "fringe-cue-colrow", {"steps": 3, "periods": 16, "row_periods": 16})
 #: The board of SLStudio's example calibration (SOURCE.md: 10 × 14 squares of 10 mm).
-DEFAULT_BOARD = {"type": "chessboard", "inner_corners": [13, 9], "square_mm": 10.0}
+BOARD_INNER_CORNERS: tuple[int, int] = (13, 9)
+BOARD_SQUARE_MM = 10.0
+DEFAULT_BOARD = {"type": "chessboard", "inner_corners": list(BOARD_INNER_CORNERS), "square_mm": BOARD_SQUARE_MM}
 
 _FRAME = re.compile(r"frameSeq_(\d+)\.(bmp|png)", re.IGNORECASE)
 _CALSEQ = re.compile(r"calseq(\d+)")
@@ -158,7 +160,7 @@ def _calibration_poses(source: Path) -> list[Path]:
 
 def _frames(folder: Path, expected: int | None, what: str) -> list[Path]:
     """``frameSeq_00 … NN`` of a folder, in order: numbered from 00 without a gap, one format."""
-    found = {}
+    found: dict[int, Path] = {}
     for child in folder.iterdir():
         m = _FRAME.fullmatch(child.name)
         if m and child.is_file():
