@@ -9,7 +9,8 @@ one-period cue (03–05), and the same for the rows (06–11, not used here). Pe
 
 1. phase ``φ = atan2(√3 (I2 − I3), 2 I1 − I2 − I3)``, unwrapped with the cue as SLStudio does
    (``P = round((16 φ_cue − φ) / 2π)``, ``φ_abs = (φ + 2π P) / 16``), column ``up = φ_abs ·
-   1824 / 2π``; pixels whose fringe amplitude (``shading``) is at most ``--min-shading`` are
+   1824 / 2π`` (``pipeline.patterns.fringe_decode.column_map``, the ``fringe-cue`` set's unwrap);
+   pixels whose ``shading`` (3 × the fringe amplitude) is at most ``--min-shading`` are
    dropped (SLStudio's own mask);
 2. ``up`` resampled onto the undistorted pixel grid and each camera ray cut with the
    projector's column plane (SLStudio's ``Triangulator``), camera frame, mm;
@@ -39,36 +40,34 @@ N_PHASES = 16
 
 
 def read_calibration(path: Path) -> dict[str, np.ndarray]:
-    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-    try:
-        return {k: fs.getNode(k).mat().astype(np.float64) for k in ("Kc", "kc", "Kp", "Rp", "Tp")}
-    finally:
-        fs.release()
+    """The authors' calibration.xml through the importer (``pipeline.importers.slstudio``), kp ignored
+    as SLStudio's triangulation does: Kc, kc, Kp, Rp, Tp."""
+    from pipeline.importers.slstudio import read_calibration_xml
 
-
-def phase(frames: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """Wrapped phase [0, 2π) and shading (3 × amplitude) of a 3-step sequence (H, W) float64 each."""
-    i1, i2, i3 = frames
-    re, im = 2 * i1 - i2 - i3, np.sqrt(3.0) * (i2 - i3)
-    return np.mod(np.arctan2(im, re), 2 * np.pi), np.hypot(re, im)
+    cal, _ = read_calibration_xml(path, "ignored")
+    pose = cal.projector_from_camera
+    return {"Kc": cal.camera.K_array, "kc": cal.camera.dist_array, "Kp": cal.projector.K_array,
+            "Rp": pose.R_array, "Tp": pose.t_array}
 
 
 def _grey(path: Path) -> np.ndarray:
-    """The image at ``path`` as (H, W) float64 grey levels."""
+    """The image at ``path`` as (H, W) uint8."""
     image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
     if image is None:
         raise FileNotFoundError(f"{path}: cannot read the image")
-    return image.astype(np.float64)
+    return image
 
 
 def decode_columns(folder: Path) -> tuple[np.ndarray, np.ndarray]:
-    """Projector column ``up`` (H, W) float64 and shading of a calseq folder."""
-    frames = [_grey(folder / f"frameSeq_{k:02d}.png") for k in range(6)]
-    phi, shading = phase(frames[0:3])
-    cue, _ = phase(frames[3:6])
-    periods = np.clip(np.rint((N_PHASES * cue - phi) / (2 * np.pi)), 0, 255)
-    up = (phi + 2 * np.pi * periods) / N_PHASES * SCREEN_COLS / (2 * np.pi)
-    return up, shading
+    """Projector column ``up`` (H, W) float64 and SLStudio's shading (3 × the fringe amplitude) of a
+    calseq folder: the ``fringe-cue`` unwrap of ``pipeline.patterns.fringe_decode`` (no 3 × 3 fit)."""
+    from pipeline.decode.params import DecodeParams
+    from pipeline.patterns.fringe_decode import column_map
+
+    frames = np.stack([_grey(folder / f"frameSeq_{k:02d}.png") for k in range(6)])
+    up, _, amp, _, _, _ = column_map(frames[0:3], frames[3:6], N_PHASES, float(SCREEN_COLS),
+                                     DecodeParams(phase_min_contrast=1.0))
+    return np.nan_to_num(up.astype(np.float64)), 3.0 * amp.astype(np.float64)
 
 
 def triangulate(up: np.ndarray, valid: np.ndarray, cal: dict[str, np.ndarray]) -> np.ndarray:
