@@ -122,8 +122,9 @@ def _check_session(session: Session):
     if m.kind != "calibration":
         raise CalibrationSessionError(f"kind is {m.kind!r}; p3d calibrate needs a calibration session",
                                       session.manifest_path, "kind")
-    if m.pattern_set != PATTERN_SET:
-        raise CalibrationSessionError(f"pattern set is {m.pattern_set!r}; calibration needs {PATTERN_SET!r}",
+    if m.pattern_set != PATTERN_SET and not hasattr(session.codec, "decode_uv"):
+        raise CalibrationSessionError(f"pattern set is {m.pattern_set!r}; calibration needs {PATTERN_SET!r} "
+                                      "(or a set that decodes (u, v) per pixel: fringe-cue-colrow)",
                                       session.manifest_path, "pattern_set")
     if m.board is None:
         raise CalibrationSessionError("names no board (\"board\": {\"type\": \"chessboard\", \"inner_corners\": "
@@ -142,6 +143,23 @@ def _board_polygon(corners: np.ndarray, inner: tuple[int, int], grow: float) -> 
     return np.asarray(out, np.float32)
 
 
+def _decode_view(session: Session, index: int, proj_size: tuple[int, int], params: CalibrateParams):
+    """A calibration view's per-pixel (u, v), mask and the image the board is found in: the white
+    image for ``gray-colrow-inv``; for a phase set without one (``fringe-cue-colrow``, SLStudio's
+    calibration sequence) the column fringes' amplitude, where the peak-to-peak of the fringe,
+    ``2·M``, stands for white − black against ``min_contrast``."""
+    m = session.manifest
+    if m.pattern_set == PATTERN_SET:
+        return decode_colrow_files(session.image_paths(index), proj_size, min_contrast=params.min_contrast)
+    from pipeline.calibrate.colrow import ColrowDecoding
+    from pipeline.decode.images import read_view_stack
+
+    images = read_view_stack(session.image_paths(index), m.camera.width, m.camera.height)
+    u, v, shading, _ = session.codec.decode_uv(images)  # type: ignore[attr-defined]  # checked in _check_session
+    mask = np.isfinite(u) & np.isfinite(v) & (2.0 * shading >= params.min_contrast)
+    return ColrowDecoding(u=u, v=v, mask=mask, white=shading)
+
+
 def detect_views(session: Session, params: CalibrateParams,
                  progress: Callable[[int, int], None] | None = None) -> list[ViewRecord]:
     """Decode every view and find its corners in the camera and the projector."""
@@ -156,7 +174,7 @@ def detect_views(session: Session, params: CalibrateParams,
     for n, i in enumerate(indices):
         vm = session.view_manifest(i)
         rec = ViewRecord(index=i, angle_deg=vm.angle_deg)
-        dec = decode_colrow_files(session.image_paths(i), proj_size, min_contrast=params.min_contrast)
+        dec = _decode_view(session, i, proj_size, params)
         corners = find_corners(dec.white, inner, params.corner_method)
         if corners is None:
             corners = find_corners(dec.white, inner, other)
