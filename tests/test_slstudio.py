@@ -11,6 +11,9 @@ import pytest
 from typer.testing import CliRunner
 
 from pipeline import patterns
+from pipeline.calibrate.camera import find_corners
+from pipeline.calibrate.params import CalibrateParams
+from pipeline.calibrate.solve import _decode_view
 from pipeline.cli import app
 from pipeline.cloud.build import build_cloud
 from pipeline.cloud.params import CloudParams
@@ -272,3 +275,9 @@ def test_real_calibration_import_and_its_boards(slstudio, tmp_path):
     corners, detector = board_corners(shading, (13, 9))
     assert detector == "classic" and corners.shape == (117, 2)
     assert np.isfinite(u[np.rint(corners[:, 1]).astype(int), np.rint(corners[:, 0]).astype(int)]).mean() > 0.95
+    # p3d calibrate's view of the same pose: (u, v), a mask and the board in the shading.
+    dec = _decode_view(s, 0, (1824, 1140), CalibrateParams())
+    found = find_corners(dec.white, (13, 9), "classic")
+    assert found is not None and len(found) == 117
+    assert dec.mask[np.rint(found[:, 1]).astype(int), np.rint(found[:, 0]).astype(int)].mean() > 0.95
+    assert np.nanmax(dec.u) < 1824 and np.nanmin(dec.v) > -1 and np.nanmax(dec.v) < 1140
