@@ -102,6 +102,13 @@ ROWS: list[tuple[str, str, str]] = [
      "projector calibration's bow: its own fitted corners triangulate {kamino410[corners_out_of_plane]:.2f} units "
      "out of plane)",
      "≤ 1 unit"),
+    ("real SLStudio skull (Gray, 2x3): median distance from the authors' points to ours; noise × theirs; "
+     "coverage within 0.5 mm; Gray vs 2x3 per ray; p3d calibrate on its 6 poses: camera / projector / stereo RMS",
+     "{real[gray_nn_median_mm]:.3f}, {real[phase2x3_nn_median_mm]:.3f} mm; {real[gray_noise_ratio]:.2f}, "
+     "{real[phase2x3_noise_ratio]:.2f} ×; {real[gray_coverage]:.1%}, {real[phase2x3_coverage]:.1%}; "
+     "{real[gray_vs_2x3_median_mm]:.3f} mm; {real[calib_camera_rms_px]:.3f} / {real[calib_projector_rms_px]:.3f} / "
+     "{real[calib_stereo_rms_px]:.3f} px (authors' 0.282 / 0.463 / 0.422)",
+     "≤ 0.08 mm; ≤ 0.5 ×; ≥ 99 %; ≤ 0.10 mm; no worse"),
     ("capture: last full-resolution view → registered cloud, processing while capturing / after",
      "{capture_overlap[overlap_s]:.1f} s / {capture_overlap[after_s]:.1f} s", "seconds"),
     ("report of the 8-view session: size; open to first frame in headless Chromium",
