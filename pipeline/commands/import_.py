@@ -24,7 +24,8 @@ def import_command(
                                            "WIDTHxHEIGHT.")] = "1024x768",
     projector_scale: Annotated[float, typer.Option("--projector-scale", help="Projector pixels of the "
                                "capture's calibration per pattern pixel (2 for the tool's sample data).")] = 2.0,
-    board: Annotated[str, typer.Option("--board", help="The chessboard's inner corners, COLUMNSxROWS.")] = "9x7",
+    board: Annotated[str, typer.Option("--board", help="The chessboard's inner corners, COLUMNSxROWS "
+                                       "(slstudio: 13x9 of 10 mm unless --board or --square-mm is given).")] = "9x7",
     square_mm: Annotated[float, typer.Option("--square-mm", help="The chessboard's square side, in the "
                                              "calibration's length unit.")] = 75.0,
     codec: Annotated[str | None, typer.Option("--codec", help="slstudio: the sequence's codec, gray, 2x3 or "
