@@ -17,12 +17,14 @@ F = 16 on its 1824-column coding space (p = 114). The decoder
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
-import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from pipeline.patterns import PatternParamsError, PatternSet, Profile
+
+if TYPE_CHECKING:  # numpy loads when images are made or decoded, not when a session is read
+    import numpy as np
 
 
 class FringeCueParams(BaseModel):
@@ -37,6 +39,8 @@ class FringeCueParams(BaseModel):
 def fringe_values(length: int, steps: int, periods: float) -> np.ndarray:
     """(steps, length) uint8: ``floor(127.5 · (1 + cos(2π·periods·c/length − 2π·k/steps)))``
     (SLStudio's ``pstools::computePhaseVector``, which truncates)."""
+    import numpy as np
+
     c = np.arange(length, dtype=np.float64)
     k = np.arange(steps, dtype=np.float64)[:, None]
     values = 127.5 * (1.0 + np.cos(2 * np.pi * periods * c / length - 2 * np.pi * k / steps))
@@ -87,6 +91,8 @@ class FringeCue(PatternSet):
         return self.decode(read_view_stack(paths, width, height, params.channel, threads), params, threads)
 
     def decode(self, images: np.ndarray, params=None, threads: int = 2):
+        import numpy as np
+
         from pipeline.patterns.fringe_decode import decode_fringes
 
         images = np.asarray(images)

@@ -15,11 +15,15 @@ each pixel's (u, v) and the shading.
 
 from __future__ import annotations
 
-import numpy as np
+from typing import TYPE_CHECKING
+
 from pydantic import BaseModel, ConfigDict, Field
 
 from pipeline.patterns import PatternParamsError, PatternSet, Profile
 from pipeline.patterns.fringe_cue import fringe_values
+
+if TYPE_CHECKING:  # numpy loads when images are made or decoded, not when a session is read
+    import numpy as np
 
 
 class FringeCueColRowParams(BaseModel):
@@ -63,6 +67,8 @@ class FringeCueColRow(PatternSet):
         """(u, v, shading, status): per-pixel column and row (H, W) float32 (NaN where invalid),
         the column fringes' amplitude (H, W) float32 and the column map's status
         (``fringe_decode.column_map``); images (4N, H, W) in file order."""
+        import numpy as np
+
         from pipeline.decode.params import DecodeParams
         from pipeline.patterns.fringe_decode import column_map
 

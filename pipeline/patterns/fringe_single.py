@@ -10,13 +10,15 @@ with N = 3 on its 1824-column coding space. The decoder is ``fringe-cue``'s with
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
-import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from pipeline.patterns import PatternSet, Profile
 from pipeline.patterns.fringe_cue import fringe_values
+
+if TYPE_CHECKING:  # numpy loads when images are made or decoded, not when a session is read
+    import numpy as np
 
 
 class FringeSingleParams(BaseModel):
@@ -51,6 +53,8 @@ class FringeSingle(PatternSet):
         return self.decode(read_view_stack(paths, width, height, params.channel, threads), params, threads)
 
     def decode(self, images: np.ndarray, params=None, threads: int = 2):
+        import numpy as np
+
         from pipeline.patterns.fringe_decode import decode_fringes
 
         return decode_fringes(np.asarray(images), None, 1, self.projector_width, params, threads)

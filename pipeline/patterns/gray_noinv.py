@@ -17,12 +17,14 @@ between stripes ``s`` and ``s + 1`` lies, at projector coordinate
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
-import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from pipeline.patterns import PatternParamsError, PatternSet, Profile, bits_for, gray_bit_planes, on_off
+
+if TYPE_CHECKING:  # numpy loads when images are made or decoded, not when a session is read
+    import numpy as np
 
 
 class GrayNoInvParams(BaseModel):
@@ -74,9 +76,13 @@ class GrayNoInv(PatternSet):
 
     def edge_coordinate(self, left_stripe: np.ndarray) -> np.ndarray:
         """Projector column coordinate of the edge between stripes ``s`` and ``s + 1``."""
+        import numpy as np
+
         return (np.asarray(left_stripe, np.float64) + 1.0) * self.stripe_width - 0.5
 
     def profiles(self) -> list[Profile]:
+        import numpy as np
+
         w = self.projector_width
         bits = gray_bit_planes(w, self.code_bits, lowest=self.dropped_bits)
         return ([Profile("columns", np.full(w, 255, np.uint8)), Profile("columns", np.zeros(w, np.uint8))]
