@@ -30,7 +30,6 @@ import numpy as np
 
 from pipeline.decode.observations import Observations
 from pipeline.decode.params import DecodeParams
-from pipeline.parallel import split_range
 
 
 def phase_sums(images: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -93,27 +92,10 @@ def decode_fringes(fringes: np.ndarray, cue: np.ndarray | None, periods: int, wi
     fringes, cue : (N, H, W) uint8/uint16 (cue None without one); periods : F; width : the
     projector's columns. Returns ``Observations`` of kind ``pixel``.
     """
-    from pipeline.patterns.phase_decode import MIN_WINDOW_SAMPLES, REJECT_REASONS, _fit_view, _modulation_test, _outputs
+    from pipeline.patterns.phase_decode import pixel_observations
 
     params = params or DecodeParams()
     u, phase, modulation, ratio, top, status = column_map(fringes, cue, periods, float(width), params)
-    h, w = u.shape
-    sub = status[::4, ::4]
-    if (sub != 255).any():
-        floor = np.float32(params.phase_min_modulation * float(np.median(ratio[::4, ::4][sub != 255])))
-        _modulation_test(ratio, floor, np.float32(params.phase_min_local_modulation), status)
-    if params.phase_window == "1x1":
-        fitted, used = np.where(np.isfinite(u), u, 0).astype(np.float32), np.full((h, w), 9, np.uint8)
-    else:
-        fitted, used = _fit_view(np.where(np.isfinite(u), u, 0).astype(np.float32), phase, modulation, status,
-                                 params, split_range(h, threads), threads)
-    counts = np.zeros(256, np.int64)
-    # The quality is the visibility, clipped to [0, 1].
-    xs, ys, col, quality, grey = _outputs(status, fitted, used, ratio, top, np.uint8(MIN_WINDOW_SAMPLES),
-                                          np.uint8(REJECT_REASONS.index("inconsistent") + 1), counts)
-    step = 8
-    preview = np.where(status[::step, ::step] == 0, np.rint(np.nan_to_num(u[::step, ::step])), -1).astype(np.int16)
-    return Observations(x=xs, y=ys, column=col, quality=quality, white=grey, image_shape=(h, w),
-                        rejected={r: int(counts[i]) for i, r in enumerate(REJECT_REASONS, start=1)},
-                        valid_pixels=int(counts.sum() - counts[255]), column_preview=preview, preview_step=step,
-                        kind="pixel")
+    u = np.where(np.isfinite(u), u, np.float32(0)).astype(np.float32)
+    # The quality is the visibility, clipped to [0, 1]; the grey value the fringes' peak A + M.
+    return pixel_observations(u, phase, modulation, ratio, top, status, params, threads)

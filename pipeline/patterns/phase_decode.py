@@ -126,7 +126,21 @@ def decode_images(codec, images: Sequence[np.ndarray], params: DecodeParams, thr
                 np.float32(params.phase_max_code_error * P), np.float32(codec.projector_width - 0.5),
                 band[0], band[1], u, phase, ratio, modulation, status)
     run_parallel(first, bands, threads, "p3d-phase")
+    return pixel_observations(u, phase, modulation, ratio, white, status, params, threads)
 
+
+def pixel_observations(u, phase, modulation, ratio, white, status, params: DecodeParams,
+                       threads: int = 2) -> Observations:
+    """Steps 2–4 of the module docstring on a view's per-pixel columns: the modulation test, the
+    robust 3 × 3 fits, the kept pixels. Shared by every phase-measuring set (``fringe_decode``).
+
+    u, phase, modulation, ratio : (H, W) float32 (u finite wherever status is not invalid);
+    white : (H, W), the grey value kept per point; status : (H, W) uint8, 255 invalid, 0 kept,
+    else 1 + index into :data:`REJECT_REASONS` (updated in place). Returns ``Observations`` of
+    kind ``pixel``.
+    """
+    h, w = u.shape
+    bands = split_range(h, threads)
     sub = status[::4, ::4]
     rejected = {r: 0 for r in REJECT_REASONS}
     if (sub != _INVALID).any():
