@@ -117,7 +117,7 @@ def main() -> int:
 
     p = SimRigParams()
     t = time.monotonic()
-    _scene(p.mesh_spacing_mm, p.disc_albedo)  # the bust's scene, built once for every run
+    _scene(p.mesh_spacing_mm, p.disc_albedo, p.object_pose, p.object_pose_seed)  # the bust's scene, built once for every run
     print(f"# scene built in {time.monotonic() - t:.1f} s", flush=True)
     rows = []
     try:

@@ -35,10 +35,12 @@ def load_rig(rig: str, rig_config: Path | None, session: Path | None = None, res
 
 def with_overrides(config, views: int | None, width: int | None, seed: int | None, mode: str | None,
                    step_deg: float | None, where: Path | None, pattern_set: str | None = None,
-                   pattern: dict | None = None):
+                   pattern: dict | None = None, object_pose: str | None = None):
     """The rig config with the command line's overrides applied (and validated again).
 
     pattern_set without ``pattern`` takes that set's default parameters (``pipeline.patterns``).
+    object_pose : the virtual rig's object pose, ``upright``, ``upside-down``, ``on-side`` or
+    ``random:SEED`` (``capture.sim.poses``).
     """
     from capture.rig_config import dump_rig, rig_from_mapping
     from pipeline import patterns as pattern_registry
@@ -56,16 +58,34 @@ def with_overrides(config, views: int | None, width: int | None, seed: int | Non
         plan["pattern"] = pattern if pattern is not None else pattern_registry.codec_class(pattern_set).default_pattern
     elif pattern is not None:
         plan["pattern"] = pattern
-    if width is not None or seed is not None:
+    if width is not None or seed is not None or object_pose is not None:
         if not config.simulated:
-            raise ConfigError("--width and --seed are settings of the virtual rig only", where)
+            raise ConfigError("--width, --seed and --object-pose are settings of the virtual rig only", where)
         sim = dict(data["sim"] or {})
         if width is not None:
             sim.update(camera_width=width, camera_height=width * 3 // 4)
         if seed is not None:
             sim["seed"] = seed
+        if object_pose is not None:
+            sim.update(object_pose_fields(object_pose))
         data["sim"] = sim
     return rig_from_mapping(data, where or "--rig")
+
+
+def object_pose_fields(text: str) -> dict:
+    """``"upside-down"`` → ``{"object_pose": "upside-down"}``; ``"random:7"`` → a random rest pose of seed 7."""
+    from capture.sim.poses import POSES
+
+    name, sep, seed = text.partition(":")
+    if name not in POSES or (sep and name != "random"):
+        raise ConfigError(f"--object-pose takes {', '.join(POSES[:-1])} or random:SEED, not {text!r}")
+    fields: dict = {"object_pose": name}
+    if name == "random":
+        try:
+            fields["object_pose_seed"] = int(seed) if sep else 0
+        except ValueError:
+            raise ConfigError(f"--object-pose random:SEED takes an integer seed, not {seed!r}") from None
+    return fields
 
 
 def pattern_from_text(items: list[str]) -> dict:
@@ -102,7 +122,7 @@ def capture_session(path: Path | str, rig: str = "sim", views: int | None = None
                     process_mode: str = "process", profile: str | None = None, sets: Sequence[str] = (),
                     calibration: Path | str | None = None, say: Callable[[str], None] | None = None,
                     operator=None, rig_factory=None, board: dict | None = None,
-                    pattern_set: str | None = None, pattern: dict | None = None):
+                    pattern_set: str | None = None, pattern: dict | None = None, object_pose: str | None = None):
     """Capture a session at ``path`` with a rig (``docs/capture.md``); returns a ``capture.flow.CaptureResult``.
 
     rig / rig_config : ``configs/rig-<rig>.yaml`` or the given file (on ``resume`` the config
@@ -114,6 +134,7 @@ def capture_session(path: Path | str, rig: str = "sim", views: int | None = None
     calibration session of this board instead of a scan (see :func:`board_from_text`):
     interactive, the 42 gray-colrow-inv patterns, no background processing. pattern_set,
     pattern : the scan's pattern set and its parameters (override the config's capture.pattern_set).
+    object_pose : the virtual rig's object pose for this pass (:func:`object_pose_fields`).
     """
     from capture.background import BackgroundProcessor
     from capture.devices import build_rig
@@ -122,7 +143,7 @@ def capture_session(path: Path | str, rig: str = "sim", views: int | None = None
 
     root = Path(path)
     config, config_file = load_rig(rig, rig_config, root, resume)
-    config = with_overrides(config, views, width, seed, mode, step_deg, config_file, pattern_set, pattern)
+    config = with_overrides(config, views, width, seed, mode, step_deg, config_file, pattern_set, pattern, object_pose)
     if board is not None:
         if config.simulated:
             raise ConfigError("the virtual rig renders calibration sessions with `p3d capture-calibration`")

@@ -45,6 +45,13 @@ def run(path: Path | str, names: list[str], profile: str | None = None, sets: Se
 
 def status(path: Path | str, profile: str | None = None, sets: Sequence[str] = (),
            calibration: Path | str | None = None, verify: bool = False) -> list[UnitStatus]:
-    """Every unit as fresh, stale or missing; ``verify`` re-digests every file (no lock taken)."""
+    """Every unit as fresh, stale or missing; ``verify`` re-digests every file (no lock taken).
+    A merge folder (``merge.json``, ``pipeline.merge``) reports its merge stages."""
+    from pipeline.merge.session import is_merge
+
+    if is_merge(path):
+        from pipeline.merge.run import merge_status
+
+        return merge_status(path, profile, sets, verify)
     session = open_session(path, calibration)
     return session_status(session, session_config(session, profile, list(sets)), verify=verify)

@@ -20,6 +20,7 @@ from pipeline.commands import (
     compare,
     export,
     import_,
+    merge,
     report,
     run,
     verify,
@@ -56,6 +57,7 @@ COMMANDS: dict[str, Callable[..., Any]] = {
     "verify": verify.verify_command,
     "compare": compare.compare_command,
     "batch": batch.batch_command,
+    "merge": merge.merge_command,
 }
 
 for _name, _function in COMMANDS.items():

@@ -43,10 +43,17 @@ from pipeline.config import PipelineConfig, cache_relevant
 from pipeline.digest_index import DigestIndex
 from pipeline.errors import P3dError, StageError
 from pipeline.locking import LockHolder, session_lock
-from pipeline.registry import STAGES, StageSpec, stage_order
+from pipeline.registry import STAGES, StageSpec
 from pipeline.session import Session, view_name
 
 P = TypeVar("P", bound=BaseModel)
+
+
+def stages_of(session: Any) -> dict[str, StageSpec]:
+    """The stage registry a session runs: its own ``stages`` (a merge of several sessions,
+    ``pipeline.merge``) or the scan stages of :data:`pipeline.registry.STAGES`."""
+    registry: dict[str, StageSpec] = getattr(session, "stages", STAGES)
+    return registry
 
 
 @dataclass
@@ -75,7 +82,7 @@ class StageContext(Generic[P]):
 
     def input(self, stage: str, name: str, view: int | None = None) -> Path:
         """Final path of an upstream stage's output (already fresh when this runs)."""
-        spec = STAGES[stage]
+        spec = stages_of(self.session)[stage]
         path = spec.output_path(self.session, name, view if spec.per_view else None)
         self._inputs.add(path)
         return path
@@ -97,11 +104,12 @@ def _calibration_digest(session: Session) -> str:
     return digest_json(session.calibration.model_dump(mode="json"))
 
 
-def upstream_units(spec: StageSpec, view: int | None, views: list[int]) -> list[tuple[str, int | None]]:
+def upstream_units(spec: StageSpec, view: int | None, views: list[int],
+                   stages: dict[str, StageSpec] = STAGES) -> list[tuple[str, int | None]]:
     """(stage, view) of every upstream unit whose outputs the unit ``view`` of ``spec`` reads."""
     units = []
     for need in spec.needs:
-        up = STAGES[need]
+        up = stages[need]
         up_views = [view] if (up.per_view and spec.per_view) else (views if up.per_view else [None])
         units += [(need, v) for v in up_views]
     return units
@@ -133,8 +141,9 @@ def gather_inputs(spec: StageSpec, session: Session, view: int | None, views: li
             raise StageError("input file is missing", path) from None
     if spec.uses_calibration:
         digests["calibration"] = _calibration_digest(session)
-    for need, v in upstream_units(spec, view, views):
-        up = STAGES[need]
+    stages = stages_of(session)
+    for need, v in upstream_units(spec, view, views, stages):
+        up = stages[need]
         stamp = read_stamp(up.stamp_path(session, v))
         if stamp is None:
             raise StageError(f"stage {need} has not run for {'view ' + view_name(v) if v is not None else 'this session'}; "
@@ -226,7 +235,7 @@ def run_unit(spec: StageSpec, session: Session, config: PipelineConfig, view: in
             for rel, (stage, v) in dict.fromkeys(exc.damaged.items()):
                 warnings.append(f"{rel} had changed on disk since it was written; recomputed {_unit_name(stage, v)}")
             for stage, v in dict.fromkeys(exc.damaged.values()):
-                run_unit(STAGES[stage], session, config, v, views, force=True, index=index)
+                run_unit(stages_of(session)[stage], session, config, v, views, force=True, index=index)
             continue
         if warnings:
             result.metrics = {**result.metrics, "warnings": [*result.metrics.get("warnings", []), *warnings]}
@@ -356,10 +365,11 @@ def save_resolved_config(session: Session, config: PipelineConfig) -> Path:
     return path
 
 
-def select_stages(start: str | None = None, stop: str | None = None) -> list[str]:
-    order = stage_order()
+def select_stages(start: str | None = None, stop: str | None = None,
+                  stages: dict[str, StageSpec] = STAGES) -> list[str]:
+    order = list(stages)
     for name in (start, stop):
-        if name is not None and name not in STAGES:
+        if name is not None and name not in stages:
             raise P3dError(f"unknown stage {name!r}; stages: {', '.join(order)}")
     i = order.index(start) if start else 0
     j = order.index(stop) + 1 if stop else len(order)
@@ -406,13 +416,14 @@ def _run_locked(session: Session, config: PipelineConfig, names: list[str], view
         for leftover_of in ("config.resolved.json", index.path.name):
             remove_temporaries(session.work_dir / leftover_of)
     results = []
-    plan = plan_units(names, views)
+    stages = stages_of(session)
+    plan = plan_units(names, views, stages)
     for name in names:
         units = [u.view for u in plan if u.stage == name]
         for n, view in enumerate(units):
             if progress:
                 progress(name, view, n, len(units), "start")
-            res = run_unit(STAGES[name], session, config, view, views, force=force, index=index)
+            res = run_unit(stages[name], session, config, view, views, force=force, index=index)
             results.append(res)
             if progress:
                 progress(name, view, n + 1, len(units), res.status)
@@ -444,12 +455,13 @@ def session_status(session: Session, config: PipelineConfig, verify: bool = Fals
     index = raw_index(session, verify=verify)
     rows: list[UnitStatus] = []
     state_of: dict[tuple[str, int | None], str] = {}
-    for name in stage_order():
-        spec = STAGES[name]
+    stages = stages_of(session)
+    for name in stages:
+        spec = stages[name]
         params = spec.params_for(config)
         for view in units_of(spec, views):
             stamp = read_stamp(spec.stamp_path(session, view))
-            bad_up = [u for u in upstream_units(spec, view, views) if state_of.get(u) != "fresh"]
+            bad_up = [u for u in upstream_units(spec, view, views, stages) if state_of.get(u) != "fresh"]
             if stamp is None or not _outputs_present(spec, session, view, stamp, params):
                 row = UnitStatus(name, view, "missing", "never computed" if stamp is None else "an output is missing")
             else:
@@ -519,13 +531,14 @@ class PlannedUnit:
         return _unit_name(self.stage, self.view)
 
 
-def plan_units(names: list[str], views: list[int]) -> list[PlannedUnit]:
+def plan_units(names: list[str], views: list[int], stages: dict[str, StageSpec] = STAGES) -> list[PlannedUnit]:
     """The units of a run of the stages ``names`` over ``views``, in an order that runs each
     after what it needs. Upstream units of stages outside ``names`` are not dependencies: their
     stamps must exist already (:func:`gather_inputs` says so otherwise)."""
     chosen = set(names)
-    return [PlannedUnit(name, view, tuple(u for u in upstream_units(STAGES[name], view, views) if u[0] in chosen))
-            for name in names for view in units_of(STAGES[name], views)]
+    return [PlannedUnit(name, view, tuple(u for u in upstream_units(stages[name], view, views, stages)
+                                          if u[0] in chosen))
+            for name in names for view in units_of(stages[name], views)]
 
 
 def check_inputs(session: Session, names: list[str]) -> list[int]:
@@ -533,7 +546,7 @@ def check_inputs(session: Session, names: list[str]) -> list[int]:
     bad input raises before anything is written. Returns the session's complete views."""
     views = session.view_indices()
     for name in names:
-        spec = STAGES[name]
+        spec = stages_of(session)[name]
         if spec.uses_calibration:
             session.calibration  # noqa: B018 - validate before anything is written
         if spec.preflight is not None:
@@ -558,7 +571,7 @@ def run_planned_unit(session: Session, config: PipelineConfig, stage: str, view:
         with shared_session_lock(session.root, wait=wait, on_wait=on_wait), unit_lock(session.root, stage, view):
             save_resolved_config(session, config)
             index = raw_index(session)
-            result = run_unit(STAGES[stage], session, config, view, views, force=force, index=index)
+            result = run_unit(stages_of(session)[stage], session, config, view, views, force=force, index=index)
             index.save()
             return result
     except OSError as exc:

@@ -32,15 +32,17 @@ if TYPE_CHECKING:
 
 
 @lru_cache(maxsize=1)
-def _scene(mesh_spacing_mm: float, disc_albedo: float):
-    """The bust mesh and its Embree scene (seconds to build; kept for the next rig in this process)."""
+def _scene(mesh_spacing_mm: float, disc_albedo: float, pose: str = "upright", pose_seed: int = 0):
+    """The bust mesh in the pass's pose (``capture.sim.poses``), its Embree scene and the pose (4, 4)
+    (seconds to build; kept for the next rig in this process)."""
     from capture.sim.bust import albedo, make_bust_mesh
+    from capture.sim.poses import posed_object
     from capture.sim.render import build_scene
     from capture.sim.rig import DISC_RADIUS_MM, DISC_THICKNESS_MM, turntable_disc_mesh
 
-    mesh = make_bust_mesh(mesh_spacing_mm)
+    mesh, posed_albedo, matrix = posed_object(make_bust_mesh(mesh_spacing_mm), albedo, pose, pose_seed)
     disc = turntable_disc_mesh(DISC_RADIUS_MM, DISC_THICKNESS_MM)
-    return mesh, build_scene(mesh, disc, disc_albedo, albedo)
+    return mesh, build_scene(mesh, disc, disc_albedo, posed_albedo), matrix
 
 
 class SimRig:
@@ -60,6 +62,11 @@ class SimRig:
         self.projector = SimProjector(self)
         self.turntable = SimTurntable(self)
 
+    @property
+    def _scene_key(self) -> tuple[float, float, str, int]:
+        p = self.params
+        return (p.mesh_spacing_mm, p.disc_albedo, p.object_pose, p.object_pose_seed)
+
     def use_pattern_set(self, codec: "pattern_registry.PatternSet") -> None:
         """Project ``codec``'s images from now on (recognised by their first row and column)."""
         self.codec = codec
@@ -71,7 +78,7 @@ class SimRig:
         if self._rendered is None or self._rendered[0] != self.slot:
             from capture.sim.render import render_view
 
-            _, scene = _scene(self.params.mesh_spacing_mm, self.params.disc_albedo)
+            _, scene, _ = _scene(*self._scene_key)
             rng = np.random.default_rng([self.params.seed, 2, self.slot])  # capture_sim_session's stream
             images, samples = render_view(scene, self.calibration, self.params, float(self.true_deg[self.slot]), rng,
                                           self.codec)
@@ -89,9 +96,9 @@ class SimRig:
         self.use_pattern_set(Session(session_path).codec)
         if resume and (truth.truth_dir(session_path) / "truth.json").is_file():
             return
-        mesh, _ = _scene(self.params.mesh_spacing_mm, self.params.disc_albedo)
+        mesh, _, pose = _scene(*self._scene_key)
         _clear_stale_truth(session_path)
-        truth.write_truth_manifest(session_path, self.true_deg, self.reported_deg, self.params, self.calibration)
+        truth.write_truth_manifest(session_path, self.true_deg, self.reported_deg, self.params, self.calibration, pose)
         truth.write_object(session_path, mesh)
 
     def before_view_written(self, session_path: Path, index: int) -> None:

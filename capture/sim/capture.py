@@ -12,6 +12,7 @@ from capture.session_writer import SessionWriter, has_views
 from capture.sim import truth
 from capture.sim.objects import make_object
 from capture.sim.params import SimRigParams
+from capture.sim.poses import posed_object
 from capture.sim.render import build_scene, render_view
 from capture.sim.rig import DISC_RADIUS_MM, DISC_THICKNESS_MM, rig_calibration, turntable_disc_mesh
 from pipeline import patterns as pattern_registry
@@ -61,11 +62,12 @@ def capture_sim_session(session_path: Path, params: SimRigParams,
     true, reported = view_angles(params)
 
     obj = make_object(params)
-    mesh = obj.mesh(params.mesh_spacing_mm)
+    mesh, albedo, pose = posed_object(obj.mesh(params.mesh_spacing_mm), obj.albedo, params.object_pose,
+                                      params.object_pose_seed)
     disc = turntable_disc_mesh(DISC_RADIUS_MM, DISC_THICKNESS_MM)
-    scene = build_scene(mesh, disc, params.disc_albedo, obj.albedo)
+    scene = build_scene(mesh, disc, params.disc_albedo, albedo)
     _clear_stale_truth(session_path)
-    truth.write_truth_manifest(session_path, true, reported, params, calib)
+    truth.write_truth_manifest(session_path, true, reported, params, calib, pose)
     truth.write_object(session_path, mesh)
 
     noise_rngs = [np.random.default_rng([params.seed, 2, i]) for i in range(params.views)]

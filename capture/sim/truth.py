@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import json
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import cast
 
@@ -42,15 +42,18 @@ def view_truth_path(session_path: Path | str, index: int) -> Path:
 
 
 def write_truth_manifest(session_path: Path | str, true_angles_deg: np.ndarray, reported_angles_deg: np.ndarray,
-                         params: SimRigParams, calibration: Calibration) -> Path:
-    """Write ``truth.json``. Angles : (n_views,) degrees."""
+                         params: SimRigParams, calibration: Calibration, object_pose: np.ndarray | None = None) -> Path:
+    """Write ``truth.json``. Angles : (n_views,) degrees. object_pose : (4, 4) the pass's pose,
+    object frame → turntable frame, mm (``capture.sim.poses``; None: upright, the identity)."""
     path = truth_dir(session_path) / "truth.json"
+    pose = np.eye(4) if object_pose is None else np.asarray(object_pose, dtype=np.float64)
     write_json_atomic(path, {
         "format": TRUTH_FORMAT,
         "true_angles_deg": [float(a) for a in true_angles_deg],
         "reported_angles_deg": [float(a) for a in reported_angles_deg],
         "params": params.model_dump(mode="json"),
         "calibration": calibration.model_dump(mode="json"),
+        "object_pose": [[float(x) for x in row] for row in pose],
     })
     return path
 
@@ -83,6 +86,8 @@ class SimTruth:
     params: SimRigParams
     calibration: Calibration
     views: list[TruthSamples | None]
+    #: (4, 4) the pass's object pose: the object's own frame → this session's turntable frame, mm.
+    object_pose: np.ndarray = field(default_factory=lambda: np.eye(4))
 
     def mesh(self) -> trimesh.Trimesh:
         """The object's mesh (loaded on demand: it is large).
@@ -94,8 +99,11 @@ class SimTruth:
         if path.is_file():
             return cast(trimesh.Trimesh, trimesh.load(path, process=False))  # object.ply: a mesh (write_object)
         from capture.sim.objects import make_object
+        from capture.sim.poses import posed_object
 
-        return make_object(self.params).mesh(self.params.mesh_spacing_mm)
+        obj = make_object(self.params)
+        mesh = obj.mesh(self.params.mesh_spacing_mm)
+        return posed_object(mesh, obj.albedo, self.params.object_pose, self.params.object_pose_seed)[0]
 
 
 def load_view_truth(session_path: Path | str, index: int) -> TruthSamples:
@@ -130,4 +138,5 @@ def load_truth(session_path: Path | str) -> SimTruth:
     return SimTruth(path=root, true_angles_deg=true,
                     reported_angles_deg=np.asarray(data["reported_angles_deg"], dtype=np.float64),
                     params=SimRigParams.model_validate(data["params"]),
-                    calibration=Calibration.model_validate(data["calibration"]), views=views)
+                    calibration=Calibration.model_validate(data["calibration"]), views=views,
+                    object_pose=np.asarray(data.get("object_pose", np.eye(4)), dtype=np.float64))

@@ -35,6 +35,9 @@ def capture_command(
                                 "gray-colrow-inv (docs/pattern-sets.md).")] = None,
     pattern: Annotated[Optional[list[str]], typer.Option("--pattern",
                        help="A parameter of the pattern set, KEY=VALUE (phase-gray: steps=8, period=8); repeatable.")] = None,
+    object_pose: Annotated[Optional[str], typer.Option("--object-pose",
+                           help="Virtual rig only: how the object rests for this pass: upright (default), "
+                                "upside-down, on-side, or random:SEED (a stable rest pose); the truth records it.")] = None,
     profile: ProfileOpt = None, sets: SetOpt = None, calibration: CalibrationOpt = None,
 ) -> None:
     """Capture a session: every view's pattern images and its turntable angle."""
@@ -54,7 +57,8 @@ def capture_command(
             result = capture_session(session, rig=rig, views=views, width=width, seed=seed, rig_config=rig_config,
                                      progress=progress, resume=resume, mode=mode, step_deg=step, process=process,
                                      profile=profile, sets=sets or [], calibration=calibration, say=say,
-                                     board=board_spec, pattern_set=pattern_set, pattern=pattern_params)
+                                     board=board_spec, pattern_set=pattern_set, pattern=pattern_params,
+                                     object_pose=object_pose)
     except P3dError as exc:
         fail(exc)
     typer.echo(f"captured {result.path}: {len(result.views)} view(s) written now")

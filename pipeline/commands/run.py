@@ -54,8 +54,11 @@ def status_command(session: SessionArg, profile: ProfileOpt = None, sets: SetOpt
     from pipeline.commands.terminal import print_status
 
     try:
+        from pipeline.merge.session import MergeSession, is_merge
+
         rows = actions.status(session, profile=profile, sets=sets or [], calibration=calibration, verify=verify)
-        pattern = actions.open_session(session, calibration).codec.describe()
+        pattern = (f"a merge of {', '.join(r for r, _ in MergeSession(session).passes)}" if is_merge(session)
+                   else actions.open_session(session, calibration).codec.describe())
     except P3dError as exc:
         fail(exc)
     print(f"{'patterns':<10} {'session':<9} {pattern}")
