@@ -12,7 +12,7 @@ LOCK   := constraints.txt
 EXTRAS := test,lint
 SCAN   ?= sessions/scan-$(STAMP)
 
-.PHONY: help setup lock scan resume calibrate-sim test lint test-crash bench-status bench-batch bench bench-patterns bench-family bench-stages bench-calibration bench-capture verify-sim samples clean-work system-deps
+.PHONY: help setup lock scan resume calibrate-sim scan-whole bench-whole test lint test-crash bench-status bench-batch bench bench-patterns bench-family bench-stages bench-calibration bench-capture verify-sim samples clean-work system-deps
 
 ## help: this list of targets.
 help:
@@ -50,6 +50,24 @@ scan: $(VENV)/.installed
 	@echo "exports:  $(SCAN)/exports/  (DXF, STL, IGES, OBJ, 3DS, XYZ, PLY)"
 	@echo "previews: $(SCAN)/work/render/  (contact sheet: $(SCAN)/work/render/contact-sheet.png)"
 	@echo "report:   $(SCAN)/report.html"
+
+## scan-whole: two passes of the object with the virtual rig (upright, then upside down), each processed on
+## its own, then merged with no prior pose (p3d merge; docs/merge.md). WHOLE_WIDTH=2048 for full resolution.
+WHOLE       ?= sessions/whole-$(STAMP)
+WHOLE_WIDTH ?= 1024
+scan-whole: $(VENV)/.installed
+	$(P3D) capture $(WHOLE)-upright --rig sim --views $(VIEWS) --width $(WHOLE_WIDTH) --process
+	$(P3D) capture $(WHOLE)-upside-down --rig sim --views $(VIEWS) --width $(WHOLE_WIDTH) --object-pose upside-down --process
+	$(P3D) merge $(WHOLE) $(WHOLE)-upright $(WHOLE)-upside-down
+	$(P3D) status $(WHOLE)
+	@echo "merge:    $(WHOLE)  (merge.json; alignment: $(WHOLE)/work/align/alignment.json)"
+	@echo "exports:  $(WHOLE)/exports/"
+
+## bench-whole: two passes merged against the truth: alignment, 20 random starts, coverage, fused and mesh
+## RMS, times (bench/whole.py; renders and keeps its passes under build/bench/whole/).
+WHOLE_ARGS ?= --width 1024 --starts 20
+bench-whole: $(VENV)/.installed
+	$(PY) -m bench.whole $(WHOLE_ARGS)
 
 ## calibrate-sim: render a calibration session with the virtual rig and calibrate from it
 ## (make calibrate-sim CAL=sessions/calib-… WIDTH=1024; writes CAL.calibration.json and its report).

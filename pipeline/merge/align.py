@@ -135,20 +135,19 @@ def align_passes(passes: list[PassData], params: AlignParams) -> MergeAlignment:
     results = [PassAlignment(passes[0].name, np.eye(4), overlap=1.0, rms_mm=0.0)]
     placed = [0]
     fixed_thin = _thin_pass(passes[0], np.eye(4), scales.voxel_mm)
-    rng = np.random.default_rng(params.seed)
-    fixed_fine = _fine_points(passes[0], np.eye(4), params.fine_points, rng)
+    fixed_fine = _fine_points(passes[0], np.eye(4), params.fine_points)
     seconds: dict[str, float] = {"scales": time.perf_counter() - clock}
     for k, p in enumerate(passes[1:], start=1):
         started = time.perf_counter()
         moving_thin = _thin_pass(p, np.eye(4), scales.voxel_mm)
         best, tried = coarse_then_refine(moving_thin, fixed_thin, scales, params, params.seed + k)
         if best is None:
-            results.append(PassAlignment(p.name, None, "no consistent set of feature matches with the passes "
+            results.append(PassAlignment(p.name, None, "has no consistent set of feature matches with the passes "
                                                        "before it (they do not overlap)", overlap=0.0,
                                          candidates=tried, seconds=time.perf_counter() - started))
             continue
         T, _, count = best
-        Pm, Nm = _fine_points(p, np.eye(4), params.fine_points, rng)
+        Pm, Nm = _fine_points(p, np.eye(4), params.fine_points)
         Pf, Nf = fixed_fine
         r = point_to_plane(Pm, Nm, Pf, Nf, T, scales.schedule(), iterations=30)
         if not r.overlap >= params.min_overlap:
@@ -165,7 +164,7 @@ def align_passes(passes: list[PassData], params: AlignParams) -> MergeAlignment:
         moved = _thin_pass(p, r.matrix, scales.voxel_mm)
         fixed_thin = voxel_thin(np.concatenate([fixed_thin.points, moved.points]),
                                 np.concatenate([fixed_thin.normals, moved.normals]), scales.voxel_mm)
-        fine_k = _fine_points(p, r.matrix, params.fine_points, rng)
+        fine_k = _fine_points(p, r.matrix, params.fine_points)
         fixed_fine = (np.concatenate([fixed_fine[0], fine_k[0]]), np.concatenate([fixed_fine[1], fine_k[1]]))
     seconds["passes"] = time.perf_counter() - clock - seconds["scales"]
     view_poses = {(k, v): results[k].matrix @ T for k in placed for v, T in zip(passes[k].views, passes[k].poses)}
@@ -182,11 +181,11 @@ def align_passes(passes: list[PassData], params: AlignParams) -> MergeAlignment:
     return MergeAlignment(scales, results, view_poses, joint, seconds)
 
 
-def _fine_points(p: PassData, T: np.ndarray, count: int, rng: np.random.Generator):
+def _fine_points(p: PassData, T: np.ndarray, count: int):
+    """About ``count`` points of the pass (every k-th: the views' rows are already spread evenly), moved by T."""
     P, N = p.object_frame()
-    if len(P) > count:
-        pick = np.sort(rng.choice(len(P), size=count, replace=False))
-        P, N = P[pick], N[pick]
+    step = max(1, len(P) // count)
+    P, N = P[::step], N[::step]
     return P @ T[:3, :3].T + T[:3, 3], N @ T[:3, :3].T
 
 
@@ -201,7 +200,7 @@ def joint_refinement(passes: list[PassData], placed: list[int], view_poses: dict
     from pipeline.register.adjust import match_stats
 
     keys = [(k, v) for k in placed for v in passes[k].views]
-    scans, poses = [], []
+    scans = []
     for k in placed:
         p = passes[k]
         for pts, nrm in zip(p.points, p.normals):

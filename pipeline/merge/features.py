@@ -95,15 +95,19 @@ def fpfh(points: np.ndarray, normals: np.ndarray, radius_mm: float) -> np.ndarra
     phi = np.einsum("ij,ij->i", u, d)
     theta = np.arctan2(np.einsum("ij,ij->i", w, nj), np.einsum("ij,ij->i", u, nj))
     bins = np.stack([_bin(alpha, -1.0, 1.0), BINS + _bin(phi, -1.0, 1.0), 2 * BINS + _bin(theta, -np.pi, np.pi)], 1)
-    spfh = np.zeros((m, 3 * BINS))
-    for k in range(3):
-        np.add.at(spfh, (i, bins[:, k]), 1.0)
+    width = 3 * BINS
+    spfh = np.bincount((i[:, None] * width + bins).ravel(), minlength=m * width).reshape(m, width).astype(np.float64)
     count = np.bincount(i, minlength=m).astype(np.float64)
     with np.errstate(invalid="ignore", divide="ignore"):
         spfh = np.where(count[:, None] > 0, spfh * (100.0 / np.maximum(count, 1.0))[:, None], 0.0)
     # Each point's own SPFH plus the inverse-distance weighted mean of its neighbours'.
-    neighbour = np.zeros((m, 3 * BINS))
-    np.add.at(neighbour, i, spfh[j] / dist[:, None])
+    # Σ_j spfh_j / d_ij per point i: pairs sorted by i, summed per run (np.add.reduceat).
+    order = np.argsort(i, kind="stable")
+    i_s, contrib = i[order], spfh[j[order]] / dist[order, None]
+    neighbour = np.zeros((m, width))
+    if len(i_s):
+        starts = np.flatnonzero(np.r_[True, i_s[1:] != i_s[:-1]])
+        neighbour[i_s[starts]] = np.add.reduceat(contrib, starts, axis=0)
     weight = np.bincount(i, 1.0 / dist, minlength=m)
     out = spfh + np.where(weight[:, None] > 0, neighbour / np.maximum(weight, 1e-300)[:, None], 0.0)
     total = out.reshape(m, 3, BINS).sum(axis=2, keepdims=True)

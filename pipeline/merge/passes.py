@@ -41,12 +41,20 @@ class PassData:
     skipped: dict[int, str]
 
     def object_frame(self, stride: int = 1) -> tuple[np.ndarray, np.ndarray]:
-        """Every view's points and normals (every ``stride``-th) in the pass's object frame, (n, 3) each."""
+        """Every view's points and normals (every ``stride``-th) in the pass's object frame, (n, 3) each
+        (the full set computed once and kept)."""
+        if stride == 1:
+            cached = self.__dict__.get("_object_frame")
+            if cached is not None and cached[0] is self.poses:
+                return cached[1]
         P, N = [], []
         for pts, nrm, T in zip(self.points, self.normals, self.poses):
             P.append(pts[::stride] @ T[:3, :3].T + T[:3, 3])
             N.append(nrm[::stride] @ T[:3, :3].T)
-        return np.concatenate(P), np.concatenate(N)
+        out = np.concatenate(P), np.concatenate(N)
+        if stride == 1:
+            self.__dict__["_object_frame"] = (self.poses, out)
+        return out
 
     @property
     def n_points(self) -> int:

@@ -105,7 +105,7 @@ def merge(out: Path | str, sessions: Sequence[Path | str] | None = None, start: 
     start / stop : the first and last merge stage to run (``--from`` / ``--to``). Returns the
     runner's UnitResults of the merge stages.
     """
-    from pipeline import actions
+    from pipeline.config import resolve_config
     from pipeline.merge.registry import MERGE_STAGES
     from pipeline.stages import run_stages, select_stages
 
@@ -116,10 +116,13 @@ def merge(out: Path | str, sessions: Sequence[Path | str] | None = None, start: 
         names = select_stages(start, stop, MERGE_STAGES)
         config = merge_config(merge_session, profile, sets)
         _, pass_sets = split_sets(sets)
-        for rel, s in merge_session.passes:
-            actions.run(s.root, PASS_STAGES, profile=profile, sets=pass_sets, progress=pass_progress, wait=wait,
-                        on_wait=on_wait)
-        return run_stages(merge_session, config, names, force=force, progress=progress, wait=wait, on_wait=on_wait)
+        for _, s in merge_session.passes:
+            # Each pass with its own calibration and its own config.yaml, as `p3d run` would.
+            run_stages(s, resolve_config(profile, s.config_path, pass_sets), PASS_STAGES, progress=pass_progress,
+                       wait=wait, on_wait=on_wait)
+        # A merge folder is a session to the runner (its stages, work/, relative paths); the config likewise.
+        return run_stages(merge_session, config, names, force=force, progress=progress, wait=wait,  # type: ignore[arg-type]
+                          on_wait=on_wait)
     except P3dError:
         if created and out.is_dir():
             shutil.rmtree(out)  # this call made it: leave nothing behind

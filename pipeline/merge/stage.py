@@ -60,7 +60,7 @@ def align_work(ctx: StageContext[AlignParams]) -> dict[str, Any]:
     left_out = [(p.name, a.reason) for p, a in zip(passes, result.passes) if a.matrix is None]
     if len(left_out) == len(passes) - 1:
         name, reason = left_out[0]
-        raise StageError(f"pass {name} cannot be merged: it {reason}", session.manifest_path)  # type: ignore[attr-defined]
+        raise StageError(f"pass {name} cannot be merged: it {reason}", session.manifest_path)
     doc = alignment_document(result, passes)
     write_json_atomic(ctx.output("alignment"), doc)
     return {

@@ -1,0 +1,240 @@
+"""Whole objects: two passes of the virtual rig (upright, upside down) merged with no prior, against the truth.
+
+``python -m bench.whole [--width W] [--object bust|vase] [--starts N] [--folder DIR]`` (``make bench-whole``):
+
+1. renders the two passes (8 views each, ``W`` × ``3W/4``; reused when already in ``DIR``) and runs
+   each through ``register`` on its own, and the first through ``fuse`` (the one-pass baseline);
+2. aligns the second pass to the first (coarse + pass-level fine, no joint step) and times it; then
+   again from ``N`` random orientations of the second pass (each a rotation by 30-180° about a
+   random axis and a 50 mm shift): a start succeeds when it lands within 0.1° / 100 µm of the truth;
+3. ``p3d merge`` of the two through export, timed (the passes fresh, so: align, fuse, simplify,
+   mesh, export);
+4. scores the merge: the second pass's placement and every view's pose against the truth
+   (``capture.sim.pass_truth``); coverage (truth points within 0.5 mm of the fused cloud) of the
+   surface some view of some pass sees lit (the union of the truth's samples) and of the whole
+   surface of the object (area-weighted samples of its mesh, base included) for one pass and for
+   the merge; the fused cloud's and the trimmed mesh's RMS distance to the true surface; the share
+   of the watertight mesh's vertices farther than 3 point spacings from the fused cloud.
+
+Prints the tables with the targets beside the figures (set for the full-resolution rig, 2048 px);
+writes ``build/bench/results/whole.json``; exits 1 on a missed target.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from bench.results import ROOT, Results, Target
+from capture.sim import capture_sim_session
+from capture.sim.params import SimRigParams
+from capture.sim.pass_truth import pose_error, true_pass_matrix, true_view_pose
+from capture.sim.truth import load_truth
+from pipeline import actions
+from pipeline.formats.ply import read_ply
+from pipeline.merge.align import align_passes
+from pipeline.merge.params import AlignParams
+from pipeline.merge.passes import PassData, load_pass
+from pipeline.merge.run import merge
+from pipeline.metrics import SurfaceDistance
+from pipeline.register.rigid import rigid, rotation_from_vector
+from pipeline.session import Session
+
+COVERAGE_MM = 0.5
+POSES = ("upright", "upside-down")
+
+
+def table(title: str, header: list[str], rows: list[list], results: Results) -> None:
+    rows = [[str(c) for c in r] for r in rows]
+    widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(header)]
+    print(f"\n{title}")
+    print("  ".join(h.ljust(w) for h, w in zip(header, widths)))
+    for r in rows:
+        print("  ".join(c.ljust(w) for c, w in zip(r, widths)))
+    results.table(title, header, rows)
+
+
+def capture_passes(folder: Path, width: int, obj: str) -> list[Path]:
+    out = []
+    for k, pose in enumerate(POSES):
+        path = folder / f"{obj}-{width}-{pose}"
+        if not (path / "views" / "007" / "view.json").is_file():
+            import shutil
+
+            shutil.rmtree(path, ignore_errors=True)
+            t = time.perf_counter()
+            capture_sim_session(path, SimRigParams(camera_width=width, camera_height=width * 3 // 4, views=8,
+                                                   object=obj, object_pose=pose, seed=2010 + k))
+            print(f"rendered {path} in {time.perf_counter() - t:.0f} s", flush=True)
+        out.append(path)
+    return out
+
+
+def _rotated(p: PassData, T: np.ndarray) -> PassData:
+    return PassData(p.name, p.views, p.points, p.normals, p.grey, np.stack([T @ x for x in p.poses]),
+                    p.residual_mm, p.skipped)
+
+
+def surface_samples(mesh, count: int, seed: int = 0) -> np.ndarray:
+    """(count, 3) points spread evenly by area over the mesh (its whole surface, base included)."""
+    import trimesh
+
+    points, _ = trimesh.sample.sample_surface_even(mesh, count, seed=seed)
+    return np.asarray(points, dtype=np.float64)
+
+
+def covered(truth_points: np.ndarray, tree: cKDTree) -> float:
+    d, _ = tree.query(truth_points, k=1, distance_upper_bound=COVERAGE_MM, workers=-1)
+    return float(np.isfinite(d).mean())
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--width", type=int, default=1024)
+    ap.add_argument("--object", default="bust")
+    ap.add_argument("--starts", type=int, default=20)
+    ap.add_argument("--folder", type=Path, default=ROOT / "build" / "bench" / "whole")
+    args = ap.parse_args(argv)
+    res_text = f"{args.width}x{args.width * 3 // 4}"
+    results = Results("whole", "make bench-whole", [
+        Target("pass_rotation_deg", "<=", 0.01), Target("pass_translation_um", "<=", 10.0),
+        Target("starts_failed", "<=", 0), Target("coverage_lit_pct", ">=", 99.0),
+        Target("fused_rms_um", "<=", 15.0), Target("mesh_rms_um", "<=", 30.0), Target("mesh_far_pct", "<=", 0.5),
+        Target("align_s", "<=", 10.0), Target("merge_s", "<=", 90.0)])
+    results.figure("resolution", res_text)
+    args.folder.mkdir(parents=True, exist_ok=True)
+    a_path, b_path = capture_passes(args.folder, args.width, args.object)
+    t = time.perf_counter()
+    for p in (a_path, b_path):
+        actions.run(p, ["decode", "cloud", "register"])
+    actions.run(a_path, ["fuse"])
+    print(f"passes processed through register in {time.perf_counter() - t:.1f} s", flush=True)
+
+    a, b = load_pass(Session(a_path), "a"), load_pass(Session(b_path), "b")
+    true = true_pass_matrix(a_path, b_path)
+    b_points = b.object_frame(stride=20)[0]
+
+    # -- alignment alone, then from random starts ------------------------------------------
+    t = time.perf_counter()
+    alone = align_passes([a, b], AlignParams(joint=False))
+    align_s = time.perf_counter() - t
+    assert alone.passes[1].matrix is not None, alone.passes[1].reason
+    rot0, um0 = pose_error(alone.passes[1].matrix, true, b_points)
+    rng = np.random.default_rng(18)
+    start_rows, failed, worst = [], 0, (0.0, 0.0)
+    for n in range(args.starts):
+        axis = rng.normal(size=3)
+        shift = rng.normal(size=3)
+        start = rigid(rotation_from_vector(axis / np.linalg.norm(axis) * np.deg2rad(rng.uniform(30, 180))),
+                      shift / np.linalg.norm(shift) * 50.0)
+        t = time.perf_counter()
+        r = align_passes([a, _rotated(b, start)], AlignParams(joint=False))
+        s = time.perf_counter() - t
+        m = r.passes[1].matrix
+        if m is None:
+            failed += 1
+            start_rows.append([n, "left out", r.passes[1].reason, "", f"{s:.1f}"])
+            continue
+        deg, um = pose_error(m @ start, true, b_points)
+        ok = deg <= 0.1 and um <= 100.0
+        failed += not ok
+        if ok:
+            worst = (max(worst[0], deg), max(worst[1], um))
+        start_rows.append([n, "ok" if ok else "WRONG", f"{deg:.4f}", f"{um:.1f}", f"{s:.1f}"])
+    results.figure("starts", args.starts)
+    results.figure("starts_failed", failed)
+    results.figure("align_s", align_s)
+    table(f"Second pass from {args.starts} random orientations ({res_text}; success: within 0.1° / 100 µm of the "
+          "truth)", ["start", "result", "rotation °", "translation µm", "s"], start_rows, results)
+
+    # -- the whole merge ----------------------------------------------------------------------
+    out = args.folder / f"{args.object}-{args.width}-merge"
+    t = time.perf_counter()
+    merge(out, [a_path, b_path], stop="export", force=True)
+    merge_s = time.perf_counter() - t
+    results.figure("merge_s", merge_s)
+    doc = json.loads((out / "work" / "align" / "alignment.json").read_text())
+    rot, um = pose_error(np.asarray(doc["passes"][1]["matrix"]), true, b_points)
+    results.figure("pass_rotation_deg", rot)
+    results.figure("pass_translation_um", um)
+    view_worst = (0.0, 0.0)
+    for k, (path, data) in enumerate(((a_path, a), (b_path, b))):
+        for v in doc["passes"][k]["views"]:
+            pts = data.points[data.views.index(v["index"])][::20]
+            deg, vum = pose_error(np.asarray(v["matrix"]), true_view_pose(a_path, path, v["index"]), pts)
+            view_worst = (max(view_worst[0], deg), max(view_worst[1], vum))
+    results.figure("view_rotation_deg_worst", view_worst[0])
+    results.figure("view_translation_um_worst", view_worst[1])
+    joint = doc["joint"]
+    table(f"Pass alignment against the truth ({res_text}, {args.object}, upright + upside down, 8 views each)",
+          ["what", "rotation °", "translation µm", "target"],
+          [["coarse + pass-level fine (no joint step)", f"{rot0:.4f}", f"{um0:.1f}", ""],
+           ["after the joint refinement: the second pass", f"{rot:.4f}", f"{um:.1f}", "≤ 0.01° / ≤ 10 µm"],
+           ["after the joint refinement: worst view of both passes", f"{view_worst[0]:.4f}", f"{view_worst[1]:.1f}", ""],
+           ["seam RMS: pairs within passes / across passes (µm)",
+            f"{joint['within_rms_mm']['after'] * 1e3:.1f}", f"{joint['across_rms_mm']['after'] * 1e3:.1f}",
+            "across ≈ within"],
+           ["time: coarse + fine of two passes (s)", f"{align_s:.1f}", "", "≤ 10 s"],
+           ["time: whole merge, align → exports (s)", f"{merge_s:.1f}", "", "≤ 90 s"],
+           ["starts that failed", f"{failed} of {args.starts}", f"worst success {worst[0]:.4f}° / {worst[1]:.1f} µm",
+            "0"]], results)
+
+    # -- coverage and accuracy --------------------------------------------------------------
+    truth_a = load_truth(a_path)
+    mesh = truth_a.mesh()
+    lit = []
+    for path in (a_path, b_path):
+        M = true_pass_matrix(a_path, path)
+        for v in load_truth(path).views:
+            if v is not None:
+                lit.append(v.points.astype(np.float64) @ M[:3, :3].T + M[:3, 3])
+    lit_all = np.concatenate(lit)
+    lit_a = np.concatenate(lit[:8])
+    whole = surface_samples(mesh, 200_000)
+    fused = read_ply(out / "work" / "fuse" / "fused.ply")["points"]
+    one = read_ply(a_path / "work" / "fuse" / "fused.ply")["points"]
+    tree_m, tree_1 = cKDTree(fused), cKDTree(one)
+    seen_tree = cKDTree(lit_all)
+    seeable = covered(whole, seen_tree)
+    cov = {"merge_lit": covered(lit_all, tree_m), "one_lit": covered(lit_all, tree_1),
+           "merge_whole": covered(whole, tree_m), "one_whole": covered(whole, tree_1),
+           "one_own_lit": covered(lit_a, tree_1)}
+    results.figure("coverage_lit_pct", 100 * cov["merge_lit"])
+    results.figure("coverage_whole_merge_pct", 100 * cov["merge_whole"])
+    results.figure("coverage_whole_one_pct", 100 * cov["one_whole"])
+    results.figure("coverage_whole_seeable_pct", 100 * seeable)
+    surface = SurfaceDistance(mesh.vertices, mesh.faces)
+    d_fused, _ = surface(fused)
+    d_one, _ = surface(one)
+    trimmed = read_ply(out / "work" / "mesh" / "trimmed.ply")["points"]
+    d_mesh, _ = surface(trimmed)
+    closed = read_ply(out / "work" / "mesh" / "mesh.ply")["points"]
+    spacing = json.loads((out / "work" / "fuse" / "stage.stamp.json").read_text())["metrics"]["spacing_mm"]
+    far, _ = tree_m.query(closed, k=1, workers=-1)
+    far_pct = 100 * float(np.mean(far > 3 * spacing))
+    rms = lambda d: float(np.sqrt(np.mean(d * d)) * 1e3)  # noqa: E731
+    results.figure("fused_rms_um", rms(d_fused))
+    results.figure("fused_rms_one_um", rms(d_one))
+    results.figure("mesh_rms_um", rms(d_mesh))
+    results.figure("mesh_far_pct", far_pct)
+    table(f"Coverage and accuracy ({res_text}; covered: truth points within {COVERAGE_MM} mm of the fused cloud)",
+          ["what", "one pass (upright)", "merge", "target"],
+          [["lit-and-visible surface of both passes' views (%)", f"{100 * cov['one_lit']:.1f}",
+            f"{100 * cov['merge_lit']:.2f}", "≥ 99 %"],
+           ["the whole outer surface, base included (%)", f"{100 * cov['one_whole']:.1f}",
+            f"{100 * cov['merge_whole']:.1f}", f"(the views can see {100 * seeable:.1f} %)"],
+           ["fused cloud: RMS to the true surface (µm)", f"{rms(d_one):.1f}", f"{rms(d_fused):.1f}", "≤ 15 µm"],
+           ["trimmed mesh: RMS to the true surface (µm)", "", f"{rms(d_mesh):.1f}", "≤ 30 µm"],
+           [f"watertight mesh: vertices > 3 spacings ({3 * spacing:.2f} mm) from data (%)", "", f"{far_pct:.2f}",
+            "≤ 0.5 %"]], results)
+    return results.finish()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,168 @@
+"""p3d merge: two passes of the bust (upright, upside down) aligned with no prior, against the rig's truth.
+
+The upright pass is the checked-in sample (512 × 384, 8 views); the flipped pass is rendered once
+here at the same size. Bounds are about twice what was measured at this resolution (its point
+spacing is 0.5 mm, four times the full-resolution rig's), so a regression fails and noise does not.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from support import copy_session
+
+from capture.sim import capture_sim_session
+from capture.sim.params import SimRigParams
+from capture.sim.pass_truth import pose_error, true_pass_matrix, true_view_pose
+from capture.sim.truth import load_truth
+from pipeline import actions
+from pipeline.errors import P3dError
+from pipeline.merge.align import align_passes
+from pipeline.merge.features import fpfh, voxel_thin
+from pipeline.merge.params import AlignParams
+from pipeline.merge.passes import PassData, load_pass
+from pipeline.merge.run import merge, merge_status, write_manifest
+from pipeline.register.rigid import rigid, rotation_from_vector
+from pipeline.session import Session
+
+
+@pytest.fixture(scope="module")
+def passes(processed_sample, tmp_path_factory) -> tuple[Path, Path]:
+    """(upright, upside-down) passes of the bust, each processed through register."""
+    root = tmp_path_factory.mktemp("whole")
+    upright = copy_session(processed_sample, root / "upright", with_work=True, with_truth=True)
+    flipped = root / "flipped"
+    capture_sim_session(flipped, SimRigParams(camera_width=512, camera_height=384, views=8, seed=8,
+                                              object_pose="upside-down"))
+    for s in (upright, flipped):
+        actions.run(s, ["decode", "cloud", "register"])
+    return upright, flipped
+
+
+def test_upside_down_pass_truth_records_its_pose(passes):
+    _, flipped = passes
+    pose = load_truth(flipped).object_pose
+    # Half a turn about x, then back on the table: z flips, the top (152 mm) is the new bottom.
+    assert np.allclose(pose[:3, :3], np.diag([1.0, -1.0, -1.0]), atol=1e-12)
+    assert pose[2, 3] == pytest.approx(152.0, abs=0.5)
+    # The truth's mesh stands on the table in that pose.
+    assert float(load_truth(flipped).mesh().vertices[:, 2].min()) == pytest.approx(0.0, abs=1e-6)
+
+
+def test_merge_end_to_end_against_the_truth(passes, tmp_path):
+    upright, flipped = passes
+    out = tmp_path / "whole"
+    results = merge(out, [upright, flipped], stop="export")
+    manifest = json.loads((out / "merge.json").read_text())
+    named = [p["session"] for p in manifest["passes"]]
+    assert not any(Path(n).is_absolute() for n in named)
+    assert [os.path.normpath(out / n) for n in named] == [str(upright), str(flipped)]
+    assert {r.stage for r in results} == {"align", "fuse", "simplify", "mesh", "export"}
+    doc = json.loads((out / "work" / "align" / "alignment.json").read_text())
+    assert [p["status"] for p in doc["passes"]] == ["aligned", "aligned"]
+    est = np.asarray(doc["passes"][1]["matrix"])
+    points = load_pass(Session(flipped), "b").object_frame(stride=50)[0]
+    angle, um = pose_error(est, true_pass_matrix(upright, flipped), points)
+    # Measured at 512 x 384: 0.014°, 29 µm.
+    assert angle < 0.04 and um < 70, (angle, um)
+    # Every view of both passes, after the joint refinement, against its true pose.
+    worst = 0.0
+    for k, session in enumerate((upright, flipped)):
+        for v in doc["passes"][k]["views"]:
+            cloud = load_pass(Session(session), "x")
+            pts = cloud.points[cloud.views.index(v["index"])][::20]
+            worst = max(worst, pose_error(np.asarray(v["matrix"]), true_view_pose(upright, session, v["index"]), pts)[1])
+    assert worst < 120, worst
+    # The seams across passes are as tight as the pairs within a pass.
+    joint = doc["joint"]
+    assert joint["pairs_across"] > 0
+    assert joint["across_rms_mm"]["after"] < 1.25 * joint["within_rms_mm"]["after"], joint
+    assert sorted(p.name for p in (out / "exports").iterdir())[:1] == ["whole-cloud.dxf"]
+    rows = merge_status(out)
+    assert {(r.stage, r.state) for r in rows if r.stage != "render"} == {
+        (s, "fresh") for s in ("align", "fuse", "simplify", "mesh", "export")}
+    # Rerun: everything fresh, nothing recomputed; --from fuse --to fuse recomputes nothing either.
+    again = merge(out, start="align", stop="fuse")
+    assert [r.status for r in again] == ["fresh", "fresh"]
+
+
+def _rotated(p: PassData, T: np.ndarray) -> PassData:
+    return PassData(p.name, p.views, p.points, p.normals, p.grey, np.stack([T @ x for x in p.poses]),
+                    p.residual_mm, p.skipped)
+
+
+def test_coarse_alignment_from_random_orientations(passes):
+    upright, flipped = passes
+    a, b = load_pass(Session(upright), "a"), load_pass(Session(flipped), "b")
+    true = true_pass_matrix(upright, flipped)
+    points = b.object_frame(stride=50)[0]
+    rng = np.random.default_rng(5)
+    for _ in range(2):
+        axis = rng.normal(size=3)
+        start = rigid(rotation_from_vector(axis / np.linalg.norm(axis) * rng.uniform(0.5, np.pi)),
+                      rng.normal(size=3) * 30)
+        result = align_passes([a, _rotated(b, start)], AlignParams(joint=False))
+        est = result.passes[1].matrix
+        assert est is not None, result.passes[1].reason
+        angle, um = pose_error(est @ start, true, points)
+        assert angle < 0.04 and um < 70, (angle, um)
+
+
+def test_fpfh_does_not_change_with_the_pose(passes):
+    upright, _ = passes
+    p = load_pass(Session(upright), "a")
+    P, N = p.object_frame(stride=10)
+    thin = voxel_thin(P, N, 4.0)
+    T = rigid(rotation_from_vector(np.array([0.3, -1.1, 0.7])), np.array([10.0, -40.0, 5.0]))
+    f0 = fpfh(thin.points, thin.normals, 20.0)
+    f1 = fpfh(thin.points @ T[:3, :3].T + T[:3, 3], thin.normals @ T[:3, :3].T, 20.0)
+    assert np.allclose(f0, f1, atol=1e-6)
+    assert np.allclose(f0.reshape(len(f0), 3, -1).sum(axis=2)[f0.sum(axis=1) > 0], 100.0)
+
+
+def test_a_pass_that_does_not_overlap_is_left_out(passes):
+    upright, _ = passes
+    a = load_pass(Session(upright), "a")
+    # A flat plate 200 mm away: no part of the bust looks like it.
+    rng = np.random.default_rng(1)
+    xy = rng.uniform(-40, 40, size=(40000, 2))
+    plate = np.column_stack([xy, np.full(len(xy), 500.0)])
+    normals = np.tile([0.0, 0.0, -1.0], (len(xy), 1))
+    b = PassData("plate", [0], [plate], [normals], [None], np.eye(4)[None], 0.05, {})
+    result = align_passes([a, b], AlignParams(joint=False))
+    assert result.passes[1].matrix is None
+    assert "overlap" in result.passes[1].reason or "feature matches" in result.passes[1].reason
+
+
+def test_bad_input_names_the_manifest_and_the_pass(passes, tmp_path):
+    upright, flipped = passes
+    out = tmp_path / "m"
+    with pytest.raises(P3dError) as exc:
+        merge(out, [upright, tmp_path / "gone"])
+    assert "merge.json" in str(exc.value) and "gone" in str(exc.value) and "does not exist" in str(exc.value)
+    assert not out.exists()
+    with pytest.raises(P3dError, match="same session"):
+        merge(out, [upright, upright])
+    assert not out.exists()
+    # A pass whose calibration is in other units.
+    other = copy_session(flipped, tmp_path / "inches")
+    cal = json.loads((other / "calibration.json").read_text())
+    cal["units"] = "in"
+    (other / "calibration.json").write_text(json.dumps(cal))
+    with pytest.raises(P3dError) as exc:
+        merge(out, [upright, other])
+    assert "merge.json" in str(exc.value) and "inches" in str(exc.value) and "units" in str(exc.value)
+    assert not out.exists()
+    # A merge whose pass was moved away afterwards.
+    moved = copy_session(flipped, tmp_path / "moved", with_work=True)
+    write_manifest(out, [upright, moved])
+    shutil.move(moved, tmp_path / "elsewhere")
+    with pytest.raises(P3dError, match=r"merge\.json \[passes\[1\]\.session\]: pass \.\./moved"):
+        merge(out)
+    with pytest.raises(P3dError, match="moved"):
+        actions.status(out)
