@@ -1,8 +1,9 @@
-"""Whole objects: two passes of the virtual rig (upright, upside down) merged with no prior, against the truth.
+"""Whole objects: two passes of the virtual rig (upright, then turned over) merged with no prior, against the truth.
 
-``python -m bench.whole [--width W] [--object bust|vase] [--starts N] [--folder DIR]`` (``make bench-whole``):
+``python -m bench.whole [--width W] [--object bust|vase] [--starts N] [--second-pose P] [--folder DIR]`` (``make bench-whole``):
 
-1. renders the two passes (8 views each, ``W`` × ``3W/4``; reused when already in ``DIR``) and runs
+1. renders the two passes (8 views each, ``W`` × ``3W/4``, upright and ``--second-pose``, default
+   upside-down; reused when already in ``DIR``) and runs
    each through ``register`` on its own, and the first through ``fuse`` (the one-pass baseline);
 2. aligns the second pass to the first (coarse + pass-level fine, no joint step) and times it; then
    again from ``N`` random orientations of the second pass (each a rotation by 30-180° about a
@@ -47,7 +48,6 @@ from pipeline.register.rigid import rigid, rotation_from_vector
 from pipeline.session import Session
 
 COVERAGE_MM = 0.5
-POSES = ("upright", "upside-down")
 
 
 def table(title: str, header: list[str], rows: list[list], results: Results) -> None:
@@ -60,9 +60,9 @@ def table(title: str, header: list[str], rows: list[list], results: Results) -> 
     results.table(title, header, rows)
 
 
-def capture_passes(folder: Path, width: int, obj: str) -> list[Path]:
+def capture_passes(folder: Path, width: int, obj: str, second: str) -> list[Path]:
     out = []
-    for k, pose in enumerate(POSES):
+    for k, pose in enumerate(("upright", second)):
         path = folder / f"{obj}-{width}-{pose}"
         if not (path / "views" / "007" / "view.json").is_file():
             import shutil
@@ -99,6 +99,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--width", type=int, default=1024)
     ap.add_argument("--object", default="bust")
     ap.add_argument("--starts", type=int, default=20)
+    ap.add_argument("--second-pose", default="upside-down", help="the second pass's object pose (capture.sim.poses)")
     ap.add_argument("--folder", type=Path, default=ROOT / "build" / "bench" / "whole")
     args = ap.parse_args(argv)
     res_text = f"{args.width}x{args.width * 3 // 4}"
@@ -109,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
         Target("align_s", "<=", 10.0), Target("merge_s", "<=", 90.0)])
     results.figure("resolution", res_text)
     args.folder.mkdir(parents=True, exist_ok=True)
-    a_path, b_path = capture_passes(args.folder, args.width, args.object)
+    a_path, b_path = capture_passes(args.folder, args.width, args.object, args.second_pose)
     t = time.perf_counter()
     for p in (a_path, b_path):
         actions.run(p, ["decode", "cloud", "register"])
@@ -154,7 +155,7 @@ def main(argv: list[str] | None = None) -> int:
           "truth)", ["start", "result", "rotation °", "translation µm", "s"], start_rows, results)
 
     # -- the whole merge ----------------------------------------------------------------------
-    out = args.folder / f"{args.object}-{args.width}-merge"
+    out = args.folder / f"{args.object}-{args.width}-merge-{args.second_pose}"
     t = time.perf_counter()
     merge(out, [a_path, b_path], stop="export", force=True)
     merge_s = time.perf_counter() - t
@@ -172,7 +173,7 @@ def main(argv: list[str] | None = None) -> int:
     results.figure("view_rotation_deg_worst", view_worst[0])
     results.figure("view_translation_um_worst", view_worst[1])
     joint = doc["joint"]
-    table(f"Pass alignment against the truth ({res_text}, {args.object}, upright + upside down, 8 views each)",
+    table(f"Pass alignment against the truth ({res_text}, {args.object}, upright + {args.second_pose}, 8 views each)",
           ["what", "rotation °", "translation µm", "target"],
           [["coarse + pass-level fine (no joint step)", f"{rot0:.4f}", f"{um0:.1f}", ""],
            ["after the joint refinement: the second pass", f"{rot:.4f}", f"{um:.1f}", "≤ 0.01° / ≤ 10 µm"],

@@ -21,6 +21,10 @@ from pipeline.register.icp import kabsch
 
 #: Triangle side lengths may differ by this fraction between the clouds (Open3D's 0.9 test).
 EDGE_SIMILARITY = 0.9
+#: RANSAC stops once the chance of never having drawn three inliers is below 1 - CONFIDENCE ...
+CONFIDENCE = 0.99999
+#: ... and after at least this many draws.
+MIN_DRAWS = 2000
 #: Hypothesis × pair evaluations per batch (the work is vectorised over a batch; ~100 MB).
 BATCH_CELLS = 4_000_000
 
@@ -65,6 +69,9 @@ def ransac(moving: np.ndarray, fixed: np.ndarray, src: np.ndarray, dst: np.ndarr
            iterations: int, seed: int, keep: int = 8) -> list[tuple[np.ndarray, int]]:
     """The ``keep`` best motions (4, 4) by pair inliers, each refitted to its inlier pairs.
 
+    At most ``iterations`` triangles are drawn; fewer once enough have been for the best inlier
+    share found (:data:`CONFIDENCE`, :data:`MIN_DRAWS`).
+
     moving, fixed : (n, 3), (m, 3) mm; src, dst : (k,) the paired indices; inlier_mm : a pair is
     an inlier when the motion brings its points within this distance.
     """
@@ -87,11 +94,18 @@ def ransac(moving: np.ndarray, fixed: np.ndarray, src: np.ndarray, dst: np.ndarr
         if not similar.any():
             continue
         T = _kabsch_batch(A[similar], B[similar])
-        moved = np.einsum("hij,kj->hki", T[:, :3, :3], P) + T[:, None, :3, 3]
-        inliers = (np.sum((moved - Q[None]) ** 2, axis=2) < inlier_mm ** 2).sum(axis=1)
+        moved = np.matmul(P[None], T[:, :3, :3].transpose(0, 2, 1)) + T[:, None, :3, 3]
+        moved -= Q[None]
+        inliers = (np.einsum("hki,hki->hk", moved, moved) < inlier_mm ** 2).sum(axis=1)
         for t in np.argsort(-inliers)[:keep]:
             found.append((int(inliers[t]), T[t]))
         found = sorted(found, key=lambda x: -x[0])[: 4 * keep]
+        # Adaptive stop: the draws needed to pick three inliers at least once with CONFIDENCE,
+        # given the best inlier share so far (Fischler & Bolles 1981), never fewer than MIN_DRAWS.
+        share = found[0][0] / k
+        needed = np.log(1 - CONFIDENCE) / np.log(max(1e-12, 1 - share ** 3)) if share < 1 else 0
+        if start + h >= max(MIN_DRAWS, needed):
+            break
     out: list[tuple[np.ndarray, int]] = []
     for count, T in found:
         # Refit on its inlier pairs (twice: the set grows as the fit improves).

@@ -27,7 +27,8 @@ class AlignParams(BaseModel):
         description="A RANSAC pair is an inlier when the motion brings its two points within this many voxels.")
     ransac_iterations: int = Field(
         30000, ge=100, le=1_000_000,
-        description="Triangles of feature matches drawn by RANSAC.")
+        description="The most triangles of feature matches RANSAC draws; it stops earlier once the chance of "
+                    "never having drawn three inliers, at the best inlier share found, is below 1e-5.")
     candidates: int = Field(
         6, ge=1, le=50,
         description="The best distinct RANSAC motions refined by ICP; the one with the largest overlap wins "
