@@ -65,7 +65,7 @@ scan-whole: $(VENV)/.installed
 
 ## bench-whole: two passes merged against the truth: alignment, 20 random starts, coverage, fused and mesh
 ## RMS, times (bench/whole.py; renders and keeps its passes under build/bench/whole/).
-WHOLE_ARGS ?= --width 1024 --starts 20
+WHOLE_ARGS ?= --width 1024 --starts 20 --second-pose on-side
 bench-whole: $(VENV)/.installed
 	$(PY) -m bench.whole $(WHOLE_ARGS)
 

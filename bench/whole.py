@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -94,6 +95,69 @@ def covered(truth_points: np.ndarray, tree: cKDTree) -> float:
     return float(np.isfinite(d).mean())
 
 
+BUNNY = Path(os.environ.get("P3D_EXTERNAL_DATA", ROOT.parent / "shared" / "data" / "external")) \
+    / "stanford_bunny_range_scans"
+BUNNY_EXTRA = ("chin", "ear_back", "top2", "top3")
+
+
+def _scan_normals(points: np.ndarray) -> np.ndarray:
+    """PCA normals of a range scan, turned toward its scanner (+z of the scan's own frame)."""
+    from pipeline.register import estimate_normals_pca
+
+    n = estimate_normals_pca(points, 12)
+    return np.where((n[:, 2] < 0)[:, None], -n, n)
+
+
+def _ring_residual(points: np.ndarray, T: np.ndarray, ring_tree: cKDTree, ring_normals: np.ndarray,
+                   within_mm: float) -> float:
+    """RMS point-to-plane distance (mm) of a scan placed by T to the ring, over pairs within ``within_mm``."""
+    d, idx = ring_tree.query(points @ T[:3, :3].T + T[:3, 3], k=1, distance_upper_bound=within_mm, workers=-1)
+    ok = np.isfinite(d)
+    q = ring_tree.data[idx[ok]]
+    r = np.einsum("ij,ij->i", points[ok] @ T[:3, :3].T + T[:3, 3] - q, ring_normals[idx[ok]])
+    return float(np.sqrt(np.mean(r * r)))
+
+
+def bunny_table(results: Results) -> None:
+    """The Stanford bunny: the six ring scans (placed by bun.conf) as one pass; each other scan added
+    from the identity; its pose against bun.conf's, and its residual against the ring with each."""
+    from pipeline.importers.stanford_bunny import RING, bunny_conf_poses, load_bunny_scan
+
+    if not (BUNNY / "bun.conf").is_file():
+        print(f"\nbunny: {BUNNY} is missing (set P3D_EXTERNAL_DATA); its table is left out")
+        return
+    conf = bunny_conf_poses(BUNNY)
+    scans = {name: load_bunny_scan(name, BUNNY) for name in (*RING, *BUNNY_EXTRA)}
+    normals = {name: _scan_normals(p) for name, p in scans.items()}
+    ring = PassData("ring", list(range(len(RING))), [scans[n] for n in RING], [normals[n] for n in RING],
+                    [None] * len(RING), np.stack([conf[n] for n in RING]), float("nan"), {})
+    ring_pts, ring_nrm = ring.object_frame()
+    ring_tree = cKDTree(ring_pts)
+    rows, worst = [], (0.0, 0.0)
+    for name in BUNNY_EXTRA:
+        extra = PassData(name, [0], [scans[name]], [normals[name]], [None], np.eye(4)[None], float("nan"), {})
+        t = time.perf_counter()
+        r = align_passes([ring, extra], AlignParams(joint=False))
+        s = time.perf_counter() - t
+        m = r.passes[1].matrix
+        if m is None:
+            rows.append([name, "left out", r.passes[1].reason, "", "", "", f"{s:.1f}"])
+            worst = (float("inf"), float("inf"))
+            continue
+        deg, um = pose_error(m, conf[name], scans[name])
+        worst = (max(worst[0], deg), max(worst[1], um / 1e3))
+        within = r.scales.fine_mm
+        ours, theirs = (_ring_residual(scans[name], T, ring_tree, ring_nrm, within) for T in (m, conf[name]))
+        rows.append([name, f"{len(scans[name]):,}", f"{deg:.3f}", f"{um / 1e3:.3f}", f"{ours * 1e3:.1f}",
+                     f"{theirs * 1e3:.1f}", f"{s:.1f}"])
+    rows.append(["target", "", "≤ 0.5", "≤ 0.5", "≤ bun.conf's", "", ""])
+    results.figure("bunny_worst_deg", worst[0])
+    results.figure("bunny_worst_mm", worst[1])
+    table("Stanford bunny: the ring (bun000 … bun315, bun.conf poses) as one pass, each scan added from the identity",
+          ["scan", "points", "vs bun.conf °", "vs bun.conf mm", "residual to the ring, ours µm", "with bun.conf µm",
+           "s"], rows, results)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--width", type=int, default=1024)
@@ -101,6 +165,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--starts", type=int, default=20)
     ap.add_argument("--second-pose", default="upside-down", help="the second pass's object pose (capture.sim.poses)")
     ap.add_argument("--folder", type=Path, default=ROOT / "build" / "bench" / "whole")
+    ap.add_argument("--only-bunny", action="store_true", help="only the Stanford bunny's table")
     args = ap.parse_args(argv)
     res_text = f"{args.width}x{args.width * 3 // 4}"
     results = Results("whole", "make bench-whole", [
@@ -109,6 +174,12 @@ def main(argv: list[str] | None = None) -> int:
         Target("fused_rms_um", "<=", 15.0), Target("mesh_rms_um", "<=", 30.0), Target("mesh_far_pct", "<=", 0.5),
         Target("align_s", "<=", 10.0), Target("merge_s", "<=", 90.0)])
     results.figure("resolution", res_text)
+    if args.only_bunny:
+        results.targets = [Target("bunny_worst_deg", "<=", 0.5), Target("bunny_worst_mm", "<=", 0.5)]
+        bunny_table(results)
+        return results.finish()
+    results.targets += [Target("bunny_worst_deg", "<=", 0.5), Target("bunny_worst_mm", "<=", 0.5)]
+    bunny_table(results)
     args.folder.mkdir(parents=True, exist_ok=True)
     a_path, b_path = capture_passes(args.folder, args.width, args.object, args.second_pose)
     t = time.perf_counter()
