@@ -166,3 +166,31 @@ def test_bad_input_names_the_manifest_and_the_pass(passes, tmp_path):
         merge(out)
     with pytest.raises(P3dError, match="moved"):
         actions.status(out)
+
+
+def test_object_pose_option_and_rest_poses():
+    import trimesh
+
+    from capture.run import object_pose_fields
+    from capture.sim.poses import object_pose_matrix, posed_object
+    from pipeline.errors import ConfigError
+
+    assert object_pose_fields("on-side") == {"object_pose": "on-side"}
+    assert object_pose_fields("random:7") == {"object_pose": "random", "object_pose_seed": 7}
+    for bad in ("sideways", "random:x", "upright:3"):
+        with pytest.raises(ConfigError, match="--object-pose"):
+            object_pose_fields(bad)
+    box = trimesh.creation.box(extents=(10.0, 20.0, 40.0))
+    box.apply_translation((0.0, 0.0, 20.0))
+    assert np.array_equal(object_pose_matrix("upright", 0, box), np.eye(4))
+    for pose, seed in (("upside-down", 0), ("on-side", 0), ("random", 3), ("random", 4)):
+        moved, albedo, T = posed_object(box, lambda p: p[:, 2] / 40.0, pose, seed)
+        assert np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-9)
+        v = np.asarray(moved.vertices)
+        assert v[:, 2].min() == pytest.approx(0.0, abs=1e-9)  # back on the table
+        assert np.allclose((v.min(axis=0) + v.max(axis=0))[:2], 0.0, atol=1e-9)  # footprint on the axis
+        # The paint moves with the object: a moved vertex has its original vertex's albedo.
+        assert np.allclose(albedo(v), np.asarray(box.vertices)[:, 2] / 40.0)
+    # A box rests on a face: its lowest four corners share z = 0.
+    v = np.asarray(posed_object(box, lambda p: p[:, 0], "random", 3)[0].vertices)
+    assert np.sum(np.abs(v[:, 2]) < 1e-6) == 4

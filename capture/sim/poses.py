@@ -12,9 +12,9 @@ centre of its footprint's bounding box on the axis):
 
 - ``upside-down``: half a turn about x;
 - ``on-side``: a quarter turn about x (lying on its front or back);
-- ``random``: one of the statically stable rest poses of the convex hull (``trimesh.poses``),
-  drawn by ``object_pose_seed`` with the probability that a dropped object ends there, and
-  turned about z by an angle from the same seed.
+- ``random``: one of the statically stable rest poses of the convex hull (:func:`stable_faces`),
+  drawn by ``object_pose_seed`` with the chance that a dropped object ends there, and turned about
+  z by an angle from the same seed.
 """
 
 from __future__ import annotations
@@ -50,6 +50,57 @@ def _on_the_table(rotation: np.ndarray, vertices: np.ndarray) -> np.ndarray:
     return out
 
 
+def _turn_onto(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(3, 3) the shortest rotation taking unit vector ``a`` onto unit vector ``b``."""
+    v = np.cross(a, b)
+    c = float(np.dot(a, b))
+    if np.linalg.norm(v) < 1e-12:
+        if c > 0:
+            return np.eye(3)
+        axis = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+        axis /= np.linalg.norm(axis)
+        return 2 * np.outer(axis, axis) - np.eye(3)  # half a turn about an axis normal to a
+    K = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+    return np.eye(3) + K + K @ K / (1.0 + c)
+
+
+def stable_faces(mesh: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray]:
+    """The resting faces of the object: outward unit normals (k, 3) of the convex hull's planes on
+    which it stands still, and the chance (k,) of coming to rest on each.
+
+    A hull plane is a rest pose when the centre of mass, projected onto it, falls inside one of its
+    triangles; its chance is the solid angle its triangles span seen from the centre of mass (a
+    dropped object's quasi-static rest, without rolling). Coplanar triangles are one plane.
+    """
+    hull = mesh.convex_hull
+    com = np.asarray(mesh.center_mass, dtype=np.float64)
+    tri = np.asarray(hull.vertices, dtype=np.float64)[np.asarray(hull.faces)] - com
+    n = np.asarray(hull.face_normals, dtype=np.float64)
+    # Solid angle of each triangle from the centre of mass (Van Oosterom & Strackee 1983).
+    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+    la, lb, lc = (np.linalg.norm(x, axis=1) for x in (a, b, c))
+    det = np.einsum("ij,ij->i", a, np.cross(b, c))
+    den = la * lb * lc + np.einsum("ij,ij->i", a, b) * lc + np.einsum("ij,ij->i", a, c) * lb \
+        + np.einsum("ij,ij->i", b, c) * la
+    solid = np.abs(2 * np.arctan2(det, den))
+    # The centre of mass projected onto each face's plane, inside the triangle?
+    depth = np.einsum("ij,ij->i", a, n)
+    q = -depth[:, None] * n  # the foot of the perpendicular, relative to the centre of mass
+    inside = np.ones(len(tri), bool)
+    for u, v in ((a, b), (b, c), (c, a)):
+        inside &= np.einsum("ij,ij->i", np.cross(v - u, q - u), n) >= -1e-9
+    planes = np.round(np.column_stack([n, depth]) * 1e6).astype(np.int64)
+    _, label = np.unique(planes, axis=0, return_inverse=True)
+    label = label.ravel()
+    weight = np.bincount(label, solid)
+    stable = np.zeros(len(weight), bool)
+    stable[label[inside]] = True
+    first = np.full(len(weight), -1)
+    first[label[::-1]] = np.arange(len(label))[::-1]
+    keep = np.flatnonzero(stable)
+    return n[first[keep]], weight[keep]
+
+
 def object_pose_matrix(pose: str, seed: int, mesh: trimesh.Trimesh) -> np.ndarray:
     """(4, 4) float64: object frame → the pass's turntable frame, mm, for the pose named ``pose``."""
     if pose == "upright":
@@ -61,11 +112,9 @@ def object_pose_matrix(pose: str, seed: int, mesh: trimesh.Trimesh) -> np.ndarra
         return _on_the_table(_rotation_x(90.0), vertices)
     if pose == "random":
         rng = np.random.default_rng([seed, 18])
-        hull = mesh.convex_hull
-        transforms, probabilities = trimesh.poses.compute_stable_poses(hull, n_samples=1)
-        p = np.asarray(probabilities, dtype=np.float64)
-        pick = int(rng.choice(len(p), p=p / p.sum()))
-        rotation = _rotation_z(rng.uniform(0.0, 2 * np.pi)) @ np.asarray(transforms[pick])[:3, :3]
+        normals, weights = stable_faces(mesh)
+        n = normals[int(rng.choice(len(weights), p=weights / weights.sum()))]
+        rotation = _rotation_z(rng.uniform(0.0, 2 * np.pi)) @ _turn_onto(n, np.array([0.0, 0.0, -1.0]))
         return _on_the_table(rotation, vertices)
     raise ValueError(f"unknown object pose {pose!r}; known: {', '.join(POSES)}")
 
