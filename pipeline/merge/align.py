@@ -15,7 +15,9 @@ For each pass after the first, against every pass already placed:
 4. **Joint.** Every view of every placed pass gets a free pose; one ICP over the pairs within each
    pass (neighbours on its turntable ring) and across passes (those that overlap) refines them all
    at once (``pipeline.register.run_icp``), the first pass's first view fixed, so the seams between
-   passes are held to the same residual as those inside a pass.
+   passes are held to the same residual as those inside a pass. A view that moves farther than three
+   times the noise (or half a point spacing) in this step has slid along a direction its pairs do not
+   hold: the step is then rejected and the rigid placement kept (``joint.accepted`` says which).
 """
 
 from __future__ import annotations
@@ -32,6 +34,8 @@ from pipeline.merge.params import AlignParams
 from pipeline.merge.passes import PassData
 from pipeline.merge.refine import point_to_plane
 
+#: Gauss-Newton steps per level of the joint refinement (it starts within the noise: 2-5 suffice).
+JOINT_STEPS = 10
 #: At most this many points of each pass measure its area (the voxel choice).
 AREA_SAMPLE = 300_000
 
@@ -214,7 +218,7 @@ def joint_refinement(passes: list[PassData], placed: list[int], view_poses: dict
         within += [(index[(k, a)], index[(k, b)]) for a, b in ring_pairs(passes[k].views)]
     fine = scales.fine_mm
     rp = RegisterParams(mode="free", distances_mm=[2.0 * fine, fine], global_from_mm=2.0 * fine, robust="tukey",
-                        robust_k=4.685, min_overlap=0.1)
+                        robust_k=4.685, min_overlap=0.1, iterations=JOINT_STEPS)
     candidates = [(index[(a, va)], index[(b, vb)]) for ai, a in enumerate(placed) for b in placed[ai + 1:]
                   for va in passes[a].views for vb in passes[b].views]
     across = []
@@ -229,13 +233,28 @@ def joint_refinement(passes: list[PassData], placed: list[int], view_poses: dict
     final = model.poses()
     after_w, _ = match_stats(scans, samples, final, within, fine, rp)
     after_a, _ = match_stats(scans, samples, final, across, fine, rp) if across else ({}, {})
+    # The joint step refines within the noise: a view that moves farther has slid along a direction
+    # its pairs do not hold (a flat face, a small overlap), and the rigid placement is kept.
+    moves = [_moved_mm(samples[n].points, poses[n], final[n]) for n in range(len(keys))]
+    limit = max(3.0 * scales.noise_mm, 0.5 * scales.spacing_mm)
+    worst = int(np.argmax(moves))
+    accepted = moves[worst] <= limit
 
     def rms(stats: dict) -> float | None:
         r = [v[1] for v in stats.values() if np.isfinite(v[1])]
         return round(float(np.sqrt(np.mean(np.square(r)))), 6) if r else None
 
-    summary = {"ran": True, "steps": steps, "pairs_within": len(within), "pairs_across": len(across),
+    summary = {"ran": True, "accepted": bool(accepted), "max_move_mm": round(float(moves[worst]), 6),
+               "max_move_view": {"pass": keys[worst][0], "view": keys[worst][1]}, "limit_mm": round(limit, 6),
+               "steps": steps, "pairs_within": len(within), "pairs_across": len(across),
                "distances_mm": [round(d, 6) for d in rp.distances_mm],
                "within_rms_mm": {"before": rms(before_w), "after": rms(after_w)},
                "across_rms_mm": {"before": rms(before_a), "after": rms(after_a)}}
-    return {key: final[n] for key, n in index.items()}, summary
+    chosen = final if accepted else poses
+    return {key: chosen[n] for key, n in index.items()}, summary
+
+
+def _moved_mm(points: np.ndarray, before: np.ndarray, after: np.ndarray) -> float:
+    """RMS distance (mm) that the view's ``points`` (n, 3, camera frame) move between two poses."""
+    d = points @ (after[:3, :3] - before[:3, :3]).T + (after[:3, 3] - before[:3, 3])
+    return float(np.sqrt(np.mean(np.sum(d * d, axis=1)))) if len(d) else 0.0
