@@ -194,3 +194,18 @@ def test_object_pose_option_and_rest_poses():
     # A box rests on a face: its lowest four corners share z = 0.
     v = np.asarray(posed_object(box, lambda p: p[:, 0], "random", 3)[0].vertices)
     assert np.sum(np.abs(v[:, 2]) < 1e-6) == 4
+
+
+def test_merge_command_reports_bad_input_in_one_line(tmp_path):
+    import subprocess
+    import sys
+
+    from support import SAMPLE
+
+    out = tmp_path / "m"
+    run = subprocess.run([sys.executable, "-m", "pipeline.cli", "merge", str(out), str(SAMPLE), str(tmp_path / "nope")],
+                         capture_output=True, text=True)
+    assert run.returncode != 0
+    lines = run.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and "merge.json [passes[1].session]" in lines[0], lines
+    assert "nope" in lines[0] and not out.exists()
