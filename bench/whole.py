@@ -158,6 +158,30 @@ def bunny_table(results: Results) -> None:
            "s"], rows, results)
 
 
+def facing_lit(fixed: Path, sessions: list[Path], max_incidence_deg: float = 75.0) -> np.ndarray:
+    """The union of the passes' lit-and-visible truth samples that face both devices within
+    ``max_incidence_deg`` (as the README's completeness counts), in the fixed pass's frame, (n, 3) mm."""
+    from pipeline.geometry import incidence_cosine
+
+    cos_min = np.cos(np.deg2rad(max_incidence_deg))
+    out = []
+    for path in sessions:
+        truth = load_truth(path)
+        M = true_pass_matrix(fixed, path)
+        pose = truth.calibration.projector_from_camera
+        projector_in_camera = -pose.R_array.T @ pose.t_array
+        for i, v in enumerate(truth.views):
+            if v is None:
+                continue
+            T = true_view_pose(fixed, path, i)
+            pts = v.points.astype(np.float64) @ M[:3, :3].T + M[:3, 3]
+            nrm = v.normals.astype(np.float64) @ M[:3, :3].T
+            cam, proj = T[:3, 3], T[:3, :3] @ projector_in_camera + T[:3, 3]
+            ok = (incidence_cosine(pts, nrm, cam) >= cos_min) & (incidence_cosine(pts, nrm, proj) >= cos_min)
+            out.append(pts[ok])
+    return np.concatenate(out)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--width", type=int, default=1024)
@@ -277,7 +301,10 @@ def main(argv: list[str] | None = None) -> int:
     cov = {"merge_lit": covered(lit_all, tree_m), "one_lit": covered(lit_all, tree_1),
            "merge_whole": covered(whole, tree_m), "one_whole": covered(whole, tree_1),
            "one_own_lit": covered(lit_a, tree_1)}
+    facing = facing_lit(a_path, [a_path, b_path])
+    cov["merge_facing"], cov["one_facing"] = covered(facing, tree_m), covered(facing, tree_1)
     results.figure("coverage_lit_pct", 100 * cov["merge_lit"])
+    results.figure("coverage_lit_facing_pct", 100 * cov["merge_facing"])
     results.figure("coverage_whole_merge_pct", 100 * cov["merge_whole"])
     results.figure("coverage_whole_one_pct", 100 * cov["one_whole"])
     results.figure("coverage_whole_seeable_pct", 100 * seeable)
@@ -299,6 +326,8 @@ def main(argv: list[str] | None = None) -> int:
           ["what", "one pass (upright)", "merge", "target"],
           [["lit-and-visible surface of both passes' views (%)", f"{100 * cov['one_lit']:.1f}",
             f"{100 * cov['merge_lit']:.2f}", "≥ 99 %"],
+           ["… of it, the part within 75° of both devices (%)", f"{100 * cov['one_facing']:.1f}",
+            f"{100 * cov['merge_facing']:.2f}", ""],
            ["the whole outer surface, base included (%)", f"{100 * cov['one_whole']:.1f}",
             f"{100 * cov['merge_whole']:.1f}", f"(the views can see {100 * seeable:.1f} %)"],
            ["fused cloud: RMS to the true surface (µm)", f"{rms(d_one):.1f}", f"{rms(d_fused):.1f}", "≤ 15 µm"],
