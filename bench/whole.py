@@ -70,8 +70,9 @@ def capture_passes(folder: Path, width: int, obj: str, second: str) -> list[Path
 
             shutil.rmtree(path, ignore_errors=True)
             t = time.perf_counter()
-            capture_sim_session(path, SimRigParams(camera_width=width, camera_height=width * 3 // 4, views=8,
-                                                   object=obj, object_pose=pose, seed=2010 + k))
+            params = SimRigParams.model_validate({"camera_width": width, "camera_height": width * 3 // 4, "views": 8,
+                                                  "object": obj, "object_pose": pose, "seed": 2010 + k})
+            capture_sim_session(path, params)
             print(f"rendered {path} in {time.perf_counter() - t:.0f} s", flush=True)
         out.append(path)
     return out
