@@ -54,9 +54,10 @@ class SessionWriter:
     def __init__(self, root: Path | str, calibration: Calibration, rig_name: str,
                  pattern_set: str = "gray10-lineshift8", kind: str = "scan",
                  rig_extra: dict[str, Any] | None = None, manifest_extra: dict[str, Any] | None = None,
-                 pattern: dict[str, Any] | None = None):
+                 pattern: dict[str, Any] | None = None, calibration_extra: dict[str, Any] | None = None):
         self.root = Path(root)
         self.calibration = calibration
+        self._calibration_extra = dict(calibration_extra or {})
         manifest = {
             "format": SESSION_FORMAT,
             "kind": kind,
@@ -99,12 +100,17 @@ class SessionWriter:
         self._session = Session(self.root)  # all session paths come from the pipeline's builder
         self._session.views_dir.mkdir(exist_ok=True)
         write_json_atomic(self._session.manifest_path, self._manifest_dict)
-        write_json_atomic(self._session.calibration_path, self.calibration.model_dump(mode="json"))
+        write_json_atomic(self._session.calibration_path,
+                          {**self.calibration.model_dump(mode="json"), **self._calibration_extra})
         return self
 
     def write_view(self, index: int, images: Sequence[np.ndarray] | np.ndarray, angle_deg: float | None,
-                   captured_at: str | None = None, extra: dict[str, Any] | None = None) -> Path:
+                   captured_at: str | None = None, extra: dict[str, Any] | None = None,
+                   colour: np.ndarray | None = None) -> Path:
         """Write view ``index`` whole: PNGs 00…NN and ``view.json``, then rename into place.
+
+        colour : the colour white image, (H, W, 3) uint8 or uint16 RGB; required when
+        session.json names colour (``manifest_extra={"colour": {...}}``), refused otherwise.
 
         images : the pattern set's images in order, each (H, W) or (H, W, 3), uint8 or
             uint16, H × W the camera size. angle_deg : the turntable angle as reported
@@ -116,6 +122,13 @@ class SessionWriter:
         if final.exists() or index in self._written:
             raise SessionError("view already exists; views are written once", final)
         self._check_images(images, final)
+        colour_path = sess.colour_image_path(index)
+        if (colour is None) != (colour_path is None):
+            raise SessionError("a colour white image is given exactly when session.json names colour", final)
+        if colour is not None:
+            self._check_images([colour[..., 0]] * self.image_count, final)  # its size and dtype
+            if colour.ndim != 3 or colour.shape[2] != 3:
+                raise SessionError(f"colour image has shape {colour.shape}; expected (H, W, 3) RGB", final)
         vm = {"index": index, "angle_deg": None if angle_deg is None else float(angle_deg),
               "captured_at": captured_at or utc_now(), "complete": True, **(extra or {})}
         ViewManifest.model_validate(vm)
@@ -126,6 +139,10 @@ class SessionWriter:
             for k, img in enumerate(images):
                 path = tmp / sess.image_path(index, k).name
                 if not cv2.imwrite(str(path), np.ascontiguousarray(img)):
+                    raise SessionError("could not write image", path)
+            if colour is not None and colour_path is not None:
+                path = tmp / colour_path.name
+                if not cv2.imwrite(str(path), np.ascontiguousarray(colour[..., ::-1])):  # OpenCV writes BGR
                     raise SessionError("could not write image", path)
             write_json_atomic(tmp / sess.view_manifest_path(index).name, vm)
             os.rename(tmp, final)  # atomic on one file system; fails if ``final`` appeared meanwhile

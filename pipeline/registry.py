@@ -173,6 +173,8 @@ STAGES: dict[str, StageSpec] = _in_order([
         params=Ref("pipeline.cloud.params:CloudParams"),
         outputs={"cloud": "view-{view}.ply"},
         work=Ref("pipeline.cloud.stage:work"), uses_calibration=True,
+        # With colour (session.json names it): the colour white image and the grey white and black.
+        raw_inputs=Ref("pipeline.colour.images:raw_inputs"), preflight=Ref("pipeline.colour.images:preflight"),
         description="Triangulate each view's observations into a point cloud in the camera frame.",
     ),
     StageSpec(

@@ -73,6 +73,25 @@ class Board(_Manifest):
         return value
 
 
+class ColourImages(_Manifest):
+    """``session.json``'s optional ``colour``: each view also holds a colour white image.
+
+    white : its file name inside every view folder (default ``white-rgb.png``): PNG, 8- or
+    16-bit, 3-channel (RGB), the camera's size; the white pattern as a colour camera saw it.
+    """
+
+    white: str = "white-rgb.png"
+
+    @field_validator("white")
+    @classmethod
+    def _plain_png_name(cls, value: str) -> str:
+        stem = value[:-4] if value.lower().endswith(".png") else ""
+        if not stem or "/" in value or "\\" in value or value.startswith(".") or stem.isdigit():
+            raise ValueError(f"must be a plain .png file name inside the view folder, not a pattern image's "
+                             f"NN.png, got {value!r}")
+        return value
+
+
 class SessionManifest(_Manifest):
     """``session.json``."""
 
@@ -85,6 +104,7 @@ class SessionManifest(_Manifest):
     created: str | None = None
     rig: dict[str, Any] = Field(default_factory=dict)
     board: Board | None = None
+    colour: ColourImages | None = None
 
     @field_validator("pattern_set")
     @classmethod
@@ -389,6 +409,11 @@ class Session:
     def image_paths(self, index: int) -> list[Path]:
         return [self.image_path(index, k) for k in range(self.manifest.image_count)]
 
+    def colour_image_path(self, index: int) -> Path | None:
+        """The view's colour white image when session.json names colour (``colour.white``), else None."""
+        colour = self.manifest.colour
+        return None if colour is None else self.view_dir(index) / colour.white
+
     @property
     def work_dir(self) -> Path:
         return self.root / "work"
@@ -471,6 +496,10 @@ class Session:
                 raise SessionError(
                     f"view is incomplete: image missing (pattern set {self.manifest.pattern_set} needs "
                     f"{self.manifest.image_count} images)", p)
+        colour = self.colour_image_path(index)
+        if colour is not None and not colour.is_file():
+            raise SessionError(f"colour image missing: session.json names colour ({self.manifest.colour.white!r}), "
+                               f"so every view must hold it", colour)
         extra = self.image_path(index, self.manifest.image_count)
         if extra.is_file():
             # More images than the parameters say: the parameters do not describe this capture.

@@ -12,8 +12,9 @@ from capture.session_writer import SessionWriter, has_views
 from capture.sim import truth
 from capture.sim.objects import make_object
 from capture.sim.params import SimRigParams
-from capture.sim.render import build_scene, render_view
-from capture.sim.rig import DISC_RADIUS_MM, DISC_THICKNESS_MM, rig_calibration, turntable_disc_mesh
+from capture.sim.render import build_scene, render_view, render_view_colour
+from capture.sim.rig import (DISC_RADIUS_MM, DISC_THICKNESS_MM, projector_aim_distance, rig_calibration,
+                             rig_geometry, turntable_disc_mesh)
 from pipeline import patterns as pattern_registry
 from pipeline.errors import SessionError
 
@@ -56,26 +57,46 @@ def capture_sim_session(session_path: Path, params: SimRigParams,
     codec = pattern_registry.build(pattern_set, pattern, *params.projector_size)
     if "scan" not in codec.kinds:
         raise SessionError(f"pattern set {pattern_set} is not for scans", session_path / "session.json", "pattern_set")
+    colour = {"manifest_extra": {"colour": {"white": "white-rgb.png"}},
+              "calibration_extra": {"colour": sim_photometry(params, calib)}} if params.colour else {}
     writer = SessionWriter(session_path, calib, RIG_NAME, pattern_set=pattern_set, kind="scan", pattern=pattern,
-                           rig_extra={"simulated": True, "supersample": params.supersample}).create()
+                           rig_extra={"simulated": True, "supersample": params.supersample}, **colour).create()
     true, reported = view_angles(params)
 
     obj = make_object(params)
     mesh = obj.mesh(params.mesh_spacing_mm)
     disc = turntable_disc_mesh(DISC_RADIUS_MM, DISC_THICKNESS_MM)
-    scene = build_scene(mesh, disc, params.disc_albedo, obj.albedo)
+    scene = build_scene(mesh, disc, params.disc_albedo, obj.albedo, obj.albedo_rgb if params.colour else None)
     _clear_stale_truth(session_path)
     truth.write_truth_manifest(session_path, true, reported, params, calib)
     truth.write_object(session_path, mesh)
 
     noise_rngs = [np.random.default_rng([params.seed, 2, i]) for i in range(params.views)]
     for i in range(params.views):
-        images, samples = render_view(scene, calib, params, float(true[i]), noise_rngs[i], codec)
+        colour_image = None
+        if params.colour:  # the colour image's noise has a stream of its own: the grey images stay the same
+            images, colour_image, samples = render_view_colour(scene, calib, params, float(true[i]), noise_rngs[i],
+                                                               np.random.default_rng([params.seed, 3, i]), codec)
+        else:
+            images, samples = render_view(scene, calib, params, float(true[i]), noise_rngs[i], codec)
         truth.write_view_truth(session_path, i, samples)  # before the view: a whole view has truth
-        writer.write_view(i, images, float(reported[i]))
+        writer.write_view(i, images, float(reported[i]), colour=colour_image)
         if progress is not None:
             progress(i, params.views)
     return session_path
+
+
+def sim_photometry(params: SimRigParams, calib) -> dict:
+    """The virtual rig's true photometric calibration (calibration.json's ``colour``).
+
+    ``white_dn``: white minus black in DN for albedo 1 at normal incidence, ``reference_mm``
+    from the projector, on the image's axis (the rig's projector lights its field evenly);
+    its black pattern leaks ``projector_black_level`` of white. ``vignetting``: cos⁴ when on.
+    """
+    focus = params.projector_focus_mm or projector_aim_distance(calib, rig_geometry(params).aim_height_mm)
+    dn = 255.0 * params.exposure * (1.0 - params.projector_black_level)
+    return {"white_dn": [dn, dn, dn], "reference_mm": float(focus),
+            "vignetting": "cos4" if params.camera_vignetting else "none"}
 
 
 def _clear_stale_truth(session_path: Path) -> None:

@@ -38,6 +38,8 @@ class SimObject:
     height_mm: float
     mesh: Callable[[float], trimesh.Trimesh]
     albedo: Callable[[np.ndarray], np.ndarray]
+    #: (n, 3) mm → (n, 3) linear RGB reflectance, or None (grey only; ``SimRigParams.colour``).
+    albedo_rgb: Callable[[np.ndarray], np.ndarray] | None = None
 
 
 def paint_albedo(points: np.ndarray, mean: float = 0.6, amplitude: float = 0.3, texture: float = 0.0,
@@ -70,12 +72,26 @@ def _paint(params, scale: float) -> Callable[[np.ndarray], np.ndarray]:
     return lambda pts: paint_albedo(pts, params.albedo_mean, params.albedo_amplitude, params.albedo_texture, scale)
 
 
+def _painted(name: str, params, height: float, scale: float, mesh: Callable[[float], trimesh.Trimesh]) -> SimObject:
+    """The object in grey paint, or with ``params.colour`` in colour paint whose green channel
+    the grey images see (``capture.sim.paint_rgb``)."""
+    grey = _paint(params, scale)
+    if not getattr(params, "colour", False):
+        return SimObject(name, height, mesh, grey)
+    from capture.sim.paint_rgb import paint_rgb
+
+    def rgb(pts: np.ndarray) -> np.ndarray:
+        return paint_rgb(pts, grey(pts), height, scale)
+
+    return SimObject(name, height, mesh, lambda pts: rgb(pts)[:, 1], rgb)
+
+
 def _bust(params) -> SimObject:
     from capture.sim.bust import BUST_HEIGHT_MM, make_bust_mesh
 
     h = params.object_height_mm or BUST_HEIGHT_MM
     s = h / BUST_HEIGHT_MM
-    return SimObject("bust", h, lambda spacing: _scaled(make_bust_mesh(spacing / s), s), _paint(params, s))
+    return _painted("bust", params, h, s, lambda spacing: _scaled(make_bust_mesh(spacing / s), s))
 
 
 def _vase(params) -> SimObject:
@@ -83,7 +99,7 @@ def _vase(params) -> SimObject:
 
     h = params.object_height_mm or VASE_HEIGHT_MM
     s = h / VASE_HEIGHT_MM
-    return SimObject("vase", h, lambda spacing: _scaled(make_vase_mesh(spacing / s), s), _paint(params, s))
+    return _painted("vase", params, h, s, lambda spacing: _scaled(make_vase_mesh(spacing / s), s))
 
 
 #: name → factory(SimRigParams) → SimObject.

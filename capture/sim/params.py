@@ -47,6 +47,7 @@ class SimRigParams(BaseModel):
     albedo_mean: float = Field(0.6, gt=0.0, lt=1.0, description="Mean diffuse reflectance of the object's paint (0.15 dark, 0.6 the bust's grey, 0.85 bright).")
     albedo_amplitude: float = Field(0.3, ge=0.0, lt=1.0, description="Amplitude of the smooth albedo blotches (10-35 mm across) about albedo_mean, clipped to (0.02, 0.98).")
     albedo_texture: float = Field(0.0, ge=0.0, lt=1.0, description="Relative amplitude of a fine albedo texture (grain 0.5-3 mm, like printed paper or wood) multiplying the blotches; 0 is none.")
+    colour: bool = Field(False, description="Whether the object wears colour paint (hue blotches and a lettered label band, capture.sim.paint_rgb) and each view gets a colour white image (views/NNN/white-rgb.png) with the rig's photometric calibration; off renders exactly as before colour existed.")
     mesh_spacing_mm: float = Field(0.25, gt=0.0, description="Target edge length of the object's triangle grid in mm; 0.25 gives about 3 M faces and a chord error under 0.3 micrometres on the smooth parts.")
 
     # -- sampling and optics ---------------------------------------------------------

@@ -146,6 +146,8 @@ class SimScene:
     corner_normals: np.ndarray
     corner_albedo: np.ndarray
     embree: rtcore_scene.EmbreeScene
+    #: (n_faces, 3, 3) float32 linear RGB albedo at each face's corners, or None (grey only).
+    corner_rgb: np.ndarray | None = None
     _cache: dict = field(default_factory=dict, repr=False)
 
     def is_object(self, prim: np.ndarray) -> np.ndarray:
@@ -189,8 +191,12 @@ def _vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
 
 
 def build_scene(mesh: trimesh.Trimesh, disc: trimesh.Trimesh, disc_albedo: float,
-                albedo_fn: Callable[[np.ndarray], np.ndarray]) -> SimScene:
-    """Put the bust (``mesh``, albedo ``albedo_fn(points)``) and the disc in one Embree scene."""
+                albedo_fn: Callable[[np.ndarray], np.ndarray],
+                albedo_rgb_fn: Callable[[np.ndarray], np.ndarray] | None = None) -> SimScene:
+    """Put the bust (``mesh``, albedo ``albedo_fn(points)``) and the disc in one Embree scene.
+
+    albedo_rgb_fn : (n, 3) mm → (n, 3) RGB albedo for the colour white image (None: grey only);
+    the disc is grey in every channel."""
     v_obj = np.asarray(mesh.vertices, dtype=np.float64)
     f_obj = np.asarray(mesh.faces, dtype=np.int64)
     v_disc = np.asarray(disc.vertices, dtype=np.float64)
@@ -207,13 +213,19 @@ def build_scene(mesh: trimesh.Trimesh, disc: trimesh.Trimesh, disc_albedo: float
     corner_albedo = np.empty((len(faces), 3), np.float32)
     corner_albedo[: len(f_obj)] = albedo_fn(v_obj)[f_obj]
     corner_albedo[len(f_obj):] = disc_albedo
+    corner_rgb = None
+    if albedo_rgb_fn is not None:
+        corner_rgb = np.empty((len(faces), 3, 3), np.float32)
+        corner_rgb[: len(f_obj)] = np.asarray(albedo_rgb_fn(v_obj), np.float32)[f_obj]
+        corner_rgb[len(f_obj):] = disc_albedo
 
     scene = rtcore_scene.EmbreeScene()
     TriangleMesh(scene, vertices.astype(np.float32), faces.astype(np.int32))
     # The first query commits the scene (builds the BVH): do it here, on one thread.
     scene.run(np.zeros((1, 3), np.float32), np.array([[0.0, 0.0, 1.0]], np.float32))
     return SimScene(vertices=vertices, faces=faces, n_object_faces=len(f_obj), face_normals=fn,
-                    corner_normals=corner_normals, corner_albedo=corner_albedo, embree=scene)
+                    corner_normals=corner_normals, corner_albedo=corner_albedo, embree=scene,
+                    corner_rgb=corner_rgb)
 
 
 # --- per-view geometry -------------------------------------------------------------------
@@ -430,10 +442,12 @@ def _field_rows(v: np.ndarray, sigma: np.ndarray, height: int) -> np.ndarray:
 
 
 def _render_band(scene: SimScene, calib: Calibration, params: SimRigParams, view: _View,
-                 grid: _CameraGrid, patterns: _Patterns, j0: int, j1: int) -> tuple[np.ndarray, np.ndarray]:
+                 grid: _CameraGrid, patterns: _Patterns, j0: int, j1: int,
+                 colour: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """Mean signal over each pixel of rows j0…j1-1, before vignetting, PSF and noise.
 
-    Returns projected (n_images, rows, W) float32 and ambient (rows, W) float32, fractions of full scale.
+    Returns projected (n_images, rows, W) float32 and ambient (rows, W) float32, fractions of
+    full scale, and with ``colour`` the white image in colour (3, rows, W) float32 (ambient in).
     """
     table = patterns.columns
     n_images = patterns.count
@@ -446,6 +460,7 @@ def _render_band(scene: SimScene, calib: Calibration, params: SimRigParams, view
     idx = np.nonzero(res["primID"] >= 0)[0]
     projected = np.zeros((n_pix * s * s, n_images), np.float32)
     ambient = np.zeros(n_pix * s * s, np.float32)
+    rgb = np.zeros((n_pix * s * s, 3), np.float32) if colour else None
     if idx.size:
         prim = res["primID"][idx].astype(np.int64)
         points = origins[idx] + res["tfar"][idx, None] * dirs[idx]
@@ -471,9 +486,20 @@ def _render_band(scene: SimScene, calib: Calibration, params: SimRigParams, view
                 b = np.float32(params.projector_black_level)
                 light[:, patterns.is_row] = (columns[:, :1] * gain[:, None]) * (b * field[:, None] + (1 - b) * rows)
                 projected[idx[k]] = light
+        if rgb is not None and scene.corner_rgb is not None:
+            # Light and ambient are both the grey albedo times the shading: the colour white
+            # is the grey white scaled by each channel's albedo over the grey one.
+            bu, bv = res["u"][idx], res["v"][idx]
+            w = np.stack([1.0 - bu - bv, bu, bv], axis=1).astype(np.float32)
+            alb_rgb = np.einsum("nc,ncd->nd", w, scene.corner_rgb[prim])
+            ratio = alb_rgb / np.maximum(hits.albedo, 1e-6)[:, None]
+            rgb[idx] = (projected[idx, 0] + ambient[idx])[:, None] * ratio
     per_pixel = projected.reshape(n_pix, s * s, n_images).mean(axis=1)
     amb = ambient.reshape(n_pix, s * s).mean(axis=1)
-    return per_pixel.T.reshape(n_images, j1 - j0, width), amb.reshape(j1 - j0, width)
+    colour_px = None
+    if rgb is not None:
+        colour_px = rgb.reshape(n_pix, s * s, 3).mean(axis=1).T.reshape(3, j1 - j0, width)
+    return per_pixel.T.reshape(n_images, j1 - j0, width), amb.reshape(j1 - j0, width), colour_px
 
 
 def _sensor(signal: np.ndarray, params: SimRigParams, rng: np.random.Generator) -> np.ndarray:
@@ -510,17 +536,22 @@ class TruthSamples:
     pixels: np.ndarray
     projector_uv: np.ndarray
     shadow_pixels: np.ndarray
+    #: (n, 3) float64 true linear RGB albedo of the points, or None (a grey-only object).
+    albedo_rgb: np.ndarray | None = None
 
     def arrays(self) -> dict[str, np.ndarray]:
-        return {"points": self.points, "normals": self.normals, "pixels": self.pixels,
-                "projector_uv": self.projector_uv, "shadow_pixels": self.shadow_pixels}
+        out = {"points": self.points, "normals": self.normals, "pixels": self.pixels,
+               "projector_uv": self.projector_uv, "shadow_pixels": self.shadow_pixels}
+        if self.albedo_rgb is not None:
+            out["albedo_rgb"] = self.albedo_rgb
+        return out
 
 
 def _truth(scene: SimScene, calib: Calibration, view: _View, grid: _CameraGrid) -> TruthSamples:
     """Cast the pixel-centre rays in float64 (hit points refined on the hit triangle's plane)."""
     height, width = grid.xn.shape
     rows = max(1, _SAMPLES_PER_BAND // width)
-    parts: dict[str, list[np.ndarray]] = {k: [] for k in ("points", "normals", "pixels", "uv", "shadow")}
+    parts: dict[str, list[np.ndarray]] = {k: [] for k in ("points", "normals", "pixels", "uv", "shadow", "rgb")}
     for j0 in range(0, height, rows):
         j1 = min(height, j0 + rows)
         d = np.stack([grid.xn[j0:j1].ravel(), grid.yn[j0:j1].ravel(), np.ones((j1 - j0) * width)], axis=1)
@@ -545,6 +576,10 @@ def _truth(scene: SimScene, calib: Calibration, view: _View, grid: _CameraGrid) 
         parts["normals"].append(hits.normal[lit])
         parts["pixels"].append(pix[lit])
         parts["uv"].append(np.stack([hits.u, hits.v], axis=1)[lit])
+        if scene.corner_rgb is not None:
+            bu, bv = res["u"][idx].astype(np.float64), res["v"][idx].astype(np.float64)
+            w = np.stack([1.0 - bu - bv, bu, bv], axis=1)
+            parts["rgb"].append(np.einsum("nc,ncd->nd", w, scene.corner_rgb[prim].astype(np.float64))[lit])
         wp, hp = calib.projector.width, calib.projector.height
         in_field = (hits.u > -0.5) & (hits.u < wp - 0.5) & (hits.v > -0.5) & (hits.v < hp - 0.5)
         parts["shadow"].append(pix[in_field & (hits.cos_i > 0) & ~lit])
@@ -554,7 +589,8 @@ def _truth(scene: SimScene, calib: Calibration, view: _View, grid: _CameraGrid) 
 
     return TruthSamples(points=cat("points", 3, np.float64), normals=cat("normals", 3, np.float64),
                         pixels=cat("pixels", 2, np.int32), projector_uv=cat("uv", 2, np.float64),
-                        shadow_pixels=cat("shadow", 2, np.int32))
+                        shadow_pixels=cat("shadow", 2, np.int32),
+                        albedo_rgb=cat("rgb", 3, np.float64) if scene.corner_rgb is not None else None)
 
 
 # --- entry point -------------------------------------------------------------------------
@@ -567,6 +603,28 @@ def render_view(scene: SimScene, calib: Calibration, params: SimRigParams, angle
     codec : the pattern set (``pipeline.patterns``; default gray10-lineshift8).
     Returns images (image_count, H, W) uint8 in the pattern set's order and the view's truth.
     """
+    images, _, truth = _render(scene, calib, params, angle_deg, rng, codec, None)
+    return images, truth
+
+
+def render_view_colour(scene: SimScene, calib: Calibration, params: SimRigParams, angle_deg: float,
+                       rng: np.random.Generator, colour_rng: np.random.Generator,
+                       codec=None) -> tuple[np.ndarray, np.ndarray, TruthSamples]:
+    """:func:`render_view` plus the colour white image: (H, W, 3) uint8 RGB, the white pattern
+    seen through the same optics and sensor model per channel, its noise drawn from
+    ``colour_rng`` (the grey images are those :func:`render_view` gives). The scene must
+    have ``corner_rgb``; the truth then holds ``albedo_rgb``.
+    """
+    if scene.corner_rgb is None:
+        raise ValueError("the scene has no RGB albedo (build_scene(..., albedo_rgb_fn))")
+    images, colour, truth = _render(scene, calib, params, angle_deg, rng, codec, colour_rng)
+    assert colour is not None
+    return images, colour, truth
+
+
+def _render(scene: SimScene, calib: Calibration, params: SimRigParams, angle_deg: float,
+            rng: np.random.Generator, codec, colour_rng: np.random.Generator | None
+            ) -> tuple[np.ndarray, np.ndarray | None, TruthSamples]:
     view = _view_geometry(calib, angle_deg)
     grid = _camera_grid(scene, calib)
     table = _pattern_table(scene, calib, params, codec)
@@ -576,9 +634,14 @@ def render_view(scene: SimScene, calib: Calibration, params: SimRigParams, angle
     rows = max(1, _SAMPLES_PER_BAND // (width * s * s))
     signal = np.empty((n_images, height, width), np.float32)
     ambient = np.empty((height, width), np.float32)
+    colour = colour_rng is not None
+    rgb = np.empty((3, height, width), np.float32) if colour else None
     for j0 in range(0, height, rows):
         j1 = min(height, j0 + rows)
-        signal[:, j0:j1], ambient[j0:j1] = _render_band(scene, calib, params, view, grid, table, j0, j1)
+        signal[:, j0:j1], ambient[j0:j1], band_rgb = _render_band(scene, calib, params, view, grid, table,
+                                                                  j0, j1, colour)
+        if rgb is not None:
+            rgb[:, j0:j1] = band_rgb
     vig = grid.vignetting if params.camera_vignetting else np.ones_like(ambient)
     images = np.empty((n_images, height, width), np.uint8)
     for k in range(n_images):
@@ -586,4 +649,13 @@ def render_view(scene: SimScene, calib: Calibration, params: SimRigParams, angle
         if params.camera_psf_sigma_px > 0:
             img = cv2.GaussianBlur(img, (0, 0), params.camera_psf_sigma_px, borderType=cv2.BORDER_REFLECT)
         images[k] = _sensor(img, params, rng)
-    return images, _truth(scene, calib, view, grid)
+    colour_image = None
+    if rgb is not None:
+        assert colour_rng is not None
+        colour_image = np.empty((height, width, 3), np.uint8)
+        for c in range(3):
+            img = rgb[c] * vig
+            if params.camera_psf_sigma_px > 0:
+                img = cv2.GaussianBlur(img, (0, 0), params.camera_psf_sigma_px, borderType=cv2.BORDER_REFLECT)
+            colour_image[:, :, c] = _sensor(img, params, colour_rng)
+    return images, colour_image, _truth(scene, calib, view, grid)

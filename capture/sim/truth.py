@@ -6,7 +6,8 @@
     object.ply      the bust mesh, object frame, mm (binary PLY)
     view-NNN.npz    per view: points (n, 3) float64 mm object frame, normals (n, 3),
                     pixels (n, 2) int32 (i, j), projector_uv (n, 2) float64 px,
-                    shadow_pixels (m, 2) int32
+                    shadow_pixels (m, 2) int32; with SimRigParams.colour also
+                    albedo_rgb (n, 3) the points' true linear RGB albedo
 
 The pipeline must never see it (it would be cheating), so it lives outside the session folder.
 """
@@ -105,7 +106,8 @@ def load_view_truth(session_path: Path | str, index: int) -> TruthSamples:
         raise SessionError("truth of the view is missing", path)
     a = load_npz(path)
     return TruthSamples(points=a["points"], normals=a["normals"], pixels=a["pixels"],
-                        projector_uv=a["projector_uv"], shadow_pixels=a["shadow_pixels"])
+                        projector_uv=a["projector_uv"], shadow_pixels=a["shadow_pixels"],
+                        albedo_rgb=a["albedo_rgb"] if "albedo_rgb" in a else None)
 
 
 def find_truth(session_path: Path | str) -> SimTruth | None:
