@@ -4,7 +4,7 @@ A Lambertian point of albedo ρ at distance d from the projector centre, lit at 
 and seen through a camera whose relative illumination there is V, shows in the colour
 image ``I_c = ρ_c (k_c (r/d)² cos i · V + ambient)`` with ``k_c = white_dn`` at the
 reference distance ``r`` (:mod:`pipeline.colour.photometry`). The grey white and black
-images (00, 01) split the two terms: the black pattern leaves the ambient light (and the
+images (00, 01; the white one as the cloud's grey value, sampled by the decoder) split the two terms: the black pattern leaves the ambient light (and the
 projector's leak, which ``white_dn`` as white *minus* black accounts for), so the direct
 share of the white image is ``(W − B) / W``, and
 
@@ -44,14 +44,16 @@ class PointColour:
 
 def _bilinear(image: np.ndarray, i0: np.ndarray, j0: np.ndarray, fx: np.ndarray, fy: np.ndarray
               ) -> tuple[np.ndarray, np.ndarray]:
-    """Bilinear samples of ``image`` (H, W) or (H, W, C) at the cells (i0, j0) + (fx, fy), and the
-    largest of the four pixels (for the clipping test)."""
+    """Bilinear samples (float32) of ``image`` (H, W) or (H, W, C), any dtype, at the cells
+    (i0, j0) + (fx, fy), and the largest of the four pixels (for the clipping test)."""
     a, b = image[j0, i0], image[j0, i0 + 1]
     c, d = image[j0 + 1, i0], image[j0 + 1, i0 + 1]
+    top = np.maximum(np.maximum(a, b), np.maximum(c, d))
+    fx, fy = fx.astype(np.float32), fy.astype(np.float32)
     if image.ndim == 3:
         fx, fy = fx[:, None], fy[:, None]
-    value = (1 - fy) * ((1 - fx) * a + fx * b) + fy * ((1 - fx) * c + fx * d)
-    return value, np.maximum(np.maximum(a, b), np.maximum(c, d))
+    a, b, c, d = (x.astype(np.float32) for x in (a, b, c, d))
+    return (1 - fy) * ((1 - fx) * a + fx * b) + fy * ((1 - fx) * c + fx * d), top
 
 
 def point_albedo(points: np.ndarray, normals: np.ndarray, calib, photometry: Photometry,
@@ -60,9 +62,9 @@ def point_albedo(points: np.ndarray, normals: np.ndarray, calib, photometry: Pho
     """Albedo of a view's points.
 
     points : (n, 3) float64 mm, camera frame; normals : (n, 3) unit (zero where none);
-    calib : ``pipeline.session.Calibration``; rgb : (H, W, 3) float32 colour white image and
-    rgb_full its full scale; white, black : (H, W) the grey white and black pattern images and
-    grey_full their full scale.
+    calib : ``pipeline.session.Calibration``; rgb : (H, W, 3) colour white image (RGB, any
+    dtype) and rgb_full its full scale; white : (n,) the grey white image at each point (the
+    cloud's grey value); black : (H, W) the grey black image; grey_full their full scale.
     """
     n = len(points)
     h, w = rgb.shape[:2]
@@ -78,20 +80,20 @@ def point_albedo(points: np.ndarray, normals: np.ndarray, calib, photometry: Pho
     j0 = np.minimum(np.floor(v).astype(np.int64), h - 2)
     fx, fy = u - i0, v - j0
     colour, colour_max = _bilinear(rgb, i0, j0, fx, fy)
-    wv, w_max = _bilinear(white, i0, j0, fx, fy)
+    wv = np.asarray(white, dtype=np.float32)
     bv, _ = _bilinear(black, i0, j0, fx, fy)
-    clipped = (colour_max >= rgb_full - 1).any(axis=1) | (w_max >= grey_full - 1)
+    clipped = (colour_max >= rgb_full - 1).any(axis=1) | (wv >= grey_full - 1)
     with np.errstate(divide="ignore", invalid="ignore"):
         share = np.where(wv > 0, (wv - bv) / wv, 0.0)
 
     R, t = calib.projector_from_camera.R_array, calib.projector_from_camera.t_array
     to_light = -R.T @ t - p
-    d = np.linalg.norm(to_light, axis=1)
-    norm = np.linalg.norm(nrm, axis=1)
+    d = np.sqrt(np.einsum("nd,nd->n", to_light, to_light))
+    norm = np.sqrt(np.einsum("nd,nd->n", nrm, nrm))
     has_normal = norm > 0
     safe = np.where(has_normal, norm, 1.0)
     cos_i = np.einsum("nd,nd->n", nrm, to_light) / (safe * np.maximum(d, 1e-12))
-    cos_e = -np.einsum("nd,nd->n", nrm, p) / (safe * np.maximum(np.linalg.norm(p, axis=1), 1e-12))
+    cos_e = -np.einsum("nd,nd->n", nrm, p) / (safe * np.maximum(np.sqrt(np.einsum("nd,nd->n", p, p)), 1e-12))
     z = np.where(p[:, 2] > 0, p[:, 2], 1.0)
     falloff = photometry.falloff(p[:, 0] / z, p[:, 1] / z)
     gain = (photometry.reference_mm / np.maximum(d, 1e-12)) ** 2

@@ -50,29 +50,40 @@ def from_ply(cloud: dict[str, np.ndarray]) -> np.ndarray | None:
     return premultiply(albedo, cloud["colour_weight"])
 
 
-def colour_at(targets: np.ndarray, points: np.ndarray, colour: np.ndarray, k: int = 8) -> np.ndarray:
-    """Premultiplied colour (m, 4) at ``targets`` (m, 3) from coloured samples.
+class ColourSamples:
+    """Coloured samples to colour other points from (a mesh's vertices from its cloud).
 
-    points : (n, 3) mm, the samples; colour : (n, 4) premultiplied. Each target takes the mean
-    of its ``k`` nearest samples weighted by their colour weight and by ``1 / (distance + s)``,
-    s the samples' median spacing (so a target on a sample takes mostly its colour, one between
-    samples their blend). Targets whose neighbours carry no colour get weight 0.
+    points : (n, 3) mm; colour : (n, 4) premultiplied. The k-d tree and the samples' median
+    spacing ``s`` are built once; :meth:`at` then serves any number of target sets.
     """
-    from scipy.spatial import cKDTree
 
-    if len(points) == 0 or len(targets) == 0:
-        return np.zeros((len(targets), 4), np.float32)
-    k = min(k, len(points))
-    tree = cKDTree(points)
-    if len(points) > 1:
-        sample = points[:: max(1, len(points) // 4000)]
-        spacing = float(np.median(tree.query(sample, k=2)[0][:, 1]))
-    else:
-        spacing = 1.0
-    dist, idx = tree.query(targets, k=k)
-    if k == 1:
-        dist, idx = dist[:, None], idx[:, None]
-    w = 1.0 / (dist + max(spacing, 1e-9))
-    c = colour[idx]  # (m, k, 4)
-    out = np.einsum("mk,mkc->mc", w, c) / w.sum(axis=1, keepdims=True)
-    return out.astype(np.float32)
+    def __init__(self, points: np.ndarray, colour: np.ndarray):
+        from scipy.spatial import cKDTree
+
+        self.points, self.colour = np.asarray(points, dtype=np.float64), np.asarray(colour, dtype=np.float32)
+        self.tree = cKDTree(self.points) if len(self.points) else None
+        self.spacing = 1.0
+        if len(self.points) > 1:
+            sample = self.points[:: max(1, len(self.points) // 4000)]
+            self.spacing = max(float(np.median(self.tree.query(sample, k=2)[0][:, 1])), 1e-9)
+
+    def at(self, targets: np.ndarray, k: int = 6) -> np.ndarray:
+        """Premultiplied colour (m, 4) at ``targets`` (m, 3): the mean of the ``k`` nearest
+        samples weighted by their colour weight and by ``1 / (distance + s)`` (a target on a
+        sample takes mostly its colour, one between samples their blend). Targets whose
+        neighbours carry no colour get weight 0."""
+        if self.tree is None or len(targets) == 0:
+            return np.zeros((len(targets), 4), np.float32)
+        k = min(k, len(self.points))
+        dist, idx = self.tree.query(targets, k=k, workers=-1)
+        if k == 1:
+            dist, idx = dist[:, None], idx[:, None]
+        w = (1.0 / (dist + self.spacing)).astype(np.float32)
+        out = np.einsum("mk,mkc->mc", w, self.colour[idx]) / w.sum(axis=1, keepdims=True)
+        return out.astype(np.float32)
+
+
+def colour_at(targets: np.ndarray, points: np.ndarray, colour: np.ndarray, k: int = 6) -> np.ndarray:
+    """Premultiplied colour (m, 4) at ``targets`` (m, 3) from coloured samples ``points`` (n, 3)
+    with premultiplied ``colour`` (n, 4): :meth:`ColourSamples.at`."""
+    return ColourSamples(points, colour).at(targets, k)

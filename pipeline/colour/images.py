@@ -32,7 +32,7 @@ def check_colour_header(path: Path, width: int, height: int) -> None:
 
 
 def read_colour(path: Path, width: int, height: int) -> tuple[np.ndarray, float]:
-    """(H, W, 3) float32 RGB in the image's grey levels, and its full scale (255 or 65535)."""
+    """(H, W, 3) uint8 or uint16 RGB (a view of OpenCV's BGR), and its full scale (255 or 65535)."""
     import cv2
 
     from pipeline.decode.images import native_stderr_quiet
@@ -43,7 +43,7 @@ def read_colour(path: Path, width: int, height: int) -> tuple[np.ndarray, float]
     if image is None or image.ndim != 3 or image.shape[2] != 3:
         raise SessionError("cannot decode colour image: the compressed pixel data is damaged", path)
     full = 65535.0 if image.dtype == np.uint16 else 255.0
-    return np.ascontiguousarray(image[:, :, ::-1], dtype=np.float32), full
+    return image[:, :, ::-1], full
 
 
 def preflight(session, views: list[int]) -> None:
@@ -57,9 +57,9 @@ def preflight(session, views: list[int]) -> None:
 
 def raw_inputs(session, view: int | None) -> list[Path]:
     """What the cloud stage reads from the captured view for colour: the colour image and the
-    grey white and black images (00, 01) that split direct light from ambient; none without colour."""
+    grey black image (01) that splits direct light from ambient; none without colour."""
     assert view is not None
     path = session.colour_image_path(view)
     if path is None:
         return []
-    return [path, session.image_path(view, 0), session.image_path(view, 1)]
+    return [path, session.image_path(view, 1)]

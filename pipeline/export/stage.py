@@ -15,6 +15,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from pipeline.colour.carry import from_ply, ply_properties, unpremultiply
 from pipeline.errors import StageError
 from pipeline.export.outputs import OUTPUTS, active_outputs
 from pipeline.export.params import ExportParams
@@ -76,19 +77,25 @@ def _writers(ctx: StageContext[ExportParams], cloud, mesh) -> dict[str, Callable
         w["iges"] = lambda path: write_iges(path, points, name=name, file_name=OUTPUTS["iges"].format(session=name),
                                             description=f"{p.cloud} cloud")
         w["xyz"] = lambda path: write_xyz(path, points, normals)
-        w["ply_cloud"] = lambda path: write_ply(path, points, normals=normals, grey=grey,
+        cloud_colour = ply_properties(from_ply(cloud))
+        w["ply_cloud"] = lambda path: write_ply(path, points, normals=normals, grey=grey, extra=cloud_colour,
                                                 comments=(f"p3d {p.cloud} cloud, object frame, mm",))
         w["e57"] = lambda path: write_e57(path, points, normals, grey, name=name)
     if mesh is not None:
         vertices, faces, vnormals = mesh["points"], mesh["faces"], mesh.get("normals")
+        mesh_colour = from_ply(mesh)
+        mesh_props = ply_properties(mesh_colour)
+        srgb = None if mesh_colour is None else np.column_stack([mesh_props[c] for c in ("red", "green", "blue")])
+        linear = None if mesh_colour is None else unpremultiply(mesh_colour)[0]
         w["dxf_mesh"] = lambda path: write_dxf(path, vertices=vertices, faces=faces)
         w["stl"] = lambda path: write_stl(path, vertices, faces, ascii=p.stl_ascii, name=name)
         w["obj"] = lambda path: write_obj(path, vertices, faces, vnormals,
-                                          comments=(f"p3d mesh of {name}, object frame, mm",))
+                                          comments=(f"p3d mesh of {name}, object frame, mm",), colours=srgb)
         w["3ds"] = lambda path: write_3ds(path, vertices, faces)
         w["ply_mesh"] = lambda path: write_ply(path, vertices, normals=vnormals, grey=mesh.get("grey"),
-                                               faces=faces, comments=(f"p3d {p.mesh} mesh, object frame, mm",))
-        w["glb"] = lambda path: write_glb(path, vertices, faces, vnormals, name=name)
+                                               faces=faces, extra=mesh_props,
+                                               comments=(f"p3d {p.mesh} mesh, object frame, mm",))
+        w["glb"] = lambda path: write_glb(path, vertices, faces, vnormals, name=name, colours=linear)
         w["3mf"] = lambda path: write_3mf(path, vertices, faces, name=name)
     return w
 

@@ -29,11 +29,13 @@ def _pad(data: bytes, fill: bytes) -> bytes:
     return data + fill * (-len(data) % 4)
 
 
-def write_glb(path: Path | str, vertices, faces, normals=None, name: str = "p3d") -> Path:
+def write_glb(path: Path | str, vertices, faces, normals=None, name: str = "p3d", colours=None) -> Path:
     """Write a triangle mesh as binary glTF 2.0 atomically.
 
     vertices : (n, 3) float, mm (written in metres). faces : (m, 3) int. normals : (n, 3) or
-    None (area-weighted vertex normals are computed). Returns the path written.
+    None (area-weighted vertex normals are computed). colours : (n, 3) float linear RGB in
+    [0, 1] or None: ``COLOR_0`` (glTF's vertex colours are linear), float32 vec3.
+    Returns the path written.
     """
     path = Path(path)
     vertices = check_points(path, vertices, "vertices")
@@ -55,6 +57,15 @@ def write_glb(path: Path | str, vertices, faces, normals=None, name: str = "p3d"
     idx = faces.astype("<u4").tobytes()
     binary = _pad(pos, b"\0") + _pad(nor, b"\0") + idx
     offsets = [0, len(_pad(pos, b"\0")), len(_pad(pos, b"\0")) + len(_pad(nor, b"\0"))]
+    col = b""
+    if colours is not None:
+        colours = np.asarray(colours, dtype=np.float64)
+        if colours.shape != (len(vertices), 3) or not np.all(np.isfinite(colours)):
+            raise ValueError(f"{path}: colours must be finite with shape ({len(vertices)}, 3)")
+        col = np.clip(colours, 0.0, 1.0).astype("<f4").tobytes()
+        binary = _pad(binary, b"\0")
+        offsets.append(len(binary))
+        binary += col
     doc = {
         "asset": {"version": "2.0", "generator": "p3d"},
         "scene": 0, "scenes": [{"nodes": [0]}],
@@ -74,6 +85,13 @@ def write_glb(path: Path | str, vertices, faces, normals=None, name: str = "p3d"
             {"bufferView": 2, "componentType": _UINT, "count": int(faces.size), "type": "SCALAR"},
         ],
     }
+    if colours is not None:
+        doc["meshes"][0]["primitives"][0]["attributes"]["COLOR_0"] = 3  # type: ignore[index]
+        doc["bufferViews"].append({"buffer": 0, "byteOffset": offsets[3], "byteLength": len(col),  # type: ignore[attr-defined]
+                                   "target": _ARRAY_BUFFER})
+        doc["accessors"].append({"bufferView": 3, "componentType": _FLOAT, "count": len(vertices),  # type: ignore[attr-defined]
+                                 "type": "VEC3"})
+        doc["buffers"][0]["byteLength"] = len(binary)  # type: ignore[index]
     js = _pad(json.dumps(doc, separators=(",", ":")).encode("utf-8"), b" ")
     binary = _pad(binary, b"\0")
     total = 12 + 8 + len(js) + 8 + len(binary)

@@ -97,6 +97,7 @@ class Accumulator:
         self.normals = np.empty((capacity, 3))
         self.weight = np.empty(capacity)
         self.grey = None if first.grey is None else np.empty(capacity, np.float32)
+        self.colour = None if first.colour is None else np.empty((capacity, 4), np.float32)
         self.fused = np.zeros(capacity, bool)
         self.alive = np.zeros(capacity, bool)
         self.size = 0
@@ -106,7 +107,8 @@ class Accumulator:
         """The accumulated cloud (views of the buffers, not copies)."""
         m = self.size
         return WeightedCloud(self.points[:m], self.normals[:m], self.weight[:m],
-                             None if self.grey is None else self.grey[:m])
+                             None if self.grey is None else self.grey[:m],
+                             None if self.colour is None else self.colour[:m])
 
     def append(self, part: WeightedCloud) -> None:
         m, q = self.size, len(part)
@@ -116,6 +118,11 @@ class Accumulator:
                 self.grey = None  # grey is kept only if every view has it
             else:
                 self.grey[m:m + q] = part.grey
+        if self.colour is not None:
+            if part.colour is None:
+                self.colour = None  # colour is kept only if every view has it
+            else:
+                self.colour[m:m + q] = part.colour
         self.alive[m:m + q] = True
         self.size = m + q
 
@@ -123,6 +130,8 @@ class Accumulator:
         self.points[index], self.normals[index], self.weight[index] = part.points, part.normals, part.weight
         if self.grey is not None and part.grey is not None:
             self.grey[index] = part.grey
+        if self.colour is not None and part.colour is not None:
+            self.colour[index] = part.colour
         self.fused[index] = True
 
     def result(self) -> tuple[WeightedCloud, np.ndarray]:

@@ -75,12 +75,15 @@ def centre_of_gravity(kernels: np.ndarray, kernel_normals: np.ndarray, moved: np
     # Σ w [from new]; o (the kernels' mean) keeps the sums small.
     origin = kernels.mean(axis=0)
     grey = members.grey is not None
-    table = np.empty((s, 8 if grey else 7))
+    colour = members.colour is not None  # premultiplied: its weighted mean folds in the colour weights
+    table = np.empty((s, 7 + grey + 4 * colour))
     table[:, 0:3] = members.normals
     table[:, 3:6] = members.points - origin
     table[:, 6] = from_new
     if grey:
         table[:, 7] = members.grey
+    if colour:
+        table[:, 7 + grey:] = members.colour
     sums = csr_matrix((w.ravel(), j.ravel(), np.arange(0, k * width + 1, width)), shape=(k, s)) @ table
     wsum = w.sum(axis=1)
     normal = _unit(sums[:, 0:3])
@@ -91,5 +94,6 @@ def centre_of_gravity(kernels: np.ndarray, kernel_normals: np.ndarray, moved: np
     n_new = (inlier & from_new[j]).sum(axis=1)
     w_new = sums[:, 6]
     weight = (wsum - w_new) / np.maximum(inlier.sum(axis=1) - n_new, 1) + w_new / np.maximum(n_new, 1)
-    fused = WeightedCloud(points, normal, weight, (sums[:, 7] / wsum).astype(np.float32) if grey else None)
+    fused = WeightedCloud(points, normal, weight, (sums[:, 7] / wsum).astype(np.float32) if grey else None,
+                          (sums[:, 7 + grey:] / wsum[:, None]).astype(np.float32) if colour else None)
     return fused, np.abs(median) <= band

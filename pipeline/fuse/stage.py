@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from pipeline.colour.carry import from_ply, ply_properties
 from pipeline.errors import StageError
 from pipeline.formats.ply import read_ply, write_ply
 from pipeline.fuse.fusion import FusionSettings, fuse_views, median_spacing
@@ -52,7 +53,7 @@ def load_views(ctx: StageContext[FuseParams], params: FuseParams) -> tuple[list[
         used.append(v)
         assert pose.matrix is not None  # a registered view has its pose
         clouds.append(view_in_object_frame(cloud["points"], cloud["normals"], cloud.get("grey"), pose.matrix,
-                                           params.min_weight, params.weighting))
+                                           params.min_weight, params.weighting, colour=from_ply(cloud)))
     return used, clouds, skipped
 
 
@@ -71,7 +72,7 @@ def work(ctx: StageContext[FuseParams]) -> dict[str, Any]:
     fused = time.perf_counter()
     c = result.cloud
     write_ply(ctx.output("fused"), c.points, normals=c.normals, grey=c.grey,
-              extra={"fused": result.fused, "weight": c.weight.astype(np.float32)},
+              extra={"fused": result.fused, "weight": c.weight.astype(np.float32), **ply_properties(c.colour)},
               comments=("p3d fused cloud, object frame, mm",))
     return {
         "views": used, "skipped": skipped,

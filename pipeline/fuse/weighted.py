@@ -18,12 +18,14 @@ class WeightedCloud:
     weight : (n,) float64 > 0, the evidence behind each point: the incidence confidence of a
         measured point, more for a fused one (see :func:`pipeline.fuse.fusion.fuse_into`).
     grey : (n,) float32 or None, the white image's grey value.
+    colour : (n, 4) float32 premultiplied colour or None (``pipeline.colour.carry``).
     """
 
     points: np.ndarray
     normals: np.ndarray
     weight: np.ndarray
     grey: np.ndarray | None = None
+    colour: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.points)
@@ -31,7 +33,8 @@ class WeightedCloud:
     def take(self, index: np.ndarray) -> "WeightedCloud":
         """The points at ``index`` (an integer or boolean array)."""
         return WeightedCloud(self.points[index], self.normals[index], self.weight[index],
-                             None if self.grey is None else self.grey[index])
+                             None if self.grey is None else self.grey[index],
+                             None if self.colour is None else self.colour[index])
 
     @staticmethod
     def concat(parts: list["WeightedCloud"]) -> "WeightedCloud":
@@ -39,9 +42,12 @@ class WeightedCloud:
         grey = None
         if all(p.grey is not None for p in parts):
             grey = np.concatenate([p.grey for p in parts]).astype(np.float32)
+        colour = None
+        if all(p.colour is not None for p in parts):
+            colour = np.concatenate([p.colour for p in parts]).astype(np.float32)
         return WeightedCloud(np.concatenate([p.points for p in parts]),
                              np.concatenate([p.normals for p in parts]),
-                             np.concatenate([p.weight for p in parts]), grey)
+                             np.concatenate([p.weight for p in parts]), grey, colour)
 
 
 def incidence_weight(points: np.ndarray, normals: np.ndarray, centre: np.ndarray,
@@ -62,11 +68,12 @@ def incidence_weight(points: np.ndarray, normals: np.ndarray, centre: np.ndarray
 
 def view_in_object_frame(points: np.ndarray, normals: np.ndarray, grey: np.ndarray | None,
                          matrix: np.ndarray, min_weight: float = 0.05,
-                         weighting: str = "incidence") -> WeightedCloud:
+                         weighting: str = "incidence", colour: np.ndarray | None = None) -> WeightedCloud:
     """A view's camera-frame cloud taken to the object frame, with confidence weights.
 
     points : (n, 3) mm, camera frame; normals : (n, 3) facing the camera (the origin);
-    grey : (n,) or None; matrix : (4, 4) camera → object; weighting : "incidence"
+    grey : (n,) or None; colour : (n, 4) premultiplied or None; matrix : (4, 4) camera → object;
+    weighting : "incidence"
     (:func:`incidence_weight`) or "uniform" (every point 1).
     """
     R, t = matrix[:3, :3], matrix[:3, 3]
@@ -77,4 +84,5 @@ def view_in_object_frame(points: np.ndarray, normals: np.ndarray, grey: np.ndarr
         w = np.ones(len(p))
     else:
         w = incidence_weight(p, n, t, min_weight)  # the camera centre (camera-frame origin) is t
-    return WeightedCloud(p, n, w, None if grey is None else np.asarray(grey, dtype=np.float32))
+    return WeightedCloud(p, n, w, None if grey is None else np.asarray(grey, dtype=np.float32),
+                         None if colour is None else np.asarray(colour, dtype=np.float32))

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from pipeline.colour.carry import ColourSamples, from_ply, ply_properties
 from pipeline.errors import StageError
 from pipeline.formats.ply import read_ply, write_ply
 from pipeline.mesh.inputs import check_cloud
@@ -17,9 +18,12 @@ from pipeline.mesh.reconstruct import Surface, reconstruct
 from pipeline.stages import StageContext
 
 
-def _write(path, surface: Surface, comment: str) -> None:
+def _write(path, surface: Surface, comment: str, samples=None) -> None:
+    """samples : the coloured cloud's ``ColourSamples`` or None: each vertex then takes the
+    blend of its nearest samples' colours (``pipeline.colour.carry``)."""
+    colour = None if samples is None else samples.at(surface.vertices)
     write_ply(path, surface.vertices, normals=surface.normals, grey=surface.grey, faces=surface.faces,
-              extra={"support": surface.support.astype("f4")}, comments=(comment,))
+              extra={"support": surface.support.astype("f4"), **ply_properties(colour)}, comments=(comment,))
 
 
 def work(ctx: StageContext[MeshParams]) -> dict[str, Any]:
@@ -33,12 +37,14 @@ def work(ctx: StageContext[MeshParams]) -> dict[str, Any]:
     if len(result.mesh.faces) == 0:
         raise StageError(f"{params.method} found no surface in the simplified cloud", path)
     result = _finished(result, params)
+    colour = from_ply(cloud)
+    samples = None if colour is None else ColourSamples(points, colour)
     _write(ctx.output("mesh"), result.mesh, f"p3d mesh ({params.method}), object frame, mm; support = "
-                                            "distance to the nearest sample, mm")
+                                            "distance to the nearest sample, mm", samples)
     if result.trimmed is not None:
         _write(ctx.output("trimmed"), result.trimmed,
                f"p3d mesh ({params.method}) trimmed beyond {params.trim_spacings} sample spacings, object "
-               "frame, mm")
+               "frame, mm", samples)
     return result.stats
 
 

@@ -40,6 +40,8 @@ class Simplified:
     normals: np.ndarray
     grey: np.ndarray | None
     size: np.ndarray
+    #: (c, 4) float32 premultiplied colour, the clusters' means (``pipeline.colour.carry``), or None.
+    colour: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.points)
@@ -51,7 +53,7 @@ def _sums(labels: np.ndarray, values: np.ndarray, count: int) -> np.ndarray:
 
 
 def summarise(points: np.ndarray, normals: np.ndarray, grey: np.ndarray | None, labels: np.ndarray,
-              lift: bool = False) -> Simplified:
+              lift: bool = False, colour: np.ndarray | None = None) -> Simplified:
     """One point per label.
 
     points, normals : (n, 3); grey : (n,) or None; labels : (n,) int in 0 … c−1, every
@@ -97,4 +99,7 @@ def summarise(points: np.ndarray, normals: np.ndarray, grey: np.ndarray | None, 
     out_grey = None
     if grey is not None:
         out_grey = (np.bincount(labels, weights=grey, minlength=c) / size).astype(np.float32)
-    return Simplified(centre, normal, out_grey, size)
+    out_colour = None
+    if colour is not None:  # premultiplied: the plain mean weighs each point by its colour weight
+        out_colour = (_sums(labels, colour.astype(np.float64), c) / size[:, None]).astype(np.float32)
+    return Simplified(centre, normal, out_grey, size, out_colour)

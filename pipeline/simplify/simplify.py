@@ -21,10 +21,11 @@ class SimplifyResult:
 
 
 def simplify_cloud(points: np.ndarray, normals: np.ndarray, grey: np.ndarray | None,
-                   params: SimplifyParams, target: int | None = None) -> SimplifyResult:
+                   params: SimplifyParams, target: int | None = None,
+                   colour: np.ndarray | None = None) -> SimplifyResult:
     """Cluster the cloud by ``params.method`` and replace each cluster by one point.
 
-    points, normals : (n, 3); grey : (n,) or None. ``target`` (a point count) overrides
+    points, normals : (n, 3); grey : (n,) or None; colour : (n, 4) premultiplied or None. ``target`` (a point count) overrides
     ``params.target_ratio`` (used to compare methods at one count).
     """
     n = len(points)
@@ -52,7 +53,7 @@ def simplify_cloud(points: np.ndarray, normals: np.ndarray, grey: np.ndarray | N
         stats.update(rounds=pstats.rounds, leftovers=pstats.leftovers, singles=pstats.singles,
                      lifted=params.lift)
     clustered = time.perf_counter()
-    cloud = summarise(points, normals, grey, labels, lift=params.method == "pca" and params.lift)
+    cloud = summarise(points, normals, grey, labels, lift=params.method == "pca" and params.lift, colour=colour)
     stats.update(points=int(len(cloud)), ratio=round(len(cloud) / max(n, 1), 5),
                  target=target, largest_cluster=int(cloud.size.max()) if len(cloud) else 0,
                  seconds={"cluster": round(clustered - started, 3),

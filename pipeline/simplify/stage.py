@@ -6,6 +6,7 @@ from typing import Any
 
 import numpy as np
 
+from pipeline.colour.carry import from_ply, ply_properties
 from pipeline.errors import StageError
 from pipeline.formats.ply import read_ply, write_ply
 from pipeline.simplify.params import SimplifyParams
@@ -24,9 +25,9 @@ def work(ctx: StageContext[SimplifyParams]) -> dict[str, Any]:
                          path)
     if not (np.all(np.isfinite(points)) and np.all(np.isfinite(normals))):
         raise StageError("fused cloud holds non-finite coordinates or normals", path)
-    result = simplify_cloud(points, normals, cloud.get("grey"), ctx.params)
+    result = simplify_cloud(points, normals, cloud.get("grey"), ctx.params, colour=from_ply(cloud))
     c = result.cloud
     write_ply(ctx.output("simplified"), c.points, normals=c.normals, grey=c.grey,
-              extra={"cluster_size": c.size.astype(np.int32)},
+              extra={"cluster_size": c.size.astype(np.int32), **ply_properties(c.colour)},
               comments=(f"p3d simplified cloud ({ctx.params.method}), object frame, mm",))
     return result.stats

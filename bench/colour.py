@@ -1,0 +1,180 @@
+"""Colour on the virtual rig: per-point albedo against the truth, seams between views, cost.
+
+Renders a colour session (``SimRigParams(colour=True)``, 8 views; ``--width`` sets the camera
+size, the height 3/4 of it), runs it through export, and a grey-only copy of it (the same
+images, session.json without ``colour``) for the time colour adds. Figures:
+
+- ``albedo_de_median`` / ``albedo_de_p95``: CIEDE2000 between each coloured point's albedo
+  in the per-view clouds and the paint's true albedo at that point (the true pose), all views;
+- ``seam_de_median``: between neighbouring points (within half the sampling) of different
+  views, registered into the object frame: one surface point seen in two views;
+- ``fused_de_median``: the fused cloud's colour against the truth (registered pose of view 000);
+- ``added_time_pct``: the time colour adds to the stages it touches (decode + cloud of
+  every view, fuse, simplify, mesh, export): the colour work in the cloud stage (best of 3 per
+  view) plus the other stages' extra time against the grey copy (best of two alternate runs each).
+
+``python -m bench.colour [--width 1024] [--keep DIR]``; exit 1 on a missed target.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from bench.results import Results, Target
+
+STAGES = ["decode", "cloud", "register", "fuse", "simplify", "mesh", "export"]
+TOUCHED = ("decode", "cloud", "fuse", "simplify", "mesh", "export")
+
+
+def _grey_copy(src: Path, dst: Path) -> None:
+    """The session without colour: its files hard-linked, session.json without ``colour``."""
+    (dst / "views").mkdir(parents=True)
+    for f in ("calibration.json",):
+        shutil.copy(src / f, dst / f)
+    manifest = json.loads((src / "session.json").read_text())
+    manifest.pop("colour")
+    (dst / "session.json").write_text(json.dumps(manifest))
+    for view in sorted((src / "views").iterdir()):
+        (dst / "views" / view.name).mkdir()
+        for f in view.iterdir():
+            if f.name != "white-rgb.png":
+                (dst / "views" / view.name / f.name).hardlink_to(f)
+
+
+def _seconds(results, stage: str) -> float:
+    return sum(r.seconds for r in results if r.stage == stage)
+
+
+def measure(root: Path, width: int) -> tuple[dict, list]:
+    from capture.sim import SimRigParams, capture_sim_session, load_truth
+    from capture.sim.objects import make_object
+    from pipeline.actions import run
+    from pipeline.colour.carry import from_ply, unpremultiply
+    from pipeline.colour.space import delta_e00_linear
+    from pipeline.colour.view import view_colour
+    from pipeline.formats.ply import read_ply
+    from pipeline.fuse.poses import load_poses
+    from pipeline.geometry import object_from_camera
+    from pipeline.session import Session
+    from scipy.spatial import cKDTree
+
+    session = root / f"colour-{width}"
+    if not (session / "views").is_dir():
+        capture_sim_session(session, SimRigParams(camera_width=width, camera_height=width * 3 // 4, colour=True))
+    grey = root / f"grey-{width}"
+    if grey.exists():
+        shutil.rmtree(grey)
+    _grey_copy(session, grey)
+    sets = ['export.formats=["ply","obj","glb"]']
+    best_c: dict[str, float] = {}
+    best_g: dict[str, float] = {}
+    for _ in range(2):  # alternately, best of two per stage: the machine's load drifts
+        for path, best in ((grey, best_g), (session, best_c)):
+            res = run(path, STAGES, sets=sets, force=True)
+            for s in STAGES:
+                best[s] = min(best.get(s, np.inf), _seconds(res, s))
+
+    truth = load_truth(session)
+    obj = make_object(truth.params)
+    assert obj.albedo_rgb is not None
+    tt = truth.calibration.turntable
+    sess = Session(session)
+    poses = load_poses(sess.stage_dir("register") / "poses.json", sess.view_indices())
+    errors, registered, colour_seconds = [], [], []
+    for v in sess.view_indices():
+        cloud = read_ply(sess.stage_dir("cloud") / f"view-{v:03d}.ply")
+        albedo, weight = unpremultiply(from_ply(cloud))
+        ok = weight > 0
+        T = object_from_camera(tt.origin_array, tt.axis_array, truth.true_angles_deg[v])
+        p = cloud["points"][ok] @ T[:3, :3].T + T[:3, 3]
+        errors.append(delta_e00_linear(albedo[ok], obj.albedo_rgb(p)))
+        M = poses[v].matrix
+        if M is not None:
+            registered.append((v, cloud["points"][ok] @ M[:3, :3].T + M[:3, 3], albedo[ok]))
+        best = np.inf
+        for _ in range(3):
+            t0 = time.perf_counter()
+            view_colour(sess, v, cloud["points"], cloud["normals"], cloud["grey"])
+            best = min(best, time.perf_counter() - t0)
+        colour_seconds.append(best)
+    de = np.concatenate(errors)
+
+    seam = []
+    spacing = float(np.median(cKDTree(registered[0][1]).query(registered[0][1][::50], k=2)[0][:, 1]))
+    for (va, pa, ca), (vb, pb, cb) in zip(registered, registered[1:] + registered[:1]):
+        d, j = cKDTree(pb).query(pa, distance_upper_bound=0.5 * spacing)
+        hit = np.isfinite(d)
+        if hit.any():
+            seam.append(delta_e00_linear(ca[hit], cb[j[hit]]))
+    seam_de = np.concatenate(seam) if seam else np.array([np.nan])
+
+    fused = read_ply(sess.stage_dir("fuse") / "fused.ply")
+    fa, fw = unpremultiply(from_ply(fused))
+    M0 = poses[0].matrix
+    T0 = object_from_camera(tt.origin_array, tt.axis_array, 0.0)
+    to_true = T0 @ np.linalg.inv(M0)  # registered object frame → true object frame
+    fok = fw > 0
+    fp = fused["points"][fok] @ to_true[:3, :3].T + to_true[:3, 3]
+    fused_de = delta_e00_linear(fa[fok], obj.albedo_rgb(fp))
+
+    grey_total = sum(best_g[s] for s in TOUCHED)
+    extra_other = sum(best_c[s] - best_g[s] for s in ("fuse", "simplify", "mesh", "export"))
+    added = (sum(colour_seconds) + max(extra_other, 0.0)) / grey_total * 100
+    cloud_pct = sum(colour_seconds) / (best_g["decode"] + best_g["cloud"]) * 100
+    figures = {
+        "resolution": f"{width}x{width * 3 // 4}",
+        "points_coloured": int(de.size),
+        "albedo_de_median": round(float(np.median(de)), 3),
+        "albedo_de_p95": round(float(np.percentile(de, 95)), 3),
+        "seam_de_median": round(float(np.nanmedian(seam_de)), 3),
+        "seam_pairs": int(np.isfinite(seam_de).sum()),
+        "fused_de_median": round(float(np.median(fused_de)), 3),
+        "fused_coloured_share": round(float(fok.mean()), 4),
+        "colour_cloud_seconds": round(sum(colour_seconds), 3),
+        "other_stages_extra_seconds": round(extra_other, 3),
+        "grey_touched_seconds": round(grey_total, 3),
+        "added_time_pct": round(added, 2),
+        "added_decode_cloud_pct": round(cloud_pct, 2),
+    }
+    rows = [[s, f"{best_g[s]:.2f}", f"{best_c[s]:.2f}"] for s in STAGES]
+    return figures, rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--width", type=int, default=1024, help="camera width in pixels (height 3/4 of it)")
+    ap.add_argument("--keep", type=Path, default=None, help="folder for the sessions (reused when present)")
+    args = ap.parse_args(argv)
+    root = args.keep or Path(tempfile.mkdtemp(prefix="p3d-colour-"))
+    root.mkdir(parents=True, exist_ok=True)
+    figures, rows = measure(root, args.width)
+    targets = [Target("albedo_de_median", "<=", 2.0), Target("albedo_de_p95", "<=", 5.0),
+               Target("seam_de_median", "<=", 1.5), Target("added_time_pct", "<=", 15.0)]
+    out = Results("colour", f"python -m bench.colour --width {args.width}", targets)
+    for k, v in figures.items():
+        out.figure(k, v)
+    table = [["per-point albedo ΔE00, median / p95", f"{figures['albedo_de_median']} / {figures['albedo_de_p95']}",
+              "≤ 2 / ≤ 5"],
+             ["seam ΔE00 (neighbours of different views), median", str(figures["seam_de_median"]), "≤ 1.5"],
+             ["fused cloud ΔE00 to truth, median", str(figures["fused_de_median"]), "—"],
+             ["colour's added time (touched stages)", f"{figures['added_time_pct']} %", "≤ 15 %"],
+             ["  of which in decode + cloud (their time)", f"{figures['added_decode_cloud_pct']} %", "—"]]
+    print(f"colour, virtual rig {figures['resolution']}, 8 views, {figures['points_coloured']} coloured points")
+    for r in table:
+        print(f"  {r[0]:<52} {r[1]:>16}   target {r[2]}")
+    print("  stage seconds (grey copy / colour):", "; ".join(f"{a} {b}/{c}" for a, b, c in rows))
+    out.table("colour", ["what", "measured", "target"], table)
+    out.table("stage seconds", ["stage", "grey", "colour"], rows)
+    return out.finish()
+
+
+if __name__ == "__main__":
+    sys.exit(main())
