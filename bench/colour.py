@@ -10,8 +10,10 @@ images, session.json without ``colour``) for the time colour adds. Figures:
   views, registered into the object frame: one surface point seen in two views;
 - ``fused_de_median``: the fused cloud's colour against the truth (registered pose of view 000);
 - ``added_time_pct``: the time colour adds to the stages it touches (decode + cloud of
-  every view, fuse, simplify, mesh, export): the colour work in the cloud stage (best of 3 per
-  view) plus the other stages' extra time against the grey copy (best of two alternate runs each).
+  every view, fuse, simplify, mesh, export), against their time on the grey copy (best of two
+  alternate runs): the colour work of the cloud stage, fuse's and simplify's own computation
+  with and without colour, the mesh's vertex colouring (each best of 3, in-process: whole-stage
+  times on the shared machine vary by more than colour costs), export's stage-time difference.
 
 ``python -m bench.colour [--width 1024] [--keep DIR]``; exit 1 on a missed target.
 """
@@ -37,8 +39,7 @@ TOUCHED = ("decode", "cloud", "fuse", "simplify", "mesh", "export")
 def _grey_copy(src: Path, dst: Path) -> None:
     """The session without colour: its files hard-linked, session.json without ``colour``."""
     (dst / "views").mkdir(parents=True)
-    for f in ("calibration.json",):
-        shutil.copy(src / f, dst / f)
+    shutil.copy(src / "calibration.json", dst / "calibration.json")
     manifest = json.loads((src / "session.json").read_text())
     manifest.pop("colour")
     (dst / "session.json").write_text(json.dumps(manifest))
@@ -53,7 +54,64 @@ def _seconds(results, stage: str) -> float:
     return sum(r.seconds for r in results if r.stage == stage)
 
 
+def _best(fn, repeats: int = 3) -> float:
+    best = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return float(best)
+
+
+def colour_costs(sess, poses) -> dict[str, float]:
+    """Seconds the colour adds to fuse, simplify and mesh: each stage's own computation run on the
+    session's data with and without the colour arrays, best of 3, interleaved (whole-stage times
+    on a shared machine vary by more than the colour costs)."""
+    from pipeline.colour.carry import ColourSamples, from_ply
+    from pipeline.formats.ply import read_ply
+    from pipeline.fuse.fusion import FusionSettings, fuse_views, median_spacing
+    from pipeline.fuse.params import FuseParams
+    from pipeline.fuse.weighted import view_in_object_frame
+    from pipeline.simplify.params import SimplifyParams
+    from pipeline.simplify.simplify import simplify_cloud
+
+    fp = FuseParams()
+    coloured: list = []
+    grey: list = []
+    for v in sess.view_indices():
+        if poses[v].matrix is None:
+            continue
+        c = read_ply(sess.stage_dir("cloud") / f"view-{v:03d}.ply")
+        for out, colour in ((coloured, from_ply(c)), (grey, None)):
+            out.append(view_in_object_frame(c["points"], c["normals"], c.get("grey"), poses[v].matrix,
+                                            fp.min_weight, fp.weighting, colour=colour))
+    settings = FusionSettings.from_params(fp, median_spacing(grey[0].points))
+    fused = read_ply(sess.stage_dir("fuse") / "fused.ply")
+    simplified = read_ply(sess.stage_dir("simplify") / "simplified.ply")
+    mesh = read_ply(sess.stage_dir("mesh") / "mesh.ply")
+    trimmed = sess.stage_dir("mesh") / "trimmed.ply"
+    targets = [mesh["points"]] + ([read_ply(trimmed)["points"]] if trimmed.is_file() else [])
+    sp = SimplifyParams()
+    fc, sc = from_ply(fused), from_ply(simplified)
+
+    assert sc is not None
+
+    def samples() -> None:
+        s = ColourSamples(simplified["points"], sc)
+        for t in targets:
+            s.at(t)
+
+    return {
+        "fuse": _best(lambda: fuse_views(coloured, settings)) - _best(lambda: fuse_views(grey, settings)),
+        "simplify": (_best(lambda: simplify_cloud(fused["points"], fused["normals"], fused.get("grey"), sp, colour=fc))
+                     - _best(lambda: simplify_cloud(fused["points"], fused["normals"], fused.get("grey"), sp))),
+        "mesh": _best(samples),
+    }
+
+
 def measure(root: Path, width: int) -> tuple[dict, list]:
+    from scipy.spatial import cKDTree
+
     from capture.sim import SimRigParams, capture_sim_session, load_truth
     from capture.sim.objects import make_object
     from pipeline.actions import run
@@ -64,7 +122,6 @@ def measure(root: Path, width: int) -> tuple[dict, list]:
     from pipeline.fuse.poses import load_poses
     from pipeline.geometry import object_from_camera
     from pipeline.session import Session
-    from scipy.spatial import cKDTree
 
     session = root / f"colour-{width}"
     if not (session / "views").is_dir():
@@ -91,7 +148,9 @@ def measure(root: Path, width: int) -> tuple[dict, list]:
     errors, registered, colour_seconds = [], [], []
     for v in sess.view_indices():
         cloud = read_ply(sess.stage_dir("cloud") / f"view-{v:03d}.ply")
-        albedo, weight = unpremultiply(from_ply(cloud))
+        colour = from_ply(cloud)
+        assert colour is not None
+        albedo, weight = unpremultiply(colour)
         ok = weight > 0
         T = object_from_camera(tt.origin_array, tt.axis_array, truth.true_angles_deg[v])
         p = cloud["points"][ok] @ T[:3, :3].T + T[:3, 3]
@@ -99,17 +158,12 @@ def measure(root: Path, width: int) -> tuple[dict, list]:
         M = poses[v].matrix
         if M is not None:
             registered.append((v, cloud["points"][ok] @ M[:3, :3].T + M[:3, 3], albedo[ok]))
-        best = np.inf
-        for _ in range(3):
-            t0 = time.perf_counter()
-            view_colour(sess, v, cloud["points"], cloud["normals"], cloud["grey"])
-            best = min(best, time.perf_counter() - t0)
-        colour_seconds.append(best)
+        colour_seconds.append(_best(lambda: view_colour(sess, v, cloud["points"], cloud["normals"], cloud["grey"])))
     de = np.concatenate(errors)
 
     seam = []
     spacing = float(np.median(cKDTree(registered[0][1]).query(registered[0][1][::50], k=2)[0][:, 1]))
-    for (va, pa, ca), (vb, pb, cb) in zip(registered, registered[1:] + registered[:1]):
+    for (_, pa, ca), (_, pb, cb) in zip(registered, registered[1:] + registered[:1]):
         d, j = cKDTree(pb).query(pa, distance_upper_bound=0.5 * spacing)
         hit = np.isfinite(d)
         if hit.any():
@@ -117,8 +171,11 @@ def measure(root: Path, width: int) -> tuple[dict, list]:
     seam_de = np.concatenate(seam) if seam else np.array([np.nan])
 
     fused = read_ply(sess.stage_dir("fuse") / "fused.ply")
-    fa, fw = unpremultiply(from_ply(fused))
+    fcol = from_ply(fused)
+    assert fcol is not None
+    fa, fw = unpremultiply(fcol)
     M0 = poses[0].matrix
+    assert M0 is not None
     T0 = object_from_camera(tt.origin_array, tt.axis_array, 0.0)
     to_true = T0 @ np.linalg.inv(M0)  # registered object frame → true object frame
     fok = fw > 0
@@ -126,7 +183,9 @@ def measure(root: Path, width: int) -> tuple[dict, list]:
     fused_de = delta_e00_linear(fa[fok], obj.albedo_rgb(fp))
 
     grey_total = sum(best_g[s] for s in TOUCHED)
-    extra_other = sum(best_c[s] - best_g[s] for s in ("fuse", "simplify", "mesh", "export"))
+    costs = colour_costs(sess, poses)
+    costs["export"] = max(best_c["export"] - best_g["export"], 0.0)  # small either way
+    extra_other = sum(max(c, 0.0) for c in costs.values())
     added = (sum(colour_seconds) + max(extra_other, 0.0)) / grey_total * 100
     cloud_pct = sum(colour_seconds) / (best_g["decode"] + best_g["cloud"]) * 100
     figures = {
@@ -140,6 +199,7 @@ def measure(root: Path, width: int) -> tuple[dict, list]:
         "fused_coloured_share": round(float(fok.mean()), 4),
         "colour_cloud_seconds": round(sum(colour_seconds), 3),
         "other_stages_extra_seconds": round(extra_other, 3),
+        **{f"colour_{k}_seconds": round(v, 3) for k, v in costs.items()},
         "grey_touched_seconds": round(grey_total, 3),
         "added_time_pct": round(added, 2),
         "added_decode_cloud_pct": round(cloud_pct, 2),

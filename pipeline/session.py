@@ -498,7 +498,7 @@ class Session:
                     f"{self.manifest.image_count} images)", p)
         colour = self.colour_image_path(index)
         if colour is not None and not colour.is_file():
-            raise SessionError(f"colour image missing: session.json names colour ({self.manifest.colour.white!r}), "
+            raise SessionError(f"colour image missing: session.json names colour ({colour.name!r}), "
                                f"so every view must hold it", colour)
         extra = self.image_path(index, self.manifest.image_count)
         if extra.is_file():

@@ -3,15 +3,14 @@ small colour session through every stage against the virtual rig's truth."""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
-from capture.sim.rig import default_rig_calibration
 from capture.session_writer import SessionWriter
+from capture.sim.rig import default_rig_calibration
 from pipeline.colour.albedo import point_albedo
 from pipeline.colour.carry import colour_at, from_ply, ply_properties, premultiply, unpremultiply
 from pipeline.colour.images import preflight as colour_preflight
@@ -271,3 +270,41 @@ def test_grey_sessions_write_no_colour(simplified_sample):
         names = {p.name for el in header.elements for p in el.properties}
         assert not names & {"red", "albedo_r", "colour_weight"}, rel
     assert STAGES["cloud"].raw_inputs(Session(simplified_sample), 0) == []
+
+
+# --- the report's viewer shows the colour (headless Chromium, as test_report_browser) ----------
+def test_report_viewer_colour_toggle(colour_session, tmp_path_factory):
+    from test_report_browser import canvas_picture, chromium_path, open_page, settle
+
+    from pipeline.report_html import ReportOptions, write_report
+    from pipeline.report_html.browser import CHROMIUM_ARGS
+
+    path = chromium_path()
+    from playwright.sync_api import sync_playwright
+
+    out, _ = write_report(colour_session, options=ReportOptions())
+    saturation = lambda im: float(np.mean(im.max(axis=2) - im.min(axis=2)))  # noqa: E731
+    with sync_playwright() as p:
+        context = p.chromium.launch_persistent_context(
+            str(tmp_path_factory.mktemp("chromium-profile")), executable_path=path, args=CHROMIUM_ARGS,
+            headless=True, viewport={"width": 1280, "height": 900})
+        page, errors = open_page(context, out.as_uri())
+        page.wait_for_function("() => window.p3dViewer && window.p3dViewer.frames > 0", timeout=30_000)
+        state = settle(page)
+        assert state["mode"] == "surface" and state["available"]["rgb"], state
+        clay = canvas_picture(page)
+        page.click('button[data-colour="rgb"]')
+        state = settle(page)
+        assert state["colour"] == "rgb" and page.get_attribute('button[data-colour="rgb"]', "aria-pressed") == "true"
+        coloured = canvas_picture(page)
+        assert saturation(coloured) > saturation(clay) + 2
+        page.click('button[data-mode="points"]')
+        page.click('button[data-layer="views"]')
+        page.click('button[data-colour="grey"]')
+        grey = canvas_picture(page) if settle(page)["colour"] == "grey" else None
+        page.click('button[data-colour="rgb"]')
+        state = settle(page)
+        assert state["colour"] == "rgb" and state["drawn"]["points"] > 0
+        assert grey is not None and saturation(canvas_picture(page)) > saturation(grey) + 2
+        assert errors == []
+        context.close()

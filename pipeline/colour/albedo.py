@@ -72,8 +72,8 @@ def point_albedo(points: np.ndarray, normals: np.ndarray, calib, photometry: Pho
     nrm = np.asarray(normals, dtype=np.float64)
     cam = calib.camera
     uv = project(p, cam.K_array, cam.dist_array) if n else np.zeros((0, 2))
-    inside = np.isfinite(uv).all(axis=1)
-    inside[inside] &= (uv[inside, 0] >= 0) & (uv[inside, 0] < w - 1) & (uv[inside, 1] >= 0) & (uv[inside, 1] < h - 1)
+    with np.errstate(invalid="ignore"):  # NaN (behind the camera) compares False
+        inside = np.asarray((uv[:, 0] >= 0) & (uv[:, 0] < w - 1) & (uv[:, 1] >= 0) & (uv[:, 1] < h - 1))
     u = np.where(inside, uv[:, 0], 0.0)
     v = np.where(inside, uv[:, 1], 0.0)
     i0 = np.minimum(np.floor(u).astype(np.int64), w - 2)

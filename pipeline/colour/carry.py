@@ -63,7 +63,7 @@ class ColourSamples:
         self.points, self.colour = np.asarray(points, dtype=np.float64), np.asarray(colour, dtype=np.float32)
         self.tree = cKDTree(self.points) if len(self.points) else None
         self.spacing = 1.0
-        if len(self.points) > 1:
+        if self.tree is not None and len(self.points) > 1:
             sample = self.points[:: max(1, len(self.points) // 4000)]
             self.spacing = max(float(np.median(self.tree.query(sample, k=2)[0][:, 1])), 1e-9)
 

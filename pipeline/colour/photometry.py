@@ -45,7 +45,8 @@ class Photometry:
             return 1.0 / (1.0 + r2) ** 2
         if self.vignetting == "none":
             return np.ones_like(r2)
-        a1, a2, a3 = self.vignetting  # type: ignore[misc]
+        assert not isinstance(self.vignetting, str)
+        a1, a2, a3 = self.vignetting
         return 1.0 + r2 * (a1 + r2 * (a2 + r2 * a3))
 
 
@@ -93,4 +94,4 @@ def session_photometry(calib, calibration_path: Path, full_scale: float) -> Phot
     ref = 1000.0
     if calib.turntable is not None:
         ref = float(np.linalg.norm(calib.turntable.origin_array - centre))
-    return Photometry((full_scale,) * 3, ref, "none", False)  # type: ignore[arg-type]
+    return Photometry((full_scale,) * 3, ref, "none", False)

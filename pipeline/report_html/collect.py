@@ -335,6 +335,8 @@ class MeshSummary:
     holes: int
     components: int
     area_mm2: float
+    #: (v, 3) uint8 sRGB vertex colours of a colour session (``pipeline.colour``), or None.
+    rgb: np.ndarray | None = None
 
 
 def mesh_summary(path: Path) -> MeshSummary | None:
@@ -356,4 +358,11 @@ def mesh_summary(path: Path) -> MeshSummary | None:
     return MeshSummary(vertices=vertices, faces=faces, watertight=top["watertight"],
                        edge_manifold=top["nonmanifold_edges"] == 0, boundary_edges=top["boundary_edges"],
                        nonmanifold_edges=top["nonmanifold_edges"], holes=top["holes"],
-                       components=top["components"], area_mm2=area)
+                       components=top["components"], area_mm2=area, rgb=ply_rgb(data))
+
+
+def ply_rgb(data: dict[str, np.ndarray]) -> np.ndarray | None:
+    """(n, 3) uint8 sRGB from a read PLY's ``red, green, blue`` (a colour session's), or None."""
+    if not {"red", "green", "blue"} <= data.keys():
+        return None
+    return np.column_stack([data["red"], data["green"], data["blue"]]).astype(np.uint8)

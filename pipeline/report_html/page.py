@@ -122,7 +122,7 @@ def build_report(path: Path | str, options: ReportOptions | None = None) -> Repo
         layers.append(cloud_layer("fused", "fused cloud", fused, options.max_points))
     if mesh is not None:
         layers.append(mesh_layer(mesh.vertices, mesh.faces, options.max_faces,
-                                 truth.mesh_error_mm if truth else None))
+                                 truth.mesh_error_mm if truth else None, rgb=mesh.rgb))
     scene = scene_json(layers, truth.error_limit_um if truth else None)
     for layer in scene["layers"]:
         for r in layer.get("ranges", []):

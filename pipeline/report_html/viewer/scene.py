@@ -31,6 +31,7 @@ class Layer:
     grey : (n,) uint8 or None. faces : (m, 3) int64 or None (mesh).
     ranges : for a points layer of several views, (view, first, count) in ``positions``.
     error_mm : (n,) float64 signed distance to the truth, or None.
+    rgb : (n, 3) uint8 sRGB colour (a colour session's measured albedo), or None.
     total / shown : points (or faces, for a mesh) in the source and on screen.
     """
 
@@ -45,6 +46,7 @@ class Layer:
     ranges: list[tuple[int, int, int]] = field(default_factory=list)
     error_mm: np.ndarray | None = None
     spacing_mm: float = 0.5
+    rgb: np.ndarray | None = None
 
     @property
     def decimated(self) -> bool:
@@ -68,6 +70,13 @@ def grey_u8(grey: np.ndarray | None, n: int) -> np.ndarray:
     return np.clip(40 + 215 * (g - lo) / max(hi - lo, 1e-9), 0, 255).astype(np.uint8)
 
 
+def rgb_of(cloud: dict[str, np.ndarray]) -> np.ndarray | None:
+    """(n, 3) uint8 sRGB of a read PLY with ``red, green, blue`` (a colour session's), or None."""
+    if not {"red", "green", "blue"} <= cloud.keys():
+        return None
+    return np.column_stack([cloud["red"], cloud["green"], cloud["blue"]]).astype(np.uint8)
+
+
 def point_spacing(points: np.ndarray, samples: int = 2000) -> float:
     """Median nearest-neighbour distance of ``points`` (n, 3) mm, from a sample; sizes the splats."""
     if len(points) < 2:
@@ -84,7 +93,7 @@ def view_clouds_layer(clouds: dict[int, dict[str, np.ndarray]], matrices: dict[i
     """
     total = sum(len(c["points"]) for v, c in clouds.items() if v in matrices)
     share = min(1.0, max_points / max(total, 1))
-    parts, greys, ranges, first = [], [], [], 0
+    parts, greys, rgbs, ranges, first = [], [], [], [], 0
     for v in sorted(clouds):
         if v not in matrices:
             continue
@@ -93,12 +102,15 @@ def view_clouds_layer(clouds: dict[int, dict[str, np.ndarray]], matrices: dict[i
         T = matrices[v]
         parts.append(p[idx] @ T[:3, :3].T + T[:3, 3])
         greys.append(grey_u8(clouds[v].get("grey"), len(p))[idx])
+        rgb = rgb_of(clouds[v])
+        rgbs.append(None if rgb is None else rgb[idx])
         ranges.append((v, first, len(idx)))
         first += len(idx)
     positions = np.concatenate(parts) if parts else np.zeros((0, 3))
     return Layer(name="views", label="registered views", kind="points", positions=positions, total=total,
                  shown=len(positions), grey=np.concatenate(greys) if greys else np.zeros(0, np.uint8),
-                 ranges=ranges, spacing_mm=point_spacing(positions))
+                 ranges=ranges, spacing_mm=point_spacing(positions),
+                 rgb=np.concatenate(rgbs) if rgbs and all(r is not None for r in rgbs) else None)
 
 
 def cloud_layer(name: str, label: str, cloud: dict[str, np.ndarray], max_points: int = MAX_POINTS,
@@ -110,20 +122,21 @@ def cloud_layer(name: str, label: str, cloud: dict[str, np.ndarray], max_points:
     return Layer(name=name, label=label, kind="points", positions=positions, total=len(p), shown=len(idx),
                  grey=grey_u8(cloud.get("grey"), len(p))[idx],
                  error_mm=None if error_mm is None else np.asarray(error_mm)[idx],
-                 spacing_mm=point_spacing(positions))
+                 spacing_mm=point_spacing(positions), rgb=None if (rgb := rgb_of(cloud)) is None else rgb[idx])
 
 
 def mesh_layer(vertices: np.ndarray, faces: np.ndarray, max_faces: int = MAX_FACES,
-               error_mm: np.ndarray | None = None) -> Layer:
-    """A triangle mesh (object frame, mm), vertex-clustered to about ``max_faces`` when larger."""
+               error_mm: np.ndarray | None = None, rgb: np.ndarray | None = None) -> Layer:
+    """A triangle mesh (object frame, mm), vertex-clustered to about ``max_faces`` when larger.
+    rgb : (v, 3) uint8 vertex colours or None (kept only when the mesh is shown whole)."""
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
     total = len(faces)
     if total > max_faces:
         vertices, faces = decimate_for_display(vertices, faces, max_faces)
-        error_mm = None  # errors belong to the original vertices
+        error_mm = rgb = None  # errors and colours belong to the original vertices
     return Layer(name="mesh", label="mesh", kind="mesh", positions=vertices, total=total, shown=len(faces),
-                 faces=faces, error_mm=error_mm, spacing_mm=point_spacing(vertices))
+                 faces=faces, error_mm=error_mm, spacing_mm=point_spacing(vertices), rgb=rgb)
 
 
 def b64(array: np.ndarray, dtype: str) -> str:
@@ -153,6 +166,8 @@ def layer_json(layer: Layer, error_limit_um: float | None = None) -> dict:
            "step": step.tolist(), "spacing": float(layer.spacing_mm), "positions": b64(codes, "<u2")}
     if layer.grey is not None:
         out["grey"] = b64(layer.grey, "u1")
+    if layer.rgb is not None:
+        out["rgb"] = b64(layer.rgb, "u1")
     if layer.faces is not None:
         out["faces"] = b64(layer.faces, "<u4")
         out["faceCount"] = int(len(layer.faces))

@@ -2,9 +2,9 @@
  *
  * Reads the scene from <script type="application/json" id="p3d-scene"> (see scene.py):
  * layers of quantised uint16 positions (x = origin + code * step, mm, object frame, z up),
- * optional uint8 grey, int8 signed error, uint32 faces. Draws points (round splats sized
- * by the point spacing), a lit surface, or a hidden-line wireframe; colours points by grey,
- * by view or by the error against the truth. Turntable camera: drag to orbit about the
+ * optional uint8 grey, uint8 sRGB colour, int8 signed error, uint32 faces. Draws points (round
+ * splats sized by the point spacing), a lit surface, or a hidden-line wireframe; colours points
+ * by grey, by view, by the measured colour (colour sessions) or by the error against the truth. Turntable camera: drag to orbit about the
  * vertical axis, shift-drag / right-drag to pan, wheel or pinch to zoom, "Reset view".
  * State for tests and people: window.p3dViewer.state().
  */
@@ -54,7 +54,7 @@
     '  return e < 0.0 ? mix(mid, vec3(0.19, 0.33, 0.80), -e) : mix(mid, vec3(0.78, 0.10, 0.12), e);',
     '}'].join('\n');
   var POINT_VS = [
-    'attribute vec3 aPos; attribute float aGrey; attribute float aErr;',
+    'attribute vec3 aPos; attribute float aGrey; attribute float aErr; attribute vec3 aRgb;',
     'uniform mat4 uMVP; uniform vec3 uOrigin; uniform vec3 uStep;',
     'uniform float uSize; uniform float uPx; uniform int uColourMode; uniform vec3 uColour;',
     'varying vec3 vCol;', RAMP,
@@ -64,6 +64,7 @@
     '  gl_PointSize = clamp(uSize * uPx / c.w, 1.5, 14.0);',
     '  if (uColourMode == 0) vCol = vec3(aGrey);',
     '  else if (uColourMode == 1) vCol = uColour * (0.35 + 0.65 * aGrey);',
+    '  else if (uColourMode == 3) vCol = aRgb;',
     '  else vCol = ramp(aErr);',
     '}'].join('\n');
   var POINT_FS = [
@@ -74,22 +75,22 @@
     '  gl_FragColor = vec4(vCol * (1.0 - 0.9 * r2), 1.0);',
     '}'].join('\n');
   var MESH_VS = [
-    'attribute vec3 aPos; attribute vec3 aNormal; attribute float aErr;',
+    'attribute vec3 aPos; attribute vec3 aNormal; attribute float aErr; attribute vec3 aRgb;',
     'uniform mat4 uMVP; uniform mat3 uNormalMat; uniform vec3 uOrigin; uniform vec3 uStep;',
-    'varying vec3 vN; varying float vErr;',
+    'varying vec3 vN; varying float vErr; varying vec3 vRgb;',
     'void main() {',
     '  gl_Position = uMVP * vec4(uOrigin + aPos * uStep, 1.0);',
-    '  vN = uNormalMat * aNormal; vErr = aErr;',
+    '  vN = uNormalMat * aNormal; vErr = aErr; vRgb = aRgb;',
     '}'].join('\n');
   var MESH_FS = [
-    'precision mediump float; varying vec3 vN; varying float vErr;',
+    'precision mediump float; varying vec3 vN; varying float vErr; varying vec3 vRgb;',
     'uniform vec3 uColour; uniform int uColourMode; uniform float uLit;', RAMP,
     'void main() {',
     '  vec3 n = normalize(vN); if (n.z < 0.0) n = -n;',
     '  vec3 key = normalize(vec3(0.35, 0.55, 0.75));',
     '  float diff = 0.55 * max(dot(n, key), 0.0) + 0.35 * n.z;',
     '  float spec = pow(max(dot(n, normalize(key + vec3(0.0, 0.0, 1.0))), 0.0), 40.0);',
-    '  vec3 base = uColourMode == 2 ? ramp(vErr) : uColour;',
+    '  vec3 base = uColourMode == 2 ? ramp(vErr) : (uColourMode == 3 ? vRgb : uColour);',
     '  vec3 lit = base * (0.22 + diff) + vec3(0.18 * spec);',
     '  gl_FragColor = vec4(mix(base, lit, uLit), 1.0);',
     '}'].join('\n');
@@ -214,6 +215,7 @@
     }));
     group('Colour', [
       {kind: 'colour', value: 'grey', text: 'Natural', title: 'Points: brightness in the white image; surface: plain shading', action: function () { self.setColour('grey'); }},
+      {kind: 'colour', value: 'rgb', text: 'Colour', title: 'The object\'s own colour as measured (albedo, the light taken out)', action: function () { self.setColour('rgb'); }},
       {kind: 'colour', value: 'view', text: 'Per view', title: 'One colour per turntable view', action: function () { self.setColour('view'); }},
       {kind: 'colour', value: 'error', text: 'Error vs truth', title: 'Signed distance to the true surface', action: function () { self.setColour('error'); }}
     ]);
@@ -230,6 +232,7 @@
       l.gpu = {pos: buffer(gl, gl.ARRAY_BUFFER, pos)};
       if (l.grey) l.gpu.grey = buffer(gl, gl.ARRAY_BUFFER, decode(l.grey, Uint8Array));
       if (l.error) l.gpu.error = buffer(gl, gl.ARRAY_BUFFER, decode(l.error, Int8Array));
+      if (l.rgb) l.gpu.rgb = buffer(gl, gl.ARRAY_BUFFER, decode(l.rgb, Uint8Array));
       if (l.faces) {
         var faces = decode(l.faces, Uint32Array);
         l.gpu.normal = buffer(gl, gl.ARRAY_BUFFER, vertexNormals(pos, l.step, faces));
@@ -258,6 +261,7 @@
       surface: !!this.mesh,
       view: this.mode === 'points' && !!(l && l.ranges && l.ranges.length),
       grey: this.mode === 'points' ? !!(l && l.grey) : !!this.mesh,
+      rgb: this.mode === 'points' ? !!(l && l.rgb) : !!(this.mesh && this.mesh.rgb),
       error: this.mode === 'points' ? !!(l && l.error) : !!(this.mesh && this.mesh.error)
     };
   };
@@ -453,12 +457,13 @@
     attrib(gl, p.attr.aPos, l.gpu.pos, 3, gl.UNSIGNED_SHORT, false);
     attrib(gl, p.attr.aGrey, l.gpu.grey, 1, gl.UNSIGNED_BYTE, true);
     attrib(gl, p.attr.aErr, l.gpu.error, 1, gl.BYTE, true);
+    attrib(gl, p.attr.aRgb, l.gpu.rgb, 3, gl.UNSIGNED_BYTE, true);
     gl.uniformMatrix4fv(u.uMVP, false, mvp);
     gl.uniform3fv(u.uOrigin, l.origin);
     gl.uniform3fv(u.uStep, l.step);
     gl.uniform1f(u.uSize, l.spacing * 1.6);  // spacing of the points shown (scene.py)
     gl.uniform1f(u.uPx, px);
-    var mode = {grey: 0, view: 1, error: 2}[this.colour];
+    var mode = {grey: 0, view: 1, error: 2, rgb: 3}[this.colour];
     // Any prefix of a range is a uniform sample (scene.py shuffles the points).
     var share = this.interacting && l.count > 150000 ? 0.25 : 1.0, drawn = 0;
     gl.uniform1i(u.uColourMode, mode === undefined ? 0 : mode);
@@ -484,11 +489,12 @@
     attrib(gl, p.attr.aPos, l.gpu.pos, 3, gl.UNSIGNED_SHORT, false);
     attrib(gl, p.attr.aNormal, l.gpu.normal, 3, gl.FLOAT, false);
     attrib(gl, p.attr.aErr, l.gpu.error, 1, gl.BYTE, true);
+    attrib(gl, p.attr.aRgb, wire ? null : l.gpu.rgb, 3, gl.UNSIGNED_BYTE, true);
     gl.uniformMatrix4fv(p.uni.uMVP, false, mvp);
     gl.uniformMatrix3fv(p.uni.uNormalMat, false, normalMat);
     gl.uniform3fv(p.uni.uOrigin, l.origin);
     gl.uniform3fv(p.uni.uStep, l.step);
-    gl.uniform1i(p.uni.uColourMode, this.colour === 'error' ? 2 : 0);
+    gl.uniform1i(p.uni.uColourMode, this.colour === 'error' ? 2 : (this.colour === 'rgb' && !wire ? 3 : 0));
     gl.uniform3fv(p.uni.uColour, wire ? [0.99, 0.99, 0.99] : CLAY);
     gl.uniform1f(p.uni.uLit, wire ? 0.25 : 1.0);
     gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, l.gpu.faces);
@@ -502,6 +508,7 @@
     attrib(gl, q.attr.aPos, l.gpu.pos, 3, gl.UNSIGNED_SHORT, false);
     attrib(gl, q.attr.aNormal, null, 3);
     attrib(gl, q.attr.aErr, null, 1);
+    attrib(gl, q.attr.aRgb, null, 3);
     gl.uniformMatrix4fv(q.uni.uMVP, false, mvp);
     gl.uniformMatrix3fv(q.uni.uNormalMat, false, normalMat);
     gl.uniform3fv(q.uni.uOrigin, l.origin);
