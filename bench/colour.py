@@ -158,7 +158,7 @@ def measure(root: Path, width: int) -> tuple[dict, list]:
         M = poses[v].matrix
         if M is not None:
             registered.append((v, cloud["points"][ok] @ M[:3, :3].T + M[:3, 3], albedo[ok]))
-        colour_seconds.append(_best(lambda: view_colour(sess, v, cloud["points"], cloud["normals"], cloud["grey"])))
+        colour_seconds.append(_best(lambda v=v, c=cloud: view_colour(sess, v, c["points"], c["normals"], c["grey"])))
     de = np.concatenate(errors)
 
     seam = []

@@ -283,7 +283,11 @@ def test_report_viewer_colour_toggle(colour_session, tmp_path_factory):
     from playwright.sync_api import sync_playwright
 
     out, _ = write_report(colour_session, options=ReportOptions())
-    saturation = lambda im: float(np.mean(im.max(axis=2) - im.min(axis=2)))  # noqa: E731
+
+    def saturation(im: np.ndarray) -> float:
+        """Mean spread of the channels over the drawn pixels (those unlike the background corner)."""
+        drawn = np.abs(im - im[2, 2]).sum(axis=2) > 30
+        return float(np.mean((im.max(axis=2) - im.min(axis=2))[drawn]))
     with sync_playwright() as p:
         context = p.chromium.launch_persistent_context(
             str(tmp_path_factory.mktemp("chromium-profile")), executable_path=path, args=CHROMIUM_ARGS,
@@ -297,7 +301,7 @@ def test_report_viewer_colour_toggle(colour_session, tmp_path_factory):
         state = settle(page)
         assert state["colour"] == "rgb" and page.get_attribute('button[data-colour="rgb"]', "aria-pressed") == "true"
         coloured = canvas_picture(page)
-        assert saturation(coloured) > saturation(clay) + 2
+        assert saturation(coloured) > saturation(clay) + 5
         page.click('button[data-mode="points"]')
         page.click('button[data-layer="views"]')
         page.click('button[data-colour="grey"]')
@@ -305,6 +309,6 @@ def test_report_viewer_colour_toggle(colour_session, tmp_path_factory):
         page.click('button[data-colour="rgb"]')
         state = settle(page)
         assert state["colour"] == "rgb" and state["drawn"]["points"] > 0
-        assert grey is not None and saturation(canvas_picture(page)) > saturation(grey) + 2
+        assert grey is not None and saturation(canvas_picture(page)) > saturation(grey) + 5
         assert errors == []
         context.close()

@@ -13,8 +13,14 @@ from capture.sim import truth
 from capture.sim.objects import make_object
 from capture.sim.params import SimRigParams
 from capture.sim.render import build_scene, render_view, render_view_colour
-from capture.sim.rig import (DISC_RADIUS_MM, DISC_THICKNESS_MM, projector_aim_distance, rig_calibration,
-                             rig_geometry, turntable_disc_mesh)
+from capture.sim.rig import (
+    DISC_RADIUS_MM,
+    DISC_THICKNESS_MM,
+    projector_aim_distance,
+    rig_calibration,
+    rig_geometry,
+    turntable_disc_mesh,
+)
 from pipeline import patterns as pattern_registry
 from pipeline.errors import SessionError
 

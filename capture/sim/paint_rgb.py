@@ -38,15 +38,12 @@ def _label_map() -> np.ndarray:
 
     w = int(round(2 * np.pi * _MAP_PX_PER_RAD))
     h = 160
-    img = np.zeros((h, w), np.uint8)
     scale = 4.2
     (tw, th), _ = cv2.getTextSize(_LABEL, cv2.FONT_HERSHEY_DUPLEX, scale, 14)
-    fx = w / tw
     big = np.zeros((h, tw), np.uint8)
     cv2.putText(big, _LABEL, (0, (h + th) // 2), cv2.FONT_HERSHEY_DUPLEX, scale, 255, 14, cv2.LINE_AA)
-    img = cv2.resize(big, (w, h), interpolation=cv2.INTER_AREA) if fx != 1 else big
-    img = cv2.GaussianBlur(img.astype(np.float32) / 255.0, (0, 0), 1.0)
-    return img
+    ink = cv2.resize(big, (w, h), interpolation=cv2.INTER_AREA).astype(np.float32) / 255.0
+    return np.asarray(cv2.GaussianBlur(ink, (0, 0), 1.0), dtype=np.float32)
 
 
 def _label_ink(points: np.ndarray, height_mm: float) -> tuple[np.ndarray, np.ndarray]:

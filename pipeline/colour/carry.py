@@ -6,7 +6,7 @@ weighted mean a stage takes of its points (fusion's centre of gravity, a cluster
 then, column by column, the colour's weighted mean with each point's colour weight folded in;
 points without colour add nothing. PLY files store it plainly (``COLOUR_PROPERTIES``): the
 albedo ``albedo_r, albedo_g, albedo_b`` (float), its weight ``colour_weight`` (float) and,
-for viewers, 8-bit sRGB ``red, green, blue``.
+for viewers, 8-bit sRGB ``red, green, blue`` (mid grey where the weight is 0).
 """
 
 from __future__ import annotations
@@ -38,6 +38,7 @@ def ply_properties(colour: np.ndarray | None) -> dict[str, np.ndarray]:
         return {}
     albedo, weight = unpremultiply(colour)
     shown = srgb8(albedo)
+    shown[weight <= 0] = 128  # no colour measured: shown neutral grey, not black
     return {"red": shown[:, 0], "green": shown[:, 1], "blue": shown[:, 2],
             "albedo_r": albedo[:, 0], "albedo_g": albedo[:, 1], "albedo_b": albedo[:, 2], "colour_weight": weight}
 

@@ -16,6 +16,7 @@ from typing import Any, Callable
 import numpy as np
 
 from pipeline.colour.carry import from_ply, ply_properties, unpremultiply
+from pipeline.colour.space import srgb8_to_linear
 from pipeline.errors import StageError
 from pipeline.export.outputs import OUTPUTS, active_outputs
 from pipeline.export.params import ExportParams
@@ -86,7 +87,10 @@ def _writers(ctx: StageContext[ExportParams], cloud, mesh) -> dict[str, Callable
         mesh_colour = from_ply(mesh)
         mesh_props = ply_properties(mesh_colour)
         srgb = None if mesh_colour is None else np.column_stack([mesh_props[c] for c in ("red", "green", "blue")])
-        linear = None if mesh_colour is None else unpremultiply(mesh_colour)[0]
+        linear = None
+        if mesh_colour is not None:  # where no colour was measured, the same neutral grey as the sRGB files
+            albedo, weight = unpremultiply(mesh_colour)
+            linear = np.where(weight[:, None] > 0, albedo, srgb8_to_linear(np.uint8(128)))
         w["dxf_mesh"] = lambda path: write_dxf(path, vertices=vertices, faces=faces)
         w["stl"] = lambda path: write_stl(path, vertices, faces, ascii=p.stl_ascii, name=name)
         w["obj"] = lambda path: write_obj(path, vertices, faces, vnormals,
