@@ -12,7 +12,7 @@ LOCK   := constraints.txt
 EXTRAS := test,lint
 SCAN   ?= sessions/scan-$(STAMP)
 
-.PHONY: help setup lock scan resume calibrate-sim test lint test-crash bench-status bench-batch bench bench-patterns bench-family bench-stages bench-calibration bench-capture verify-sim samples clean-work system-deps
+.PHONY: help setup lock scan resume calibrate-sim test lint test-crash bench-status bench-batch bench bench-patterns bench-family bench-colour bench-stages bench-calibration bench-capture verify-sim samples clean-work system-deps
 
 ## help: this list of targets.
 help:
@@ -95,6 +95,11 @@ bench: $(VENV)/.installed
 	$(PY) -m bench.run
 	$(PY) -m bench.startup
 	$(PY) -m bench.patterns
+	$(PY) -m bench.colour
+
+## bench-colour: the colour table alone (renders a 1024 x 768 colour session of 8 views: minutes).
+bench-colour: $(VENV)/.installed
+	$(PY) -m bench.colour
 
 ## lint: ruff (lint rules and import order) and mypy with the pydantic plugin, as configured in
 ## pyproject.toml; CI runs it before the tests. (`ruff format` is configured but not yet applied

@@ -15,7 +15,8 @@ images, session.json without ``colour``) for the time colour adds. Figures:
   with and without colour, the mesh's vertex colouring (each best of 3, in-process: whole-stage
   times on the shared machine vary by more than colour costs), export's stage-time difference.
 
-``python -m bench.colour [--width 1024] [--keep DIR]``; exit 1 on a missed target.
+``python -m bench.colour [--width 1024] [--keep DIR]`` (``make bench-colour``; the sessions go to
+``build/bench/colour/``, a rendered one is reused); exit 1 on a missed target.
 """
 
 from __future__ import annotations
@@ -24,13 +25,12 @@ import argparse
 import json
 import shutil
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-from bench.results import Results, Target
+from bench.results import ROOT, Results, Target
 
 STAGES = ["decode", "cloud", "register", "fuse", "simplify", "mesh", "export"]
 TOUCHED = ("decode", "cloud", "fuse", "simplify", "mesh", "export")
@@ -211,9 +211,10 @@ def measure(root: Path, width: int) -> tuple[dict, list]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--width", type=int, default=1024, help="camera width in pixels (height 3/4 of it)")
-    ap.add_argument("--keep", type=Path, default=None, help="folder for the sessions (reused when present)")
+    ap.add_argument("--keep", type=Path, default=ROOT / "build" / "bench" / "colour",
+                    help="folder for the sessions (a rendered one is reused)")
     args = ap.parse_args(argv)
-    root = args.keep or Path(tempfile.mkdtemp(prefix="p3d-colour-"))
+    root = args.keep
     root.mkdir(parents=True, exist_ok=True)
     figures, rows = measure(root, args.width)
     targets = [Target("albedo_de_median", "<=", 2.0), Target("albedo_de_p95", "<=", 5.0),

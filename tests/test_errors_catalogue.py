@@ -91,6 +91,25 @@ def image(file: str, make: Callable[[np.ndarray], np.ndarray]) -> Callable[[Path
     return setup
 
 
+def colour_views(make: Callable[[np.ndarray], np.ndarray] | None, skip: str | None = None,
+                 calibration: dict | None = None) -> Callable[[Path], None]:
+    """Name colour in session.json and give every view (but ``skip``) ``make(its white image)`` as
+    its colour image (none when ``make`` is None); ``calibration``: calibration.json's ``colour``."""
+    def setup(root: Path) -> None:
+        edit_json(root / "session.json", lambda d: d.update(colour={"white": "white-rgb.png"}))
+        if calibration is not None:
+            edit_json(root / "calibration.json", lambda d: d.update(colour=calibration))
+        for view in VIEWS:
+            if make is not None and view != skip:
+                white = cv2.imread(str(root / "views" / view / "00.png"), cv2.IMREAD_UNCHANGED)
+                assert cv2.imwrite(str(root / "views" / view / "white-rgb.png"), make(white))
+    return setup
+
+
+def _rgb(white: np.ndarray) -> np.ndarray:
+    return np.dstack([white] * 3)
+
+
 def raw_bytes(file: str, change: Callable[[bytes], bytes]) -> Callable[[Path], None]:
     def setup(root: Path) -> None:
         path = root / file
@@ -198,6 +217,21 @@ CASES: list[Case] = [
     Case("image-not-png", "Images", "a text file where an image should be", ("decode", *S),
          "SESSION/views/000/02.png: is not a PNG image (bad signature or header)", 2,
          write_text("views/000/02.png", "not an image\n")),
+    # -- colour images (docs/colour.md) ----------------------------------------------------------
+    Case("colour-accepted", "Colour images", "session.json names colour and every view holds an RGB white image",
+         ("status", *S), "", 0, colour_views(_rgb)),
+    Case("colour-missing", "Colour images", "session.json names colour but a view lacks the colour image",
+         ("run", *S), "SESSION/views/001/white-rgb.png: colour image missing: session.json names colour "
+         "('white-rgb.png'), so every view must hold it", 2, colour_views(_rgb, skip="001")),
+    Case("colour-size", "Colour images", "a colour image of another size than the camera", ("run", *S),
+         "SESSION/views/000/white-rgb.png: colour image is 512×376 pixels; expected 512×384 (the camera size in "
+         "session.json)", 2, colour_views(lambda w: _rgb(w)[:-8])),
+    Case("colour-grey", "Colour images", "a one-channel image where the colour image should be", ("run", *S),
+         "SESSION/views/000/white-rgb.png: colour image is 8-bit grey (PNG colour type 0); expected 8- or 16-bit "
+         "RGB (3 channels)", 2, colour_views(lambda w: w)),
+    Case("colour-photometry", "Colour images", "calibration.json's colour.white_dn with two numbers",
+         ("run", *S), "SESSION/calibration.json [colour.white_dn]: must be three numbers (red, green, blue)", 2,
+         colour_views(_rgb, calibration={"white_dn": [200, 200], "reference_mm": 500})),
     Case("image-jpeg", "Images", "a JPEG file named .png", ("decode", *S),
          "SESSION/views/000/02.png: is not a PNG image (bad signature or header)", 2,
          lambda root: (root / "views/000/02.png").write_bytes(

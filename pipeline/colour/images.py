@@ -47,12 +47,19 @@ def read_colour(path: Path, width: int, height: int) -> tuple[np.ndarray, float]
 
 
 def preflight(session, views: list[int]) -> None:
-    """The cloud stage's pre-flight: each view's colour image header, when the session has colour."""
+    """The cloud stage's pre-flight, when the session has colour: each view's colour image
+    header, and the calibration's photometry (``pipeline.colour.photometry``) if it has one."""
     cam = session.manifest.camera
     for view in views:
         path = session.colour_image_path(view)
         if path is not None:
             check_colour_header(path, cam.width, cam.height)
+    if session.manifest.colour is not None:
+        from pipeline.colour.photometry import parse_photometry
+
+        extra = session.calibration.model_extra or {}
+        if "colour" in extra:
+            parse_photometry(extra["colour"], session.calibration_path)
 
 
 def raw_inputs(session, view: int | None) -> list[Path]:
