@@ -1,17 +1,20 @@
 """The colour white image of a view: header checks, reading, the cloud stage's hooks.
 
 ``check_colour_header`` runs in the pre-flight (every view, before anything is computed);
-``read_colour`` reads one (RGB, float32) for the cloud stage. Both raise SessionError naming
+``read_colour`` reads one (RGB) for the cloud stage. Light at import (``p3d status`` asks
+``raw_inputs`` and loads no numerics). Both raise SessionError naming
 the file, in one line: missing, not a PNG, the wrong size, not 3-channel, not 8/16-bit.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
-
-import numpy as np
+from typing import TYPE_CHECKING
 
 from pipeline.errors import SessionError
+
+if TYPE_CHECKING:
+    import numpy as np
 
 _RGB = 2  # PNG colour type: truecolour, no alpha
 
@@ -34,6 +37,7 @@ def check_colour_header(path: Path, width: int, height: int) -> None:
 def read_colour(path: Path, width: int, height: int) -> tuple[np.ndarray, float]:
     """(H, W, 3) uint8 or uint16 RGB (a view of OpenCV's BGR), and its full scale (255 or 65535)."""
     import cv2
+    import numpy as np
 
     from pipeline.decode.images import native_stderr_quiet
 
