@@ -312,3 +312,32 @@ def test_report_viewer_colour_toggle(colour_session, tmp_path_factory):
         assert grey is not None and saturation(canvas_picture(page)) > saturation(grey) + 5
         assert errors == []
         context.close()
+
+
+def test_compiled_albedo_pass_matches_the_numpy_reference():
+    """The kernel against point_albedo_reference on a noisy plane view with clipped, shadowed,
+    grazing, normal-less and off-image points mixed in, 8- and 16-bit images."""
+    from pipeline.colour.albedo import point_albedo_reference
+
+    rng = np.random.default_rng(3)
+    cal, phot, pts, normals, rgb, white, black = _plane_view(np.array([0.6, 0.4, 0.2]))
+    h, w = white.shape
+    for dtype, full in ((np.uint8, 255.0), (np.uint16, 65535.0)):
+        scale = full / 255.0
+        img = np.clip(rgb * scale + rng.normal(0, 2, rgb.shape), 0, full).astype(dtype)
+        blk = np.clip(black * scale + rng.normal(0, 1, black.shape), 0, full).astype(dtype)
+        img[: h // 4, : w // 4] = full  # a clipped corner
+        wht = np.clip(white * scale, 1, full).astype(np.float32).ravel().copy()
+        n = normals.copy() + rng.normal(0, 0.3, normals.shape)
+        n[::17] = 0.0  # no normal
+        p = pts + 0.013  # off the pixel centres (the image's border rows lie on its edge)
+        p[::23, :2] *= 1.6  # off the image
+        wht[::29] = blk.ravel()[::29] + 1.0  # in shadow
+        for vig in ("none", "cos4", (0.1, -0.05, 0.01)):
+            ph = Photometry(phot.white_dn, phot.reference_mm, vig, True)
+            a = point_albedo(p, n, cal, ph, img, full, wht, blk, full)
+            b = point_albedo_reference(p, n, cal, ph, img, full, wht, blk, full)
+            assert a.rejected == b.rejected and min(a.rejected.values()) > 0
+            assert np.array_equal(a.weight > 0, b.weight > 0)
+            assert np.allclose(a.albedo, b.albedo, rtol=1e-5, atol=1e-6)
+            assert np.allclose(a.weight, b.weight, rtol=1e-5, atol=1e-7)

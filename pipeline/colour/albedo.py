@@ -56,7 +56,7 @@ def _bilinear(image: np.ndarray, i0: np.ndarray, j0: np.ndarray, fx: np.ndarray,
     return (1 - fy) * ((1 - fx) * a + fx * b) + fy * ((1 - fx) * c + fx * d), top
 
 
-def point_albedo(points: np.ndarray, normals: np.ndarray, calib, photometry: Photometry,
+def point_albedo_reference(points: np.ndarray, normals: np.ndarray, calib, photometry: Photometry,
                  rgb: np.ndarray, rgb_full: float, white: np.ndarray, black: np.ndarray,
                  grey_full: float) -> PointColour:
     """Albedo of a view's points.
@@ -112,3 +112,30 @@ def point_albedo(points: np.ndarray, normals: np.ndarray, calib, photometry: Pho
         "grazing": int(np.count_nonzero(inside & has_normal & ~clipped & ~shadow & grazing)),
     }
     return PointColour(albedo.astype(np.float32), weight.astype(np.float32), rejected)
+
+
+def point_albedo(points: np.ndarray, normals: np.ndarray, calib, photometry: Photometry,
+                 rgb: np.ndarray, rgb_full: float, white: np.ndarray, black: np.ndarray,
+                 grey_full: float) -> PointColour:
+    """:func:`point_albedo_reference` as one compiled pass (``pipeline.colour.kernels``): the
+    same arguments, the same result (float32 rounding aside)."""
+    from pipeline.colour import kernels as k
+
+    n = len(points)
+    R, t = calib.projector_from_camera.R_array, calib.projector_from_camera.t_array
+    vig = photometry.vignetting
+    mode = {"none": 0, "cos4": 1}.get(vig, 2) if isinstance(vig, str) else 2
+    coef = np.zeros(3) if isinstance(vig, str) else np.asarray(vig, dtype=np.float64)
+    albedo = np.empty((n, 3), np.float32)
+    weight = np.empty(n, np.float32)
+    reason = np.empty(n, np.int8)
+    cam = calib.camera
+    k.albedo_pass(np.ascontiguousarray(points, dtype=np.float64), np.ascontiguousarray(normals, dtype=np.float64),
+                  np.ascontiguousarray(white, dtype=np.float32), rgb, black, cam.K_array, cam.dist_array,
+                  -R.T @ t, np.asarray(photometry.white_dn, dtype=np.float64), float(photometry.reference_mm),
+                  mode, coef, float(rgb_full), float(grey_full), float(np.cos(np.deg2rad(MAX_INCIDENCE_DEG))),
+                  float(MIN_DIRECT_SHARE), albedo, weight, reason)
+    counts = np.bincount(reason, minlength=6)
+    rejected = {"outside_image": int(counts[k.OUTSIDE]), "no_normal": int(counts[k.NO_NORMAL]),
+                "clipped": int(counts[k.CLIPPED]), "shadow": int(counts[k.SHADOW]), "grazing": int(counts[k.GRAZING])}
+    return PointColour(albedo, weight, rejected)
