@@ -114,6 +114,11 @@ ROWS: list[tuple[str, str, str]] = [
      "{batch[sessions_per_min_2_workers]:.1f} sessions/min); {batch[overhead_pct]:+.1f} % "
      "({batch[seconds_p3d_batch_default]:.1f} vs {batch[seconds_p3d_run_sequential]:.1f} s)",
      "≥ 1.7 ×; ≤ +5 %"),
+    ("colour, virtual rig {colour[resolution]}, 8 views: per-point albedo against the truth, ΔE00 median / 95th "
+     "percentile; between neighbouring points of different views, median; time added to the stages it touches",
+     "{colour[albedo_de_median]:.2f} / {colour[albedo_de_p95]:.2f}; {colour[seam_de_median]:.2f}; "
+     "{colour[added_time_pct]:.1f} %",
+     "≤ 2 / ≤ 5; ≤ 1.5; ≤ 15 %"),
 ]
 
 
