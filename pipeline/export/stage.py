@@ -90,7 +90,7 @@ def _writers(ctx: StageContext[ExportParams], cloud, mesh) -> dict[str, Callable
         linear = None
         if mesh_colour is not None:  # where no colour was measured, the same neutral grey as the sRGB files
             albedo, weight = unpremultiply(mesh_colour)
-            linear = np.where(weight[:, None] > 0, albedo, srgb8_to_linear(np.uint8(128)))
+            linear = np.where(weight[:, None] > 0, albedo, srgb8_to_linear(np.full(3, 128, np.uint8)))
         w["dxf_mesh"] = lambda path: write_dxf(path, vertices=vertices, faces=faces)
         w["stl"] = lambda path: write_stl(path, vertices, faces, ascii=p.stl_ascii, name=name)
         w["obj"] = lambda path: write_obj(path, vertices, faces, vnormals,

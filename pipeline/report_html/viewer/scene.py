@@ -93,7 +93,9 @@ def view_clouds_layer(clouds: dict[int, dict[str, np.ndarray]], matrices: dict[i
     """
     total = sum(len(c["points"]) for v, c in clouds.items() if v in matrices)
     share = min(1.0, max_points / max(total, 1))
-    parts, greys, rgbs, ranges, first = [], [], [], [], 0
+    parts, greys, ranges, first = [], [], [], 0
+    rgbs: list[np.ndarray] = []
+    every_rgb = True  # the layer has colour only if every view has
     for v in sorted(clouds):
         if v not in matrices:
             continue
@@ -103,14 +105,17 @@ def view_clouds_layer(clouds: dict[int, dict[str, np.ndarray]], matrices: dict[i
         parts.append(p[idx] @ T[:3, :3].T + T[:3, 3])
         greys.append(grey_u8(clouds[v].get("grey"), len(p))[idx])
         rgb = rgb_of(clouds[v])
-        rgbs.append(None if rgb is None else rgb[idx])
+        if rgb is None:
+            every_rgb = False
+        else:
+            rgbs.append(rgb[idx])
         ranges.append((v, first, len(idx)))
         first += len(idx)
     positions = np.concatenate(parts) if parts else np.zeros((0, 3))
     return Layer(name="views", label="registered views", kind="points", positions=positions, total=total,
                  shown=len(positions), grey=np.concatenate(greys) if greys else np.zeros(0, np.uint8),
                  ranges=ranges, spacing_mm=point_spacing(positions),
-                 rgb=np.concatenate(rgbs) if rgbs and all(r is not None for r in rgbs) else None)
+                 rgb=np.concatenate(rgbs) if rgbs and every_rgb else None)
 
 
 def cloud_layer(name: str, label: str, cloud: dict[str, np.ndarray], max_points: int = MAX_POINTS,
