@@ -132,8 +132,17 @@ def posed_object(mesh: trimesh.Trimesh, albedo: Callable[[np.ndarray], np.ndarra
         return mesh, albedo, matrix
     rotation, t = matrix[:3, :3], matrix[:3, 3]
     posed = trimesh.Trimesh(np.asarray(mesh.vertices) @ rotation.T + t, np.asarray(mesh.faces), process=False)
+    return posed, posed_paint(albedo, matrix), matrix
 
-    def posed_albedo(points: np.ndarray) -> np.ndarray:
-        return albedo((np.asarray(points, dtype=np.float64) - t) @ rotation)
 
-    return posed, posed_albedo, matrix
+def posed_paint(paint: Callable[[np.ndarray], np.ndarray], matrix: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
+    """``paint`` (of (n, 3) object-frame points: grey or RGB) as a function of turntable-frame
+    points of the object moved by ``matrix`` (4, 4); the identity returns ``paint`` itself."""
+    if np.array_equal(matrix, np.eye(4)):
+        return paint
+    rotation, t = matrix[:3, :3], matrix[:3, 3]
+
+    def moved(points: np.ndarray) -> np.ndarray:
+        return paint((np.asarray(points, dtype=np.float64) - t) @ rotation)
+
+    return moved
