@@ -91,6 +91,34 @@ class _ConfigLoader(yaml.SafeLoader):
             self._depth -= 1
 
 
+_UNSURE = object()
+#: Collections nested this deep or deeper go to the checked loader (the layout needs 3).
+_FAST_DEPTH = 8
+
+
+def _load_with_libyaml(text: str) -> Any:
+    """The data of a plain config through libyaml's C parser (the pure-Python one takes ~40 ms
+    of every command's start on the shipped default.yaml), or :data:`_UNSURE` for anything the
+    checked :class:`_ConfigLoader` must judge: an alias, deep nesting, any error (so that its
+    messages, which the error catalogue quotes, stay the ones reported)."""
+    if not getattr(yaml, "__with_libyaml__", False):
+        return _UNSURE
+    try:
+        depth = 0
+        for event in yaml.parse(text, Loader=yaml.CSafeLoader):
+            if isinstance(event, yaml.AliasEvent):
+                return _UNSURE
+            if isinstance(event, (yaml.MappingStartEvent, yaml.SequenceStartEvent)):
+                depth += 1
+                if depth >= _FAST_DEPTH:
+                    return _UNSURE
+            elif isinstance(event, (yaml.MappingEndEvent, yaml.SequenceEndEvent)):
+                depth -= 1
+        return yaml.load(text, Loader=yaml.CSafeLoader)  # noqa: S506 - the safe loader, in C
+    except (yaml.YAMLError, ValueError, RecursionError):
+        return _UNSURE
+
+
 def parse_yaml(text: str) -> Any:
     """YAML text → Python data; ValueError with a one-line reason for anything wrong.
 
@@ -98,6 +126,9 @@ def parse_yaml(text: str) -> Any:
     than Python converts (4 300); :func:`_non_finite` finds NaN and infinities after.
     """
     _check_flow_depth(text)
+    fast = _load_with_libyaml(text)
+    if fast is not _UNSURE:
+        return fast
     try:
         data = yaml.load(text, Loader=_ConfigLoader)  # noqa: S506 - a SafeLoader subclass
     except yaml.MarkedYAMLError as exc:

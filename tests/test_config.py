@@ -65,3 +65,20 @@ def test_malformed_yaml_is_reported(tmp_path: Path):
     bad.write_text("decode: [unclosed\n")
     with pytest.raises(ConfigError, match="not valid YAML"):
         resolve_config(None, bad)
+
+
+def test_the_fast_yaml_path_reads_every_shipped_config_as_the_checked_loader_does():
+    """Plain configs go through libyaml (start-up time); the result must be the checked loader's,
+    and what that loader refuses (aliases, deep nesting) must still reach it."""
+    from pipeline import config as cfg
+
+    shipped = sorted(cfg.configs_dir().glob("*.yaml"))
+    assert len(shipped) >= 3
+    for path in shipped:
+        text = path.read_text(encoding="utf-8")
+        assert cfg.parse_yaml(text) == yaml.load(text, Loader=cfg._ConfigLoader), path  # noqa: S506
+    assert cfg._load_with_libyaml("a: &x 1\nb: *x\n") is cfg._UNSURE
+    deep = "a:\n" + "".join("  " * i + f"  k{i}:\n" for i in range(10)) + "  " * 10 + "  v: 1\n"
+    assert cfg._load_with_libyaml(deep) is cfg._UNSURE
+    with pytest.raises(ValueError, match="aliases"):
+        cfg.parse_yaml("a: &x 1\nb: *x\n")
