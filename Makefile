@@ -51,14 +51,14 @@ scan: $(VENV)/.installed
 	@echo "previews: $(SCAN)/work/render/  (contact sheet: $(SCAN)/work/render/contact-sheet.png)"
 	@echo "report:   $(SCAN)/report.html"
 
-## scan-whole: two passes of the object with the virtual rig (upright, then upside down), each processed on
+## scan-whole: two passes of the object with the virtual rig (upright, then on its side), each processed on
 ## its own, then merged with no prior pose (p3d merge; docs/merge.md). WHOLE_WIDTH=2048 for full resolution.
 WHOLE       ?= sessions/whole-$(STAMP)
 WHOLE_WIDTH ?= 1024
 scan-whole: $(VENV)/.installed
 	$(P3D) capture $(WHOLE)-upright --rig sim --views $(VIEWS) --width $(WHOLE_WIDTH) --process
-	$(P3D) capture $(WHOLE)-upside-down --rig sim --views $(VIEWS) --width $(WHOLE_WIDTH) --object-pose upside-down --process
-	$(P3D) merge $(WHOLE) $(WHOLE)-upright $(WHOLE)-upside-down
+	$(P3D) capture $(WHOLE)-on-side --rig sim --views $(VIEWS) --width $(WHOLE_WIDTH) --object-pose on-side --process
+	$(P3D) merge $(WHOLE) $(WHOLE)-upright $(WHOLE)-on-side
 	$(P3D) status $(WHOLE)
 	@echo "merge:    $(WHOLE)  (merge.json; alignment: $(WHOLE)/work/align/alignment.json)"
 	@echo "exports:  $(WHOLE)/exports/"
