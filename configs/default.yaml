@@ -89,14 +89,17 @@ cloud:
   # each side, since the projector cannot have lit it otherwise.
   projector_row_margin_px: 50.0
   # Points farther than this from the turntable axis, in mm, lie outside the working volume and
-  # are dropped.
-  radius_mm: 100.0
+  # are dropped; null takes it from the calibration: how far beside the axis both the camera
+  # sees and the projector lights a point (the rig's field at the axis,
+  # pipeline.cloud.volume.field_volume).
+  radius_mm: null
   # Points lower than this above the table top, in mm, are dropped; the default just above zero
   # removes the table itself (its points lie within 0.25 mm of it on the virtual rig at full
   # resolution, but reach past 0.5 mm at 512 x 384).
   z_min_mm: 1.0
-  # Points higher than this above the table top, in mm, are dropped.
-  z_max_mm: 250.0
+  # Points higher than this above the table top, in mm, are dropped; null takes it from the
+  # calibration: the highest point of the working cylinder that both devices' fields reach.
+  z_max_mm: null
   # A grid neighbour (next camera row or next projector column) farther than this in mm from a
   # point is not used for its normal, so normals are not taken across depth discontinuities
   # (grid neighbours are normally 0.1 to 0.5 mm apart at 500 mm).

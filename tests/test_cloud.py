@@ -7,6 +7,8 @@ Brown distortion) and synthetic observations that are exactly consistent with it
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -19,6 +21,7 @@ from pipeline.cloud import (
     estimate_normals,
     working_volume_mask,
 )
+from pipeline.cloud.volume import field_volume
 from pipeline.cloud.triangulate import triangulate
 from pipeline.errors import StageError
 from pipeline.geometry import pixel_rays, project, turntable_basis
@@ -241,10 +244,59 @@ def test_working_volume_keeps_the_cylinder_only(calib):
     local = np.array([c[0] for c in cases], dtype=float)
     points = tt.origin_array + local @ M  # back to the camera frame
     points = np.vstack([points, [np.nan] * 3])
-    p = CloudParams()
-    keep, stats = working_volume_mask(points, tt, p.radius_mm, p.z_min_mm, p.z_max_mm)
+    keep, stats = working_volume_mask(points, tt, 100.0, CloudParams().z_min_mm, 250.0)
     assert keep.tolist() == [c[1] for c in cases] + [False]
-    assert stats == {"volume": "cylinder", "outside_radius": 2, "below": 2, "above": 1}
+    assert stats == {"volume": "cylinder", "outside_radius": 2, "below": 2, "above": 1,
+                     "radius_mm": 100.0, "z_max_mm": 250.0}
+
+
+def pinhole_rig(camera_height_mm: float = 100.0, distance_mm: float = 500.0) -> Calibration:
+    """A camera looking horizontally at a vertical turntable axis ``distance_mm`` ahead, its
+    centre ``camera_height_mm`` above the table; no distortion; a projector beside it with a
+    wider field (so the camera's field bounds the volume)."""
+    theta = np.deg2rad(15.0)
+    c, s = np.cos(theta), np.sin(theta)
+    R = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+    centre = np.array([130.0, 0.0, 0.0])
+    return Calibration.model_validate({
+        "format": "p3d-calibration/1",
+        "camera": {"width": 2000, "height": 1500, "K": [[4000.0, 0.0, 999.5], [0.0, 4000.0, 749.5], [0.0, 0.0, 1.0]],
+                   "dist": [0.0] * 5},
+        "projector": {"width": 800, "height": 600, "K": [[1000.0, 0.0, 399.5], [0.0, 1000.0, 299.5], [0.0, 0.0, 1.0]],
+                      "dist": [0.0] * 5},
+        "projector_from_camera": {"R": R.tolist(), "t": (-R @ centre).tolist()},
+        "turntable": {"origin": [0.0, camera_height_mm, distance_mm], "axis": [0.0, -1.0, 0.0]},
+    })
+
+
+def test_field_volume_is_the_cameras_field_at_the_axis():
+    # The borders' rays x/z = ±1000/4000 meet the plane of the axis 125 mm beside it; the top
+    # border's y/z = -750/4000 reaches 100 + 0.1875 · 625 mm at the far side of that cylinder.
+    radius, z_max = field_volume(pinhole_rig())
+    assert radius == pytest.approx(125.0, rel=1e-9)
+    assert z_max == pytest.approx(100.0 + 0.1875 * 625.0, rel=1e-9)
+    # The volume follows the set-up: twice as far, twice the field.
+    radius2, _ = field_volume(pinhole_rig(distance_mm=1000.0))
+    assert radius2 == pytest.approx(250.0, rel=1e-9)
+
+
+def test_default_volume_holds_the_sample_object_and_not_the_table():
+    """The sample session's calibration gives a cylinder that holds every true surface point of
+    the object (all views) with room to spare, and the default keeps the table out."""
+    from capture.sim.truth import load_truth
+    from pipeline.cloud.volume import resolve_volume
+    from pipeline.session import Session
+
+    path = Path(__file__).resolve().parent.parent / "sessions" / "sample-bust"
+    radius, z_min, z_max = resolve_volume(CloudParams(), Session(path).calibration)
+    truth = load_truth(path)
+    pts = np.concatenate([v.points for v in truth.views if v is not None])  # object frame: z up the axis
+    r, z = np.hypot(pts[:, 0], pts[:, 1]), pts[:, 2]
+    assert 1.2 * r.max() < radius < 4 * r.max()  # the bust's 72 mm; the field 146 mm
+    assert 1.05 * z.max() < z_max < 2 * z.max()
+    assert z_min > 0  # the table top (z = 0) is cut
+    # Given values win over the field's.
+    assert resolve_volume(CloudParams(radius_mm=90.0, z_max_mm=200.0), Session(path).calibration) == (90.0, z_min, 200.0)
 
 
 def test_working_volume_without_turntable_keeps_all(calib):
@@ -459,7 +511,8 @@ def test_build_cloud_takes_points_the_tables_cannot(calib, sphere_obs):
     y[::50] += 0.25  # off-grid rows: not for the tables (nor grid neighbours)
     cloud = build_cloud(x, y, column, np.ones(len(x)), np.arange(len(x), dtype=np.float32), calib)
     points, valid = triangulate_exact(x, y, column, calib)
-    inside, stats = working_volume_mask(points, calib.turntable, 100.0, 1.0, 250.0)
+    from pipeline.cloud.volume import resolve_volume
+    inside, stats = working_volume_mask(points, calib.turntable, *resolve_volume(CloudParams(), calib))
     normals, source = estimate_normals(points[valid & inside], y[valid & inside], column[valid & inside])
     keep = np.flatnonzero(valid & inside)[source > 0]
     assert np.array_equal(cloud.grey.astype(int), keep)

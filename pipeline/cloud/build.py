@@ -19,7 +19,7 @@ from pipeline.cloud.normals import GRID_NORMAL, NO_NORMAL, PCA_NORMAL, estimate_
 from pipeline.cloud.params import CloudParams
 from pipeline.cloud.pixels import triangulate_pixels
 from pipeline.cloud.triangulate import fast_rig, kernel_columns, triangulate_exact
-from pipeline.cloud.volume import Cylinder
+from pipeline.cloud.volume import Cylinder, resolve_volume
 from pipeline.errors import StageError
 from pipeline.parallel import DEFAULT_THREADS, run_parallel, split_range
 from pipeline.session import Calibration
@@ -126,8 +126,7 @@ def _triangulate_and_crop(x, y, column, calib: Calibration, params: CloudParams,
                 min_angle_deg=params.min_angle_deg, projector_row_margin_px=params.projector_row_margin_px)
     n = len(x)
     turntable = calib.turntable
-    cylinder = Cylinder(turntable, params.radius_mm, params.z_min_mm, params.z_max_mm) \
-        if turntable is not None else None
+    cylinder = Cylinder(turntable, *resolve_volume(params, calib)) if turntable is not None else None
     # Tables for whole columns only (a column coordinate such as c - 0.5 or a phase is not one).
     rig = fast_rig(calib, **opts) if n and np.issubdtype(column.dtype, np.integer) else None
     if rig is None:  # the tables are not usable (or nothing to do): all to the exact solver

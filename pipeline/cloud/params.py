@@ -34,19 +34,23 @@ class CloudParams(BaseModel):
                     "this many pixels on each side, since the projector cannot have lit it otherwise.")
 
     # -- working volume (a cylinder about the turntable axis) --------------------------
-    radius_mm: float = Field(
-        100.0, gt=0,
+    radius_mm: float | None = Field(
+        None, gt=0,
         description="Points farther than this from the turntable axis, in mm, lie outside "
-                    "the working volume and are dropped.")
+                    "the working volume and are dropped; null takes it from the calibration: "
+                    "how far beside the axis both the camera sees and the projector lights a "
+                    "point (the rig's field at the axis, pipeline.cloud.volume.field_volume).")
     z_min_mm: float = Field(
         1.0,
         description="Points lower than this above the table top, in mm, are dropped; the "
                     "default just above zero removes the table itself (its points lie within "
                     "0.25 mm of it on the virtual rig at full resolution, but reach past 0.5 mm "
                     "at 512 x 384).")
-    z_max_mm: float = Field(
-        250.0,
-        description="Points higher than this above the table top, in mm, are dropped.")
+    z_max_mm: float | None = Field(
+        None,
+        description="Points higher than this above the table top, in mm, are dropped; null takes "
+                    "it from the calibration: the highest point of the working cylinder that both "
+                    "devices' fields reach.")
 
     # -- normals --------------------------------------------------------------------
     normal_max_edge_mm: float = Field(
@@ -77,7 +81,7 @@ class CloudParams(BaseModel):
 
     @model_validator(mode="after")
     def _check(self) -> "CloudParams":
-        if self.z_max_mm <= self.z_min_mm:
+        if self.z_max_mm is not None and self.z_max_mm <= self.z_min_mm:
             raise ValueError(f"z_max_mm ({self.z_max_mm}) must be above z_min_mm ({self.z_min_mm})")
         if self.pca_min_neighbours > self.pca_neighbours:
             raise ValueError("pca_min_neighbours cannot exceed pca_neighbours")

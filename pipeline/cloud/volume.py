@@ -85,8 +85,104 @@ class Cylinder:
 
     def stats(self) -> dict[str, Any]:
         c = self.counts
-        return {"volume": "cylinder", "outside_radius": int(c[0]), "below": int(c[1]), "above": int(c[2])}
+        radius = float(np.sqrt(self.r2_max))
+        return {"volume": "cylinder", "outside_radius": int(c[0]), "below": int(c[1]), "above": int(c[2]),
+                "radius_mm": round(radius, 3) if np.isfinite(radius) else None,
+                "z_max_mm": round(float(self.z_max), 3) if np.isfinite(self.z_max) else None}
 
     def block(self, X: np.ndarray, Y: np.ndarray, Z: np.ndarray, keep: np.ndarray) -> None:
         """X, Y, Z : (k,) float64, camera frame, mm; keep : (k,) bool out: the points inside."""
         cylinder_block(X, Y, Z, self.shape, keep, self.counts)
+
+
+#: Samples along each border of a device's image for :func:`field_volume`.
+BORDER_SAMPLES = 65
+
+
+def _border_rays(device, R: np.ndarray, centre: np.ndarray, n: int = BORDER_SAMPLES):
+    """Rays of a device's image border in the frame where its rays are ``R @ d`` from ``centre``.
+
+    device : Intrinsics; R : (3, 3) device → frame rotation; centre : (3,) the device centre.
+    Returns side (2n, 3) unit rays of the left and right borders, top (n, 3) of the top
+    border, both in the frame (pixel edges: -0.5 and size - 0.5), and ``centre``.
+    """
+    from pipeline.geometry import pixel_rays
+
+    w, h = device.width, device.height
+    u = np.linspace(-0.5, w - 0.5, n)
+    v = np.linspace(-0.5, h - 0.5, n)
+    K, dist = device.K_array, device.dist_array
+    left = pixel_rays(np.full(n, -0.5), v, K, dist)
+    right = pixel_rays(np.full(n, w - 0.5), v, K, dist)
+    top = pixel_rays(u, np.full(n, -0.5), K, dist)
+    return np.concatenate([left, right]) @ R.T, top @ R.T, centre
+
+
+def _device_volume(side: np.ndarray, top: np.ndarray, centre: np.ndarray) -> tuple[float, float]:
+    """(radius, top height) of one device's field at the turntable axis, turntable frame.
+
+    side, top : (m, 3) border rays; centre : (3,) the device centre (x toward the camera, z up
+    the axis, 0 on the table top). The radius is the largest distance from the axis, beside it,
+    at which the device sees a point above the table: its left and right borders meet the
+    vertical plane through the axis that faces the device. The top height is the highest
+    point it sees in a cylinder of that radius: where its borders meet the planes that radius
+    behind and in front of the axis (a straight ray rises or falls monotonically across it).
+    """
+    h = -centre[:2] / max(float(np.linalg.norm(centre[:2])), 1e-9)
+    hh = np.array([h[0], h[1], 0.0])
+    ch = float(centre @ hh)
+
+    def meet(rays: np.ndarray, offset: float) -> np.ndarray:
+        dh = rays @ hh
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (offset - ch) / dh
+        p = centre + t[:, None] * rays
+        return p[(dh > 1e-9) & (t > 0)]
+
+    beside = meet(side, 0.0)
+    beside = beside[beside[:, 2] >= 0.0]
+    radius = float(np.max(np.hypot(beside[:, 0], beside[:, 1]))) if len(beside) else float("nan")
+    if not np.isfinite(radius):
+        return float("nan"), float("nan")
+    rays = np.concatenate([side, top])
+    ends = np.concatenate([meet(rays, radius), meet(rays, -radius)])
+    return radius, float(np.max(ends[:, 2])) if len(ends) else float("nan")
+
+
+def field_volume(calib) -> tuple[float, float]:
+    """The working volume the rig sees and lights: (radius_mm, z_max_mm) about the turntable.
+
+    calib : Calibration with a turntable. For the camera and for the projector, the radius is
+    how far beside the turntable axis it sees (or lights) a point above the table, and the top
+    the highest point it reaches in a cylinder of that radius (:func:`_device_volume`); a point
+    must be both seen and lit, so each is the smaller of the two devices'. An object that
+    turns with the table stays in the field at every angle only within that radius, and nothing
+    above that top is seen at all: the volume follows the rig's set-up instead of a constant
+    (the virtual family: 84–170 mm). NaN where a border does not reach the axis plane.
+    """
+    tt = calib.turntable
+    origin = tt.origin_array
+    M = turntable_basis(origin, tt.axis_array)  # rows: turntable frame axes, camera frame
+    radii, tops = [], []
+    cam_side, cam_top, cam_c = _border_rays(calib.camera, M, M @ (-origin))
+    pose = calib.projector_from_camera
+    p_centre = -pose.R_array.T @ pose.t_array
+    proj_side, proj_top, proj_c = _border_rays(calib.projector, M @ pose.R_array.T, M @ (p_centre - origin))
+    for side, top, c in ((cam_side, cam_top, cam_c), (proj_side, proj_top, proj_c)):
+        r, z = _device_volume(side, top, c)
+        radii.append(r)
+        tops.append(z)
+    return float(min(radii)), float(min(tops))
+
+
+def resolve_volume(params, calib) -> tuple[float, float, float]:
+    """(radius_mm, z_min_mm, z_max_mm) of the working cylinder: the cloud parameters where
+    given, else :func:`field_volume` of ``calib`` (inf where that cannot be measured: no
+    crop on that bound rather than a constant right for one rig)."""
+    radius, z_max = params.radius_mm, params.z_max_mm
+    if (radius is None or z_max is None) and calib.turntable is not None:
+        field_r, field_z = field_volume(calib)
+        radius = radius if radius is not None else (field_r if np.isfinite(field_r) else np.inf)
+        z_max = z_max if z_max is not None else (field_z if np.isfinite(field_z) else np.inf)
+    return (float(np.inf if radius is None else radius), float(params.z_min_mm),
+            float(np.inf if z_max is None else z_max))
