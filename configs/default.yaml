@@ -11,9 +11,12 @@ decode:
   # 85 degrees incidence, and the line tests still reject the peaks that noise makes there.
   min_contrast: 8.0
   # The contrast threshold is lowered from min_contrast to this many times the noise of white
-  # minus black measured in the view (its shot and read noise), but not below 3 grey levels; 0
-  # keeps min_contrast fixed.
-  min_contrast_sigmas: 5.0
+  # minus black measured in the view (its shot and read noise), but not below 2 grey levels; 0
+  # keeps min_contrast fixed. It is a pre-filter: the line tests (strength, a rise of
+  # min_margin_sigmas over black, dominance, the Gray code's agreement) reject the peaks noise
+  # makes; at 5 the dim rigs of the family lost 2.7 percent of the surface the lines reach at no
+  # gain in accuracy, at 2 a few noise peaks in a band of 1.4 sigma contrast passed every test.
+  min_contrast_sigmas: 3.0
   # A line whose peak sample reaches this grey level (8-bit units) is treated as clipped by the
   # camera and rejected.
   saturation_level: 250.0
@@ -39,6 +42,11 @@ decode:
   # (wide, blurred lines: the neighbouring column is nearly as bright at the centre); 0 turns
   # this off.
   dominance_noise_sigmas: 5.0
+  # Every line peak must rise above the black image by at least this many times its own noise,
+  # measured in the view: in dim, noisy parts of a view the dominance factor alone passes noise
+  # maxima over a near-black second image (and the Gray code there passes a random column 5
+  # times in 8); 0 turns this off.
+  min_margin_sigmas: 3.0
   # The largest accepted distance in projector columns between a line's column and the Gray-code
   # column at its peak; larger means the two codes disagree.
   max_code_offset: 2

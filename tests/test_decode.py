@@ -299,7 +299,7 @@ def test_gray_code_off_by_one_is_corrected():
 def test_low_contrast_saturated_and_shadow_regions_give_nothing():
     x = np.arange(W)
     albedo = np.full((H, W), 170.0)
-    # Low: a contrast of 2.9 grey levels, below min_contrast (8) by 2.4 sigma of the noise.
+    # Low: a contrast of 2.9 grey levels, 1.4 sigma of the noise of white - black.
     bands = {"low": (100, 220, 3.0), "saturated": (320, 440, 420.0), "shadow": (540, 660, 0.0)}
     for lo, hi, value in bands.values():
         albedo[:, lo:hi] = value
@@ -308,9 +308,13 @@ def test_low_contrast_saturated_and_shadow_regions_give_nothing():
         inside = (obs.x > lo + 1.5) & (obs.x < hi - 2.5)
         assert not np.any(inside)
     assert obs.rejected["saturated"] > 0
-    # Low and shadow bands invalid, but for their edges and for noise: white - black has
-    # sigma 2.1 here, so a few isolated pixels (1 % in the low band) pass min_contrast.
-    assert abs(obs.valid_pixels - H * (W - 2 * 120)) <= 2 * H + 0.01 * (2 * 120 * H)
+    # Validity is only a pre-filter (3 sigma of white - black, 2.1 here): the shadow band
+    # stays invalid but for noise; the low band (2.9 grey levels) is partly valid, and the
+    # line tests (a peak 3 sigma of its noise above black) find nothing there.
+    step = obs.preview_step
+    shadow = obs.column_preview[:, 540 // step + 1 : 660 // step]
+    assert np.mean(shadow == -1) > 0.95  # 3 sigma: a few noise pixels pass
+    assert H * (W - 2 * 120) - 2 * H <= obs.valid_pixels <= H * (W - 120) + 0.05 * 120 * H
     # Elsewhere the lines are still found and right.
     assert np.all(np.abs(x_errors(obs)) < 1.0)
     good = (x < 95) | ((x > 225) & (x < 315)) | ((x > 445) & (x < 535)) | (x > 665)

@@ -117,6 +117,13 @@ def test_fit_along_lines_leaves_outliers_and_breaks_alone():
     assert np.max(np.abs(fitted2 - t2)) < 0.01
 
 
+def test_fit_along_lines_threads_change_nothing():
+    x, y, column, true = _lines(noise=0.05)
+    one, keep1, s1 = smooth_along_lines(x, y, column, 200, radius=5)
+    two, keep2, s2 = smooth_along_lines(x, y, column, 200, radius=5, threads=3)
+    assert np.array_equal(one, two) and np.array_equal(keep1, keep2) and s1 == s2
+
+
 def test_noise_is_measured_from_the_view():
     rng = np.random.default_rng(6)
     h, w = 256, 256
@@ -150,8 +157,10 @@ def test_contrast_threshold_follows_the_noise():
     p = DecodeParams()
     quiet = contrast_threshold(Noise(0.03, 0.3), black, valid, p, np.uint8)
     loud = contrast_threshold(Noise(0.1, 1.0), black, valid, p, np.uint8)
-    assert 3.0 <= quiet < loud <= 8.0  # never above min_contrast, never below 3 grey levels
-    # 5 sigma of white - black at the threshold, sigma² = gain (2 b + c) + 2 floor.
-    assert quiet == pytest.approx(5 * np.sqrt(0.03 * (12 + quiet) + 0.6), rel=1e-3)
+    assert 2.0 <= quiet < loud <= 8.0  # never above min_contrast, never below 2 grey levels
+    # 3 sigma of white - black at the threshold, sigma² = gain (2 b + c) + 2 floor.
+    assert loud == pytest.approx(3 * np.sqrt(0.1 * (12 + loud) + 2.0), rel=1e-3)
+    assert quiet == pytest.approx(3 * np.sqrt(0.03 * (12 + quiet) + 0.6), rel=1e-3)
+    assert contrast_threshold(Noise(0.001, 0.01), black, valid, p, np.uint8) == 2.0  # the floor
     assert contrast_threshold(Noise(float("nan"), float("nan")), black, valid, p, np.uint8) == 8.0
     assert contrast_threshold(Noise(0.01, 0.1), black, valid, DecodeParams(min_contrast_sigmas=0), np.uint8) == 8.0

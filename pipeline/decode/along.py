@@ -22,6 +22,7 @@ from __future__ import annotations
 import numpy as np
 
 from pipeline.jit import kernel
+from pipeline.parallel import run_parallel, split_range
 
 #: Rows each side of an observation whose centres enter its fit.
 DEFAULT_RADIUS = 5
@@ -35,7 +36,7 @@ def row_starts(y: np.ndarray, height: int) -> np.ndarray:
 def smooth_along_lines(x: np.ndarray, y: np.ndarray, column: np.ndarray, height: int,
                        radius: int = DEFAULT_RADIUS, max_step_px: float = 1.5, k_sigma: float = 4.0,
                        min_rows: int = 3, outliers: str = "keep",
-                       curved: bool = True) -> tuple[np.ndarray, np.ndarray, float]:
+                       curved: bool = True, threads: int = 1) -> tuple[np.ndarray, np.ndarray, float]:
     """Centres fitted along each line's course (module docstring).
 
     x : (n,) float64 camera column; y : (n,) float64 integer rows; column : (n,) int32
@@ -45,8 +46,9 @@ def smooth_along_lines(x: np.ndarray, y: np.ndarray, column: np.ndarray, height:
         at least 4 rows are there, a straight line elsewhere.
     outliers : what becomes of a centre farther than ``k_sigma`` spreads from its
         neighbours' line: ``keep`` it as measured, ``replace`` it by that line, ``drop`` it.
-    Returns the new x (n,) float64, keep (n,) bool (False: a dropped outlier) and the
-    scatter sigma (px) of one row's centre about its neighbours' line.
+    threads : the fits run on this many contiguous pieces at once (does not change the result).
+    Returns the new x (n,) float64, keep (n,) bool (False: a dropped outlier)
+    and the scatter sigma (px) of one row's centre about its neighbours' line.
     """
     n = len(x)
     if n == 0:
@@ -69,8 +71,13 @@ def smooth_along_lines(x: np.ndarray, y: np.ndarray, column: np.ndarray, height:
     sigma = spread / np.sqrt(1.0 + 1.0 / (2 * radius))
     out = x.copy()
     keep = np.ones(n, bool)
-    _fit(x, up, down, int(radius), float(k_sigma * spread), float(k_sigma * sigma), int(min_rows),
-         {"keep": 0, "replace": 1, "drop": 2}[outliers], bool(curved), out, keep)
+    mode = {"keep": 0, "replace": 1, "drop": 2}[outliers]
+
+    def fit(piece: tuple[int, int]) -> None:  # writes out and keep of its own range only
+        _fit(x, up, down, int(radius), float(k_sigma * spread), float(k_sigma * sigma), int(min_rows),
+             mode, bool(curved), out, keep, piece[0], piece[1])
+
+    run_parallel(fit, split_range(n, threads), threads, "p3d-along")
     return out, keep, sigma
 
 
@@ -194,12 +201,12 @@ def _leave_one_out(x, up, down, radius, every, resid):  # pragma: no cover - com
 
 
 @kernel
-def _fit(x, up, down, radius, out_thr, row_thr, min_rows, drop, curved, out, keep):  # pragma: no cover - compiled
+def _fit(x, up, down, radius, out_thr, row_thr, min_rows, drop, curved, out, keep, start, stop):  # pragma: no cover - compiled
     size = 2 * radius + 1
     dd = np.empty(size)
     xx = np.empty(size)
     use = np.ones(size, np.bool_)
-    for i in range(x.shape[0]):
+    for i in range(start, stop):
         if down[i] < 0 and up[i] < 0:
             continue
         m = _gather(x, up, down, i, radius, dd, xx)

@@ -37,7 +37,7 @@ from pipeline.decode.peaks import (
     observation_arrays,
     peak_columns,
 )
-from pipeline.decode.subpixel import adaptive_offsets, required_radius, subpixel_offsets, window_radius
+from pipeline.decode.subpixel import ADAPTIVE_MAX_OFFSET, adaptive_offsets, required_radius, subpixel_offsets, window_radius
 from pipeline.decode.workspace import (  # noqa: F401  (release_workspaces, STRIP_ROWS: public here too)
     STRIP_ROWS,
     Workspace,
@@ -73,7 +73,8 @@ READ_ORDER = (WHITE, BLACK, *range(FIRST_LINE, N_IMAGES), *range(FIRST_BIT, FIRS
 #: Gray code word → column, for every 10-bit word.
 _GRAY_LUT = gray_to_binary(np.arange(1 << N_BITS, dtype=np.int32))
 
-#: Largest sub-pixel offset kept: further means the samples are not one line's peak.
+#: Largest sub-pixel offset kept: further means the samples are not one line's peak (the
+#: adaptive estimator walks to its zero crossing: up to ``ADAPTIVE_MAX_OFFSET``).
 MAX_SUBPIXEL_OFFSET = 1.0
 
 #: Copies of one (row, column) whose peak pixels lie at most this many pixels apart are
@@ -343,7 +344,7 @@ class ViewDecoder:
         if self.params.along_line_rows > 0 and len(joined["x"]):
             # One line is a curve across rows: its centres are fitted along its course.
             joined["x"], _, _ = smooth_along_lines(joined["x"], joined["y"], joined["column"], self.shape[0],
-                                                   radius=self.params.along_line_rows)
+                                                   radius=self.params.along_line_rows, threads=self.threads)
         return Observations(
             **joined,
             image_shape=self.shape,
@@ -386,6 +387,7 @@ class ViewDecoder:
             valid=self._valid, required=self._required, min_ratio=MIN_CONTRAST_RATIO,
             noise_gain=self._noise.gain, noise_floor=self._noise.floor,
             k_noise=p.dominance_noise_sigmas if np.isfinite(self._noise.gain) else 0.0,
+            k_floor=p.min_margin_sigmas if np.isfinite(self._noise.gain) else 0.0,
             white=self._white, line_sum=self._line_sum,
         )
         for reason, count in found.rejected.items():
@@ -402,7 +404,8 @@ class ViewDecoder:
         assert band.idx is not None and band.label is not None and band.row is not None  # set by _band_peaks
         assert band.delta is not None and band.x is not None and band.quality is not None and self._white is not None
         column, key, reason = peak_columns(band.idx, band.label, band.row, band.delta, self._code, _GRAY_LUT,
-                                           self.projector_width, p.max_code_offset, MAX_SUBPIXEL_OFFSET)
+                                           self.projector_width, p.max_code_offset,
+                                           ADAPTIVE_MAX_OFFSET if p.subpixel == "adaptive" else MAX_SUBPIXEL_OFFSET)
         keep = None  # all, in order
         if reason.any():  # rare
             counts = np.bincount(reason, minlength=len(COLUMN_TESTS) + 1)

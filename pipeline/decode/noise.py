@@ -79,4 +79,4 @@ def contrast_threshold(noise: Noise, black: np.ndarray, valid: np.ndarray, param
 
 
 #: The contrast threshold never falls below this many grey levels (8-bit units).
-MIN_CONTRAST_FLOOR = 3.0
+MIN_CONTRAST_FLOOR = 2.0

@@ -33,9 +33,9 @@ class DecodeParams(BaseModel):
         description="A pixel is decoded only where the white image exceeds the black image by at least this many grey levels (8-bit units); 8 decodes the virtual rig's bust where it is lit at up to about 85 degrees incidence, and the line tests still reject the peaks that noise makes there.",
     )
     min_contrast_sigmas: float = Field(
-        5.0,
+        3.0,
         ge=0.0,
-        description="The contrast threshold is lowered from min_contrast to this many times the noise of white minus black measured in the view (its shot and read noise), but not below 3 grey levels; 0 keeps min_contrast fixed.",
+        description="The contrast threshold is lowered from min_contrast to this many times the noise of white minus black measured in the view (its shot and read noise), but not below 2 grey levels; 0 keeps min_contrast fixed. It is a pre-filter: the line tests (strength, a rise of min_margin_sigmas over black, dominance, the Gray code's agreement) reject the peaks noise makes; at 5 the dim rigs of the family lost 2.7 percent of the surface the lines reach at no gain in accuracy, at 2 a few noise peaks in a band of 1.4 sigma contrast passed every test.",
     )
     saturation_level: float = Field(
         250.0,
@@ -68,6 +68,11 @@ class DecodeParams(BaseModel):
         5.0,
         ge=0.0,
         description="A line peak short of min_dominance is still kept where it rises above the second brightest line-shift image by this many times the noise of that difference, measured in the view (wide, blurred lines: the neighbouring column is nearly as bright at the centre); 0 turns this off.",
+    )
+    min_margin_sigmas: float = Field(
+        3.0,
+        ge=0.0,
+        description="Every line peak must rise above the black image by at least this many times its own noise, measured in the view: in dim, noisy parts of a view the dominance factor alone passes noise maxima over a near-black second image (and the Gray code there passes a random column 5 times in 8); 0 turns this off.",
     )
     max_code_offset: int = Field(
         2,

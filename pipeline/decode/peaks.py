@@ -91,7 +91,11 @@ class PeakTests(NamedTuple):
     rises above the second brightest image by ``k_noise`` times the noise of that
     difference, ``sqrt(noise_gain · (peak + second) + noise_floor)`` (image units: shot
     noise grows with the signal; a wide line's neighbour column is nearly as bright, yet the
-    line is decided where the difference is well above the noise)."""
+    line is decided where the difference is well above the noise). Every peak must rise above
+    black by at least ``k_floor`` times its own noise, ``sqrt(noise_gain · (peak + black) +
+    noise_floor)`` (0: no such test): in the dim, noisy parts of a view the factor alone passes
+    noise maxima over a near-black second image, and the Gray code there passes a random column
+    5 times in 8."""
 
     min_dominance: float
     saturation: float
@@ -102,6 +106,7 @@ class PeakTests(NamedTuple):
     noise_gain: float
     noise_floor: float
     k_noise: float
+    k_floor: float
 
 
 class PeakOutputs(NamedTuple):
@@ -121,7 +126,7 @@ def band_peaks(rows: slice, cols: slice, *, label: np.ndarray, peak_value: np.nd
                capacity: int, valid: np.ndarray | None = None, required: int | None = None,
                min_ratio: float = 0.6, noise_gain: float = 0.0, noise_floor: float = 0.0,
                k_noise: float = 0.0, white: np.ndarray | None = None,
-               line_sum: np.ndarray | None = None) -> BandPeaks:
+               line_sum: np.ndarray | None = None, k_floor: float = 0.0) -> BandPeaks:
     """Test the peaks in ``[rows, cols]`` and gather what the estimator needs.
 
     label : (H, W) uint8, 1 + shift of the kept peak, 0 where none.
@@ -137,7 +142,8 @@ def band_peaks(rows: slice, cols: slice, *, label: np.ndarray, peak_value: np.nd
         ``window_valid`` vouches for (default all); outer samples are checked one by one
         (:class:`PeakTests`).
     noise_gain, noise_floor, k_noise : the noise model of the dominance test's second
-        chance (:class:`PeakTests`); k_noise 0 turns it off.
+        chance (:class:`PeakTests`); k_noise 0 turns it off. k_floor : the least rise of every
+        peak above black, in sigmas of its own noise (0: none).
     white, line_sum : (H, W) the white image and the black-subtracted sum of the line images;
         samples whose white reaches ``saturation`` are divided by line_sum (default: contrast
         everywhere).
@@ -162,7 +168,7 @@ def band_peaks(rows: slice, cols: slice, *, label: np.ndarray, peak_value: np.nd
     tests = PeakTests(min_dominance=float(min_dominance), saturation=float(saturation),
                       full=float(np.iinfo(peak_value.dtype).max), radius=int(radius), required=required,
                       min_ratio=float(min_ratio), noise_gain=float(noise_gain), noise_floor=float(noise_floor),
-                      k_noise=float(k_noise))
+                      k_noise=float(k_noise), k_floor=float(k_floor))
     n = _band_peaks(rows.start, rows.stop, cols.start, cols.stop, maps, tests, outputs)
     x, row = outputs.x[:n], outputs.row[:n]
     idx = row.astype(np.int64) * w + x
@@ -188,6 +194,7 @@ def _band_peaks(r0, r1, c0, c1, maps, tests, out):  # pragma: no cover
     required, min_ratio = tests.required, tests.min_ratio
     white_flat, line_sum_flat = maps.white_flat, maps.line_sum_flat
     noise_gain, noise_floor, k_noise = tests.noise_gain, tests.noise_floor, tests.k_noise
+    k_floor = tests.k_floor
     x, row, quality, window, counts = out.x, out.row, out.quality, out.window, out.counts
     w = label.shape[1]
     n = 0
@@ -207,6 +214,10 @@ def _band_peaks(r0, r1, c0, c1, maps, tests, out):  # pragma: no cover
             # here leave the line undecidable (and which of them was kept would depend
             # on the order the images arrived in).
             if f_peak <= f_other:
+                counts[0] += 1
+                continue
+            sigma_f = np.sqrt(noise_gain * np.float64(peak + b) + noise_floor)
+            if k_floor > 0 and f_peak < k_floor * sigma_f:
                 counts[0] += 1
                 continue
             if f_peak < min(np.rint(f_other * min_dominance), full):

@@ -163,7 +163,7 @@ def _as_float(*arrays: np.ndarray) -> list[np.ndarray]:
 
 
 #: Samples each side of the peak that an estimator reads.
-RADIUS: dict[str, int] = {"adaptive": 9, "br4": 2, "blais_rioux4": 3, "gaussian3": 1, "parabolic": 1,
+RADIUS: dict[str, int] = {"adaptive": 11, "br4": 2, "blais_rioux4": 3, "gaussian3": 1, "parabolic": 1,
                           "centre_of_mass": 2}
 #: Samples each side that must be valid for the estimator to run (the rest may be NaN).
 REQUIRED: dict[str, int] = {**RADIUS, "adaptive": 2}
@@ -227,6 +227,27 @@ def box_derivative_offsets(window: np.ndarray, span: np.ndarray) -> np.ndarray:
     return out
 
 
+#: Pixels the adaptive estimator walks from the integer peak to find its zero crossing: on a
+#: wide line (sigma of 2 px and more) with noise the brightest pixel is often more than one
+#: pixel from the centre the long derivative sees; within one pixel only, a fifth of such
+#: peaks were rejected (bad_profile) on the family's steep and blurred rigs.
+MAX_WALK_PX = 2
+#: Largest offset the adaptive estimator can return (the walk, then one interpolation step).
+ADAPTIVE_MAX_OFFSET = MAX_WALK_PX + 1.0
+
+
+@kernel(inline="always")
+def _box_g(window, i, c, s, k):  # pragma: no cover - compiled
+    """g(x + k) = sum_{j=1..s} f(x + k - j) - f(x + k + j) of window row i; NaN where a
+    sample is missing or outside the window."""
+    if c + k - s < 0 or c + k + s > 2 * c:
+        return np.nan
+    g = 0.0
+    for j in range(1, s + 1):
+        g += window[i, c + k - j] - window[i, c + k + j]
+    return g
+
+
 @kernel
 def _box_derivative(window, span, out):  # pragma: no cover - compiled
     c = window.shape[1] // 2
@@ -235,19 +256,25 @@ def _box_derivative(window, span, out):  # pragma: no cover - compiled
         # Shrink s until every sample it needs is there: c - s - 1 … c + s + 1.
         while s > 1 and not (np.isfinite(window[i, c - s - 1]) and np.isfinite(window[i, c + s + 1])):
             s -= 1
-        gl = 0.0
-        gm = 0.0
-        gr = 0.0
-        for j in range(1, s + 1):
-            gl += window[i, c - 1 - j] - window[i, c - 1 + j]
-            gm += window[i, c - j] - window[i, c + j]
-            gr += window[i, c + 1 - j] - window[i, c + 1 + j]
+        gm = _box_g(window, i, c, s, 0)
         if gm == 0:
             out[i] = 0.0
-        elif gm < 0:
-            out[i] = gm / (gm - gr)
-        else:
-            out[i] = gl / (gl - gm) - 1.0
+        elif gm < 0:  # the zero lies to the right: walk to the first pair that brackets it
+            k = 0
+            gr = _box_g(window, i, c, s, 1)
+            while gr < 0 and k < MAX_WALK_PX:
+                k += 1
+                gm = gr
+                gr = _box_g(window, i, c, s, k + 1)
+            out[i] = k + gm / (gm - gr) if gr >= 0 else np.nan
+        else:  # to the left (NaN samples end here too)
+            k = 0
+            gl = _box_g(window, i, c, s, -1)
+            while gl > 0 and k < MAX_WALK_PX:
+                k += 1
+                gm = gl
+                gl = _box_g(window, i, c, s, -k - 1)
+            out[i] = gl / (gl - gm) - 1.0 - k if gl <= 0 else np.nan
 
 
 def adaptive_offsets(window: np.ndarray, x: np.ndarray, row: np.ndarray) -> np.ndarray:
@@ -265,7 +292,7 @@ _FROM_WINDOW: dict[str, Callable[[np.ndarray, int], np.ndarray]] = {
     "parabolic": lambda w, c: parabolic(w[:, c - 1], w[:, c], w[:, c + 1]),
     "centre_of_mass": lambda w, c: centre_of_mass(w[:, c - 2 : c + 3]),
     "adaptive": lambda w, c: box_derivative_offsets(
-        w[:, c - 9 : c + 10], tile_spans(line_sigma(w[:, c - 9 : c + 10]), np.zeros(len(w), np.int64),
+        w[:, c - 11 : c + 12], tile_spans(line_sigma(w[:, c - 11 : c + 12]), np.zeros(len(w), np.int64),
                                         np.zeros(len(w), np.int64), tile=1 << 30)),
 }
 
