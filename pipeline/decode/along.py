@@ -206,12 +206,50 @@ def _fit(x, up, down, radius, out_thr, row_thr, min_rows, drop, curved, out, kee
     dd = np.empty(size)
     xx = np.empty(size)
     use = np.ones(size, np.bool_)
+    # A full window (all R rows on both sides) is symmetric: the neighbours' line at 0 is their
+    # mean, its slope sum(d x) / sum(d²), and the least-squares parabola through all 2R + 1 at 0
+    # is a fixed filter (Savitzky-Golay): c_d = 3 (3R² + 3R - 1 - 5 d²) / ((2R + 1)(4R² + 4R - 3)).
+    sg = np.empty(radius + 1)
+    for d in range(radius + 1):
+        sg[d] = 3.0 * (3 * radius * radius + 3 * radius - 1 - 5 * d * d) / (
+            (2 * radius + 1) * (4 * radius * radius + 4 * radius - 3))
+    s2_full = 0.0
+    for d in range(1, radius + 1):
+        s2_full += 2.0 * d * d
     for i in range(start, stop):
         if down[i] < 0 and up[i] < 0:
             continue
         m = _gather(x, up, down, i, radius, dd, xx)
         if m + 1 < min_rows:
             continue
+        if m == 2 * radius and radius >= 2:
+            mean = 0.0
+            t1 = 0.0
+            for j in range(m):
+                mean += xx[j]
+                t1 += dd[j] * xx[j]
+            mean /= m
+            b = t1 / s2_full
+            worst_r = 0.0
+            for j in range(m):
+                r = abs(xx[j] - (mean + b * dd[j]))
+                if r > worst_r:
+                    worst_r = r
+            if worst_r <= row_thr:  # no neighbour off: the fixed filters
+                if abs(x[i] - mean) > out_thr:
+                    if drop == 2:
+                        keep[i] = False
+                    elif drop == 1:
+                        out[i] = mean
+                    continue
+                if curved:
+                    v = sg[0] * x[i]
+                    for j in range(m):
+                        v += sg[int(abs(dd[j]))] * xx[j]
+                    out[i] = v
+                else:
+                    out[i] = (mean * m + x[i]) / (m + 1)
+                continue
         for j in range(m):
             use[j] = True
         # The neighbours' own line, then its outliers out (one pass), then judge the centre.
