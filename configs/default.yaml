@@ -170,6 +170,11 @@ register:
   # The number of points of each view used by the angle search and the pairwise registration of
   # neighbouring views.
   pair_sample_points: 3000
+  # The share of each view's samples taken where the points fix the rotation about the turntable
+  # axis most (the largest |n · (axis × arm)|), the rest evenly at random: on a near surface of
+  # revolution an even sample holds few of them (the family's vase at 1024 x 768: worst view
+  # 0.108 degrees with 0, 0.047 with 0.5).
+  axis_sample_share: 0.5
   # A pair of neighbouring views is used only if at least this share of their sampled points has
   # a correspondence after pairwise registration; a view left without any such pair is excluded
   # and reported, never merged.

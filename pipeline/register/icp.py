@@ -112,10 +112,21 @@ class Scan:
             self._boundary[todo] = shift > BOUNDARY_SHIFT * dist[:, 1:].mean(axis=1)
         return self._boundary[idx] == 1
 
-    def sample(self, m: int, rng: np.random.Generator) -> "Sample":
-        """An even random sample of at most ``m`` points (gathered once: ICP reuses it every step)."""
-        idx = sample_indices(len(self.points), m, rng)
+    def sample(self, m: int, rng: np.random.Generator, leverage: np.ndarray | None = None,
+               share: float = 0.0) -> "Sample":
+        """A sample of at most ``m`` points (gathered once: ICP reuses it every step): even and
+        random, but for ``share`` of it, taken where ``leverage`` (n,) is largest."""
+        idx = sample_indices(len(self.points), m, rng, leverage, share)
         return Sample(self.points[idx], self.normals[idx])
+
+    def axis_leverage(self, point: np.ndarray, direction: np.ndarray) -> np.ndarray:
+        """(n,) mm: how far each point's tangent plane moves when the view turns by one radian
+        about the axis through ``point`` along unit ``direction`` (camera frame),
+        ``|n · (a × (p − o))|``. On a surface of revolution about that axis it is zero but
+        where the surface breaks the symmetry (knobs, edges, engraving): only those points
+        fix the turntable angle."""
+        arm = np.cross(direction, self.points - point)
+        return np.abs(np.einsum("ij,ij->i", arm, self.normals))
 
 
 @dataclass
@@ -135,11 +146,18 @@ def workers_for(n_queries: int) -> int:
     return CORES if n_queries >= 16384 else 1
 
 
-def sample_indices(n: int, m: int, rng: np.random.Generator) -> np.ndarray:
-    """``min(n, m)`` distinct indices of ``range(n)``, sorted (an even random sample)."""
+def sample_indices(n: int, m: int, rng: np.random.Generator, leverage: np.ndarray | None = None,
+                   share: float = 0.0) -> np.ndarray:
+    """``min(n, m)`` distinct indices of ``range(n)``, sorted: an even random sample, but for
+    ``round(share · m)`` of them, the indices of the largest ``leverage`` (n,)."""
     if m >= n:
         return np.arange(n)
-    return np.sort(rng.choice(n, size=m, replace=False))
+    k = int(round(share * m)) if leverage is not None else 0
+    if k <= 0:
+        return np.sort(rng.choice(n, size=m, replace=False))
+    top = np.argpartition(leverage, n - k)[n - k:]
+    rest = np.setdiff1d(np.arange(n), top, assume_unique=True)
+    return np.sort(np.concatenate([top, rng.choice(rest, size=m - k, replace=False)]))
 
 
 @dataclass

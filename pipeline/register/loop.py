@@ -239,6 +239,12 @@ def loop_closure(pairs: list[PairResult], loop: list[tuple[int, int]], poses: np
     return out
 
 
+def _axis_in_camera(pose: np.ndarray, axis: Axis) -> tuple[np.ndarray, np.ndarray]:
+    """The object-frame ``axis`` in the camera frame of the camera→object ``pose`` (4, 4)."""
+    R, t = pose[:3, :3], pose[:3, 3]
+    return R.T @ (np.asarray(axis.point, float) - t), R.T @ np.asarray(axis.direction, float)
+
+
 def register_views(scans: list[Scan], poses: np.ndarray, params: RegisterParams,
                    thetas_deg: np.ndarray | None = None, axis: Axis | None = None) -> Registration:
     """Register N views' clouds into one object frame.
@@ -257,8 +263,14 @@ def register_views(scans: list[Scan], poses: np.ndarray, params: RegisterParams,
     clock = time.perf_counter()
     seconds: dict[str, float] = {}
     rng = np.random.default_rng(params.seed)
-    pair_samples = [s.sample(params.pair_sample_points, rng) for s in scans]
-    global_samples = [s.sample(params.sample_points, rng) for s in scans]
+    # Part of each sample where the points fix the rotation about the turntable axis (on a
+    # near surface of revolution an even sample holds few of them).
+    leverage = [None if axis is None or len(s) == 0 else
+                s.axis_leverage(*_axis_in_camera(poses[v], axis)) for v, s in enumerate(scans)]
+    pair_samples = [s.sample(params.pair_sample_points, rng, lev, params.axis_sample_share)
+                    for s, lev in zip(scans, leverage)]
+    global_samples = [s.sample(params.sample_points, rng, lev, params.axis_sample_share)
+                      for s, lev in zip(scans, leverage)]
     reasons = ["" for _ in range(n)]
     for v, s in enumerate(scans):
         if len(s) == 0:
