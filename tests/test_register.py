@@ -465,3 +465,27 @@ def test_bun_conf_is_read_in_the_convention_that_makes_the_scans_overlap():
                        np.stack([bunny_conf_poses()[n] for n in RING]))  # the reader the tests use
     assert matched[first] > 0.5, matched
     assert all(matched[o] < 0.25 for o in others), matched
+
+
+def test_axis_leverage_finds_what_breaks_the_symmetry():
+    """A cylinder about the axis (a surface of revolution) has no leverage on the rotation about
+    it; a box face on its side has, and the sample with an axis share takes those points."""
+    from pipeline.register.icp import Scan, sample_indices
+
+    rng = np.random.default_rng(3)
+    phi = rng.uniform(0, 2 * np.pi, 20000)
+    z = rng.uniform(0, 100, 20000)
+    cylinder = np.stack([50 * np.cos(phi), 50 * np.sin(phi), z], axis=1)
+    cyl_normals = np.stack([np.cos(phi), np.sin(phi), np.zeros_like(phi)], axis=1)
+    # A box face at y = 10 … 30, x = 60, whose normal (+y) is not radial.
+    u, w = rng.uniform(10, 30, 500), rng.uniform(20, 40, 500)
+    face = np.stack([np.full(500, 60.0), u, w], axis=1)
+    face_normals = np.tile([0.0, 1.0, 0.0], (500, 1))
+    scan = Scan.build(np.vstack([cylinder, face]), np.vstack([cyl_normals, face_normals]))
+    lev = scan.axis_leverage(np.zeros(3), np.array([0.0, 0.0, 1.0]))
+    assert np.abs(lev[:20000]).max() < 1e-9  # n · (a × p) = 0 on the cylinder
+    assert np.all(lev[20000:] == pytest.approx(60.0))  # |(0,1,0) · (z × (60, y, z))| = 60 mm
+    even = sample_indices(len(lev), 1000, np.random.default_rng(0))
+    biased = sample_indices(len(lev), 1000, np.random.default_rng(0), lev, 0.5)
+    assert np.sum(even >= 20000) < 60 and np.sum(biased >= 20000) == 500  # all of the face
+    assert len(np.unique(biased)) == 1000 and np.all(np.diff(biased) > 0)
