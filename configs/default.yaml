@@ -173,8 +173,9 @@ register:
   # The share of each view's samples taken where the points fix the rotation about the turntable
   # axis most (the largest |n · (axis × arm)|), the rest evenly at random: on a near surface of
   # revolution an even sample holds few of them (the family's vase at 1024 x 768: worst view
-  # 0.108 degrees with 0, 0.047 with 0.5).
-  axis_sample_share: 0.5
+  # 0.108 degrees with 0, 0.042 with 0.25, 0.047 with 0.5; on the 512 x 384 sample bust 0.5 made
+  # the fused cloud 1.3 um worse).
+  axis_sample_share: 0.25
   # A pair of neighbouring views is used only if at least this share of their sampled points has
   # a correspondence after pairwise registration; a view left without any such pair is excluded
   # and reported, never merged.

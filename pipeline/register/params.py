@@ -74,11 +74,12 @@ class RegisterParams(BaseModel):
         description="The number of points of each view used by the angle search and the pairwise "
                     "registration of neighbouring views.")
     axis_sample_share: float = Field(
-        0.5, ge=0, le=1,
+        0.25, ge=0, le=1,
         description="The share of each view's samples taken where the points fix the rotation "
                     "about the turntable axis most (the largest |n · (axis × arm)|), the rest evenly "
                     "at random: on a near surface of revolution an even sample holds few of them "
-                    "(the family's vase at 1024 x 768: worst view 0.108 degrees with 0, 0.047 with 0.5).")
+                    "(the family's vase at 1024 x 768: worst view 0.108 degrees with 0, 0.042 with 0.25, 0.047 with "
+                    "0.5; on the 512 x 384 sample bust 0.5 made the fused cloud 1.3 um worse).")
     min_overlap: float = Field(
         0.1, ge=0, le=1,
         description="A pair of neighbouring views is used only if at least this share of their "
