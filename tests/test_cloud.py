@@ -21,8 +21,8 @@ from pipeline.cloud import (
     estimate_normals,
     working_volume_mask,
 )
-from pipeline.cloud.volume import field_volume
 from pipeline.cloud.triangulate import triangulate
+from pipeline.cloud.volume import field_volume
 from pipeline.errors import StageError
 from pipeline.geometry import pixel_rays, project, turntable_basis
 from pipeline.session import Calibration

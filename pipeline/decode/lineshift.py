@@ -37,7 +37,13 @@ from pipeline.decode.peaks import (
     observation_arrays,
     peak_columns,
 )
-from pipeline.decode.subpixel import ADAPTIVE_MAX_OFFSET, adaptive_offsets, required_radius, subpixel_offsets, window_radius
+from pipeline.decode.subpixel import (
+    ADAPTIVE_MAX_OFFSET,
+    adaptive_offsets,
+    required_radius,
+    subpixel_offsets,
+    window_radius,
+)
 from pipeline.decode.workspace import (  # noqa: F401  (release_workspaces, STRIP_ROWS: public here too)
     STRIP_ROWS,
     Workspace,

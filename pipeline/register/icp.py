@@ -152,8 +152,8 @@ def sample_indices(n: int, m: int, rng: np.random.Generator, leverage: np.ndarra
     ``round(share · m)`` of them, the indices of the largest ``leverage`` (n,)."""
     if m >= n:
         return np.arange(n)
-    k = int(round(share * m)) if leverage is not None else 0
-    if k <= 0:
+    k = int(round(share * m))
+    if leverage is None or k <= 0:
         return np.sort(rng.choice(n, size=m, replace=False))
     top = np.argpartition(leverage, n - k)[n - k:]
     rest = np.setdiff1d(np.arange(n), top, assume_unique=True)
