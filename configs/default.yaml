@@ -11,9 +11,12 @@ decode:
   # 85 degrees incidence, and the line tests still reject the peaks that noise makes there.
   min_contrast: 8.0
   # The contrast threshold is lowered from min_contrast to this many times the noise of white
-  # minus black measured in the view (its shot and read noise), but not below 3 grey levels; 0
-  # keeps min_contrast fixed.
-  min_contrast_sigmas: 5.0
+  # minus black measured in the view (its shot and read noise), but not below 2 grey levels; 0
+  # keeps min_contrast fixed. It is a pre-filter: the line tests (strength, a rise of
+  # min_margin_sigmas over black, dominance, the Gray code's agreement) reject the peaks noise
+  # makes; at 5 the dim rigs of the family lost 2.7 percent of the surface the lines reach at no
+  # gain in accuracy, at 2 a few noise peaks in a band of 1.4 sigma contrast passed every test.
+  min_contrast_sigmas: 3.0
   # A line whose peak sample reaches this grey level (8-bit units) is treated as clipped by the
   # camera and rejected.
   saturation_level: 250.0
@@ -39,6 +42,11 @@ decode:
   # (wide, blurred lines: the neighbouring column is nearly as bright at the centre); 0 turns
   # this off.
   dominance_noise_sigmas: 5.0
+  # Every line peak must rise above the black image by at least this many times its own noise,
+  # measured in the view: in dim, noisy parts of a view the dominance factor alone passes noise
+  # maxima over a near-black second image (and the Gray code there passes a random column 5
+  # times in 8); 0 turns this off.
+  min_margin_sigmas: 3.0
   # The largest accepted distance in projector columns between a line's column and the Gray-code
   # column at its peak; larger means the two codes disagree.
   max_code_offset: 2
@@ -89,14 +97,17 @@ cloud:
   # each side, since the projector cannot have lit it otherwise.
   projector_row_margin_px: 50.0
   # Points farther than this from the turntable axis, in mm, lie outside the working volume and
-  # are dropped.
-  radius_mm: 100.0
+  # are dropped; null takes it from the calibration: how far beside the axis both the camera
+  # sees and the projector lights a point (the rig's field at the axis,
+  # pipeline.cloud.volume.field_volume).
+  radius_mm: null
   # Points lower than this above the table top, in mm, are dropped; the default just above zero
   # removes the table itself (its points lie within 0.25 mm of it on the virtual rig at full
   # resolution, but reach past 0.5 mm at 512 x 384).
   z_min_mm: 1.0
-  # Points higher than this above the table top, in mm, are dropped.
-  z_max_mm: 250.0
+  # Points higher than this above the table top, in mm, are dropped; null takes it from the
+  # calibration: the highest point of the working cylinder that both devices' fields reach.
+  z_max_mm: null
   # A grid neighbour (next camera row or next projector column) farther than this in mm from a
   # point is not used for its normal, so normals are not taken across depth discontinuities
   # (grid neighbours are normally 0.1 to 0.5 mm apart at 500 mm).
@@ -159,6 +170,12 @@ register:
   # The number of points of each view used by the angle search and the pairwise registration of
   # neighbouring views.
   pair_sample_points: 3000
+  # The share of each view's samples taken where the points fix the rotation about the turntable
+  # axis most (the largest |n · (axis × arm)|), the rest evenly at random: on a near surface of
+  # revolution an even sample holds few of them (the family's vase at 1024 x 768: worst view
+  # 0.108 degrees with 0, 0.042 with 0.25, 0.047 with 0.5; on the 512 x 384 sample bust 0.5 made
+  # the fused cloud 1.3 um worse).
+  axis_sample_share: 0.25
   # A pair of neighbouring views is used only if at least this share of their sampled points has
   # a correspondence after pairwise registration; a view left without any such pair is excluded
   # and reported, never merged.
