@@ -124,11 +124,11 @@ bench: $(VENV)/.installed
 bench-colour: $(VENV)/.installed
 	$(PY) -m bench.colour
 
-## lint: ruff (lint rules and import order) and mypy with the pydantic plugin, as configured in
-## pyproject.toml; CI runs it before the tests. (`ruff format` is configured but not yet applied
-## to the tree, so its check is not part of lint yet: CHANGELOG.md.)
+## lint: ruff (lint rules, import order, and the format check) and mypy with the pydantic plugin, as
+## configured in pyproject.toml; CI runs it before the tests. `ruff format .` formats the tree.
 lint: $(VENV)/.installed
 	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
 	$(VENV)/bin/mypy
 
 ## bench-patterns: the pattern-set table alone (renders one full-resolution view per set on first use).

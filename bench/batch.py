@@ -39,8 +39,10 @@ def make_sessions(source: Path, n: int, folder: Path) -> list[Path]:
     """``n`` fresh copies of ``source`` (captured files only) in ``folder``."""
     shutil.rmtree(folder, ignore_errors=True)
     folder.mkdir(parents=True)
-    return [Path(shutil.copytree(source, folder / f"s{i:02d}", ignore=shutil.ignore_patterns("work", "exports")))
-            for i in range(n)]
+    return [
+        Path(shutil.copytree(source, folder / f"s{i:02d}", ignore=shutil.ignore_patterns("work", "exports")))
+        for i in range(n)
+    ]
 
 
 def p3d(*args: str) -> float:
@@ -82,8 +84,11 @@ def main(argv: list[str] | None = None) -> int:
     paths = [str(s) for s in sessions]
     n = len(sessions)
     cores = os.cpu_count() or 1
-    print(f"p3d batch bench: {n} copies of {args.source.name}, stages {names[0]} → {names[-1]}, "
-          f"{cores} cores, best of {args.repeat}", flush=True)
+    print(
+        f"p3d batch bench: {n} copies of {args.source.name}, stages {names[0]} → {names[-1]}, "
+        f"{cores} cores, best of {args.repeat}",
+        flush=True,
+    )
     p3d("run", paths[0], "--to", args.to)  # compiled kernels cached, as in any later run
 
     # Scaling: one cluster at a time (two idle clusters side by side slowed the second's batch
@@ -114,16 +119,27 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  p3d run x {n}: {seq:.2f} s   p3d batch (default layout): {b:.2f} s", flush=True)
     overhead_pct = (batch / sequential - 1.0) * 100.0
 
-    results = Results("batch", "make bench-batch", [Target("speedup_2_workers", ">=", SCALING_TARGET),
-                                                    Target("overhead_pct", "<=", OVERHEAD_TARGET_PCT)])
+    results = Results(
+        "batch",
+        "make bench-batch",
+        [Target("speedup_2_workers", ">=", SCALING_TARGET), Target("overhead_pct", "<=", OVERHEAD_TARGET_PCT)],
+    )
     default_workers = max(1, cores)
     rows = [
         ["batch, 1 worker x 1 thread", f"{best[1]:.2f}", f"{60 * n / best[1]:.1f}", ""],
-        ["batch, 2 workers x 1 thread", f"{best[2]:.2f}", f"{60 * n / best[2]:.1f}",
-         f"speed-up {speedup:.2f}x (target >= {SCALING_TARGET})"],
+        [
+            "batch, 2 workers x 1 thread",
+            f"{best[2]:.2f}",
+            f"{60 * n / best[2]:.1f}",
+            f"speed-up {speedup:.2f}x (target >= {SCALING_TARGET})",
+        ],
         [f"p3d run x {n}, one after another", f"{sequential:.2f}", f"{60 * n / sequential:.1f}", ""],
-        [f"p3d batch, default layout ({default_workers} x 1)", f"{batch:.2f}", f"{60 * n / batch:.1f}",
-         f"overhead {overhead_pct:+.1f} % (target <= {OVERHEAD_TARGET_PCT:+.0f} %)"],
+        [
+            f"p3d batch, default layout ({default_workers} x 1)",
+            f"{batch:.2f}",
+            f"{60 * n / batch:.1f}",
+            f"overhead {overhead_pct:+.1f} % (target <= {OVERHEAD_TARGET_PCT:+.0f} %)",
+        ],
     ]
     header = ["run", "seconds", "sessions/min", "against the target"]
     widths = [max(len(r[c]) for r in [header, *rows]) for c in range(4)]
@@ -132,13 +148,23 @@ def main(argv: list[str] | None = None) -> int:
         print("  ".join(cell.ljust(w) for cell, w in zip(r, widths)).rstrip())
     per_session = {k: v / n for k, v in work.items()}
     print("work per session, 1 worker (s): " + ", ".join(f"{k} {v:.2f}" for k, v in per_session.items()))
-    results.table(f"p3d batch, {n} sessions of {args.source.name} ({names[0]} → {names[-1]}), {cores} cores, "
-                  f"best of {args.repeat}", header, rows)
-    for name, value in (("sessions", n), ("seconds_1_worker", round(best[1], 3)), ("seconds_2_workers", round(best[2], 3)),
-                        ("sessions_per_min_1_worker", round(60 * n / best[1], 2)),
-                        ("sessions_per_min_2_workers", round(60 * n / best[2], 2)),
-                        ("speedup_2_workers", round(speedup, 3)), ("seconds_p3d_run_sequential", round(sequential, 3)),
-                        ("seconds_p3d_batch_default", round(batch, 3)), ("overhead_pct", round(overhead_pct, 2))):
+    results.table(
+        f"p3d batch, {n} sessions of {args.source.name} ({names[0]} → {names[-1]}), {cores} cores, "
+        f"best of {args.repeat}",
+        header,
+        rows,
+    )
+    for name, value in (
+        ("sessions", n),
+        ("seconds_1_worker", round(best[1], 3)),
+        ("seconds_2_workers", round(best[2], 3)),
+        ("sessions_per_min_1_worker", round(60 * n / best[1], 2)),
+        ("sessions_per_min_2_workers", round(60 * n / best[2], 2)),
+        ("speedup_2_workers", round(speedup, 3)),
+        ("seconds_p3d_run_sequential", round(sequential, 3)),
+        ("seconds_p3d_batch_default", round(batch, 3)),
+        ("overhead_pct", round(overhead_pct, 2)),
+    ):
         results.figure(name, value)
     for stage, seconds in per_session.items():
         results.figure(f"work_s_per_session_{stage}", round(seconds, 3))

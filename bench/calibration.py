@@ -42,8 +42,13 @@ from pipeline.session import Calibration, Intrinsics, Session
 
 ROOT = Path(__file__).resolve().parent.parent
 #: The issue's targets (the default lens model's figures).
-TARGETS = [Target("camera_rms", "<=", 0.1), Target("projector_rms", "<=", 0.15), Target("axis_deg", "<=", 0.05),
-           Target("origin_mm", "<=", 0.1), Target("fused_um", "<=", 20.0)]
+TARGETS = [
+    Target("camera_rms", "<=", 0.1),
+    Target("projector_rms", "<=", 0.15),
+    Target("axis_deg", "<=", 0.05),
+    Target("origin_mm", "<=", 0.1),
+    Target("fused_um", "<=", 20.0),
+]
 
 
 def calibration_session(path: Path) -> Path:
@@ -54,7 +59,11 @@ def calibration_session(path: Path) -> Path:
     images as one render of all 25).
     """
     if not (path / "views").is_dir():
-        for p in (truth_dir(path), path.with_name(path.name + "-extra"), truth_dir(path.with_name(path.name + "-extra"))):
+        for p in (
+            truth_dir(path),
+            path.with_name(path.name + "-extra"),
+            truth_dir(path.with_name(path.name + "-extra")),
+        ):
             if p.exists():
                 shutil.rmtree(p)
         t = time.time()
@@ -65,19 +74,27 @@ def calibration_session(path: Path) -> Path:
         params = SimRigParams(supersample=2)
         capture_calibration_session(path, params, free_views=10, progress=progress)
         extra = path.with_name(path.name + "-extra")
-        capture_calibration_session(extra, params, free_views=10, table_angles_deg=(), max_tilt_deg=50.0,
-                                    pose_stream=13, first_noise_index=15, progress=progress)
+        capture_calibration_session(
+            extra,
+            params,
+            free_views=10,
+            table_angles_deg=(),
+            max_tilt_deg=50.0,
+            pose_stream=13,
+            first_noise_index=15,
+            progress=progress,
+        )
         merge_sessions(path, extra)
     return path
 
 
 def lens_map_error(true: Intrinsics, got: Intrinsics, step: int = 16) -> tuple[float, float]:
     """RMS and max (px) over a pixel grid of |project_got(ray_true(pixel)) − pixel|."""
-    j, i = np.mgrid[0:true.height:step, 0:true.width:step].astype(np.float64)
+    j, i = np.mgrid[0 : true.height : step, 0 : true.width : step].astype(np.float64)
     xn, yn = undistort_normalized(i.ravel(), j.ravel(), true.K_array, true.dist_array)
     p = project(np.stack([xn, yn, np.ones_like(xn)], axis=1), got.K_array, got.dist_array)
     e = np.linalg.norm(p - np.stack([i.ravel(), j.ravel()], axis=1), axis=1)
-    return float(np.sqrt(np.mean(e ** 2))), float(e.max())
+    return float(np.sqrt(np.mean(e**2))), float(e.max())
 
 
 def compare(truth: Calibration, got: Calibration) -> dict[str, float]:
@@ -134,8 +151,16 @@ def cloud_difference(scan: Path, calibration: Path, work: Path) -> list[tuple]:
         d, idx = tree.query(b, workers=2)
         T = kabsch(b, a[idx], np.ones(len(b)))  # the best rigid motion of b onto its nearest points
         d2, _ = tree.query(b @ T[:3, :3].T + T[:3, 3], workers=2)
-        rows.append((int(ply.stem[-3:]), len(a), len(b), float(np.sqrt(np.mean(d ** 2)) * 1e3),
-                     float(np.percentile(d, 99) * 1e3), float(np.sqrt(np.mean(d2 ** 2)) * 1e3)))
+        rows.append(
+            (
+                int(ply.stem[-3:]),
+                len(a),
+                len(b),
+                float(np.sqrt(np.mean(d**2)) * 1e3),
+                float(np.percentile(d, 99) * 1e3),
+                float(np.sqrt(np.mean(d2**2)) * 1e3),
+            )
+        )
     return rows
 
 
@@ -154,25 +179,37 @@ def object_frame_difference(scan: Path, copy: Path, calibration: Path) -> dict[s
     true_fused = read_ply(scan / "work" / "fuse" / "fused.ply")["points"]
     got_fused = read_ply(copy / "work" / "fuse" / "fused.ply")["points"]
     d, _ = cKDTree(true_fused).query(got_fused, workers=2)
-    out = {"fused_um": float(np.sqrt(np.mean(d ** 2)) * 1e3), "fused_median_um": float(np.median(d) * 1e3)}
+    out = {"fused_um": float(np.sqrt(np.mean(d**2)) * 1e3), "fused_median_um": float(np.median(d) * 1e3)}
     obj = truth_dir(scan) / "object.ply"
     if obj.is_file():
         mesh = read_ply(obj)
         surface = SurfaceDistance(mesh["points"], mesh["faces"])
         for key, pts in (("truth_true_cal_um", true_fused), ("truth_recovered_cal_um", got_fused)):
             dist, _ = surface(pts)
-            out[key] = float(np.sqrt(np.mean(dist ** 2)) * 1e3)
+            out[key] = float(np.sqrt(np.mean(dist**2)) * 1e3)
     return out
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--calib", type=Path, default=ROOT / "build" / "bench" / "calib-11x8",
-                    help="The calibration session (rendered there if missing).")
-    ap.add_argument("--scan", type=Path, default=ROOT / "build" / "bench" / "full-8v",
-                    help="A processed scan session of the same rig (make bench renders it).")
-    ap.add_argument("--work", type=Path, default=ROOT / "build" / "bench" / "calibration",
-                    help="Where the recovered calibrations and the scan copies go.")
+    ap.add_argument(
+        "--calib",
+        type=Path,
+        default=ROOT / "build" / "bench" / "calib-11x8",
+        help="The calibration session (rendered there if missing).",
+    )
+    ap.add_argument(
+        "--scan",
+        type=Path,
+        default=ROOT / "build" / "bench" / "full-8v",
+        help="A processed scan session of the same rig (make bench renders it).",
+    )
+    ap.add_argument(
+        "--work",
+        type=Path,
+        default=ROOT / "build" / "bench" / "calibration",
+        help="Where the recovered calibrations and the scan copies go.",
+    )
     ap.add_argument("--models", default="brown,radial1", help="Comma-separated lens models to compare.")
     args = ap.parse_args()
     session = calibration_session(args.calib)
@@ -199,25 +236,33 @@ def main() -> int:
         results[model] = (err, clouds)
         print(f"{model}: solved in {elapsed:.0f} s; report in {out.with_name('calibration.report.txt')}", flush=True)
 
-    rows = [("camera reprojection RMS, px", "camera_rms", "≤ 0.1"),
-            ("projector reprojection RMS, px", "projector_rms", "≤ 0.15"),
-            ("camera fx / fy error, px", ("camera_dfx", "camera_dfy"), ""),
-            ("camera cx / cy error, px", ("camera_dcx", "camera_dcy"), ""),
-            ("camera lens map error RMS / max, px", ("camera_map_rms", "camera_map_max"), ""),
-            ("projector fx / fy error, px", ("projector_dfx", "projector_dfy"), ""),
-            ("projector cx / cy error, px", ("projector_dcx", "projector_dcy"), ""),
-            ("projector lens map error RMS / max, px", ("projector_map_rms", "projector_map_max"), ""),
-            ("camera→projector rotation error, °", "rot_deg", ""),
-            ("camera→projector translation error, mm", "t_mm", ""),
-            ("turntable axis error, °", "axis_deg", "≤ 0.05"),
-            ("turntable origin error, mm", "origin_mm", "≤ 0.1"),
-            ("scan clouds, recovered vs true calibration, camera frame, RMS µm", "cloud_um", ""),
-            ("the same after the best rigid motion per view, RMS µm", "cloud_rigid_um", ""),
-            ("fused clouds, recovered vs true calibration, object frame, RMS / median µm",
-             ("fused_um", "fused_median_um"), "≤ 20"),
-            ("fused cloud to the true surface, true / recovered calibration, RMS µm",
-             ("truth_true_cal_um", "truth_recovered_cal_um"), ""),
-            ("fit time after decoding (noisy: shared CPU), s", "seconds", "")]
+    rows = [
+        ("camera reprojection RMS, px", "camera_rms", "≤ 0.1"),
+        ("projector reprojection RMS, px", "projector_rms", "≤ 0.15"),
+        ("camera fx / fy error, px", ("camera_dfx", "camera_dfy"), ""),
+        ("camera cx / cy error, px", ("camera_dcx", "camera_dcy"), ""),
+        ("camera lens map error RMS / max, px", ("camera_map_rms", "camera_map_max"), ""),
+        ("projector fx / fy error, px", ("projector_dfx", "projector_dfy"), ""),
+        ("projector cx / cy error, px", ("projector_dcx", "projector_dcy"), ""),
+        ("projector lens map error RMS / max, px", ("projector_map_rms", "projector_map_max"), ""),
+        ("camera→projector rotation error, °", "rot_deg", ""),
+        ("camera→projector translation error, mm", "t_mm", ""),
+        ("turntable axis error, °", "axis_deg", "≤ 0.05"),
+        ("turntable origin error, mm", "origin_mm", "≤ 0.1"),
+        ("scan clouds, recovered vs true calibration, camera frame, RMS µm", "cloud_um", ""),
+        ("the same after the best rigid motion per view, RMS µm", "cloud_rigid_um", ""),
+        (
+            "fused clouds, recovered vs true calibration, object frame, RMS / median µm",
+            ("fused_um", "fused_median_um"),
+            "≤ 20",
+        ),
+        (
+            "fused cloud to the true surface, true / recovered calibration, RMS µm",
+            ("truth_true_cal_um", "truth_recovered_cal_um"),
+            "",
+        ),
+        ("fit time after decoding (noisy: shared CPU), s", "seconds", ""),
+    ]
     models = list(results)
     print()
     print("| measured | " + " | ".join(models) + " | target |")

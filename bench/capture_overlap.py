@@ -39,10 +39,14 @@ NAMES = ["decode", "cloud", "register"]
 
 
 def rig_file(folder: Path, width: int, views: int) -> Path:
-    data = {"name": "bench virtual rig", "camera": {"backend": "sim"}, "projector": {"backend": "sim"},
-            "turntable": {"backend": "sim"},
-            "capture": {"views": views, "rate_hz": None, "settle_s": 0.0, "table_settle_s": 0.0},
-            "sim": {"camera_width": width, "camera_height": width * 3 // 4}}
+    data = {
+        "name": "bench virtual rig",
+        "camera": {"backend": "sim"},
+        "projector": {"backend": "sim"},
+        "turntable": {"backend": "sim"},
+        "capture": {"views": views, "rate_hz": None, "settle_s": 0.0, "table_settle_s": 0.0},
+        "sim": {"camera_width": width, "camera_height": width * 3 // 4},
+    }
     path = folder / f"rig-{width}.yaml"
     path.write_text(yaml.safe_dump(data))
     return path
@@ -64,9 +68,13 @@ def one(folder: Path, width: int, views: int, how: str) -> dict:
     session = folder / f"s-{width}-{how}"
     starts = []
     t0 = time.monotonic()
-    result = capture_session(session, rig_config=rig_file(folder, width, views), process=how != "after",
-                             process_mode=how if how != "after" else "process",
-                             progress=lambda i, n: starts.append(time.monotonic()))
+    result = capture_session(
+        session,
+        rig_config=rig_file(folder, width, views),
+        process=how != "after",
+        process_mode=how if how != "after" else "process",
+        progress=lambda i, n: starts.append(time.monotonic()),
+    )
     capture_s = result.last_view_at - t0
     if how == "after":
         latency, computed = after_capture(session)
@@ -76,9 +84,18 @@ def one(folder: Path, width: int, views: int, how: str) -> dict:
         if not rep.registered:
             raise SystemExit(f"{session}: no registered cloud: {rep.errors}")
         latency, busy, computed = rep.ready_at - result.last_view_at, rep.busy_s, sum(rep.computed.values())
-    return {"width": width, "views": views, "how": how, "capture_s": capture_s,
-            "per_view_s": (starts[-1] - starts[0]) / max(1, len(starts) - 1), "to_cloud_s": latency,
-            "busy_s": busy, "computed": computed, "left": leftover(session), "session": session}
+    return {
+        "width": width,
+        "views": views,
+        "how": how,
+        "capture_s": capture_s,
+        "per_view_s": (starts[-1] - starts[0]) / max(1, len(starts) - 1),
+        "to_cloud_s": latency,
+        "busy_s": busy,
+        "computed": computed,
+        "left": leftover(session),
+        "session": session,
+    }
 
 
 def full(folder: Path, views: int) -> list[dict]:
@@ -86,19 +103,32 @@ def full(folder: Path, views: int) -> list[dict]:
     copy = folder / "s-2048-after"
     shutil.copytree(row["session"], copy, ignore=shutil.ignore_patterns("work"))
     latency, computed = after_capture(copy)
-    after = {**row, "how": "after (same views)", "capture_s": float("nan"), "per_view_s": float("nan"),
-             "to_cloud_s": latency, "busy_s": latency, "computed": computed, "left": leftover(copy)}
+    after = {
+        **row,
+        "how": "after (same views)",
+        "capture_s": float("nan"),
+        "per_view_s": float("nan"),
+        "to_cloud_s": latency,
+        "busy_s": latency,
+        "computed": computed,
+        "left": leftover(copy),
+    }
     return [after, row]
 
 
 def print_table(rows: list[dict]) -> None:
-    print("| camera | views | processing | capture (s) | per view (s) | last view → registered cloud (s) "
-          "| worker busy (s) | units computed | left for p3d run |")
+    print(
+        "| camera | views | processing | capture (s) | per view (s) | last view → registered cloud (s) "
+        "| worker busy (s) | units computed | left for p3d run |"
+    )
     print("|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         h = r["width"] * 3 // 4
-        print(f"| {r['width']}×{h} | {r['views']} | {r['how']} | {r['capture_s']:.1f} | {r['per_view_s']:.1f} | "
-              f"**{r['to_cloud_s']:.1f}** | {r['busy_s']:.1f} | {r['computed']} | {r['left']} |", flush=True)
+        print(
+            f"| {r['width']}×{h} | {r['views']} | {r['how']} | {r['capture_s']:.1f} | {r['per_view_s']:.1f} | "
+            f"**{r['to_cloud_s']:.1f}** | {r['busy_s']:.1f} | {r['computed']} | {r['left']} |",
+            flush=True,
+        )
 
 
 def main() -> int:
@@ -117,7 +147,9 @@ def main() -> int:
 
     p = SimRigParams()
     t = time.monotonic()
-    _scene(p.mesh_spacing_mm, p.disc_albedo, p.object_pose, p.object_pose_seed)  # the bust's scene, built once for every run
+    _scene(
+        p.mesh_spacing_mm, p.disc_albedo, p.object_pose, p.object_pose_seed
+    )  # the bust's scene, built once for every run
     print(f"# scene built in {time.monotonic() - t:.1f} s", flush=True)
     rows = []
     try:

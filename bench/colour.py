@@ -83,8 +83,17 @@ def colour_costs(sess, poses) -> dict[str, float]:
             continue
         c = read_ply(sess.stage_dir("cloud") / f"view-{v:03d}.ply")
         for out, colour in ((coloured, from_ply(c)), (grey, None)):
-            out.append(view_in_object_frame(c["points"], c["normals"], c.get("grey"), poses[v].matrix,
-                                            fp.min_weight, fp.weighting, colour=colour))
+            out.append(
+                view_in_object_frame(
+                    c["points"],
+                    c["normals"],
+                    c.get("grey"),
+                    poses[v].matrix,
+                    fp.min_weight,
+                    fp.weighting,
+                    colour=colour,
+                )
+            )
     settings = FusionSettings.from_params(fp, median_spacing(grey[0].points))
     fused = read_ply(sess.stage_dir("fuse") / "fused.ply")
     simplified = read_ply(sess.stage_dir("simplify") / "simplified.ply")
@@ -103,8 +112,10 @@ def colour_costs(sess, poses) -> dict[str, float]:
 
     return {
         "fuse": _best(lambda: fuse_views(coloured, settings)) - _best(lambda: fuse_views(grey, settings)),
-        "simplify": (_best(lambda: simplify_cloud(fused["points"], fused["normals"], fused.get("grey"), sp, colour=fc))
-                     - _best(lambda: simplify_cloud(fused["points"], fused["normals"], fused.get("grey"), sp))),
+        "simplify": (
+            _best(lambda: simplify_cloud(fused["points"], fused["normals"], fused.get("grey"), sp, colour=fc))
+            - _best(lambda: simplify_cloud(fused["points"], fused["normals"], fused.get("grey"), sp))
+        ),
         "mesh": _best(samples),
     }
 
@@ -211,23 +222,36 @@ def measure(root: Path, width: int) -> tuple[dict, list]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--width", type=int, default=1024, help="camera width in pixels (height 3/4 of it)")
-    ap.add_argument("--keep", type=Path, default=ROOT / "build" / "bench" / "colour",
-                    help="folder for the sessions (a rendered one is reused)")
+    ap.add_argument(
+        "--keep",
+        type=Path,
+        default=ROOT / "build" / "bench" / "colour",
+        help="folder for the sessions (a rendered one is reused)",
+    )
     args = ap.parse_args(argv)
     root = args.keep
     root.mkdir(parents=True, exist_ok=True)
     figures, rows = measure(root, args.width)
-    targets = [Target("albedo_de_median", "<=", 2.0), Target("albedo_de_p95", "<=", 5.0),
-               Target("seam_de_median", "<=", 1.5), Target("added_time_pct", "<=", 15.0)]
+    targets = [
+        Target("albedo_de_median", "<=", 2.0),
+        Target("albedo_de_p95", "<=", 5.0),
+        Target("seam_de_median", "<=", 1.5),
+        Target("added_time_pct", "<=", 15.0),
+    ]
     out = Results("colour", f"python -m bench.colour --width {args.width}", targets)
     for k, v in figures.items():
         out.figure(k, v)
-    table = [["per-point albedo ΔE00, median / p95", f"{figures['albedo_de_median']} / {figures['albedo_de_p95']}",
-              "≤ 2 / ≤ 5"],
-             ["seam ΔE00 (neighbours of different views), median", str(figures["seam_de_median"]), "≤ 1.5"],
-             ["fused cloud ΔE00 to truth, median", str(figures["fused_de_median"]), "—"],
-             ["colour's added time (touched stages)", f"{figures['added_time_pct']} %", "≤ 15 %"],
-             ["  of which in decode + cloud (their time)", f"{figures['added_decode_cloud_pct']} %", "—"]]
+    table = [
+        [
+            "per-point albedo ΔE00, median / p95",
+            f"{figures['albedo_de_median']} / {figures['albedo_de_p95']}",
+            "≤ 2 / ≤ 5",
+        ],
+        ["seam ΔE00 (neighbours of different views), median", str(figures["seam_de_median"]), "≤ 1.5"],
+        ["fused cloud ΔE00 to truth, median", str(figures["fused_de_median"]), "—"],
+        ["colour's added time (touched stages)", f"{figures['added_time_pct']} %", "≤ 15 %"],
+        ["  of which in decode + cloud (their time)", f"{figures['added_decode_cloud_pct']} %", "—"],
+    ]
     print(f"colour, virtual rig {figures['resolution']}, 8 views, {figures['points_coloured']} coloured points")
     for r in table:
         print(f"  {r[0]:<52} {r[1]:>16}   target {r[2]}")

@@ -60,13 +60,15 @@ def make_mesh(n: int, seed: int = 1) -> tuple[np.ndarray, np.ndarray]:
     x, y = x.ravel() - 100.0, y.ravel() - 100.0
     vertices = np.column_stack([x, y, 150.0 + 8.0 * np.sin(x / 11.0) * np.cos(y / 13.0)])
     corner = (np.arange(n - 1)[:, None] * n + np.arange(n - 1)).ravel()
-    faces = np.concatenate([np.column_stack([corner, corner + 1, corner + n + 1]),
-                            np.column_stack([corner, corner + n + 1, corner + n])])
+    faces = np.concatenate(
+        [np.column_stack([corner, corner + 1, corner + n + 1]), np.column_stack([corner, corner + n + 1, corner + n])]
+    )
     perm = rng.permutation(len(vertices))
     return vertices[perm], np.argsort(perm)[faces][rng.permutation(len(faces))]
 
 
 # -- independent readers: (count read, largest coordinate difference in mm) -------------------
+
 
 def triangle_error(vertices, faces, read_vertices, read_faces) -> tuple[int, float]:
     """Read triangles matched to ours corner for corner (by nearest vertex); inf if any differs."""
@@ -176,7 +178,9 @@ def read_glb_pygltflib(path, vertices, faces, **_):
     def accessor(i, dtype, width):
         a = g.accessors[i]
         view = g.bufferViews[a.bufferView]
-        return np.frombuffer(blob, dtype, a.count * width, view.byteOffset + (a.byteOffset or 0)).reshape(a.count, width)
+        return np.frombuffer(blob, dtype, a.count * width, view.byteOffset + (a.byteOffset or 0)).reshape(
+            a.count, width
+        )
 
     found = (accessor(prim.attributes.POSITION, "<f4", 3) + np.asarray(g.nodes[0].translation)) * 1e3  # m → mm
     tri = accessor(prim.indices, "<u4", 1).reshape(-1, 3)
@@ -215,28 +219,54 @@ def main(argv: list[str] | None = None) -> int:
     t = time.perf_counter()
     points, normals, grey = make_cloud(args.points)
     vertices, faces = make_mesh(args.grid)
-    print(f"cloud {len(points):,} points, mesh {len(vertices):,} vertices / {len(faces):,} triangles "
-          f"(made in {time.perf_counter() - t:.1f} s)")
+    print(
+        f"cloud {len(points):,} points, mesh {len(vertices):,} vertices / {len(faces):,} triangles "
+        f"(made in {time.perf_counter() - t:.1f} s)"
+    )
     work = args.out or Path(tempfile.mkdtemp(prefix="p3d-bench-export-"))
     work.mkdir(parents=True, exist_ok=True)
     cloud = dict(points=points)
     mesh = dict(vertices=vertices, faces=faces)
     cases: list[tuple[str, str, Callable[[Path], object], Callable, str, dict[str, Any]]] = [
         ("xyz", "cloud.xyz", lambda p: write_xyz(p, points, normals), read_xyz, "numpy loadtxt", cloud),
-        ("ply", "cloud.ply", lambda p: write_ply(p, points, normals=normals, grey=grey), read_ply_trimesh,
-         "trimesh", cloud),
+        (
+            "ply",
+            "cloud.ply",
+            lambda p: write_ply(p, points, normals=normals, grey=grey),
+            read_ply_trimesh,
+            "trimesh",
+            cloud,
+        ),
         ("dxf", "cloud.dxf", lambda p: write_dxf(p, points=points), read_dxf_points, "ezdxf (opendxf)", cloud),
         ("iges", "cloud.igs", lambda p: write_iges(p, points), read_iges, "gmsh / OpenCASCADE", cloud),
-        ("dxf", "mesh.dxf", lambda p: write_dxf(p, vertices=vertices, faces=faces),
-         lambda p, **kw: assimp_read(p, work, **kw), "assimp", mesh),
+        (
+            "dxf",
+            "mesh.dxf",
+            lambda p: write_dxf(p, vertices=vertices, faces=faces),
+            lambda p, **kw: assimp_read(p, work, **kw),
+            "assimp",
+            mesh,
+        ),
         ("stl", "mesh.stl", lambda p: write_stl(p, vertices, faces), read_stl, "numpy-stl", mesh),
         ("stl", "mesh-ascii.stl", lambda p: write_stl(p, vertices, faces, ascii=True), read_stl, "numpy-stl", mesh),
         ("obj", "mesh.obj", lambda p: write_obj(p, vertices, faces), read_obj, "trimesh", mesh),
-        ("3ds", "mesh.3ds", lambda p: write_3ds(p, vertices, faces),
-         lambda p, **kw: assimp_read(p, work, **kw), "assimp", mesh),
+        (
+            "3ds",
+            "mesh.3ds",
+            lambda p: write_3ds(p, vertices, faces),
+            lambda p, **kw: assimp_read(p, work, **kw),
+            "assimp",
+            mesh,
+        ),
         ("ply", "mesh.ply", lambda p: write_ply(p, vertices, faces=faces), read_ply_mesh, "trimesh", mesh),
-        ("e57", "cloud.e57", lambda p: write_e57(p, points, normals, grey), read_e57_pye57,
-         "pye57 (libE57Format)", cloud),
+        (
+            "e57",
+            "cloud.e57",
+            lambda p: write_e57(p, points, normals, grey),
+            read_e57_pye57,
+            "pye57 (libE57Format)",
+            cloud,
+        ),
         ("glb", "mesh.glb", lambda p: write_glb(p, vertices, faces), read_glb_pygltflib, "pygltflib", mesh),
         ("3mf", "mesh.3mf", lambda p: write_3mf(p, vertices, faces), read_3mf_lib3mf, "lib3mf (float32)", mesh),
     ]
@@ -252,10 +282,10 @@ def main(argv: list[str] | None = None) -> int:
                 t = time.perf_counter()
                 write(path)
                 times.append(time.perf_counter() - t)
-                peak = tracemalloc.get_traced_memory()[1] / 2 ** 20
+                peak = tracemalloc.get_traced_memory()[1] / 2**20
                 tracemalloc.stop()
             seconds = min(times)
-            size = path.stat().st_size / 2 ** 20
+            size = path.stat().st_size / 2**20
             expected = len(data["faces"] if "faces" in data else data["points"])
             if args.no_read or fmt in skip:
                 got, err, rs, reader = "-", "-", "-", "(not read)"
@@ -267,23 +297,44 @@ def main(argv: list[str] | None = None) -> int:
                 err = f"{e * 1e3:.4f}" if np.isfinite(e) else "MISMATCH"
                 counts_equal &= n == expected
                 max_error = max(max_error, e * 1e3) if np.isfinite(e) else float("inf")
-            rows.append([fmt, name, f"{expected:,}", f"{seconds:.2f}", f"{size:.0f}", f"{peak:.0f}", reader,
-                         got, err, rs])
+            rows.append(
+                [fmt, name, f"{expected:,}", f"{seconds:.2f}", f"{size:.0f}", f"{peak:.0f}", reader, got, err, rs]
+            )
             written.append((fmt, seconds, size))
             print(f"  {name}: {seconds:.2f} s, {size:.0f} MB", flush=True)
             if not args.out:
                 path.unlink()
-        results = Results("export", "make bench-stages", [Target("counts_equal", ">=", 1),
-                                                          Target("max_error_um", "<=", 0.01)])
-        table(f"export: write time (best of {max(1, args.repeat)}), size and read-back",
-              ["format", "file", "entities", "write s", "MB", "peak MB", "read back by", "read", "max error µm",
-               "read s"], rows, results)
+        results = Results(
+            "export", "make bench-stages", [Target("counts_equal", ">=", 1), Target("max_error_um", "<=", 0.01)]
+        )
+        table(
+            f"export: write time (best of {max(1, args.repeat)}), size and read-back",
+            [
+                "format",
+                "file",
+                "entities",
+                "write s",
+                "MB",
+                "peak MB",
+                "read back by",
+                "read",
+                "max error µm",
+                "read s",
+            ],
+            rows,
+            results,
+        )
         fastest, slowest = min(written, key=lambda w: w[1]), max(written, key=lambda w: w[1])
-        for key, value in (("counts_equal", int(counts_equal)), ("max_error_um", max_error),
-                           ("read_back", "all counts equal" if counts_equal else "counts differ"),
-                           ("fastest_s", fastest[1]), ("fastest_format", fastest[0].upper()),
-                           ("slowest_s", slowest[1]), ("slowest_format", slowest[0].upper()),
-                           ("slowest_mb", slowest[2])):
+        for key, value in (
+            ("counts_equal", int(counts_equal)),
+            ("max_error_um", max_error),
+            ("read_back", "all counts equal" if counts_equal else "counts differ"),
+            ("fastest_s", fastest[1]),
+            ("fastest_format", fastest[0].upper()),
+            ("slowest_s", slowest[1]),
+            ("slowest_format", slowest[0].upper()),
+            ("slowest_mb", slowest[2]),
+        ):
             results.figure(key, value)
         if args.compare:
             compare(work, vertices, faces, max(1, args.repeat))
@@ -301,10 +352,16 @@ def compare(work: Path, vertices: np.ndarray, faces: np.ndarray, repeat: int = 1
     m = trimesh.Trimesh(vertices, faces, process=False)
     ms = pymeshlab.MeshSet()
     ms.add_mesh(pymeshlab.Mesh(vertices, faces))
-    ours = {"obj": lambda p: write_obj(p, vertices, faces), "stl": lambda p: write_stl(p, vertices, faces),
-            "dxf": lambda p: write_dxf(p, vertices=vertices, faces=faces)}
-    others = {"obj": ("trimesh", lambda p: m.export(p)), "stl": ("trimesh", lambda p: m.export(p)),
-              "dxf": ("pymeshlab", lambda p: ms.save_current_mesh(str(p)))}
+    ours = {
+        "obj": lambda p: write_obj(p, vertices, faces),
+        "stl": lambda p: write_stl(p, vertices, faces),
+        "dxf": lambda p: write_dxf(p, vertices=vertices, faces=faces),
+    }
+    others = {
+        "obj": ("trimesh", lambda p: m.export(p)),
+        "stl": ("trimesh", lambda p: m.export(p)),
+        "dxf": ("pymeshlab", lambda p: ms.save_current_mesh(str(p))),
+    }
     rows = []
     for fmt in ("obj", "stl", "dxf"):
         row = [fmt]
@@ -315,11 +372,14 @@ def compare(work: Path, vertices: np.ndarray, faces: np.ndarray, repeat: int = 1
                 t = time.perf_counter()
                 write(path)
                 times.append(time.perf_counter() - t)
-            row += [label, f"{min(times):.2f}", f"{path.stat().st_size / 2 ** 20:.0f}"]
+            row += [label, f"{min(times):.2f}", f"{path.stat().st_size / 2**20:.0f}"]
             path.unlink()
         rows.append(row)
-    table(f"the same {len(faces):,}-triangle mesh by other writers", ["format", "ours", "s", "MB", "other", "s", "MB"],
-          rows)
+    table(
+        f"the same {len(faces):,}-triangle mesh by other writers",
+        ["format", "ours", "s", "MB", "other", "s", "MB"],
+        rows,
+    )
 
 
 if __name__ == "__main__":

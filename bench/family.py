@@ -57,51 +57,151 @@ class RigConfig:
 #: The family used to choose defaults. Seeds are fixed so runs compare.
 CONFIGS: tuple[RigConfig, ...] = (
     RigConfig("bust-2010", "the project's own rig (the 2010 device): 20°, right, 12° tilt", {"seed": 2010}),
-    RigConfig("vase-left-steep", "vase 200 mm, projector left, 25°, 22° tilt, strong barrel, textured mid-grey",
-              {"object": "vase", "object_height_mm": 200.0, "projector_side": "left",
-               "triangulation_angle_deg": 25.0, "camera_tilt_deg": 22.0, "camera_k1": -0.25, "camera_k2": 0.1,
-               "projector_k1": 0.12, "projector_k2": 0.0, "projector_blur_sigma_px": 0.6,
-               "projector_defocus_px_per_mm": 0.018, "camera_psf_sigma_px": 0.8, "exposure": 0.8,
-               "albedo_mean": 0.45, "albedo_amplitude": 0.2, "albedo_texture": 0.2, "seed": 101}),
-    RigConfig("bust-narrow-dark", "bust 110 mm, 12° (narrow), 10° tilt, pincushion, sharp, dark paint",
-              {"object_height_mm": 110.0, "triangulation_angle_deg": 12.0, "camera_tilt_deg": 10.0,
-               "camera_k1": 0.15, "camera_k2": -0.05, "projector_k1": -0.2, "projector_k2": 0.05,
-               "projector_blur_sigma_px": 0.35, "projector_defocus_px_per_mm": 0.005,
-               "camera_psf_sigma_px": 0.5, "albedo_mean": 0.2, "albedo_amplitude": 0.1, "exposure": 1.1,
-               "read_noise_e": 12.0, "seed": 102}),
-    RigConfig("vase-wide-bright", "vase 250 mm, 30° (wide), 30° tilt, k1 -0.3 / +0.3, blurred, bright textured",
-              {"object": "vase", "object_height_mm": 250.0, "triangulation_angle_deg": 30.0,
-               "camera_tilt_deg": 30.0, "camera_k1": -0.3, "camera_k2": 0.12, "projector_k1": 0.3,
-               "projector_k2": -0.1, "projector_blur_sigma_px": 1.0, "projector_defocus_px_per_mm": 0.01,
-               "camera_psf_sigma_px": 1.0, "albedo_mean": 0.85, "albedo_amplitude": 0.1, "albedo_texture": 0.3,
-               "exposure": 1.2, "seed": 103}),
-    RigConfig("bust-defocused-low", "bust 180 mm, projector left, 18°, σ 1.1 px at focus to 1.5 at the ends, low signal",
-              {"object_height_mm": 180.0, "projector_side": "left", "triangulation_angle_deg": 18.0,
-               "camera_tilt_deg": 18.0, "camera_k1": -0.2, "camera_k2": 0.05, "projector_blur_sigma_px": 1.1,
-               "projector_defocus_px_per_mm": 0.01, "camera_psf_sigma_px": 0.7, "albedo_texture": 0.4,
-               "exposure": 0.5, "full_well_e": 6000.0, "seed": 104}),
-    RigConfig("vase-small-noisy", "vase 120 mm, left, 22°, 14° tilt, k1 +0.3 / -0.3, depth-varying defocus, dim",
-              {"object": "vase", "object_height_mm": 120.0, "projector_side": "left",
-               "triangulation_angle_deg": 22.0, "camera_tilt_deg": 14.0, "camera_k1": 0.3, "camera_k2": -0.1,
-               "projector_k1": -0.3, "projector_k2": 0.1, "projector_blur_sigma_px": 0.5,
-               "projector_defocus_px_per_mm": 0.02, "camera_psf_sigma_px": 0.6, "albedo_mean": 0.3,
-               "albedo_amplitude": 0.15, "albedo_texture": 0.15, "exposure": 0.4, "read_noise_e": 15.0,
-               "seed": 105}),
+    RigConfig(
+        "vase-left-steep",
+        "vase 200 mm, projector left, 25°, 22° tilt, strong barrel, textured mid-grey",
+        {
+            "object": "vase",
+            "object_height_mm": 200.0,
+            "projector_side": "left",
+            "triangulation_angle_deg": 25.0,
+            "camera_tilt_deg": 22.0,
+            "camera_k1": -0.25,
+            "camera_k2": 0.1,
+            "projector_k1": 0.12,
+            "projector_k2": 0.0,
+            "projector_blur_sigma_px": 0.6,
+            "projector_defocus_px_per_mm": 0.018,
+            "camera_psf_sigma_px": 0.8,
+            "exposure": 0.8,
+            "albedo_mean": 0.45,
+            "albedo_amplitude": 0.2,
+            "albedo_texture": 0.2,
+            "seed": 101,
+        },
+    ),
+    RigConfig(
+        "bust-narrow-dark",
+        "bust 110 mm, 12° (narrow), 10° tilt, pincushion, sharp, dark paint",
+        {
+            "object_height_mm": 110.0,
+            "triangulation_angle_deg": 12.0,
+            "camera_tilt_deg": 10.0,
+            "camera_k1": 0.15,
+            "camera_k2": -0.05,
+            "projector_k1": -0.2,
+            "projector_k2": 0.05,
+            "projector_blur_sigma_px": 0.35,
+            "projector_defocus_px_per_mm": 0.005,
+            "camera_psf_sigma_px": 0.5,
+            "albedo_mean": 0.2,
+            "albedo_amplitude": 0.1,
+            "exposure": 1.1,
+            "read_noise_e": 12.0,
+            "seed": 102,
+        },
+    ),
+    RigConfig(
+        "vase-wide-bright",
+        "vase 250 mm, 30° (wide), 30° tilt, k1 -0.3 / +0.3, blurred, bright textured",
+        {
+            "object": "vase",
+            "object_height_mm": 250.0,
+            "triangulation_angle_deg": 30.0,
+            "camera_tilt_deg": 30.0,
+            "camera_k1": -0.3,
+            "camera_k2": 0.12,
+            "projector_k1": 0.3,
+            "projector_k2": -0.1,
+            "projector_blur_sigma_px": 1.0,
+            "projector_defocus_px_per_mm": 0.01,
+            "camera_psf_sigma_px": 1.0,
+            "albedo_mean": 0.85,
+            "albedo_amplitude": 0.1,
+            "albedo_texture": 0.3,
+            "exposure": 1.2,
+            "seed": 103,
+        },
+    ),
+    RigConfig(
+        "bust-defocused-low",
+        "bust 180 mm, projector left, 18°, σ 1.1 px at focus to 1.5 at the ends, low signal",
+        {
+            "object_height_mm": 180.0,
+            "projector_side": "left",
+            "triangulation_angle_deg": 18.0,
+            "camera_tilt_deg": 18.0,
+            "camera_k1": -0.2,
+            "camera_k2": 0.05,
+            "projector_blur_sigma_px": 1.1,
+            "projector_defocus_px_per_mm": 0.01,
+            "camera_psf_sigma_px": 0.7,
+            "albedo_texture": 0.4,
+            "exposure": 0.5,
+            "full_well_e": 6000.0,
+            "seed": 104,
+        },
+    ),
+    RigConfig(
+        "vase-small-noisy",
+        "vase 120 mm, left, 22°, 14° tilt, k1 +0.3 / -0.3, depth-varying defocus, dim",
+        {
+            "object": "vase",
+            "object_height_mm": 120.0,
+            "projector_side": "left",
+            "triangulation_angle_deg": 22.0,
+            "camera_tilt_deg": 14.0,
+            "camera_k1": 0.3,
+            "camera_k2": -0.1,
+            "projector_k1": -0.3,
+            "projector_k2": 0.1,
+            "projector_blur_sigma_px": 0.5,
+            "projector_defocus_px_per_mm": 0.02,
+            "camera_psf_sigma_px": 0.6,
+            "albedo_mean": 0.3,
+            "albedo_amplitude": 0.15,
+            "albedo_texture": 0.15,
+            "exposure": 0.4,
+            "read_noise_e": 15.0,
+            "seed": 105,
+        },
+    ),
 )
 
 #: Never looked at while choosing parameters: run only with --held-out, reported on its own line.
-HELD_OUT = RigConfig("held-out-bust", "bust 230 mm, left, 27°, 26° tilt, mixed optics (held out of tuning)",
-                     {"object_height_mm": 230.0, "projector_side": "left", "triangulation_angle_deg": 27.0,
-                      "camera_tilt_deg": 26.0, "camera_k1": -0.18, "camera_k2": 0.05, "projector_k1": 0.2,
-                      "projector_k2": -0.05, "projector_blur_sigma_px": 0.8, "projector_defocus_px_per_mm": 0.015,
-                      "camera_psf_sigma_px": 0.9, "albedo_mean": 0.5, "albedo_amplitude": 0.25,
-                      "albedo_texture": 0.25, "exposure": 0.8, "seed": 99})
+HELD_OUT = RigConfig(
+    "held-out-bust",
+    "bust 230 mm, left, 27°, 26° tilt, mixed optics (held out of tuning)",
+    {
+        "object_height_mm": 230.0,
+        "projector_side": "left",
+        "triangulation_angle_deg": 27.0,
+        "camera_tilt_deg": 26.0,
+        "camera_k1": -0.18,
+        "camera_k2": 0.05,
+        "projector_k1": 0.2,
+        "projector_k2": -0.05,
+        "projector_blur_sigma_px": 0.8,
+        "projector_defocus_px_per_mm": 0.015,
+        "camera_psf_sigma_px": 0.9,
+        "albedo_mean": 0.5,
+        "albedo_amplitude": 0.25,
+        "albedo_texture": 0.25,
+        "exposure": 0.8,
+        "seed": 99,
+    },
+)
 
 #: figure → (target, "max" or "min": which way the figure must stay).
 TARGETS = {
-    "median_um": (12.0, "max"), "rms_um": (25.0, "max"), "beyond_pct": (0.05, "max"),
-    "completeness_of_bound_pct": (98.0, "min"), "reg_rotation_deg": (0.01, "max"),
-    "reg_translation_um": (10.0, "max"), "fused_rms_um": (15.0, "max"), "mesh_rms_um": (30.0, "max"),
+    "median_um": (12.0, "max"),
+    "rms_um": (25.0, "max"),
+    "beyond_pct": (0.05, "max"),
+    "completeness_of_bound_pct": (98.0, "min"),
+    "reg_rotation_deg": (0.01, "max"),
+    "reg_translation_um": (10.0, "max"),
+    "fused_rms_um": (15.0, "max"),
+    "mesh_rms_um": (30.0, "max"),
     "mesh_covered_pct": (99.0, "min"),
 }
 
@@ -110,8 +210,9 @@ def sim_params(config: RigConfig, width: int, views: int, **extra):
     """The SimRigParams of ``config`` at camera ``width`` (4:3) with ``views`` views."""
     from capture.sim.params import SimRigParams
 
-    return SimRigParams(**{**config.params, "camera_width": width, "camera_height": width * 3 // 4,
-                           "views": views, **extra})
+    return SimRigParams(
+        **{**config.params, "camera_width": width, "camera_height": width * 3 // 4, "views": views, **extra}
+    )
 
 
 def session_path(config: RigConfig, params) -> Path:
@@ -131,10 +232,14 @@ def render(config: RigConfig, params) -> Path:
     for p in (session, truth_dir(session)):
         shutil.rmtree(p, ignore_errors=True)
     t = time.perf_counter()
-    capture_sim_session(session, params, progress=lambda i, n: print(f"  {config.name}: rendered view {i + 1}/{n}",
-                                                                      flush=True))
-    print(f"  {config.name}: {params.views} views at {params.camera_width}x{params.camera_height} "
-          f"in {time.perf_counter() - t:.0f} s", flush=True)
+    capture_sim_session(
+        session, params, progress=lambda i, n: print(f"  {config.name}: rendered view {i + 1}/{n}", flush=True)
+    )
+    print(
+        f"  {config.name}: {params.views} views at {params.camera_width}x{params.camera_height} "
+        f"in {time.perf_counter() - t:.0f} s",
+        flush=True,
+    )
     return session
 
 
@@ -145,11 +250,15 @@ def one_view_figures(session: Path) -> dict:
     actions.run(session, ["decode", "cloud"])
     rows = cloud_accuracy(session)
     ratio = [r["completeness"] / r["completeness_line_bound"] for r in rows]
-    return {"median_um": max(r["median_um"] for r in rows), "rms_um": max(r["rms_um"] for r in rows),
-            "beyond_pct": 100 * max(r["beyond_share"] for r in rows),
-            "completeness_pct": 100 * min(r["completeness"] for r in rows),
-            "completeness_of_bound_pct": 100 * min(ratio),
-            "points": int(sum(r["n"] for r in rows) / len(rows)), "per_view": rows}
+    return {
+        "median_um": max(r["median_um"] for r in rows),
+        "rms_um": max(r["rms_um"] for r in rows),
+        "beyond_pct": 100 * max(r["beyond_share"] for r in rows),
+        "completeness_pct": 100 * min(r["completeness"] for r in rows),
+        "completeness_of_bound_pct": 100 * min(ratio),
+        "points": int(sum(r["n"] for r in rows) / len(rows)),
+        "per_view": rows,
+    }
 
 
 def registration_figures(session: Path) -> dict:
@@ -159,9 +268,15 @@ def registration_figures(session: Path) -> dict:
     rows, _ = registration_errors(session)
     ok = [r for r in rows if r["status"] != "excluded"]
     if len(ok) < len(rows):
-        return {"reg_rotation_deg": float("inf"), "reg_translation_um": float("inf"), "reg_excluded": len(rows) - len(ok)}
-    return {"reg_rotation_deg": max(r["rotation_deg"] for r in ok),
-            "reg_translation_um": max(r["translation_um"] for r in ok)}
+        return {
+            "reg_rotation_deg": float("inf"),
+            "reg_translation_um": float("inf"),
+            "reg_excluded": len(rows) - len(ok),
+        }
+    return {
+        "reg_rotation_deg": max(r["rotation_deg"] for r in ok),
+        "reg_translation_um": max(r["translation_um"] for r in ok),
+    }
 
 
 def fused_figures(session: Path, surface) -> dict:
@@ -197,8 +312,11 @@ def mesh_figures(session: Path, surface, truth, backed_mm: float = 0.5, cover_mm
     true_mesh = truth.mesh()
     seen = seen_truth(np.asarray(true_mesh.vertices), [v.points for v in truth.views if v is not None])
     d_truth, _ = SurfaceDistance(mesh["points"], mesh["faces"])(seen)
-    return {"mesh_rms_um": distance_summary(d[backed])["rms_um"], "mesh_all_rms_um": distance_summary(d)["rms_um"],
-            "mesh_covered_pct": 100 * float(np.mean(d_truth <= cover_mm))}
+    return {
+        "mesh_rms_um": distance_summary(d[backed])["rms_um"],
+        "mesh_all_rms_um": distance_summary(d)["rms_um"],
+        "mesh_covered_pct": 100 * float(np.mean(d_truth <= cover_mm)),
+    }
 
 
 STAGES = ("decode", "register", "fuse", "mesh")
@@ -236,10 +354,17 @@ def met(key: str, value: float) -> bool:
     return value <= target if way == "max" else value >= target
 
 
-COLUMNS = (("median_um", "median µm", "{:.1f}"), ("rms_um", "RMS µm", "{:.1f}"), ("beyond_pct", ">0.5mm %", "{:.3f}"),
-           ("completeness_of_bound_pct", "compl/bound %", "{:.2f}"), ("reg_rotation_deg", "reg °", "{:.4f}"),
-           ("reg_translation_um", "reg µm", "{:.1f}"), ("fused_rms_um", "fused µm", "{:.1f}"),
-           ("mesh_rms_um", "mesh µm", "{:.1f}"), ("mesh_covered_pct", "covered %", "{:.2f}"))
+COLUMNS = (
+    ("median_um", "median µm", "{:.1f}"),
+    ("rms_um", "RMS µm", "{:.1f}"),
+    ("beyond_pct", ">0.5mm %", "{:.3f}"),
+    ("completeness_of_bound_pct", "compl/bound %", "{:.2f}"),
+    ("reg_rotation_deg", "reg °", "{:.4f}"),
+    ("reg_translation_um", "reg µm", "{:.1f}"),
+    ("fused_rms_um", "fused µm", "{:.1f}"),
+    ("mesh_rms_um", "mesh µm", "{:.1f}"),
+    ("mesh_covered_pct", "covered %", "{:.2f}"),
+)
 
 
 def print_table(results: list[dict], held_out: dict | None) -> bool:
@@ -263,16 +388,28 @@ def print_table(results: list[dict], held_out: dict | None) -> bool:
                 worst[key] = max(vals) if TARGETS[key][1] == "max" else min(vals)
         rows.append(["worst of the family", "", f"{min(r['completeness_pct'] for r in results):.2f}", *cells(worst)])
     if held_out is not None:
-        rows.append([f"{held_out['name']} (held out)", f"{held_out['width']}/{held_out['views']}v",
-                     f"{held_out['completeness_pct']:.2f}", *cells(held_out)])
+        rows.append(
+            [
+                f"{held_out['name']} (held out)",
+                f"{held_out['width']}/{held_out['views']}v",
+                f"{held_out['completeness_pct']:.2f}",
+                *cells(held_out),
+            ]
+        )
         ok = ok and all(met(k, held_out[k]) for k, _, _ in COLUMNS if held_out.get(k) is not None)
-    rows.append(["target", "", "", *[("≤ " if TARGETS[k][1] == "max" else "≥ ") + f"{TARGETS[k][0]:g}"
-                                      for k, _, _ in COLUMNS]])
-    table("Family of virtual rigs (pipeline defaults; one-view figures are the worst view, true poses)",
-          ["configuration", "size", "complete %", *[h for _, h, _ in COLUMNS]], rows)
-    print("compl/bound %: completeness over completeness_line_bound (finding every line exactly); reg: the "
-          "worst view against the true pose; mesh µm: where backed by data (within 0.5 mm of a fused point); "
-          "covered %: seen true surface within 0.1 mm of the mesh; ✗: target missed; —: not run.")
+    rows.append(
+        ["target", "", "", *[("≤ " if TARGETS[k][1] == "max" else "≥ ") + f"{TARGETS[k][0]:g}" for k, _, _ in COLUMNS]]
+    )
+    table(
+        "Family of virtual rigs (pipeline defaults; one-view figures are the worst view, true poses)",
+        ["configuration", "size", "complete %", *[h for _, h, _ in COLUMNS]],
+        rows,
+    )
+    print(
+        "compl/bound %: completeness over completeness_line_bound (finding every line exactly); reg: the "
+        "worst view against the true pose; mesh µm: where backed by data (within 0.5 mm of a fused point); "
+        "covered %: seen true surface within 0.1 mm of the mesh; ✗: target missed; —: not run."
+    )
     for r in [*results, *([held_out] if held_out else [])]:
         print(f"  {r['name']}: {r['note']}")
     return ok

@@ -66,7 +66,9 @@ def copy_without_images(src: Path, dst: Path) -> Path:
     return dst
 
 
-def timings(session: Path, repeat: int, sets: Sequence[str] = ()) -> tuple[dict[str, list[float]], dict[str, list[float]]]:
+def timings(
+    session: Path, repeat: int, sets: Sequence[str] = ()
+) -> tuple[dict[str, list[float]], dict[str, list[float]]]:
     """Per stage, one entry per repetition: wall seconds as the runner stamped them, and the
     process's CPU seconds (all threads), which a machine busy with other work inflates less."""
     wall: dict[str, list[float]] = {s: [] for s in STAGES}
@@ -82,8 +84,10 @@ def timings(session: Path, repeat: int, sets: Sequence[str] = ()) -> tuple[dict[
 
 def placed_views(clouds: dict[int, dict], matrices: dict[int, np.ndarray]):
     """The clouds (camera frame, as read) placed by ``matrices``, in view order."""
-    return [view_in_object_frame(clouds[v]["points"], clouds[v]["normals"], clouds[v].get("grey"), T)
-            for v, T in sorted(matrices.items())]
+    return [
+        view_in_object_frame(clouds[v]["points"], clouds[v]["normals"], clouds[v].get("grey"), T)
+        for v, T in sorted(matrices.items())
+    ]
 
 
 def quality(session: Path, sets: Sequence[str] = ()) -> list[tuple[str, dict]]:
@@ -105,16 +109,24 @@ def quality(session: Path, sets: Sequence[str] = ()) -> list[tuple[str, dict]]:
     def report(views_signed, views, fused_points, fused_signed=None):
         if fused_signed is None:
             fused_signed = surface(fused_points)[1]
-        return overlap_report([c.points for c in views], views_signed, fused_points, fused_signed,
-                              region_mm=2 * spacing, thickness_mm=4 * spacing)
+        return overlap_report(
+            [c.points for c in views],
+            views_signed,
+            fused_points,
+            fused_signed,
+            region_mm=2 * spacing,
+            thickness_mm=4 * spacing,
+        )
 
     params = resolve_config(None, sets=list(sets)).fuse  # the same fuse parameters as the stage ran with
     fused_true = fuse_views(views_true, FusionSettings.from_params(params, spacing)).cloud.points
     stage = read_ply(session / "work" / "fuse" / "fused.ply")["points"]
     stage_signed = surface(stage)[1]  # measured once, used twice
-    return [("true poses (fusion alone)", report(signed_true, views_true, fused_true)),
-            ("stage output vs views at true poses", report(signed_true, views_true, stage, stage_signed)),
-            ("stage output vs views at registered poses", report(signed_reg, views_reg, stage, stage_signed))]
+    return [
+        ("true poses (fusion alone)", report(signed_true, views_true, fused_true)),
+        ("stage output vs views at true poses", report(signed_true, views_true, stage, stage_signed)),
+        ("stage output vs views at registered poses", report(signed_reg, views_reg, stage, stage_signed)),
+    ]
 
 
 def main() -> int:
@@ -123,20 +135,29 @@ def main() -> int:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--no-quality", action="store_true")
     ap.add_argument("--profile-fuse", action="store_true", help="print a cProfile of one fuse run")
-    ap.add_argument("--set", dest="sets", action="append", default=[],
-                    help="a parameter override for the timed runs, e.g. fuse.radius_spacings=1.5 (repeatable)")
+    ap.add_argument(
+        "--set",
+        dest="sets",
+        action="append",
+        default=[],
+        help="a parameter override for the timed runs, e.g. fuse.radius_spacings=1.5 (repeatable)",
+    )
     args = ap.parse_args()
     results = Results("fuse_simplify", "make bench-stages", [Target("total_best_s", "<=", 10.0)])
     with tempfile.TemporaryDirectory(prefix="p3d-bench-") as tmp:
         session = copy_without_images(args.source, Path(tmp) / args.source.name)
         t, cpu = timings(session, args.repeat, args.sets)
-        print(f"\nregister + fuse + simplify on {args.source.name} (copy without images), {args.repeat} forced runs,"
-              f" wall seconds as stamped and CPU seconds; this machine (2 shared cores: noisy), load average "
-              f"{os.getloadavg()[0]:.1f}" + (f"; --set {' '.join(args.sets)}" if args.sets else ""))
+        print(
+            f"\nregister + fuse + simplify on {args.source.name} (copy without images), {args.repeat} forced runs,"
+            f" wall seconds as stamped and CPU seconds; this machine (2 shared cores: noisy), load average "
+            f"{os.getloadavg()[0]:.1f}" + (f"; --set {' '.join(args.sets)}" if args.sets else "")
+        )
         print(f"{'stage':10} {'best s':>7} {'median s':>9} {'CPU s (best)':>13}   runs")
         for s in STAGES:
-            print(f"{s:10} {min(t[s]):7.2f} {statistics.median(t[s]):9.2f} {min(cpu[s]):13.2f}   "
-                  f"{' '.join(f'{x:.2f}' for x in t[s])}")
+            print(
+                f"{s:10} {min(t[s]):7.2f} {statistics.median(t[s]):9.2f} {min(cpu[s]):13.2f}   "
+                f"{' '.join(f'{x:.2f}' for x in t[s])}"
+            )
         total = [sum(x) for x in zip(*t.values())]
         total_cpu = [sum(x) for x in zip(*cpu.values())]
         print(f"{'total':10} {min(total):7.2f} {statistics.median(total):9.2f} {min(total_cpu):13.2f}   target ≤ 10 s")
@@ -146,8 +167,10 @@ def main() -> int:
         for s in STAGES:
             results.figure(f"{s}_best_s", min(t[s]))
         stamp = json.loads((session / "work" / "fuse" / "stage.stamp.json").read_text())["metrics"]
-        print(f"fuse (last run): {stamp['points_in']:,} points in, {stamp['points']:,} out, "
-              f"phases {stamp['seconds']}, per step " + ", ".join(f"{s['seconds']:.2f}" for s in stamp["steps"]))
+        print(
+            f"fuse (last run): {stamp['points_in']:,} points in, {stamp['points']:,} out, "
+            f"phases {stamp['seconds']}, per step " + ", ".join(f"{s['seconds']:.2f}" for s in stamp["steps"])
+        )
         if args.profile_fuse:
             import cProfile
             import pstats
@@ -159,20 +182,24 @@ def main() -> int:
             pstats.Stats(prof).sort_stats("cumulative").print_stats(25)
         if not args.no_quality:
             print("\nFusion in the overlaps against the true surface (µm); patches of 10 mm")
-            print(f"{'case':44} {'best view':>9} {'fused':>6} {'thick before→after':>19} "
-                  f"{'patch ratio med/p95/max':>24} {'worse':>6} {'noise σ':>7} {'worse > 2σ':>10}"
-                  f" {'vs best view: med':>17} {'worse':>6} {'> 2σ':>5}")
+            print(
+                f"{'case':44} {'best view':>9} {'fused':>6} {'thick before→after':>19} "
+                f"{'patch ratio med/p95/max':>24} {'worse':>6} {'noise σ':>7} {'worse > 2σ':>10}"
+                f" {'vs best view: med':>17} {'worse':>6} {'> 2σ':>5}"
+            )
             for k, (name, m) in enumerate(quality(session, args.sets)):
                 if k == 0:  # the README's: fusion alone, views at the true poses
                     for key in ("rms_best_view_um", "rms_fused_um", "thickness_before_um", "thickness_after_um"):
                         results.figure(key, m[key])
                     results.figure("patch_worse_beyond_noise_pct", 100 * m["patch_share_worse_beyond_noise"])
-                print(f"{name:44} {m['rms_best_view_um']:9.1f} {m['rms_fused_um']:6.1f} "
-                      f"{m['thickness_before_um']:9.1f} → {m['thickness_after_um']:5.1f}   "
-                      f"{m['patch_ratio_median']:6.2f} / {m['patch_ratio_p95']:4.2f} / {m['patch_ratio_max']:4.2f}    "
-                      f"{m['patch_share_worse']:5.0%} {m['patch_ratio_noise']:7.3f} "
-                      f"{m['patch_share_worse_beyond_noise']:10.0%} {m['patch_vs_best_view_median']:17.2f} "
-                      f"{m['patch_vs_best_view_share_worse']:6.0%} {m['patch_vs_best_view_share_worse_beyond_noise']:5.0%}")
+                print(
+                    f"{name:44} {m['rms_best_view_um']:9.1f} {m['rms_fused_um']:6.1f} "
+                    f"{m['thickness_before_um']:9.1f} → {m['thickness_after_um']:5.1f}   "
+                    f"{m['patch_ratio_median']:6.2f} / {m['patch_ratio_p95']:4.2f} / {m['patch_ratio_max']:4.2f}    "
+                    f"{m['patch_share_worse']:5.0%} {m['patch_ratio_noise']:7.3f} "
+                    f"{m['patch_share_worse_beyond_noise']:10.0%} {m['patch_vs_best_view_median']:17.2f} "
+                    f"{m['patch_vs_best_view_share_worse']:6.0%} {m['patch_vs_best_view_share_worse_beyond_noise']:5.0%}"
+                )
     return results.finish()
 
 

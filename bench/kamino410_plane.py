@@ -57,8 +57,12 @@ def virtual_errors(folder: Path, views: int = 2, size: tuple[int, int] = (1024, 
     from capture.sim.params import SimRigParams
     from pipeline.geometry import project
 
-    root = capture_calibration_session(folder / "virtual", SimRigParams(camera_width=size[0], camera_height=size[1]),
-                                       free_views=views, table_angles_deg=())
+    root = capture_calibration_session(
+        folder / "virtual",
+        SimRigParams(camera_width=size[0], camera_height=size[1]),
+        free_views=views,
+        table_angles_deg=(),
+    )
     truth, session = load_calibration_truth(root), Session(root)
     cal, (w, h) = truth.calibration, size
     y, x = np.mgrid[0:h, 0:w].astype(np.float64)
@@ -86,11 +90,15 @@ def virtual_errors(folder: Path, views: int = 2, size: tuple[int, int] = (1024, 
         dark = np.concatenate([e[3] for e in per_view])
         both = np.r_[eu, ev]
         dk = np.r_[dark, dark]
-        out[name] = {"coverage": float(np.mean([e[0] for e in per_view])),
-                     "rms": float(np.sqrt(np.mean(both ** 2))), "bias_u": float(eu.mean()), "bias_v": float(ev.mean()),
-                     "rms_bright": float(np.sqrt(np.mean(both[~dk] ** 2))),
-                     "rms_dark": float(np.sqrt(np.mean(both[dk] ** 2))),
-                     "p999": float(np.percentile(np.abs(both), 99.9))}
+        out[name] = {
+            "coverage": float(np.mean([e[0] for e in per_view])),
+            "rms": float(np.sqrt(np.mean(both**2))),
+            "bias_u": float(eu.mean()),
+            "bias_v": float(ev.mean()),
+            "rms_bright": float(np.sqrt(np.mean(both[~dk] ** 2))),
+            "rms_dark": float(np.sqrt(np.mean(both[dk] ** 2))),
+            "p999": float(np.percentile(np.abs(both), 99.9)),
+        }
     return out
 
 
@@ -133,38 +141,57 @@ def speed(size: tuple[int, int] = (2048, 1536), repeats: int = 3) -> dict[str, f
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, default=DATA, help="The kamino410 capture folder.")
-    parser.add_argument("--virtual", action="store_true",
-                        help="Also render two virtual board views (about a minute) and print each method's error.")
-    parser.add_argument("--speed", action="store_true",
-                        help="Also time decode_colrow on a synthetic 2048x1536 view and print its extra memory.")
-    parser.add_argument("--no-evidence", action="store_true",
-                        help="Skip the conventions, corner and released-board checks of where the bow comes from.")
+    parser.add_argument(
+        "--virtual",
+        action="store_true",
+        help="Also render two virtual board views (about a minute) and print each method's error.",
+    )
+    parser.add_argument(
+        "--speed",
+        action="store_true",
+        help="Also time decode_colrow on a synthetic 2048x1536 view and print its extra memory.",
+    )
+    parser.add_argument(
+        "--no-evidence",
+        action="store_true",
+        help="Skip the conventions, corner and released-board checks of where the bow comes from.",
+    )
     args = parser.parse_args(argv)
     if args.speed:
         r = speed()
-        print(f"decode_colrow, 2048x1536, images in memory: {r['seconds']:.2f} s wall, "
-              f"{r['cpu_seconds']:.2f} s CPU (best of 3), "
-              f"peak memory +{r['extra_mb']:.0f} MB over the 42 images\n")
+        print(
+            f"decode_colrow, 2048x1536, images in memory: {r['seconds']:.2f} s wall, "
+            f"{r['cpu_seconds']:.2f} s CPU (best of 3), "
+            f"peak memory +{r['extra_mb']:.0f} MB over the 42 images\n"
+        )
     if args.virtual:
         with tempfile.TemporaryDirectory(prefix="p3d-colrow-") as tmp:
             errors = virtual_errors(Path(tmp))
         print("virtual rig, 2 free board poses, 1024x768: decoded minus true projector coordinate (px)")
-        print(f"{'method':<10} {'coverage':>8} {'RMS':>7} {'bright':>7} {'dark':>7} {'99.9%':>7} {'bias u':>8} {'bias v':>8}")
+        print(
+            f"{'method':<10} {'coverage':>8} {'RMS':>7} {'bright':>7} {'dark':>7} {'99.9%':>7} {'bias u':>8} {'bias v':>8}"
+        )
         for name, r in errors.items():
-            print(f"{name:<10} {r['coverage']:>8.1%} {r['rms']:>7.3f} {r['rms_bright']:>7.3f} {r['rms_dark']:>7.3f} "
-                  f"{r['p999']:>7.3f} {r['bias_u']:>8.4f} {r['bias_v']:>8.4f}")
+            print(
+                f"{name:<10} {r['coverage']:>8.1%} {r['rms']:>7.3f} {r['rms_bright']:>7.3f} {r['rms_dark']:>7.3f} "
+                f"{r['p999']:>7.3f} {r['bias_u']:>8.4f} {r['bias_v']:>8.4f}"
+            )
         print()
     with tempfile.TemporaryDirectory(prefix="p3d-kamino-") as tmp:
         session = import_kamino410(args.data, Path(tmp) / "kamino410")
         results = measure(session)
         ev = None if args.no_evidence else evidence(session, args.data)
     print("kamino410 capture_0: plane through the board (inner-corner hull, white - black > 40), units of T")
-    print(f"{'method':<10} {'decoded':>8} {'points':>8} {'plane RMS':>10} {'inliers':>8} {'all RMS':>8} "
-          f"{'quadric':>8} {'bow 30px':>9} {'median Z':>9} {'decode s':>9}")
+    print(
+        f"{'method':<10} {'decoded':>8} {'points':>8} {'plane RMS':>10} {'inliers':>8} {'all RMS':>8} "
+        f"{'quadric':>8} {'bow 30px':>9} {'median Z':>9} {'decode s':>9}"
+    )
     for name, r in results.items():
-        print(f"{name:<10} {r['decoded']:>8.1%} {r['points']:>8d} {r['plane_rms']:>10.2f} {r['inliers']:>8.1%} "
-              f"{r['all_rms']:>8.2f} {r['quadric_rms']:>8.2f} {r['smooth_rms']:>9.2f} {r['median_z']:>9.1f} "
-              f"{r['decode_s']:>9.2f}")
+        print(
+            f"{name:<10} {r['decoded']:>8.1%} {r['points']:>8d} {r['plane_rms']:>10.2f} {r['inliers']:>8.1%} "
+            f"{r['all_rms']:>8.2f} {r['quadric_rms']:>8.2f} {r['smooth_rms']:>9.2f} {r['median_z']:>9.1f} "
+            f"{r['decode_s']:>9.2f}"
+        )
     print("target: plane RMS <= 1 (SOURCE.md: 3.3 with integer codes)")
     if ev is not None:
         print_evidence(ev)
@@ -181,45 +208,71 @@ def print_evidence(ev: dict) -> None:
     """The tables of :func:`evidence`."""
     print("\nprojector-coordinate conventions (edges decoding, board pixels): the epipolar residual and the")
     print("ray gap assume nothing about the scene; the plane RMS is shown only after them")
-    print(f"{'XML projector px of code c':<28} {'epi |e| med':>11} {'epi mean':>9} {'epi RMS':>8} "
-          f"{'gap med':>8} {'plane RMS':>10} {'median Z':>9}")
+    print(
+        f"{'XML projector px of code c':<28} {'epi |e| med':>11} {'epi mean':>9} {'epi RMS':>8} "
+        f"{'gap med':>8} {'plane RMS':>10} {'median Z':>9}"
+    )
     for name, r in ev["conventions"].items():
-        print(f"{name:<28} {r['epi_median']:>11.2f} {r['epi_mean']:>+9.2f} {r['epi_rms']:>8.2f} {r['gap']:>8.2f} "
-              f"{r['plane_rms']:>10.2f} {r['median_z']:>9.1f}")
+        print(
+            f"{name:<28} {r['epi_median']:>11.2f} {r['epi_mean']:>+9.2f} {r['epi_rms']:>8.2f} {r['gap']:>8.2f} "
+            f"{r['plane_rms']:>10.2f} {r['median_z']:>9.1f}"
+        )
     print("(epipolar residual in projector code px; x 2 for the XML's px)")
     u = ev["using"]
-    print(f"\ntriangulating with u and v (DLT) / v alone / u alone: plane RMS {u['both']['plane_rms']:.2f} / "
-          f"{u['row']['plane_rms']:.2f} / {u['column']['plane_rms']:.2f}, bow 30px {u['both']['smooth_rms']:.2f} / "
-          f"{u['row']['smooth_rms']:.2f} / {u['column']['smooth_rms']:.2f}")
+    print(
+        f"\ntriangulating with u and v (DLT) / v alone / u alone: plane RMS {u['both']['plane_rms']:.2f} / "
+        f"{u['row']['plane_rms']:.2f} / {u['column']['plane_rms']:.2f}, bow 30px {u['both']['smooth_rms']:.2f} / "
+        f"{u['row']['smooth_rms']:.2f} / {u['column']['smooth_rms']:.2f}"
+    )
     print("\nthe 63 inner corners (camera: findChessboardCorners + cornerSubPix; projector: local homographies)")
-    print(f"  flat 75-unit board, each device alone: camera {ev['camera_flat_px']:.3f} px, "
-          f"projector {ev['projector_flat_px']:.3f} code px")
+    print(
+        f"  flat 75-unit board, each device alone: camera {ev['camera_flat_px']:.3f} px, "
+        f"projector {ev['projector_flat_px']:.3f} code px"
+    )
     lens = ev["camera_flat_by_lens"]
-    print(f"  camera alone with its lens undistorted / left out / reversed: {lens['undistort']:.3f} / "
-          f"{lens['none']:.3f} / {lens['distort']:.3f} px")
-    print(f"  one board pose for both, the calibration's R, T: camera {ev['stereo_camera_px']:.3f} px, projector "
-          f"{ev['stereo_projector_px']:.3f} code px; pooled {ev['stereo_rms_xml']:.3f} XML px (the XML's rms: 0.857)")
-    print(f"  of which along v (the depth direction): {ev['stereo_projector_v_rms']:.3f} code px RMS, correlation "
-          f"with the triangulated corners' heights {ev['stereo_v_correlation']:+.2f}")
-    print(f"  corners triangulated, rigid fit to the flat grid: out of plane {ev['corners_out_of_plane']:.2f}, "
-          f"in plane {ev['corners_in_plane']:.2f} units; median square {ev['square']:.2f}")
-    print(f"  a board with the dense triangulated heights would leave {ev['bowed_camera_px']:.3f} px "
-          f"in the camera's flat fit (it leaves {ev['camera_flat_px']:.3f})")
+    print(
+        f"  camera alone with its lens undistorted / left out / reversed: {lens['undistort']:.3f} / "
+        f"{lens['none']:.3f} / {lens['distort']:.3f} px"
+    )
+    print(
+        f"  one board pose for both, the calibration's R, T: camera {ev['stereo_camera_px']:.3f} px, projector "
+        f"{ev['stereo_projector_px']:.3f} code px; pooled {ev['stereo_rms_xml']:.3f} XML px (the XML's rms: 0.857)"
+    )
+    print(
+        f"  of which along v (the depth direction): {ev['stereo_projector_v_rms']:.3f} code px RMS, correlation "
+        f"with the triangulated corners' heights {ev['stereo_v_correlation']:+.2f}"
+    )
+    print(
+        f"  corners triangulated, rigid fit to the flat grid: out of plane {ev['corners_out_of_plane']:.2f}, "
+        f"in plane {ev['corners_in_plane']:.2f} units; median square {ev['square']:.2f}"
+    )
+    print(
+        f"  a board with the dense triangulated heights would leave {ev['bowed_camera_px']:.3f} px "
+        f"in the camera's flat fit (it leaves {ev['camera_flat_px']:.3f})"
+    )
     p = ev["pnp"]
-    print(f"  dense board against the camera's PnP plane: {p['offset']:+.2f} units behind it, "
-          f"{p['angle_deg']:.2f} deg off, {p['scatter']:.2f} RMS about it")
+    print(
+        f"  dense board against the camera's PnP plane: {p['offset']:+.2f} units behind it, "
+        f"{p['angle_deg']:.2f} deg off, {p['scatter']:.2f} RMS about it"
+    )
     if "released" in ev:
         r = ev["released"]
-        print(f"  board released (calibrateCameraRO, {r['views']} white images): RMS {r['rms']:.3f} px, heights "
-              f"about a plane {r['heights_rms']:.2f} units RMS "
-              f"({r['heights'].min():+.2f} .. {r['heights'].max():+.2f}); "
-              f"correlation with the triangulated corners' heights {r['correlation']:+.2f}")
-        print(f"  the same, had the board the triangulated corners' heights ({ev['corners_out_of_plane']:.2f} RMS): "
-              f"recovered to {r['test_error']:.2f} units RMS, correlation {r['test_correlation']:+.2f}")
+        print(
+            f"  board released (calibrateCameraRO, {r['views']} white images): RMS {r['rms']:.3f} px, heights "
+            f"about a plane {r['heights_rms']:.2f} units RMS "
+            f"({r['heights'].min():+.2f} .. {r['heights'].max():+.2f}); "
+            f"correlation with the triangulated corners' heights {r['correlation']:+.2f}"
+        )
+        print(
+            f"  the same, had the board the triangulated corners' heights ({ev['corners_out_of_plane']:.2f} RMS): "
+            f"recovered to {r['test_error']:.2f} units RMS, correlation {r['test_correlation']:+.2f}"
+        )
     vp = ev["view_pose"]
-    print(f"\nR, T from this view's corners alone ({vp['rotation_deg']:.2f} deg, {vp['translation']:.0f} units from "
-          f"the XML's): epipolar RMS {ev['epi_rms']:.2f} -> {vp['epi_rms']:.2f} code px, plane RMS "
-          f"{u['both']['plane_rms']:.2f} -> {vp['plane_rms']:.2f}")
+    print(
+        f"\nR, T from this view's corners alone ({vp['rotation_deg']:.2f} deg, {vp['translation']:.0f} units from "
+        f"the XML's): epipolar RMS {ev['epi_rms']:.2f} -> {vp['epi_rms']:.2f} code px, plane RMS "
+        f"{u['both']['plane_rms']:.2f} -> {vp['plane_rms']:.2f}"
+    )
 
 
 if __name__ == "__main__":

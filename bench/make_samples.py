@@ -27,8 +27,9 @@ def make_sample(name: str, overrides: dict) -> Path:
     for path in (session, truth_dir(session)):
         if path.exists():
             shutil.rmtree(path)
-    capture_sim_session(session, SimRigParams(**overrides),
-                        progress=lambda i, n: print(f"{name}: view {i + 1}/{n}", flush=True))
+    capture_sim_session(
+        session, SimRigParams(**overrides), progress=lambda i, n: print(f"{name}: view {i + 1}/{n}", flush=True)
+    )
     (truth_dir(session) / "object.ply").unlink()
     return session
 

@@ -57,33 +57,62 @@ def run_method(session: Path, method: str, sets: list[str]) -> dict:
     wall = time.perf_counter() - t
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     stamp = json.loads((session / "work" / "mesh" / "stage.stamp.json").read_text())
-    return {"wall_s": wall, "cpu_s": (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime),
-            "stage_s": stamp["seconds"], "peak_mb": stamp["peak_rss_mb"], "metrics": stamp["metrics"]}
+    return {
+        "wall_s": wall,
+        "cpu_s": (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime),
+        "stage_s": stamp["seconds"],
+        "peak_mb": stamp["peak_rss_mb"],
+        "metrics": stamp["metrics"],
+    }
 
 
-def row(name: str, mesh_path: Path, run: dict, quality: dict, truth: SurfaceDistance, seen: np.ndarray,
-        measured: dict | None = None) -> list[str]:
+def row(
+    name: str,
+    mesh_path: Path,
+    run: dict,
+    quality: dict,
+    truth: SurfaceDistance,
+    seen: np.ndarray,
+    measured: dict | None = None,
+) -> list[str]:
     """The table's cells of one mesh; ``measured`` (when given) receives the comparison's figures."""
     mesh = read_ply(mesh_path)
     r = compare(mesh["points"], mesh["faces"], truth, seen)
     if measured is not None:
         measured.update(r)
     yes = {True: "yes", False: "no"}
-    return [name, f"{len(mesh['points']):,}", f"{len(mesh['faces']):,}", f"{r['mesh_rms_um']:.1f}",
-            f"{r['mesh_p95_um']:.1f}", f"{r['truth_rms_um']:.1f}", f"{r['truth_p95_um']:.1f}",
-            f"{100 * r['covered']:.2f}", yes[quality["watertight"]], yes[quality["manifold"]],
-            str(quality.get("holes", "")), str(quality.get("self_intersecting_faces", "")),
-            f"{run['stage_s']:.1f}", f"{run['cpu_s']:.1f}", f"{run['peak_mb']:.0f}"]
+    return [
+        name,
+        f"{len(mesh['points']):,}",
+        f"{len(mesh['faces']):,}",
+        f"{r['mesh_rms_um']:.1f}",
+        f"{r['mesh_p95_um']:.1f}",
+        f"{r['truth_rms_um']:.1f}",
+        f"{r['truth_p95_um']:.1f}",
+        f"{100 * r['covered']:.2f}",
+        yes[quality["watertight"]],
+        yes[quality["manifold"]],
+        str(quality.get("holes", "")),
+        str(quality.get("self_intersecting_faces", "")),
+        f"{run['stage_s']:.1f}",
+        f"{run['cpu_s']:.1f}",
+        f"{run['peak_mb']:.0f}",
+    ]
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--session", type=Path, default=ROOT / "build" / "bench" / "full-8v",
-                        help="A full-resolution virtual session run through fuse, with its truth beside it.")
+    parser.add_argument(
+        "--session",
+        type=Path,
+        default=ROOT / "build" / "bench" / "full-8v",
+        help="A full-resolution virtual session run through fuse, with its truth beside it.",
+    )
     parser.add_argument("--points", type=int, default=200_000, help="Points to simplify the fused cloud to.")
     parser.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS, help="Methods to run.")
-    parser.add_argument("--set", dest="sets", action="append", default=[],
-                        help="Extra mesh.* settings for every method (repeatable).")
+    parser.add_argument(
+        "--set", dest="sets", action="append", default=[], help="Extra mesh.* settings for every method (repeatable)."
+    )
     parser.add_argument("--keep", action="store_true", help="Keep the scratch session and print its path.")
     args = parser.parse_args()
 
@@ -101,42 +130,88 @@ def main() -> int:
         seen = seen_truth(np.asarray(true_mesh.vertices), [v.points for v in truth.views if v is not None])
         print(f"seen true surface: {len(seen):,} of {len(true_mesh.vertices):,} true vertices")
 
-        results = Results("mesh", "make bench-stages", [Target("trimmed_rms_um", "<=", 40.0),
-                                                        Target("covered_pct", ">=", 98.0), Target("stage_s", "<=", 30.0),
-                                                        Target("closed", ">=", 1)])
+        results = Results(
+            "mesh",
+            "make bench-stages",
+            [
+                Target("trimmed_rms_um", "<=", 40.0),
+                Target("covered_pct", ">=", 98.0),
+                Target("stage_s", "<=", 30.0),
+                Target("closed", ">=", 1),
+            ],
+        )
         results.figure("points_k", points / 1000)
         rows = []
         for method in args.methods:
             run = run_method(session, method, args.sets)
             m = run["metrics"]
             print(f"{method}: {run['wall_s']:.1f} s wall, {json.dumps(m['seconds'])}", flush=True)
-            rows.append(row(method + (" (mesh.ply)" if method == "poisson" else ""),
-                            session / "work" / "mesh" / "mesh.ply", run, m, surface, seen))
+            rows.append(
+                row(
+                    method + (" (mesh.ply)" if method == "poisson" else ""),
+                    session / "work" / "mesh" / "mesh.ply",
+                    run,
+                    m,
+                    surface,
+                    seen,
+                )
+            )
             if method == "poisson":
                 t = m["trimmed"]
                 trimmed: dict = {}
-                rows.append(row(f"poisson trimmed ({m['trim_limit_mm']:.2f} mm)", session / "work" / "mesh" /
-                                "trimmed.ply", run, {**t, "watertight": t["boundary_edges"] == 0}, surface, seen,
-                                trimmed))
+                rows.append(
+                    row(
+                        f"poisson trimmed ({m['trim_limit_mm']:.2f} mm)",
+                        session / "work" / "mesh" / "trimmed.ply",
+                        run,
+                        {**t, "watertight": t["boundary_edges"] == 0},
+                        surface,
+                        seen,
+                        trimmed,
+                    )
+                )
                 # The README's row: the default method, its trimmed surface and its closed mesh.ply.
                 closed = bool(m["watertight"] and m["manifold"] and not m.get("self_intersecting_faces"))
                 results.figure("trimmed_rms_um", trimmed["mesh_rms_um"])
                 results.figure("covered_pct", 100 * trimmed["covered"])
                 results.figure("closed", int(closed))
-                results.figure("checks", "watertight, manifold, no self-intersections" if closed else
-                               f"watertight {m['watertight']}, manifold {m['manifold']}, "
-                               f"{m.get('self_intersecting_faces')} self-intersecting faces")
+                results.figure(
+                    "checks",
+                    "watertight, manifold, no self-intersections"
+                    if closed
+                    else f"watertight {m['watertight']}, manifold {m['manifold']}, "
+                    f"{m.get('self_intersecting_faces')} self-intersecting faces",
+                )
                 results.figure("stage_s", run["stage_s"])
                 results.figure("peak_mb", run["peak_mb"])
-        rows.append(["target (default)", "", "", "≤ 40", "", "", "", "≥ 98", "yes", "yes", "", "", "≤ 30",
-                     "", ""])
-        table(f"Mesh methods at {points:,} points (virtual rig 2048x1536, 8 views; distances to the true bust)",
-              ["method", "vertices", "faces", "mesh→truth RMS µm", "p95 µm", "truth→mesh RMS µm", "p95 µm",
-               "covered %", "watertight", "manifold", "holes", "self-int. faces", "stage s", "CPU s",
-               "peak MB"], rows, results)
-        print("covered %: share of the seen true surface (true vertices within 0.3 mm of a view's truth "
-              "samples) within 0.1 mm of the mesh; stage s: the stage's own wall time, CPU s: the child "
-              "process's user + system time.")
+        rows.append(["target (default)", "", "", "≤ 40", "", "", "", "≥ 98", "yes", "yes", "", "", "≤ 30", "", ""])
+        table(
+            f"Mesh methods at {points:,} points (virtual rig 2048x1536, 8 views; distances to the true bust)",
+            [
+                "method",
+                "vertices",
+                "faces",
+                "mesh→truth RMS µm",
+                "p95 µm",
+                "truth→mesh RMS µm",
+                "p95 µm",
+                "covered %",
+                "watertight",
+                "manifold",
+                "holes",
+                "self-int. faces",
+                "stage s",
+                "CPU s",
+                "peak MB",
+            ],
+            rows,
+            results,
+        )
+        print(
+            "covered %: share of the seen true surface (true vertices within 0.3 mm of a view's truth "
+            "samples) within 0.1 mm of the mesh; stage s: the stage's own wall time, CPU s: the child "
+            "process's user + system time."
+        )
     finally:
         if args.keep:
             print(f"scratch session: {scratch / 's'}")

@@ -62,11 +62,14 @@ def main(argv: list[str] | None = None) -> int:
     t_mesh = time.perf_counter() - t
     truth = load_truth(work).mesh()
     distance = SurfaceDistance(truth.vertices, truth.faces)
-    variants: list[tuple[str, dict[str, Any]]] = [("defaults (none)", {}), ("remove_pieces_mm=5", {"remove_pieces_mm": 5.0}),
-                ("fill_holes_mm=3", {"fill_holes_mm": 3.0}), ("taubin_steps=10", {"taubin_steps": 10}),
-                ("target_faces=50000", {"target_faces": 50_000}),
-                ("all four", {"remove_pieces_mm": 5.0, "fill_holes_mm": 3.0, "taubin_steps": 10,
-                              "target_faces": 50_000})]
+    variants: list[tuple[str, dict[str, Any]]] = [
+        ("defaults (none)", {}),
+        ("remove_pieces_mm=5", {"remove_pieces_mm": 5.0}),
+        ("fill_holes_mm=3", {"fill_holes_mm": 3.0}),
+        ("taubin_steps=10", {"taubin_steps": 10}),
+        ("target_faces=50000", {"target_faces": 50_000}),
+        ("all four", {"remove_pieces_mm": 5.0, "fill_holes_mm": 3.0, "taubin_steps": 10, "target_faces": 50_000}),
+    ]
     rows = []
     for which in ("trimmed", "mesh"):
         surface = getattr(result, which)
@@ -75,12 +78,25 @@ def main(argv: list[str] | None = None) -> int:
             s = surface if not over else finish(surface, base.model_copy(update=over))[0]
             seconds = time.perf_counter() - t
             d = distance(s.vertices)[0] * 1e3
-            rows.append([f"{which}.ply", label, f"{len(s.faces):,}", f"{_boundary_loops(s.faces):,}",
-                         str(pieces(s.faces, len(s.vertices))), f"{np.median(d):.1f}", f"{np.sqrt(np.mean(d**2)):.1f}",
-                         f"{np.percentile(d, 99):.1f}", f"{seconds:.2f}"])
-    table(f"Mesh finishing on {args.session.name} ({len(cloud['points']):,} simplified points; Poisson "
-          f"{t_mesh:.1f} s): each control alone and all together", ["surface", "finishing", "faces",
-          "boundary edges", "pieces", "median µm", "RMS µm", "99 % µm", "s"], rows)
+            rows.append(
+                [
+                    f"{which}.ply",
+                    label,
+                    f"{len(s.faces):,}",
+                    f"{_boundary_loops(s.faces):,}",
+                    str(pieces(s.faces, len(s.vertices))),
+                    f"{np.median(d):.1f}",
+                    f"{np.sqrt(np.mean(d**2)):.1f}",
+                    f"{np.percentile(d, 99):.1f}",
+                    f"{seconds:.2f}",
+                ]
+            )
+    table(
+        f"Mesh finishing on {args.session.name} ({len(cloud['points']):,} simplified points; Poisson "
+        f"{t_mesh:.1f} s): each control alone and all together",
+        ["surface", "finishing", "faces", "boundary edges", "pieces", "median µm", "RMS µm", "99 % µm", "s"],
+        rows,
+    )
     return 0
 
 

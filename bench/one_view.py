@@ -46,8 +46,16 @@ def decode_and_cloud(session: Session, view: int, out: Path) -> tuple[float, flo
     obs.save(out / "obs.npz")
     t_write = time.perf_counter() - t
     t = time.perf_counter()
-    cloud = build_cloud(obs.x, obs.y, obs.column, obs.quality, obs.white, session.calibration, config.cloud,
-                        grid_column=obs.grid_column())
+    cloud = build_cloud(
+        obs.x,
+        obs.y,
+        obs.column,
+        obs.quality,
+        obs.white,
+        session.calibration,
+        config.cloud,
+        grid_column=obs.grid_column(),
+    )
     t_cloud = time.perf_counter() - t
     t = time.perf_counter()
     write_ply(out / "cloud.ply", cloud.points, normals=cloud.normals, grey=cloud.grey)
@@ -76,10 +84,20 @@ def main() -> None:
             whole.append(compute)
             writes.append(write)
             with_writes.append(compute + write)
-    print(json.dumps({"read_s": min(reads), "decode_cloud_s": min(whole), "write_s": min(writes),
-                      "with_writes_s": min(with_writes), "read_median_s": float(np.median(reads)),
-                      "decode_cloud_median_s": float(np.median(whole)), "points": n,
-                      "peak_rss_mb": peak_rss_mb()}))
+    print(
+        json.dumps(
+            {
+                "read_s": min(reads),
+                "decode_cloud_s": min(whole),
+                "write_s": min(writes),
+                "with_writes_s": min(with_writes),
+                "read_median_s": float(np.median(reads)),
+                "decode_cloud_median_s": float(np.median(whole)),
+                "points": n,
+                "peak_rss_mb": peak_rss_mb(),
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

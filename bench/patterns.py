@@ -51,12 +51,29 @@ DEFAULT_Z_MIN_MM = CloudParams().z_min_mm
 #: Issue 16's targets for phase-gray, N = 8, P = 8 (18 images).
 TARGETS = {"completeness": 0.995, "median_um": 8.0, "rms_um": 16.0, "beyond_share": 0.0005, "ratio": 1.5}
 #: The same as bench.results targets on the figures this bench records.
-RESULT_TARGETS = [Target("phase_gray_completeness_pct", ">=", 99.5), Target("phase_gray_median_um", "<=", 8.0),
-                  Target("phase_gray_rms_um", "<=", 16.0), Target("phase_gray_beyond_pct", "<=", 0.05),
-                  Target("phase_gray_speed_ratio", "<=", 1.5)]
-HEADER = ["set", "images", "capture at 5 fps", "points", "spacing mm", "median um", "RMS um", "beyond 0.5 mm",
-          "completeness (default crop)", "completeness of the steeply lit surface (its share)", "read s",
-          "read+decode+cloud s", "ratio", "misses"]
+RESULT_TARGETS = [
+    Target("phase_gray_completeness_pct", ">=", 99.5),
+    Target("phase_gray_median_um", "<=", 8.0),
+    Target("phase_gray_rms_um", "<=", 16.0),
+    Target("phase_gray_beyond_pct", "<=", 0.05),
+    Target("phase_gray_speed_ratio", "<=", 1.5),
+]
+HEADER = [
+    "set",
+    "images",
+    "capture at 5 fps",
+    "points",
+    "spacing mm",
+    "median um",
+    "RMS um",
+    "beyond 0.5 mm",
+    "completeness (default crop)",
+    "completeness of the steeply lit surface (its share)",
+    "read s",
+    "read+decode+cloud s",
+    "ratio",
+    "misses",
+]
 
 
 @dataclass(frozen=True)
@@ -73,8 +90,13 @@ CONFIGS = (
     Config("gray10-lineshift8 (original)", "gray10-lineshift8", session="gray10-lineshift8"),
     Config("gray-colrow-inv, stripe edges", "gray-colrow-inv", session="gray-colrow-inv"),
     Config("phase-gray N=8 P=8", "phase-gray", {"steps": 8, "period": 8}, session="phase-gray-n8-p8", target=True),
-    Config("phase-gray N=8 P=8, 1x1 (no window)", "phase-gray", {"steps": 8, "period": 8},
-           {"phase_window": "1x1"}, session="phase-gray-n8-p8"),
+    Config(
+        "phase-gray N=8 P=8, 1x1 (no window)",
+        "phase-gray",
+        {"steps": 8, "period": 8},
+        {"phase_window": "1x1"},
+        session="phase-gray-n8-p8",
+    ),
     Config("phase-gray N=4 P=16", "phase-gray", {"steps": 4, "period": 16}, session="phase-gray-n4-p16"),
     Config("phase-gray N=16 P=8", "phase-gray", {"steps": 16, "period": 8}, session="phase-gray-n16-p8"),
 )
@@ -111,8 +133,9 @@ def family_session(rig, width: int) -> Path:
         from capture.sim.capture import capture_sim_session
 
         print(f"rendering {path} (one view, {width} px wide) …", file=sys.stderr, flush=True)
-        capture_sim_session(path, sim_params(rig, width, 1), pattern_set=FAMILY_CONFIG.pattern_set,
-                            pattern=FAMILY_CONFIG.pattern)
+        capture_sim_session(
+            path, sim_params(rig, width, 1), pattern_set=FAMILY_CONFIG.pattern_set, pattern=FAMILY_CONFIG.pattern
+        )
     return path
 
 
@@ -133,8 +156,16 @@ def measure(config: Config, width: int, repeat: int, path: Path | None = None) -
         reads.append(read_only(paths))
         t = time.perf_counter()
         obs = codec.decode_files(paths, m.camera.width, m.camera.height, decode)
-        cloud = build_cloud(obs.x, obs.y, obs.column, obs.quality, obs.white, session.calibration, cloud_params,
-                            grid_column=obs.grid_column())
+        cloud = build_cloud(
+            obs.x,
+            obs.y,
+            obs.column,
+            obs.quality,
+            obs.white,
+            session.calibration,
+            cloud_params,
+            grid_column=obs.grid_column(),
+        )
         wholes.append(time.perf_counter() - t)
     truth = load_truth(path)
     tt = truth.calibration.turntable
@@ -148,13 +179,20 @@ def measure(config: Config, width: int, repeat: int, path: Path | None = None) -
     sample = points[:: max(1, len(points) // 20000)]
     spacing, _ = cKDTree(points).query(sample, k=2)
     return {
-        "label": config.label, "target": config.target, "images": codec.image_count,
-        "capture_s": codec.image_count / RATE_HZ, "points": len(points),
-        "spacing_mm": float(np.median(spacing[:, 1])), **distance_summary(dist),
+        "label": config.label,
+        "target": config.target,
+        "images": codec.image_count,
+        "capture_s": codec.image_count / RATE_HZ,
+        "points": len(points),
+        "spacing_mm": float(np.median(spacing[:, 1])),
+        **distance_summary(dist),
         "completeness": completeness(true_points, points, 0.5),
         "completeness_default_crop": completeness(true_points, points[points[:, 2] >= DEFAULT_Z_MIN_MM], 0.5),
-        "completeness_steep": completeness(true_points[steep], points, 0.5), "steep_share": float(steep.mean()),
-        "read_s": min(reads), "decode_cloud_s": min(wholes), "ratio": min(wholes) / min(reads),
+        "completeness_steep": completeness(true_points[steep], points, 0.5),
+        "steep_share": float(steep.mean()),
+        "read_s": min(reads),
+        "decode_cloud_s": min(wholes),
+        "ratio": min(wholes) / min(reads),
     }
 
 
@@ -189,23 +227,36 @@ def misses(row: dict) -> list[str]:
 
 def table_title() -> str:
     t = TARGETS
-    return (f"Pattern sets on view 000 of the virtual rig (projector gamma 2.2), clouds cropped {Z_MIN_MM} mm "
-            f"above the table; targets (phase-gray N=8 P=8): completeness >= {100 * t['completeness']:.1f} %, "
-            f"median <= {t['median_um']:g} um, RMS <= {t['rms_um']:g} um, beyond 0.5 mm <= "
-            f"{100 * t['beyond_share']:.2f} %, decode+cloud <= {t['ratio']:g} x read")
+    return (
+        f"Pattern sets on view 000 of the virtual rig (projector gamma 2.2), clouds cropped {Z_MIN_MM} mm "
+        f"above the table; targets (phase-gray N=8 P=8): completeness >= {100 * t['completeness']:.1f} %, "
+        f"median <= {t['median_um']:g} um, RMS <= {t['rms_um']:g} um, beyond 0.5 mm <= "
+        f"{100 * t['beyond_share']:.2f} %, decode+cloud <= {t['ratio']:g} x read"
+    )
 
 
 def table_rows(rows: list[dict]) -> list[list[str]]:
     out = []
     for r in rows:
         miss = misses(r)
-        out.append([r["label"], str(r["images"]), f"{r['capture_s']:.1f} s", f"{r['points']:,}",
-                    f"{r['spacing_mm']:.3f}", f"{r['median_um']:.1f}", f"{r['rms_um']:.1f}",
-                    f"{100 * r['beyond_share']:.3f} %",
-                    f"{100 * r['completeness']:.2f} % ({100 * r['completeness_default_crop']:.2f} %)",
-                    f"{100 * r['completeness_steep']:.2f} % ({100 * r['steep_share']:.2f} %)",
-                    f"{r['read_s']:.3f}", f"{r['decode_cloud_s']:.3f}", f"{r['ratio']:.2f}",
-                    (", ".join(miss) or "none") if r["target"] else ""])
+        out.append(
+            [
+                r["label"],
+                str(r["images"]),
+                f"{r['capture_s']:.1f} s",
+                f"{r['points']:,}",
+                f"{r['spacing_mm']:.3f}",
+                f"{r['median_um']:.1f}",
+                f"{r['rms_um']:.1f}",
+                f"{100 * r['beyond_share']:.3f} %",
+                f"{100 * r['completeness']:.2f} % ({100 * r['completeness_default_crop']:.2f} %)",
+                f"{100 * r['completeness_steep']:.2f} % ({100 * r['steep_share']:.2f} %)",
+                f"{r['read_s']:.3f}",
+                f"{r['decode_cloud_s']:.3f}",
+                f"{r['ratio']:.2f}",
+                (", ".join(miss) or "none") if r["target"] else "",
+            ]
+        )
     return out
 
 
@@ -219,9 +270,13 @@ def print_table(rows: list[dict]) -> None:
 
 FAMILY_HEADER = ["rig", *HEADER[1:]]
 #: The figures recorded per rig, with the TARGETS key and comparison each is checked by.
-FAMILY_FIGURES = (("completeness_pct", "completeness", ">=", 100.0), ("median_um", "median_um", "<=", 1.0),
-                  ("rms_um", "rms_um", "<=", 1.0), ("beyond_pct", "beyond_share", "<=", 100.0),
-                  ("speed_ratio", "ratio", "<=", 1.0))
+FAMILY_FIGURES = (
+    ("completeness_pct", "completeness", ">=", 100.0),
+    ("median_um", "median_um", "<=", 1.0),
+    ("rms_um", "rms_um", "<=", 1.0),
+    ("beyond_pct", "beyond_share", "<=", 100.0),
+    ("speed_ratio", "ratio", "<=", 1.0),
+)
 
 
 def family_main(args) -> int:
@@ -239,16 +294,18 @@ def family_main(args) -> int:
         row["rig"] = rig.name
         rows.append(row)
         print(row, file=sys.stderr, flush=True)
-    title = table_title().replace("on view 000 of the virtual rig", f"{FAMILY_CONFIG.label}, one view of each rig "
-                                  "of the family (bench.family)")
+    title = table_title().replace(
+        "on view 000 of the virtual rig", f"{FAMILY_CONFIG.label}, one view of each rig of the family (bench.family)"
+    )
     cells = table_rows(rows)
     print("\n" + title)
     print("| " + " | ".join(FAMILY_HEADER) + " |")
     print("|" + "---|" * len(FAMILY_HEADER))
     for c in cells:
         print("| " + " | ".join(c) + " |")
-    targets = [Target(f"{r['rig']}_{name}", op, scale * TARGETS[key])
-               for r in rows for name, key, op, scale in FAMILY_FIGURES]
+    targets = [
+        Target(f"{r['rig']}_{name}", op, scale * TARGETS[key]) for r in rows for name, key, op, scale in FAMILY_FIGURES
+    ]
     results = Results("patterns_family", "make bench-patterns-family", targets)
     results.table(title, FAMILY_HEADER, cells)
     for r in rows:

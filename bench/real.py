@@ -87,14 +87,24 @@ def our_calibration(data: Path, work: Path, results: Results):
     results.figure("calib_projector_rms_px", round(result.projector_only.rms, 4))
     results.figure("calib_stereo_rms_px", round(result.stereo.rms, 4))
     results.figure("calib_views_used", len(used))
-    table("p3d calibrate on SLStudio's six poses (fringe-cue-colrow; board on the fringes' shading) against "
-          "the authors' calibration.xml (target: reprojection no worse than theirs)",
-          ["", "camera RMS px", "projector RMS px", "stereo RMS px", "views", "fc / fp px", "s"],
-          [["authors' calibration.xml", "0.282", "0.463", "0.422", "5 (calseq2 unchecked)", "2195.1 / 2601.5", "–"],
-           ["ours", f"{result.camera_only.rms:.3f}", f"{result.projector_only.rms:.3f}", f"{result.stereo.rms:.3f}",
-            f"{len(used)} (" + ("; ".join(left) or "all") + ")",
-            f"{result.calibration.camera.K_array[0, 0]:.1f} / {result.calibration.projector.K_array[0, 0]:.1f}",
-            f"{seconds:.0f}"]], results)
+    table(
+        "p3d calibrate on SLStudio's six poses (fringe-cue-colrow; board on the fringes' shading) against "
+        "the authors' calibration.xml (target: reprojection no worse than theirs)",
+        ["", "camera RMS px", "projector RMS px", "stereo RMS px", "views", "fc / fp px", "s"],
+        [
+            ["authors' calibration.xml", "0.282", "0.463", "0.422", "5 (calseq2 unchecked)", "2195.1 / 2601.5", "–"],
+            [
+                "ours",
+                f"{result.camera_only.rms:.3f}",
+                f"{result.projector_only.rms:.3f}",
+                f"{result.stereo.rms:.3f}",
+                f"{len(used)} (" + ("; ".join(left) or "all") + ")",
+                f"{result.calibration.camera.K_array[0, 0]:.1f} / {result.calibration.projector.K_array[0, 0]:.1f}",
+                f"{seconds:.0f}",
+            ],
+        ],
+        results,
+    )
     return result.calibration
 
 
@@ -161,9 +171,19 @@ def skull(data: Path, work: Path, results: Results, ours=None) -> None:
         results.figure(f"{key}_noise_mm", round(noise, 5))
         results.figure(f"{key}_noise_ratio", round(noise / ref_noise, 3))
         results.figure(f"{key}_seconds", round(seconds[name], 1))
-        rows.append([f"ours, {name}", f"{len(pts):,}", f"{np.median(d):.3f} / {np.percentile(d, 90):.3f}",
-                     str(FLOORS.get(name, "–")), f"{100 * np.mean(d < 0.5):.2f} %", f"{noise * 1000:.1f}",
-                     f"{noise / ref_noise:.2f}", f"{seconds[name]:.1f}", ""])
+        rows.append(
+            [
+                f"ours, {name}",
+                f"{len(pts):,}",
+                f"{np.median(d):.3f} / {np.percentile(d, 90):.3f}",
+                str(FLOORS.get(name, "–")),
+                f"{100 * np.mean(d < 0.5):.2f} %",
+                f"{noise * 1000:.1f}",
+                f"{noise / ref_noise:.2f}",
+                f"{seconds[name]:.1f}",
+                "",
+            ]
+        )
     results.figure("authors_noise_mm", round(ref_noise, 5))
     g, p = clouds["gray"], clouds["2x3"]
     d = ray_distances(g, camera_pixels(g, calibration), p, np.rint(camera_pixels(p, calibration)))
@@ -190,15 +210,37 @@ def skull(data: Path, work: Path, results: Results, ours=None) -> None:
         results.figure("skull_ours_vs_authors_cal_range_median_mm", round(float(np.median(d_range)), 4))
         results.figure("skull_ours_vs_authors_cal_rigid_median_mm", round(float(np.median(d_shape)), 4))
         results.figure("phase2x3_ours_nn_median_mm", round(float(np.median(d_ours)), 4))
-        rows.append(["ours, 2x3, our calibration (rigidly fitted to the authors' frame)", f"{len(mine.points):,}",
-                     f"{np.median(d_ours):.3f} / {np.percentile(d_ours, 90):.3f}", "–",
-                     f"{100 * np.mean(d_ours < 0.5):.2f} %", "–", "–", "–",
-                     f"vs the authors' calibration, per pixel: range {np.median(d_range):.3f}, after the rigid fit "
-                     f"{np.median(d_shape):.3f} mm median (SOURCE.md's re-calibration: 0.71-1.06 mm)"])
-    table("SLStudio skull, one view, the authors' calibration (targets: NN median <= 0.08 mm for Gray and 2x3, "
-          "noise <= 0.5 x the authors', coverage >= 99 %, Gray vs 2x3 <= 0.10 mm)",
-          ["cloud", "points", "authors' point -> nearest ours, median / p90 mm", "floor mm", "within 0.5 mm",
-           "noise µm (3 mm quadric)", "× authors'", "decode + cloud s", "per ray"], rows, results)
+        rows.append(
+            [
+                "ours, 2x3, our calibration (rigidly fitted to the authors' frame)",
+                f"{len(mine.points):,}",
+                f"{np.median(d_ours):.3f} / {np.percentile(d_ours, 90):.3f}",
+                "–",
+                f"{100 * np.mean(d_ours < 0.5):.2f} %",
+                "–",
+                "–",
+                "–",
+                f"vs the authors' calibration, per pixel: range {np.median(d_range):.3f}, after the rigid fit "
+                f"{np.median(d_shape):.3f} mm median (SOURCE.md's re-calibration: 0.71-1.06 mm)",
+            ]
+        )
+    table(
+        "SLStudio skull, one view, the authors' calibration (targets: NN median <= 0.08 mm for Gray and 2x3, "
+        "noise <= 0.5 x the authors', coverage >= 99 %, Gray vs 2x3 <= 0.10 mm)",
+        [
+            "cloud",
+            "points",
+            "authors' point -> nearest ours, median / p90 mm",
+            "floor mm",
+            "within 0.5 mm",
+            "noise µm (3 mm quadric)",
+            "× authors'",
+            "decode + cloud s",
+            "per ray",
+        ],
+        rows,
+        results,
+    )
 
 
 def board_poses(data: Path, results: Results, ours=None) -> None:
@@ -223,8 +265,12 @@ def board_poses(data: Path, results: Results, ours=None) -> None:
     rows = []
     flatter = better_scale = 0
     for k in range(1, 7):
-        images = np.stack([np.asarray(cv2.imread(str(folder / f"calseq{k}" / f"frameSeq_{i:02d}.png"),
-                                                 cv2.IMREAD_GRAYSCALE)) for i in range(codec.image_count)])
+        images = np.stack(
+            [
+                np.asarray(cv2.imread(str(folder / f"calseq{k}" / f"frameSeq_{i:02d}.png"), cv2.IMREAD_GRAYSCALE))
+                for i in range(codec.image_count)
+            ]
+        )
         u, _, shading, _ = codec.decode_uv(images)
         corners, detector = board_corners(shading, (cols, rws))
         if corners is None:
@@ -244,8 +290,12 @@ def board_poses(data: Path, results: Results, ours=None) -> None:
             grid = np.full((len(corners), 3), np.nan)
             grid[np.flatnonzero(good)[cok]] = cp[cok]
             board = grid.reshape(rws, cols, 3)
-            steps = np.concatenate([np.linalg.norm(np.diff(board, axis=1), axis=2).ravel(),
-                                    np.linalg.norm(np.diff(board, axis=0), axis=2).ravel()])
+            steps = np.concatenate(
+                [
+                    np.linalg.norm(np.diff(board, axis=1), axis=2).ravel(),
+                    np.linalg.norm(np.diff(board, axis=0), axis=2).ravel(),
+                ]
+            )
             steps = steps[np.isfinite(steps)]
             scale = (float(np.mean(steps)) / square - 1.0) * 100.0
             cells.append((rms, scale))
@@ -259,16 +309,28 @@ def board_poses(data: Path, results: Results, ours=None) -> None:
             better_scale += abs(cells[2][1]) < abs(cells[0][1])
             results.figure(f"{tag}_plane_rms_um_ours", round(cells[2][0] * 1000, 1))
             results.figure(f"{tag}_scale_error_pct_ours", round(cells[2][1], 3))
-        rows.append([tag, f"{detector} ({len(corners)})", f"{len(xx):,}",
-                     " / ".join(f"{c[0] * 1000:.0f}" for c in cells), " / ".join(f"{c[1]:+.2f}" for c in cells),
-                     f"{np.nanmedian(u[yy, xx]):.0f}"])
+        rows.append(
+            [
+                tag,
+                f"{detector} ({len(corners)})",
+                f"{len(xx):,}",
+                " / ".join(f"{c[0] * 1000:.0f}" for c in cells),
+                " / ".join(f"{c[1]:+.2f}" for c in cells),
+                f"{np.nanmedian(u[yy, xx]):.0f}",
+            ]
+        )
     if ours is not None:
         results.figure("poses_flatter_with_ours", flatter)
         results.figure("poses_scale_better_with_ours", better_scale)
-    table("SLStudio calibration poses with the authors' calibration (kp ignored as SLStudio does / kp used"
-          + (" / ours" if ours is not None else "") + "): "
-          "board found on the shading, plane RMS of the board's pixels, corner spacing against 10 mm",
-          ["pose", "board (corners)", "pixels", "plane RMS µm", "scale error %", "median column"], rows, results)
+    table(
+        "SLStudio calibration poses with the authors' calibration (kp ignored as SLStudio does / kp used"
+        + (" / ours" if ours is not None else "")
+        + "): "
+        "board found on the shading, plane RMS of the board's pixels, corner spacing against 10 mm",
+        ["pose", "board (corners)", "pixels", "plane RMS µm", "scale error %", "median column"],
+        rows,
+        results,
+    )
 
 
 def main(argv: list[str] | None = None) -> int:

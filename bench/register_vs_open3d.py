@@ -66,16 +66,23 @@ class Evaluator:
         return float(np.sqrt(np.mean(r * r)) * 1e3), float(ok.mean())
 
 
-def ours(a, b, start_a: np.ndarray, start_b: np.ndarray, distance: float, iterations: int,
-         params: RegisterParams) -> tuple[np.ndarray, float, int]:
+def ours(
+    a, b, start_a: np.ndarray, start_b: np.ndarray, distance: float, iterations: int, params: RegisterParams
+) -> tuple[np.ndarray, float, int]:
     """Our ICP: relative pose (4, 4) B → A, seconds (trees and sampling included), steps run."""
     t = time.perf_counter()
     scans = [Scan.build(a[0], a[1]), Scan.build(b[0], b[1])]
     rng = np.random.default_rng(params.seed)
     samples = [s.sample(params.sample_points, rng) for s in scans]
     model = FreeModel(np.stack([start_a, start_b]), solve=[1])
-    steps = run_icp(scans, samples, model, [(0, 1)], [distance],
-                    params.model_copy(update={"iterations": iterations, "tolerance_mm": 1e-9}))
+    steps = run_icp(
+        scans,
+        samples,
+        model,
+        [(0, 1)],
+        [distance],
+        params.model_copy(update={"iterations": iterations, "tolerance_mm": 1e-9}),
+    )
     seconds = time.perf_counter() - t
     poses = model.poses()
     return invert(poses[0]) @ poses[1], seconds, steps
@@ -90,9 +97,14 @@ def open3d_icp(a, b, start_rel: np.ndarray, distance: float, iterations: int) ->
     target.normals = o3d.utility.Vector3dVector(a[1])
     source = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(b[0]))
     t = time.perf_counter()
-    result = reg.registration_icp(source, target, distance, start_rel, reg.TransformationEstimationPointToPlane(),
-                                  reg.ICPConvergenceCriteria(relative_fitness=0.0, relative_rmse=0.0,
-                                                             max_iteration=iterations))
+    result = reg.registration_icp(
+        source,
+        target,
+        distance,
+        start_rel,
+        reg.TransformationEstimationPointToPlane(),
+        reg.ICPConvergenceCriteria(relative_fitness=0.0, relative_rmse=0.0, max_iteration=iterations),
+    )
     return np.asarray(result.transformation), time.perf_counter() - t
 
 
@@ -135,11 +147,15 @@ def main() -> int:
     start_score = score(start_rel)
     common = max(runs["ours"][-1][2], runs["open3d"][-1][2]) * 1.001
 
-    print(f"\nViews {va:03d} and {vb:03d} of {session.name}: {len(a[0]):,} and {len(b[0]):,} points, "
-          f"max correspondence distance {d} mm; start (reported angles): residual {start_score[0]:.1f} µm, "
-          f"{start_score[2]:.3f}° / {start_score[3] * 1e3:.0f} µm from the truth")
-    print(f"Common residual: {common:.2f} µm (the larger converged residual + 0.1 %); "
-          f"times best of {args.repeat}, this machine (2 shared cores: noisy)")
+    print(
+        f"\nViews {va:03d} and {vb:03d} of {session.name}: {len(a[0]):,} and {len(b[0]):,} points, "
+        f"max correspondence distance {d} mm; start (reported angles): residual {start_score[0]:.1f} µm, "
+        f"{start_score[2]:.3f}° / {start_score[3] * 1e3:.0f} µm from the truth"
+    )
+    print(
+        f"Common residual: {common:.2f} µm (the larger converged residual + 0.1 %); "
+        f"times best of {args.repeat}, this machine (2 shared cores: noisy)"
+    )
     header = f"{'method':8} {'iterations':>10} {'time s':>7} {'RMS µm':>7} {'matched':>7} {'rot err °':>9} {'trans err µm':>12}"
     print(header)
     print("-" * len(header))
@@ -148,14 +164,21 @@ def main() -> int:
         reached = next((r for r in rows if r[2] <= common), rows[-1])
         k, sec, rms, share, rot, trans = reached
         print(f"{name:8} {k:>10} {sec:7.3f} {rms:7.2f} {share:7.1%} {rot:9.4f} {trans * 1e3:12.1f}")
-        for key, value in (("s", sec), ("iterations", k), ("rms_um", rms), ("rotation_deg", rot),
-                           ("translation_um", trans * 1e3)):
+        for key, value in (
+            ("s", sec),
+            ("iterations", k),
+            ("rms_um", rms),
+            ("rotation_deg", rot),
+            ("translation_um", trans * 1e3),
+        ):
             results.figure(f"{name}_{key}", value)
     results.figure("ours_over_open3d", results.figures["ours_s"] / results.figures["open3d_s"])
     print("\nEvery iteration count (time s / RMS µm / rotation error ° / translation error µm):")
     for name, rows in runs.items():
-        print(f"  {name}: " + "; ".join(f"{k}: {sec:.2f}/{rms:.2f}/{rot:.4f}/{trans * 1e3:.1f}"
-                                        for k, sec, rms, _, rot, trans in rows))
+        print(
+            f"  {name}: "
+            + "; ".join(f"{k}: {sec:.2f}/{rms:.2f}/{rot:.4f}/{trans * 1e3:.1f}" for k, sec, rms, _, rot, trans in rows)
+        )
     return results.finish()
 
 

@@ -48,20 +48,37 @@ def main() -> int:
     total, total_cpu = time.perf_counter() - start, time.process_time() - cpu
     wall, cpu_s = result.stats["seconds"], result.stats["cpu_seconds"]
     n = len(params.views)
-    rows = [["prepare (BVH, wireframe thinning, point spacing)", f"{wall['prepare']:.2f}",
-             f"{cpu_s['prepare']:.2f}", ""]]
+    rows = [
+        ["prepare (BVH, wireframe thinning, point spacing)", f"{wall['prepare']:.2f}", f"{cpu_s['prepare']:.2f}", ""]
+    ]
     for mode in params.modes:
         rows.append([mode, f"{wall[mode]:.2f}", f"{cpu_s[mode]:.2f}", f"{wall[mode] / n:.2f} / {cpu_s[mode] / n:.2f}"])
-    rows += [["contact sheet", f"{wall['sheet']:.2f}", f"{cpu_s['sheet']:.2f}", ""],
-             [f"all: {len(result.pictures)} pictures + sheet, PNG encoding included", f"{total:.2f}",
-              f"{total_cpu:.2f}", ""]]
+    rows += [
+        ["contact sheet", f"{wall['sheet']:.2f}", f"{cpu_s['sheet']:.2f}", ""],
+        [
+            f"all: {len(result.pictures)} pictures + sheet, PNG encoding included",
+            f"{total:.2f}",
+            f"{total_cpu:.2f}",
+            "",
+        ],
+    ]
     results = Results("render", "make bench-stages")
     peak = peak_rss_mb()
-    table(f"render: {len(mesh.faces)} faces, {len(cloud.points)} points, {params.width}x{params.height}, "
-          f"{n} viewpoints (peak memory {peak:.0f} MB)",
-          ["what", "wall s", "CPU s", "per picture, wall / CPU"], rows, results)
-    for key, value in (("total_s", total), ("total_cpu_s", total_cpu), ("pictures", len(result.pictures)),
-                       ("faces", len(mesh.faces)), ("points", len(cloud.points)), ("peak_mb", peak)):
+    table(
+        f"render: {len(mesh.faces)} faces, {len(cloud.points)} points, {params.width}x{params.height}, "
+        f"{n} viewpoints (peak memory {peak:.0f} MB)",
+        ["what", "wall s", "CPU s", "per picture, wall / CPU"],
+        rows,
+        results,
+    )
+    for key, value in (
+        ("total_s", total),
+        ("total_cpu_s", total_cpu),
+        ("pictures", len(result.pictures)),
+        ("faces", len(mesh.faces)),
+        ("points", len(cloud.points)),
+        ("peak_mb", peak),
+    ):
         results.figure(key, value)
     return results.finish()
 

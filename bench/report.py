@@ -37,8 +37,13 @@ def open_times(path: Path, runs: int) -> list[dict]:
     with sync_playwright() as p:
         for _ in range(runs):
             with tempfile.TemporaryDirectory() as profile:
-                context = p.chromium.launch_persistent_context(profile, executable_path=chromium, args=CHROMIUM_ARGS,
-                                                               headless=True, viewport={"width": 1280, "height": 900})
+                context = p.chromium.launch_persistent_context(
+                    profile,
+                    executable_path=chromium,
+                    args=CHROMIUM_ARGS,
+                    headless=True,
+                    viewport={"width": 1280, "height": 900},
+                )
                 page = context.new_page()
                 errors: list[str] = []
                 # The handlers run only while this page is open, inside this iteration.
@@ -50,9 +55,17 @@ def open_times(path: Path, runs: int) -> list[dict]:
                 page.wait_for_function("() => window.p3dViewer && window.p3dViewer.presentedMs > 0", timeout=120_000)
                 polled = time.perf_counter() - started
                 state = page.evaluate("() => window.p3dViewer.state()")
-                out.append({"load_s": loaded, "polled_s": polled, "drawn_s": state["presentedMs"] / 1e3,
-                            "first_frame_s": state["firstFrameMs"] / 1e3, "setup_ms": state["setupMs"],
-                            "errors": errors, "mode": state["mode"]})
+                out.append(
+                    {
+                        "load_s": loaded,
+                        "polled_s": polled,
+                        "drawn_s": state["presentedMs"] / 1e3,
+                        "first_frame_s": state["firstFrameMs"] / 1e3,
+                        "setup_ms": state["setupMs"],
+                        "errors": errors,
+                        "mode": state["mode"],
+                    }
+                )
                 context.close()
     return out
 
@@ -75,7 +88,7 @@ def main() -> int:
     size_mb = path.stat().st_size / 1e6
     runs = open_times(path, args.runs)
 
-    layers = ", ".join(f'{x["label"]} {x["shown"]:,}/{x["total"]:,}' for x in report.layers)
+    layers = ", ".join(f"{x['label']} {x['shown']:,}/{x['total']:,}" for x in report.layers)
     print(f"report of {session} → {path}")
     print(f"stages: {', '.join(report.summary.stages)}; not run: {', '.join(report.summary.missing) or 'none'}")
     print(f"viewer layers (shown/total): {layers}")
@@ -83,13 +96,16 @@ def main() -> int:
     print("| what | measured | target |")
     print("|---|---|---|")
     print(f"| file size | {size_mb:.1f} MB | < {SIZE_TARGET_MB:.0f} MB |")
+
     def median(key: str) -> float:
         values = sorted(r[key] for r in runs)
         return values[len(values) // 2]
 
     drawn = sorted(r["drawn_s"] for r in runs)
-    print(f"| open to the first frame on screen (median of {len(runs)}; min–max) | {median('drawn_s'):.2f} s "
-          f"({drawn[0]:.2f}–{drawn[-1]:.2f}) | < {OPEN_TARGET_S:.0f} s |")
+    print(
+        f"| open to the first frame on screen (median of {len(runs)}; min–max) | {median('drawn_s'):.2f} s "
+        f"({drawn[0]:.2f}–{drawn[-1]:.2f}) | < {OPEN_TARGET_S:.0f} s |"
+    )
     print(f"| … page load event | {median('load_s'):.2f} s | |")
     print(f"| … viewer set-up (base64 decode, normals, upload) | {median('setup_ms'):.0f} ms | |")
     print(f"| … first frame issued | {median('first_frame_s'):.2f} s | |")
@@ -99,11 +115,23 @@ def main() -> int:
     print(f"| console errors | {len(errors)} | 0 |")
     for e in errors:
         print("  ", e)
-    results = Results("report", "make bench-stages", [Target("size_mb", "<", SIZE_TARGET_MB),
-                                                      Target("open_s", "<", OPEN_TARGET_S),
-                                                      Target("console_errors", "<=", 0)])
-    for key, value in (("size_mb", size_mb), ("open_s", median("drawn_s")), ("load_s", median("load_s")),
-                       ("build_s", build_s), ("console_errors", len(errors)), ("runs", len(runs))):
+    results = Results(
+        "report",
+        "make bench-stages",
+        [
+            Target("size_mb", "<", SIZE_TARGET_MB),
+            Target("open_s", "<", OPEN_TARGET_S),
+            Target("console_errors", "<=", 0),
+        ],
+    )
+    for key, value in (
+        ("size_mb", size_mb),
+        ("open_s", median("drawn_s")),
+        ("load_s", median("load_s")),
+        ("build_s", build_s),
+        ("console_errors", len(errors)),
+        ("runs", len(runs)),
+    ):
         results.figure(key, value)
     return results.finish()
 

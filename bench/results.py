@@ -62,8 +62,14 @@ def load(bench: str, folder: Path = CHECKED_IN) -> dict[str, Any] | None:
 class Results:
     """Collects one bench run's figures and tables; :meth:`finish` writes them and checks the targets."""
 
-    def __init__(self, bench: str, command: str, targets: Sequence[Target] = (), fresh: Path | None = None,
-                 checked_in: Path = CHECKED_IN):
+    def __init__(
+        self,
+        bench: str,
+        command: str,
+        targets: Sequence[Target] = (),
+        fresh: Path | None = None,
+        checked_in: Path = CHECKED_IN,
+    ):
         self.bench, self.command, self.targets = bench, command, list(targets)
         self.fresh = fresh or Path(os.environ.get("P3D_BENCH_RESULTS", FRESH))
         self.checked_in = checked_in
@@ -94,10 +100,16 @@ class Results:
             checks.append({"figure": t.figure, "op": t.op, "limit": t.limit, "met": ok})
             if not ok:
                 missed.append(f"target missed: {self.bench}.{t.figure} = {value} (target {t.op} {t.limit})")
-        out = {"bench": self.bench, "command": self.command,
-               "source": f"measured by `{self.command}`" + ("; the carried figures as noted" if carried else ""),
-               "figures": figures,
-               "measured": sorted(self.figures), "carried": carried, "targets": checks, "tables": self.tables}
+        out = {
+            "bench": self.bench,
+            "command": self.command,
+            "source": f"measured by `{self.command}`" + ("; the carried figures as noted" if carried else ""),
+            "figures": figures,
+            "measured": sorted(self.figures),
+            "carried": carried,
+            "targets": checks,
+            "tables": self.tables,
+        }
         self.fresh.mkdir(parents=True, exist_ok=True)
         path = self.fresh / f"{self.bench}.json"
         tmp = path.with_name(f".{path.name}.tmp")

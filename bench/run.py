@@ -31,11 +31,17 @@ ROOT = Path(__file__).resolve().parent.parent
 BENCH_DIR = ROOT / "build" / "bench"
 VIEWS = int(os.environ.get("P3D_BENCH_VIEWS", "8"))  # a whole turn: the loop closes
 #: The issue's targets on the figures this bench writes.
-TARGETS = [Target("median_um_worst", "<=", 15.0), Target("rms_um_worst", "<=", 30.0),
-           Target("beyond_pct_worst", "<=", 0.1), Target("completeness_pct_min", ">=", 99.0),
-           Target("completeness_facing_pct_min", ">=", 99.0), Target("speed_ratio_max", "<=", 1.5),
-           Target("peak_rss_mb", "<=", 1500.0), Target("rotation_deg_worst", "<=", 0.01),
-           Target("translation_um_worst", "<=", 10.0)]
+TARGETS = [
+    Target("median_um_worst", "<=", 15.0),
+    Target("rms_um_worst", "<=", 30.0),
+    Target("beyond_pct_worst", "<=", 0.1),
+    Target("completeness_pct_min", ">=", 99.0),
+    Target("completeness_facing_pct_min", ">=", 99.0),
+    Target("speed_ratio_max", "<=", 1.5),
+    Target("peak_rss_mb", "<=", 1500.0),
+    Target("rotation_deg_worst", "<=", 0.01),
+    Target("translation_um_worst", "<=", 10.0),
+]
 
 
 def bench_session() -> Path:
@@ -51,8 +57,9 @@ def bench_session() -> Path:
         for p in (session, truth_dir(session)):
             shutil.rmtree(p, ignore_errors=True)
         t = time.perf_counter()
-        capture_sim_session(session, SimRigParams(views=VIEWS),
-                            progress=lambda i, n: print(f"  rendered view {i + 1}/{n}", flush=True))
+        capture_sim_session(
+            session, SimRigParams(views=VIEWS), progress=lambda i, n: print(f"  rendered view {i + 1}/{n}", flush=True)
+        )
         print(f"rendered {VIEWS} views at 2048x1536 in {time.perf_counter() - t:.1f} s")
     return session
 
@@ -72,62 +79,105 @@ def table(title: str, header: list[str], rows: list[list[str]], results: Results
 def accuracy(session: Path, results: Results) -> None:
     actions.run(session, ["decode", "cloud"])
     rows = cloud_accuracy(session)
-    for name, key, scale, pick in (("median_um_worst", "median_um", 1, max), ("rms_um_worst", "rms_um", 1, max),
-                                   ("beyond_pct_worst", "beyond_share", 100, max),
-                                   ("completeness_pct_min", "completeness", 100, min),
-                                   ("completeness_pct_max", "completeness", 100, max),
-                                   ("completeness_facing_pct_min", "completeness_facing", 100, min),
-                                   ("completeness_facing_pct_max", "completeness_facing", 100, max),
-                                   ("completeness_line_bound_pct_min", "completeness_line_bound", 100, min),
-                                   ("completeness_line_bound_pct_max", "completeness_line_bound", 100, max)):
+    for name, key, scale, pick in (
+        ("median_um_worst", "median_um", 1, max),
+        ("rms_um_worst", "rms_um", 1, max),
+        ("beyond_pct_worst", "beyond_share", 100, max),
+        ("completeness_pct_min", "completeness", 100, min),
+        ("completeness_pct_max", "completeness", 100, max),
+        ("completeness_facing_pct_min", "completeness_facing", 100, min),
+        ("completeness_facing_pct_max", "completeness_facing", 100, max),
+        ("completeness_line_bound_pct_min", "completeness_line_bound", 100, min),
+        ("completeness_line_bound_pct_max", "completeness_line_bound", 100, max),
+    ):
         results.figure(name, scale * pick(float(r[key]) for r in rows))
-    out = [[f"{r['view']:03d}", f"{r['n']:,}", f"{r['median_um']:.1f}", f"{r['rms_um']:.1f}", f"{r['p95_um']:.1f}",
-            f"{r['bias_um']:+.1f}", f"{100 * r['beyond_share']:.3f}", f"{100 * r['completeness']:.2f}",
-            f"{100 * r['completeness_facing']:.2f}"] for r in rows]
+    out = [
+        [
+            f"{r['view']:03d}",
+            f"{r['n']:,}",
+            f"{r['median_um']:.1f}",
+            f"{r['rms_um']:.1f}",
+            f"{r['p95_um']:.1f}",
+            f"{r['bias_um']:+.1f}",
+            f"{100 * r['beyond_share']:.3f}",
+            f"{100 * r['completeness']:.2f}",
+            f"{100 * r['completeness_facing']:.2f}",
+        ]
+        for r in rows
+    ]
     out.append(["target", "", "≤ 15", "≤ 30", "", "", "≤ 0.1", "≥ 99", "≥ 99"])
-    table("Accuracy per view (2048x1536, true angle and calibration; distances to the true surface)",
-          ["view", "points", "median µm", "RMS µm", "p95 µm", "bias µm", "> 0.5 mm %", "complete %",
-           "complete ≤75° %"], out, results)
-    print("complete %: share of the lit, visible true surface with a point within 0.5 mm;"
-          " ≤75°: of the part that camera and projector both see within 75° of its normal.")
+    table(
+        "Accuracy per view (2048x1536, true angle and calibration; distances to the true surface)",
+        ["view", "points", "median µm", "RMS µm", "p95 µm", "bias µm", "> 0.5 mm %", "complete %", "complete ≤75° %"],
+        out,
+        results,
+    )
+    print(
+        "complete %: share of the lit, visible true surface with a point within 0.5 mm;"
+        " ≤75°: of the part that camera and projector both see within 75° of its normal."
+    )
 
 
 def one_view(session: Path, view: int) -> dict:
     """``bench.one_view`` on one view in a fresh process (best of 9, medians too)."""
-    res = subprocess.run([sys.executable, "-m", "bench.one_view", str(session), str(view), "--repeat", "9"],
-                         capture_output=True, text=True, check=True, cwd=ROOT)
+    res = subprocess.run(
+        [sys.executable, "-m", "bench.one_view", str(session), str(view), "--repeat", "9"],
+        capture_output=True,
+        text=True,
+        check=True,
+        cwd=ROOT,
+    )
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 
 def speed(session: Path, results: Results) -> None:
     r = one_view(session, 0)
     ratio = r["decode_cloud_s"] / r["read_s"]
-    table("Speed of one 2048x1536 view (best of 9, reading and the rest alternating; medians in brackets)",
-          ["what", "measured", "target"],
-          [["read 20 PNGs (2 threads)", f"{r['read_s'] * 1e3:.0f} ms ({r['read_median_s'] * 1e3:.0f})", ""],
-           ["decode + cloud, reading included", f"{r['decode_cloud_s'] * 1e3:.0f} ms "
-            f"({r['decode_cloud_median_s'] * 1e3:.0f})", ""],
-           ["ratio to reading", f"{ratio:.2f}x ({r['decode_cloud_median_s'] / r['read_median_s']:.2f}x)", "≤ 1.5x"],
-           ["writing observations + cloud (20 MB)", f"{r['write_s'] * 1e3:.0f} ms", ""],
-           ["ratio with the writes", f"{r['with_writes_s'] / r['read_s']:.2f}x", ""],
-           ["points", f"{r['points']:,}", ""],
-           ["peak memory (process)", f"{r['peak_rss_mb']:.0f} MB", "≤ 1500 MB"],
-           ["original device (2010)", "3000 ms", ""]], results)
+    table(
+        "Speed of one 2048x1536 view (best of 9, reading and the rest alternating; medians in brackets)",
+        ["what", "measured", "target"],
+        [
+            ["read 20 PNGs (2 threads)", f"{r['read_s'] * 1e3:.0f} ms ({r['read_median_s'] * 1e3:.0f})", ""],
+            [
+                "decode + cloud, reading included",
+                f"{r['decode_cloud_s'] * 1e3:.0f} ms ({r['decode_cloud_median_s'] * 1e3:.0f})",
+                "",
+            ],
+            ["ratio to reading", f"{ratio:.2f}x ({r['decode_cloud_median_s'] / r['read_median_s']:.2f}x)", "≤ 1.5x"],
+            ["writing observations + cloud (20 MB)", f"{r['write_s'] * 1e3:.0f} ms", ""],
+            ["ratio with the writes", f"{r['with_writes_s'] / r['read_s']:.2f}x", ""],
+            ["points", f"{r['points']:,}", ""],
+            ["peak memory (process)", f"{r['peak_rss_mb']:.0f} MB", "≤ 1500 MB"],
+            ["original device (2010)", "3000 ms", ""],
+        ],
+        results,
+    )
     # Every view the same way: the README's ranges are over all of them.
     per_view = [r] + [one_view(session, v) for v in Session(session).view_indices()[1:]]
     ratios = [v["decode_cloud_s"] / v["read_s"] for v in per_view]
     medians = [v["decode_cloud_median_s"] / v["read_median_s"] for v in per_view]
     writes = [v["with_writes_s"] / v["read_s"] for v in per_view]
-    table("Every view: decode + cloud / reading, best of 9 (median of 9); with the writes",
-          ["view", "ratio", "median ratio", "with the writes", "peak MB"],
-          [[f"{i:03d}", f"{a:.2f}x", f"{b:.2f}x", f"{c:.2f}x", f"{v['peak_rss_mb']:.0f}"]
-           for i, (a, b, c, v) in enumerate(zip(ratios, medians, writes, per_view))], results)
-    for name, value in (("speed_views", len(per_view)), ("speed_ratio_min", min(ratios)),
-                        ("speed_ratio_max", max(ratios)), ("speed_ratio_median_min", min(medians)),
-                        ("speed_ratio_median_max", max(medians)), ("speed_example_ms", r["decode_cloud_s"] * 1e3),
-                        ("speed_example_read_ms", r["read_s"] * 1e3), ("speed_with_writes_ratio_min", min(writes)),
-                        ("speed_with_writes_ratio_max", max(writes)),
-                        ("peak_rss_mb", max(v["peak_rss_mb"] for v in per_view))):
+    table(
+        "Every view: decode + cloud / reading, best of 9 (median of 9); with the writes",
+        ["view", "ratio", "median ratio", "with the writes", "peak MB"],
+        [
+            [f"{i:03d}", f"{a:.2f}x", f"{b:.2f}x", f"{c:.2f}x", f"{v['peak_rss_mb']:.0f}"]
+            for i, (a, b, c, v) in enumerate(zip(ratios, medians, writes, per_view))
+        ],
+        results,
+    )
+    for name, value in (
+        ("speed_views", len(per_view)),
+        ("speed_ratio_min", min(ratios)),
+        ("speed_ratio_max", max(ratios)),
+        ("speed_ratio_median_min", min(medians)),
+        ("speed_ratio_median_max", max(medians)),
+        ("speed_example_ms", r["decode_cloud_s"] * 1e3),
+        ("speed_example_read_ms", r["read_s"] * 1e3),
+        ("speed_with_writes_ratio_min", min(writes)),
+        ("speed_with_writes_ratio_max", max(writes)),
+        ("peak_rss_mb", max(v["peak_rss_mb"] for v in per_view)),
+    ):
         results.figure(name, value)
 
 
@@ -156,10 +206,22 @@ def estimators(session: Path, results: Results) -> None:
         cloud = build_cloud(obs.x, obs.y, obs.column, obs.quality, obs.white, s.calibration, config.cloud)
         d, signed = surface(transform(T, cloud.points))
         m = distance_summary(d)
-        rows.append([method, f"{m['n']:,}", f"{m['median_um']:.1f}", f"{m['rms_um']:.1f}", f"{m['p95_um']:.1f}",
-                     f"{np.median(signed) * 1e3:+.1f}"])
-    table("Sub-pixel estimators on view 000 (distance of the cloud to the true surface)",
-          ["estimator", "points", "median µm", "RMS µm", "p95 µm", "bias µm"], rows, results)
+        rows.append(
+            [
+                method,
+                f"{m['n']:,}",
+                f"{m['median_um']:.1f}",
+                f"{m['rms_um']:.1f}",
+                f"{m['p95_um']:.1f}",
+                f"{np.median(signed) * 1e3:+.1f}",
+            ]
+        )
+    table(
+        "Sub-pixel estimators on view 000 (distance of the cloud to the true surface)",
+        ["estimator", "points", "median µm", "RMS µm", "p95 µm", "bias µm"],
+        rows,
+        results,
+    )
 
 
 def registration(session: Path, results: Results) -> None:
@@ -173,11 +235,23 @@ def registration(session: Path, results: Results) -> None:
     if off:
         results.figure("reported_off_deg_min", min(off))
         results.figure("reported_off_deg_max", max(off))
-    out = [[f"{r['view']:03d}", r["status"], f"{r['reported_error_deg']:+.2f}", f"{r['rotation_deg']:.4f}",
-            f"{r['translation_um']:.1f}"] for r in rows]
+    out = [
+        [
+            f"{r['view']:03d}",
+            r["status"],
+            f"{r['reported_error_deg']:+.2f}",
+            f"{r['rotation_deg']:.4f}",
+            f"{r['translation_um']:.1f}",
+        ]
+        for r in rows
+    ]
     out.append(["target", "", "", "≤ 0.01", "≤ 10"])
-    table(f"Registration against the true poses (register stage {seconds:.1f} s with fresh clouds)",
-          ["view", "status", "reported − true °", "rotation err °", "translation err µm"], out, results)
+    table(
+        f"Registration against the true poses (register stage {seconds:.1f} s with fresh clouds)",
+        ["view", "status", "reported − true °", "rotation err °", "translation err µm"],
+        out,
+        results,
+    )
 
 
 def main() -> int:

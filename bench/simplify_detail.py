@@ -53,8 +53,10 @@ def main() -> int:
     params = SimplifyParams()
     base = detail_report(points, surface, regions)
     print(f"{len(points):,} points in: RMS {base['rms_um']:.1f} µm, in curved regions {base['rms_curved_um']:.1f} µm")
-    print(f"{'kept':>5} {'method':7} {'points':>8} {'RMS µm':>13} {'RMS curved µm':>14} {'share curved':>13} "
-          f"{'gap µm':>12} {'gap curved µm':>14} {'CPU s':>6}")
+    print(
+        f"{'kept':>5} {'method':7} {'points':>8} {'RMS µm':>13} {'RMS curved µm':>14} {'share curved':>13} "
+        f"{'gap µm':>12} {'gap curved µm':>14} {'CPU s':>6}"
+    )
     for ratio in args.ratios:
         target = int(round(ratio * len(points)))
         rows: dict[str, list] = {"PCA": [], "voxel": []}
@@ -62,8 +64,15 @@ def main() -> int:
         cpu: list[float] = []
         for seed in range(args.seeds):
             t = time.process_time()
-            found = pca_for_target(points, target, params.cluster_spread, params.tolerance, params.max_evaluations,
-                                   measure_points=params.measure_points, seed=seed)
+            found = pca_for_target(
+                points,
+                target,
+                params.cluster_spread,
+                params.tolerance,
+                params.max_evaluations,
+                measure_points=params.measure_points,
+                seed=seed,
+            )
             pca = summarise(points, normals, None, found.labels, lift=params.lift).points
             cpu.append(time.process_time() - t)
             size, _ = voxel_size_for(points, len(pca))
@@ -79,11 +88,18 @@ def main() -> int:
             # The README's: the curved regions' RMS and gap, means over the seeds.
             results.figure(f"{name.lower()}_rms_um_{round(100 * ratio)}", m[1])
             results.figure(f"{name.lower()}_gap_um_{round(100 * ratio)}", m[4])
-            cells = [f"{m[0]:6.2f} ± {s[0]:4.2f}", f"{m[1]:6.2f} ± {s[1]:4.2f}", f"{m[2]:6.1%} ± {s[2]:4.1%}",
-                     f"{m[3]:6.0f} ± {s[3]:3.0f}", f"{m[4]:6.0f} ± {s[4]:3.0f}"]
-            print(f"{ratio:5.0%} {name:7} {int(np.mean(counts[name])):8,} {cells[0]:>13} {cells[1]:>14} "
-                  f"{cells[2]:>13} {cells[3]:>12} {cells[4]:>14} " + (f"{min(cpu):6.2f}" if name == "PCA" else ""),
-                  flush=True)
+            cells = [
+                f"{m[0]:6.2f} ± {s[0]:4.2f}",
+                f"{m[1]:6.2f} ± {s[1]:4.2f}",
+                f"{m[2]:6.1%} ± {s[2]:4.1%}",
+                f"{m[3]:6.0f} ± {s[3]:3.0f}",
+                f"{m[4]:6.0f} ± {s[4]:3.0f}",
+            ]
+            print(
+                f"{ratio:5.0%} {name:7} {int(np.mean(counts[name])):8,} {cells[0]:>13} {cells[1]:>14} "
+                f"{cells[2]:>13} {cells[3]:>12} {cells[4]:>14} " + (f"{min(cpu):6.2f}" if name == "PCA" else ""),
+                flush=True,
+            )
     return results.finish()
 
 

@@ -33,15 +33,23 @@ P3D = Path(sys.executable).parent / "p3d"
 CASES: list[tuple[str, list[str], float | None, float | None]] = [
     ("p3d --help", [str(P3D), "--help"], 0.3, 80.0),
     ("import pipeline.config", [sys.executable, "-c", "import pipeline.config"], None, None),
-    ("imports of p3d status", [sys.executable, "-c", "import pipeline.cli, pipeline.actions, pipeline.commands.terminal"],
-     None, None),
+    (
+        "imports of p3d status",
+        [sys.executable, "-c", "import pipeline.cli, pipeline.actions, pipeline.commands.terminal"],
+        None,
+        None,
+    ),
     ("p3d status (sample, 8 views)", [str(P3D), "status", str(ROOT / "sessions" / "sample-bust")], 0.3, None),
     ("python -c pass (floor)", [sys.executable, "-c", "pass"], None, None),
 ]
 #: The figure name of each case in startup.json.
-FIGURES = {"p3d --help": "help", "import pipeline.config": "import_config",
-           "imports of p3d status": "status_imports", "p3d status (sample, 8 views)": "status_sample",
-           "python -c pass (floor)": "python_floor"}
+FIGURES = {
+    "p3d --help": "help",
+    "import pipeline.config": "import_config",
+    "imports of p3d status": "status_imports",
+    "p3d status (sample, 8 views)": "status_sample",
+    "python -c pass (floor)": "python_floor",
+}
 
 
 def run_once(command: list[str]) -> tuple[float, float]:
@@ -83,13 +91,18 @@ def main() -> int:
         if not ok:
             missed.append(label)
         result = "-" if wall_target is None and rss_target is None else ("met" if ok else "MISSED")
-        print(f"{label:<30}{wall:>8.3f}{_target(wall_target, '.2f'):>8}{rss:>8.1f}{_target(rss_target, '.0f'):>8}"
-              f"  {result}")
+        print(
+            f"{label:<30}{wall:>8.3f}{_target(wall_target, '.2f'):>8}{rss:>8.1f}{_target(rss_target, '.0f'):>8}"
+            f"  {result}"
+        )
     if missed:
         print(f"missed: {', '.join(missed)}" + (" (the machine is loaded: rerun it quiet)" if load > 1.0 else ""))
     results.figure("load_average", round(load, 1))
-    results.table(f"start-up, best of {args.runs} fresh interpreters (load average {load:.1f})",
-                  ["", "wall s", "target", "RSS MB", "target"], rows)
+    results.table(
+        f"start-up, best of {args.runs} fresh interpreters (load average {load:.1f})",
+        ["", "wall s", "target", "RSS MB", "target"],
+        rows,
+    )
     return results.finish()
 
 

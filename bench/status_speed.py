@@ -115,8 +115,10 @@ def main(argv: list[str] | None = None) -> int:
     # the target is judged on the in-process work (digests + status), measured directly.
     mine = digests_s + indexed
     met = mine <= TARGET_S
-    print(f"target: status work (code digests + status with the index, {mine:.3f} s) <= {TARGET_S} s: "
-          f"{'met' if met else 'MISSED'}")
+    print(
+        f"target: status work (code digests + status with the index, {mine:.3f} s) <= {TARGET_S} s: "
+        f"{'met' if met else 'MISSED'}"
+    )
     return 0 if met else 1
 
 

@@ -41,8 +41,11 @@ def render(out: Path, width: int, supersample: int, only: list[str]) -> list[tup
             continue
         path = out / pose.name
         tj = truth_dir(path) / "truth.json"
-        fresh = tj.is_file() and json.loads(tj.read_text())["params"] == params.model_copy(
-            update={"views": 1}).model_dump(mode="json") and (path / "views" / "000").is_dir()
+        fresh = (
+            tj.is_file()
+            and json.loads(tj.read_text())["params"] == params.model_copy(update={"views": 1}).model_dump(mode="json")
+            and (path / "views" / "000").is_dir()
+        )
         if not fresh:
             for p in (path, truth_dir(path)):
                 shutil.rmtree(p, ignore_errors=True)
@@ -91,15 +94,40 @@ def report(sessions, args, profile: str) -> bool:
                 continue
             base = key.split("_")[0]
             value = q["value_um"]
-            rows.append([name, key, f"{value:+.1f}", f"{TARGETS_UM[base]:g}", "yes" if abs(value) <= TARGETS_UM[base]
-                         else "NO", pts, excl, rms, truth_check(path, v), f"{time.perf_counter() - t:.1f}"])
+            rows.append(
+                [
+                    name,
+                    key,
+                    f"{value:+.1f}",
+                    f"{TARGETS_UM[base]:g}",
+                    "yes" if abs(value) <= TARGETS_UM[base] else "NO",
+                    pts,
+                    excl,
+                    rms,
+                    truth_check(path, v),
+                    f"{time.perf_counter() - t:.1f}",
+                ]
+            )
             if base not in worst or abs(value) > abs(worst[base][0]):
                 sigma = max(f["rms_um"] for f in feats)
                 worst[base] = (value, name, sigma)
-    table(f"VDI/VDE 2634-2 on the virtual rig, profile {profile}, one view each, {args.width}x{args.width * 3 // 4}, "
-          f"supersample {args.supersample}: every placement",
-          ["placement", "quantity", "µm", "target µm", "met", "points", "left out (0.3 %)", "RMS resid. µm",
-           "centre vs truth µm", "s"], rows)
+    table(
+        f"VDI/VDE 2634-2 on the virtual rig, profile {profile}, one view each, {args.width}x{args.width * 3 // 4}, "
+        f"supersample {args.supersample}: every placement",
+        [
+            "placement",
+            "quantity",
+            "µm",
+            "target µm",
+            "met",
+            "points",
+            "left out (0.3 %)",
+            "RMS resid. µm",
+            "centre vs truth µm",
+            "s",
+        ],
+        rows,
+    )
     summary, missed = [], False
     for base, target in TARGETS_UM.items():
         if base not in worst:
@@ -113,10 +141,21 @@ def report(sessions, args, profile: str) -> bool:
         else:
             implied = "bias (a mean over all points)"
             seen = f"RMS resid. {sigma:.1f} µm"
-        summary.append([base, f"|{base}| ≤ {target:g} µm" if base in ("PS", "SD") else f"{base} ≤ {target:g} µm",
-                        f"{value:+.1f} µm ({name})", "yes" if ok else "NO", implied, seen])
-    table(f"Profile {profile}: the worst placement per quantity against the target",
-          ["quantity", "target", "worst measured", "met", "noise the target implies", "noise measured"], summary)
+        summary.append(
+            [
+                base,
+                f"|{base}| ≤ {target:g} µm" if base in ("PS", "SD") else f"{base} ≤ {target:g} µm",
+                f"{value:+.1f} µm ({name})",
+                "yes" if ok else "NO",
+                implied,
+                seen,
+            ]
+        )
+    table(
+        f"Profile {profile}: the worst placement per quantity against the target",
+        ["quantity", "target", "worst measured", "met", "noise the target implies", "noise measured"],
+        summary,
+    )
     return missed
 
 
@@ -126,8 +165,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--supersample", type=int, default=3)
     ap.add_argument("--out", type=Path, default=Path("build/verify-sim"))
     ap.add_argument("--only", nargs="*", default=[])
-    ap.add_argument("--profile", action="append", default=None,
-                    help="A config profile to verify with (repeatable; 'default' is configs/default.yaml alone).")
+    ap.add_argument(
+        "--profile",
+        action="append",
+        default=None,
+        help="A config profile to verify with (repeatable; 'default' is configs/default.yaml alone).",
+    )
     args = ap.parse_args(argv)
     profiles = args.profile or ["default"]
 

@@ -46,8 +46,13 @@ def read_calibration(path: Path) -> dict[str, np.ndarray]:
 
     cal, _ = read_calibration_xml(path, "ignored")
     pose = cal.projector_from_camera
-    return {"Kc": cal.camera.K_array, "kc": cal.camera.dist_array, "Kp": cal.projector.K_array,
-            "Rp": pose.R_array, "Tp": pose.t_array}
+    return {
+        "Kc": cal.camera.K_array,
+        "kc": cal.camera.dist_array,
+        "Kp": cal.projector.K_array,
+        "Rp": pose.R_array,
+        "Tp": pose.t_array,
+    }
 
 
 def _grey(path: Path) -> np.ndarray:
@@ -65,8 +70,9 @@ def decode_columns(folder: Path) -> tuple[np.ndarray, np.ndarray]:
     from pipeline.patterns.fringe_decode import column_map
 
     frames = np.stack([_grey(folder / f"frameSeq_{k:02d}.png") for k in range(6)])
-    up, _, amp, _, _, _ = column_map(frames[0:3], frames[3:6], N_PHASES, float(SCREEN_COLS),
-                                     DecodeParams(phase_min_contrast=1.0))
+    up, _, amp, _, _, _ = column_map(
+        frames[0:3], frames[3:6], N_PHASES, float(SCREEN_COLS), DecodeParams(phase_min_contrast=1.0)
+    )
     return np.nan_to_num(up.astype(np.float64)), 3.0 * amp.astype(np.float64)
 
 
@@ -91,7 +97,9 @@ def triangulate(up: np.ndarray, valid: np.ndarray, cal: dict[str, np.ndarray]) -
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     # The shared third-party data, as the tests find it (tests/conftest.py): P3D_EXTERNAL_DATA or ../shared beside the clone.
-    external = Path(os.environ.get("P3D_EXTERNAL_DATA", Path(__file__).resolve().parents[2] / "shared" / "data" / "external"))
+    external = Path(
+        os.environ.get("P3D_EXTERNAL_DATA", Path(__file__).resolve().parents[2] / "shared" / "data" / "external")
+    )
     ap.add_argument("--data", type=Path, default=external / "slstudio_example")
     ap.add_argument("--min-shading", type=float, default=10.0)
     args = ap.parse_args(argv)
@@ -114,13 +122,36 @@ def main(argv: list[str] | None = None) -> int:
         points = points[np.isfinite(points).all(axis=1) & (points[:, 2] > 0)]
         rec, _ = verify_view(points, board, VerifyParams(), f"calseq{k}")
         pl = rec["plane"]
-        rows.append([f"calseq{k}", f"{len(points):,}", f"{pl['points']:,}", str(pl["excluded"]),
-                     f"{pl['extent_mm'][0]:.0f} × {pl['extent_mm'][1]:.0f}", f"{np.mean(np.asarray(pl['point_mm'])[2]):.0f}",
-                     f"{pl['sigma_local_um']:.0f}", f"{pl['rms_um']:.0f}", f"{rec['F']['value_um']:.0f}",
-                     f"{time.perf_counter() - t:.1f}"])
-    table("SLStudio calibration board as a plane (real data; 3-step phase shift, the authors' calibration.xml)",
-          ["pose", "points", "on the plane", "left out (0.3 %)", "extent mm", "z mm", "local σ µm", "RMS µm",
-           "F µm", "s"], rows)
+        rows.append(
+            [
+                f"calseq{k}",
+                f"{len(points):,}",
+                f"{pl['points']:,}",
+                str(pl["excluded"]),
+                f"{pl['extent_mm'][0]:.0f} × {pl['extent_mm'][1]:.0f}",
+                f"{np.mean(np.asarray(pl['point_mm'])[2]):.0f}",
+                f"{pl['sigma_local_um']:.0f}",
+                f"{pl['rms_um']:.0f}",
+                f"{rec['F']['value_um']:.0f}",
+                f"{time.perf_counter() - t:.1f}",
+            ]
+        )
+    table(
+        "SLStudio calibration board as a plane (real data; 3-step phase shift, the authors' calibration.xml)",
+        [
+            "pose",
+            "points",
+            "on the plane",
+            "left out (0.3 %)",
+            "extent mm",
+            "z mm",
+            "local σ µm",
+            "RMS µm",
+            "F µm",
+            "s",
+        ],
+        rows,
+    )
     return 0
 
 

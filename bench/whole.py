@@ -70,8 +70,16 @@ def capture_passes(folder: Path, width: int, obj: str, second: str) -> list[Path
 
             shutil.rmtree(path, ignore_errors=True)
             t = time.perf_counter()
-            params = SimRigParams.model_validate({"camera_width": width, "camera_height": width * 3 // 4, "views": 8,
-                                                  "object": obj, "object_pose": pose, "seed": 2010 + k})
+            params = SimRigParams.model_validate(
+                {
+                    "camera_width": width,
+                    "camera_height": width * 3 // 4,
+                    "views": 8,
+                    "object": obj,
+                    "object_pose": pose,
+                    "seed": 2010 + k,
+                }
+            )
             capture_sim_session(path, params)
             print(f"rendered {path} in {time.perf_counter() - t:.0f} s", flush=True)
         out.append(path)
@@ -79,8 +87,9 @@ def capture_passes(folder: Path, width: int, obj: str, second: str) -> list[Path
 
 
 def _rotated(p: PassData, T: np.ndarray) -> PassData:
-    return PassData(p.name, p.views, p.points, p.normals, p.grey, np.stack([T @ x for x in p.poses]),
-                    p.residual_mm, p.skipped)
+    return PassData(
+        p.name, p.views, p.points, p.normals, p.grey, np.stack([T @ x for x in p.poses]), p.residual_mm, p.skipped
+    )
 
 
 def surface_samples(mesh, count: int, seed: int = 0) -> np.ndarray:
@@ -96,8 +105,10 @@ def covered(truth_points: np.ndarray, tree: cKDTree) -> float:
     return float(np.isfinite(d).mean())
 
 
-BUNNY = Path(os.environ.get("P3D_EXTERNAL_DATA", ROOT.parent / "shared" / "data" / "external")) \
+BUNNY = (
+    Path(os.environ.get("P3D_EXTERNAL_DATA", ROOT.parent / "shared" / "data" / "external"))
     / "stanford_bunny_range_scans"
+)
 BUNNY_EXTRA = ("chin", "ear_back", "top2", "top3")
 
 
@@ -109,8 +120,9 @@ def _scan_normals(points: np.ndarray) -> np.ndarray:
     return np.where((n[:, 2] < 0)[:, None], -n, n)
 
 
-def _ring_residual(points: np.ndarray, T: np.ndarray, ring_tree: cKDTree, ring_normals: np.ndarray,
-                   within_mm: float) -> float:
+def _ring_residual(
+    points: np.ndarray, T: np.ndarray, ring_tree: cKDTree, ring_normals: np.ndarray, within_mm: float
+) -> float:
     """RMS point-to-plane distance (mm) of a scan placed by T to the ring, over pairs within ``within_mm``."""
     d, idx = ring_tree.query(points @ T[:3, :3].T + T[:3, 3], k=1, distance_upper_bound=within_mm, workers=-1)
     ok = np.isfinite(d)
@@ -130,8 +142,16 @@ def bunny_table(results: Results) -> None:
     conf = bunny_conf_poses(BUNNY)
     scans = {name: load_bunny_scan(name, BUNNY) for name in (*RING, *BUNNY_EXTRA)}
     normals = {name: _scan_normals(p) for name, p in scans.items()}
-    ring = PassData("ring", list(range(len(RING))), [scans[n] for n in RING], [normals[n] for n in RING],
-                    [None] * len(RING), np.stack([conf[n] for n in RING]), float("nan"), {})
+    ring = PassData(
+        "ring",
+        list(range(len(RING))),
+        [scans[n] for n in RING],
+        [normals[n] for n in RING],
+        [None] * len(RING),
+        np.stack([conf[n] for n in RING]),
+        float("nan"),
+        {},
+    )
     ring_pts, ring_nrm = ring.object_frame()
     ring_tree = cKDTree(ring_pts)
     rows, worst = [], (0.0, 0.0)
@@ -149,14 +169,26 @@ def bunny_table(results: Results) -> None:
         worst = (max(worst[0], deg), max(worst[1], um / 1e3))
         within = r.scales.fine_mm
         ours, theirs = (_ring_residual(scans[name], T, ring_tree, ring_nrm, within) for T in (m, conf[name]))
-        rows.append([name, f"{len(scans[name]):,}", f"{deg:.3f}", f"{um / 1e3:.3f}", f"{ours * 1e3:.1f}",
-                     f"{theirs * 1e3:.1f}", f"{s:.1f}"])
+        rows.append(
+            [
+                name,
+                f"{len(scans[name]):,}",
+                f"{deg:.3f}",
+                f"{um / 1e3:.3f}",
+                f"{ours * 1e3:.1f}",
+                f"{theirs * 1e3:.1f}",
+                f"{s:.1f}",
+            ]
+        )
     rows.append(["target", "", "≤ 0.5", "≤ 0.5", "≤ bun.conf's", "", ""])
     results.figure("bunny_worst_deg", worst[0])
     results.figure("bunny_worst_mm", worst[1])
-    table("Stanford bunny: the ring (bun000 … bun315, bun.conf poses) as one pass, each scan added from the identity",
-          ["scan", "points", "vs bun.conf °", "vs bun.conf mm", "residual to the ring, ours µm", "with bun.conf µm",
-           "s"], rows, results)
+    table(
+        "Stanford bunny: the ring (bun000 … bun315, bun.conf poses) as one pass, each scan added from the identity",
+        ["scan", "points", "vs bun.conf °", "vs bun.conf mm", "residual to the ring, ours µm", "with bun.conf µm", "s"],
+        rows,
+        results,
+    )
 
 
 def facing_lit(fixed: Path, sessions: list[Path], max_incidence_deg: float = 75.0) -> np.ndarray:
@@ -193,11 +225,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--only-bunny", action="store_true", help="only the Stanford bunny's table")
     args = ap.parse_args(argv)
     res_text = f"{args.width}x{args.width * 3 // 4}"
-    results = Results("whole", "make bench-whole", [
-        Target("pass_rotation_deg", "<=", 0.01), Target("pass_translation_um", "<=", 10.0),
-        Target("starts_failed", "<=", 0), Target("coverage_lit_pct", ">=", 99.0),
-        Target("fused_rms_um", "<=", 15.0), Target("mesh_rms_um", "<=", 30.0), Target("mesh_far_pct", "<=", 0.5),
-        Target("align_s", "<=", 10.0), Target("merge_s", "<=", 90.0)])
+    results = Results(
+        "whole",
+        "make bench-whole",
+        [
+            Target("pass_rotation_deg", "<=", 0.01),
+            Target("pass_translation_um", "<=", 10.0),
+            Target("starts_failed", "<=", 0),
+            Target("coverage_lit_pct", ">=", 99.0),
+            Target("fused_rms_um", "<=", 15.0),
+            Target("mesh_rms_um", "<=", 30.0),
+            Target("mesh_far_pct", "<=", 0.5),
+            Target("align_s", "<=", 10.0),
+            Target("merge_s", "<=", 90.0),
+        ],
+    )
     results.figure("resolution", res_text)
     if args.only_bunny:
         results.targets = [Target("bunny_worst_deg", "<=", 0.5), Target("bunny_worst_mm", "<=", 0.5)]
@@ -228,8 +270,10 @@ def main(argv: list[str] | None = None) -> int:
     for n in range(args.starts):
         axis = rng.normal(size=3)
         shift = rng.normal(size=3)
-        start = rigid(rotation_from_vector(axis / np.linalg.norm(axis) * np.deg2rad(rng.uniform(30, 180))),
-                      shift / np.linalg.norm(shift) * 50.0)
+        start = rigid(
+            rotation_from_vector(axis / np.linalg.norm(axis) * np.deg2rad(rng.uniform(30, 180))),
+            shift / np.linalg.norm(shift) * 50.0,
+        )
         t = time.perf_counter()
         r = align_passes([a, _rotated(b, start)], AlignParams(joint=False))
         s = time.perf_counter() - t
@@ -247,8 +291,12 @@ def main(argv: list[str] | None = None) -> int:
     results.figure("starts", args.starts)
     results.figure("starts_failed", failed)
     results.figure("align_s", align_s)
-    table(f"Second pass from {args.starts} random orientations ({res_text}; success: within 0.1° / 100 µm of the "
-          "truth)", ["start", "result", "rotation °", "translation µm", "s"], start_rows, results)
+    table(
+        f"Second pass from {args.starts} random orientations ({res_text}; success: within 0.1° / 100 µm of the truth)",
+        ["start", "result", "rotation °", "translation µm", "s"],
+        start_rows,
+        results,
+    )
 
     # -- the whole merge ----------------------------------------------------------------------
     out = args.folder / f"{args.object}-{args.width}-merge-{args.second_pose}"
@@ -269,18 +317,35 @@ def main(argv: list[str] | None = None) -> int:
     results.figure("view_rotation_deg_worst", view_worst[0])
     results.figure("view_translation_um_worst", view_worst[1])
     joint = doc["joint"]
-    table(f"Pass alignment against the truth ({res_text}, {args.object}, upright + {args.second_pose}, 8 views each)",
-          ["what", "rotation °", "translation µm", "target"],
-          [["coarse + pass-level fine (no joint step)", f"{rot0:.4f}", f"{um0:.1f}", ""],
-           ["after the joint refinement: the second pass", f"{rot:.4f}", f"{um:.1f}", "≤ 0.01° / ≤ 10 µm"],
-           ["after the joint refinement: worst view of both passes", f"{view_worst[0]:.4f}", f"{view_worst[1]:.1f}", ""],
-           ["seam RMS: pairs within passes / across passes (µm)",
-            f"{joint['within_rms_mm']['after'] * 1e3:.1f}", f"{joint['across_rms_mm']['after'] * 1e3:.1f}",
-            "across ≈ within"],
-           ["time: coarse + fine of two passes (s)", f"{align_s:.1f}", "", "≤ 10 s"],
-           ["time: whole merge, align → exports (s)", f"{merge_s:.1f}", "", "≤ 90 s"],
-           ["starts that failed", f"{failed} of {args.starts}", f"worst success {worst[0]:.4f}° / {worst[1]:.1f} µm",
-            "0"]], results)
+    table(
+        f"Pass alignment against the truth ({res_text}, {args.object}, upright + {args.second_pose}, 8 views each)",
+        ["what", "rotation °", "translation µm", "target"],
+        [
+            ["coarse + pass-level fine (no joint step)", f"{rot0:.4f}", f"{um0:.1f}", ""],
+            ["after the joint refinement: the second pass", f"{rot:.4f}", f"{um:.1f}", "≤ 0.01° / ≤ 10 µm"],
+            [
+                "after the joint refinement: worst view of both passes",
+                f"{view_worst[0]:.4f}",
+                f"{view_worst[1]:.1f}",
+                "",
+            ],
+            [
+                "seam RMS: pairs within passes / across passes (µm)",
+                f"{joint['within_rms_mm']['after'] * 1e3:.1f}",
+                f"{joint['across_rms_mm']['after'] * 1e3:.1f}",
+                "across ≈ within",
+            ],
+            ["time: coarse + fine of two passes (s)", f"{align_s:.1f}", "", "≤ 10 s"],
+            ["time: whole merge, align → exports (s)", f"{merge_s:.1f}", "", "≤ 90 s"],
+            [
+                "starts that failed",
+                f"{failed} of {args.starts}",
+                f"worst success {worst[0]:.4f}° / {worst[1]:.1f} µm",
+                "0",
+            ],
+        ],
+        results,
+    )
 
     # -- coverage and accuracy --------------------------------------------------------------
     truth_a = load_truth(a_path)
@@ -299,9 +364,13 @@ def main(argv: list[str] | None = None) -> int:
     tree_m, tree_1 = cKDTree(fused), cKDTree(one)
     seen_tree = cKDTree(lit_all)
     seeable = covered(whole, seen_tree)
-    cov = {"merge_lit": covered(lit_all, tree_m), "one_lit": covered(lit_all, tree_1),
-           "merge_whole": covered(whole, tree_m), "one_whole": covered(whole, tree_1),
-           "one_own_lit": covered(lit_a, tree_1)}
+    cov = {
+        "merge_lit": covered(lit_all, tree_m),
+        "one_lit": covered(lit_all, tree_1),
+        "merge_whole": covered(whole, tree_m),
+        "one_whole": covered(whole, tree_1),
+        "one_own_lit": covered(lit_a, tree_1),
+    }
     facing = facing_lit(a_path, [a_path, b_path])
     cov["merge_facing"], cov["one_facing"] = covered(facing, tree_m), covered(facing, tree_1)
     results.figure("coverage_lit_pct", 100 * cov["merge_lit"])
@@ -323,18 +392,39 @@ def main(argv: list[str] | None = None) -> int:
     results.figure("fused_rms_one_um", rms(d_one))
     results.figure("mesh_rms_um", rms(d_mesh))
     results.figure("mesh_far_pct", far_pct)
-    table(f"Coverage and accuracy ({res_text}; covered: truth points within {COVERAGE_MM} mm of the fused cloud)",
-          ["what", "one pass (upright)", "merge", "target"],
-          [["lit-and-visible surface of both passes' views (%)", f"{100 * cov['one_lit']:.1f}",
-            f"{100 * cov['merge_lit']:.2f}", "≥ 99 %"],
-           ["… of it, the part within 75° of both devices (%)", f"{100 * cov['one_facing']:.1f}",
-            f"{100 * cov['merge_facing']:.2f}", ""],
-           ["the whole outer surface, base included (%)", f"{100 * cov['one_whole']:.1f}",
-            f"{100 * cov['merge_whole']:.1f}", f"(the views can see {100 * seeable:.1f} %)"],
-           ["fused cloud: RMS to the true surface (µm)", f"{rms(d_one):.1f}", f"{rms(d_fused):.1f}", "≤ 15 µm"],
-           ["trimmed mesh: RMS to the true surface (µm)", "", f"{rms(d_mesh):.1f}", "≤ 30 µm"],
-           [f"watertight mesh: vertices > 3 spacings ({3 * spacing:.2f} mm) from data (%)", "", f"{far_pct:.2f}",
-            "≤ 0.5 %"]], results)
+    table(
+        f"Coverage and accuracy ({res_text}; covered: truth points within {COVERAGE_MM} mm of the fused cloud)",
+        ["what", "one pass (upright)", "merge", "target"],
+        [
+            [
+                "lit-and-visible surface of both passes' views (%)",
+                f"{100 * cov['one_lit']:.1f}",
+                f"{100 * cov['merge_lit']:.2f}",
+                "≥ 99 %",
+            ],
+            [
+                "… of it, the part within 75° of both devices (%)",
+                f"{100 * cov['one_facing']:.1f}",
+                f"{100 * cov['merge_facing']:.2f}",
+                "",
+            ],
+            [
+                "the whole outer surface, base included (%)",
+                f"{100 * cov['one_whole']:.1f}",
+                f"{100 * cov['merge_whole']:.1f}",
+                f"(the views can see {100 * seeable:.1f} %)",
+            ],
+            ["fused cloud: RMS to the true surface (µm)", f"{rms(d_one):.1f}", f"{rms(d_fused):.1f}", "≤ 15 µm"],
+            ["trimmed mesh: RMS to the true surface (µm)", "", f"{rms(d_mesh):.1f}", "≤ 30 µm"],
+            [
+                f"watertight mesh: vertices > 3 spacings ({3 * spacing:.2f} mm) from data (%)",
+                "",
+                f"{far_pct:.2f}",
+                "≤ 0.5 %",
+            ],
+        ],
+        results,
+    )
     return results.finish()
 
 

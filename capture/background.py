@@ -30,13 +30,13 @@ MIN_REGISTER_VIEWS = 2
 class ProcessingReport:
     """What the worker did; times are ``time.monotonic()`` (one clock per machine, shared by processes)."""
 
-    views: list[int] = field(default_factory=list)      #: views registered at the end
-    registered: bool = False                              #: the final registration succeeded
-    ready_at: float | None = None                         #: when it was written
+    views: list[int] = field(default_factory=list)  #: views registered at the end
+    registered: bool = False  #: the final registration succeeded
+    ready_at: float | None = None  #: when it was written
     computed: dict[str, int] = field(default_factory=dict)  #: units computed, per stage
-    busy_s: float = 0.0                                   #: seconds spent running stages
-    errors: list[str] = field(default_factory=list)       #: problems of decode/cloud, and of the final registration
-    last_register_problem: str | None = None              #: why the latest registration of the views so far failed
+    busy_s: float = 0.0  #: seconds spent running stages
+    errors: list[str] = field(default_factory=list)  #: problems of decode/cloud, and of the final registration
+    last_register_problem: str | None = None  #: why the latest registration of the views so far failed
 
 
 def _run(session: str, names: list[str], profile, sets, calibration, report: ProcessingReport) -> list:
@@ -53,8 +53,9 @@ def _run(session: str, names: list[str], profile, sets, calibration, report: Pro
     return results
 
 
-def worker_loop(session: str, profile: str | None, sets: tuple[str, ...], calibration: str | None,
-                register: bool, inbox, outbox) -> None:
+def worker_loop(
+    session: str, profile: str | None, sets: tuple[str, ...], calibration: str | None, register: bool, inbox, outbox
+) -> None:
     """The worker: ``("view", i)`` notices in, one ``("done", ProcessingReport)`` out after ``("finish",)``.
 
     ``("stop",)`` ends it without the final registration. Works with ``queue.Queue`` (thread)
@@ -109,13 +110,25 @@ class BackgroundProcessor:
     register : also register the views so far (else decode and cloud only).
     """
 
-    def __init__(self, session: Path | str, profile: str | None = None, sets: tuple[str, ...] = (),
-                 calibration: Path | str | None = None, register: bool = True, mode: str = "process"):
+    def __init__(
+        self,
+        session: Path | str,
+        profile: str | None = None,
+        sets: tuple[str, ...] = (),
+        calibration: Path | str | None = None,
+        register: bool = True,
+        mode: str = "process",
+    ):
         if mode not in ("process", "thread"):
             raise ValueError(f"mode must be 'process' or 'thread', not {mode!r}")
         self.mode = mode
-        self._args = (str(session), profile, tuple(sets or ()), None if calibration is None else str(calibration),
-                      register)
+        self._args = (
+            str(session),
+            profile,
+            tuple(sets or ()),
+            None if calibration is None else str(calibration),
+            register,
+        )
         self._worker: Any = None
         self.report: ProcessingReport | None = None
 
@@ -124,13 +137,15 @@ class BackgroundProcessor:
         self._outbox: Any  # queue.Queue (thread) or multiprocessing's Queue (process): the same methods
         if self.mode == "thread":
             self._inbox, self._outbox = queue.Queue(), queue.Queue()
-            self._worker = threading.Thread(target=worker_loop, args=(*self._args, self._inbox, self._outbox),
-                                            name="p3d-background", daemon=True)
+            self._worker = threading.Thread(
+                target=worker_loop, args=(*self._args, self._inbox, self._outbox), name="p3d-background", daemon=True
+            )
         else:
             ctx = mp.get_context("spawn")  # no fork of a process that holds Embree and BLAS threads
             self._inbox, self._outbox = ctx.Queue(), ctx.Queue()
-            self._worker = ctx.Process(target=worker_loop, args=(*self._args, self._inbox, self._outbox),
-                                       name="p3d-background", daemon=True)
+            self._worker = ctx.Process(
+                target=worker_loop, args=(*self._args, self._inbox, self._outbox), name="p3d-background", daemon=True
+            )
         self._worker.start()
         return self
 
@@ -146,8 +161,11 @@ class BackgroundProcessor:
             except queue.Empty:
                 if not self._worker.is_alive():  # it died without a word (killed, out of memory)
                     code = getattr(self._worker, "exitcode", None)
-                    report = ProcessingReport(errors=[f"the background worker ended unexpectedly (exit code {code}); "
-                                                      "run `p3d run` on the session"])
+                    report = ProcessingReport(
+                        errors=[
+                            f"the background worker ended unexpectedly (exit code {code}); run `p3d run` on the session"
+                        ]
+                    )
                 elif deadline is not None and time.monotonic() > deadline:
                     report = ProcessingReport(errors=[f"background processing did not finish in {timeout:g} s"])
         self._worker.join(timeout=5.0)

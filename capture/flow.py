@@ -61,8 +61,12 @@ class ExposureReport:
     advice: list[str] = field(default_factory=list)
 
     def as_dict(self) -> dict[str, Any]:
-        return {"white_p99": round(self.white_p99, 4), "saturated": round(self.saturated, 5),
-                "contrast": None if self.contrast is None else round(self.contrast, 4), "advice": self.advice}
+        return {
+            "white_p99": round(self.white_p99, 4),
+            "saturated": round(self.saturated, 5),
+            "contrast": None if self.contrast is None else round(self.contrast, 4),
+            "advice": self.advice,
+        }
 
 
 def _grey(frame: np.ndarray) -> np.ndarray:
@@ -84,14 +88,20 @@ def check_exposure(white: np.ndarray, black: np.ndarray, settings: CaptureSettin
     contrast = float(np.median((w[lit] - b[lit]) / np.maximum(w[lit], 1.0))) if lit.any() and p99 > 0 else None
     advice = []
     if p99 < settings.dark_level:
-        advice.append(f"too dark: the brightest 1 % of the white frame reaches only {100 * p99:.0f} % of full "
-                      "scale; raise the camera's exposure or gain, or open the aperture")
+        advice.append(
+            f"too dark: the brightest 1 % of the white frame reaches only {100 * p99:.0f} % of full "
+            "scale; raise the camera's exposure or gain, or open the aperture"
+        )
     if saturated > settings.saturated_fraction:
-        advice.append(f"saturated: {100 * saturated:.1f} % of the white frame is at full scale; lower the "
-                      "camera's exposure or gain")
+        advice.append(
+            f"saturated: {100 * saturated:.1f} % of the white frame is at full scale; lower the "
+            "camera's exposure or gain"
+        )
     if contrast is not None and contrast < settings.min_contrast and p99 >= settings.dark_level:
-        advice.append(f"too little contrast: black is {100 * (1 - contrast):.0f} % of white where the object is lit; "
-                      "darken the room or raise the projector's brightness")
+        advice.append(
+            f"too little contrast: black is {100 * (1 - contrast):.0f} % of white where the object is lit; "
+            "darken the room or raise the projector's brightness"
+        )
     return ExposureReport(white_p99=p99, saturated=saturated, contrast=contrast, advice=advice)
 
 
@@ -136,8 +146,14 @@ class Plan:
     pattern_set: str = PATTERN_SET
 
 
-def prepare_session(root: Path, rig: Rig, settings: CaptureSettings, resume: bool,
-                    rig_record: dict[str, Any] | None = None, board: dict[str, Any] | None = None) -> Plan:
+def prepare_session(
+    root: Path,
+    rig: Rig,
+    settings: CaptureSettings,
+    resume: bool,
+    rig_record: dict[str, Any] | None = None,
+    board: dict[str, Any] | None = None,
+) -> Plan:
     """Create the session (or, with ``resume``, reopen it), ready for the next view.
 
     rig_record : more keys for session.json's ``rig`` (the capture plan, the rig config).
@@ -150,44 +166,63 @@ def prepare_session(root: Path, rig: Rig, settings: CaptureSettings, resume: boo
     pattern_set, kind = (CALIBRATION_PATTERN_SET, "calibration") if board else (settings.pattern_set, "scan")
     pattern = None if board else settings.pattern
     if kind not in pattern_kinds(pattern_set):
-        raise SessionError(f"pattern set {pattern_set} is not for {kind} sessions", Session(root).manifest_path,
-                           "pattern_set")
+        raise SessionError(
+            f"pattern set {pattern_set} is not for {kind} sessions", Session(root).manifest_path, "pattern_set"
+        )
     if resume and Session(root).manifest_path.is_file():
         m = Session(root).manifest
         pattern_set, kind, pattern = m.pattern_set, m.kind, m.pattern
-    writer = ResumableWriter(root, rig.calibration, rig.name, pattern_set=pattern_set, kind=kind,
-                             rig_extra={**rig.extra, **(rig_record or {})},
-                             manifest_extra={"board": board} if board else None, pattern=pattern)
+    writer = ResumableWriter(
+        root,
+        rig.calibration,
+        rig.name,
+        pattern_set=pattern_set,
+        kind=kind,
+        rig_extra={**rig.extra, **(rig_record or {})},
+        manifest_extra={"board": board} if board else None,
+        pattern=pattern,
+    )
     if not resume:
         if existing_views(root):
-            raise SessionError("already holds views; capture into a new session folder, or continue this one "
-                               "with --resume", Session(root).views_dir)
+            raise SessionError(
+                "already holds views; capture into a new session folder, or continue this one with --resume",
+                Session(root).views_dir,
+            )
         writer.create()
         return Plan(writer, 0, None, pattern_set)
     session = Session(root)
     if not session.manifest_path.is_file():
-        raise SessionError("is not a session (no session.json); nothing to resume — capture without --resume",
-                           root)
+        raise SessionError("is not a session (no session.json); nothing to resume — capture without --resume", root)
     m = session.manifest
     cal = rig.calibration
     if m.kind not in pattern_kinds(m.pattern_set):
-        raise SessionError(f"is a {m.kind} session of pattern set {m.pattern_set}, which this capture cannot "
-                           f"project", session.manifest_path)
+        raise SessionError(
+            f"is a {m.kind} session of pattern set {m.pattern_set}, which this capture cannot project",
+            session.manifest_path,
+        )
     for dev, size in (("camera", m.camera), ("projector", m.projector)):
         c = getattr(cal, dev)
         if (c.width, c.height) != (size.width, size.height):
-            raise SessionError(f"was captured with a {size.width}x{size.height} {dev}; this rig's is "
-                               f"{c.width}x{c.height}", session.manifest_path, f"{dev}.width")
+            raise SessionError(
+                f"was captured with a {size.width}x{size.height} {dev}; this rig's is {c.width}x{c.height}",
+                session.manifest_path,
+                f"{dev}.width",
+            )
     if session.calibration.model_dump(mode="json") != cal.model_dump(mode="json"):
-        raise SessionError("holds another calibration than this rig's; one session is captured with one "
-                           "calibration", session.calibration_path)
+        raise SessionError(
+            "holds another calibration than this rig's; one session is captured with one calibration",
+            session.calibration_path,
+        )
     for leftover in session.views_dir.glob(".tmp-*"):
         shutil.rmtree(leftover, ignore_errors=True)  # a view a killed capture did not finish
     have = existing_views(root)
     if have != list(range(len(have))):
         missing = sorted(set(range(max(have) + 1)) - set(have))
-        raise SessionError(f"views are not 000 … {view_name(max(have))} in a row (missing: "
-                           f"{', '.join(map(view_name, missing))}); --resume only appends", session.views_dir)
+        raise SessionError(
+            f"views are not 000 … {view_name(max(have))} in a row (missing: "
+            f"{', '.join(map(view_name, missing))}); --resume only appends",
+            session.views_dir,
+        )
     start = session.view_manifest(0).angle_deg if have else None
     return Plan(writer.reopen(), len(have), start, m.pattern_set)
 
@@ -240,7 +275,7 @@ class CaptureResult:
     angles: list[float | None]  #: None for a board view off the turntable
     last_view_at: float | None  #: time.monotonic() when the last view was renamed into place
     advice: list[str] = field(default_factory=list)
-    processing: Any = None       #: a ProcessingReport when views were processed while capturing
+    processing: Any = None  #: a ProcessingReport when views were processed while capturing
 
 
 _TURN = re.compile(r"([+-]\d+(?:\.\d+)?)")
@@ -254,9 +289,17 @@ class CaptureFlow:
     after each view. sleep, clock : injectable for tests.
     """
 
-    def __init__(self, rig: Rig, plan: Plan, settings: CaptureSettings, processor=None,
-                 say: Callable[[str], None] | None = None, progress: Callable[[int, int], None] | None = None,
-                 sleep: Callable[[float], None] = time.sleep, clock: Callable[[], float] = time.monotonic):
+    def __init__(
+        self,
+        rig: Rig,
+        plan: Plan,
+        settings: CaptureSettings,
+        processor=None,
+        say: Callable[[str], None] | None = None,
+        progress: Callable[[int, int], None] | None = None,
+        sleep: Callable[[float], None] = time.sleep,
+        clock: Callable[[], float] = time.monotonic,
+    ):
         self.rig, self.plan, self.settings = rig, plan, settings
         self.processor = processor
         self.say = say or (lambda text: None)
@@ -300,12 +343,15 @@ class CaptureFlow:
         proj.show(self.patterns[BLACK])
         moved = 0.0 if angle is None else _angle_difference(table.angle(), angle)
         if abs(moved) > self.settings.max_angle_change_deg:
-            raise TableMoved(f"the table turned {moved:+.1f}° while the patterns ran; keep it still until the "
-                             "view is written")
+            raise TableMoved(
+                f"the table turned {moved:+.1f}° while the patterns ran; keep it still until the view is written"
+            )
         w, h = self.rig.calibration.camera.width, self.rig.calibration.camera.height
         if frames[0].shape[:2] != (h, w):
-            raise DeviceError(f"the camera gives {frames[0].shape[1]}x{frames[0].shape[0]} frames, the calibration "
-                              f"is for {w}x{h}; set the camera's width and height in the rig config")
+            raise DeviceError(
+                f"the camera gives {frames[0].shape[1]}x{frames[0].shape[0]} frames, the calibration "
+                f"is for {w}x{h}; set the camera's width and height in the rig config"
+            )
         extra = {}
         if self.settings.exposure_check != "off":
             report = check_exposure(frames[WHITE], frames[BLACK], self.settings)
@@ -327,8 +373,9 @@ class CaptureFlow:
             self.processor.view_added(index)
         return folder
 
-    def _guarded(self, index: int, total: int, retry_on: tuple[type[P3dError], ...] = (),
-                 on_table: bool = True) -> bool:
+    def _guarded(
+        self, index: int, total: int, retry_on: tuple[type[P3dError], ...] = (), on_table: bool = True
+    ) -> bool:
         """Capture view ``index``; on a fault raise CaptureAborted (or, for ``retry_on``, say why and
         return False so that the operator can try again)."""
         try:
@@ -361,22 +408,33 @@ class CaptureFlow:
 
     def _disk_full(self) -> str:
         free = shutil.disk_usage(self.root).free / 1e6
-        return (f"the disk is full ({free:.0f} MB free on the file system of {self.root}; a view needs up to "
-                f"{self._view_bytes() / 1e6:.0f} MB); free some space")
+        return (
+            f"the disk is full ({free:.0f} MB free on the file system of {self.root}; a view needs up to "
+            f"{self._view_bytes() / 1e6:.0f} MB); free some space"
+        )
 
     def _aborted(self, index: int, what: str) -> CaptureAborted:
         kept = existing_views(self.root)
-        kept_text = (f"views {view_name(kept[0])}–{view_name(kept[-1])} are kept" if len(kept) > 1 else
-                     f"view {view_name(kept[0])} is kept" if kept else "no view was written yet")
-        return CaptureAborted(f"view {view_name(index)} discarded: {what}. {kept_text}; continue with "
-                              f"`p3d capture {self.root} --resume`", self.root)
+        kept_text = (
+            f"views {view_name(kept[0])}–{view_name(kept[-1])} are kept"
+            if len(kept) > 1
+            else f"view {view_name(kept[0])} is kept"
+            if kept
+            else "no view was written yet"
+        )
+        return CaptureAborted(
+            f"view {view_name(index)} discarded: {what}. {kept_text}; continue with `p3d capture {self.root} --resume`",
+            self.root,
+        )
 
     # -- the modes -------------------------------------------------------------------------
     def run_auto(self, views: int, step_deg: float) -> CaptureResult:
         """Views ``first`` … ``views - 1``, the table turned to ``view 000's angle + i * step_deg``."""
         if self.calibrating:
-            raise CaptureAborted("a calibration capture is interactive: the operator moves the board between "
-                                 "views (--interactive)", self.root)
+            raise CaptureAborted(
+                "a calibration capture is interactive: the operator moves the board between views (--interactive)",
+                self.root,
+            )
         table = self.rig.turntable
         start = self.plan.start_angle
         for i in range(self.plan.first, views):
@@ -387,8 +445,10 @@ class CaptureFlow:
                     delta = _angle_difference(start + i * step_deg, table.angle())
                     if abs(delta) > self.settings.max_angle_change_deg:
                         if not table.motorised:
-                            raise TurntableError("auto mode needs a motorised table (turntable.motorised: true); "
-                                                 "use --interactive to turn it by hand")
+                            raise TurntableError(
+                                "auto mode needs a motorised table (turntable.motorised: true); "
+                                "use --interactive to turn it by hand"
+                            )
                         table.rotate_by(delta)
                         if self.settings.table_settle_s:
                             self.sleep(self.settings.table_settle_s)
@@ -407,11 +467,15 @@ class CaptureFlow:
         index = self.plan.first
         self.say = operator.say  # advice and retries go to the operator's screen
         if self.calibrating:
-            operator.say(f"place the board and press Enter to capture view {view_name(index)} (t: the board is "
-                         "fixed on the table; its angle is recorded); q ends")
+            operator.say(
+                f"place the board and press Enter to capture view {view_name(index)} (t: the board is "
+                "fixed on the table; its angle is recorded); q ends"
+            )
         else:
-            operator.say(f"turn the table and press Enter to capture view {view_name(index)}; q ends"
-                         + ("; +deg / -deg turns the table" if table.motorised else ""))
+            operator.say(
+                f"turn the table and press Enter to capture view {view_name(index)}; q ends"
+                + ("; +deg / -deg turns the table" if table.motorised else "")
+            )
         while index < views:
             try:
                 shown = f"{table.angle():6.1f}°"
@@ -436,13 +500,17 @@ class CaptureFlow:
                 continue
             on_table = not self.calibrating or cmd.lower() == "t"
             if cmd and not (self.calibrating and cmd.lower() == "t"):
-                operator.say(f"unknown command {cmd!r}: Enter captures, q ends" +
-                             (", t captures a board on the table" if self.calibrating else "") +
-                             (", +deg / -deg turns" if table.motorised else ""))
+                operator.say(
+                    f"unknown command {cmd!r}: Enter captures, q ends"
+                    + (", t captures a board on the table" if self.calibrating else "")
+                    + (", +deg / -deg turns" if table.motorised else "")
+                )
                 continue
             if self._guarded(index, views, retry_on=(TableMoved, ExposureRejected), on_table=on_table):
                 angle = self.result.angles[-1]
-                operator.say(f"view {view_name(index)} written" +
-                             (f" at {angle:.1f}°" if angle is not None else " (hand-held board)"))
+                operator.say(
+                    f"view {view_name(index)} written"
+                    + (f" at {angle:.1f}°" if angle is not None else " (hand-held board)")
+                )
                 index += 1
         return self.result

@@ -33,9 +33,18 @@ def load_rig(rig: str, rig_config: Path | None, session: Path | None = None, res
     raise ConfigError(f"unknown rig {rig!r}: no such rig config (pass --rig-config FILE)", path)
 
 
-def with_overrides(config, views: int | None, width: int | None, seed: int | None, mode: str | None,
-                   step_deg: float | None, where: Path | None, pattern_set: str | None = None,
-                   pattern: dict | None = None, object_pose: str | None = None):
+def with_overrides(
+    config,
+    views: int | None,
+    width: int | None,
+    seed: int | None,
+    mode: str | None,
+    step_deg: float | None,
+    where: Path | None,
+    pattern_set: str | None = None,
+    pattern: dict | None = None,
+    object_pose: str | None = None,
+):
     """The rig config with the command line's overrides applied (and validated again).
 
     pattern_set without ``pattern`` takes that set's default parameters (``pipeline.patterns``).
@@ -52,8 +61,11 @@ def with_overrides(config, views: int | None, width: int | None, seed: int | Non
             plan[key] = value
     if pattern_set is not None:
         if pattern_set not in pattern_registry.MODULES:
-            raise ConfigError(f"unknown pattern set {pattern_set!r}; known: {', '.join(pattern_registry.NAMES)}",
-                              None, "--pattern-set")
+            raise ConfigError(
+                f"unknown pattern set {pattern_set!r}; known: {', '.join(pattern_registry.NAMES)}",
+                None,
+                "--pattern-set",
+            )
         plan["pattern_set"] = pattern_set
         plan["pattern"] = pattern if pattern is not None else pattern_registry.codec_class(pattern_set).default_pattern
     elif pattern is not None:
@@ -107,22 +119,39 @@ def pattern_from_text(items: list[str]) -> dict:
     return out
 
 
-def capture_mode(path: Path | str, rig: str = "sim", rig_config: Path | None = None, resume: bool = False,
-                 mode: str | None = None) -> str:
+def capture_mode(
+    path: Path | str, rig: str = "sim", rig_config: Path | None = None, resume: bool = False, mode: str | None = None
+) -> str:
     """``auto`` or ``interactive``: how :func:`capture_session` with these options will run."""
     if mode is not None:
         return mode
     return load_rig(rig, rig_config, Path(path), resume)[0].capture.mode
 
 
-def capture_session(path: Path | str, rig: str = "sim", views: int | None = None, width: int | None = None,
-                    seed: int | None = None, rig_config: Path | None = None,
-                    progress: Callable[[int, int], None] | None = None, resume: bool = False,
-                    mode: str | None = None, step_deg: float | None = None, process: bool = False,
-                    process_mode: str = "process", profile: str | None = None, sets: Sequence[str] = (),
-                    calibration: Path | str | None = None, say: Callable[[str], None] | None = None,
-                    operator=None, rig_factory=None, board: dict | None = None,
-                    pattern_set: str | None = None, pattern: dict | None = None, object_pose: str | None = None):
+def capture_session(
+    path: Path | str,
+    rig: str = "sim",
+    views: int | None = None,
+    width: int | None = None,
+    seed: int | None = None,
+    rig_config: Path | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    resume: bool = False,
+    mode: str | None = None,
+    step_deg: float | None = None,
+    process: bool = False,
+    process_mode: str = "process",
+    profile: str | None = None,
+    sets: Sequence[str] = (),
+    calibration: Path | str | None = None,
+    say: Callable[[str], None] | None = None,
+    operator=None,
+    rig_factory=None,
+    board: dict | None = None,
+    pattern_set: str | None = None,
+    pattern: dict | None = None,
+    object_pose: str | None = None,
+):
     """Capture a session at ``path`` with a rig (``docs/capture.md``); returns a ``capture.flow.CaptureResult``.
 
     rig / rig_config : ``configs/rig-<rig>.yaml`` or the given file (on ``resume`` the config
@@ -148,11 +177,14 @@ def capture_session(path: Path | str, rig: str = "sim", views: int | None = None
         if config.simulated:
             raise ConfigError("the virtual rig renders calibration sessions with `p3d capture-calibration`")
         if config.capture.mode != "interactive":
-            raise ConfigError("a calibration capture is interactive (--interactive): the operator moves the "
-                              "board between views")
+            raise ConfigError(
+                "a calibration capture is interactive (--interactive): the operator moves the board between views"
+            )
         if process:
-            raise ConfigError("--process runs the scan stages; a calibration session is calibrated with "
-                              "`p3d calibrate` after the capture")
+            raise ConfigError(
+                "--process runs the scan stages; a calibration session is calibrated with "
+                "`p3d calibrate` after the capture"
+            )
     if process:
         resolve_config(profile, None, list(sets or ()))  # a bad --set fails now, not in the worker
     if rig_factory is not None:
@@ -162,9 +194,10 @@ def capture_session(path: Path | str, rig: str = "sim", views: int | None = None
         if cal is None and resume and not config.simulated and Session(root).calibration_path.is_file():
             cal = Session(root).calibration_path  # the session keeps the calibration it was captured with
         devices = build_rig(config, config_file, None if cal is None else Path(cal))
-    plan_record = {"capture": {"mode": config.capture.mode, "views": config.capture.views,
-                               "step_deg": config.capture.step_deg},
-                   "config": dump_rig(config)}
+    plan_record = {
+        "capture": {"mode": config.capture.mode, "views": config.capture.views, "step_deg": config.capture.step_deg},
+        "config": dump_rig(config),
+    }
     plan = prepare_session(root, devices, config.capture, resume, plan_record, board=board)
     total = config.capture.views
     if plan.first >= total:
@@ -203,15 +236,25 @@ def board_from_text(text: str) -> dict:
 
     match = re.fullmatch(r"\s*(\d+)\s*x\s*(\d+)\s*x\s*(\d+(?:\.\d*)?)\s*", text)
     if not match or int(match.group(1)) < 2 or int(match.group(2)) < 2 or float(match.group(3)) <= 0:
-        raise ConfigError(f"--board {text!r} must look like 9x6x20: inner corners across and down (at least 2 "
-                          "each), then the square side in mm")
-    return {"type": "chessboard", "inner_corners": [int(match.group(1)), int(match.group(2))],
-            "square_mm": float(match.group(3))}
+        raise ConfigError(
+            f"--board {text!r} must look like 9x6x20: inner corners across and down (at least 2 "
+            "each), then the square side in mm"
+        )
+    return {
+        "type": "chessboard",
+        "inner_corners": [int(match.group(1)), int(match.group(2))],
+        "square_mm": float(match.group(3)),
+    }
 
 
-def capture_calibration_sim(path: Path | str, width: int = 2048, seed: int = 0, free_views: int = 14,
-                            table_angles_deg: tuple[float, ...] = (-40.0, -20.0, 0.0, 20.0, 40.0),
-                            progress: Callable[[int, int], None] | None = None) -> Path:
+def capture_calibration_sim(
+    path: Path | str,
+    width: int = 2048,
+    seed: int = 0,
+    free_views: int = 14,
+    table_angles_deg: tuple[float, ...] = (-40.0, -20.0, 0.0, 20.0, 40.0),
+    progress: Callable[[int, int], None] | None = None,
+) -> Path:
     """Render a calibration session (pattern set gray-colrow-inv) with the virtual rig.
 
     width : camera width in pixels (height 3/4 of it, same field of view); free_views : hand-held
@@ -226,5 +269,6 @@ def capture_calibration_sim(path: Path | str, width: int = 2048, seed: int = 0, 
     if free_views + len(table_angles_deg) < 3:
         raise ConfigError("a calibration needs at least 3 board poses (free views plus table views)")
     params = SimRigParams(camera_width=width, camera_height=width * 3 // 4, seed=seed)
-    return capture_calibration_session(Path(path), params, free_views=free_views,
-                                       table_angles_deg=tuple(table_angles_deg), progress=progress)
+    return capture_calibration_session(
+        Path(path), params, free_views=free_views, table_angles_deg=tuple(table_angles_deg), progress=progress
+    )

@@ -51,10 +51,18 @@ class SessionWriter:
     manifest_extra : more top-level keys for ``session.json`` (e.g. ``board``).
     """
 
-    def __init__(self, root: Path | str, calibration: Calibration, rig_name: str,
-                 pattern_set: str = "gray10-lineshift8", kind: str = "scan",
-                 rig_extra: dict[str, Any] | None = None, manifest_extra: dict[str, Any] | None = None,
-                 pattern: dict[str, Any] | None = None, calibration_extra: dict[str, Any] | None = None):
+    def __init__(
+        self,
+        root: Path | str,
+        calibration: Calibration,
+        rig_name: str,
+        pattern_set: str = "gray10-lineshift8",
+        kind: str = "scan",
+        rig_extra: dict[str, Any] | None = None,
+        manifest_extra: dict[str, Any] | None = None,
+        pattern: dict[str, Any] | None = None,
+        calibration_extra: dict[str, Any] | None = None,
+    ):
         self.root = Path(root)
         self.calibration = calibration
         self._calibration_extra = dict(calibration_extra or {})
@@ -100,13 +108,20 @@ class SessionWriter:
         self._session = Session(self.root)  # all session paths come from the pipeline's builder
         self._session.views_dir.mkdir(exist_ok=True)
         write_json_atomic(self._session.manifest_path, self._manifest_dict)
-        write_json_atomic(self._session.calibration_path,
-                          {**self.calibration.model_dump(mode="json"), **self._calibration_extra})
+        write_json_atomic(
+            self._session.calibration_path, {**self.calibration.model_dump(mode="json"), **self._calibration_extra}
+        )
         return self
 
-    def write_view(self, index: int, images: Sequence[np.ndarray] | np.ndarray, angle_deg: float | None,
-                   captured_at: str | None = None, extra: dict[str, Any] | None = None,
-                   colour: np.ndarray | None = None) -> Path:
+    def write_view(
+        self,
+        index: int,
+        images: Sequence[np.ndarray] | np.ndarray,
+        angle_deg: float | None,
+        captured_at: str | None = None,
+        extra: dict[str, Any] | None = None,
+        colour: np.ndarray | None = None,
+    ) -> Path:
         """Write view ``index`` whole: PNGs 00…NN and ``view.json``, then rename into place.
 
         colour : the colour white image, (H, W, 3) uint8 or uint16 RGB; required when
@@ -129,8 +144,13 @@ class SessionWriter:
             self._check_images([colour[..., 0]] * self.image_count, final)  # its size and dtype
             if colour.ndim != 3 or colour.shape[2] != 3:
                 raise SessionError(f"colour image has shape {colour.shape}; expected (H, W, 3) RGB", final)
-        vm = {"index": index, "angle_deg": None if angle_deg is None else float(angle_deg),
-              "captured_at": captured_at or utc_now(), "complete": True, **(extra or {})}
+        vm = {
+            "index": index,
+            "angle_deg": None if angle_deg is None else float(angle_deg),
+            "captured_at": captured_at or utc_now(),
+            "complete": True,
+            **(extra or {}),
+        }
         ViewManifest.model_validate(vm)
         # Not three digits, so the pipeline ignores it until the rename.
         tmp = sess.views_dir / f".tmp-{view_name(index)}-{secrets.token_hex(4)}"
@@ -162,8 +182,9 @@ class SessionWriter:
             if img.dtype not in (np.uint8, np.uint16):
                 raise SessionError(f"image {k:02d} has dtype {img.dtype}; PNGs are 8- or 16-bit", where)
             if img.shape[:2] != (h, w) or img.ndim not in (2, 3) or (img.ndim == 3 and img.shape[2] != 3):
-                raise SessionError(f"image {k:02d} has shape {img.shape}; the camera is {w}x{h} "
-                                   "(grayscale or 3 channels)", where)
+                raise SessionError(
+                    f"image {k:02d} has shape {img.shape}; the camera is {w}x{h} (grayscale or 3 channels)", where
+                )
 
 
 def existing_views(root: Path | str) -> list[int]:

@@ -29,10 +29,17 @@ def session_config(session: Session, profile: str | None, sets: list[str]) -> Pi
     return resolve_config(profile, session.config_path, sets)
 
 
-def run(path: Path | str, names: list[str], profile: str | None = None, sets: Sequence[str] = (),
-        force: bool = False, calibration: Path | str | None = None,
-        progress: ProgressFn | None = None, wait: bool = True,
-        on_wait: Callable[[LockHolder], None] | None = None) -> list[UnitResult]:
+def run(
+    path: Path | str,
+    names: list[str],
+    profile: str | None = None,
+    sets: Sequence[str] = (),
+    force: bool = False,
+    calibration: Path | str | None = None,
+    progress: ProgressFn | None = None,
+    wait: bool = True,
+    on_wait: Callable[[LockHolder], None] | None = None,
+) -> list[UnitResult]:
     """Run ``names`` (stages, in order) on the session at ``path``, holding its lock.
 
     wait / on_wait : when another process runs on the session, wait for it (``on_wait`` is
@@ -43,8 +50,13 @@ def run(path: Path | str, names: list[str], profile: str | None = None, sets: Se
     return run_stages(session, config, names, force=force, progress=progress, wait=wait, on_wait=on_wait)
 
 
-def status(path: Path | str, profile: str | None = None, sets: Sequence[str] = (),
-           calibration: Path | str | None = None, verify: bool = False) -> list[UnitStatus]:
+def status(
+    path: Path | str,
+    profile: str | None = None,
+    sets: Sequence[str] = (),
+    calibration: Path | str | None = None,
+    verify: bool = False,
+) -> list[UnitStatus]:
     """Every unit as fresh, stale or missing; ``verify`` re-digests every file (no lock taken).
     A merge folder (``merge.json``, ``pipeline.merge``) reports its merge stages."""
     from pipeline.merge.session import is_merge

@@ -149,8 +149,11 @@ def load_npz(path: Path, error: type[P3dError] = StageError) -> dict[str, np.nda
                 if not name.endswith(".npy") or info.flag_bits & 0x1:
                     raise error(f"holds {name!r}, which is not an .npy array", path)
                 if info.file_size > MAX_NPZ_MEMBER_BYTES:
-                    raise error(f"member {name!r} declares {info.file_size} bytes, over the "
-                                f"{MAX_NPZ_MEMBER_BYTES >> 30} GiB limit", path)
+                    raise error(
+                        f"member {name!r} declares {info.file_size} bytes, over the "
+                        f"{MAX_NPZ_MEMBER_BYTES >> 30} GiB limit",
+                        path,
+                    )
                 with archive.open(info) as member:
                     out[name[:-4]] = _read_npy_member(member, info.file_size, name, path, error)
             return out
@@ -160,8 +163,17 @@ def load_npz(path: Path, error: type[P3dError] = StageError) -> dict[str, np.nda
         raise error("is a folder, not an .npz file", path) from None
     except P3dError:
         raise
-    except (zipfile.BadZipFile, zipfile.LargeZipFile, EOFError, ValueError, OSError, OverflowError,
-            NotImplementedError, RuntimeError, zlib.error) as exc:
+    except (
+        zipfile.BadZipFile,
+        zipfile.LargeZipFile,
+        EOFError,
+        ValueError,
+        OSError,
+        OverflowError,
+        NotImplementedError,
+        RuntimeError,
+        zlib.error,
+    ) as exc:
         raise error(f"is damaged or not an .npz file ({one_line(exc, 100)})", path) from None
 
 
@@ -170,8 +182,9 @@ def _read_npy_member(member, size: int, name: str, path: Path, error: type[P3dEr
     import numpy as np
 
     version = np.lib.format.read_magic(member)
-    read_header = {(1, 0): np.lib.format.read_array_header_1_0,
-                   (2, 0): np.lib.format.read_array_header_2_0}.get(version)
+    read_header = {(1, 0): np.lib.format.read_array_header_1_0, (2, 0): np.lib.format.read_array_header_2_0}.get(
+        version
+    )
     if read_header is None:
         raise error(f"member {name!r} has .npy format version {version}, which p3d does not write", path)
     shape, fortran, dtype = read_header(member, max_header_size=10000)
@@ -180,8 +193,11 @@ def _read_npy_member(member, size: int, name: str, path: Path, error: type[P3dEr
     count = int(np.prod(shape, dtype=object))
     header_end = member.tell()
     if count * dtype.itemsize != size - header_end:
-        raise error(f"member {name!r} declares {shape} {dtype} ({count * dtype.itemsize} bytes) but holds "
-                    f"{size - header_end} bytes", path)
+        raise error(
+            f"member {name!r} declares {shape} {dtype} ({count * dtype.itemsize} bytes) but holds "
+            f"{size - header_end} bytes",
+            path,
+        )
     array = np.empty(count, dtype=dtype)
     if count and member.readinto(array.view(np.uint8).data) != count * dtype.itemsize:
         raise error(f"member {name!r} is truncated", path)
@@ -190,9 +206,14 @@ def _read_npy_member(member, size: int, name: str, path: Path, error: type[P3dEr
     return array.reshape(shape[::-1]).T if fortran else array.reshape(shape)
 
 
-def require_arrays(data: dict[str, np.ndarray], schema: dict[str, tuple[str, int]], path: Path,
-                   error: type[P3dError] = StageError, same_length: tuple[str, ...] = (),
-                   finite: tuple[str, ...] = ()) -> None:
+def require_arrays(
+    data: dict[str, np.ndarray],
+    schema: dict[str, tuple[str, int]],
+    path: Path,
+    error: type[P3dError] = StageError,
+    same_length: tuple[str, ...] = (),
+    finite: tuple[str, ...] = (),
+) -> None:
     """Check arrays loaded by :func:`load_npz` against what their writer stores.
 
     schema : name → (dtype kind(s), ndim), e.g. ``"f"`` and 1 for a float vector (``"iu"``
@@ -210,8 +231,7 @@ def require_arrays(data: dict[str, np.ndarray], schema: dict[str, tuple[str, int
             raise error(f"array {name!r} is {arr.ndim}-d {arr.dtype}; expected {ndim}-d of kind {kinds!r}", path)
     lengths = {name: len(data[name]) for name in same_length}
     if len(set(lengths.values())) > 1:
-        raise error(f"arrays {', '.join(same_length)} differ in length ({', '.join(map(str, lengths.values()))})",
-                    path)
+        raise error(f"arrays {', '.join(same_length)} differ in length ({', '.join(map(str, lengths.values()))})", path)
     for name in finite:
         if not np.all(np.isfinite(data[name])):
             raise error(f"array {name!r} holds NaN or infinity", path)
@@ -317,7 +337,7 @@ class _HashingReader(io.RawIOBase):
             if start > self._mark:
                 self._hash_to(start)
             if start + n > self._mark >= start:
-                self._hash.update(memoryview(buffer)[self._mark - start:n])
+                self._hash.update(memoryview(buffer)[self._mark - start : n])
                 self._mark = start + n
         return n
 

@@ -98,7 +98,7 @@ def _imported_names(source: bytes, module: str, is_package: bool) -> set[str]:
             elif isinstance(node, ast.ImportFrom):
                 if node.level:
                     base_parts = package.split(".")
-                    base_parts = base_parts[:len(base_parts) - (node.level - 1)]
+                    base_parts = base_parts[: len(base_parts) - (node.level - 1)]
                     base = ".".join(base_parts + ([node.module] if node.module else []))
                 else:
                     base = node.module or ""

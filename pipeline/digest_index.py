@@ -69,8 +69,13 @@ class DigestIndex:
         st = os.stat(path)
         sig = _signature(st)
         entry = self._entries.get(rel)
-        if (not self.verify and isinstance(entry, list) and len(entry) == 3 and entry[0] == sig
-                and max(st.st_mtime_ns, st.st_ctime_ns) + RACY_NS < entry[1]):
+        if (
+            not self.verify
+            and isinstance(entry, list)
+            and len(entry) == 3
+            and entry[0] == sig
+            and max(st.st_mtime_ns, st.st_ctime_ns) + RACY_NS < entry[1]
+        ):
             return entry[2]
         started = time.time_ns()
         digest = digest_file(path)

@@ -125,8 +125,12 @@ def validation_problem(exc) -> tuple[str | None, str]:
     msg = "holds a non-finite number" if kind == "finite_number" else first["msg"]
     if kind.startswith("json_"):
         return key, one_line(msg)
-    if "input" in first and not isinstance(first["input"], (dict, list)) and kind not in ("value_error", "assertion_error"):
+    if (
+        "input" in first
+        and not isinstance(first["input"], (dict, list))
+        and kind not in ("value_error", "assertion_error")
+    ):
         msg += f", got {one_line(repr(first['input']), 40)}"
     if kind == "value_error" and msg.startswith("Value error, "):
-        msg = msg[len("Value error, "):]
+        msg = msg[len("Value error, ") :]
     return key, one_line(msg)

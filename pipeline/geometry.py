@@ -64,8 +64,9 @@ def project(points: np.ndarray, K: np.ndarray, dist: np.ndarray) -> np.ndarray:
     return np.stack([u, v], axis=1)
 
 
-def undistort_normalized(u: np.ndarray, v: np.ndarray, K: np.ndarray, dist: np.ndarray,
-                         iterations: int = 6) -> tuple[np.ndarray, np.ndarray]:
+def undistort_normalized(
+    u: np.ndarray, v: np.ndarray, K: np.ndarray, dist: np.ndarray, iterations: int = 6
+) -> tuple[np.ndarray, np.ndarray]:
     """Invert :func:`project`'s lens model: pixels to ideal normalised coordinates.
 
     u, v : (...) float64 pixels.

@@ -111,8 +111,9 @@ def _open_lock_file(path: Path) -> int | None:
 
 
 @contextlib.contextmanager
-def session_lock(session_dir: Path | str, wait: bool = True,
-                 on_wait: Callable[[LockHolder], None] | None = None) -> Iterator[None]:
+def session_lock(
+    session_dir: Path | str, wait: bool = True, on_wait: Callable[[LockHolder], None] | None = None
+) -> Iterator[None]:
     """Hold the session's lock for the block.
 
     wait : when another process holds it, block until it is free (``on_wait(holder)`` is

@@ -70,7 +70,7 @@ class SurfaceDistance:
         dist = np.empty(len(points))
         signed = np.empty(len(points))
         for s in range(0, len(points), chunk):
-            p = points[s:s + chunk]
+            p = points[s : s + chunk]
             _, idx = self.tree.query(p, k=self.k, workers=-1)
             idx = idx.reshape(len(p), -1)
             best = np.full(len(p), np.inf)
@@ -83,8 +83,8 @@ class SurfaceDistance:
                 best[better] = d[better]
                 side = np.sign(np.einsum("ij,ij->i", p - q, self.normals[idx[:, j]]))
                 best_sign[better] = side[better]
-            dist[s:s + chunk] = best
-            signed[s:s + chunk] = best * np.where(best_sign == 0, 1.0, best_sign)
+            dist[s : s + chunk] = best
+            signed[s : s + chunk] = best * np.where(best_sign == 0, 1.0, best_sign)
         return dist, signed
 
 
@@ -92,10 +92,20 @@ def distance_summary(d: np.ndarray, beyond_mm: float = 0.5) -> dict[str, float]:
     """Median, RMS, 95th percentile (µm) and the share beyond ``beyond_mm`` of distances in mm."""
     d = np.abs(np.asarray(d, dtype=np.float64))
     if d.size == 0:
-        return {"n": 0, "median_um": float("nan"), "rms_um": float("nan"), "p95_um": float("nan"),
-                "beyond_share": float("nan")}
-    return {"n": int(d.size), "median_um": float(np.median(d) * 1e3), "rms_um": float(np.sqrt(np.mean(d * d)) * 1e3),
-            "p95_um": float(np.percentile(d, 95) * 1e3), "beyond_share": float(np.mean(d > beyond_mm))}
+        return {
+            "n": 0,
+            "median_um": float("nan"),
+            "rms_um": float("nan"),
+            "p95_um": float("nan"),
+            "beyond_share": float("nan"),
+        }
+    return {
+        "n": int(d.size),
+        "median_um": float(np.median(d) * 1e3),
+        "rms_um": float(np.sqrt(np.mean(d * d)) * 1e3),
+        "p95_um": float(np.percentile(d, 95) * 1e3),
+        "beyond_share": float(np.mean(d > beyond_mm)),
+    }
 
 
 def completeness(truth_points: np.ndarray, measured: np.ndarray, radius_mm: float = 0.5) -> float:

@@ -14,7 +14,6 @@ T = TypeVar("T")
 R = TypeVar("R")
 
 
-
 def _cores() -> int:
     """The cores this process may use: ``P3D_THREADS`` when set (a batch worker's share of
     the machine, set by ``p3d batch``), else the machine's."""
@@ -31,8 +30,9 @@ CORES = _cores()
 DEFAULT_THREADS = max(1, min(2, CORES))
 
 
-def run_parallel(work: Callable[[T], R], items: Sequence[T], threads: int = DEFAULT_THREADS,
-                 name: str = "p3d") -> list[R]:
+def run_parallel(
+    work: Callable[[T], R], items: Sequence[T], threads: int = DEFAULT_THREADS, name: str = "p3d"
+) -> list[R]:
     """``[work(item) for item in items]``, on up to ``threads`` threads (in order)."""
     if threads > 1 and len(items) > 1:
         with ThreadPoolExecutor(max_workers=min(threads, len(items)), thread_name_prefix=name) as pool:

@@ -126,6 +126,7 @@ class StageSpec:
 
 # -- what each stage reads from the captured session ----------------------------------------
 
+
 def _view_files(session: Session, view: int | None) -> list[Path]:
     """decode: the view's manifest and its pattern images."""
     assert view is not None
@@ -147,6 +148,7 @@ def _exports_dir(session: Session) -> Path:
 
 # -- the stages, in pipeline order ----------------------------------------------------------
 
+
 def _in_order(specs: list[StageSpec]) -> dict[str, StageSpec]:
     """Name → spec; every stage's needs must come before it."""
     stages: dict[str, StageSpec] = {}
@@ -159,70 +161,98 @@ def _in_order(specs: list[StageSpec]) -> dict[str, StageSpec]:
 
 
 #: Registry of stages, in pipeline order.
-STAGES: dict[str, StageSpec] = _in_order([
-    StageSpec(
-        name="decode", per_view=True, needs=(),
-        params=Ref("pipeline.decode.params:DecodeParams"),
-        outputs={"observations": "view-{view}.npz"},
-        work=Ref("pipeline.decode.stage:work"), preflight=Ref("pipeline.decode.stage:preflight"),
-        raw_inputs=_view_files,
-        description="Decode each view's pattern images (the session's pattern set) into sub-pixel observations.",
-    ),
-    StageSpec(
-        name="cloud", per_view=True, needs=("decode",),
-        params=Ref("pipeline.cloud.params:CloudParams"),
-        outputs={"cloud": "view-{view}.ply"},
-        work=Ref("pipeline.cloud.stage:work"), uses_calibration=True,
-        # With colour (session.json names it): the colour white image and the grey white and black.
-        raw_inputs=Ref("pipeline.colour.images:raw_inputs"), preflight=Ref("pipeline.colour.images:preflight"),
-        description="Triangulate each view's observations into a point cloud in the camera frame.",
-    ),
-    StageSpec(
-        name="register", per_view=False, needs=("cloud",),
-        params=Ref("pipeline.register.params:RegisterParams"),
-        outputs={"poses": "poses.json"},
-        work=Ref("pipeline.register.stage:work"), preflight=Ref("pipeline.register.stage:preflight"),
-        raw_inputs=_every_view_manifest, uses_calibration=True,
-        description="Refine every view's pose by ICP so that all the clouds meet in one object frame.",
-    ),
-    StageSpec(
-        name="fuse", per_view=False, needs=("cloud", "register"),
-        params=Ref("pipeline.fuse.params:FuseParams"),
-        outputs={"fused": "fused.ply"},
-        work=Ref("pipeline.fuse.stage:work"),
-        description="Fuse the registered views' clouds into one, overlaps averaged onto a single layer.",
-    ),
-    StageSpec(
-        name="simplify", per_view=False, needs=("fuse",),
-        params=Ref("pipeline.simplify.params:SimplifyParams"),
-        outputs={"simplified": "simplified.ply"},
-        work=Ref("pipeline.simplify.stage:work"),
-        description="Thin the fused cloud: PCA clusters sized by the surface's curvature (or a voxel grid).",
-    ),
-    StageSpec(
-        name="mesh", per_view=False, needs=("simplify",),
-        params=Ref("pipeline.mesh.params:MeshParams"),
-        outputs={"mesh": "mesh.ply", "trimmed": "trimmed.ply"},
-        work=Ref("pipeline.mesh.stage:work"), active_outputs=_mesh_outputs,
-        description="Mesh the simplified cloud: screened Poisson (watertight, plus a copy trimmed to the data), "
-                    "Crust, Cocone or ball pivoting.",
-    ),
-    StageSpec(
-        name="export", per_view=False, needs=("fuse", "simplify", "mesh"),
-        params=Ref("pipeline.export.params:ExportParams"),
-        outputs=EXPORT_OUTPUTS, active_outputs=export_outputs, output_root=_exports_dir,
-        work=Ref("pipeline.export.stage:work"), preflight=Ref("pipeline.export.stage:preflight"),
-        description="Write the cloud and the mesh to exports/ as DXF, STL, IGES, OBJ, 3DS, XYZ and PLY (E57, glTF, 3MF on request).",
-    ),
-    StageSpec(
-        name="render", per_view=False, needs=("fuse", "simplify", "mesh"),
-        params=Ref("pipeline.render.params:RenderParams"),
-        outputs=RENDER_OUTPUTS, active_outputs=render_outputs,
-        work=Ref("pipeline.render.stage:work"),
-        description="Draw PNG previews of the cloud and the mesh (points, wireframe, surface) from several "
-                    "viewpoints, and a contact sheet of them all.",
-    ),
-])
+STAGES: dict[str, StageSpec] = _in_order(
+    [
+        StageSpec(
+            name="decode",
+            per_view=True,
+            needs=(),
+            params=Ref("pipeline.decode.params:DecodeParams"),
+            outputs={"observations": "view-{view}.npz"},
+            work=Ref("pipeline.decode.stage:work"),
+            preflight=Ref("pipeline.decode.stage:preflight"),
+            raw_inputs=_view_files,
+            description="Decode each view's pattern images (the session's pattern set) into sub-pixel observations.",
+        ),
+        StageSpec(
+            name="cloud",
+            per_view=True,
+            needs=("decode",),
+            params=Ref("pipeline.cloud.params:CloudParams"),
+            outputs={"cloud": "view-{view}.ply"},
+            work=Ref("pipeline.cloud.stage:work"),
+            uses_calibration=True,
+            # With colour (session.json names it): the colour white image and the grey white and black.
+            raw_inputs=Ref("pipeline.colour.images:raw_inputs"),
+            preflight=Ref("pipeline.colour.images:preflight"),
+            description="Triangulate each view's observations into a point cloud in the camera frame.",
+        ),
+        StageSpec(
+            name="register",
+            per_view=False,
+            needs=("cloud",),
+            params=Ref("pipeline.register.params:RegisterParams"),
+            outputs={"poses": "poses.json"},
+            work=Ref("pipeline.register.stage:work"),
+            preflight=Ref("pipeline.register.stage:preflight"),
+            raw_inputs=_every_view_manifest,
+            uses_calibration=True,
+            description="Refine every view's pose by ICP so that all the clouds meet in one object frame.",
+        ),
+        StageSpec(
+            name="fuse",
+            per_view=False,
+            needs=("cloud", "register"),
+            params=Ref("pipeline.fuse.params:FuseParams"),
+            outputs={"fused": "fused.ply"},
+            work=Ref("pipeline.fuse.stage:work"),
+            description="Fuse the registered views' clouds into one, overlaps averaged onto a single layer.",
+        ),
+        StageSpec(
+            name="simplify",
+            per_view=False,
+            needs=("fuse",),
+            params=Ref("pipeline.simplify.params:SimplifyParams"),
+            outputs={"simplified": "simplified.ply"},
+            work=Ref("pipeline.simplify.stage:work"),
+            description="Thin the fused cloud: PCA clusters sized by the surface's curvature (or a voxel grid).",
+        ),
+        StageSpec(
+            name="mesh",
+            per_view=False,
+            needs=("simplify",),
+            params=Ref("pipeline.mesh.params:MeshParams"),
+            outputs={"mesh": "mesh.ply", "trimmed": "trimmed.ply"},
+            work=Ref("pipeline.mesh.stage:work"),
+            active_outputs=_mesh_outputs,
+            description="Mesh the simplified cloud: screened Poisson (watertight, plus a copy trimmed to the data), "
+            "Crust, Cocone or ball pivoting.",
+        ),
+        StageSpec(
+            name="export",
+            per_view=False,
+            needs=("fuse", "simplify", "mesh"),
+            params=Ref("pipeline.export.params:ExportParams"),
+            outputs=EXPORT_OUTPUTS,
+            active_outputs=export_outputs,
+            output_root=_exports_dir,
+            work=Ref("pipeline.export.stage:work"),
+            preflight=Ref("pipeline.export.stage:preflight"),
+            description="Write the cloud and the mesh to exports/ as DXF, STL, IGES, OBJ, 3DS, XYZ and PLY (E57, glTF, 3MF on request).",
+        ),
+        StageSpec(
+            name="render",
+            per_view=False,
+            needs=("fuse", "simplify", "mesh"),
+            params=Ref("pipeline.render.params:RenderParams"),
+            outputs=RENDER_OUTPUTS,
+            active_outputs=render_outputs,
+            work=Ref("pipeline.render.stage:work"),
+            description="Draw PNG previews of the cloud and the mesh (points, wireframe, surface) from several "
+            "viewpoints, and a contact sheet of them all.",
+        ),
+    ]
+)
 
 
 def stage_order() -> list[str]:

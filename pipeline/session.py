@@ -87,8 +87,9 @@ class ColourImages(_Manifest):
     def _plain_png_name(cls, value: str) -> str:
         stem = value[:-4] if value.lower().endswith(".png") else ""
         if not stem or "/" in value or "\\" in value or value.startswith(".") or stem.isdigit():
-            raise ValueError(f"must be a plain .png file name inside the view folder, not a pattern image's "
-                             f"NN.png, got {value!r}")
+            raise ValueError(
+                f"must be a plain .png file name inside the view folder, not a pattern image's NN.png, got {value!r}"
+            )
         return value
 
 
@@ -135,8 +136,9 @@ class ViewManifest(_Manifest):
     @classmethod
     def _sane_angle(cls, value: float | None) -> float | None:
         if value is not None and not (math.isfinite(value) and abs(value) <= MAX_ANGLE_DEG):
-            raise ValueError(f"angle_deg must be a finite angle within ±{MAX_ANGLE_DEG:g}° "
-                             f"(ten turns of the table), got {value:.6g}")
+            raise ValueError(
+                f"angle_deg must be a finite angle within ±{MAX_ANGLE_DEG:g}° (ten turns of the table), got {value:.6g}"
+            )
         return value
 
 
@@ -167,9 +169,11 @@ def _matrix_3x3(value: Matrix3, what: str) -> Matrix3:
 
 
 def _det3(m: Matrix3) -> float:
-    return (m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
-            - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
-            + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0]))
+    return (
+        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+        - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+        + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
+    )
 
 
 def _orthonormality_error(r: Matrix3) -> float:
@@ -210,12 +214,16 @@ class Intrinsics(_Manifest):
         low, high = FOCAL_RANGE[0] * side, FOCAL_RANGE[1] * side
         for name, f in (("fx", k[0][0]), ("fy", k[1][1])):
             if not low <= f <= high:
-                raise ValueError(f"{name} = {f:.6g} px is not a physical focal length for a {width}x{height} "
-                                 f"image (expected {low:g} … {high:g} px)")
+                raise ValueError(
+                    f"{name} = {f:.6g} px is not a physical focal length for a {width}x{height} "
+                    f"image (expected {low:g} … {high:g} px)"
+                )
         for name, c, n in (("cx", k[0][2], width), ("cy", k[1][2], height)):
             if not -n <= c <= 2 * n:
-                raise ValueError(f"{name} = {c:.6g} px puts the principal point far outside the image "
-                                 f"(expected {-n} … {2 * n} px for a {width}x{height} image)")
+                raise ValueError(
+                    f"{name} = {c:.6g} px puts the principal point far outside the image "
+                    f"(expected {-n} … {2 * n} px for a {width}x{height} image)"
+                )
         if abs(k[0][1]) > k[0][0]:
             raise ValueError(f"skew K[0][1] = {k[0][1]:.6g} is larger than fx")
         return value
@@ -232,12 +240,14 @@ class Intrinsics(_Manifest):
     def K_array(self) -> np.ndarray:
         """(3, 3) float64, pixels."""
         import numpy as np
+
         return np.asarray(self.K, dtype=np.float64)
 
     @property
     def dist_array(self) -> np.ndarray:
         """(5,) float64: k1, k2, p1, p2, k3 (padded with zeros)."""
         import numpy as np
+
         d = np.zeros(5)
         d[: min(5, len(self.dist))] = self.dist[:5]
         return d
@@ -255,8 +265,9 @@ class RigidPose(_Manifest):
         r = _matrix_3x3(value, "R")
         err, det = _orthonormality_error(r), _det3(r)  # a huge entry: inf or nan, rejected below
         if not (err <= ROTATION_TOLERANCE and det > 0):
-            raise ValueError(f"R is not a rotation matrix (orthonormal, det +1): |RᵀR − I| = {err:.2g}, "
-                             f"det = {det:.6g}")
+            raise ValueError(
+                f"R is not a rotation matrix (orthonormal, det +1): |RᵀR − I| = {err:.2g}, det = {det:.6g}"
+            )
         return value
 
     @field_validator("t")
@@ -269,11 +280,13 @@ class RigidPose(_Manifest):
     @property
     def R_array(self) -> np.ndarray:
         import numpy as np
+
         return np.asarray(self.R, dtype=np.float64)
 
     @property
     def t_array(self) -> np.ndarray:
         import numpy as np
+
         return np.asarray(self.t, dtype=np.float64)
 
 
@@ -301,11 +314,13 @@ class Turntable(_Manifest):
     @property
     def origin_array(self) -> np.ndarray:
         import numpy as np
+
         return np.asarray(self.origin, dtype=np.float64)
 
     @property
     def axis_array(self) -> np.ndarray:
         import numpy as np
+
         a = np.asarray(self.axis, dtype=np.float64)
         return a / np.linalg.norm(a)
 
@@ -325,7 +340,9 @@ class Calibration(_Manifest):
 MAX_MANIFEST_BYTES = 16 << 20
 
 
-def load_json_model(path: Path, model: type[BaseModel], error: type[SessionError] | type[CalibrationError] = SessionError):
+def load_json_model(
+    path: Path, model: type[BaseModel], error: type[SessionError] | type[CalibrationError] = SessionError
+):
     """Read ``path`` as JSON and validate it as ``model``, strictly.
 
     Strict JSON typing: no ``"3"`` or ``true`` for an integer, no ``"yes"`` for a bool, no
@@ -462,7 +479,9 @@ class Session:
             if (c.width, c.height) != (size.width, size.height):
                 raise CalibrationError(
                     f"{dev} size {c.width}x{c.height} does not match session.json's {size.width}x{size.height}",
-                    self.calibration_path, f"{dev}.width")
+                    self.calibration_path,
+                    f"{dev}.width",
+                )
         return cal
 
     def view_indices(self) -> list[int]:
@@ -495,15 +514,20 @@ class Session:
             if not p.is_file():
                 raise SessionError(
                     f"view is incomplete: image missing (pattern set {self.manifest.pattern_set} needs "
-                    f"{self.manifest.image_count} images)", p)
+                    f"{self.manifest.image_count} images)",
+                    p,
+                )
         colour = self.colour_image_path(index)
         if colour is not None and not colour.is_file():
-            raise SessionError(f"colour image missing: session.json names colour ({colour.name!r}), "
-                               f"so every view must hold it", colour)
+            raise SessionError(
+                f"colour image missing: session.json names colour ({colour.name!r}), so every view must hold it", colour
+            )
         extra = self.image_path(index, self.manifest.image_count)
         if extra.is_file():
             # More images than the parameters say: the parameters do not describe this capture.
             raise SessionError(
                 f"{self.codec.describe()}, but view {view_name(index)} holds more ({extra.name} exists)",
-                self.manifest_path, "pattern" if self.manifest.pattern else "pattern_set")
+                self.manifest_path,
+                "pattern" if self.manifest.pattern else "pattern_set",
+            )
         return vm

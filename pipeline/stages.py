@@ -90,6 +90,7 @@ class StageContext(Generic[P]):
 
 # -- keys and stamps -------------------------------------------------------------------
 
+
 def read_stamp(path: Path) -> dict[str, Any] | None:
     """A stamp, or None when missing or unreadable (an unreadable stamp means: recompute)."""
     try:
@@ -104,8 +105,9 @@ def _calibration_digest(session: Session) -> str:
     return digest_json(session.calibration.model_dump(mode="json"))
 
 
-def upstream_units(spec: StageSpec, view: int | None, views: list[int],
-                   stages: dict[str, StageSpec] = STAGES) -> list[tuple[str, int | None]]:
+def upstream_units(
+    spec: StageSpec, view: int | None, views: list[int], stages: dict[str, StageSpec] = STAGES
+) -> list[tuple[str, int | None]]:
     """(stage, view) of every upstream unit whose outputs the unit ``view`` of ``spec`` reads."""
     units = []
     for need in spec.needs:
@@ -124,8 +126,9 @@ class UnitInputs:
     producers: dict[str, tuple[str, int | None]]
 
 
-def gather_inputs(spec: StageSpec, session: Session, view: int | None, views: list[int],
-                  index: DigestIndex | None = None) -> UnitInputs:
+def gather_inputs(
+    spec: StageSpec, session: Session, view: int | None, views: list[int], index: DigestIndex | None = None
+) -> UnitInputs:
     """Everything a unit reads, with content digests.
 
     Raw files are digested through ``index`` (re-hashed only when their stat signature
@@ -146,22 +149,33 @@ def gather_inputs(spec: StageSpec, session: Session, view: int | None, views: li
         up = stages[need]
         stamp = read_stamp(up.stamp_path(session, v))
         if stamp is None:
-            raise StageError(f"stage {need} has not run for {'view ' + view_name(v) if v is not None else 'this session'}; "
-                             f"run `p3d {need}` first", up.stamp_path(session, v))
+            raise StageError(
+                f"stage {need} has not run for {'view ' + view_name(v) if v is not None else 'this session'}; "
+                f"run `p3d {need}` first",
+                up.stamp_path(session, v),
+            )
         digests.update(stamp["outputs"])
         producers.update({rel: (need, v) for rel in stamp["outputs"]})
     return UnitInputs(digests, producers)
 
 
-def unit_inputs(spec: StageSpec, session: Session, view: int | None, views: list[int],
-                index: DigestIndex | None = None) -> dict[str, str]:
+def unit_inputs(
+    spec: StageSpec, session: Session, view: int | None, views: list[int], index: DigestIndex | None = None
+) -> dict[str, str]:
     """Relative path → content digest of everything a unit reads (see :func:`gather_inputs`)."""
     return gather_inputs(spec, session, view, views, index).digests
 
 
 def unit_key(spec: StageSpec, params: BaseModel, inputs: dict[str, str]) -> str:
-    return digest_json({"stage": spec.name, "code": spec.code_digest(), "p3d": __version__,
-                        "params": cache_relevant(params), "inputs": inputs})
+    return digest_json(
+        {
+            "stage": spec.name,
+            "code": spec.code_digest(),
+            "p3d": __version__,
+            "params": cache_relevant(params),
+            "inputs": inputs,
+        }
+    )
 
 
 def peak_rss_mb() -> float:
@@ -182,6 +196,7 @@ def peak_rss_mb() -> float:
 
 
 # -- running ---------------------------------------------------------------------------
+
 
 @dataclass
 class UnitResult:
@@ -205,8 +220,10 @@ class DamagedInputError(StageError):
         self.damaged = damaged
         first = next(iter(damaged))
         more = f" (and {len(damaged) - 1} more)" if len(damaged) > 1 else ""
-        super().__init__(f"differs from the digest its stamp records (changed on disk after it was written){more}",
-                         session.root / first)
+        super().__init__(
+            f"differs from the digest its stamp records (changed on disk after it was written){more}",
+            session.root / first,
+        )
 
 
 def units_of(spec: StageSpec, views: list[int]) -> list[int | None]:
@@ -217,8 +234,15 @@ def _unit_name(stage: str, view: int | None) -> str:
     return f"{stage} view {view_name(view)}" if view is not None else stage
 
 
-def run_unit(spec: StageSpec, session: Session, config: PipelineConfig, view: int | None,
-             views: list[int], force: bool = False, index: DigestIndex | None = None) -> UnitResult:
+def run_unit(
+    spec: StageSpec,
+    session: Session,
+    config: PipelineConfig,
+    view: int | None,
+    views: list[int],
+    force: bool = False,
+    index: DigestIndex | None = None,
+) -> UnitResult:
     """Compute one unit if it is not fresh, committing outputs then stamp.
 
     An upstream file found damaged while the unit reads it (:class:`DamagedInputError`) is
@@ -273,14 +297,23 @@ def _remove_leftovers(spec: StageSpec, session: Session, view: int | None) -> No
     remove_temporaries(spec.stamp_path(session, view))
 
 
-def _run_unit_once(spec: StageSpec, session: Session, config: PipelineConfig, view: int | None,
-                   views: list[int], force: bool, index: DigestIndex | None) -> UnitResult:
+def _run_unit_once(
+    spec: StageSpec,
+    session: Session,
+    config: PipelineConfig,
+    view: int | None,
+    views: list[int],
+    force: bool,
+    index: DigestIndex | None,
+) -> UnitResult:
     params = spec.params_for(config)
     inputs = gather_inputs(spec, session, view, views, index)
     key = unit_key(spec, params, inputs.digests)
     stamp_path = spec.stamp_path(session, view)
     old = read_stamp(stamp_path)
-    fresh = not force and old is not None and old.get("key") == key and _outputs_present(spec, session, view, old, params)
+    fresh = (
+        not force and old is not None and old.get("key") == key and _outputs_present(spec, session, view, old, params)
+    )
     if session.work_dir.is_dir() and os.access(session.work_dir, os.W_OK):
         _remove_leftovers(spec, session, view)
     if fresh:
@@ -303,8 +336,9 @@ def _run_unit_once(spec: StageSpec, session: Session, config: PipelineConfig, vi
             damaged = _damaged_inputs(ctx, inputs, seen)
         if damaged:
             raise DamagedInputError(session, damaged)
-        missing = [n for n in spec.output_names(params)
-                   if n not in ctx._temporaries or not ctx._temporaries[n].is_file()]
+        missing = [
+            n for n in spec.output_names(params) if n not in ctx._temporaries or not ctx._temporaries[n].is_file()
+        ]
         if missing:
             raise StageError(f"stage {spec.name} did not write its output(s) {', '.join(missing)}")
         seconds = time.perf_counter() - started
@@ -327,17 +361,27 @@ def _run_unit_once(spec: StageSpec, session: Session, config: PipelineConfig, vi
             if tmp.exists():
                 tmp.unlink()
     stamp = {
-        "stage": spec.name, "view": view, "key": key, "code": spec.code_digest(),
-        "params": params.model_dump(mode="json"), "inputs": inputs.digests, "outputs": outputs, "output_sizes": sizes,
-        "metrics": metrics, "seconds": round(seconds, 4), "peak_rss_mb": round(peak_rss_mb(), 1),
-        "p3d_version": __version__, "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "stage": spec.name,
+        "view": view,
+        "key": key,
+        "code": spec.code_digest(),
+        "params": params.model_dump(mode="json"),
+        "inputs": inputs.digests,
+        "outputs": outputs,
+        "output_sizes": sizes,
+        "metrics": metrics,
+        "seconds": round(seconds, 4),
+        "peak_rss_mb": round(peak_rss_mb(), 1),
+        "p3d_version": __version__,
+        "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
     }
     write_json_atomic(stamp_path, stamp)
     return UnitResult(spec.name, view, "computed", seconds, metrics)
 
 
-def _outputs_present(spec: StageSpec, session: Session, view: int | None, stamp: dict[str, Any],
-                     params: BaseModel) -> bool:
+def _outputs_present(
+    spec: StageSpec, session: Session, view: int | None, stamp: dict[str, Any], params: BaseModel
+) -> bool:
     """Every output exists with the size its stamp recorded (a cheap check for a short file)."""
     sizes = stamp.get("output_sizes", {})
     for name in spec.output_names(params):
@@ -365,8 +409,9 @@ def save_resolved_config(session: Session, config: PipelineConfig) -> Path:
     return path
 
 
-def select_stages(start: str | None = None, stop: str | None = None,
-                  stages: dict[str, StageSpec] = STAGES) -> list[str]:
+def select_stages(
+    start: str | None = None, stop: str | None = None, stages: dict[str, StageSpec] = STAGES
+) -> list[str]:
     order = list(stages)
     for name in (start, stop):
         if name is not None and name not in stages:
@@ -383,9 +428,15 @@ def raw_index(session: Session, verify: bool = False) -> DigestIndex:
     return DigestIndex(session.root, session.work_dir, verify=verify)
 
 
-def run_stages(session: Session, config: PipelineConfig, names: list[str], force: bool = False,
-               progress: ProgressFn | None = None, wait: bool = True,
-               on_wait: Callable[[LockHolder], None] | None = None) -> list[UnitResult]:
+def run_stages(
+    session: Session,
+    config: PipelineConfig,
+    names: list[str],
+    force: bool = False,
+    progress: ProgressFn | None = None,
+    wait: bool = True,
+    on_wait: Callable[[LockHolder], None] | None = None,
+) -> list[UnitResult]:
     """Run the named stages in order over every complete view; fresh units are skipped.
 
     Checks every input first (nothing is written if one is bad), then holds the session
@@ -407,8 +458,14 @@ def run_stages(session: Session, config: PipelineConfig, names: list[str], force
 _UNWRITABLE = (errno.EROFS, errno.EACCES, errno.EPERM, errno.ENOSPC, errno.EDQUOT, errno.EFBIG)
 
 
-def _run_locked(session: Session, config: PipelineConfig, names: list[str], views: list[int], force: bool,
-                progress: ProgressFn | None) -> list[UnitResult]:
+def _run_locked(
+    session: Session,
+    config: PipelineConfig,
+    names: list[str],
+    views: list[int],
+    force: bool,
+    progress: ProgressFn | None,
+) -> list[UnitResult]:
     """The body of :func:`run_stages`, under the session lock."""
     save_resolved_config(session, config)
     index = raw_index(session)
@@ -433,6 +490,7 @@ def _run_locked(session: Session, config: PipelineConfig, names: list[str], view
 
 
 # -- status ----------------------------------------------------------------------------
+
 
 @dataclass
 class UnitStatus:
@@ -475,8 +533,12 @@ def session_status(session: Session, config: PipelineConfig, verify: bool = Fals
                     if unit_key(spec, params, inputs) != stamp.get("key"):
                         row = UnitStatus(name, view, "stale", _stale_reason(spec, params, stamp, inputs))
                     elif damaged:
-                        row = UnitStatus(name, view, "stale", f"{damaged} differs from its stamp "
-                                                              "(changed on disk after it was written)")
+                        row = UnitStatus(
+                            name,
+                            view,
+                            "stale",
+                            f"{damaged} differs from its stamp (changed on disk after it was written)",
+                        )
                     elif bad_up:
                         row = UnitStatus(name, view, "stale", f"upstream {_unit_name(*bad_up[0])} is not fresh")
                     else:
@@ -517,6 +579,7 @@ def _stale_reason(spec: StageSpec, params: BaseModel, stamp: dict[str, Any], inp
 
 # -- one unit at a time: the plan and the unit call that p3d batch distributes ---------
 
+
 @dataclass(frozen=True)
 class PlannedUnit:
     """One unit of a run: ``stage``, ``view`` (None for a merged stage) and ``needs``, the
@@ -536,9 +599,11 @@ def plan_units(names: list[str], views: list[int], stages: dict[str, StageSpec] 
     after what it needs. Upstream units of stages outside ``names`` are not dependencies: their
     stamps must exist already (:func:`gather_inputs` says so otherwise)."""
     chosen = set(names)
-    return [PlannedUnit(name, view, tuple(u for u in upstream_units(stages[name], view, views, stages)
-                                          if u[0] in chosen))
-            for name in names for view in units_of(stages[name], views)]
+    return [
+        PlannedUnit(name, view, tuple(u for u in upstream_units(stages[name], view, views, stages) if u[0] in chosen))
+        for name in names
+        for view in units_of(stages[name], views)
+    ]
 
 
 def check_inputs(session: Session, names: list[str]) -> list[int]:
@@ -554,9 +619,15 @@ def check_inputs(session: Session, names: list[str]) -> list[int]:
     return views
 
 
-def run_planned_unit(session: Session, config: PipelineConfig, stage: str, view: int | None,
-                     force: bool = False, wait: bool = True,
-                     on_wait: Callable[[LockHolder], None] | None = None) -> UnitResult:
+def run_planned_unit(
+    session: Session,
+    config: PipelineConfig,
+    stage: str,
+    view: int | None,
+    force: bool = False,
+    wait: bool = True,
+    on_wait: Callable[[LockHolder], None] | None = None,
+) -> UnitResult:
     """Compute one unit if it is not fresh (outputs committed, stamp last), from any process.
 
     Holds the session's lock shared and the unit's own lock (:mod:`pipeline.unit_locks`) for

@@ -7,8 +7,14 @@ from pathlib import Path
 from pipeline.errors import P3dError
 
 
-def read_small_text(path: Path | str, max_bytes: int, error: type[P3dError], kind: str,
-                    missing: str = "file is missing", folder: str = "a file") -> str:
+def read_small_text(
+    path: Path | str,
+    max_bytes: int,
+    error: type[P3dError],
+    kind: str,
+    missing: str = "file is missing",
+    folder: str = "a file",
+) -> str:
     """The UTF-8 text of ``path``, read once and never more than ``max_bytes + 1`` bytes.
 
     Raises ``error`` naming the file, in one line, when it is a folder (``folder``: what it should

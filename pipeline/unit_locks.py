@@ -56,8 +56,9 @@ def _flock(path: Path, mode: int, wait: bool, on_wait: Callable[[LockHolder], No
 
 
 @contextlib.contextmanager
-def shared_session_lock(session_dir: Path | str, wait: bool = True,
-                        on_wait: Callable[[LockHolder], None] | None = None) -> Iterator[None]:
+def shared_session_lock(
+    session_dir: Path | str, wait: bool = True, on_wait: Callable[[LockHolder], None] | None = None
+) -> Iterator[None]:
     """Hold ``work/.lock`` shared for the block: other unit tasks may too, ``p3d run`` may not.
 
     A shared holder writes no PID (several hold it at once), so a waiting ``p3d run`` names

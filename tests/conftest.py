@@ -55,7 +55,6 @@ def meshed_sample(simplified_sample, tmp_path_factory) -> Path:
     """The sample session meshed with the defaults, in a folder named ``bust`` (exports are
     named after it), its truth beside it (read-only: copy before changing). Poisson runs once
     for the mesh and export tests alike."""
-    dst = copy_session(simplified_sample, tmp_path_factory.mktemp("meshed") / "bust", with_work=True,
-                       with_truth=True)
+    dst = copy_session(simplified_sample, tmp_path_factory.mktemp("meshed") / "bust", with_work=True, with_truth=True)
     actions.run(dst, ["mesh"])
     return dst

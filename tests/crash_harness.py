@@ -64,13 +64,20 @@ class Tally:
 
     @property
     def ok(self) -> bool:
-        return (self.reruns == self.kills and self.identical == self.kills and self.leftovers == 0
-                and self.bad_stamps == 0 and self.partial_views == 0)
+        return (
+            self.reruns == self.kills
+            and self.identical == self.kills
+            and self.leftovers == 0
+            and self.bad_stamps == 0
+            and self.partial_views == 0
+        )
 
     def line(self) -> str:
-        return (f"kills {self.kills} / reruns {self.reruns} / identical {self.identical} / leftovers "
-                f"{self.leftovers}  (bad stamps {self.bad_stamps}, partial views {self.partial_views}, "
-                f"finished before the kill {self.finished_before_kill}; kills by stage {self.stages})")
+        return (
+            f"kills {self.kills} / reruns {self.reruns} / identical {self.identical} / leftovers "
+            f"{self.leftovers}  (bad stamps {self.bad_stamps}, partial views {self.partial_views}, "
+            f"finished before the kill {self.finished_before_kill}; kills by stage {self.stages})"
+        )
 
 
 def _sha(path: Path) -> str:
@@ -117,8 +124,9 @@ def bad_stamps(session: Path) -> list[str]:
             if not path.is_file():
                 bad.append(f"{stamp_path} names {rel}, which is missing")
             elif path.stat().st_size != stamp["output_sizes"][rel]:
-                bad.append(f"{stamp_path} names {rel} of {stamp['output_sizes'][rel]} bytes; it holds "
-                           f"{path.stat().st_size}")
+                bad.append(
+                    f"{stamp_path} names {rel} of {stamp['output_sizes'][rel]} bytes; it holds {path.stat().st_size}"
+                )
             elif hashlib.sha256(path.read_bytes()).hexdigest() != digest:  # the stamp's own digest: unmasked
                 bad.append(f"{stamp_path} names {rel} with another content")
     return bad
@@ -128,8 +136,9 @@ def stage_seconds(session: Path) -> dict[str, float]:
     """Each stage's time in a run, from its stamps, s."""
     out = {}
     for stage in STAGES:
-        out[stage] = sum(json.loads(p.read_text()).get("seconds", 0.0)
-                         for p in (session / "work" / stage).glob("*.stamp.json"))
+        out[stage] = sum(
+            json.loads(p.read_text()).get("seconds", 0.0) for p in (session / "work" / stage).glob("*.stamp.json")
+        )
     return out
 
 
@@ -143,8 +152,7 @@ def freeze_source(folder: Path) -> None:
 
 
 def run_p3d(*args: str, timeout: float = 1800) -> subprocess.CompletedProcess:
-    return subprocess.run([*P3D, *map(str, args)], cwd=_RUN_ROOT[0], capture_output=True, text=True,
-                          timeout=timeout)
+    return subprocess.run([*P3D, *map(str, args)], cwd=_RUN_ROOT[0], capture_output=True, text=True, timeout=timeout)
 
 
 def reference_run(folder: Path, run_args: tuple[str, ...] = ()) -> Path:
@@ -160,7 +168,7 @@ def reference_run(folder: Path, run_args: tuple[str, ...] = ()) -> Path:
 def _prepare(ref: Path, dst: Path, stage: str, keep_outputs: bool) -> None:
     """``dst``: the reference with ``stage`` and later undone (or only their stamps removed)."""
     shutil.copytree(ref, dst)
-    later = STAGES[STAGES.index(stage):]
+    later = STAGES[STAGES.index(stage) :]
     for name in later:
         folder = dst / "work" / name
         for path in folder.glob("*") if folder.is_dir() else ():
@@ -174,8 +182,9 @@ def _prepare(ref: Path, dst: Path, stage: str, keep_outputs: bool) -> None:
 def _kill_during(cmd: list[str], begins, delay_s: float, timeout: float = 1800) -> tuple[bool, str]:
     """Start ``cmd``; once ``begins(line)`` is true for a line of its stderr (or at once if ``begins``
     is None), wait ``delay_s`` and SIGKILL it. Returns (killed, its stderr)."""
-    proc = subprocess.Popen(cmd, cwd=_RUN_ROOT[0], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
+    proc = subprocess.Popen(
+        cmd, cwd=_RUN_ROOT[0], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True
+    )
     lines = []
     deadline = time.monotonic() + timeout
     try:
@@ -202,7 +211,6 @@ def _kill_during(cmd: list[str], begins, delay_s: float, timeout: float = 1800) 
         proc.stderr.close()
 
 
-
 def _score_rerun(tally, label: str, rerun, got: dict[str, str], expected: dict[str, str]) -> None:
     """Count a rerun that succeeded and left what a clean run leaves; name what differs."""
     if rerun.returncode == 0:
@@ -215,13 +223,20 @@ def _score_rerun(tally, label: str, rerun, got: dict[str, str], expected: dict[s
         diff = sorted(k for k in set(got) | set(expected) if got.get(k) != expected.get(k))
         tally.problems.append(f"{label}: differs from the clean run in {diff[:5]}")
 
-def run_kills(kills: int, seed: int = 0, work: Path | None = None, stages: list[str] | None = None,
-              stop: str | None = None, say=print) -> Tally:
+
+def run_kills(
+    kills: int,
+    seed: int = 0,
+    work: Path | None = None,
+    stages: list[str] | None = None,
+    stop: str | None = None,
+    say=print,
+) -> Tally:
     """``kills`` pipeline trials, round-robin over ``stages`` (default: all eight, or up to ``stop``);
     ``stop``: every run ends there (``p3d run --to stop``)."""
     rng = random.Random(seed)
     run_args = ("--to", stop) if stop else ()
-    stages = stages or (STAGES[:STAGES.index(stop) + 1] if stop else STAGES)
+    stages = stages or (STAGES[: STAGES.index(stop) + 1] if stop else STAGES)
     folder = Path(tempfile.mkdtemp(prefix="p3d-crash-", dir=work))
     tally = Tally()
     try:
@@ -243,12 +258,20 @@ def run_kills(kills: int, seed: int = 0, work: Path | None = None, stages: list[
             i = STAGES.index(stage)
             # The stage begins once the previous stage's last unit is reported (decode: at the start,
             # imports included, so its delay spans them).
-            marker = None if i == 0 else f"{STAGES[i - 1]} view {last_view}: " \
-                if STAGES[i - 1] in ("decode", "cloud") else f"{STAGES[i - 1]}: "
+            marker = (
+                None
+                if i == 0
+                else f"{STAGES[i - 1]} view {last_view}: "
+                if STAGES[i - 1] in ("decode", "cloud")
+                else f"{STAGES[i - 1]}: "
+            )
             span = seconds[stage] + (3.0 if i == 0 else 0.0)
             delay = rng.uniform(0.0, 1.1 * span)
-            killed, err = _kill_during([*P3D, "run", str(session), *run_args], (lambda line, m=marker: line.startswith(m))
-                                       if marker else None, delay)
+            killed, err = _kill_during(
+                [*P3D, "run", str(session), *run_args],
+                (lambda line, m=marker: line.startswith(m)) if marker else None,
+                delay,
+            )
             if not killed:
                 tally.finished_before_kill += 1
                 shutil.rmtree(session.parent)
@@ -264,8 +287,10 @@ def run_kills(kills: int, seed: int = 0, work: Path | None = None, stages: list[
             left = temporaries(session)
             tally.leftovers += len(left)
             tally.problems += [f"trial {trial} ({stage}): left {p}" for p in left]
-            say(f"kill {tally.kills:3d}: {stage:<8} after {delay:5.2f} s  rerun rc {rerun.returncode}  "
-                f"identical {got == expected}  leftovers {len(left)}")
+            say(
+                f"kill {tally.kills:3d}: {stage:<8} after {delay:5.2f} s  rerun rc {rerun.returncode}  "
+                f"identical {got == expected}  leftovers {len(left)}"
+            )
             shutil.rmtree(session.parent)
     finally:
         _RUN_ROOT[0] = ROOT
@@ -308,8 +333,13 @@ def run_capture_kills(kills: int, seed: int = 0, work: Path | None = None, say=p
         freeze_source(folder)
         ref = folder / "reference"
         started = time.monotonic()
-        proc = subprocess.Popen([*P3D, "capture", str(ref), *CAPTURE_ARGS], cwd=_RUN_ROOT[0], text=True,
-                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        proc = subprocess.Popen(
+            [*P3D, "capture", str(ref), *CAPTURE_ARGS],
+            cwd=_RUN_ROOT[0],
+            text=True,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+        )
         written = [time.monotonic() - started for line in proc.stderr if line.startswith("capture: view ")]
         if proc.wait() != 0 or len(written) < 2:
             raise RuntimeError("the uninterrupted capture failed")
@@ -324,10 +354,15 @@ def run_capture_kills(kills: int, seed: int = 0, work: Path | None = None, say=p
             # moment the view before it is written.
             target = rng.randrange(len(written))
             marker = f"capture: view {target - 1:03d} written" if target else None
-            delay = rng.uniform(max(0.0, written[0] - 1.5 * per_view) if not target else 0.0,
-                                written[0] if not target else 1.1 * per_view)
-            killed, _err = _kill_during([*P3D, "capture", str(session), *CAPTURE_ARGS],
-                                        (lambda line, m=marker: line.startswith(m)) if marker else None, delay)
+            delay = rng.uniform(
+                max(0.0, written[0] - 1.5 * per_view) if not target else 0.0,
+                written[0] if not target else 1.1 * per_view,
+            )
+            killed, _err = _kill_during(
+                [*P3D, "capture", str(session), *CAPTURE_ARGS],
+                (lambda line, m=marker: line.startswith(m)) if marker else None,
+                delay,
+            )
             if not killed:
                 tally.finished_before_kill += 1
                 shutil.rmtree(session, ignore_errors=True)
@@ -347,8 +382,10 @@ def run_capture_kills(kills: int, seed: int = 0, work: Path | None = None, say=p
             _score_rerun(tally, f"capture trial {trial}", rerun, got, expected)
             left = temporaries(session) + [p for p in (session / "views").glob(".tmp-*")]
             tally.leftovers += len(set(left))
-            say(f"capture kill {tally.kills:3d}: after {delay:5.2f} s  resume rc {rerun.returncode}  "
-                f"identical {got == expected}  leftovers {len(set(left))}")
+            say(
+                f"capture kill {tally.kills:3d}: after {delay:5.2f} s  resume rc {rerun.returncode}  "
+                f"identical {got == expected}  leftovers {len(set(left))}"
+            )
             shutil.rmtree(session)
     finally:
         _RUN_ROOT[0] = ROOT
@@ -370,11 +407,18 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name:<12} {tally.line()}")
         for problem in tally.problems:
             print(f"{'':<12} {problem}")
-    total = Tally(kills=pipeline.kills + capture.kills, reruns=pipeline.reruns + capture.reruns,
-                  identical=pipeline.identical + capture.identical, leftovers=pipeline.leftovers + capture.leftovers,
-                  bad_stamps=pipeline.bad_stamps + capture.bad_stamps, partial_views=capture.partial_views)
-    print(f"{'all':<12} kills {total.kills} / reruns {total.reruns} / identical {total.identical} / leftovers "
-          f"{total.leftovers}  ({time.monotonic() - started:.0f} s)")
+    total = Tally(
+        kills=pipeline.kills + capture.kills,
+        reruns=pipeline.reruns + capture.reruns,
+        identical=pipeline.identical + capture.identical,
+        leftovers=pipeline.leftovers + capture.leftovers,
+        bad_stamps=pipeline.bad_stamps + capture.bad_stamps,
+        partial_views=capture.partial_views,
+    )
+    print(
+        f"{'all':<12} kills {total.kills} / reruns {total.reruns} / identical {total.identical} / leftovers "
+        f"{total.leftovers}  ({time.monotonic() - started:.0f} s)"
+    )
     return 0 if pipeline.ok and capture.ok else 1
 
 

@@ -71,8 +71,7 @@ def require_external(*parts: str) -> Path:
     """
     folder = EXTERNAL.joinpath(*parts)
     if not folder.is_dir():
-        message = (f"third-party test data not found: {folder} "
-                   f"(put ../shared beside the clone or set P3D_EXTERNAL_DATA)")
+        message = f"third-party test data not found: {folder} (put ../shared beside the clone or set P3D_EXTERNAL_DATA)"
         if os.environ.get("CI", "").lower() == "true":
             pytest.fail(message)
         pytest.skip(message)
@@ -164,8 +163,11 @@ def views_with_angles(session: Path, angles: str = "true") -> list[WeightedCloud
     out = []
     for v, angle in enumerate(chosen):
         c = read_ply(session / "work" / "cloud" / f"view-{v:03d}.ply")
-        out.append(view_in_object_frame(c["points"], c["normals"], c.get("grey"),
-                                        object_from_camera(tt.origin_array, tt.axis_array, angle)))
+        out.append(
+            view_in_object_frame(
+                c["points"], c["normals"], c.get("grey"), object_from_camera(tt.origin_array, tt.axis_array, angle)
+            )
+        )
     return out
 
 

@@ -55,8 +55,11 @@ def test_line_centre_points_lie_where_the_true_column_is_whole():
     i, j = np.meshgrid(np.arange(10), np.arange(3))
     i, j = i.ravel(), j.ravel()
     points = np.stack([0.2 * i, 0.2 * j, np.where(i >= 5, 2.0, 0.0)], axis=1)
-    samples = SimpleNamespace(points=points, pixels=np.stack([i, j], axis=1).astype(np.int32),
-                              projector_uv=np.stack([0.4 * i + 0.1, j], axis=1))
+    samples = SimpleNamespace(
+        points=points,
+        pixels=np.stack([i, j], axis=1).astype(np.int32),
+        projector_uv=np.stack([0.4 * i + 0.1, j], axis=1),
+    )
     got = line_centre_points(samples, width=10)
     want = np.array([[0.2 * x, 0.2 * y, z] for y in range(3) for x, z in ((2.25, 0.0), (7.25, 2.0))])
     order = np.lexsort((got[:, 0], got[:, 1]))

@@ -120,8 +120,7 @@ def test_a_worker_killed_mid_run_is_replaced_and_the_batch_finishes(client, refe
     sessions = [copy_session(SAMPLE, tmp_path / f"s{i}") for i in range(2)]
     pids = client.run(os.getpid)
     done: dict = {}
-    batch = threading.Thread(target=lambda: done.update(result=run_batch(sessions, ["decode", "cloud"],
-                                                                        client=client)))
+    batch = threading.Thread(target=lambda: done.update(result=run_batch(sessions, ["decode", "cloud"], client=client)))
     batch.start()
     killed = None
     deadline = time.monotonic() + 120
@@ -149,7 +148,10 @@ def test_two_batches_on_overlapping_sessions_compute_each_unit_once(client, refe
     def batch(name, sessions):
         results[name] = run_batch(sessions, ["decode", "cloud"], client=client)
 
-    threads = [threading.Thread(target=batch, args=("one", [a, b])), threading.Thread(target=batch, args=("two", [b, c]))]
+    threads = [
+        threading.Thread(target=batch, args=("one", [a, b])),
+        threading.Thread(target=batch, args=("two", [b, c])),
+    ]
     for t in threads:
         t.start()
     for t in threads:
@@ -218,9 +220,14 @@ def test_cli_reports_sessions_that_cannot_run_without_starting_a_cluster(tmp_pat
     missing = tmp_path / "nowhere"
     page = tmp_path / "out" / "batch.html"
     page.parent.mkdir()
-    run = subprocess.run([sys.executable, "-m", "pipeline.cli", "batch", str(bad), str(missing), "--to", "cloud",
-                          "--html", str(page)], cwd=ROOT, capture_output=True, text=True, timeout=120,
-                         check=False)
+    run = subprocess.run(
+        [sys.executable, "-m", "pipeline.cli", "batch", str(bad), str(missing), "--to", "cloud", "--html", str(page)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
     assert run.returncode == SessionError.exit_code, run.stderr
     assert f"failed: {bad}: {bad / 'session.json'}" in run.stderr
     assert f"failed: {missing}:" in run.stderr

@@ -31,8 +31,7 @@ def source_copy(tmp_path, monkeypatch):
     """A copy of p3d's source tree that the code digests are taken from (edit it freely)."""
     src = tmp_path / "src"
     for package in code_digest.PROJECT_PACKAGES:
-        shutil.copytree(code_digest.SOURCE_ROOT / package, src / package,
-                        ignore=shutil.ignore_patterns("__pycache__"))
+        shutil.copytree(code_digest.SOURCE_ROOT / package, src / package, ignore=shutil.ignore_patterns("__pycache__"))
     monkeypatch.setattr(code_digest, "SOURCE_ROOT", src)
     code_digest.clear_cache()
     yield src
@@ -41,6 +40,7 @@ def source_copy(tmp_path, monkeypatch):
 
 # -- the code digest -------------------------------------------------------------------------
 
+
 def test_code_digest_follows_every_kind_of_import(tmp_path, monkeypatch):
     # A synthetic package: each module is reached by another kind of import, or none.
     pkg = tmp_path / "pipeline"
@@ -48,11 +48,16 @@ def test_code_digest_follows_every_kind_of_import(tmp_path, monkeypatch):
     files = {
         "__init__.py": "",
         "stage.py": "from pipeline.sub import (\n    first,\n    second,\n)\nfrom . import rel\n"
-                    "def work():\n    import pipeline.lazy as lazy\n    return lazy\n"
-                    "PLUGIN = 'pipeline.named:run'\n",
+        "def work():\n    import pipeline.lazy as lazy\n    return lazy\n"
+        "PLUGIN = 'pipeline.named:run'\n",
         "rel.py": "from .sub.deep import VALUE\n",
-        "lazy.py": "X = 1\n", "named.py": "def run(): pass\n", "unused.py": "X = 2\n",
-        "sub/__init__.py": "", "sub/first.py": "", "sub/second.py": "", "sub/deep.py": "VALUE = 4.0\n",
+        "lazy.py": "X = 1\n",
+        "named.py": "def run(): pass\n",
+        "unused.py": "X = 2\n",
+        "sub/__init__.py": "",
+        "sub/first.py": "",
+        "sub/second.py": "",
+        "sub/deep.py": "VALUE = 4.0\n",
     }
     for name, text in files.items():
         (pkg / name).write_text(text)
@@ -60,8 +65,17 @@ def test_code_digest_follows_every_kind_of_import(tmp_path, monkeypatch):
     code_digest.clear_cache()
     try:
         closure = code_digest.module_closure(["pipeline.stage"])
-        assert sorted(closure) == ["pipeline", "pipeline.lazy", "pipeline.named", "pipeline.rel", "pipeline.stage",
-                                   "pipeline.sub", "pipeline.sub.deep", "pipeline.sub.first", "pipeline.sub.second"]
+        assert sorted(closure) == [
+            "pipeline",
+            "pipeline.lazy",
+            "pipeline.named",
+            "pipeline.rel",
+            "pipeline.stage",
+            "pipeline.sub",
+            "pipeline.sub.deep",
+            "pipeline.sub.first",
+            "pipeline.sub.second",
+        ]
         before = code_digest.code_digest(("pipeline.stage",))
         (pkg / "unused.py").write_text("X = 3\n")
         code_digest.clear_cache()
@@ -100,6 +114,7 @@ def test_stage_specs_have_no_hand_kept_version():
 
 # -- damaged outputs ---------------------------------------------------------------------------
 
+
 def _flip(path: Path, at: int, n: int = 64) -> bytes:
     data = path.read_bytes()
     damaged = bytearray(data)
@@ -113,15 +128,19 @@ def test_damaged_observations_are_recomputed_not_used(processed_session):
     npz = processed_session / "work" / "decode" / "view-002.npz"
     good = _flip(npz, len(npz.read_bytes()) // 2)
     rows = status_of(processed_session, verify=True)
-    assert rows[("decode", 2)] == ("stale", "work/decode/view-002.npz differs from its stamp "
-                                            "(changed on disk after it was written)")
+    assert rows[("decode", 2)] == (
+        "stale",
+        "work/decode/view-002.npz differs from its stamp (changed on disk after it was written)",
+    )
     assert rows[("cloud", 2)][0] == "stale" and rows[("cloud", 1)][0] == "fresh"
     # A cloud parameter makes every cloud unit read its observations: view 2's is found damaged.
     res = actions.run(processed_session, ["cloud"], sets=["cloud.z_min_mm=2.0"])
     assert npz.read_bytes() == good  # recomputed, byte for byte what it was
     view2 = next(r for r in res if r.view == 2)
-    assert any("work/decode/view-002.npz had changed on disk" in w and "recomputed decode view 002" in w
-               for w in view2.metrics["warnings"])
+    assert any(
+        "work/decode/view-002.npz had changed on disk" in w and "recomputed decode view 002" in w
+        for w in view2.metrics["warnings"]
+    )
 
 
 def test_damaged_cloud_is_recomputed_before_register_reads_it(processed_session):
@@ -131,8 +150,11 @@ def test_damaged_cloud_is_recomputed_before_register_reads_it(processed_session)
     res = actions.run(processed_session, ["register"])
     assert ply.read_bytes() == good
     assert any("work/cloud/view-003.ply" in w for w in res[0].metrics["warnings"])
-    assert all(state == "fresh" for (stage, _), (state, _r) in status_of(processed_session, verify=True).items()
-               if stage in ("decode", "cloud", "register"))
+    assert all(
+        state == "fresh"
+        for (stage, _), (state, _r) in status_of(processed_session, verify=True).items()
+        if stage in ("decode", "cloud", "register")
+    )
 
 
 def test_upstream_file_read_without_the_hashing_reader_is_still_checked(processed_session, monkeypatch):
@@ -158,13 +180,16 @@ def test_upstream_file_read_without_the_hashing_reader_is_still_checked(processe
 
 # -- leftovers, config, the raw index --------------------------------------------------------------
 
+
 def test_leftover_temporaries_of_a_killed_run_are_removed(processed_session):
     work = processed_session / "work"
-    leftovers = [work / "cloud" / "view-003.tmp-0badf00d.ply",
-                 work / "decode" / "view-001.tmp-12345678.tmp-9abcdef0.npz",
-                 work / "cloud" / "view-004.stamp.tmp-deadbeef.json",
-                 work / "config.resolved.tmp-cafe0123.json",
-                 work / "raw-digests.tmp-cafe4567.json"]
+    leftovers = [
+        work / "cloud" / "view-003.tmp-0badf00d.ply",
+        work / "decode" / "view-001.tmp-12345678.tmp-9abcdef0.npz",
+        work / "cloud" / "view-004.stamp.tmp-deadbeef.json",
+        work / "config.resolved.tmp-cafe0123.json",
+        work / "raw-digests.tmp-cafe4567.json",
+    ]
     for path in leftovers:
         path.write_bytes(b"half")
     keep = work / "cloud" / "notes.txt"
@@ -178,11 +203,17 @@ def test_fresh_run_writes_nothing(processed_session, monkeypatch):
 
     monkeypatch.setattr(digest_index, "RACY_NS", 0)  # the copy's files are trusted at once
     actions.run(processed_session, ["decode", "cloud"])  # the index settles
-    before = {p: (p.stat().st_mtime_ns, p.stat().st_size) for p in processed_session.rglob("*")
-              if p.is_file() and p.name != ".lock"}
+    before = {
+        p: (p.stat().st_mtime_ns, p.stat().st_size)
+        for p in processed_session.rglob("*")
+        if p.is_file() and p.name != ".lock"
+    }
     assert computed(actions.run(processed_session, ["decode", "cloud"])) == []
-    after = {p: (p.stat().st_mtime_ns, p.stat().st_size) for p in processed_session.rglob("*")
-             if p.is_file() and p.name != ".lock"}
+    after = {
+        p: (p.stat().st_mtime_ns, p.stat().st_size)
+        for p in processed_session.rglob("*")
+        if p.is_file() and p.name != ".lock"
+    }
     assert after == before  # config.resolved.json included: unchanged, so not rewritten
 
 
@@ -253,8 +284,14 @@ def _read_only(session: Path) -> list[str]:
         path.chmod(path.stat().st_mode & ~0o222)
     if os.geteuid() != 0:
         return []
-    prefix = ["unshare", "-m", "sh", "-c", f'mount --bind "{session}" "{session}" && '
-              f'mount -o remount,bind,ro "{session}" && exec "$@"', "sh"]
+    prefix = [
+        "unshare",
+        "-m",
+        "sh",
+        "-c",
+        f'mount --bind "{session}" "{session}" && mount -o remount,bind,ro "{session}" && exec "$@"',
+        "sh",
+    ]
     probe = subprocess.run([*prefix, "sh", "-c", f'! touch "{session}/probe" 2>/dev/null'], capture_output=True)
     if probe.returncode != 0:
         pytest.skip("running as root without a way to mount the session read-only (unshare -m)")
@@ -264,17 +301,28 @@ def _read_only(session: Path) -> list[str]:
 def test_read_only_processed_session_can_be_inspected_and_run(processed_session):
     prefix = _read_only(processed_session)
     try:
-        status = subprocess.run([*prefix, *P3D, "status", str(processed_session)], capture_output=True,
-                                text=True, cwd=ROOT, timeout=300)
+        status = subprocess.run(
+            [*prefix, *P3D, "status", str(processed_session)], capture_output=True, text=True, cwd=ROOT, timeout=300
+        )
         assert status.returncode == 0, status.stderr
         assert "decode     view 000  fresh" in status.stdout
-        run = subprocess.run([*prefix, *P3D, "run", str(processed_session), "--to", "cloud"],
-                             capture_output=True, text=True, cwd=ROOT, timeout=300)
+        run = subprocess.run(
+            [*prefix, *P3D, "run", str(processed_session), "--to", "cloud"],
+            capture_output=True,
+            text=True,
+            cwd=ROOT,
+            timeout=300,
+        )
         assert run.returncode == 0, run.stderr
         assert "cloud      0 computed, 8 fresh" in run.stdout
         # Something to compute on read-only media: one clear line, no traceback.
-        stale = subprocess.run([*prefix, *P3D, "cloud", str(processed_session), "--set", "cloud.z_min_mm=2.0"],
-                               capture_output=True, text=True, cwd=ROOT, timeout=300)
+        stale = subprocess.run(
+            [*prefix, *P3D, "cloud", str(processed_session), "--set", "cloud.z_min_mm=2.0"],
+            capture_output=True,
+            text=True,
+            cwd=ROOT,
+            timeout=300,
+        )
         assert stale.returncode != 0 and "Traceback" not in stale.stderr, stale.stderr
     finally:
         for path in [processed_session, *processed_session.rglob("*")]:

@@ -34,8 +34,12 @@ from pipeline.session import Calibration
 def calib_session(tmp_path_factory) -> Path:
     """The rendered calibration session (read-only: copy before changing)."""
     path = tmp_path_factory.mktemp("calib") / "cal"
-    capture_calibration_session(path, SimRigParams(camera_width=512, camera_height=384, supersample=2),
-                                free_views=9, table_angles_deg=(-30, 0, 30))
+    capture_calibration_session(
+        path,
+        SimRigParams(camera_width=512, camera_height=384, supersample=2),
+        free_views=9,
+        table_angles_deg=(-30, 0, 30),
+    )
     return path
 
 
@@ -63,6 +67,7 @@ def _angle_deg(R: np.ndarray) -> float:
 
 
 # -- the virtual rig's calibration session ------------------------------------------------------
+
 
 def test_board_albedo_is_the_exact_area_mean():
     """The box-filtered checker equals a brute-force average of the hard checker."""
@@ -94,14 +99,15 @@ def test_rendered_corners_match_the_true_projection(calib_session):
         true = project(truth.board.object_points() @ view.R.T + view.t, cam.K_array, cam.dist_array)
         errors.append(np.linalg.norm(corners - true, axis=1))  # canonical order = the truth's labelling
     e = np.concatenate(errors)
-    assert np.sqrt(np.mean(e ** 2)) < 0.1  # measured 0.05
+    assert np.sqrt(np.mean(e**2)) < 0.1  # measured 0.05
     assert e.max() < 0.3
 
 
 # -- recovery against the truth ----------------------------------------------------------------
 
+
 def test_reprojection_within_targets(solved):
-    rms = np.sqrt(np.mean(solved.stereo.view_rms ** 2, axis=0))
+    rms = np.sqrt(np.mean(solved.stereo.view_rms**2, axis=0))
     assert rms[0] <= 0.1 and rms[1] <= 0.15  # measured 0.044 / 0.062
     assert all(r.camera_rms is not None for r in solved.views)  # every view used: none is bad
 
@@ -115,7 +121,7 @@ def test_intrinsics_and_pose_close_to_truth(solved, calib_session):
         assert abs(d[0, 0]) < f_tol and abs(d[1, 1]) < f_tol, dev  # measured 0.17 / 0.50 px (camera / projector)
         assert abs(d[0, 2]) < c_tol and abs(d[1, 2]) < c_tol, dev  # measured ≤ 0.43 px
         # The lens as a whole: true pixel rays re-projected by the recovered model.
-        j, i = np.mgrid[0:t.height:8, 0:t.width:8].astype(float)
+        j, i = np.mgrid[0 : t.height : 8, 0 : t.width : 8].astype(float)
         xn, yn = undistort_normalized(i.ravel(), j.ravel(), t.K_array, t.dist_array)
         p = project(np.stack([xn, yn, np.ones_like(xn)], 1), g.K_array, g.dist_array)
         assert np.sqrt(np.mean(np.sum((p - np.stack([i.ravel(), j.ravel()], 1)) ** 2, 1))) < 0.6, dev
@@ -150,6 +156,7 @@ def test_report_names_every_view(solved):
 
 # -- the one-parameter radial model --------------------------------------------------------------
 
+
 def _distort(model: RadialModel, ideal: np.ndarray) -> np.ndarray:
     """Invert ``model.correct`` by fixed-point iteration (the model is a small correction)."""
     x = ideal.copy()
@@ -159,14 +166,17 @@ def _distort(model: RadialModel, ideal: np.ndarray) -> np.ndarray:
 
 
 def test_radial_sweep_recovers_a_known_model():
-    truth = RadialModel(x0=270.0, y0=182.0, f=-0.06 / (320 ** 2), rms=0.0)
+    truth = RadialModel(x0=270.0, y0=182.0, f=-0.06 / (320**2), rms=0.0)
     board = BoardSpec()
     K = np.array([[900.0, 0, 256], [0, 900, 192], [0, 0, 1]])
     rng = np.random.default_rng(5)
     views = []
     for _ in range(8):
         rvec = rng.normal(0, 0.35, 3)
-        t = np.array([rng.uniform(-40, 40), rng.uniform(-30, 30), rng.uniform(380, 520)]) - cv2.Rodrigues(rvec)[0] @ board.centre
+        t = (
+            np.array([rng.uniform(-40, 40), rng.uniform(-30, 30), rng.uniform(380, 520)])
+            - cv2.Rodrigues(rvec)[0] @ board.centre
+        )
         ideal = project(board.object_points() @ cv2.Rodrigues(rvec)[0].T + t, K, np.zeros(5))
         views.append(_distort(truth, ideal))
     got = sweep(board.object_points()[:, :2], views, (512, 384))
@@ -178,10 +188,10 @@ def test_radial_sweep_recovers_a_known_model():
 def test_radial_to_brown_residual():
     """Centred on the principal point, the model is nearly Brown's k1 (with k2, k3 for its inverse)."""
     K = np.array([[900.0, 0, 255.5], [0, 900, 191.5], [0, 0, 1]])
-    model = RadialModel(x0=255.5, y0=191.5, f=-0.02 / (320 ** 2), rms=0.0)
+    model = RadialModel(x0=255.5, y0=191.5, f=-0.02 / (320**2), rms=0.0)
     fit = to_brown(model, K, (512, 384))
     assert fit.max_px < 0.01
-    assert fit.dist[0] == pytest.approx(model.f * 900 ** 2, rel=0.05)  # k1 ≈ f·fx²
+    assert fit.dist[0] == pytest.approx(model.f * 900**2, rel=0.05)  # k1 ≈ f·fx²
     assert np.abs(fit.dist[2:4]).max() < 1e-6  # centred: no decentring terms
 
 
@@ -189,7 +199,7 @@ def test_radial1_option(calib_session):
     """The original lens model calibrates, and says how well its Brown form reproduces it."""
     res = solve(calib_session, CalibrateParams(distortion="radial1"))
     assert set(res.radial) == {"camera", "projector"}
-    rms = np.sqrt(np.mean(res.stereo.view_rms ** 2, axis=0))
+    rms = np.sqrt(np.mean(res.stereo.view_rms**2, axis=0))
     # One radial term cannot follow the rig's k2 and decentring: worse than Brown, still sub-pixel.
     assert rms[0] < 0.5 and rms[1] < 0.5
     assert res.radial["camera"][0].f < 0  # pincushion correction of a barrel lens: x2 = (1 − f d²)…, f < 0
@@ -197,6 +207,7 @@ def test_radial1_option(calib_session):
 
 
 # -- the command and bad input ------------------------------------------------------------------
+
 
 def test_command_writes_the_calibration(calib_session, solved, tmp_path):
     out = tmp_path / "out" / "recovered.json"
@@ -297,8 +308,9 @@ def test_merge_sessions_appends_views_and_truth(calib_session, tmp_path):
     assert len(got.views) == 5 and np.allclose(got.views[4].R, truth["views"][4]["R"])
     for k in range(5):
         assert json.loads((merged / "views" / f"{k:03d}" / "view.json").read_text())["index"] == k
-        same = (merged / "views" / f"{k:03d}" / "07.png").read_bytes() == \
-            (calib_session / "views" / f"{k:03d}" / "07.png").read_bytes()
+        same = (merged / "views" / f"{k:03d}" / "07.png").read_bytes() == (
+            calib_session / "views" / f"{k:03d}" / "07.png"
+        ).read_bytes()
         assert same, k
 
 
@@ -310,8 +322,9 @@ def test_capture_calibration_command_writes_a_calibration_session(tmp_path):
     from pipeline.session import Session
 
     path = tmp_path / "cal"
-    res = CliRunner().invoke(app, ["capture-calibration", str(path), "--width", "256", "--free-views", "2",
-                                   "--table-angle", "10"])
+    res = CliRunner().invoke(
+        app, ["capture-calibration", str(path), "--width", "256", "--free-views", "2", "--table-angle", "10"]
+    )
     assert res.exit_code == 0, res.output
     session = Session(path)
     m = session.manifest

@@ -30,8 +30,15 @@ def test_agrees_with_direct_opencv(photos):
     assert len(res.used) >= 10  # measured: every photo found; 1 (left) and 2 (right) outliers
     obj = [board_points(INNER, 1.0).astype(np.float32)] * len(res.used)
     img = [res.corners[k].astype(np.float32).reshape(-1, 1, 2) for k in res.used]
-    rms, K, dist, _, _ = cv2.calibrateCamera(obj, img, images[0].shape[::-1], None, None, flags=cv2.CALIB_FIX_K3,
-                                             criteria=(cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 200, 1e-12))
+    rms, K, dist, _, _ = cv2.calibrateCamera(
+        obj,
+        img,
+        images[0].shape[::-1],
+        None,
+        None,
+        flags=cv2.CALIB_FIX_K3,
+        criteria=(cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 200, 1e-12),
+    )
     assert res.fit.rms == pytest.approx(rms, rel=1e-9)
     assert np.allclose(res.fit.K, K, rtol=1e-9, atol=1e-9)
     assert np.allclose(res.fit.dist, np.ravel(dist)[:5], rtol=1e-7, atol=1e-10)

@@ -34,9 +34,14 @@ VIEWS = 4
 
 def rig_yaml(folder: Path, views: int = VIEWS, **capture) -> Path:
     """A small virtual rig config (fast renders) in ``folder``."""
-    data = {"name": "small virtual rig", "camera": {"backend": "sim"}, "projector": {"backend": "sim"},
-            "turntable": {"backend": "sim"}, "sim": SMALL,
-            "capture": {"views": views, "rate_hz": None, "settle_s": 0.0, "table_settle_s": 0.0, **capture}}
+    data = {
+        "name": "small virtual rig",
+        "camera": {"backend": "sim"},
+        "projector": {"backend": "sim"},
+        "turntable": {"backend": "sim"},
+        "sim": SMALL,
+        "capture": {"views": views, "rate_hz": None, "settle_s": 0.0, "table_settle_s": 0.0, **capture},
+    }
     path = folder / "rig-small.yaml"
     path.write_text(yaml.safe_dump(data))
     return path
@@ -225,12 +230,20 @@ def _mixed_rig(cfg, table):
 def test_interactive_with_a_serial_sensor_that_goes_silent(tmp_path):
     peer = SensorPeer()
     table = SerialTurntable(peer.url, timeout_s=0.3, stale_s=0.1, reconnect_delay_s=0.05)
-    op = ScriptedOperator([
-        lambda: time.sleep(0.15), "",                        # view 000 at 0°
-        lambda: setattr(peer, "angle", 45.0), lambda: time.sleep(0.15), "",  # turned to 45° (with garbage)
-        "hello", "+10",
-        lambda: setattr(peer, "on", False), lambda: time.sleep(0.2), "",    # the sensor falls silent
-    ])
+    op = ScriptedOperator(
+        [
+            lambda: time.sleep(0.15),
+            "",  # view 000 at 0°
+            lambda: setattr(peer, "angle", 45.0),
+            lambda: time.sleep(0.15),
+            "",  # turned to 45° (with garbage)
+            "hello",
+            "+10",
+            lambda: setattr(peer, "on", False),
+            lambda: time.sleep(0.2),
+            "",  # the sensor falls silent
+        ]
+    )
     cfg = rig_yaml(tmp_path, views=8, mode="interactive")
     try:
         with pytest.raises(CaptureAborted) as err:
@@ -277,11 +290,11 @@ def test_table_moved_during_a_view_is_retried_and_auto_needs_a_motor(tmp_path):
 
     op = ScriptedOperator([jolt, "", "", "q"])
     cfg = rig_yaml(tmp_path, views=3, mode="interactive")
-    result = capture_session(tmp_path / "s", rig_config=cfg, operator=op,
-                             rig_factory=lambda c: _mixed_rig(c, table))
+    result = capture_session(tmp_path / "s", rig_config=cfg, operator=op, rig_factory=lambda c: _mixed_rig(c, table))
     assert result.views == [0]
-    assert any("view 000 discarded: the table turned +3.0° while the patterns ran" in s and "try again" in s
-               for s in op.said)
+    assert any(
+        "view 000 discarded: the table turned +3.0° while the patterns ran" in s and "try again" in s for s in op.said
+    )
     with pytest.raises(CaptureAborted, match="view 001 discarded: auto mode needs a motorised table"):
         capture_session(tmp_path / "s", resume=True, mode="auto", rig_factory=lambda c: _mixed_rig(c, table))
     assert existing_views(tmp_path / "s") == [0]
@@ -304,8 +317,9 @@ def test_cli_capture_resume_and_errors(tmp_path):
     assert res.exit_code == 2 and "was captured with a 256x192 camera; this rig's is 320x240" in res.output
     res = runner.invoke(app, ["capture", str(tmp_path / "t"), "--rig", "nosuch"])
     assert res.exit_code == 2 and "unknown rig 'nosuch'" in res.output
-    res = runner.invoke(app, ["capture", str(tmp_path / "t"), "--rig-config", "configs/rig-uvc-serial.yaml",
-                              "--width", "320"])
+    res = runner.invoke(
+        app, ["capture", str(tmp_path / "t"), "--rig-config", "configs/rig-uvc-serial.yaml", "--width", "320"]
+    )
     assert res.exit_code == 2 and "virtual rig only" in res.output
 
 
@@ -328,8 +342,9 @@ def test_exposure_check_advice():
     sat[:10] = 255
     assert check_exposure(sat, black, s).advice[0].startswith("saturated: 16.7 %")
     washed = check_exposure(good_white, (good_white * 0.7).astype(np.uint8), s)
-    assert washed.advice[0].startswith("too little contrast: black is 70 %") or \
-        washed.advice[0].startswith("too little contrast: black is 69 %")
+    assert washed.advice[0].startswith("too little contrast: black is 70 %") or washed.advice[0].startswith(
+        "too little contrast: black is 69 %"
+    )
     deep = check_exposure(good_white.astype(np.uint16) * 257, black.astype(np.uint16) * 257, s)
     assert deep.advice == [] and abs(deep.white_p99 - check_exposure(good_white, black, s).white_p99) < 0.01
 

@@ -19,8 +19,11 @@ def tree_digest(folder: Path) -> dict[str, str]:
     """Relative path → sha256 of every file under ``folder`` (empty if it does not exist)."""
     if not folder.exists():
         return {}
-    return {p.relative_to(folder).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(folder.rglob("*")) if p.is_file()}
+    return {
+        p.relative_to(folder).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(folder.rglob("*"))
+        if p.is_file()
+    }
 
 
 def p3d(*args: str):
@@ -55,6 +58,7 @@ def test_unknown_stage_and_unknown_config_key(raw_session):
 
 
 # -- bad input: a clear message naming the file, non-zero exit, work/ as it was -------------
+
 
 def _expect_failure(session: Path, *expected: str, args: tuple[str, ...] = ()) -> str:
     before = tree_digest(session / "work")

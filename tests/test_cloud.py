@@ -33,8 +33,10 @@ SPHERE_RADIUS = 60.0
 
 # -- the synthetic rig ---------------------------------------------------------------
 
-def make_calibration(turntable: bool = True, camera_distortion: bool = True,
-                     projector_distortion: bool = True) -> Calibration:
+
+def make_calibration(
+    turntable: bool = True, camera_distortion: bool = True, projector_distortion: bool = True
+) -> Calibration:
     """A rig like the real one; the flags can zero either lens's distortion coefficients."""
     theta = np.deg2rad(20.0)  # the projector, 180 mm to the right, turns back toward the object
     c, s = np.cos(theta), np.sin(theta)
@@ -44,12 +46,18 @@ def make_calibration(turntable: bool = True, camera_distortion: bool = True,
     up = np.array([0.0, -np.cos(np.deg2rad(20)), -np.sin(np.deg2rad(20))])
     data = {
         "format": "p3d-calibration/1",
-        "camera": {"width": 2048, "height": 1536,
-                   "K": [[3800.0, 0.0, 1019.3], [0.0, 3804.0, 771.8], [0.0, 0.0, 1.0]],
-                   "dist": [-0.15, 0.1, 1.1e-3, -0.8e-3, 0.0] if camera_distortion else [0.0] * 5},
-        "projector": {"width": 800, "height": 600,
-                      "K": [[1450.0, 0.0, 404.0], [0.0, 1452.0, 310.0], [0.0, 0.0, 1.0]],
-                      "dist": [0.06, -0.03, 6e-4, -4e-4, 0.0] if projector_distortion else [0.0] * 5},
+        "camera": {
+            "width": 2048,
+            "height": 1536,
+            "K": [[3800.0, 0.0, 1019.3], [0.0, 3804.0, 771.8], [0.0, 0.0, 1.0]],
+            "dist": [-0.15, 0.1, 1.1e-3, -0.8e-3, 0.0] if camera_distortion else [0.0] * 5,
+        },
+        "projector": {
+            "width": 800,
+            "height": 600,
+            "K": [[1450.0, 0.0, 404.0], [0.0, 1452.0, 310.0], [0.0, 0.0, 1.0]],
+            "dist": [0.06, -0.03, 6e-4, -4e-4, 0.0] if projector_distortion else [0.0] * 5,
+        },
         "projector_from_camera": {"R": R.tolist(), "t": t.tolist()},
     }
     if turntable:
@@ -71,7 +79,7 @@ def sphere_hits(calib: Calibration, x: np.ndarray, y: np.ndarray):
     """Front intersection of camera pixels' rays with the sphere: (points, hit mask)."""
     d = pixel_rays(x, y, calib.camera.K_array, calib.camera.dist_array)
     b = d @ SPHERE_CENTRE
-    disc = b * b - SPHERE_CENTRE @ SPHERE_CENTRE + SPHERE_RADIUS ** 2
+    disc = b * b - SPHERE_CENTRE @ SPHERE_CENTRE + SPHERE_RADIUS**2
     s = b - np.sqrt(np.where(disc > 0, disc, np.nan))
     return d * s[:, None], disc > 0
 
@@ -153,6 +161,7 @@ def angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 # -- triangulation -------------------------------------------------------------------
 
+
 def test_triangulate_recovers_points_from_continuous_columns(calib):
     truth = random_sphere_points(calib, 3000)
     xy = project(truth, calib.camera.K_array, calib.camera.dist_array)
@@ -189,8 +198,7 @@ def test_triangulate_uses_the_full_lens_models(calib, ignored):
     x, y, u, truth = plane_observations(calib)
     points, valid = triangulate(x, y, u, calib)
     assert valid.all() and np.abs(points - truth).max() <= 1e-6
-    wrong = make_calibration(camera_distortion=ignored != "camera",
-                             projector_distortion=ignored != "projector")
+    wrong = make_calibration(camera_distortion=ignored != "camera", projector_distortion=ignored != "projector")
     points, valid = triangulate(x, y, u, wrong)
     err = np.linalg.norm(points[valid] - truth[valid], axis=1)
     assert np.median(err) > 0.1  # 0.9 mm (camera) and 0.3 mm (projector) in this rig
@@ -232,22 +240,35 @@ def test_triangulate_empty_and_mismatched(calib):
 
 # -- working volume ------------------------------------------------------------------
 
+
 def test_working_volume_keeps_the_cylinder_only(calib):
     tt = calib.turntable
     M = turntable_basis(tt.origin_array, tt.axis_array)
     # (x, y, z) in the turntable frame and whether the default volume keeps it.
-    cases = [((0, 0, 50), True), ((60, -70, 249), True), ((0, 99, 1.5), True),
-             ((0, 60, 1.2), True),  # an object's base, just above the table
-             ((0, 101, 50), False), ((-80, 80, 50), False),  # beyond 100 mm of the axis
-             ((10, 10, 0.6), False), ((10, 10, -30), False),  # the table (its noisy points) and below
-             ((10, 10, 251), False)]
+    cases = [
+        ((0, 0, 50), True),
+        ((60, -70, 249), True),
+        ((0, 99, 1.5), True),
+        ((0, 60, 1.2), True),  # an object's base, just above the table
+        ((0, 101, 50), False),
+        ((-80, 80, 50), False),  # beyond 100 mm of the axis
+        ((10, 10, 0.6), False),
+        ((10, 10, -30), False),  # the table (its noisy points) and below
+        ((10, 10, 251), False),
+    ]
     local = np.array([c[0] for c in cases], dtype=float)
     points = tt.origin_array + local @ M  # back to the camera frame
     points = np.vstack([points, [np.nan] * 3])
     keep, stats = working_volume_mask(points, tt, 100.0, CloudParams().z_min_mm, 250.0)
     assert keep.tolist() == [c[1] for c in cases] + [False]
-    assert stats == {"volume": "cylinder", "outside_radius": 2, "below": 2, "above": 1,
-                     "radius_mm": 100.0, "z_max_mm": 250.0}
+    assert stats == {
+        "volume": "cylinder",
+        "outside_radius": 2,
+        "below": 2,
+        "above": 1,
+        "radius_mm": 100.0,
+        "z_max_mm": 250.0,
+    }
 
 
 def pinhole_rig(camera_height_mm: float = 100.0, distance_mm: float = 500.0) -> Calibration:
@@ -258,15 +279,25 @@ def pinhole_rig(camera_height_mm: float = 100.0, distance_mm: float = 500.0) -> 
     c, s = np.cos(theta), np.sin(theta)
     R = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
     centre = np.array([130.0, 0.0, 0.0])
-    return Calibration.model_validate({
-        "format": "p3d-calibration/1",
-        "camera": {"width": 2000, "height": 1500, "K": [[4000.0, 0.0, 999.5], [0.0, 4000.0, 749.5], [0.0, 0.0, 1.0]],
-                   "dist": [0.0] * 5},
-        "projector": {"width": 800, "height": 600, "K": [[1000.0, 0.0, 399.5], [0.0, 1000.0, 299.5], [0.0, 0.0, 1.0]],
-                      "dist": [0.0] * 5},
-        "projector_from_camera": {"R": R.tolist(), "t": (-R @ centre).tolist()},
-        "turntable": {"origin": [0.0, camera_height_mm, distance_mm], "axis": [0.0, -1.0, 0.0]},
-    })
+    return Calibration.model_validate(
+        {
+            "format": "p3d-calibration/1",
+            "camera": {
+                "width": 2000,
+                "height": 1500,
+                "K": [[4000.0, 0.0, 999.5], [0.0, 4000.0, 749.5], [0.0, 0.0, 1.0]],
+                "dist": [0.0] * 5,
+            },
+            "projector": {
+                "width": 800,
+                "height": 600,
+                "K": [[1000.0, 0.0, 399.5], [0.0, 1000.0, 299.5], [0.0, 0.0, 1.0]],
+                "dist": [0.0] * 5,
+            },
+            "projector_from_camera": {"R": R.tolist(), "t": (-R @ centre).tolist()},
+            "turntable": {"origin": [0.0, camera_height_mm, distance_mm], "axis": [0.0, -1.0, 0.0]},
+        }
+    )
 
 
 def test_field_volume_is_the_cameras_field_at_the_axis():
@@ -296,7 +327,11 @@ def test_default_volume_holds_the_sample_object_and_not_the_table():
     assert 1.05 * z.max() < z_max < 2 * z.max()
     assert z_min > 0  # the table top (z = 0) is cut
     # Given values win over the field's.
-    assert resolve_volume(CloudParams(radius_mm=90.0, z_max_mm=200.0), Session(path).calibration) == (90.0, z_min, 200.0)
+    assert resolve_volume(CloudParams(radius_mm=90.0, z_max_mm=200.0), Session(path).calibration) == (
+        90.0,
+        z_min,
+        200.0,
+    )
 
 
 def test_working_volume_without_turntable_keeps_all(calib):
@@ -314,11 +349,13 @@ def test_threads_do_not_change_the_cloud(calib, sphere_obs):
         many = build_cloud(*args, threads=threads)
         for name in ("points", "normals", "grey", "quality", "row", "column"):
             assert np.array_equal(getattr(many, name), getattr(one, name)), name
-        assert {k: v for k, v in many.stats.items() if k != "seconds"} == \
-            {k: v for k, v in one.stats.items() if k != "seconds"}
+        assert {k: v for k, v in many.stats.items() if k != "seconds"} == {
+            k: v for k, v in one.stats.items() if k != "seconds"
+        }
 
 
 # -- normals -------------------------------------------------------------------------
+
 
 def test_sphere_normals_are_true_and_face_the_camera(calib, sphere_obs):
     x, y, column = sphere_obs
@@ -365,6 +402,7 @@ def test_normals_fall_back_to_pca_or_none():
 
 # -- build_cloud ---------------------------------------------------------------------
 
+
 def test_build_cloud_crops_and_counts(calib, sphere_obs):
     x, y, column = sphere_obs
     white = np.linspace(0, 1, len(x), dtype=np.float32)
@@ -387,8 +425,7 @@ def test_build_cloud_crops_and_counts(calib, sphere_obs):
 
 
 def test_build_cloud_of_nothing_is_empty(calib):
-    cloud = build_cloud(np.empty(0), np.empty(0), np.empty(0, np.int32), np.empty(0),
-                        np.empty(0), calib, CloudParams())
+    cloud = build_cloud(np.empty(0), np.empty(0), np.empty(0, np.int32), np.empty(0), np.empty(0), calib, CloudParams())
     assert len(cloud) == 0 and cloud.points.shape == (0, 3) and cloud.normals.shape == (0, 3)
     assert cloud.stats["observations"] == 0 and cloud.stats["points"] == 0
 
@@ -408,6 +445,7 @@ def test_params_are_strict_and_documented():
 
 
 # -- the fast (table) triangulation --------------------------------------------------
+
 
 def strong_calibration() -> Calibration:
     """The test rig with lenses about twice as strong (and k3 terms)."""
@@ -430,6 +468,7 @@ def random_observations(calib: Calibration, n: int, seed: int = 0):
 def certified(x, y, column, calib):
     """(n,) bool: the points the table solver certifies (the others go to the exact one)."""
     from pipeline.cloud.triangulate import triangulate_tables
+
     points, ok = triangulate_tables(x, y, column, calib)
     assert np.isfinite(points[ok]).all() and np.isnan(points[~ok]).all()
     return ok
@@ -438,6 +477,7 @@ def certified(x, y, column, calib):
 @pytest.mark.parametrize("which", ["test", "strong"])
 def test_fast_triangulation_agrees_with_the_exact_solver(which):
     from pipeline.cloud.triangulate import triangulate_exact
+
     calib = make_calibration() if which == "test" else strong_calibration()
     x, y, column = random_observations(calib, 60000)
     fast, fast_valid = triangulate(x, y, column, calib)
@@ -452,6 +492,7 @@ def test_fast_triangulation_agrees_with_the_exact_solver(which):
 
 def test_fast_triangulation_is_exact_on_the_sphere(calib, sphere_obs):
     from pipeline.cloud.triangulate import triangulate_exact
+
     x, y, column = sphere_obs
     assert certified(x, y, column, calib).all()  # the tables take every real observation
     points, valid = triangulate(x, y, column, calib)
@@ -466,6 +507,7 @@ def test_fast_triangulation_checks_each_point_where_l1_changes_sign(calib, spher
     """The per-point orientation and angle checks give the same as the combined test."""
     import dataclasses
     import importlib
+
     tri = importlib.import_module("pipeline.cloud.triangulate")
     x, y, column = sphere_obs
     tables = tri.rig_tables(calib, 50.0)
@@ -480,6 +522,7 @@ def test_fast_triangulation_checks_each_point_where_l1_changes_sign(calib, spher
 
 def test_rig_tables_are_accurate_and_cached(calib):
     from pipeline.cloud.tables import rig_tables
+
     for c in (calib, strong_calibration()):
         tables = rig_tables(c, 50.0)
         assert tables.camera.max_error < 1e-11 and tables.projector.max_error < 1e-11
@@ -492,6 +535,7 @@ def test_fast_triangulation_of_the_sample_session(processed_sample):
     from pipeline.cloud.triangulate import triangulate_exact
     from pipeline.decode.observations import Observations
     from pipeline.session import Session
+
     root = processed_sample
     obs = Observations.load(root / "work" / "decode" / "view-000.npz")
     cal = Session(root).calibration
@@ -506,12 +550,14 @@ def test_fast_triangulation_of_the_sample_session(processed_sample):
 def test_build_cloud_takes_points_the_tables_cannot(calib, sphere_obs):
     """Observations off the integer rows go to the exact solver and keep their order."""
     from pipeline.cloud.triangulate import triangulate_exact
+
     x, y, column = sphere_obs
     y = y.copy()
     y[::50] += 0.25  # off-grid rows: not for the tables (nor grid neighbours)
     cloud = build_cloud(x, y, column, np.ones(len(x)), np.arange(len(x), dtype=np.float32), calib)
     points, valid = triangulate_exact(x, y, column, calib)
     from pipeline.cloud.volume import resolve_volume
+
     inside, stats = working_volume_mask(points, calib.turntable, *resolve_volume(CloudParams(), calib))
     normals, source = estimate_normals(points[valid & inside], y[valid & inside], column[valid & inside])
     keep = np.flatnonzero(valid & inside)[source > 0]
@@ -529,8 +575,7 @@ def test_build_cloud_fuses_triangulation_and_crop_as_the_separate_steps():
     ok = certified(x, y, column, calib)
     points, valid = triangulate(x, y, column, calib)
     params = CloudParams(radius_mm=150.0, z_min_mm=-50.0, z_max_mm=150.0, drop_without_normal=False)
-    inside, stats = working_volume_mask(points, calib.turntable, params.radius_mm, params.z_min_mm,
-                                        params.z_max_mm)
+    inside, stats = working_volume_mask(points, calib.turntable, params.radius_mm, params.z_min_mm, params.z_max_mm)
     keep = np.flatnonzero(valid & inside)
     assert (valid & ~ok & inside).sum() > 10 and (ok & inside).sum() > 1000  # both solvers keep points
     assert min(stats["outside_radius"], stats["below"], stats["above"]) > 100
@@ -544,6 +589,7 @@ def test_build_cloud_fuses_triangulation_and_crop_as_the_separate_steps():
 
 # -- normals: the fast paths against the general ones ----------------------------------
 
+
 def test_normals_do_not_depend_on_the_order_of_the_points(calib, sphere_obs):
     x, y, column = sphere_obs
     points, _ = triangulate(x, y, column, calib)
@@ -556,6 +602,7 @@ def test_normals_do_not_depend_on_the_order_of_the_points(calib, sphere_obs):
 
 def test_closed_form_eigenvectors_match_eigh():
     from pipeline.sym3 import smallest_eigen, upper_triangle
+
     rng = np.random.default_rng(7)
     A = rng.normal(size=(2000, 3, 3))
     A = A @ A.transpose(0, 2, 1)

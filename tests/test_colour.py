@@ -21,15 +21,18 @@ from pipeline.session import Session, SessionManifest
 
 
 # --- ΔE00: Sharma, Wu & Dalal (2005), Table 1 -------------------------------------------------
-@pytest.mark.parametrize("lab1, lab2, expected", [
-    ((50.0, 2.6772, -79.7751), (50.0, 0.0, -82.7485), 2.0425),
-    ((50.0, 3.1571, -77.2803), (50.0, 0.0, -82.7485), 2.8615),
-    ((50.0, -1.3802, -84.2814), (50.0, 0.0, -82.7485), 1.0000),
-    ((50.0, 2.49, -0.001), (50.0, -2.49, 0.0009), 7.1792),
-    ((50.0, 2.5, 0.0), (73.0, 25.0, -18.0), 27.1492),
-    ((60.2574, -34.0099, 36.2677), (60.4626, -34.1751, 39.4387), 1.2644),
-    ((2.0776, 0.0795, -1.135), (0.9033, -0.0636, -0.5514), 0.9082),
-])
+@pytest.mark.parametrize(
+    "lab1, lab2, expected",
+    [
+        ((50.0, 2.6772, -79.7751), (50.0, 0.0, -82.7485), 2.0425),
+        ((50.0, 3.1571, -77.2803), (50.0, 0.0, -82.7485), 2.8615),
+        ((50.0, -1.3802, -84.2814), (50.0, 0.0, -82.7485), 1.0000),
+        ((50.0, 2.49, -0.001), (50.0, -2.49, 0.0009), 7.1792),
+        ((50.0, 2.5, 0.0), (73.0, 25.0, -18.0), 27.1492),
+        ((60.2574, -34.0099, 36.2677), (60.4626, -34.1751, 39.4387), 1.2644),
+        ((2.0776, 0.0795, -1.135), (0.9033, -0.0636, -0.5514), 0.9082),
+    ],
+)
 def test_delta_e00_matches_the_published_pairs(lab1, lab2, expected):
     assert delta_e00(np.array([lab1]), np.array([lab2]))[0] == pytest.approx(expected, abs=1e-4)
 
@@ -58,15 +61,22 @@ def _plane_view(albedo_rgb, tilt_deg=25.0, white_dn=200.0, ambient=0.04, size=(1
     light = -R.T @ tt - pts
     d = np.linalg.norm(light, axis=1)
     cos_i = light @ normal / d
-    vig = 1.0 / (1.0 + xn ** 2 + yn ** 2) ** 2
+    vig = 1.0 / (1.0 + xn**2 + yn**2) ** 2
     ref = 500.0
     direct = white_dn * (ref / d) ** 2 * cos_i * vig
-    white = (direct + ambient * 255 * vig)  # grey albedo 1 in the grey images
+    white = direct + ambient * 255 * vig  # grey albedo 1 in the grey images
     black = ambient * 255 * vig
     rgb = (direct + ambient * 255 * vig)[:, None] * np.asarray(albedo_rgb)[None, :]
     phot = Photometry((white_dn,) * 3, ref, "cos4", True)
-    return (cal, phot, pts, np.repeat(normal[None], len(pts), axis=0), rgb.reshape(h, w, 3).astype(np.float32),
-            white.reshape(h, w).astype(np.float32), black.reshape(h, w).astype(np.float32))
+    return (
+        cal,
+        phot,
+        pts,
+        np.repeat(normal[None], len(pts), axis=0),
+        rgb.reshape(h, w, 3).astype(np.float32),
+        white.reshape(h, w).astype(np.float32),
+        black.reshape(h, w).astype(np.float32),
+    )
 
 
 def test_albedo_undoes_distance_incidence_vignetting_and_ambient():
@@ -78,8 +88,7 @@ def test_albedo_undoes_distance_incidence_vignetting_and_ambient():
     assert np.all(pc.weight > 0)
     assert np.allclose(pc.albedo, true, rtol=2e-3)
     # Without the ambient split (no black image) the estimate would be off by the ambient share.
-    pc0 = point_albedo(pts[inner], normals[inner], cal, phot, rgb, 1e9, white.ravel()[inner], np.zeros_like(black),
-                       1e9)
+    pc0 = point_albedo(pts[inner], normals[inner], cal, phot, rgb, 1e9, white.ravel()[inner], np.zeros_like(black), 1e9)
     assert not np.allclose(pc0.albedo, true, rtol=2e-2)
 
 
@@ -110,12 +119,15 @@ def test_clipped_shadowed_and_grazing_samples_are_rejected():
 
 
 def test_photometry_section_is_validated():
-    assert parse_photometry({"white_dn": [1, 2, 3], "reference_mm": 500, "vignetting": {"radial": [0.1, 0, 0]}},
-                            Path("c.json")).vignetting == (0.1, 0.0, 0.0)
-    for bad, key in [({"white_dn": [1, 2], "reference_mm": 5}, "colour.white_dn"),
-                     ({"white_dn": [1, 2, -3], "reference_mm": 5}, "colour.white_dn"),
-                     ({"white_dn": [1, 2, 3]}, "colour.reference_mm"),
-                     ({"white_dn": [1, 2, 3], "reference_mm": 5, "vignetting": "cos3"}, "colour.vignetting")]:
+    assert parse_photometry(
+        {"white_dn": [1, 2, 3], "reference_mm": 500, "vignetting": {"radial": [0.1, 0, 0]}}, Path("c.json")
+    ).vignetting == (0.1, 0.0, 0.0)
+    for bad, key in [
+        ({"white_dn": [1, 2], "reference_mm": 5}, "colour.white_dn"),
+        ({"white_dn": [1, 2, -3], "reference_mm": 5}, "colour.white_dn"),
+        ({"white_dn": [1, 2, 3]}, "colour.reference_mm"),
+        ({"white_dn": [1, 2, 3], "reference_mm": 5, "vignetting": "cos3"}, "colour.vignetting"),
+    ]:
         with pytest.raises(CalibrationError) as info:
             parse_photometry(bad, Path("c.json"))
         assert info.value.key == key and "c.json" in str(info.value)
@@ -158,8 +170,13 @@ def test_missing_or_wrong_colour_image_names_the_file(tmp_path):
 
 @pytest.mark.parametrize("name", ["00.png", "a/b.png", "white.jpg", ".hidden.png"])
 def test_colour_file_name_must_be_a_plain_png(name):
-    base = {"format": "p3d-session/1", "kind": "scan", "pattern_set": "gray10-lineshift8",
-            "camera": {"width": 64, "height": 48}, "projector": {"width": 800, "height": 600}}
+    base = {
+        "format": "p3d-session/1",
+        "kind": "scan",
+        "pattern_set": "gray10-lineshift8",
+        "camera": {"width": 64, "height": 48},
+        "projector": {"width": 800, "height": 600},
+    }
     with pytest.raises(Exception, match="plain .png file name"):
         SessionManifest.model_validate({**base, "colour": {"white": name}})
 
@@ -194,10 +211,16 @@ def test_fusion_blends_colour_by_weight():
     g = np.stack(np.meshgrid(np.arange(40) * 0.2, np.arange(40) * 0.2), -1).reshape(-1, 2)
     pts = np.column_stack([g, np.zeros(len(g))])
     n = np.tile([0.0, 0.0, 1.0], (len(g), 1))
-    a = WeightedCloud(pts, n, np.ones(len(g)), None,
-                      premultiply(np.tile([0.6, 0.2, 0.2], (len(g), 1)), np.full(len(g), 1.0)))
-    b = WeightedCloud(pts + rng.normal(0, 0.002, pts.shape) * [0, 0, 1], n, np.ones(len(g)), None,
-                      premultiply(np.tile([0.2, 0.2, 0.6], (len(g), 1)), np.full(len(g), 3.0)))
+    a = WeightedCloud(
+        pts, n, np.ones(len(g)), None, premultiply(np.tile([0.6, 0.2, 0.2], (len(g), 1)), np.full(len(g), 1.0))
+    )
+    b = WeightedCloud(
+        pts + rng.normal(0, 0.002, pts.shape) * [0, 0, 1],
+        n,
+        np.ones(len(g)),
+        None,
+        premultiply(np.tile([0.2, 0.2, 0.6], (len(g), 1)), np.full(len(g), 3.0)),
+    )
     result = fuse_views([a, b], FusionSettings.from_params(FuseParams(), 0.2))
     albedo, w = unpremultiply(result.cloud.colour)
     inner = result.fused
@@ -212,11 +235,15 @@ def colour_session(tmp_path_factory):
     from pipeline.actions import run
 
     root = tmp_path_factory.mktemp("colour") / "s"
-    params = SimRigParams(camera_width=320, camera_height=240, views=2, step_deg=25.0, colour=True,
-                          mesh_spacing_mm=0.5, supersample=2)
+    params = SimRigParams(
+        camera_width=320, camera_height=240, views=2, step_deg=25.0, colour=True, mesh_spacing_mm=0.5, supersample=2
+    )
     capture_sim_session(root, params)
-    run(root, ["decode", "cloud", "register", "fuse", "simplify", "mesh", "export"],
-        sets=['export.formats=["ply","obj","glb"]'])
+    run(
+        root,
+        ["decode", "cloud", "register", "fuse", "simplify", "mesh", "export"],
+        sets=['export.formats=["ply","obj","glb"]'],
+    )
     return root
 
 
@@ -243,16 +270,23 @@ def test_colour_session_albedo_matches_the_truth(colour_session):
 def test_colour_reaches_every_output(colour_session):
     from pipeline.formats.ply import read_ply
 
-    for rel in ("work/fuse/fused.ply", "work/simplify/simplified.ply", "work/mesh/mesh.ply",
-                "work/mesh/trimmed.ply", "exports/s-cloud.ply", "exports/s-mesh.ply"):
+    for rel in (
+        "work/fuse/fused.ply",
+        "work/simplify/simplified.ply",
+        "work/mesh/mesh.ply",
+        "work/mesh/trimmed.ply",
+        "exports/s-cloud.ply",
+        "exports/s-mesh.ply",
+    ):
         c = from_ply(read_ply(colour_session / rel))
         assert c is not None, rel
         assert (c[:, 3] > 0).mean() > 0.5, rel
     mesh = read_ply(colour_session / "exports/s-mesh.ply")
     rgb = np.column_stack([mesh["red"], mesh["green"], mesh["blue"]])
     assert rgb.std(axis=0).min() > 10  # varied colour, not one grey
-    first_v = next(line for line in (colour_session / "exports/s-mesh.obj").read_text().splitlines()
-                   if line.startswith("v "))
+    first_v = next(
+        line for line in (colour_session / "exports/s-mesh.obj").read_text().splitlines() if line.startswith("v ")
+    )
     assert len(first_v.split()) == 7
     import trimesh
 
@@ -288,10 +322,15 @@ def test_report_viewer_colour_toggle(colour_session, tmp_path_factory):
         """Mean spread of the channels over the drawn pixels (those unlike the background corner)."""
         drawn = np.abs(im - im[2, 2]).sum(axis=2) > 30
         return float(np.mean((im.max(axis=2) - im.min(axis=2))[drawn]))
+
     with sync_playwright() as p:
         context = p.chromium.launch_persistent_context(
-            str(tmp_path_factory.mktemp("chromium-profile")), executable_path=path, args=CHROMIUM_ARGS,
-            headless=True, viewport={"width": 1280, "height": 900})
+            str(tmp_path_factory.mktemp("chromium-profile")),
+            executable_path=path,
+            args=CHROMIUM_ARGS,
+            headless=True,
+            viewport={"width": 1280, "height": 900},
+        )
         page, errors = open_page(context, out.as_uri())
         page.wait_for_function("() => window.p3dViewer && window.p3dViewer.frames > 0", timeout=30_000)
         state = settle(page)

@@ -38,10 +38,11 @@ def render(albedo: np.ndarray, noise: float, seed: int = 0, blur: float = 0.8) -
     lens), then grey = 10 + 200 · albedo · lit + Gaussian noise of ``noise`` levels.
     """
     s = (np.arange(SUPERSAMPLE) + 0.5) / SUPERSAMPLE - 0.5
-    ys = (np.arange(H)[:, None, None, None] + s[None, None, :, None])
-    xs = (np.arange(W)[None, :, None, None] + s[None, None, None, :])
-    u, v = warp(np.broadcast_to(xs, (H, W, SUPERSAMPLE, SUPERSAMPLE)),
-                np.broadcast_to(ys, (H, W, SUPERSAMPLE, SUPERSAMPLE)))
+    ys = np.arange(H)[:, None, None, None] + s[None, None, :, None]
+    xs = np.arange(W)[None, :, None, None] + s[None, None, None, :]
+    u, v = warp(
+        np.broadcast_to(xs, (H, W, SUPERSAMPLE, SUPERSAMPLE)), np.broadcast_to(ys, (H, W, SUPERSAMPLE, SUPERSAMPLE))
+    )
     col = np.floor(u + 0.5).astype(np.int64)
     row = np.floor(v + 0.5).astype(np.int64)
     inside = (col >= 0) & (col < 1024) & (row >= 0) & (row < 1024)  # the 10-bit patterns' extent
@@ -101,7 +102,7 @@ def test_subpixel_edges_recover_the_warp(clean):
     m = _interior(d.mask)
     assert m[on_projector()].mean() > 0.97
     eu, ev = d.u[m] - ut[m], d.v[m] - vt[m]
-    rms_u, rms_v = np.sqrt(np.mean(eu ** 2)), np.sqrt(np.mean(ev ** 2))
+    rms_u, rms_v = np.sqrt(np.mean(eu**2)), np.sqrt(np.mean(ev**2))
     assert rms_u < 0.03 and rms_v < 0.03, (rms_u, rms_v)
     assert abs(eu.mean()) < 0.01 and abs(ev.mean()) < 0.01  # no half-pixel convention slip
     assert np.percentile(np.abs(np.r_[eu, ev]), 99.9) < 0.12
@@ -116,7 +117,7 @@ def test_plane_fit_method_is_unbiased_but_less_accurate_than_edges(clean):
         m = _interior(d.mask)
         e = np.r_[d.u[m] - ut[m], d.v[m] - vt[m]]
         assert abs(e.mean()) < 0.01
-        rms[method] = np.sqrt(np.mean(e ** 2))
+        rms[method] = np.sqrt(np.mean(e**2))
     # Measured 0.014 (edges) and 0.026 px (7x7 plane): the plane also smooths the warp's curvature.
     assert rms["plane"] < 0.05 and rms["plane"] > 1.3 * rms["edges"], rms
 
@@ -142,7 +143,7 @@ def test_more_edges_per_side_average_the_noise_down():
         assert m[on_projector()].mean() > 0.95
         e = np.r_[d.u[m] - ut[m], d.v[m] - vt[m]]
         assert abs(e.mean()) < 0.01
-        rms[k] = np.sqrt(np.mean(e ** 2))
+        rms[k] = np.sqrt(np.mean(e**2))
     # Measured 0.072 and 0.049 px.
     assert rms[1] < 0.1 and rms[2] < 0.8 * rms[1], rms
 

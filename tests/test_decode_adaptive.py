@@ -45,7 +45,7 @@ def test_tile_spans_average_over_tiles_and_clip():
 def test_longer_box_derivative_beats_br4_on_wide_noisy_lines(sigma):
     centre, window = _windows(sigma, 4000, 1.5, 2)
     c = window.shape[1] // 2
-    br4 = subpixel_offsets(window[:, c - 2: c + 3], "br4")
+    br4 = subpixel_offsets(window[:, c - 2 : c + 3], "br4")
     wide = box_derivative_offsets(window, np.full(len(window), int(round(sigma)), np.int32))
     rms_br4 = np.sqrt(np.mean((br4 - centre) ** 2))
     rms_wide = np.sqrt(np.mean((wide - centre) ** 2))
@@ -142,8 +142,9 @@ def test_default_decoder_on_sharp_and_blurred_views(blur):
     obs = decode_view(view, DecodeParams())
     error = x_errors(obs)
     assert np.all(np.abs(error) < 1.0), "a column is wrong"
-    old = decode_view(view, DecodeParams(subpixel="br4", along_line_rows=0, min_dominance=1.25,
-                                         dominance_noise_sigmas=0))
+    old = decode_view(
+        view, DecodeParams(subpixel="br4", along_line_rows=0, min_dominance=1.25, dominance_noise_sigmas=0)
+    )
     # The defaults measure the lines better than the 2010 decoder, and find as many.
     assert np.sqrt(np.mean(error**2)) < 0.8 * np.sqrt(np.mean(x_errors(old) ** 2))
     assert len(obs) >= 0.98 * len(old)

@@ -44,6 +44,7 @@ def _levels(dtype, rng: np.random.Generator, shape, kind: str) -> np.ndarray:
 
 # -- band_peaks --------------------------------------------------------------------------
 
+
 def _peak_maps(dtype, seed: int, kind: str, h: int = 14, w: int = 41, radius: int = 2):
     """band_peaks's inputs, random but shaped like the decoder's."""
     rng = np.random.default_rng(seed)
@@ -63,14 +64,21 @@ def _peak_maps(dtype, seed: int, kind: str, h: int = 14, w: int = 41, radius: in
     window_valid = (rng.random((h, w)) < 0.8).astype(np.uint8)
     # The decoder's window never leaves the image row (the valid mask is eroded).
     window_valid[:, :radius] = 0
-    window_valid[:, w - radius:] = 0
+    window_valid[:, w - radius :] = 0
     lines = _levels(dtype, rng, (8, h, w), kind)
-    return dict(label=label, peak_value=peak_value, first=first, second=second, black=black, contrast=contrast,
-                window_valid=window_valid, lines=lines)
+    return dict(
+        label=label,
+        peak_value=peak_value,
+        first=first,
+        second=second,
+        black=black,
+        contrast=contrast,
+        window_valid=window_valid,
+        lines=lines,
+    )
 
 
-def _band_peaks_reference(rows: slice, cols: slice, maps: dict, min_dominance: float, saturation: float,
-                          radius: int):
+def _band_peaks_reference(rows: slice, cols: slice, maps: dict, min_dominance: float, saturation: float, radius: int):
     """band_peaks's contract, pixel by pixel in row-major order."""
     label, peak_value = maps["label"], maps["peak_value"]
     full = int(np.iinfo(peak_value.dtype).max)
@@ -85,8 +93,11 @@ def _band_peaks_reference(rows: slice, cols: slice, maps: dict, min_dominance: f
             peak, b = int(peak_value[r, c]), int(maps["black"][r, c])
             f_peak = max(peak - b, 0)
             f_other = max(int(maps["second"][r, c]) - b, 0)
-            if (peak < int(maps["first"][r, c]) or f_peak <= f_other
-                    or f_peak < min(np.rint(f_other * min_dominance), full)):
+            if (
+                peak < int(maps["first"][r, c])
+                or f_peak <= f_other
+                or f_peak < min(np.rint(f_other * min_dominance), full)
+            ):
                 counts["not_dominant"] += 1
                 continue
             if maps["window_valid"][r, c] == 0:
@@ -104,17 +115,22 @@ def _band_peaks_reference(rows: slice, cols: slice, maps: dict, min_dominance: f
             for name, value in zip(kept, (c, r, k, quality, window)):
                 kept[name].append(value)
     n = len(kept["x"])
-    out = {"x": np.array(kept["x"], np.int32), "row": np.array(kept["row"], np.int32),
-           "label": np.array(kept["label"], np.uint8), "quality": np.array(kept["quality"], peak_value.dtype),
-           "window": np.array(kept["window"], np.float32).reshape(n, 2 * radius + 1)}
+    out = {
+        "x": np.array(kept["x"], np.int32),
+        "row": np.array(kept["row"], np.int32),
+        "label": np.array(kept["label"], np.uint8),
+        "quality": np.array(kept["quality"], peak_value.dtype),
+        "window": np.array(kept["window"], np.float32).reshape(n, 2 * radius + 1),
+    }
     out["idx"] = out["row"].astype(np.int64) * w + out["x"]
     return out, counts
 
 
 def _run_band_peaks(rows, cols, maps, min_dominance, saturation, radius):
     capacity = int(np.count_nonzero(maps["label"][rows, cols]))
-    return band_peaks(rows, cols, **maps, min_dominance=min_dominance, saturation=saturation, radius=radius,
-                      capacity=capacity)
+    return band_peaks(
+        rows, cols, **maps, min_dominance=min_dominance, saturation=saturation, radius=radius, capacity=capacity
+    )
 
 
 @pytest.mark.parametrize("dtype", DTYPES)
@@ -145,10 +161,16 @@ def test_band_peaks_quality_is_capped_at_the_dtype_and_zero_without_contrast():
     for dtype in DTYPES:
         full = np.iinfo(dtype).max
         h, w, radius = 3, 9, 1
-        maps = dict(label=np.zeros((h, w), np.uint8), peak_value=np.zeros((h, w), dtype),
-                    first=np.zeros((h, w), dtype), second=np.zeros((h, w), dtype), black=np.zeros((h, w), dtype),
-                    contrast=np.ones((h, w), dtype), window_valid=np.ones((h, w), np.uint8),
-                    lines=np.zeros((8, h, w), dtype))
+        maps = dict(
+            label=np.zeros((h, w), np.uint8),
+            peak_value=np.zeros((h, w), dtype),
+            first=np.zeros((h, w), dtype),
+            second=np.zeros((h, w), dtype),
+            black=np.zeros((h, w), dtype),
+            contrast=np.ones((h, w), dtype),
+            window_valid=np.ones((h, w), np.uint8),
+            lines=np.zeros((8, h, w), dtype),
+        )
         # (1, 2): peak full - 1 over contrast 1, capped; (1, 5): no contrast, quality 0.
         for c, contrast in ((2, 1), (5, 0)):
             maps["label"][1, c] = 3
@@ -172,6 +194,7 @@ def test_band_peaks_of_an_empty_rectangle_or_no_peaks():
 
 # -- columns -------------------------------------------------------------------------------
 
+
 def _line_column_reference(shift: np.ndarray, gray: np.ndarray) -> np.ndarray:
     """The column ≡ shift (mod 8) with -4 <= column - gray <= 3."""
     shift, gray = shift.astype(np.int64), gray.astype(np.int64)
@@ -187,8 +210,10 @@ def test_assign_columns_matches_the_reference_over_every_residue():
     assert np.all(np.mod(got - shift, 8) == 0)
     assert np.all((got - gray >= -4) & (got - gray <= 3))
     # Other integer dtypes and broadcasting: as int32.
-    np.testing.assert_array_equal(assign_columns(np.uint8(5), np.arange(30, dtype=np.int16)),
-                                  _line_column_reference(np.full(30, 5), np.arange(30)))
+    np.testing.assert_array_equal(
+        assign_columns(np.uint8(5), np.arange(30, dtype=np.int16)),
+        _line_column_reference(np.full(30, 5), np.arange(30)),
+    )
 
 
 @pytest.mark.parametrize("seed", SEEDS)
@@ -209,8 +234,11 @@ def test_peak_columns_matches_the_reference(seed):
     want = _line_column_reference(label.astype(np.int64) - 1, gray)
     np.testing.assert_array_equal(column, want)
     np.testing.assert_array_equal(key, (row.astype(np.int64) * width + want).astype(np.int32))
-    expected = np.select([np.abs(want - gray) > max_code_offset, (want < 0) | (want >= width),
-                          ~(np.abs(delta) <= max_offset)], [1, 2, 3], 0).astype(np.uint8)
+    expected = np.select(
+        [np.abs(want - gray) > max_code_offset, (want < 0) | (want >= width), ~(np.abs(delta) <= max_offset)],
+        [1, 2, 3],
+        0,
+    ).astype(np.uint8)
     np.testing.assert_array_equal(reason, expected)
     assert column.dtype == key.dtype == np.int32 and reason.dtype == np.uint8
     assert set(np.unique(reason)) == {0, 1, 2, 3}  # every reason reached
@@ -228,10 +256,13 @@ def test_observation_arrays_matches_the_reference(dtype):
     quality = _levels(dtype, rng, n, "wide")  # 16-bit quality beyond 255 is capped at 1
     keep = rng.permutation(n)[: n // 2]  # any subset, in any order
     got = observation_arrays(keep, x, row, column, delta, quality, idx, white)
-    want = {"x": x[keep].astype(np.float64) + delta[keep].astype(np.float64), "y": row[keep].astype(np.float64),
-            "column": column[keep],
-            "quality": np.minimum(quality[keep].astype(np.float32) * np.float32(1 / 255), np.float32(1.0)),
-            "white": white.ravel()[idx[keep]].astype(np.float32)}
+    want = {
+        "x": x[keep].astype(np.float64) + delta[keep].astype(np.float64),
+        "y": row[keep].astype(np.float64),
+        "column": column[keep],
+        "quality": np.minimum(quality[keep].astype(np.float32) * np.float32(1 / 255), np.float32(1.0)),
+        "white": white.ravel()[idx[keep]].astype(np.float32),
+    }
     assert set(got) == set(want)
     for name, value in want.items():
         np.testing.assert_array_equal(got[name], value, err_msg=name)
@@ -240,6 +271,7 @@ def test_observation_arrays_matches_the_reference(dtype):
 
 
 # -- the sub-pixel zero crossing -------------------------------------------------------------
+
 
 def _zero_crossing_reference(g_left, g_mid, g_right, dtype):
     """zero_crossing's contract, one peak at a time: the division in the samples'
@@ -280,6 +312,7 @@ def test_zero_crossing_matches_the_reference(samples, out):
 
 
 # -- Gray code ------------------------------------------------------------------------------
+
 
 def _gray_to_binary_reference(code: int) -> int:
     value = 0

@@ -59,8 +59,21 @@ def test_parse_line_accepts_good_lines_and_rejects_garbage():
     body = "A 45"
     assert parse_line(f"{body}*{checksum(body)}".encode()) == Message("A", 45.0)
     assert frame("P?", with_checksum=True) == f"P?*{checksum('P?')}\n".encode()
-    for bad in (b"A 360", b"A -5", b"A 12.345", b"A  12", b"a 12", b"A 12 ", b"A12", b"\xff\xfe", b"",
-                b"OKAY", b"A 45*00", b"A " + b"1" * 40, b"ERR " + b"x" * 30):
+    for bad in (
+        b"A 360",
+        b"A -5",
+        b"A 12.345",
+        b"A  12",
+        b"a 12",
+        b"A 12 ",
+        b"A12",
+        b"\xff\xfe",
+        b"",
+        b"OKAY",
+        b"A 45*00",
+        b"A " + b"1" * 40,
+        b"ERR " + b"x" * 30,
+    ):
         assert parse_line(bad) is None, bad
     assert parse_line(b"A 45", require_checksum=True) is None
 
@@ -276,7 +289,7 @@ def test_framebuffer_32bpp_writes_only_the_projector_rectangle(tmp_path):
     proj.show(image)
     proj.close()
     fb = np.frombuffer(dev.read_bytes(), np.uint8).reshape(8, 80)
-    pix = fb[1:7, 8: 8 + 48].reshape(6, 12, 4)
+    pix = fb[1:7, 8 : 8 + 48].reshape(6, 12, 4)
     assert np.array_equal(pix[..., 0], image) and np.array_equal(pix[..., 2], image)
     assert np.all(pix[..., 3] == 255)
     outside = fb.copy()
@@ -451,8 +464,10 @@ class _FakeHarvester:
 
     def __init__(self):
         self.log = []
-        nodes = {n: _Node() for n in ("PixelFormat", "ExposureAuto", "ExposureTime", "GainAuto", "Gain",
-                                      "TriggerMode", "TriggerSource")}
+        nodes = {
+            n: _Node()
+            for n in ("PixelFormat", "ExposureAuto", "ExposureTime", "GainAuto", "Gain", "TriggerMode", "TriggerSource")
+        }
         nodes["Width"], nodes["Height"] = _Node(32), _Node(16)
         nodes["TriggerSoftware"] = _Node(log=self.log, name="trigger")
         self.node_map = type("NodeMap", (), nodes)()
@@ -494,8 +509,14 @@ class _FakeHarvester:
 
 def test_genicam_triggers_before_each_fetch_and_needs_harvesters():
     fake = _FakeHarvester()
-    cam = GenICamCamera("/opt/producer.cti", serial_number="123", exposure_us=800, gain_db=0.0,
-                        pixel_format="Mono12", harvester_factory=lambda: fake)
+    cam = GenICamCamera(
+        "/opt/producer.cti",
+        serial_number="123",
+        exposure_us=800,
+        gain_db=0.0,
+        pixel_format="Mono12",
+        harvester_factory=lambda: fake,
+    )
     cam.open()
     assert cam.size == (32, 16)
     assert fake.node_map.TriggerSource.value == "Software" and fake.node_map.ExposureAuto.value == "Off"
@@ -525,14 +546,17 @@ def test_every_checked_in_rig_config_validates():
 
 def test_rig_config_errors_name_the_file_and_key(tmp_path):
     bad = tmp_path / "rig-bad.yaml"
-    bad.write_text("camera: {backend: opencv, width: 640, height: 480, exposre: 3}\n"
-                   "projector: {backend: sdl}\nturntable: {backend: serial, url: loop://}\n")
+    bad.write_text(
+        "camera: {backend: opencv, width: 640, height: 480, exposre: 3}\n"
+        "projector: {backend: sdl}\nturntable: {backend: serial, url: loop://}\n"
+    )
     with pytest.raises(ConfigError) as err:
         load_rig_config(bad)
     assert str(bad) in str(err.value) and "exposre" in str(err.value) and "unknown key" in str(err.value)
     with pytest.raises(ConfigError, match="use backend sim for all three or for none"):
-        rig_from_mapping({"camera": {"backend": "sim"}, "projector": {"backend": "sdl"},
-                          "turntable": {"backend": "sim"}}, "x.yaml")
+        rig_from_mapping(
+            {"camera": {"backend": "sim"}, "projector": {"backend": "sdl"}, "turntable": {"backend": "sim"}}, "x.yaml"
+        )
     with pytest.raises(ConfigError, match="set views and step_deg under capture"):
         rig_from_mapping({"sim": {"views": 4}}, "x.yaml")
 

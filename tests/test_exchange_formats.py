@@ -62,9 +62,9 @@ def test_e57_file_structure_is_the_standards(tmp_path, cloud):
     major, minor, length, xml_offset, xml_length, page = struct.unpack("<IIQQQQ", data[8:48])
     assert (major, minor, page) == (1, 0, 1024) and length == len(data)
     # Pages carry 1020 logical bytes and a 4-byte CRC each.
-    logical = b"".join(data[k:k + 1020] for k in range(0, len(data), 1024))
+    logical = b"".join(data[k : k + 1020] for k in range(0, len(data), 1024))
     start = xml_offset // 1024 * 1020 + xml_offset % 1024
-    xml = logical[start:start + xml_length].decode("utf-8")
+    xml = logical[start : start + xml_length].decode("utf-8")
     assert 'xmlns:nor="http://www.libe57.org/E57_NOR_surface_normals.txt"' in xml
     # Coordinates are 64-bit (the default precision, so no precision attribute), intensity 32-bit.
     assert re.search(r'<cartesianX type="Float" minimum=', xml)
@@ -92,7 +92,9 @@ def test_glb_read_by_pygltflib_and_trimesh(tmp_path, mesh):
     def accessor(i, dtype, width):
         a = g.accessors[i]
         view = g.bufferViews[a.bufferView]
-        return np.frombuffer(blob, dtype, a.count * width, view.byteOffset + (a.byteOffset or 0)).reshape(a.count, width)
+        return np.frombuffer(blob, dtype, a.count * width, view.byteOffset + (a.byteOffset or 0)).reshape(
+            a.count, width
+        )
 
     pos = accessor(prim.attributes.POSITION, "<f4", 3).astype(np.float64) + g.nodes[0].translation
     idx = accessor(prim.indices, "<u4", 1).reshape(-1, 3)

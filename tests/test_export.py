@@ -59,6 +59,7 @@ def no_temporaries(session: Path) -> bool:
 
 # -- what the stage writes --------------------------------------------------------------------------
 
+
 def test_every_format_is_written_named_after_the_session(exported):
     s, results = exported
     assert sorted(p.name for p in (s / "exports").iterdir()) == EXPECTED
@@ -126,11 +127,13 @@ def test_export_is_keyed_on_the_clouds_and_the_mesh(exported):
     s, _ = exported
     stamp = json.loads((s / "work" / "export" / "stage.stamp.json").read_text())
     for path in ("work/fuse/fused.ply", "work/simplify/simplified.ply", "work/mesh/mesh.ply"):
-        assert stamp["inputs"][path] == json.loads(
-            (s / path).with_name("stage.stamp.json").read_text())["outputs"][path]
+        assert (
+            stamp["inputs"][path] == json.loads((s / path).with_name("stage.stamp.json").read_text())["outputs"][path]
+        )
 
 
 # -- options ------------------------------------------------------------------------------------------
+
 
 def test_cli_formats_write_only_those(meshed, tmp_path):
     s = copy_session(meshed, tmp_path / NAME, with_work=True)
@@ -173,6 +176,7 @@ def test_no_format_is_a_clear_error(meshed, tmp_path):
 
 
 # -- bad input ----------------------------------------------------------------------------------------
+
 
 def test_unknown_format_names_the_known_ones(meshed, tmp_path):
     s = copy_session(meshed, tmp_path / NAME, with_work=True)

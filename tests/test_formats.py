@@ -26,6 +26,7 @@ from pipeline.formats.xyz import write_xyz
 
 # -- fixtures and independent-reader helpers --------------------------------------------------
 
+
 def cloud(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """n points near a 80 mm sphere off the origin, with sub-micrometre detail, and unit normals."""
     rng = np.random.default_rng(seed)
@@ -54,24 +55,29 @@ def grid_mesh(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     x, y = np.meshgrid(np.arange(n) * 0.5, np.arange(n) * 0.5)
     vertices = np.column_stack([x.ravel(), y.ravel(), 5.0 * np.sin(x.ravel() / 9.0) * np.cos(y.ravel() / 7.0)])
     corner = (np.arange(n - 1)[:, None] * n + np.arange(n - 1)).ravel()
-    faces = np.concatenate([np.column_stack([corner, corner + 1, corner + n + 1]),
-                            np.column_stack([corner, corner + n + 1, corner + n])])
+    faces = np.concatenate(
+        [np.column_stack([corner, corner + 1, corner + n + 1]), np.column_stack([corner, corner + n + 1, corner + n])]
+    )
     perm = rng.permutation(len(vertices))
     return vertices[perm], np.argsort(perm)[faces][rng.permutation(len(faces))]
 
 
 # -- numbers as text ----------------------------------------------------------------------------
 
+
 def test_fixed_matches_python_formatting():
     rng = np.random.default_rng(5)
-    values = np.concatenate([rng.normal(size=20_000) * 150.0, rng.normal(size=2_000) * 1e-4,
-                             [0.0, -0.0, -4e-7, -6e-7, 0.9999996, 123456.5, -1.0, 9.9999999, -99.9999996,
-                              1e9 + 0.25]])
+    values = np.concatenate(
+        [
+            rng.normal(size=20_000) * 150.0,
+            rng.normal(size=2_000) * 1e-4,
+            [0.0, -0.0, -4e-7, -6e-7, 0.9999996, 123456.5, -1.0, 9.9999999, -99.9999996, 1e9 + 0.25],
+        ]
+    )
     got = text.squeeze(text.join(len(values), [text.fixed(values, 6), b"\n"])).decode().split("\n")[:-1]
     want = [f"{v:.6f}".replace("-0.000000", "0.000000") for v in values]
     assert got == want
-    assert text.squeeze(text.join(4, [text.integers(np.array([0, -12, 345, 10 ** 9])), b";"])) == \
-        b"0;-12;345;1000000000;"
+    assert text.squeeze(text.join(4, [text.integers(np.array([0, -12, 345, 10**9])), b";"])) == b"0;-12;345;1000000000;"
     with pytest.raises(ValueError, match="non-finite"):
         text.fixed(np.array([1.0, np.nan]), 6)
 
@@ -87,6 +93,7 @@ def test_justified_fields():
 
 
 # -- one format at a time -------------------------------------------------------------------------
+
 
 @pytest.mark.parametrize("with_normals", [True, False])
 def test_xyz_reads_back_with_loadtxt(tmp_path, with_normals):
@@ -128,8 +135,9 @@ def test_stl_reads_back_with_numpy_stl(tmp_path, ascii):
     assert read.vectors.shape == want.shape
     tol = f32_tol(want) + (TEXT_TOL if ascii else 0.0)  # numpy-stl parses ASCII into float32 too
     assert np.abs(read.vectors - want).max() <= tol
-    assert np.abs(read.normals / np.linalg.norm(read.normals, axis=1, keepdims=True)
-                  - m.face_normals).max() < 1e-5  # facet normals by the right-hand rule
+    assert (
+        np.abs(read.normals / np.linalg.norm(read.normals, axis=1, keepdims=True) - m.face_normals).max() < 1e-5
+    )  # facet normals by the right-hand rule
     assert path.read_bytes()[:5] == (b"solid" if ascii else b"p3d b")
 
 
@@ -198,7 +206,7 @@ def test_split_runs_respect_both_limits():
         for a, b in runs:
             assert b - a <= limit and np.unique(ordered[a:b]).size <= limit
             if b < len(faces):  # as long as the limits allow: one more face would break one
-                assert b - a == limit or np.unique(ordered[a:b + 1]).size > limit
+                assert b - a == limit or np.unique(ordered[a : b + 1]).size > limit
         assert max(b - a for a, b in runs) == limit if limit == 1500 else len(runs) > len(faces) // 500
 
 
@@ -210,13 +218,16 @@ def test_3ds_with_a_small_object_limit(tmp_path):
     assert len(re.findall(r"\[\d+ / \d+ / \d+ \|", info)) >= len(m.faces) // 100
 
 
-@pytest.mark.parametrize("writer", [
-    lambda p: write_xyz(p, np.array([[0.0, np.nan, 1.0]])),
-    lambda p: write_obj(p, np.zeros((3, 3)), np.array([[0, 1, 3]])),
-    lambda p: write_stl(p, np.zeros((3, 3)), np.array([[0, 1]])),
-    lambda p: write_3ds(p, np.zeros((3, 3)), np.zeros((0, 3), dtype=int)),
-    lambda p: write_dxf(p),
-])
+@pytest.mark.parametrize(
+    "writer",
+    [
+        lambda p: write_xyz(p, np.array([[0.0, np.nan, 1.0]])),
+        lambda p: write_obj(p, np.zeros((3, 3)), np.array([[0, 1, 3]])),
+        lambda p: write_stl(p, np.zeros((3, 3)), np.array([[0, 1]])),
+        lambda p: write_3ds(p, np.zeros((3, 3)), np.zeros((0, 3), dtype=int)),
+        lambda p: write_dxf(p),
+    ],
+)
 def test_bad_arrays_are_refused_before_anything_is_written(tmp_path, writer):
     with pytest.raises(ValueError, match=re.escape(str(tmp_path / "out"))):
         writer(tmp_path / "out")
@@ -224,6 +235,7 @@ def test_bad_arrays_are_refused_before_anything_is_written(tmp_path, writer):
 
 
 # -- big-ish: no truncation -------------------------------------------------------------------------
+
 
 def test_200k_points_and_100k_faces_export_whole(tmp_path):
     points, normals = cloud(200_000, seed=3)

@@ -36,11 +36,18 @@ from pipeline.fuse.gravity import weighted_median
 
 # -- helpers ---------------------------------------------------------------------------
 
+
 def measure(session: Path, views: list[WeightedCloud], fused: np.ndarray) -> dict:
     surface = truth_surface(session)
     spacing = median_spacing(views[0].points)
-    return overlap_report([c.points for c in views], [surface(c.points)[1] for c in views], fused,
-                          surface(fused)[1], region_mm=2 * spacing, thickness_mm=4 * spacing)
+    return overlap_report(
+        [c.points for c in views],
+        [surface(c.points)[1] for c in views],
+        fused,
+        surface(fused)[1],
+        region_mm=2 * spacing,
+        thickness_mm=4 * spacing,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -68,6 +75,7 @@ def edit_poses(session: Path, change) -> None:
 
 
 # -- the method on synthetic surfaces ------------------------------------------------------
+
 
 def grid_plane(z: float, spacing: float = 0.1, n: int = 60, normal_z: float = 1.0, seed: int = 0) -> WeightedCloud:
     rng = np.random.default_rng(seed)
@@ -127,7 +135,7 @@ def test_a_fused_point_outweighs_a_single_view():
     fuse_into(acc, views[1], settings)
     fuse_into(acc, views[2], settings)
     cloud = acc.cloud()
-    inner = np.all((cloud.points[:, :2] > 0.5) & (cloud.points[:, :2] < 5.4), axis=1) & acc.fused[:acc.size]
+    inner = np.all((cloud.points[:, :2] > 0.5) & (cloud.points[:, :2] < 5.4), axis=1) & acc.fused[: acc.size]
     assert abs(np.median(cloud.points[inner, 2]) - 0.03) < 0.004
 
 
@@ -141,7 +149,7 @@ def test_radius_neighbourhoods_hold_every_point_within_the_radius():
     for i in range(len(queries)):
         got = idx[i][idx[i] < len(points)]
         assert set(got.tolist()) == set(np.flatnonzero(d[i] < 0.2).tolist())
-        assert np.all(np.diff(dist[i][:len(got)]) >= 0)  # nearest first
+        assert np.all(np.diff(dist[i][: len(got)]) >= 0)  # nearest first
     assert idx.shape[1] == max(int((d < 0.2).sum(axis=1).max()), 1) > 4
 
 
@@ -176,6 +184,7 @@ def test_weighted_median_per_row():
 
 
 # -- accuracy on the sample session (true poses) --------------------------------------------
+
 
 @pytest.fixture(scope="module")
 def true_pose_fusion(processed_sample):
@@ -227,6 +236,7 @@ def test_seams_of_misplaced_views_are_gone(processed_sample):
 
 # -- the stage ------------------------------------------------------------------------------
 
+
 def test_stage_fuses_registered_views(registered, true_pose_fusion):
     fused = read_ply(registered / "work" / "fuse" / "fused.ply")
     stamp = json.loads((registered / "work" / "fuse" / "stage.stamp.json").read_text())
@@ -265,8 +275,10 @@ def test_no_view_left_is_a_clear_error(registered_copy):
 
 def test_excluded_views_are_skipped(registered_copy):
     def exclude(doc):
-        doc["views"][5].update(status="excluded", excluded=True, matrix=None,
-                               reason="it overlaps no neighbouring view enough")
+        doc["views"][5].update(
+            status="excluded", excluded=True, matrix=None, reason="it overlaps no neighbouring view enough"
+        )
+
     edit_poses(registered_copy, exclude)
     res = actions.run(registered_copy, ["fuse"], force=True)
     assert res[-1].metrics["skipped"][0]["view"] == 5
@@ -282,20 +294,23 @@ def test_a_cloud_without_normals_names_the_file(registered_copy):
     assert err.value.path == path
 
 
-@pytest.mark.parametrize("change, key, message", [
-    (lambda d: d["views"][2]["matrix"][0].__setitem__(3, float("nan")), "views[2].matrix", "non-finite"),
-    (lambda d: d["views"][2]["matrix"][0].__setitem__(0, 2.0), "views[2].matrix", "not a rotation"),
-    (lambda d: d["views"][2].__setitem__("matrix", [[1, 0, 0], [0, 1, 0]]), "views[2].matrix", "4x4"),
-    (lambda d: d["views"][2].__setitem__("matrix", "identity"), "views[2].matrix", "4x4"),
-    (lambda d: d["views"][2]["matrix"].__setitem__(3, [0, 0, 1, 1]), "views[2].matrix", "last row"),
-    (lambda d: d["views"].pop(4), "views", "no entry for view 004"),
-    (lambda d: d["views"][1].__setitem__("status", "maybe"), "views[1].status", "registered"),
-    (lambda d: d["views"][1].pop("index"), "views[1].index", "lacks 'index'"),
-    (lambda d: d["views"][1].__setitem__("index", 0), "views[1].index", "appears twice"),
-    (lambda d: d.pop("views"), "views", "list"),
-    (lambda d: d["views"][3].update(excluded=True), "views[3].excluded", "status is 'registered'"),
-    (lambda d: d["views"][3].pop("matrix"), "views[3].matrix", "lacks 'matrix'"),
-])
+@pytest.mark.parametrize(
+    "change, key, message",
+    [
+        (lambda d: d["views"][2]["matrix"][0].__setitem__(3, float("nan")), "views[2].matrix", "non-finite"),
+        (lambda d: d["views"][2]["matrix"][0].__setitem__(0, 2.0), "views[2].matrix", "not a rotation"),
+        (lambda d: d["views"][2].__setitem__("matrix", [[1, 0, 0], [0, 1, 0]]), "views[2].matrix", "4x4"),
+        (lambda d: d["views"][2].__setitem__("matrix", "identity"), "views[2].matrix", "4x4"),
+        (lambda d: d["views"][2]["matrix"].__setitem__(3, [0, 0, 1, 1]), "views[2].matrix", "last row"),
+        (lambda d: d["views"].pop(4), "views", "no entry for view 004"),
+        (lambda d: d["views"][1].__setitem__("status", "maybe"), "views[1].status", "registered"),
+        (lambda d: d["views"][1].pop("index"), "views[1].index", "lacks 'index'"),
+        (lambda d: d["views"][1].__setitem__("index", 0), "views[1].index", "appears twice"),
+        (lambda d: d.pop("views"), "views", "list"),
+        (lambda d: d["views"][3].update(excluded=True), "views[3].excluded", "status is 'registered'"),
+        (lambda d: d["views"][3].pop("matrix"), "views[3].matrix", "lacks 'matrix'"),
+    ],
+)
 def test_nonsense_poses_name_the_file_and_key(registered_copy, change, key, message):
     edit_poses(registered_copy, change)
     with pytest.raises(StageError, match=message) as err:

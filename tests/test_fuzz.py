@@ -48,6 +48,7 @@ MAX_ALLOC_BYTES = 256 << 20
 
 # -- mutations -------------------------------------------------------------------------------------
 
+
 def flip(rng, data: bytes) -> bytes:
     out = bytearray(data)
     for _ in range(int(rng.integers(1, 9))):
@@ -57,7 +58,7 @@ def flip(rng, data: bytes) -> bytes:
 
 
 def truncate(rng, data: bytes) -> bytes:
-    return data[:int(rng.integers(len(data)))]
+    return data[: int(rng.integers(len(data)))]
 
 
 def insert(rng, data: bytes) -> bytes:
@@ -73,12 +74,24 @@ def repeat(rng, data: bytes) -> bytes:
 
 def overwrite_number(rng, data: bytes) -> bytes:
     """Replace one run of ASCII digits by a huge, negative or non-numeric value."""
-    runs = [m.span() for m in re.finditer(rb"\d+", data[:1 << 16])]
+    runs = [m.span() for m in re.finditer(rb"\d+", data[: 1 << 16])]
     if not runs:
         return flip(rng, data)
     a, b = runs[int(rng.integers(len(runs)))]
-    value = [b"9" * 5000, b"4294967295", b"18446744073709551616", b"-1", b"0", b"1e308", b"NaN",
-             b"Infinity", b"2147483648", b'"3"', b"true", b"[]"][int(rng.integers(12))]
+    value = [
+        b"9" * 5000,
+        b"4294967295",
+        b"18446744073709551616",
+        b"-1",
+        b"0",
+        b"1e308",
+        b"NaN",
+        b"Infinity",
+        b"2147483648",
+        b'"3"',
+        b"true",
+        b"[]",
+    ][int(rng.integers(12))]
     return data[:a] + value + data[b:]
 
 
@@ -92,6 +105,7 @@ def mutate(rng, data: bytes, forgeries: tuple[Callable, ...]) -> tuple[str, byte
 
 
 # -- forged headers, by format ---------------------------------------------------------------------
+
 
 def deep_json(rng, data: bytes) -> bytes:
     depth = int(rng.choice([300, 5000, 100000]))
@@ -112,8 +126,9 @@ def alias_yaml(rng, data: bytes) -> bytes:
 
 
 def non_finite_yaml(rng, data: bytes) -> bytes:
-    return re.sub(rb": \d+(\.\d+)?", [b": .nan", b": .inf", b": -.inf", b": 1e999"][int(rng.integers(4))], data,
-                  count=1)
+    return re.sub(
+        rb": \d+(\.\d+)?", [b": .nan", b": .inf", b": -.inf", b": 1e999"][int(rng.integers(4))], data, count=1
+    )
 
 
 def png_chunk(kind: bytes, payload: bytes) -> bytes:
@@ -130,7 +145,7 @@ def huge_png(rng, data: bytes) -> bytes:
 def huge_chunk_png(rng, data: bytes) -> bytes:
     """The first IDAT's length field set to ~2 GiB."""
     i = data.find(b"IDAT") - 4
-    return data[:i] + struct.pack(">I", int(rng.choice([0x7FFFFFFF, 0xFFFFFFFF, 1 << 24]))) + data[i + 4:]
+    return data[:i] + struct.pack(">I", int(rng.choice([0x7FFFFFFF, 0xFFFFFFFF, 1 << 24]))) + data[i + 4 :]
 
 
 def huge_tiff(rng, data: bytes) -> bytes:
@@ -138,16 +153,16 @@ def huge_tiff(rng, data: bytes) -> bytes:
     out = bytearray(data)
     order = "<" if data[:2] == b"II" else ">"
     ifd = struct.unpack(order + "I", data[4:8])[0]
-    n = struct.unpack(order + "H", data[ifd:ifd + 2])[0]
+    n = struct.unpack(order + "H", data[ifd : ifd + 2])[0]
     for k in range(n):
         e = ifd + 2 + 12 * k
-        tag, kind = struct.unpack(order + "HH", data[e:e + 4])
+        tag, kind = struct.unpack(order + "HH", data[e : e + 4])
         if tag in (256, 257, 273, 278, 279):  # size, strip offsets, rows per strip, strip byte counts
             value = int(rng.choice([(1 << 31) - 1, 1 << 20, 0]))
             if kind == 3:
-                out[e + 8:e + 10] = struct.pack(order + "H", min(value, 0xFFFF))
+                out[e + 8 : e + 10] = struct.pack(order + "H", min(value, 0xFFFF))
             elif kind == 4:
-                out[e + 8:e + 12] = struct.pack(order + "I", value)
+                out[e + 8 : e + 12] = struct.pack(order + "I", value)
     return bytes(out)
 
 
@@ -162,9 +177,9 @@ def npz_forged_shape(rng, data: bytes) -> bytes:
     if not m:
         return flip(rng, data)
     digits = len(m.group(1))
-    forged = str(int(rng.choice([10 ** max(digits, 12) - 1, 0, 1]))).encode()[:max(digits, 1)]
+    forged = str(int(rng.choice([10 ** max(digits, 12) - 1, 0, 1]))).encode()[: max(digits, 1)]
     forged = forged.ljust(digits, b"9") if len(forged) < digits else forged
-    return data[:m.start(1)] + forged + data[m.end(1):]
+    return data[: m.start(1)] + forged + data[m.end(1) :]
 
 
 def npz_member_size(rng, data: bytes) -> bytes:
@@ -173,10 +188,11 @@ def npz_member_size(rng, data: bytes) -> bytes:
     if i < 0:
         return flip(rng, data)
     field = i + int(rng.choice([20, 24]))  # compressed or uncompressed size
-    return data[:field] + struct.pack("<I", 0xFFFFFFF0) + data[field + 4:]
+    return data[:field] + struct.pack("<I", 0xFFFFFFF0) + data[field + 4 :]
 
 
 # -- loaders ---------------------------------------------------------------------------------------
+
 
 @dataclass
 class Loader:
@@ -216,13 +232,17 @@ def _load_manifest(model_name: str):
         error = CalibrationError if model_name == "Calibration" else SessionError
         value = s.load_json_model(path, model, error)
         assert isinstance(value, model)
+
     return load
 
 
 def _config_yaml(folder: Path) -> Path:
     path = folder / "config.yaml"
-    path.write_text("decode:\n  min_contrast: 12\n  channel: green\ncloud:\n  z_min_mm: 2.5\n"
-                    "register:\n  distances_mm: [5.0, 2.0, 1.0]\n  iterations: 40\n# a comment\n", encoding="utf-8")
+    path.write_text(
+        "decode:\n  min_contrast: 12\n  channel: green\ncloud:\n  z_min_mm: 2.5\n"
+        "register:\n  distances_mm: [5.0, 2.0, 1.0]\n  iterations: 40\n# a comment\n",
+        encoding="utf-8",
+    )
     return path
 
 
@@ -291,18 +311,36 @@ def _ply_binary(folder: Path) -> Path:
     normals = rng.normal(size=(60, 3))
     normals /= np.linalg.norm(normals, axis=1, keepdims=True)
     faces = rng.integers(0, 60, size=(40, 3))
-    return write_ply(folder / "cloud.ply", points, normals=normals, grey=rng.random(60) * 255, faces=faces,
-                     comments=("p3d fuzz seed",))
+    return write_ply(
+        folder / "cloud.ply",
+        points,
+        normals=normals,
+        grey=rng.random(60) * 255,
+        faces=faces,
+        comments=("p3d fuzz seed",),
+    )
 
 
 def _ply_ascii(folder: Path) -> Path:
     path = folder / "ascii.ply"
     rng = np.random.default_rng(2)
-    lines = ["ply", "format ascii 1.0", "comment hand made", "element vertex 30", "property float x",
-             "property float y", "property float z", "property uchar red", "element face 12",
-             "property list uchar int vertex_indices", "end_header"]
-    lines += [f"{x:.4f} {y:.4f} {z:.4f} {int(r)}" for x, y, z, r in
-              np.column_stack([rng.normal(size=(30, 3)), rng.integers(0, 256, 30)])]
+    lines = [
+        "ply",
+        "format ascii 1.0",
+        "comment hand made",
+        "element vertex 30",
+        "property float x",
+        "property float y",
+        "property float z",
+        "property uchar red",
+        "element face 12",
+        "property list uchar int vertex_indices",
+        "end_header",
+    ]
+    lines += [
+        f"{x:.4f} {y:.4f} {z:.4f} {int(r)}"
+        for x, y, z, r in np.column_stack([rng.normal(size=(30, 3)), rng.integers(0, 256, 30)])
+    ]
     lines += ["3 " + " ".join(str(int(v)) for v in rng.integers(0, 30, 3)) for _ in range(12)]
     path.write_text("\n".join(lines) + "\n", encoding="ascii")
     return path
@@ -325,10 +363,17 @@ def _npz(folder: Path) -> Path:
 
     rng = np.random.default_rng(3)
     n = 200
-    obs = Observations(x=rng.random(n) * 512, y=np.floor(rng.random(n) * 384), column=rng.integers(0, 800, n),
-                       quality=rng.random(n).astype(np.float32), white=rng.random(n).astype(np.float32) * 255,
-                       image_shape=(384, 512), rejected={"weak": 3, "ambiguous": 1}, valid_pixels=4000,
-                       column_preview=rng.integers(-1, 800, (6, 8)).astype(np.int16))
+    obs = Observations(
+        x=rng.random(n) * 512,
+        y=np.floor(rng.random(n) * 384),
+        column=rng.integers(0, 800, n),
+        quality=rng.random(n).astype(np.float32),
+        white=rng.random(n).astype(np.float32) * 255,
+        image_shape=(384, 512),
+        rejected={"weak": 3, "ambiguous": 1},
+        valid_pixels=4000,
+        column_preview=rng.integers(-1, 800, (6, 8)).astype(np.int16),
+    )
     path = folder / "view-000.npz"
     obs.save(path)
     return path
@@ -373,9 +418,17 @@ def _load_import_image(path: Path) -> None:
 def _poses_json(folder: Path) -> Path:
     path = folder / "poses.json"
     matrix = [[1.0, 0, 0, 0], [0, 1.0, 0, 0], [0, 0, 1.0, 5.0], [0, 0, 0, 1.0]]
-    path.write_text(json.dumps({"views": [{"index": 0, "status": "registered", "matrix": matrix},
-                                          {"index": 1, "status": "excluded", "excluded": True, "matrix": None,
-                                           "reason": "too few points"}]}, indent=1))
+    path.write_text(
+        json.dumps(
+            {
+                "views": [
+                    {"index": 0, "status": "registered", "matrix": matrix},
+                    {"index": 1, "status": "excluded", "excluded": True, "matrix": None, "reason": "too few points"},
+                ]
+            },
+            indent=1,
+        )
+    )
     return path
 
 
@@ -412,6 +465,7 @@ LOADERS = [
 
 
 # -- running ---------------------------------------------------------------------------------------
+
 
 def _rss_bytes(field: str) -> int:
     with open("/proc/self/status") as status:
@@ -482,9 +536,11 @@ def test_fuzzed_loader(loader: Loader, tmp_path):
             path.unlink()
     finally:
         faulthandler.cancel_dump_traceback_later()
-    print(f"\n{loader.name}: {CASES_PER_LOADER} cases, {outcome.rejected} rejected with p3d's error, "
-          f"{outcome.accepted} read as valid data, {outcome.unchanged} mutations changed nothing; "
-          f"slowest {outcome.slowest * 1e3:.0f} ms, most memory {outcome.most_alloc / 2**20:.1f} MiB")
+    print(
+        f"\n{loader.name}: {CASES_PER_LOADER} cases, {outcome.rejected} rejected with p3d's error, "
+        f"{outcome.accepted} read as valid data, {outcome.unchanged} mutations changed nothing; "
+        f"slowest {outcome.slowest * 1e3:.0f} ms, most memory {outcome.most_alloc / 2**20:.1f} MiB"
+    )
     assert not failures, "\n".join(failures[:20])
     if loader.name != "stamp.json":  # a stamp is never refused: unreadable means recompute
         assert outcome.rejected > CASES_PER_LOADER // 4  # the mutations do reach the checks

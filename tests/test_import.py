@@ -98,8 +98,14 @@ def test_projector_convention_by_the_epipolar_residual(why):
     assert ours["epi_median"] < 0.6 and ours["epi_rms"] < 0.8  # measured 0.51 / 0.67 code px
     assert abs(ours["epi_mean"]) < 0.2  # measured -0.13
     assert conv["c (codes as they are)"]["epi_median"] > 100  # measured 239: the XML is in 2x codes
-    for name in ("2c + 0.5", "2c + 1", "2c - 1", "2c, camera + 0.5 px", "2c, projector lens reversed",
-                 "2c, no lens distortion"):
+    for name in (
+        "2c + 0.5",
+        "2c + 1",
+        "2c - 1",
+        "2c, camera + 0.5 px",
+        "2c, projector lens reversed",
+        "2c, no lens distortion",
+    ):
         assert conv[name]["epi_rms"] > ours["epi_rms"], name  # measured 0.69 ... 2.12
     # Half-pixel offsets move the board 2-4 units in depth and leave its flatness alone.
     for name in ("2c + 0.5", "2c + 1", "2c - 1", "2c, camera + 0.5 px"):
@@ -186,7 +192,7 @@ def test_missing_or_broken_calibration_file(kamino, tmp_path):
     xml.write_text(text.replace("roration", "rotation"))
     e = _fails(src, tmp_path / "out", CalibrationError, "missing matrix")
     assert e.path == xml and e.key == "roration"
-    xml.write_text("<?xml version=\"1.0\"?>\n<opencv_storage><cam_int>not closed")
+    xml.write_text('<?xml version="1.0"?>\n<opencv_storage><cam_int>not closed')
     _fails(src, tmp_path / "out", CalibrationError, "calibration_result.xml: not a readable OpenCV FileStorage")
     xml.unlink()
     _fails(src, tmp_path / "out", CalibrationError, "calibration_result.xml: calibration file is missing")
@@ -198,7 +204,7 @@ def test_rotation_that_is_not_a_rotation(kamino, tmp_path):
     text = xml.read_text()
     start = text.index("<roration")
     data = text.index("<data>", start) + len("<data>")
-    xml.write_text(text[:data] + " 2. 0. 0. 0. 1. 0. 0. 0. 1." + text[text.index("</data>", data):])
+    xml.write_text(text[:data] + " 2. 0. 0. 0. 1. 0. 0. 0. 1." + text[text.index("</data>", data) :])
     _fails(src, tmp_path / "out", CalibrationError, "projector_from_camera.*not a rotation")
 
 
@@ -242,8 +248,10 @@ def test_cli_import_and_its_errors(kamino, tmp_path):
     (src / "capture_0" / "graycode_41.png").unlink()
     bad = runner.invoke(app, ["import", str(src), str(tmp_path / "t")])
     assert bad.exit_code == 2
-    assert bad.output.strip().splitlines() == [f"error: {src / 'capture_0' / 'graycode_41.png'}: image is missing "
-                                               "(a capture holds graycode_00.png … graycode_41.png)"]
+    assert bad.output.strip().splitlines() == [
+        f"error: {src / 'capture_0' / 'graycode_41.png'}: image is missing "
+        "(a capture holds graycode_00.png … graycode_41.png)"
+    ]
     assert not (tmp_path / "t").exists()
     unknown = runner.invoke(app, ["import", str(src), str(tmp_path / "u"), "--kind", "other"])
     assert unknown.exit_code == 2 and "unknown capture kind 'other'" in unknown.output

@@ -31,12 +31,14 @@ def module_files() -> dict[str, Path]:
 
 
 def _is_type_checking(test: ast.expr) -> bool:
-    return (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING") or \
-        (isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING")
+    return (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING") or (
+        isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING"
+    )
 
 
-def imported_names(tree: ast.Module, module: str, is_package: bool, modules: set[str] | frozenset[str] = frozenset()
-                   ) -> set[str]:
+def imported_names(
+    tree: ast.Module, module: str, is_package: bool, modules: set[str] | frozenset[str] = frozenset()
+) -> set[str]:
     """Every module ``tree`` imports, TYPE_CHECKING blocks left out.
 
     ``from a import b`` imports the module ``a.b`` when that is one of ``modules`` (a
@@ -54,7 +56,7 @@ def imported_names(tree: ast.Module, module: str, is_package: bool, modules: set
         elif isinstance(node, ast.ImportFrom):
             if node.level:  # relative: resolve against this module's package
                 base = module.split(".") if is_package else module.split(".")[:-1]
-                base = base[:len(base) - node.level + 1]
+                base = base[: len(base) - node.level + 1]
                 source = ".".join(base + ([node.module] if node.module else []))
             else:
                 source = node.module or ""
@@ -88,7 +90,7 @@ def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
         path.append(node)
         for nxt in sorted(graph[node]):
             if state.get(nxt) == 1:
-                return path[path.index(nxt):] + [nxt]
+                return path[path.index(nxt) :] + [nxt]
             if nxt not in state:
                 found = visit(nxt)
                 if found:
@@ -114,8 +116,10 @@ def test_the_cycle_finder_finds_a_cycle_and_reads_imports_right():
     # The check itself: a known cycle is found, TYPE_CHECKING imports and relative imports are read right.
     assert find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": set()}) == ["a", "b", "c", "a"]
     assert find_cycle({"a": {"b"}, "b": set()}) is None
-    tree = ast.parse("from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    import x.y\nelse:\n    import z\n"
-                     "def f():\n    from . import sibling\n    from .sub import thing\n")
+    tree = ast.parse(
+        "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    import x.y\nelse:\n    import z\n"
+        "def f():\n    from . import sibling\n    from .sub import thing\n"
+    )
     names = imported_names(tree, "pkg.mod", is_package=False, modules={"pkg.sibling", "pkg.sub"})
     assert names == {"typing", "z", "pkg.sibling", "pkg.sub"}
     # The real graph holds the edges it should.
@@ -125,8 +129,13 @@ def test_the_cycle_finder_finds_a_cycle_and_reads_imports_right():
 
 def _loaded_after(code: str) -> set[str]:
     """The top-level packages loaded by running ``code`` in a fresh interpreter."""
-    out = subprocess.run([sys.executable, "-c", code + "\nimport sys\nprint(' '.join(sorted(sys.modules)))"],
-                         capture_output=True, text=True, check=True, cwd=ROOT)
+    out = subprocess.run(
+        [sys.executable, "-c", code + "\nimport sys\nprint(' '.join(sorted(sys.modules)))"],
+        capture_output=True,
+        text=True,
+        check=True,
+        cwd=ROOT,
+    )
     return {name.split(".")[0] for name in out.stdout.split()}
 
 
@@ -147,20 +156,23 @@ def test_status_of_a_processed_session_loads_no_numerics():
     """``p3d status`` validates the manifest and calibration and reads stamps: plain Python only
     (numpy alone is a third of its start-up), yet it does open the calibration it checks."""
     session = ROOT / "sessions" / "sample-bust"
-    loaded = _loaded_after(f"from pipeline import actions\nrows = actions.status({str(session)!r})\n"
-                           "assert len(rows) > 8, rows")
+    loaded = _loaded_after(
+        f"from pipeline import actions\nrows = actions.status({str(session)!r})\nassert len(rows) > 8, rows"
+    )
     assert not loaded & set(HEAVY), loaded & set(HEAVY)
     # An impossible calibration is still refused on that path (the checks run without numpy).
-    code = ("import json, shutil, tempfile, pathlib\n"
-            f"src = pathlib.Path({str(session)!r})\n"
-            "dst = pathlib.Path(tempfile.mkdtemp()) / 's'\n"
-            "shutil.copytree(src, dst, ignore=shutil.ignore_patterns('work', 'views', 'exports'))\n"
-            "cal = json.loads((dst / 'calibration.json').read_text())\n"
-            "cal['projector_from_camera']['R'][0][0] *= 1.5\n"
-            "(dst / 'calibration.json').write_text(json.dumps(cal))\n"
-            "from pipeline import actions\n"
-            "from pipeline.errors import P3dError\n"
-            "try:\n    actions.open_session(dst)\nexcept P3dError as exc:\n    print('REFUSED', exc)\n")
+    code = (
+        "import json, shutil, tempfile, pathlib\n"
+        f"src = pathlib.Path({str(session)!r})\n"
+        "dst = pathlib.Path(tempfile.mkdtemp()) / 's'\n"
+        "shutil.copytree(src, dst, ignore=shutil.ignore_patterns('work', 'views', 'exports'))\n"
+        "cal = json.loads((dst / 'calibration.json').read_text())\n"
+        "cal['projector_from_camera']['R'][0][0] *= 1.5\n"
+        "(dst / 'calibration.json').write_text(json.dumps(cal))\n"
+        "from pipeline import actions\n"
+        "from pipeline.errors import P3dError\n"
+        "try:\n    actions.open_session(dst)\nexcept P3dError as exc:\n    print('REFUSED', exc)\n"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT)
     assert "REFUSED" in out.stdout and "not a rotation matrix" in out.stdout, out.stdout + out.stderr
 
@@ -168,9 +180,11 @@ def test_status_of_a_processed_session_loads_no_numerics():
 def test_a_ref_imports_its_target_on_first_use_only():
     from pipeline.lazy import Ref, lazy_attribute
 
-    code = ("from pipeline.lazy import Ref\nimport sys\nr = Ref('pipeline.cloud.normals:estimate_normals')\n"
-            "before = 'pipeline.cloud.normals' in sys.modules\nf = r.resolve()\n"
-            "print(before, 'pipeline.cloud.normals' in sys.modules, r.__module__, f.__name__)")
+    code = (
+        "from pipeline.lazy import Ref\nimport sys\nr = Ref('pipeline.cloud.normals:estimate_normals')\n"
+        "before = 'pipeline.cloud.normals' in sys.modules\nf = r.resolve()\n"
+        "print(before, 'pipeline.cloud.normals' in sys.modules, r.__module__, f.__name__)"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT)
     assert out.stdout.split() == ["False", "True", "pipeline.cloud.normals", "estimate_normals"]
     assert Ref("os.path:join")("a", "b") == "a/b"
@@ -209,8 +223,15 @@ def test_no_lazy_name_is_also_a_submodule():
     import importlib
     import pkgutil
 
-    for package in ("pipeline.decode", "pipeline.cloud", "pipeline.register", "pipeline.fuse", "pipeline.simplify",
-                    "pipeline.render", "capture.sim"):
+    for package in (
+        "pipeline.decode",
+        "pipeline.cloud",
+        "pipeline.register",
+        "pipeline.fuse",
+        "pipeline.simplify",
+        "pipeline.render",
+        "capture.sim",
+    ):
         module = importlib.import_module(package)
         submodules = {info.name for info in pkgutil.iter_modules(module.__path__)}
         assert not submodules & set(module._EXPORTS), (package, submodules & set(module._EXPORTS))

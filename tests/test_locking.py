@@ -27,8 +27,9 @@ with session_lock(sys.argv[1]):
 
 def hold_lock(session: Path, seconds: float) -> subprocess.Popen:
     """Another process that holds ``session``'s lock for ``seconds`` (returns once it holds it)."""
-    proc = subprocess.Popen([sys.executable, "-c", HOLDER, str(session), str(seconds)], cwd=ROOT,
-                            stdout=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", HOLDER, str(session), str(seconds)], cwd=ROOT, stdout=subprocess.PIPE, text=True
+    )
     assert proc.stdout.readline().strip() == "held"
     return proc
 
@@ -87,11 +88,13 @@ def test_no_wait_fails_at_once_through_the_cli(raw_session):
     holder = hold_lock(raw_session, 60)
     try:
         started = time.monotonic()
-        res = subprocess.run([*P3D, "run", str(raw_session), "--no-wait"], capture_output=True, text=True,
-                             cwd=ROOT, timeout=120)
+        res = subprocess.run(
+            [*P3D, "run", str(raw_session), "--no-wait"], capture_output=True, text=True, cwd=ROOT, timeout=120
+        )
         assert res.returncode == 7
-        assert res.stderr.strip() == (f"error: the session is in use by p3d process {holder.pid} "
-                                      f"(lock {raw_session / 'work' / '.lock'})")
+        assert res.stderr.strip() == (
+            f"error: the session is in use by p3d process {holder.pid} (lock {raw_session / 'work' / '.lock'})"
+        )
         assert time.monotonic() - started < 60
         assert not (raw_session / "work" / "decode").exists()
     finally:
@@ -101,14 +104,24 @@ def test_no_wait_fails_at_once_through_the_cli(raw_session):
 
 def _outputs(session: Path) -> dict[str, str]:
     """Every stage output (stamps, whose times differ, and the lock aside) → sha256."""
-    return {p.relative_to(session).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted((session / "work").rglob("*"))
-            if p.is_file() and not p.name.endswith(".stamp.json") and p.name != ".lock"}
+    return {
+        p.relative_to(session).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted((session / "work").rglob("*"))
+        if p.is_file() and not p.name.endswith(".stamp.json") and p.name != ".lock"
+    }
 
 
 def test_two_runs_on_one_session_take_turns_and_match_a_serial_run(raw_session, processed_sample):
-    runs = [subprocess.Popen([*P3D, "run", str(raw_session), "--to", "cloud"], cwd=ROOT, text=True,
-                             stdout=subprocess.PIPE, stderr=subprocess.PIPE) for _ in range(2)]
+    runs = [
+        subprocess.Popen(
+            [*P3D, "run", str(raw_session), "--to", "cloud"],
+            cwd=ROOT,
+            text=True,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+        )
+        for _ in range(2)
+    ]
     out = [p.communicate(timeout=600) for p in runs]
     assert [p.returncode for p in runs] == [0, 0], out
     waited = [err for _o, err in out if "waiting: the session is in use by p3d process" in err]
@@ -117,8 +130,9 @@ def test_two_runs_on_one_session_take_turns_and_match_a_serial_run(raw_session, 
     assert sorted(o.count("computed, 0 fresh") for o, _e in out) == [0, 2], out
     serial = _outputs(processed_sample)
     got = _outputs(raw_session)
-    assert {k: v for k, v in got.items() if k != "work/raw-digests.json"} == \
-        {k: v for k, v in serial.items() if k != "work/raw-digests.json"}
+    assert {k: v for k, v in got.items() if k != "work/raw-digests.json"} == {
+        k: v for k, v in serial.items() if k != "work/raw-digests.json"
+    }
 
 
 def test_a_forked_child_does_not_inherit_the_hold(tmp_path):

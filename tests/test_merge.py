@@ -37,8 +37,9 @@ def passes(processed_sample, tmp_path_factory) -> tuple[Path, Path]:
     root = tmp_path_factory.mktemp("whole")
     upright = copy_session(processed_sample, root / "upright", with_work=True, with_truth=True)
     flipped = root / "flipped"
-    capture_sim_session(flipped, SimRigParams(camera_width=512, camera_height=384, views=8, seed=8,
-                                              object_pose="upside-down"))
+    capture_sim_session(
+        flipped, SimRigParams(camera_width=512, camera_height=384, views=8, seed=8, object_pose="upside-down")
+    )
     for s in (upright, flipped):
         actions.run(s, ["decode", "cloud", "register"])
     return upright, flipped
@@ -76,7 +77,9 @@ def test_merge_end_to_end_against_the_truth(passes, tmp_path):
         for v in doc["passes"][k]["views"]:
             cloud = load_pass(Session(session), "x")
             pts = cloud.points[cloud.views.index(v["index"])][::20]
-            worst = max(worst, pose_error(np.asarray(v["matrix"]), true_view_pose(upright, session, v["index"]), pts)[1])
+            worst = max(
+                worst, pose_error(np.asarray(v["matrix"]), true_view_pose(upright, session, v["index"]), pts)[1]
+            )
     assert worst < 120, worst
     # The seams across passes are as tight as the pairs within a pass.
     joint = doc["joint"]
@@ -85,15 +88,17 @@ def test_merge_end_to_end_against_the_truth(passes, tmp_path):
     assert sorted(p.name for p in (out / "exports").iterdir())[:1] == ["whole-cloud.dxf"]
     rows = merge_status(out)
     assert {(r.stage, r.state) for r in rows if r.stage != "render"} == {
-        (s, "fresh") for s in ("align", "fuse", "simplify", "mesh", "export")}
+        (s, "fresh") for s in ("align", "fuse", "simplify", "mesh", "export")
+    }
     # Rerun: everything fresh, nothing recomputed; --from fuse --to fuse recomputes nothing either.
     again = merge(out, start="align", stop="fuse")
     assert [r.status for r in again] == ["fresh", "fresh"]
 
 
 def _rotated(p: PassData, T: np.ndarray) -> PassData:
-    return PassData(p.name, p.views, p.points, p.normals, p.grey, np.stack([T @ x for x in p.poses]),
-                    p.residual_mm, p.skipped)
+    return PassData(
+        p.name, p.views, p.points, p.normals, p.grey, np.stack([T @ x for x in p.poses]), p.residual_mm, p.skipped
+    )
 
 
 def test_coarse_alignment_from_random_orientations(passes):
@@ -104,8 +109,9 @@ def test_coarse_alignment_from_random_orientations(passes):
     rng = np.random.default_rng(5)
     for _ in range(2):
         axis = rng.normal(size=3)
-        start = rigid(rotation_from_vector(axis / np.linalg.norm(axis) * rng.uniform(0.5, np.pi)),
-                      rng.normal(size=3) * 30)
+        start = rigid(
+            rotation_from_vector(axis / np.linalg.norm(axis) * rng.uniform(0.5, np.pi)), rng.normal(size=3) * 30
+        )
         result = align_passes([a, _rotated(b, start)], AlignParams(joint=False))
         est = result.passes[1].matrix
         assert est is not None, result.passes[1].reason
@@ -203,8 +209,11 @@ def test_merge_command_reports_bad_input_in_one_line(tmp_path):
     from support import SAMPLE
 
     out = tmp_path / "m"
-    run = subprocess.run([sys.executable, "-m", "pipeline.cli", "merge", str(out), str(SAMPLE), str(tmp_path / "nope")],
-                         capture_output=True, text=True)
+    run = subprocess.run(
+        [sys.executable, "-m", "pipeline.cli", "merge", str(out), str(SAMPLE), str(tmp_path / "nope")],
+        capture_output=True,
+        text=True,
+    )
     assert run.returncode != 0
     lines = run.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and "merge.json [passes[1].session]" in lines[0], lines

@@ -28,11 +28,12 @@ from pipeline.metrics import SurfaceDistance
 
 # -- synthetic shapes -------------------------------------------------------------------------
 
+
 def sphere(n: int, radius: float = 10.0, noise: float = 0.005, seed: int = 0, upper_only: bool = False):
     """Points on a sphere (a Fibonacci lattice, radially jittered by ``noise`` mm) and their normals."""
     i = np.arange(n) + 0.5
     z = 1 - (1 if upper_only else 2) * i / n
-    phi = np.pi * (1 + 5 ** 0.5) * i
+    phi = np.pi * (1 + 5**0.5) * i
     r = np.sqrt(1 - z * z)
     normals = np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
     jitter = np.random.default_rng(seed).normal(0.0, noise, n)
@@ -62,7 +63,7 @@ def signed_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
 SHAPES = {
     # name: (points, normals, distance to the true surface, genus-derived Euler number, volume)
     "sphere": (*sphere(2000), lambda x: np.abs(np.linalg.norm(x, axis=1) - 10.0), 2, 4 / 3 * np.pi * 1e3),
-    "torus": (*torus(2500), torus_distance, 0, 2 * np.pi ** 2 * 10.0 * 16.0),
+    "torus": (*torus(2500), torus_distance, 0, 2 * np.pi**2 * 10.0 * 16.0),
 }
 
 
@@ -80,7 +81,7 @@ def test_delaunay_surfaces_close_a_sphere_and_a_torus(shape, method):
     p = points[faces]
     a, b, c = (np.linalg.norm(p[:, i] - p[:, (i + 1) % 3], axis=1) for i in range(3))
     circumradius = a * b * c / (2 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1))
-    sag = circumradius ** 2 / (2 * 4.0)
+    sag = circumradius**2 / (2 * 4.0)
     off = distance(p.mean(axis=1))
     assert np.all(off <= sag + 0.02), np.max(off - sag)
     assert np.median(off) < 0.02, np.median(off)
@@ -140,13 +141,14 @@ def test_self_intersections_are_counted():
 
 # -- Poisson and trimming ---------------------------------------------------------------------
 
+
 def test_poisson_fits_a_sphere_and_is_watertight():
     points, normals = sphere(6000, noise=0.01)
     result = reconstruct(points, normals, None, MeshParams(depth=7))
     mesh, stats = result.mesh, result.stats
     radial = np.linalg.norm(mesh.vertices, axis=1) - 10.0
     # Measured: RMS 4 µm, worst 12 µm (the octree cell is 0.17 mm).
-    assert np.sqrt(np.mean(radial ** 2)) < 0.015 and np.max(np.abs(radial)) < 0.05, radial
+    assert np.sqrt(np.mean(radial**2)) < 0.015 and np.max(np.abs(radial)) < 0.05, radial
     assert stats["watertight"] and stats["manifold"] and stats["oriented"] and stats["euler"] == 2, stats
     assert stats["self_intersecting_faces"] == 0
     assert np.all(np.einsum("ij,ij->i", mesh.normals, mesh.vertices) > 0)  # outward normals
@@ -171,6 +173,7 @@ def test_trimming_removes_what_the_samples_never_showed():
 
 
 # -- the stage on the sample session ------------------------------------------------------------
+
 
 @pytest.fixture(scope="module")
 def meshed(meshed_sample):
@@ -227,6 +230,7 @@ def test_other_methods_interpolate_the_samples(meshed, tmp_path):
 
 # -- bad input ---------------------------------------------------------------------------------
 
+
 def _bad_cloud(kind: str) -> np.ndarray:
     rng = np.random.default_rng(0)
     if kind == "empty":
@@ -240,8 +244,10 @@ def _bad_cloud(kind: str) -> np.ndarray:
     return uv[:, :1] * [1.0, 0, 1.0] + uv[:, 1:] * [0, 1.0, 0]  # the plane x = z
 
 
-@pytest.mark.parametrize("kind, message", [("empty", "no points"), ("three points", "at least 4"),
-                                           ("collinear", "one line"), ("coplanar", "one plane")])
+@pytest.mark.parametrize(
+    "kind, message",
+    [("empty", "no points"), ("three points", "at least 4"), ("collinear", "one line"), ("coplanar", "one plane")],
+)
 def test_degenerate_cloud_is_a_clear_error_and_writes_nothing(simplified_sample, tmp_path, kind, message):
     s = copy_session(simplified_sample, tmp_path / "s", with_work=True)
     path = s / "work" / "simplify" / "simplified.ply"

@@ -12,8 +12,13 @@ from pipeline.mesh.reconstruct import Surface
 
 def surface(mesh: trimesh.Trimesh) -> Surface:
     v = np.asarray(mesh.vertices, np.float64)
-    return Surface(v, np.asarray(mesh.faces, np.int64), np.asarray(mesh.vertex_normals), np.linspace(0, 1, len(v)),
-                   np.zeros(len(v)))
+    return Surface(
+        v,
+        np.asarray(mesh.faces, np.int64),
+        np.asarray(mesh.vertex_normals),
+        np.linspace(0, 1, len(v)),
+        np.zeros(len(v)),
+    )
 
 
 def sphere(radius=20.0, subdivisions=5, centre=(0, 0, 0)) -> trimesh.Trimesh:

@@ -35,6 +35,7 @@ def plane_points(n, size, sigma, rng):
 
 # -- fits and segmentation ----------------------------------------------------------------------
 
+
 def test_sphere_fit_recovers_centre_and_radius_of_a_noisy_cap():
     rng = np.random.default_rng(1)
     p = sphere_points([3.0, -2.0, 500.0], 12.5, 20000, 0.01, rng, cap_deg=60)
@@ -90,6 +91,7 @@ def test_plane_segmentation_ignores_the_post_behind():
 
 # -- the quantities ------------------------------------------------------------------------------
 
+
 def test_verify_sphere_size_form_and_exclusion_count():
     rng = np.random.default_rng(6)
     true_d = 25.008  # 8 µm larger than calibrated
@@ -138,6 +140,7 @@ def test_artefact_manifest_errors_name_file_and_key(tmp_path):
 
 
 # -- the virtual rig end to end ----------------------------------------------------------------
+
 
 @pytest.fixture(scope="module")
 def sphere_session(tmp_path_factory) -> Path:
@@ -192,6 +195,7 @@ def test_p3d_verify_unknown_artefact_writes_nothing(sphere_session, tmp_path):
 
 
 # -- compare -------------------------------------------------------------------------------------
+
 
 def test_mesh_distance_is_exact_on_a_coarse_cad_mesh():
     box = trimesh.creation.box(extents=(100, 60, 40))  # 12 triangles, like a CAD STL

@@ -135,6 +135,7 @@ def test_pca_neighbourhoods_are_those_of_a_kd_tree(monkeypatch):
     from scipy.spatial import cKDTree
 
     import pipeline.cloud.normals as nm
+
     rng = np.random.default_rng(5)
     uv = rng.uniform(0, 40, size=(20000, 2))
     pts = np.column_stack([uv, 500.0 + 0.05 * uv[:, 0] + 0.3 * np.sin(uv[:, 1] / 3)])
@@ -150,7 +151,7 @@ def test_pca_neighbourhoods_are_those_of_a_kd_tree(monkeypatch):
         monkeypatch.setattr(nm, "_VOXELS_PER_POINT", cells_per_point)
         shift, inv, dims = nm._voxel_grid(pts[which], 1.5, len(pts))
         assert (inv * 1.5 < 0.9) == (cells_per_point < 1)  # larger voxels only where told
-        cov, count = nm._neighbourhoods(pts, which, 12, 1.5 ** 2, shift, inv, dims)
+        cov, count = nm._neighbourhoods(pts, which, 12, 1.5**2, shift, inv, dims)
         assert np.array_equal(count, found.sum(axis=1))
         assert count[-1] == 1 and count.max() == 12
         full = cov[[0, 3, 4, 3, 1, 5, 4, 5, 2]].T.reshape(-1, 3, 3)

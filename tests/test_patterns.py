@@ -23,6 +23,7 @@ H, W = 120, 200
 
 # -- the images ------------------------------------------------------------------------------
 
+
 def test_image_counts_follow_the_contract():
     assert registry.build("gray10-lineshift8", None, 800, 600).image_count == 20
     assert registry.build("phase-gray", {"steps": 4, "period": 16}, 800, 600).image_count == 13  # the example
@@ -32,8 +33,9 @@ def test_image_counts_follow_the_contract():
     for name in registry.NAMES:
         codec = registry.build(name, registry.codec_class(name).default_pattern, 800, 600)
         images = codec.images()
-        assert len(images) == codec.image_count and all(im.shape == (600, 800) and im.dtype == np.uint8
-                                                        for im in images)
+        assert len(images) == codec.image_count and all(
+            im.shape == (600, 800) and im.dtype == np.uint8 for im in images
+        )
         if not name.startswith("fringe-"):  # SLStudio's phase sets have no white or black image
             assert (images[0] == 255).all() and (images[1] == 0).all()  # white, black
 
@@ -63,6 +65,7 @@ def test_gray_colrow_inv_images_and_their_inverses():
 
 
 # -- decoders on images of a known projector coordinate ----------------------------------------
+
 
 def warp(x, y):
     """Projector u of camera (x, y): a smooth surface, about 0.4 columns a camera pixel, and a
@@ -163,6 +166,7 @@ def test_pixel_triangulation_is_the_exact_solver():
 
 # -- bad pattern parameters -------------------------------------------------------------------
 
+
 def phase_session(raw_session, tmp_path, pattern, images: int | None = None):
     """The sample session relabelled as phase-gray with ``pattern``; view 000 holds ``images``
     PNGs (the 20 of the sample, trimmed)."""
@@ -183,14 +187,17 @@ def phase_session(raw_session, tmp_path, pattern, images: int | None = None):
     return root
 
 
-@pytest.mark.parametrize("pattern, key, words", [
-    (None, "pattern.steps", "missing required key"),
-    ({"period": 8}, "pattern.steps", "missing required key"),
-    ({"steps": 2, "period": 8}, "pattern.steps", "greater than or equal to 3"),
-    ({"steps": 8, "period": 12}, "pattern.period", "power of two"),
-    ({"steps": 8, "period": 2048}, "pattern.period", "less than or equal to 1024"),
-    ({"steps": 8, "period": 8, "phase": 1}, "pattern.phase", "unknown key"),
-])
+@pytest.mark.parametrize(
+    "pattern, key, words",
+    [
+        (None, "pattern.steps", "missing required key"),
+        ({"period": 8}, "pattern.steps", "missing required key"),
+        ({"steps": 2, "period": 8}, "pattern.steps", "greater than or equal to 3"),
+        ({"steps": 8, "period": 12}, "pattern.period", "power of two"),
+        ({"steps": 8, "period": 2048}, "pattern.period", "less than or equal to 1024"),
+        ({"steps": 8, "period": 8, "phase": 1}, "pattern.phase", "unknown key"),
+    ],
+)
 def test_bad_pattern_parameters_name_session_json_and_the_key(raw_session, tmp_path, pattern, key, words):
     from typer.testing import CliRunner
 
@@ -236,6 +243,7 @@ def test_capture_rejects_an_unknown_pattern_set(tmp_path):
 
 # -- end to end ---------------------------------------------------------------------------------
 
+
 def test_phase_gray_scan_with_the_virtual_rig_end_to_end(tmp_path):
     """p3d capture --pattern-set phase-gray on a small virtual rig, then decode and cloud: every
     pixel of the bust measured, close to the true surface."""
@@ -243,11 +251,18 @@ def test_phase_gray_scan_with_the_virtual_rig_end_to_end(tmp_path):
     from capture.sim.accuracy import cloud_accuracy
 
     rig = tmp_path / "rig.yaml"
-    rig.write_text(yaml.safe_dump({
-        "name": "small virtual rig", "camera": {"backend": "sim"}, "projector": {"backend": "sim"},
-        "turntable": {"backend": "sim"},
-        "sim": dict(camera_width=384, camera_height=288, supersample=2, mesh_spacing_mm=0.8, seed=11),
-        "capture": {"views": 1, "rate_hz": None, "settle_s": 0.0, "table_settle_s": 0.0}}))
+    rig.write_text(
+        yaml.safe_dump(
+            {
+                "name": "small virtual rig",
+                "camera": {"backend": "sim"},
+                "projector": {"backend": "sim"},
+                "turntable": {"backend": "sim"},
+                "sim": dict(camera_width=384, camera_height=288, supersample=2, mesh_spacing_mm=0.8, seed=11),
+                "capture": {"views": 1, "rate_hz": None, "settle_s": 0.0, "table_settle_s": 0.0},
+            }
+        )
+    )
     root = tmp_path / "scan"
     capture_session(root, rig_config=rig, pattern_set="phase-gray")
     s = Session(root)

@@ -40,10 +40,10 @@ def _reference_unwrap(codec, images, params: DecodeParams):
     for k in range(n):  # float32 sums, in fringe order
         S += sin_k[k] * images[2 + k].astype(np.float32)
         C += cos_k[k] * images[2 + k].astype(np.float32)
-    peak = images[2:2 + n].max(axis=0)
+    peak = images[2 : 2 + n].max(axis=0)
     mid = white.astype(np.int32) + black.astype(np.int32)
     code = np.zeros(white.shape, np.int64)
-    for img in images[2 + n:]:
+    for img in images[2 + n :]:
         code = (code << 1) | (2 * img.astype(np.int32) > mid)
     binary = code.copy()
     shift = 1
@@ -64,21 +64,39 @@ def _reference_unwrap(codec, images, params: DecodeParams):
     status[(status == 0) & ((col < -0.5) | (col > codec.projector_width - 0.5))] = 4
     status[peak >= params.saturation_level] = 1
     status[~valid] = 255
-    return (np.where(valid, col, np.nan).astype(np.float32), np.where(valid, f, 0).astype(np.float32),
-            np.where(valid, ratio, 0).astype(np.float32), np.where(valid, m_abs, 0).astype(np.float32), status)
+    return (
+        np.where(valid, col, np.nan).astype(np.float32),
+        np.where(valid, f, 0).astype(np.float32),
+        np.where(valid, ratio, 0).astype(np.float32),
+        np.where(valid, m_abs, 0).astype(np.float32),
+        status,
+    )
 
 
 def _run_unwrap(codec, images, params: DecodeParams, threads: int):
     h, w = images[0].shape
     out = [np.full((h, w), -7, np.float32) for _ in range(4)] + [np.full((h, w), 77, np.uint8)]
     sin_k, cos_k = pd.fringe_weights(codec.steps)
-    fringes = pd._image_list(list(images[2:2 + codec.steps]))
-    bits = pd._image_list(list(images[2 + codec.steps:]))
+    fringes = pd._image_list(list(images[2 : 2 + codec.steps]))
+    bits = pd._image_list(list(images[2 + codec.steps :]))
     for a, b in split_range(h, threads):
-        pd._unwrap(images[0], images[1], fringes, bits, sin_k, cos_k, np.float32(2.0 / codec.steps),
-                   float(codec.period), np.float32(params.phase_min_contrast), np.float32(params.saturation_level),
-                   np.float32(params.phase_max_code_error * codec.period), np.float32(codec.projector_width - 0.5),
-                   a, b, *out)
+        pd._unwrap(
+            images[0],
+            images[1],
+            fringes,
+            bits,
+            sin_k,
+            cos_k,
+            np.float32(2.0 / codec.steps),
+            float(codec.period),
+            np.float32(params.phase_min_contrast),
+            np.float32(params.saturation_level),
+            np.float32(params.phase_max_code_error * codec.period),
+            np.float32(codec.projector_width - 0.5),
+            a,
+            b,
+            *out,
+        )
     return out
 
 
@@ -111,8 +129,9 @@ def test_table_correction_is_the_window_mean_of_the_table():
     kept = status == 0
     # used = 9 only where the whole window is kept (as the fits leave it).
     whole = np.zeros((h, w), bool)
-    whole[1:-1, 1:-1] = np.all([kept[1 + dy:h - 1 + dy, 1 + dx:w - 1 + dx] for dy in (-1, 0, 1) for dx in (-1, 0, 1)],
-                               axis=0)
+    whole[1:-1, 1:-1] = np.all(
+        [kept[1 + dy : h - 1 + dy, 1 + dx : w - 1 + dx] for dy in (-1, 0, 1) for dx in (-1, 0, 1)], axis=0
+    )
     used[(used == 9) & ~whole] = 7
     used[~kept] = 0
     table = rng.normal(0, 0.01, pd.PHASE_BINS).astype(np.float32)
@@ -125,8 +144,8 @@ def test_table_correction_is_the_window_mean_of_the_table():
     value = np.where(kept, table[i0 % n] * (1 - (t - i0)) + table[(i0 + 1) % n] * (t - i0), 0.0)
     pad_v = np.pad(value, 1)
     pad_k = np.pad(kept, 1).astype(float)
-    sums = sum(pad_v[1 + dy:h + 1 + dy, 1 + dx:w + 1 + dx] for dy in (-1, 0, 1) for dx in (-1, 0, 1))
-    counts = sum(pad_k[1 + dy:h + 1 + dy, 1 + dx:w + 1 + dx] for dy in (-1, 0, 1) for dx in (-1, 0, 1))
+    sums = sum(pad_v[1 + dy : h + 1 + dy, 1 + dx : w + 1 + dx] for dy in (-1, 0, 1) for dx in (-1, 0, 1))
+    counts = sum(pad_k[1 + dy : h + 1 + dy, 1 + dx : w + 1 + dx] for dy in (-1, 0, 1) for dx in (-1, 0, 1))
     want = np.where(used > 0, fitted0 - sums / np.maximum(counts, 1), fitted0).astype(np.float32)
     for parts in (1, 2, 5):
         fitted = fitted0.copy()

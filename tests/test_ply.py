@@ -26,8 +26,15 @@ def test_round_trip_is_exact(tmp_path, mesh_arrays):
     points, normals, grey, faces = mesh_arrays
     row = np.arange(500, dtype=np.int32)
     quality = np.linspace(0, 1, 500, dtype=np.float32)
-    path = write_ply(tmp_path / "sub" / "m.ply", points, normals, grey, faces,
-                     extra={"row": row, "quality": quality}, comments=["p3d test", "units mm"])
+    path = write_ply(
+        tmp_path / "sub" / "m.ply",
+        points,
+        normals,
+        grey,
+        faces,
+        extra={"row": row, "quality": quality},
+        comments=["p3d test", "units mm"],
+    )
     data = read_ply(path)
     assert data["points"].dtype == np.float64 and np.array_equal(data["points"], points)
     assert data["normals"].dtype == np.float32 and np.array_equal(data["normals"], normals)
@@ -72,9 +79,11 @@ def test_we_read_what_trimesh_writes(tmp_path, mesh_arrays):
 
 def test_big_endian_and_mixed_polygons(tmp_path):
     pts = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [2, 0, 0]], dtype=np.float32)
-    header = ("ply\nformat binary_big_endian 1.0\nelement vertex 5\nproperty float x\n"
-              "property float y\nproperty float z\nproperty uchar red\n"
-              "element face 2\nproperty list uchar int vertex_indices\nend_header\n").encode()
+    header = (
+        "ply\nformat binary_big_endian 1.0\nelement vertex 5\nproperty float x\n"
+        "property float y\nproperty float z\nproperty uchar red\n"
+        "element face 2\nproperty list uchar int vertex_indices\nend_header\n"
+    ).encode()
     vert = np.empty(5, dtype=[("x", ">f4"), ("y", ">f4"), ("z", ">f4"), ("red", "u1")])
     vert["x"], vert["y"], vert["z"], vert["red"] = pts[:, 0], pts[:, 1], pts[:, 2], [10, 20, 30, 40, 50]
     body = vert.tobytes() + bytes([4]) + np.array([0, 1, 2, 3], ">i4").tobytes()
@@ -88,10 +97,12 @@ def test_big_endian_and_mixed_polygons(tmp_path):
 
 
 def test_ascii_with_comments_and_crlf(tmp_path):
-    text = ("ply\r\nformat ascii 1.0\r\ncomment made by hand\r\nelement vertex 3\r\n"
-            "property double x\r\nproperty double y\r\nproperty double z\r\nproperty float intensity\r\n"
-            "element face 1\r\nproperty list uchar uint vertex_indices\r\nend_header\r\n"
-            "0 0 0 0.5\r\n1.25 0 0 0.25\r\n0 1e-3 7 1\r\n3 0 1 2\r\n")
+    text = (
+        "ply\r\nformat ascii 1.0\r\ncomment made by hand\r\nelement vertex 3\r\n"
+        "property double x\r\nproperty double y\r\nproperty double z\r\nproperty float intensity\r\n"
+        "element face 1\r\nproperty list uchar uint vertex_indices\r\nend_header\r\n"
+        "0 0 0 0.5\r\n1.25 0 0 0.25\r\n0 1e-3 7 1\r\n3 0 1 2\r\n"
+    )
     path = tmp_path / "a.ply"
     path.write_bytes(text.encode())
     data = read_ply(path)
@@ -113,17 +124,23 @@ def test_truncated_file_names_the_file(tmp_path, mesh_arrays):
         assert isinstance(info.value, SessionError) and isinstance(info.value, ValueError)
 
 
-@pytest.mark.parametrize("content, words", [
-    (b"", "empty"),
-    (b"solid not a ply\nend_header\n", "start with 'ply'"),
-    (b"ply\nformat binary_middle_endian 1.0\nend_header\n", "format"),
-    (b"ply\nformat ascii 1.0\nproperty float x\nend_header\n", "before any element"),
-    (b"ply\nformat ascii 1.0\nelement vertex many\nend_header\n", "count"),
-    (b"ply\nformat ascii 1.0\nelement vertex 1\nproperty quad x\nend_header\n", "malformed property"),
-    (b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\n", "end_header"),
-    (b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\n"
-     b"property float z\nend_header\n1 2 abc\n", "malformed ASCII"),
-])
+@pytest.mark.parametrize(
+    "content, words",
+    [
+        (b"", "empty"),
+        (b"solid not a ply\nend_header\n", "start with 'ply'"),
+        (b"ply\nformat binary_middle_endian 1.0\nend_header\n", "format"),
+        (b"ply\nformat ascii 1.0\nproperty float x\nend_header\n", "before any element"),
+        (b"ply\nformat ascii 1.0\nelement vertex many\nend_header\n", "count"),
+        (b"ply\nformat ascii 1.0\nelement vertex 1\nproperty quad x\nend_header\n", "malformed property"),
+        (b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\n", "end_header"),
+        (
+            b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\n"
+            b"property float z\nend_header\n1 2 abc\n",
+            "malformed ASCII",
+        ),
+    ],
+)
 def test_malformed_files_name_the_file(tmp_path, content, words):
     path = tmp_path / "bad.ply"
     path.write_bytes(content)

@@ -43,10 +43,10 @@ def test_every_results_file_names_its_bench_and_its_carried_figures():
 def test_results_keep_carried_figures_overwrite_measured_ones_and_fail_on_a_missed_target(tmp_path):
     checked_in, fresh = tmp_path / "in", tmp_path / "out"
     checked_in.mkdir()
-    (checked_in / "b.json").write_text(json.dumps({
-        "bench": "b", "figures": {"a": 1.0, "kept": 5.0, "stale": 2.0}, "carried": {"kept": "another run"}}))
-    r = Results("b", "make b", [Target("a", "<=", 2.0), Target("stale", ">=", 1.0)], fresh=fresh,
-                checked_in=checked_in)
+    (checked_in / "b.json").write_text(
+        json.dumps({"bench": "b", "figures": {"a": 1.0, "kept": 5.0, "stale": 2.0}, "carried": {"kept": "another run"}})
+    )
+    r = Results("b", "make b", [Target("a", "<=", 2.0), Target("stale", ">=", 1.0)], fresh=fresh, checked_in=checked_in)
     r.figure("a", 1.5)
     r.figure("stale", 3)
     r.table("t", ["x"], [[1]])
@@ -57,8 +57,7 @@ def test_results_keep_carried_figures_overwrite_measured_ones_and_fail_on_a_miss
     assert all(t["met"] for t in out["targets"]) and out["tables"] == [{"title": "t", "header": ["x"], "rows": [["1"]]}]
     assert not list(fresh.glob(".*tmp"))
     # A figure beyond its target, or a target whose figure was not measured, fails the run.
-    r = Results("b", "make b", [Target("a", "<=", 1.0), Target("never", "<=", 1.0)], fresh=fresh,
-                checked_in=checked_in)
+    r = Results("b", "make b", [Target("a", "<=", 1.0), Target("never", "<=", 1.0)], fresh=fresh, checked_in=checked_in)
     r.figure("a", 1.5)
     assert r.finish() == 1
     out = json.loads((fresh / "b.json").read_text())

@@ -53,6 +53,7 @@ def bunny_folder() -> Path:
 
 # -- helpers ---------------------------------------------------------------------------
 
+
 def poses_of(session: Path) -> dict:
     return json.loads((session / "work" / "register" / "poses.json").read_text())
 
@@ -78,8 +79,10 @@ def sample_scans(session: Path) -> tuple[list[Scan], np.ndarray, np.ndarray]:
     """The session's clouds as scans, its reported angles and starting poses."""
     s = Session(session)
     views = s.view_indices()
-    scans = [Scan.build(**{k: c[k] for k in ("points", "normals")})
-             for c in (read_ply(s.stage_dir("cloud") / f"view-{v:03d}.ply") for v in views)]
+    scans = [
+        Scan.build(**{k: c[k] for k in ("points", "normals")})
+        for c in (read_ply(s.stage_dir("cloud") / f"view-{v:03d}.ply") for v in views)
+    ]
     angles = np.array([s.view_manifest(v).angle_deg for v in views])
     tt = s.calibration.turntable
     return scans, angles, initial_poses(tt.origin_array, tt.axis_array, angles)
@@ -102,13 +105,14 @@ def registered(processed_sample, tmp_path_factory) -> Path:
 
 # -- the sample session against its truth ------------------------------------------------
 
+
 def test_refined_poses_match_the_truth(registered):
     errors = pose_errors(registered, poses_of(registered))
     assert errors[0][0] < 1e-9 and errors[0][1] < 1e-9  # view 000 keeps its turntable pose exactly
     rot = [e[0] for e in errors]
     trans = [e[1] for e in errors]
-    assert max(rot) < 0.035, rot          # measured 0.021°
-    assert max(trans) < 0.060, trans      # measured 0.038 mm
+    assert max(rot) < 0.035, rot  # measured 0.021°
+    assert max(trans) < 0.060, trans  # measured 0.038 mm
     # The reported angles were 0.3-0.6° off (read out to 1°): ICP removed 95 % of that.
     truth = load_truth(registered)
     reported_error = np.abs(truth.reported_angles_deg - truth.true_angles_deg)[1:]
@@ -223,6 +227,7 @@ def test_a_view_with_an_empty_cloud_is_excluded(registered, tmp_path):
     from typer.testing import CliRunner
 
     from pipeline.cli import app
+
     out = CliRunner().invoke(app, ["register", str(session), "--force"])
     assert out.exit_code == 0, out.output
     assert "warning: view 003 excluded: its cloud holds no points" in out.output
@@ -270,6 +275,7 @@ def test_point_to_point_converges_and_point_to_plane_is_better(processed_sample)
 
 # -- bad input -----------------------------------------------------------------------------
 
+
 def test_a_cloud_with_non_finite_points_is_a_clear_error_naming_the_file(processed_session):
     path = processed_session / "work" / "cloud" / "view-002.ply"
     cloud = read_ply(path)
@@ -308,10 +314,15 @@ def test_params_refuse_a_schedule_that_runs_fine_to_coarse():
 
 # -- the pieces on synthetic data -----------------------------------------------------------
 
+
 def height(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """A surface with no symmetry (mm): two bumps on a tilted, curved sheet."""
-    return (8.0 * np.exp(-((x - 5) ** 2 + (y - 8) ** 2) / 120.0) + 5.0 * np.exp(-((x + 12) ** 2 + (y + 10) ** 2) / 60.0)
-            + 0.004 * x * y + 0.01 * x ** 2)
+    return (
+        8.0 * np.exp(-((x - 5) ** 2 + (y - 8) ** 2) / 120.0)
+        + 5.0 * np.exp(-((x + 12) ** 2 + (y + 10) ** 2) / 60.0)
+        + 0.004 * x * y
+        + 0.01 * x**2
+    )
 
 
 def bumpy_patch(x0: float, x1: float, spacing: float = 0.5, rng=None) -> np.ndarray:
@@ -345,8 +356,14 @@ def test_pca_normals_are_the_surface_normals_and_face_the_viewpoint():
     n = estimate_normals_pca(pts, 12)
     assert np.all(n[:, 2] < 0)  # toward the origin, 400 mm in front of which the patch lies
     x, y, e = pts[:, 0], pts[:, 1], 1e-5
-    true = np.stack([-(height(x + e, y) - height(x - e, y)) / (2 * e),
-                     -(height(x, y + e) - height(x, y - e)) / (2 * e), np.ones(len(x))], axis=1)
+    true = np.stack(
+        [
+            -(height(x + e, y) - height(x - e, y)) / (2 * e),
+            -(height(x, y + e) - height(x, y - e)) / (2 * e),
+            np.ones(len(x)),
+        ],
+        axis=1,
+    )
     true /= np.linalg.norm(true, axis=1, keepdims=True)
     inner = (np.abs(x) < 18) & (np.abs(y) < 28)  # a neighbourhood at the patch's edge is one-sided
     # Within 1.1° where the bumps curve most (a 12-point neighbourhood spans about 1 mm).
@@ -394,6 +411,7 @@ def test_turntable_model_is_the_session_frame_and_its_basis_is_its_derivative():
 
 # -- real data: the Stanford bunny's range scans ----------------------------------------------
 
+
 def load_bunny_scan(name: str) -> np.ndarray:
     """(n, 3) points of one range scan in its scanner frame, mm (the reader is the benchmark's)."""
     return read_scan(name, bunny_folder())
@@ -409,8 +427,12 @@ def perturbed_starts(true: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     start = true.copy()
     for k in range(1, len(true)):
         turn, shift = rng.normal(size=3), rng.normal(size=3)
-        start[k] = rigid(rotation_from_vector(turn / np.linalg.norm(turn) * np.deg2rad(5.0)),
-                         shift / np.linalg.norm(shift) * 5.0) @ true[k]
+        start[k] = (
+            rigid(
+                rotation_from_vector(turn / np.linalg.norm(turn) * np.deg2rad(5.0)), shift / np.linalg.norm(shift) * 5.0
+            )
+            @ true[k]
+        )
     return start
 
 
@@ -422,8 +444,14 @@ def test_bunny_ring_scans_are_registered_from_5_degrees_and_5_mm_off():
     rng = np.random.default_rng(1)
     # Tukey's weight settles in ~26 steps on these noisy (170 µm) scans; Huber gets to the same
     # poses but needs up to 50 steps a level (``bench/registration.py --bunny``, docs/register.md).
-    params = RegisterParams(mode="free", distances_mm=[20.0, 10.0, 5.0, 2.0, 1.0], global_from_mm=2.0,
-                            robust="tukey", robust_k=4.685, iterations=50)
+    params = RegisterParams(
+        mode="free",
+        distances_mm=[20.0, 10.0, 5.0, 2.0, 1.0],
+        global_from_mm=2.0,
+        robust="tukey",
+        robust_k=4.685,
+        iterations=50,
+    )
     solutions = []
     for _ in range(3):
         reg = register_views(scans, perturbed_starts(true, rng), params)
@@ -458,11 +486,14 @@ def test_bun_conf_is_read_in_the_convention_that_makes_the_scans_overlap():
     lines = bunny_conf_lines(bunny_folder())
     points = [load_bunny_scan(n) for n in RING]
     fit = PairFit(points, distance=1.0)
-    matched = {label: np.mean([o for o, _ in fit(np.stack([make(*lines[n]) for n in RING]), RING_PAIRS).values()])
-               for label, make in CONF_CONVENTIONS.items()}
+    matched = {
+        label: np.mean([o for o, _ in fit(np.stack([make(*lines[n]) for n in RING]), RING_PAIRS).values()])
+        for label, make in CONF_CONVENTIONS.items()
+    }
     first, *others = CONF_CONVENTIONS
-    assert np.allclose(np.stack([CONF_CONVENTIONS[first](*lines[n]) for n in RING]),
-                       np.stack([bunny_conf_poses()[n] for n in RING]))  # the reader the tests use
+    assert np.allclose(
+        np.stack([CONF_CONVENTIONS[first](*lines[n]) for n in RING]), np.stack([bunny_conf_poses()[n] for n in RING])
+    )  # the reader the tests use
     assert matched[first] > 0.5, matched
     assert all(matched[o] < 0.25 for o in others), matched
 

@@ -32,35 +32,36 @@ from pipeline.render.surface import CLAY, DisplayMesh, render_surface, vertex_no
 from pipeline.render.wireframe import DisplayWires, render_wireframe
 
 
-def axis_camera(distance: float, f: float = 500.0, width: int = 400, height: int = 300,
-                view: str = "front") -> Camera:
+def axis_camera(distance: float, f: float = 500.0, width: int = 400, height: int = 300, view: str = "front") -> Camera:
     """A camera at ``distance`` mm from the origin looking at it from a named viewpoint."""
     R = viewpoint_rotation(*VIEWPOINTS[view])
-    return Camera(centre=-distance * R[2], R=R, f=f, cx=(width - 1) / 2, cy=(height - 1) / 2,
-                  width=width, height=height)
+    return Camera(
+        centre=-distance * R[2], R=R, f=f, cx=(width - 1) / 2, cy=(height - 1) / 2, width=width, height=height
+    )
 
 
 def disc_mask(camera: Camera, radius_px: float, grow: float = 0.0) -> np.ndarray:
-    j, i = np.mgrid[0:camera.height, 0:camera.width]
+    j, i = np.mgrid[0 : camera.height, 0 : camera.width]
     return np.hypot(i - camera.cx, j - camera.cy) <= radius_px + grow
 
 
 def sphere_radius_px(camera: Camera, radius: float, distance: float) -> float:
     """Image radius of a sphere centred on the optical axis: f tan(asin(R / d))."""
-    return camera.f * radius / np.sqrt(distance ** 2 - radius ** 2)
+    return camera.f * radius / np.sqrt(distance**2 - radius**2)
 
 
 # -- camera ------------------------------------------------------------------------------
+
 
 def test_viewpoints_follow_the_object_frame():
     pts = np.array([[50.0, 0, 0], [-50.0, 0, 0], [0, 50.0, 0], [0, -50.0, 0], [0, 0, 50.0], [0, 0, -50.0]])
     front = framed_camera(pts, *VIEWPOINTS["front"], 400, 300)
     uv, z = front.project(pts)
-    assert z[0] < z[1]                      # +x is nearer: front looks from +x
-    assert uv[2, 0] > uv[3, 0]              # the object's left (+y) is on the picture's right
-    assert uv[4, 1] < uv[5, 1]              # +z is up
+    assert z[0] < z[1]  # +x is nearer: front looks from +x
+    assert uv[2, 0] > uv[3, 0]  # the object's left (+y) is on the picture's right
+    assert uv[4, 1] < uv[5, 1]  # +z is up
     left = framed_camera(pts, *VIEWPOINTS["left"], 400, 300)
-    assert left.project(pts)[1][2] < left.project(pts)[1][3]   # left looks from +y
+    assert left.project(pts)[1][2] < left.project(pts)[1][3]  # left looks from +y
     top = framed_camera(pts, *VIEWPOINTS["top"], 400, 300)
     uv, z = top.project(pts)
     assert z[4] < z[5] and uv[0, 1] > uv[1, 1]  # from above, the front (+x) at the bottom
@@ -83,6 +84,7 @@ def test_framing_fills_the_picture_with_the_margin():
 
 # -- surface -----------------------------------------------------------------------------
 
+
 @pytest.fixture(scope="module")
 def sphere():
     mesh = trimesh.creation.icosphere(subdivisions=5, radius=20.0)
@@ -95,7 +97,7 @@ def test_surface_sphere_covers_the_predicted_disc(sphere):
     image, hits = render_surface(sphere, cam)
     r = sphere_radius_px(cam, 20.0, distance)  # 102.1 px
     area = hits.mask.sum()
-    assert abs(area / (np.pi * r * r) - 1) < 0.01   # measured +0.02 %
+    assert abs(area / (np.pi * r * r) - 1) < 0.01  # measured +0.02 %
     j, i = np.nonzero(hits.mask)
     assert abs(i.mean() - cam.cx) < 0.2 and abs(j.mean() - cam.cy) < 0.2
     assert not hits.mask[~disc_mask(cam, r, 1.0)].any()
@@ -141,8 +143,9 @@ def test_inside_of_an_open_mesh_is_drawn_in_its_own_colour():
     rgb = image[hits.mask]
     assert np.median(rgb[:, 0] - rgb[:, 2]) > 0.1  # warm: red over blue; the outside clay is nearly grey
     # The same hemisphere wound the other way round, normals given: still seen as its inside.
-    flipped = DisplayMesh.build(mesh.vertices, mesh.faces[keep][:, ::-1],
-                                normals=vertex_normals(mesh.vertices, mesh.faces))
+    flipped = DisplayMesh.build(
+        mesh.vertices, mesh.faces[keep][:, ::-1], normals=vertex_normals(mesh.vertices, mesh.faces)
+    )
     assert flipped.inside(flipped.scene.cast(axis_camera(100.0))).mean() > 0.99
 
 
@@ -152,13 +155,14 @@ def test_bridged_parts_of_the_surface_are_tinted_blue():
     tinted = DisplayMesh.build(mesh.vertices, mesh.faces, bridged=support > 1.0)
     cam = axis_camera(100.0)
     image, hits = render_surface(tinted, cam)
-    j = np.mgrid[0:cam.height, 0:cam.width][0]
+    j = np.mgrid[0 : cam.height, 0 : cam.width][0]
     upper, lower = hits.mask & (j < cam.cy - 8), hits.mask & (j > cam.cy + 8)
     blue = image[..., 2] - image[..., 0]
     assert np.median(blue[upper]) > 0.08 and np.all(blue[lower] < 0.02)  # measured 0.27, -0.007
 
 
 # -- wireframe ---------------------------------------------------------------------------
+
 
 def edge_pixels(camera: Camera, a: np.ndarray, b: np.ndarray, step: float = 0.25) -> np.ndarray:
     """(k, 2) int pixel (i, j) along the projected segment a–b."""
@@ -197,9 +201,9 @@ def test_cube_wireframe_shows_visible_edges_and_no_hidden_ones(view):
         px = edge_pixels(cam, box.vertices[e[0]], box.vertices[e[1]])
         hidden_only[np.clip(px[:, 1], 0, 299), np.clip(px[:, 0], 0, 399)] = True
     hidden_only &= ~near_visible
-    assert hidden_only.sum() > 100                 # the hidden edges run through open picture area
-    assert drawn[hidden_only].mean() < 0.01        # measured 0
-    assert on_visible.mean() > 0.98                # measured 1.0
+    assert hidden_only.sum() > 100  # the hidden edges run through open picture area
+    assert drawn[hidden_only].mean() < 0.01  # measured 0
+    assert on_visible.mean() > 0.98  # measured 1.0
     assert (cover > 0.3).sum() < 4 * near_visible.sum()  # nothing else is drawn
 
 
@@ -216,10 +220,11 @@ def test_decimation_for_display_meets_the_budget_and_keeps_the_shape():
 
 # -- points ------------------------------------------------------------------------------
 
+
 def fibonacci_sphere(n: int, radius: float) -> tuple[np.ndarray, np.ndarray]:
     k = np.arange(n) + 0.5
     z = 1 - 2 * k / n
-    phi = np.pi * (1 + 5 ** 0.5) * k
+    phi = np.pi * (1 + 5**0.5) * k
     s = np.sqrt(1 - z * z)
     normals = np.stack([s * np.cos(phi), s * np.sin(phi), z], axis=1)
     return radius * normals, normals
@@ -228,30 +233,30 @@ def fibonacci_sphere(n: int, radius: float) -> tuple[np.ndarray, np.ndarray]:
 def test_point_spacing_matches_a_known_grid():
     x, y = np.meshgrid(np.arange(300) * 0.5, np.arange(300) * 0.5)
     grid = np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=1)
-    assert abs(point_spacing(grid) - 0.5) < 1e-9                        # every point measured
+    assert abs(point_spacing(grid) - 0.5) < 1e-9  # every point measured
     jitter = grid + np.random.default_rng(0).uniform(-0.05, 0.05, grid.shape) * [1, 1, 0]
-    assert abs(point_spacing(jitter, sample=5_000) / 0.5 - 1) < 0.15    # a subset asks
+    assert abs(point_spacing(jitter, sample=5_000) / 0.5 - 1) < 0.15  # a subset asks
 
 
 def test_points_of_a_dense_sphere_cover_its_disc_without_holes():
     distance = 100.0
     cam = axis_camera(distance)
     r = sphere_radius_px(cam, 20.0, distance)
-    for n in (20_000, 200_000):   # the disc radius follows the density
+    for n in (20_000, 200_000):  # the disc radius follows the density
         p, normals = fibonacci_sphere(n, 20.0)
         radius = splat_radius(point_spacing(p), footprint_mm(cam, p), 1.5)
         image, depth = render_points(p, normals, np.ones(n), cam, radius, 1.0)
         drawn = np.isfinite(depth)
-        assert drawn[disc_mask(cam, r - radius - 1)].all()        # no holes
+        assert drawn[disc_mask(cam, r - radius - 1)].all()  # no holes
         assert not drawn[~disc_mask(cam, r, radius + 1.5)].any()  # and nothing beyond the splats
         # Only the near half of the sphere is seen: depth at the centre is distance - R.
         assert abs(depth[int(cam.cy), int(cam.cx)] - 80.0) < 0.3
     assert radius == 1
     lum = image.mean(axis=2)
-    j, i = np.mgrid[0:cam.height, 0:cam.width]
+    j, i = np.mgrid[0 : cam.height, 0 : cam.width]
     inner = disc_mask(cam, r - 4)
     ul = inner & ((i - cam.cx) + (j - cam.cy) < 0)
-    assert lum[ul].mean() > lum[inner & ~ul].mean() + 0.1   # lit from the upper left
+    assert lum[ul].mean() > lum[inner & ~ul].mean() + 0.1  # lit from the upper left
 
 
 # -- the stage ---------------------------------------------------------------------------
@@ -282,8 +287,8 @@ def test_stage_writes_every_declared_picture(rendered):
             continue
         assert image.shape == (180, 240, 3)
         grey = image.astype(float).mean(axis=2)
-        assert grey.std() > 15, file              # an object on the background, not a blank
-        assert (grey > 90).mean() > 0.03, file   # lit parts
+        assert grey.std() > 15, file  # an object on the background, not a blank
+        assert (grey > 90).mean() > 0.03, file  # lit parts
         pictures[name] = grey
     for mode in ALL_MODES:
         for a in ALL_VIEWS:

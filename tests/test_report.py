@@ -32,8 +32,10 @@ def stamp(session: Path, rel: str) -> dict:
 
 def page_numbers(text: str) -> dict[str, object]:
     """data-key → data-value (JSON) of every number on the page."""
-    return {html.unescape(k): json.loads(html.unescape(v))
-            for k, v in re.findall(r'data-key="([^"]+)" data-value="([^"]*)"', text)}
+    return {
+        html.unescape(k): json.loads(html.unescape(v))
+        for k, v in re.findall(r'data-key="([^"]+)" data-value="([^"]*)"', text)
+    }
 
 
 @pytest.fixture(scope="module")
@@ -43,6 +45,7 @@ def report(simplified_sample):
 
 
 # -- collect ----------------------------------------------------------------------------------
+
 
 def test_collect_copies_the_stamps(simplified_sample):
     s = collect(simplified_sample)
@@ -82,6 +85,7 @@ def test_a_session_through_decode_only_says_what_is_missing(processed_sample, tm
 
 
 # -- the page ---------------------------------------------------------------------------------
+
 
 def test_page_numbers_equal_the_stamps(report, simplified_sample):
     nums = page_numbers(report.html)
@@ -132,6 +136,7 @@ def test_cli_writes_the_report_and_names_a_bad_session(simplified_sample, tmp_pa
 
 # -- geometry for the viewer --------------------------------------------------------------------
 
+
 def test_positions_survive_quantisation_and_base64(simplified_sample):
     p = read_ply(simplified_sample / "work/simplify/simplified.ply")["points"]
     codes, origin, step = quantise(p)
@@ -156,7 +161,7 @@ def test_view_clouds_are_thinned_evenly_and_placed_by_their_poses(simplified_sam
     from scipy.spatial import cKDTree
 
     (v0, f0, c0), (v1, f1, c1) = layer.ranges[:2]
-    d, _ = cKDTree(layer.positions[f0:f0 + c0]).query(layer.positions[f1:f1 + c1])
+    d, _ = cKDTree(layer.positions[f0 : f0 + c0]).query(layer.positions[f1 : f1 + c1])
     assert np.median(d) < 2.0
 
 
@@ -174,6 +179,7 @@ def test_vertex_clustering_meets_the_face_budget():
 
 
 # -- mesh topology and figures -------------------------------------------------------------------
+
 
 def test_mesh_summary_finds_holes(tmp_path):
     from capture.sim.bust import make_bust_mesh
@@ -201,8 +207,11 @@ def test_column_and_line_shift_maps():
     pic = line_shift_map((32, 48), preview, 8, xy, np.array([3, 13], np.int32))
     assert tuple(pic[12, 10]) == tuple(SHIFT_COLOURS_BGR[3]) and tuple(pic[20, 30]) == tuple(SHIFT_COLOURS_BGR[5])
     assert tuple(pic[0, 0]) == (238, 238, 238) and tuple(pic[12, 16]) == (70, 70, 70)
-    detail = line_shift_detail(np.array([[100.0, 50.0], [101.0, 50.0], [300.0, 50.0]], np.float32),
-                               np.array([8, 9, 10], np.int32), size=(20, 10))
+    detail = line_shift_detail(
+        np.array([[100.0, 50.0], [101.0, 50.0], [300.0, 50.0]], np.float32),
+        np.array([8, 9, 10], np.int32),
+        size=(20, 10),
+    )
     # Centred on the median observation (101, 50): (100, 50) lands at (9, 5), (300, 50) outside.
     assert tuple(detail[5, 9]) == tuple(SHIFT_COLOURS_BGR[0]) and tuple(detail[5, 10]) == tuple(SHIFT_COLOURS_BGR[1])
     assert int((detail != 238).any(axis=2).sum()) == 2
@@ -211,6 +220,7 @@ def test_column_and_line_shift_maps():
 
 
 # -- truth ------------------------------------------------------------------------------------------
+
 
 def test_truth_figures_agree_with_the_accuracy_bench(report, simplified_sample):
     from capture.sim.accuracy import cloud_accuracy
@@ -238,7 +248,7 @@ def test_layer_thickness_sees_a_seam_and_ignores_curvature():
     def sphere_patch(n, radius, noise_mm, shift_mm=0.0):
         # Points on a 20 mm-radius sphere cap around +z, pushed out by shift_mm, with noise.
         xy = rng.uniform(-6, 6, (n, 2))
-        z = np.sqrt(radius ** 2 - (xy ** 2).sum(axis=1))
+        z = np.sqrt(radius**2 - (xy**2).sum(axis=1))
         p = np.column_stack([xy, z])
         normal = p / radius
         return p + normal * (shift_mm + rng.normal(0, noise_mm, n)[:, None]), normal

@@ -27,9 +27,11 @@ def chromium_path() -> str:
         pytest.skip("P3D_NO_BROWSER=1: browser test skipped on request")
     path = chromium_executable()
     if path is None:
-        pytest.fail("Chromium not found (looked at $P3D_CHROMIUM, chromium on the PATH, /usr/bin/chromium): "
-                    "install Debian's chromium package (make system-deps), or set P3D_NO_BROWSER=1 to skip "
-                    "this test on a developer machine")
+        pytest.fail(
+            "Chromium not found (looked at $P3D_CHROMIUM, chromium on the PATH, /usr/bin/chromium): "
+            "install Debian's chromium package (make system-deps), or set P3D_NO_BROWSER=1 to skip "
+            "this test on a developer machine"
+        )
     return path
 
 
@@ -39,8 +41,10 @@ def open_page(context, url: str) -> tuple[object, list[str]]:
     errors: list[str] = []
     page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
     page.on("pageerror", lambda e: errors.append(str(e)))
-    page.on("request", lambda r: errors.append(f"network request: {r.url}")
-            if not r.url.startswith(("file:", "data:")) else None)
+    page.on(
+        "request",
+        lambda r: errors.append(f"network request: {r.url}") if not r.url.startswith(("file:", "data:")) else None,
+    )
     page.goto(url)
     return page, errors
 
@@ -55,8 +59,12 @@ def chromium(tmp_path_factory):
         pytest.fail("the playwright package is missing: pip install -e '.[test]'")
     with sync_playwright() as p:
         context = p.chromium.launch_persistent_context(
-            str(tmp_path_factory.mktemp("chromium-profile")), executable_path=path, args=CHROMIUM_ARGS,
-            headless=True, viewport={"width": 1280, "height": 900})
+            str(tmp_path_factory.mktemp("chromium-profile")),
+            executable_path=path,
+            args=CHROMIUM_ARGS,
+            headless=True,
+            viewport={"width": 1280, "height": 900},
+        )
         yield context
         context.close()
 
@@ -66,8 +74,7 @@ def browser_page(chromium, simplified_sample, tmp_path_factory):
     """(page, console errors, session) for the sample's report with a mesh beside its clouds."""
     from capture.sim.bust import make_bust_mesh
 
-    session = copy_session(simplified_sample, tmp_path_factory.mktemp("browser") / "s", with_work=True,
-                           with_truth=True)
+    session = copy_session(simplified_sample, tmp_path_factory.mktemp("browser") / "s", with_work=True, with_truth=True)
     mesh = make_bust_mesh(2.0)  # a closed bust in the object frame stands in for the mesh stage
     write_ply(session / "work" / "mesh" / "mesh.ply", mesh.vertices, faces=mesh.faces)
     out, _ = write_report(session, options=ReportOptions())
@@ -176,7 +183,7 @@ def test_numbers_on_the_page_match_the_stamps(browser_page):
     page.click('button[data-layer="views"]')
     assert settle(page)["drawn"]["points"] == nums["viewer.views.shown"]
     text = page.inner_text("#p3d-viewer .viewer-note")
-    assert f'{nums["viewer.views.shown"]:,}' in text
+    assert f"{nums['viewer.views.shown']:,}" in text
 
 
 def test_a_session_through_cloud_only_opens_cleanly(chromium, processed_sample, tmp_path):

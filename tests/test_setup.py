@@ -137,8 +137,13 @@ def test_system_deps_without_root_or_sudo_names_what_is_missing(tmp_path):
         path.write_text(f"#!/bin/sh\n{body}\n")
         path.chmod(path.stat().st_mode | stat.S_IEXEC)
     env = dict(os.environ, PATH=f"{fake}:{os.environ['PATH']}")
-    result = subprocess.run(["make", "-s", "system-deps", "SYSTEM_PACKAGES=p3d-no-such-package"],
-                            cwd=ROOT, env=env, capture_output=True, text=True)
+    result = subprocess.run(
+        ["make", "-s", "system-deps", "SYSTEM_PACKAGES=p3d-no-such-package"],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+    )
     assert result.returncode != 0
     lines = [line for line in result.stderr.splitlines() if "p3d-no-such-package" in line]
     assert len(lines) == 1 and "sudo apt-get install p3d-no-such-package" in lines[0], result.stderr

@@ -48,10 +48,15 @@ def compared(fused):
     out = {}
     for ratio in (0.1, 0.25, 0.5):
         pca = simplify_cloud(cloud.points, cloud.normals, cloud.grey, SimplifyParams(target_ratio=ratio))
-        voxel = simplify_cloud(cloud.points, cloud.normals, cloud.grey, SimplifyParams(method="voxel"),
-                               target=len(pca.cloud))
-        out[ratio] = (pca, voxel, detail_report(pca.cloud.points, surface, regions),
-                      detail_report(voxel.cloud.points, surface, regions))
+        voxel = simplify_cloud(
+            cloud.points, cloud.normals, cloud.grey, SimplifyParams(method="voxel"), target=len(pca.cloud)
+        )
+        out[ratio] = (
+            pca,
+            voxel,
+            detail_report(pca.cloud.points, surface, regions),
+            detail_report(voxel.cloud.points, surface, regions),
+        )
     return out
 
 
@@ -64,6 +69,7 @@ def simplified(processed_sample, tmp_path_factory) -> Path:
 
 
 # -- clustering on synthetic surfaces ---------------------------------------------------------
+
 
 def plane_with_bump(n: int = 120, spacing: float = 0.25, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """A flat square with a 2 mm-radius spherical cap in the middle, normals +z-ish."""
@@ -108,15 +114,15 @@ def test_smallest_eigenvalue_share_matches_eigvalsh():
     cov = np.einsum("mki,mkj->mij", x, x) / 16
     lam = np.linalg.eigvalsh(cov)
     iu = np.triu_indices(3)
-    np.testing.assert_allclose(smallest_eigenvalue_share(cov[:, iu[0], iu[1]]), lam[:, 0] / lam.sum(axis=1),
-                               atol=1e-12)
+    np.testing.assert_allclose(smallest_eigenvalue_share(cov[:, iu[0], iu[1]]), lam[:, 0] / lam.sum(axis=1), atol=1e-12)
     assert smallest_eigenvalue_share(np.array([1.0, 0, 0, 1, 0, 1])) == pytest.approx(1 / 3)
 
 
 def test_summarise_gives_centroids_plane_normals_facing_like_the_input():
     rng = np.random.default_rng(1)
-    p = np.concatenate([rng.uniform(-1, 1, (50, 3)) * [1, 1, 0.01] + [200.0, 0, 0],
-                        rng.uniform(-1, 1, (50, 3)) * [0.01, 1, 1]])
+    p = np.concatenate(
+        [rng.uniform(-1, 1, (50, 3)) * [1, 1, 0.01] + [200.0, 0, 0], rng.uniform(-1, 1, (50, 3)) * [0.01, 1, 1]]
+    )
     normals = np.concatenate([np.tile([0, 0, -1.0], (50, 1)), np.tile([1.0, 0, 0], (50, 1))])
     labels = np.repeat([1, 0], 50)
     s = summarise(p, normals, np.arange(100, dtype=float), labels)
@@ -132,6 +138,7 @@ def test_voxel_labels_one_per_occupied_cube():
 
 
 # -- against the truth on the sample session ----------------------------------------------------
+
 
 @pytest.mark.parametrize("ratio", [0.1, 0.25, 0.5])
 def test_both_methods_meet_the_target(compared, fused, ratio):
@@ -191,6 +198,7 @@ def test_lifted_centroid_lies_on_a_sphere():
 
 
 # -- the stage --------------------------------------------------------------------------------
+
 
 def test_stage_writes_the_simplified_cloud(simplified):
     out = read_ply(simplified / "work" / "simplify" / "simplified.ply")

@@ -14,7 +14,7 @@ def test_a_power_law_count_is_met_in_a_step_or_two():
 
     def count(x):
         calls.append(x)
-        return 1e6 * x ** -1.7
+        return 1e6 * x**-1.7
 
     x, c = solve_decreasing(count, 5000.0, 1.0, 1e-6, 1e6, 1e-9, 20, slope=-2.0)
     assert c == pytest.approx(5000.0, rel=1e-9) and x == pytest.approx((1e6 / 5000.0) ** (1 / 1.7))

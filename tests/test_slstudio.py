@@ -30,8 +30,10 @@ runner = CliRunner()
 
 # -- synthetic rows: projector coordinate u = a + b·x + c·y on the camera, blurred ----------------
 
-def render(profile: np.ndarray, h: int, w: int, a: float, b: float, c: float = 0.0, blur_px: float = 1.2,
-           oversample: int = 8) -> np.ndarray:
+
+def render(
+    profile: np.ndarray, h: int, w: int, a: float, b: float, c: float = 0.0, blur_px: float = 1.2, oversample: int = 8
+) -> np.ndarray:
     """(h, w) float64 camera image of a column profile (values per projector column), each camera
     pixel integrating its footprint, then a Gaussian blur of ``blur_px`` camera pixels."""
     xs = (np.arange(w * oversample) + 0.5) / oversample - 0.5
@@ -62,7 +64,7 @@ def test_gray_noinv_edges_lie_where_the_stripes_meet(dtype):
     err = obs.x - expected_x
     # Linear interpolation between two samples of a blurred step: unbiased, 0.02 px RMS (measured
     # 0.020 at 8 and 16 bits; 0.025 without the along-edge fit).
-    assert abs(err.mean()) < 0.01 and np.sqrt(np.mean(err ** 2)) < 0.03 and np.abs(err).max() < 0.15, err
+    assert abs(err.mean()) < 0.01 and np.sqrt(np.mean(err**2)) < 0.03 and np.abs(err).max() < 0.15, err
     # Stripe edges, moved by the measured bit offsets: none worth a hundredth of a column here.
     nominal = codec.edge_coordinate(np.floor((obs.column + 0.5) / 2 - 0.5 + 0.25))
     assert np.abs(obs.column - nominal).max() < 0.01
@@ -86,7 +88,7 @@ def test_bit_offsets_recover_a_shifted_bit():
     xs, ys, es = [], [], []
     for y in range(60):
         e = np.arange(5, 300)
-        x = 10.0 + 3.1 * e + 0.002 * e ** 2 + 0.3 * y + rng.normal(0, 0.02, e.size)
+        x = 10.0 + 3.1 * e + 0.002 * e**2 + 0.3 * y + rng.normal(0, 0.02, e.size)
         x = np.where(flipping_bit(e) == 0, x + 0.1 * (3.1 + 0.004 * e), x)  # +0.1 of the local spacing
         xs.append(x), ys.append(np.full(e.size, float(y))), es.append(e)
     offsets, counts = bit_offsets(np.concatenate(xs), np.concatenate(ys), np.concatenate(es).astype(np.int32))
@@ -94,8 +96,11 @@ def test_bit_offsets_recover_a_shifted_bit():
     assert np.all(np.abs(offsets[1:5]) < 0.005), offsets[:5]
     # A plain loop over the definition: bit 0's edges sit 0.1 off their neighbours' midpoint.
     x, e = xs[0], es[0]
-    r = [(x[i] - (x[i - 1] + x[i + 1]) / 2) / ((x[i + 1] - x[i - 1]) / 2) for i in range(1, len(e) - 1)
-         if flipping_bit(np.array([e[i]]))[0] == 0]
+    r = [
+        (x[i] - (x[i - 1] + x[i + 1]) / 2) / ((x[i + 1] - x[i - 1]) / 2)
+        for i in range(1, len(e) - 1)
+        if flipping_bit(np.array([e[i]]))[0] == 0
+    ]
     assert abs(np.median(r) - 0.1) < 0.01
 
 
@@ -105,8 +110,9 @@ def test_fringe_cue_columns_match_the_closed_form(dtype, window):
     codec = patterns.build("fringe-cue", {"steps": 3, "periods": 16}, 1824, 1140)  # SLStudio's 2x3
     assert codec.image_count == 6 and codec.period == 114
     h, w, a, b, c = 30, 400, 300.0, 2.5, 0.3
-    images = camera_levels([render(p.values, h, w, a, b, c, blur_px=1.0) for p in codec.profiles()], dtype,
-                           black=20.0, gain=0.6)
+    images = camera_levels(
+        [render(p.values, h, w, a, b, c, blur_px=1.0) for p in codec.profiles()], dtype, black=20.0, gain=0.6
+    )
     obs = codec.decode(images, DecodeParams(phase_window=window))
     inner = (obs.x > 2) & (obs.x < w - 3) & (obs.y > 1) & (obs.y < h - 2)
     assert inner.sum() > 0.95 * (w - 5) * (h - 3)
@@ -134,6 +140,7 @@ def test_fringe_single_and_colrow_sets():
 
 # -- the importer ------------------------------------------------------------------------------
 
+
 def write_xml(path: Path, screen=(1824, 1140), frame=(64, 48), broken: bool = False) -> None:
     if broken:
         path.write_text("<?xml version='1.0'?><opencv_storage><Kc type_id='opencv-matrix'><rows>3")
@@ -141,14 +148,21 @@ def write_xml(path: Path, screen=(1824, 1140), frame=(64, 48), broken: bool = Fa
     fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
     angle = np.radians(17.5)
     R = cv2.Rodrigues(np.array([0.1, angle, 0.05]))[0]
-    for key, value in (("Kc", np.array([[90.0, 0, 31.5], [0, 90.0, 23.5], [0, 0, 1]])),
-                       ("kc", np.array([[-0.05], [0], [0], [0], [0]])),
-                       ("Kp", np.array([[2600.0, 0, 866.5], [0, 2600.0, 1109.1], [0, 0, 1]])),
-                       ("kp", np.array([[-0.03], [0], [0], [0], [0]])),
-                       ("Rp", R), ("Tp", np.array([[-145.3], [-36.5], [67.9]]))):
+    for key, value in (
+        ("Kc", np.array([[90.0, 0, 31.5], [0, 90.0, 23.5], [0, 0, 1]])),
+        ("kc", np.array([[-0.05], [0], [0], [0], [0]])),
+        ("Kp", np.array([[2600.0, 0, 866.5], [0, 2600.0, 1109.1], [0, 0, 1]])),
+        ("kp", np.array([[-0.03], [0], [0], [0], [0]])),
+        ("Rp", R),
+        ("Tp", np.array([[-145.3], [-36.5], [67.9]])),
+    ):
         fs.write(key, value.astype(np.float32))
-    for key, value in (("frameWidth", frame[0]), ("frameHeight", frame[1]), ("screenResX", screen[0]),
-                       ("screenResY", screen[1])):
+    for key, value in (
+        ("frameWidth", frame[0]),
+        ("frameHeight", frame[1]),
+        ("screenResX", screen[0]),
+        ("screenResY", screen[1]),
+    ):
         fs.write(key, int(value))
     fs.release()
 
@@ -186,13 +200,19 @@ def test_import_converts_frames_and_conventions(tmp_path):
     # X_proj = R X_cam + t: a camera-frame point lands where cv2.projectPoints with (R, t) puts it.
     X = np.array([[10.0, -5.0, 400.0]])
     p = cal.projector_from_camera.R_array @ X[0] + cal.projector_from_camera.t_array
-    q, _ = cv2.projectPoints(X, cv2.Rodrigues(cal.projector_from_camera.R_array)[0],
-                             cal.projector_from_camera.t_array, cal.projector.K_array, None)
+    q, _ = cv2.projectPoints(
+        X,
+        cv2.Rodrigues(cal.projector_from_camera.R_array)[0],
+        cal.projector_from_camera.t_array,
+        cal.projector.K_array,
+        None,
+    )
     assert np.allclose(q.ravel(), (cal.projector.K_array @ p)[:2] / p[2])
 
 
-@pytest.mark.parametrize("frames, codec, pattern_set", [(6, None, "fringe-cue"), (3, None, "fringe-single"),
-                                                        (6, "2x3", "fringe-cue")])
+@pytest.mark.parametrize(
+    "frames, codec, pattern_set", [(6, None, "fringe-cue"), (3, None, "fringe-single"), (6, "2x3", "fringe-cue")]
+)
 def test_import_takes_the_codec_from_the_frames(tmp_path, frames, codec, pattern_set):
     source = fake_capture(tmp_path, frames, ext="png")
     assert Session(import_slstudio(source, tmp_path / "s", codec=codec)).manifest.pattern_set == pattern_set
@@ -223,8 +243,9 @@ def test_import_refuses_bad_input_and_writes_nothing(tmp_path):
         assert info.value.path is not None and info.value.path.exists() or "missing" in text
         assert not dest.exists() and not any(p.name.startswith(".out") for p in source.parent.iterdir())
     # The command: one line naming the file, exit code 2, nothing written.
-    result = runner.invoke(app, ["import", "--kind", "slstudio", str(tmp_path / "a" / "skull"),
-                                 str(tmp_path / "a" / "out")])
+    result = runner.invoke(
+        app, ["import", "--kind", "slstudio", str(tmp_path / "a" / "skull"), str(tmp_path / "a" / "out")]
+    )
     assert result.exit_code == 2 and result.output.count("\n") == 1
     assert "frameSeq frames" in result.output and str(tmp_path / "a" / "skull") in result.output
 
@@ -242,8 +263,16 @@ def slstudio(tmp_path_factory) -> Path:
 def _band_cloud(session: Session):
     images = np.stack([cv2.imread(str(p), cv2.IMREAD_UNCHANGED) for p in session.image_paths(0)])
     obs = session.codec.decode(images[:, BAND], DecodeParams())
-    return build_cloud(obs.x, obs.y + BAND.start, obs.column, obs.quality, obs.white, session.calibration,
-                       CloudParams(), grid_column=obs.grid_column()).points
+    return build_cloud(
+        obs.x,
+        obs.y + BAND.start,
+        obs.column,
+        obs.quality,
+        obs.white,
+        session.calibration,
+        CloudParams(),
+        grid_column=obs.grid_column(),
+    ).points
 
 
 def test_real_skull_against_the_authors_cloud(slstudio, tmp_path):

@@ -167,10 +167,15 @@ def test_outputs_chosen_by_parameters_and_kept_outside_work(raw_session):
             ctx.output(name).write_text(f"{name} at width {ctx.params.width}\n")
         return {}
 
-    spec = StageSpec(name="render", per_view=False, needs=(), work=work,
-                     outputs={"a": "a.txt", "b": "b.txt"},
-                     active_outputs=lambda p: ("a",) if p.width < 1000 else ("a", "b"),
-                     output_root=lambda s: s.exports_dir)
+    spec = StageSpec(
+        name="render",
+        per_view=False,
+        needs=(),
+        work=work,
+        outputs={"a": "a.txt", "b": "b.txt"},
+        active_outputs=lambda p: ("a",) if p.width < 1000 else ("a", "b"),
+        output_root=lambda s: s.exports_dir,
+    )
     session = Session(raw_session)
     views = session.view_indices()
     small, large = resolve_config(sets=["render.width=800"]), resolve_config(sets=["render.width=1200"])
@@ -184,13 +189,21 @@ def test_outputs_chosen_by_parameters_and_kept_outside_work(raw_session):
     # so no later stage can read it as if it were current.
     assert run_unit(spec, session, small, None, views).status == "computed"
     assert (session.exports_dir / "b.txt").is_file()
-    in_work = StageSpec(name="render", per_view=False, needs=(), work=work,
-                        outputs=spec.outputs, active_outputs=spec.active_outputs)
+    in_work = StageSpec(
+        name="render", per_view=False, needs=(), work=work, outputs=spec.outputs, active_outputs=spec.active_outputs
+    )
     run_unit(in_work, session, large, None, views)
     run_unit(in_work, session, small, None, views)
     assert sorted(p.name for p in session.stage_dir("render").glob("*.txt")) == ["a.txt"]
 
-    lazy = StageSpec(name="render", per_view=False, needs=(), work=lambda ctx: {},
-                     outputs=spec.outputs, active_outputs=spec.active_outputs, output_root=spec.output_root)
+    lazy = StageSpec(
+        name="render",
+        per_view=False,
+        needs=(),
+        work=lambda ctx: {},
+        outputs=spec.outputs,
+        active_outputs=spec.active_outputs,
+        output_root=spec.output_root,
+    )
     with pytest.raises(StageError, match="did not write"):
         run_unit(lazy, session, small, None, views)

@@ -64,20 +64,38 @@ def build_rig(config, config_file: Path | None = None, calibration: Path | None 
         sim = SimRig(config.sim_params())
         cal = sim.calibration
         if calibration is not None:
-            raise CalibrationError("the virtual rig has its own calibration; --calibration is for real rigs", calibration)
-        return Rig(name=_sim_name(), camera=sim.camera, projector=sim.projector, turntable=sim.turntable,
-                   calibration=cal, extra={"simulated": True, "supersample": sim.params.supersample}, hooks=sim)
+            raise CalibrationError(
+                "the virtual rig has its own calibration; --calibration is for real rigs", calibration
+            )
+        return Rig(
+            name=_sim_name(),
+            camera=sim.camera,
+            projector=sim.projector,
+            turntable=sim.turntable,
+            calibration=cal,
+            extra={"simulated": True, "supersample": sim.params.supersample},
+            hooks=sim,
+        )
 
     cal_file = calibration or calibration_path(config, config_file)
     if cal_file is None:
-        raise CalibrationError("a real rig needs its calibration: set calibration: in the rig config or pass "
-                               "--calibration", config_file)
+        raise CalibrationError(
+            "a real rig needs its calibration: set calibration: in the rig config or pass --calibration", config_file
+        )
     cal = load_json_model(Path(cal_file), Calibration, CalibrationError)
     pw, ph = cal.projector.width, cal.projector.height
-    return Rig(name=config.name, camera=_camera(config.camera), projector=_projector(config.projector, pw, ph),
-               turntable=_turntable(config.turntable), calibration=cal,
-               extra={"camera": config.camera.backend, "projector": config.projector.backend,
-                      "turntable": config.turntable.backend})
+    return Rig(
+        name=config.name,
+        camera=_camera(config.camera),
+        projector=_projector(config.projector, pw, ph),
+        turntable=_turntable(config.turntable),
+        calibration=cal,
+        extra={
+            "camera": config.camera.backend,
+            "projector": config.projector.backend,
+            "turntable": config.turntable.backend,
+        },
+    )
 
 
 def _sim_name() -> str:

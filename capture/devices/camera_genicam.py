@@ -23,9 +23,18 @@ class GenICamCamera:
     pixel_format : e.g. "Mono8" or "Mono12" (frames come back uint8 or uint16).
     """
 
-    def __init__(self, cti: str, serial_number: str | None = None, width: int | None = None,
-                 height: int | None = None, exposure_us: float | None = None, gain_db: float | None = None,
-                 pixel_format: str = "Mono8", timeout_s: float = 2.0, harvester_factory=None):
+    def __init__(
+        self,
+        cti: str,
+        serial_number: str | None = None,
+        width: int | None = None,
+        height: int | None = None,
+        exposure_us: float | None = None,
+        gain_db: float | None = None,
+        pixel_format: str = "Mono8",
+        timeout_s: float = 2.0,
+        harvester_factory=None,
+    ):
         self.cti, self.serial_number = cti, serial_number
         self.width, self.height = width, height
         self.exposure_us, self.gain_db, self.pixel_format = exposure_us, gain_db, pixel_format
@@ -67,8 +76,9 @@ class GenICamCamera:
             raise
         except Exception as exc:  # noqa: BLE001 - harvesters/GenTL raise many kinds
             self.close()
-            raise CameraError(f"could not open GenICam camera {self.serial_number or '(first found)'} "
-                              f"with producer {self.cti}: {exc}") from exc
+            raise CameraError(
+                f"could not open GenICam camera {self.serial_number or '(first found)'} with producer {self.cti}: {exc}"
+            ) from exc
 
     def close(self) -> None:
         for obj, method in ((self._ia, "destroy"), (self._h, "reset")):

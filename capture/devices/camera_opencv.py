@@ -24,8 +24,14 @@ import numpy as np
 
 from capture.devices.protocols import CameraDisconnected, CameraError, CameraTimeout
 
-_APIS = {"any": cv2.CAP_ANY, "v4l2": cv2.CAP_V4L2, "gstreamer": cv2.CAP_GSTREAMER, "dshow": cv2.CAP_DSHOW,
-         "msmf": cv2.CAP_MSMF, "avfoundation": cv2.CAP_AVFOUNDATION}
+_APIS = {
+    "any": cv2.CAP_ANY,
+    "v4l2": cv2.CAP_V4L2,
+    "gstreamer": cv2.CAP_GSTREAMER,
+    "dshow": cv2.CAP_DSHOW,
+    "msmf": cv2.CAP_MSMF,
+    "avfoundation": cv2.CAP_AVFOUNDATION,
+}
 
 
 class OpenCVCamera:
@@ -40,16 +46,33 @@ class OpenCVCamera:
     capture_factory : builds the capture object (tests pass a fake); default cv2.VideoCapture.
     """
 
-    def __init__(self, device: int | str = 0, width: int | None = None, height: int | None = None,
-                 api: str = "v4l2", fourcc: str | None = None, exposure: float | None = None,
-                 manual_exposure_value: float = 1.0, gain: float | None = None, buffer_frames: int = 1,
-                 flush_frames: int = 4, freshness: str = "flush", timeout_s: float = 2.0,
-                 channels: str = "gray", capture_factory: Callable[..., Any] | None = None):
+    def __init__(
+        self,
+        device: int | str = 0,
+        width: int | None = None,
+        height: int | None = None,
+        api: str = "v4l2",
+        fourcc: str | None = None,
+        exposure: float | None = None,
+        manual_exposure_value: float = 1.0,
+        gain: float | None = None,
+        buffer_frames: int = 1,
+        flush_frames: int = 4,
+        freshness: str = "flush",
+        timeout_s: float = 2.0,
+        channels: str = "gray",
+        capture_factory: Callable[..., Any] | None = None,
+    ):
         if freshness not in ("flush", "timestamp"):
             raise ValueError(f"freshness must be 'flush' or 'timestamp', not {freshness!r}")
         self.device, self.api = device, api
         self.width, self.height = width, height
-        self.fourcc, self.exposure, self.manual_exposure_value, self.gain = fourcc, exposure, manual_exposure_value, gain
+        self.fourcc, self.exposure, self.manual_exposure_value, self.gain = (
+            fourcc,
+            exposure,
+            manual_exposure_value,
+            gain,
+        )
         self.buffer_frames, self.flush_frames, self.freshness = buffer_frames, flush_frames, freshness
         self.timeout_s, self.channels = timeout_s, channels
         self._factory = capture_factory or cv2.VideoCapture
@@ -63,8 +86,10 @@ class OpenCVCamera:
     def open(self) -> None:
         cap = self._factory(self.device, _APIS.get(self.api, cv2.CAP_ANY))
         if cap is None or not cap.isOpened():
-            raise CameraError(f"could not open camera {self._name()} (api {self.api}); is it plugged in and "
-                              "not used by another program?")
+            raise CameraError(
+                f"could not open camera {self._name()} (api {self.api}); is it plugged in and "
+                "not used by another program?"
+            )
         if self.fourcc:
             cap.set(cv2.CAP_PROP_FOURCC, cv2.VideoWriter.fourcc(*self.fourcc))
         if self.width and self.height:
@@ -80,8 +105,10 @@ class OpenCVCamera:
         w, h = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
         if self.width and self.height and (w, h) != (self.width, self.height):
             cap.release()
-            raise CameraError(f"camera {self._name()} gives {w}x{h} frames, the rig config asks for "
-                              f"{self.width}x{self.height}; pick a size the camera supports (v4l2-ctl --list-formats-ext)")
+            raise CameraError(
+                f"camera {self._name()} gives {w}x{h} frames, the rig config asks for "
+                f"{self.width}x{self.height}; pick a size the camera supports (v4l2-ctl --list-formats-ext)"
+            )
         self._cap, self._size = cap, (w, h)
         # A device node that exists now and vanishes later means the camera was unplugged.
         node = self._name()

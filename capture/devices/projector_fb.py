@@ -55,8 +55,15 @@ class FramebufferProjector:
     sysfs_root : where ``fbN/`` mode folders live (tests point it at a fake one).
     """
 
-    def __init__(self, width: int, height: int, device: str = "/dev/fb0", x: int = 0, y: int = 0,
-                 sysfs_root: str = "/sys/class/graphics"):
+    def __init__(
+        self,
+        width: int,
+        height: int,
+        device: str = "/dev/fb0",
+        x: int = 0,
+        y: int = 0,
+        sysfs_root: str = "/sys/class/graphics",
+    ):
         self.width, self.height, self.device, self.x, self.y = width, height, device, x, y
         self.sysfs_root = sysfs_root
         self._fd: int | None = None
@@ -69,14 +76,18 @@ class FramebufferProjector:
     def open(self) -> None:
         vw, vh, bpp, stride = read_mode(Path(self.sysfs_root) / Path(self.device).name)
         if self.x + self.width > vw or self.y + self.height > vh:
-            raise ProjectorError(f"the projector's {self.width}x{self.height} at ({self.x}, {self.y}) does not fit "
-                                 f"{self.device}'s {vw}x{vh} mode; set the mode (fbset) or the rig config")
+            raise ProjectorError(
+                f"the projector's {self.width}x{self.height} at ({self.x}, {self.y}) does not fit "
+                f"{self.device}'s {vw}x{vh} mode; set the mode (fbset) or the rig config"
+            )
         if bpp not in (16, 24, 32):
             raise ProjectorError(f"{self.device} is {bpp} bits per pixel; 16, 24 or 32 are supported")
         try:
             self._fd = os.open(self.device, os.O_WRONLY)
         except OSError as exc:
-            raise ProjectorError(f"could not open {self.device}: {exc.strerror} (is the user in group 'video'?)") from exc
+            raise ProjectorError(
+                f"could not open {self.device}: {exc.strerror} (is the user in group 'video'?)"
+            ) from exc
         self.mode = (vw, vh, bpp, stride)
 
     def close(self) -> None:
@@ -88,7 +99,9 @@ class FramebufferProjector:
         if self._fd is None or self.mode is None:
             raise ProjectorError("projector is not open")
         if image.shape != (self.height, self.width) or image.dtype != np.uint8:
-            raise ValueError(f"projector images are ({self.height}, {self.width}) uint8, got {image.shape} {image.dtype}")
+            raise ValueError(
+                f"projector images are ({self.height}, {self.width}) uint8, got {image.shape} {image.dtype}"
+            )
         vw, _, bpp, stride = self.mode
         pixels = grey_to_pixels(image, bpp)
         bpx = bpp // 8

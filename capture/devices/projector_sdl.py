@@ -43,8 +43,9 @@ class SDLProjector:
             pygame.display.init()
             n = pygame.display.get_num_displays()
             if self.display >= n:
-                raise ProjectorError(f"display {self.display} does not exist ({n} found); is the projector "
-                                     "connected and switched on?")
+                raise ProjectorError(
+                    f"display {self.display} does not exist ({n} found); is the projector connected and switched on?"
+                )
             screen = pygame.display.set_mode(self.size, pygame.FULLSCREEN | pygame.NOFRAME, display=self.display)
             pygame.mouse.set_visible(False)
         except pygame.error as exc:
@@ -53,8 +54,10 @@ class SDLProjector:
         got = screen.get_size()
         if got != self.size:
             pygame.display.quit()
-            raise ProjectorError(f"display {self.display} gave a {got[0]}x{got[1]} full-screen window, not the "
-                                 f"projector's {self.width}x{self.height}; set that display to its native mode")
+            raise ProjectorError(
+                f"display {self.display} gave a {got[0]}x{got[1]} full-screen window, not the "
+                f"projector's {self.width}x{self.height}; set that display to its native mode"
+            )
         self._pg, self._screen = pygame, screen
 
     def close(self) -> None:
@@ -67,7 +70,9 @@ class SDLProjector:
         if pg is None:
             raise ProjectorError("projector is not open")
         if image.shape != (self.height, self.width) or image.dtype != np.uint8:
-            raise ValueError(f"projector images are ({self.height}, {self.width}) uint8, got {image.shape} {image.dtype}")
+            raise ValueError(
+                f"projector images are ({self.height}, {self.width}) uint8, got {image.shape} {image.dtype}"
+            )
         try:
             for event in pg.event.get():
                 if event.type == pg.QUIT or (event.type == pg.KEYDOWN and event.key == pg.K_ESCAPE):

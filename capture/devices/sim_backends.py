@@ -80,8 +80,9 @@ class SimRig:
 
             _, scene, _ = _scene(*self._scene_key)
             rng = np.random.default_rng([self.params.seed, 2, self.slot])  # capture_sim_session's stream
-            images, samples = render_view(scene, self.calibration, self.params, float(self.true_deg[self.slot]), rng,
-                                          self.codec)
+            images, samples = render_view(
+                scene, self.calibration, self.params, float(self.true_deg[self.slot]), rng, self.codec
+            )
             self._rendered = (self.slot, images, samples)
         return self._rendered[1]
 
@@ -148,8 +149,10 @@ class SimProjector(_SimDevice):
             raise ProjectorError(f"the virtual projector is {w}x{h}, got an image of shape {image.shape}")
         self.rig.pattern = self.rig._rows.get(_signature(image))
         if self.rig.pattern is None:
-            raise ProjectorError(f"the virtual projector can only show the {self.rig.codec.image_count} images of "
-                                 f"{self.rig.codec.describe()}")
+            raise ProjectorError(
+                f"the virtual projector can only show the {self.rig.codec.image_count} images of "
+                f"{self.rig.codec.describe()}"
+            )
 
 
 class SimTurntable(_SimDevice):
@@ -165,8 +168,10 @@ class SimTurntable(_SimDevice):
         target = self.rig.slot * p.step_deg + degrees
         slot = int(round(target / p.step_deg))
         if abs(target - slot * p.step_deg) > 0.25 * abs(p.step_deg) or not 0 <= slot < p.views:
-            raise TurntableError(f"the virtual table stands at slots 0 … {p.views - 1} (steps of {p.step_deg:g}°); "
-                                 f"a turn by {degrees:+.2f}° from slot {self.rig.slot} lands on none")
+            raise TurntableError(
+                f"the virtual table stands at slots 0 … {p.views - 1} (steps of {p.step_deg:g}°); "
+                f"a turn by {degrees:+.2f}° from slot {self.rig.slot} lands on none"
+            )
         self.rig.slot = slot
         return self.angle()
 

@@ -100,10 +100,20 @@ class SerialTurntable:
     stale_s : a sensor's last angle is used if it is at most this old, s (heartbeat ≤ 1 s).
     """
 
-    def __init__(self, url: str, baudrate: int = 9600, motorised: bool = False, timeout_s: float = 3.0,
-                 move_timeout_s: float = 30.0, stale_s: float = 1.5, require_checksum: bool = False,
-                 reconnect_attempts: int = 3, reconnect_delay_s: float = 0.5, max_garbage: int = 20,
-                 opener: Callable | None = None):
+    def __init__(
+        self,
+        url: str,
+        baudrate: int = 9600,
+        motorised: bool = False,
+        timeout_s: float = 3.0,
+        move_timeout_s: float = 30.0,
+        stale_s: float = 1.5,
+        require_checksum: bool = False,
+        reconnect_attempts: int = 3,
+        reconnect_delay_s: float = 0.5,
+        max_garbage: int = 20,
+        opener: Callable | None = None,
+    ):
         self.url, self.baudrate, self.motorised = url, baudrate, motorised
         self.timeout_s, self.move_timeout_s, self.stale_s = timeout_s, move_timeout_s, stale_s
         self.require_checksum = require_checksum
@@ -114,9 +124,9 @@ class SerialTurntable:
         self._buffer = bytearray()
         self._angle: float | None = None
         self._angle_at = -float("inf")
-        self.garbage = 0            #: garbage lines seen so far
-        self.last_garbage = b""     #: the latest of them
-        self.reconnects = 0         #: successful reopenings of the port
+        self.garbage = 0  #: garbage lines seen so far
+        self.last_garbage = b""  #: the latest of them
+        self.reconnects = 0  #: successful reopenings of the port
         self._garbage_run = 0
 
     # -- connection --------------------------------------------------------------------
@@ -151,7 +161,8 @@ class SerialTurntable:
             return
         raise TurntableDisconnected(
             f"lost the turntable on {self.url} ({exc}) and could not reopen it in {self.reconnect_attempts} "
-            "tries; check its cable and power") from exc
+            "tries; check its cable and power"
+        ) from exc
 
     def _io(self, action: Callable):
         import serial
@@ -199,7 +210,8 @@ class SerialTurntable:
             self._garbage_run = 0
             raise TurntableError(
                 f"{self.max_garbage} garbage lines in a row from the turntable on {self.url} (last: {raw[:32]!r}); "
-                f"is it the right device at {self.baudrate} baud?")
+                f"is it the right device at {self.baudrate} baud?"
+            )
 
     def _drain(self) -> None:
         """Parse whatever has arrived, without waiting (keeps the latest angle)."""
@@ -216,8 +228,10 @@ class SerialTurntable:
         while True:
             msg = self._next_message(deadline)
             if msg is None:
-                raise TurntableTimeout(f"no {what} from the turntable on {self.url} in {timeout_s:g} s "
-                                       f"({self.garbage} garbage lines so far); is it powered and connected?")
+                raise TurntableTimeout(
+                    f"no {what} from the turntable on {self.url} in {timeout_s:g} s "
+                    f"({self.garbage} garbage lines so far); is it powered and connected?"
+                )
             if msg.kind in kinds:
                 return msg
 
@@ -234,8 +248,7 @@ class SerialTurntable:
 
     def rotate_by(self, degrees: float) -> float:
         if not self.motorised:
-            raise TurntableError(f"the turntable on {self.url} is an angle sensor (motorised: false); "
-                                 "turn it by hand")
+            raise TurntableError(f"the turntable on {self.url} is an angle sensor (motorised: false); turn it by hand")
         self._drain()
         body = f"R {degrees:+.2f}"
         self._send(body)

@@ -82,12 +82,13 @@ def cloud_accuracy(session_path: Path, coverage_radius_mm: float = 0.5, max_inci
         projector_centre = transform(T, (-pose.R_array.T @ pose.t_array)[None])[0]
         normals = samples.normals.astype(np.float64)
         cos_min = np.cos(np.deg2rad(max_incidence_deg))
-        facing = ((incidence_cosine(true_pts, normals, camera_centre) >= cos_min)
-                  & (incidence_cosine(true_pts, normals, projector_centre) >= cos_min))
+        facing = (incidence_cosine(true_pts, normals, camera_centre) >= cos_min) & (
+            incidence_cosine(true_pts, normals, projector_centre) >= cos_min
+        )
         row["completeness_facing"] = completeness(true_pts[facing], pts, coverage_radius_mm)
         row["facing_share"] = float(facing.mean())
         row["completeness_line_bound"] = completeness(
-            true_pts, line_centre_points(samples, truth.calibration.camera.width), coverage_radius_mm)
+            true_pts, line_centre_points(samples, truth.calibration.camera.width), coverage_radius_mm
+        )
         rows.append(row)
     return rows
-

@@ -101,8 +101,15 @@ def cylinder_between(a, b, diameter_mm: float, sections: int = 48) -> trimesh.Tr
     return c
 
 
-def plate_mesh(centre, normal, long_axis, length_mm: float, width_mm: float, thickness_mm: float,
-               spacing_mm: float = PLATE_SPACING_MM) -> tuple[trimesh.Trimesh, trimesh.Trimesh]:
+def plate_mesh(
+    centre,
+    normal,
+    long_axis,
+    length_mm: float,
+    width_mm: float,
+    thickness_mm: float,
+    spacing_mm: float = PLATE_SPACING_MM,
+) -> tuple[trimesh.Trimesh, trimesh.Trimesh]:
     """A rectangular plate: its front face (a fine grid, its own vertices) and the rest of the box.
 
     The front face's vertices are shared with nothing, so its smooth vertex normals are the
@@ -116,8 +123,9 @@ def plate_mesh(centre, normal, long_axis, length_mm: float, width_mm: float, thi
     centre = np.asarray(centre, float)
     nu = max(2, int(np.ceil(length_mm / spacing_mm)) + 1)
     nv = max(2, int(np.ceil(width_mm / spacing_mm)) + 1)
-    su, sv = np.meshgrid(np.linspace(-length_mm / 2, length_mm / 2, nu),
-                         np.linspace(-width_mm / 2, width_mm / 2, nv), indexing="ij")
+    su, sv = np.meshgrid(
+        np.linspace(-length_mm / 2, length_mm / 2, nu), np.linspace(-width_mm / 2, width_mm / 2, nv), indexing="ij"
+    )
     verts = centre + su.reshape(-1, 1) * u + sv.reshape(-1, 1) * v
     k = (np.arange(nu - 1)[:, None] * nv + np.arange(nv - 1)).ravel()
     faces = np.concatenate([np.column_stack([k, k + nv, k + nv + 1]), np.column_stack([k, k + nv + 1, k + 1])])
@@ -163,12 +171,20 @@ def artefact_meshes(pose: ArtefactPose) -> tuple[trimesh.Trimesh, trimesh.Trimes
         obj = _joined([sphere_mesh(a, da), sphere_mesh(b, db)])
         rod = cylinder_between(a, b, ROD_DIAMETER_MM)
         post = _post(c - [0, 0, ROD_DIAMETER_MM / 4])
-        return obj, _joined([rod, post]), {"centres_mm": [a.tolist(), b.tolist()],
-                                                             "diameters_mm": [da, db],
-                                                             "centre_distance_mm": 2 * half}
+        return (
+            obj,
+            _joined([rod, post]),
+            {"centres_mm": [a.tolist(), b.tolist()], "diameters_mm": [da, db], "centre_distance_mm": 2 * half},
+        )
     if pose.kind == "plane":
-        front, box = plate_mesh(c, d, pose.long_axis, float(pose.sizes["length_mm"]),
-                                float(pose.sizes["width_mm"]), float(pose.sizes.get("thickness_mm", 6.0)))
+        front, box = plate_mesh(
+            c,
+            d,
+            pose.long_axis,
+            float(pose.sizes["length_mm"]),
+            float(pose.sizes["width_mm"]),
+            float(pose.sizes.get("thickness_mm", 6.0)),
+        )
         back_centre = c - d * float(pose.sizes.get("thickness_mm", 6.0))
         clutter = _joined([box, _post(back_centre - [0, 0, 1.0])])
         return front, clutter, {"plane": {"point_mm": c.tolist(), "normal": d.tolist()}}
@@ -191,16 +207,30 @@ def capture_artefact_session(session_path: Path, pose: ArtefactPose, params: Sim
     params = params.model_copy(update={"views": 1})
     calib = default_rig_calibration(params.camera_size, params.projector_size)
     obj, clutter, true_geometry = artefact_meshes(pose)
-    writer = SessionWriter(session_path, calib, RIG_NAME, pattern_set=PATTERN_SET, kind="scan",
-                           rig_extra={"simulated": True, "supersample": params.supersample},
-                           manifest_extra={"artefact": pose.manifest()}).create()
+    writer = SessionWriter(
+        session_path,
+        calib,
+        RIG_NAME,
+        pattern_set=PATTERN_SET,
+        kind="scan",
+        rig_extra={"simulated": True, "supersample": params.supersample},
+        manifest_extra={"artefact": pose.manifest()},
+    ).create()
     disc = _joined([turntable_disc_mesh(DISC_RADIUS_MM, DISC_THICKNESS_MM), clutter])
     scene = build_scene(obj, disc, params.disc_albedo, _constant_albedo(ARTEFACT_ALBEDO))
     truth.write_truth_manifest(session_path, np.zeros(1), np.zeros(1), params, calib)
     truth.write_object(session_path, obj)
-    write_json_atomic(truth.truth_dir(session_path) / "artefact.json",
-                      {"name": pose.name, "type": pose.kind, "nominal": pose.sizes,
-                       "centre_mm": list(pose.centre), "direction": list(_unit(pose.direction)), **true_geometry})
+    write_json_atomic(
+        truth.truth_dir(session_path) / "artefact.json",
+        {
+            "name": pose.name,
+            "type": pose.kind,
+            "nominal": pose.sizes,
+            "centre_mm": list(pose.centre),
+            "direction": list(_unit(pose.direction)),
+            **true_geometry,
+        },
+    )
     images, samples = render_view(scene, calib, params, 0.0, np.random.default_rng([params.seed, 2, 0]))
     truth.write_view_truth(session_path, 0, samples)
     writer.write_view(0, images, 0.0)
@@ -213,8 +243,9 @@ def capture_artefact_session(session_path: Path, pose: ArtefactPose, params: Sim
 WORKING_VOLUME_MM = {"x": (-50.0, 50.0), "y": (-80.0, 80.0), "z": (20.0, 140.0)}
 
 
-def acceptance_poses(sphere_mm: float = 25.0, bar_mm: float = 110.0, plate_mm: tuple[float, float] = (150.0, 40.0)
-                     ) -> list[ArtefactPose]:
+def acceptance_poses(
+    sphere_mm: float = 25.0, bar_mm: float = 110.0, plate_mm: tuple[float, float] = (150.0, 40.0)
+) -> list[ArtefactPose]:
     """The VDI/VDE 2634-2 set for the virtual rig: each artefact where the guideline asks.
 
     - sphere (probing error, form PF and size PS): at the volume's centre and near two
@@ -252,12 +283,21 @@ def acceptance_poses(sphere_mm: float = 25.0, bar_mm: float = 110.0, plate_mm: t
 
     across = _unit(np.cross(up, face))
     for name, normal, long_axis in (
-            ("plate-facing", face, across),
-            ("plate-turned-left", turned(face, up, 30), turned(across, up, 30)),
-            ("plate-turned-right", turned(face, up, -30), turned(across, up, -30)),
-            ("plate-tilted-up", turned(face, across, -35), across),
-            ("plate-tilted-down", turned(face, across, 35), across),
-            ("plate-diagonal", face, turned(across, face, 40))):
-        poses.append(ArtefactPose("plane", tuple(mid + [10.0, 0, 0]), tuple(_unit(normal)), tuple(_unit(long_axis)),
-                                  sizes=plate, name=name))
+        ("plate-facing", face, across),
+        ("plate-turned-left", turned(face, up, 30), turned(across, up, 30)),
+        ("plate-turned-right", turned(face, up, -30), turned(across, up, -30)),
+        ("plate-tilted-up", turned(face, across, -35), across),
+        ("plate-tilted-down", turned(face, across, 35), across),
+        ("plate-diagonal", face, turned(across, face, 40)),
+    ):
+        poses.append(
+            ArtefactPose(
+                "plane",
+                tuple(mid + [10.0, 0, 0]),
+                tuple(_unit(normal)),
+                tuple(_unit(long_axis)),
+                sizes=plate,
+                name=name,
+            )
+        )
     return poses

@@ -63,9 +63,9 @@ class BoardSpec:
 class BoardView:
     """One view's true geometry: ``X_c = R X_b + t`` (mm); angles only for table views (degrees)."""
 
-    kind: str                 # "free" or "table"
-    R: np.ndarray             # (3, 3)
-    t: np.ndarray             # (3,)
+    kind: str  # "free" or "table"
+    R: np.ndarray  # (3, 3)
+    t: np.ndarray  # (3,)
     true_angle_deg: float | None = None
     reported_angle_deg: float | None = None
 
@@ -94,8 +94,10 @@ def board_albedo(x: np.ndarray, y: np.ndarray, hx: np.ndarray, hy: np.ndarray, b
     """
     x0, x1, y0, y1 = board.printed
     s = board.square_mm
-    black = 0.5 * (_box_mean(x, hx, x0, x1, None) * _box_mean(y, hy, y0, y1, None)
-                   + _box_mean(x, hx, x0, x1, s) * _box_mean(y, hy, y0, y1, s))
+    black = 0.5 * (
+        _box_mean(x, hx, x0, x1, None) * _box_mean(y, hy, y0, y1, None)
+        + _box_mean(x, hx, x0, x1, s) * _box_mean(y, hy, y0, y1, s)
+    )
     return (_WHITE_ALBEDO - (_WHITE_ALBEDO - _BLACK_ALBEDO) * black).astype(np.float32)
 
 

@@ -19,12 +19,18 @@ def _rotation(axis: ArrayLike, angle_rad: float) -> np.ndarray:
 
 def _inside(uv: np.ndarray, size: tuple[int, int], margin: float) -> bool:
     w, h = size
-    return bool(np.all(np.isfinite(uv)) and np.all(uv[:, 0] > margin) and np.all(uv[:, 0] < w - 1 - margin)
-                and np.all(uv[:, 1] > margin) and np.all(uv[:, 1] < h - 1 - margin))
+    return bool(
+        np.all(np.isfinite(uv))
+        and np.all(uv[:, 0] > margin)
+        and np.all(uv[:, 0] < w - 1 - margin)
+        and np.all(uv[:, 1] > margin)
+        and np.all(uv[:, 1] < h - 1 - margin)
+    )
 
 
-def _visible(calib: Calibration, board: BoardSpec, R: np.ndarray, t: np.ndarray, margin_frac: float,
-             max_depth_mm: float = np.inf) -> bool:
+def _visible(
+    calib: Calibration, board: BoardSpec, R: np.ndarray, t: np.ndarray, margin_frac: float, max_depth_mm: float = np.inf
+) -> bool:
     """Whether the whole card is inside the camera image and the projector field, and no
     part of it farther than ``max_depth_mm`` from the camera."""
     pts = card_corners(board) @ R.T + t
@@ -48,8 +54,14 @@ def _visible(calib: Calibration, board: BoardSpec, R: np.ndarray, t: np.ndarray,
 FAR_CORNER_MARGIN_MM = 30.0
 
 
-def free_poses(calib: Calibration, board: BoardSpec, n: int, rng: np.random.Generator,
-               max_tilt_deg: float = 40.0, depth_mm: tuple[float, float] = (430.0, 650.0)) -> list[BoardView]:
+def free_poses(
+    calib: Calibration,
+    board: BoardSpec,
+    n: int,
+    rng: np.random.Generator,
+    max_tilt_deg: float = 40.0,
+    depth_mm: tuple[float, float] = (430.0, 650.0),
+) -> list[BoardView]:
     """``n`` board poses in front of the rig, spread over the camera field, tilts up to ``max_tilt_deg``.
 
     The board centre aims at points on a grid over the image (so the corners reach the lens
@@ -102,8 +114,14 @@ def table_board_pose(board: BoardSpec) -> np.ndarray:
     return B
 
 
-def table_poses(calib: Calibration, board: BoardSpec, nominal_deg: list[float], rng: np.random.Generator,
-                jitter_deg: float = 0.6, reported_step_deg: float = 1.0) -> list[BoardView]:
+def table_poses(
+    calib: Calibration,
+    board: BoardSpec,
+    nominal_deg: list[float],
+    rng: np.random.Generator,
+    jitter_deg: float = 0.6,
+    reported_step_deg: float = 1.0,
+) -> list[BoardView]:
     """Board-on-turntable views at ``nominal_deg`` plus a jitter; reported angles rounded."""
     tt = calib.turntable
     assert tt is not None  # board-on-table views need the rig's turntable

@@ -26,15 +26,17 @@ _SUBSAMPLES_PER_BAND = 1 << 18  # sub-samples per row band: bounds the working m
 
 @dataclass
 class PatternTables:
-    col: PatternTable   # values[..., 0] field of columns, [..., 2 + b] Gray bit b (MSB first)
+    col: PatternTable  # values[..., 0] field of columns, [..., 2 + b] Gray bit b (MSB first)
     row: PatternTable
 
 
 def pattern_tables(calib: Calibration, params: SimRigParams, sigma_max: float) -> PatternTables:
     # Pure patterns (no black level): the black leak is mixed in per pattern below.
     s0 = params.projector_blur_sigma_px
-    return PatternTables(col=build_pattern_table(calib.projector.width, s0, sigma_max, 0.0),
-                   row=build_pattern_table(calib.projector.height, s0, sigma_max, 0.0))
+    return PatternTables(
+        col=build_pattern_table(calib.projector.width, s0, sigma_max, 0.0),
+        row=build_pattern_table(calib.projector.height, s0, sigma_max, 0.0),
+    )
 
 
 def _pattern_light(tables: PatternTables, u: np.ndarray, v: np.ndarray, sigma: np.ndarray, black: float) -> np.ndarray:
@@ -43,8 +45,8 @@ def _pattern_light(tables: PatternTables, u: np.ndarray, v: np.ndarray, sigma: n
     lr = tables.row.lookup(v, sigma)
     wc, wr = lc[:, 0:1], lr[:, 0:1]
     field = wc * wr
-    col = lc[:, 2:2 + GRAY_BITS] * wr
-    row = wc * lr[:, 2:2 + GRAY_BITS]
+    col = lc[:, 2 : 2 + GRAY_BITS] * wr
+    row = wc * lr[:, 2 : 2 + GRAY_BITS]
     b = np.float32(black)
     lit = [field, b * field, col, field - col, row, field - row]
     out = np.concatenate(lit, axis=1)
@@ -55,10 +57,9 @@ def _pattern_light(tables: PatternTables, u: np.ndarray, v: np.ndarray, sigma: n
 def pixel_grid(calib: Calibration):
     """Normalised coordinates of every pixel centre (H, W) and their pixel derivatives (4, H, W)."""
     cam = calib.camera
-    j, i = np.mgrid[0:cam.height, 0:cam.width].astype(np.float64)
+    j, i = np.mgrid[0 : cam.height, 0 : cam.width].astype(np.float64)
     xn, yn = undistort_normalized(i, j, cam.K_array, cam.dist_array)
-    jac = np.stack([np.gradient(xn, axis=1), np.gradient(xn, axis=0),
-                    np.gradient(yn, axis=1), np.gradient(yn, axis=0)])
+    jac = np.stack([np.gradient(xn, axis=1), np.gradient(xn, axis=0), np.gradient(yn, axis=1), np.gradient(yn, axis=0)])
     return xn, yn, jac
 
 
@@ -70,8 +71,15 @@ def _plane_hit(d: np.ndarray, normal: np.ndarray, point: np.ndarray) -> np.ndarr
     return np.where(lam > 0, lam, np.inf)
 
 
-def render_board_view(calib: Calibration, params: SimRigParams, board: BoardSpec, view: BoardView,
-                      tables: PatternTables, grid, rng: np.random.Generator) -> np.ndarray:
+def render_board_view(
+    calib: Calibration,
+    params: SimRigParams,
+    board: BoardSpec,
+    view: BoardView,
+    tables: PatternTables,
+    grid,
+    rng: np.random.Generator,
+) -> np.ndarray:
     """The 42 images of one view: (42, H, W) uint8."""
     cam = calib.camera
     H, W = cam.height, cam.width
@@ -81,7 +89,7 @@ def render_board_view(calib: Calibration, params: SimRigParams, board: BoardSpec
     R_pc, t_pc = calib.projector_from_camera.R_array, calib.projector_from_camera.t_array
     proj_c = -R_pc.T @ t_pc
     focus = _focus_mm(calib, params)
-    n_b = view.R[:, 2]                       # board normal (into the card), camera frame
+    n_b = view.R[:, 2]  # board normal (into the card), camera frame
     x0, x1, y0, y1 = board.card
     table = view.kind == "table"
     tt = calib.turntable
@@ -98,8 +106,10 @@ def render_board_view(calib: Calibration, params: SimRigParams, board: BoardSpec
         n = len(d)
         lam_b = _plane_hit(d, n_b, view.t)
         X = d * np.where(np.isfinite(lam_b), lam_b, 0.0)[:, None]
-        local = (X - view.t) @ view.R            # board coordinates, mm
-        on_card = np.isfinite(lam_b) & (local[:, 0] >= x0) & (local[:, 0] <= x1) & (local[:, 1] >= y0) & (local[:, 1] <= y1)
+        local = (X - view.t) @ view.R  # board coordinates, mm
+        on_card = (
+            np.isfinite(lam_b) & (local[:, 0] >= x0) & (local[:, 0] <= x1) & (local[:, 1] >= y0) & (local[:, 1] <= y1)
+        )
         albedo = np.zeros(n, np.float32)
         # Footprint of a sub-sample on the card: board-coordinate change per pixel (a symmetric box, so
         # no bias at the corners) divided by s; taken from the pixel's own Jacobian.
@@ -111,7 +121,9 @@ def render_board_view(calib: Calibration, params: SimRigParams, board: BoardSpec
             dc = np.stack([xn.reshape(-1), yn.reshape(-1), np.ones(len(lam_pix))], axis=1)
             nd = dc @ n_b
 
-            def along(dd: np.ndarray, lam_pix=lam_pix, dc=dc, nd=nd) -> np.ndarray:  # d(λ d)/d(pixel) on the plane n·X = n·t
+            def along(
+                dd: np.ndarray, lam_pix=lam_pix, dc=dc, nd=nd
+            ) -> np.ndarray:  # d(λ d)/d(pixel) on the plane n·X = n·t
                 return lam_pix[:, None] * (dd - dc * ((dd @ n_b) / nd)[:, None])
 
             zero = np.zeros_like(J[0])
@@ -131,7 +143,9 @@ def render_board_view(calib: Calibration, params: SimRigParams, board: BoardSpec
             Xt = d * np.where(np.isfinite(lam_t), lam_t, 0.0)[:, None]
             r = Xt - tt.origin_array
             r -= np.outer(r @ tt.axis_array, tt.axis_array)
-            on_disc = np.isfinite(lam_t) & (np.einsum("ij,ij->i", r, r) <= DISC_RADIUS_MM ** 2) & (~on_card | (lam_t < lam_b))
+            on_disc = (
+                np.isfinite(lam_t) & (np.einsum("ij,ij->i", r, r) <= DISC_RADIUS_MM**2) & (~on_card | (lam_t < lam_b))
+            )
             k = np.nonzero(on_disc)[0]
             X[k] = Xt[k]
             albedo[k] = params.disc_albedo
@@ -151,7 +165,14 @@ def render_board_view(calib: Calibration, params: SimRigParams, board: BoardSpec
                     mu = ((view.t - X[k]) @ n_b) / den
                 P = X[k] + mu[:, None] * to_light[k]
                 loc = (P - view.t) @ view.R
-                blocked = (mu > 0) & (mu ** 2 < dist2[k]) & (loc[:, 0] >= x0) & (loc[:, 0] <= x1) & (loc[:, 1] >= y0) & (loc[:, 1] <= y1)
+                blocked = (
+                    (mu > 0)
+                    & (mu**2 < dist2[k])
+                    & (loc[:, 0] >= x0)
+                    & (loc[:, 0] <= x1)
+                    & (loc[:, 1] >= y0)
+                    & (loc[:, 1] <= y1)
+                )
                 lit[k[blocked]] = False
         projected = np.zeros((n, N_IMAGES), np.float32)
         k = np.nonzero(lit)[0]
@@ -160,13 +181,14 @@ def render_board_view(calib: Calibration, params: SimRigParams, board: BoardSpec
             uv = project(Xp, calib.projector.K_array, calib.projector.dist_array)
             sigma = _defocus_sigma(Xp[:, 2], focus, params).astype(np.float32)
             gain = ((params.exposure * focus * focus) * albedo[k] * cos_i[k] / dist2[k]).astype(np.float32)
-            light = _pattern_light(tables, uv[:, 0].astype(np.float32), uv[:, 1].astype(np.float32), sigma,
-                                   params.projector_black_level)
+            light = _pattern_light(
+                tables, uv[:, 0].astype(np.float32), uv[:, 1].astype(np.float32), sigma, params.projector_black_level
+            )
             projected[k] = light * gain[:, None]
         amb = np.where(hit, params.ambient_level * albedo, 0.0).astype(np.float32)
         signal[:, j0:j1] = projected.reshape(-1, s * s, N_IMAGES).mean(axis=1).T.reshape(N_IMAGES, j1 - j0, W)
         ambient[j0:j1] = amb.reshape(-1, s * s).mean(axis=1).reshape(j1 - j0, W)
-    vig = (1.0 / (1.0 + xn_all ** 2 + yn_all ** 2)) ** 2 if params.camera_vignetting else np.ones((H, W))
+    vig = (1.0 / (1.0 + xn_all**2 + yn_all**2)) ** 2 if params.camera_vignetting else np.ones((H, W))
     vig = vig.astype(np.float32)
     images = np.empty((N_IMAGES, H, W), np.uint8)
     for i in range(N_IMAGES):

@@ -45,13 +45,13 @@ _SMOOTH_MAX_P = 8.0  # p-norm smooth maximum of the parts: ~9 % fillet where two
 
 # Multiplicative bumps: (z0 mm, phi0 rad, sigma_z mm, sigma_phi rad, relative amplitude).
 _BUMPS = (
-    (110.0, 0.0, 6.5, 0.12, 0.26),           # nose tip
-    (119.0, 0.0, 8.0, 0.08, 0.08),           # bridge of the nose
-    (92.0, 0.0, 5.0, 0.30, 0.18),            # chin
-    (116.0, np.pi / 2, 8.0, 0.16, 0.16),     # left ear (+y): smaller, higher
-    (112.0, -np.pi / 2, 9.5, 0.20, 0.21),    # right ear (-y): larger, lower
-    (134.0, 2.75, 7.0, 0.35, 0.25),          # bun, off-centre at the back
-    (123.0, 0.36, 4.0, 0.11, -0.05),         # eye sockets
+    (110.0, 0.0, 6.5, 0.12, 0.26),  # nose tip
+    (119.0, 0.0, 8.0, 0.08, 0.08),  # bridge of the nose
+    (92.0, 0.0, 5.0, 0.30, 0.18),  # chin
+    (116.0, np.pi / 2, 8.0, 0.16, 0.16),  # left ear (+y): smaller, higher
+    (112.0, -np.pi / 2, 9.5, 0.20, 0.21),  # right ear (-y): larger, lower
+    (134.0, 2.75, 7.0, 0.35, 0.25),  # bun, off-centre at the back
+    (123.0, 0.36, 4.0, 0.11, -0.05),  # eye sockets
     (123.0, -0.36, 4.0, 0.11, -0.05),
 )
 
@@ -122,8 +122,9 @@ def base_radius(z: np.ndarray, phi: np.ndarray) -> np.ndarray:
     side = np.sin(phi) ** 2
     torso = _superellipse_radius(phi, a_t, b_t, 2.6) * _cap(z, 40.0 - 10.0 * side, 30.0 + 4.0 * side)
     neck = _superellipse_radius(phi, 20.0, 22.0, 2.0) * _window(z, 46.0, 104.0, 8.0)
-    head = _superellipse_radius(phi, 42.0, 36.0, 2.2) * _cap(np.abs(z - HEAD_CENTRE_Z) + HEAD_CENTRE_Z,
-                                                          HEAD_CENTRE_Z, HEAD_HALF_HEIGHT)
+    head = _superellipse_radius(phi, 42.0, 36.0, 2.2) * _cap(
+        np.abs(z - HEAD_CENTRE_Z) + HEAD_CENTRE_Z, HEAD_CENTRE_Z, HEAD_HALF_HEIGHT
+    )
     p = _SMOOTH_MAX_P
     rho = (torso**p + neck**p + head**p) ** (1.0 / p)
     bump = np.ones(np.broadcast(z, phi).shape)
@@ -206,8 +207,7 @@ def make_bust_mesh(spacing_mm: float = 0.25, bottom_rings: int = 24) -> trimesh.
     bottom_rings : rings of the flat bottom (it stands on the table and is never seen).
     Returns a ``trimesh.Trimesh`` (object frame, mm), not processed (no vertex merging).
     """
-    return star_grid_mesh(base_radius, BUST_HEIGHT_MM, spacing_mm, displace=_displace_relief,
-                          bottom_rings=bottom_rings)
+    return star_grid_mesh(base_radius, BUST_HEIGHT_MM, spacing_mm, displace=_displace_relief, bottom_rings=bottom_rings)
 
 
 def _displace_relief(side: np.ndarray, phi: np.ndarray, z: np.ndarray) -> np.ndarray:

@@ -52,11 +52,18 @@ RIG_NAME = "p3d virtual rig (capture.sim), calibration session with a printed ch
 
 
 # --- session -------------------------------------------------------------------------------
-def capture_calibration_session(session_path: Path, params: SimRigParams | None = None, board: BoardSpec = BoardSpec(),  # noqa: B008  (frozen)
-                                free_views: int = 14, table_angles_deg: tuple[float, ...] = (-40, -20, 0, 20, 40),
-                                progress: Callable[[int, int], None] | None = None,
-                                views: list[BoardView] | None = None, max_tilt_deg: float = 40.0,
-                                pose_stream: int = 11, first_noise_index: int = 0) -> Path:
+def capture_calibration_session(
+    session_path: Path,
+    params: SimRigParams | None = None,
+    board: BoardSpec = BoardSpec(),  # noqa: B008  (frozen)
+    free_views: int = 14,
+    table_angles_deg: tuple[float, ...] = (-40, -20, 0, 20, 40),
+    progress: Callable[[int, int], None] | None = None,
+    views: list[BoardView] | None = None,
+    max_tilt_deg: float = 40.0,
+    pose_stream: int = 11,
+    first_noise_index: int = 0,
+) -> Path:
     """Render and write a calibration session and its truth in ``<session>.truth/truth.json``.
 
     params : the rig (sizes, optics, noise, seed); board : the chessboard; free_views : number
@@ -75,22 +82,42 @@ def capture_calibration_session(session_path: Path, params: SimRigParams | None 
     rng = np.random.default_rng([params.seed, pose_stream])
     if views is None:
         views = free_poses(calib, board, free_views, rng, max_tilt_deg) + table_poses(
-            calib, board, list(table_angles_deg), rng, params.angle_jitter_deg, params.reported_angle_step_deg)
-    writer = SessionWriter(session_path, calib, RIG_NAME, pattern_set=PATTERN_SET, kind="calibration",
-                           rig_extra={"simulated": True, "supersample": params.supersample},
-                           manifest_extra={"board": board.manifest()}).create()
-    write_json_atomic(truth_dir(session_path) / "truth.json", {
-        "format": TRUTH_FORMAT,
-        "params": params.model_dump(mode="json"),
-        "calibration": calib.model_dump(mode="json"),
-        "board": {"inner_corners": list(board.inner), "square_mm": board.square_mm, "margin_mm": board.margin_mm},
-        "views": [{"kind": v.kind, "R": v.R.tolist(), "t": v.t.tolist(), "true_angle_deg": v.true_angle_deg,
-                   "reported_angle_deg": v.reported_angle_deg} for v in views],
-    })
+            calib, board, list(table_angles_deg), rng, params.angle_jitter_deg, params.reported_angle_step_deg
+        )
+    writer = SessionWriter(
+        session_path,
+        calib,
+        RIG_NAME,
+        pattern_set=PATTERN_SET,
+        kind="calibration",
+        rig_extra={"simulated": True, "supersample": params.supersample},
+        manifest_extra={"board": board.manifest()},
+    ).create()
+    write_json_atomic(
+        truth_dir(session_path) / "truth.json",
+        {
+            "format": TRUTH_FORMAT,
+            "params": params.model_dump(mode="json"),
+            "calibration": calib.model_dump(mode="json"),
+            "board": {"inner_corners": list(board.inner), "square_mm": board.square_mm, "margin_mm": board.margin_mm},
+            "views": [
+                {
+                    "kind": v.kind,
+                    "R": v.R.tolist(),
+                    "t": v.t.tolist(),
+                    "true_angle_deg": v.true_angle_deg,
+                    "reported_angle_deg": v.reported_angle_deg,
+                }
+                for v in views
+            ],
+        },
+    )
     tables = pattern_tables(calib, params, sigma_max(calib, params, board, views))
     grid = pixel_grid(calib)
     for i, v in enumerate(views):
-        images = render_board_view(calib, params, board, v, tables, grid, np.random.default_rng([params.seed, 12, first_noise_index + i]))
+        images = render_board_view(
+            calib, params, board, v, tables, grid, np.random.default_rng([params.seed, 12, first_noise_index + i])
+        )
         writer.write_view(i, images, v.reported_angle_deg)
         if progress is not None:
             progress(i, len(views))
@@ -119,9 +146,12 @@ def load_calibration_truth(session_path: Path | str) -> CalibrationTruth:
     return CalibrationTruth(
         calibration=Calibration.model_validate(data["calibration"]),
         board=BoardSpec(tuple(b["inner_corners"]), b["square_mm"], b["margin_mm"]),
-        views=[BoardView(v["kind"], np.asarray(v["R"]), np.asarray(v["t"]), v["true_angle_deg"], v["reported_angle_deg"])
-               for v in data["views"]],
-        params=SimRigParams.model_validate(data["params"]))
+        views=[
+            BoardView(v["kind"], np.asarray(v["R"]), np.asarray(v["t"]), v["true_angle_deg"], v["reported_angle_deg"])
+            for v in data["views"]
+        ],
+        params=SimRigParams.model_validate(data["params"]),
+    )
 
 
 def merge_sessions(session_path: Path | str, other: Path | str) -> Path:

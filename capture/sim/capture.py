@@ -47,9 +47,13 @@ def view_angles(params: SimRigParams) -> tuple[np.ndarray, np.ndarray]:
     return true, reported + 0.0  # + 0.0 turns -0.0 into 0.0
 
 
-def capture_sim_session(session_path: Path, params: SimRigParams,
-                        progress: Callable[[int, int], None] | None = None,
-                        pattern_set: str = PATTERN_SET, pattern: dict | None = None) -> Path:
+def capture_sim_session(
+    session_path: Path,
+    params: SimRigParams,
+    progress: Callable[[int, int], None] | None = None,
+    pattern_set: str = PATTERN_SET,
+    pattern: dict | None = None,
+) -> Path:
     """Render and write a whole simulated session, and its truth in ``<session>.truth``.
 
     session_path : the session folder to create (it must not hold views).
@@ -64,17 +68,32 @@ def capture_sim_session(session_path: Path, params: SimRigParams,
     codec = pattern_registry.build(pattern_set, pattern, *params.projector_size)
     if "scan" not in codec.kinds:
         raise SessionError(f"pattern set {pattern_set} is not for scans", session_path / "session.json", "pattern_set")
-    colour = {"manifest_extra": {"colour": {"white": "white-rgb.png"}},
-              "calibration_extra": {"colour": sim_photometry(params, calib)}} if params.colour else {}
-    writer = SessionWriter(session_path, calib, RIG_NAME, pattern_set=pattern_set, kind="scan", pattern=pattern,
-                           rig_extra={"simulated": True, "supersample": params.supersample}, **colour).create()
+    colour = (
+        {
+            "manifest_extra": {"colour": {"white": "white-rgb.png"}},
+            "calibration_extra": {"colour": sim_photometry(params, calib)},
+        }
+        if params.colour
+        else {}
+    )
+    writer = SessionWriter(
+        session_path,
+        calib,
+        RIG_NAME,
+        pattern_set=pattern_set,
+        kind="scan",
+        pattern=pattern,
+        rig_extra={"simulated": True, "supersample": params.supersample},
+        **colour,
+    ).create()
     true, reported = view_angles(params)
 
     obj = make_object(params)
-    mesh, albedo, pose = posed_object(obj.mesh(params.mesh_spacing_mm), obj.albedo, params.object_pose,
-                                      params.object_pose_seed)
+    mesh, albedo, pose = posed_object(
+        obj.mesh(params.mesh_spacing_mm), obj.albedo, params.object_pose, params.object_pose_seed
+    )
     disc = turntable_disc_mesh(DISC_RADIUS_MM, DISC_THICKNESS_MM)
-    albedo_rgb = posed_paint(obj.albedo_rgb, pose) if params.colour else None
+    albedo_rgb = posed_paint(obj.albedo_rgb, pose) if params.colour and obj.albedo_rgb is not None else None
     scene = build_scene(mesh, disc, params.disc_albedo, albedo, albedo_rgb)
     _clear_stale_truth(session_path)
     truth.write_truth_manifest(session_path, true, reported, params, calib, pose)
@@ -84,8 +103,9 @@ def capture_sim_session(session_path: Path, params: SimRigParams,
     for i in range(params.views):
         colour_image = None
         if params.colour:  # the colour image's noise has a stream of its own: the grey images stay the same
-            images, colour_image, samples = render_view_colour(scene, calib, params, float(true[i]), noise_rngs[i],
-                                                               np.random.default_rng([params.seed, 3, i]), codec)
+            images, colour_image, samples = render_view_colour(
+                scene, calib, params, float(true[i]), noise_rngs[i], np.random.default_rng([params.seed, 3, i]), codec
+            )
         else:
             images, samples = render_view(scene, calib, params, float(true[i]), noise_rngs[i], codec)
         truth.write_view_truth(session_path, i, samples)  # before the view: a whole view has truth
@@ -104,8 +124,11 @@ def sim_photometry(params: SimRigParams, calib) -> dict:
     """
     focus = params.projector_focus_mm or projector_aim_distance(calib, rig_geometry(params).aim_height_mm)
     dn = 255.0 * params.exposure * (1.0 - params.projector_black_level)
-    return {"white_dn": [dn, dn, dn], "reference_mm": float(focus),
-            "vignetting": "cos4" if params.camera_vignetting else "none"}
+    return {
+        "white_dn": [dn, dn, dn],
+        "reference_mm": float(focus),
+        "vignetting": "cos4" if params.camera_vignetting else "none",
+    }
 
 
 def _clear_stale_truth(session_path: Path) -> None:

@@ -53,8 +53,14 @@ def grid_faces(n_rings: int, n_phi: int, first: int) -> np.ndarray:
     return np.concatenate([tri1, tri2])
 
 
-def star_grid_mesh(radius: RadiusFn, height_mm: float, spacing_mm: float, displace: DisplaceFn | None = None,
-                   bottom_rings: int = 24, phi_radius_mm: float = 60.0) -> trimesh.Trimesh:
+def star_grid_mesh(
+    radius: RadiusFn,
+    height_mm: float,
+    spacing_mm: float,
+    displace: DisplaceFn | None = None,
+    bottom_rings: int = 24,
+    phi_radius_mm: float = 60.0,
+) -> trimesh.Trimesh:
     """The closed mesh of the star-shaped object ``radius`` (module docstring).
 
     spacing_mm : target edge length (met along phi at ``phi_radius_mm`` from the axis).

@@ -42,8 +42,9 @@ class SimObject:
     albedo_rgb: Callable[[np.ndarray], np.ndarray] | None = None
 
 
-def paint_albedo(points: np.ndarray, mean: float = 0.6, amplitude: float = 0.3, texture: float = 0.0,
-                 frame_scale: float = 1.0) -> np.ndarray:
+def paint_albedo(
+    points: np.ndarray, mean: float = 0.6, amplitude: float = 0.3, texture: float = 0.0, frame_scale: float = 1.0
+) -> np.ndarray:
     """Paint: smooth blotches 10–35 mm across about ``mean`` times a fine texture.
 
     points : (n, 3) mm object frame; frame_scale : the object's scale (blotches scale with it,

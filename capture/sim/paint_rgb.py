@@ -23,12 +23,12 @@ _HUE_K = _HUE_DIRS * (2 * np.pi / _rng.uniform(20.0, 70.0, size=(3, 8)))[..., No
 _HUE_PHASE = _rng.uniform(0.0, 2 * np.pi, size=(3, 8))
 del _rng
 
-_HUE_AMPLITUDE = 0.45          # relative tint of each channel about the grey paint
-_BAND = (0.17, 0.25)           # label band: z from … to, fractions of the object's height
-_BAND_RGB = np.array([0.85, 0.72, 0.12])   # yellow
-_INK_RGB = np.array([0.08, 0.16, 0.62])    # blue
+_HUE_AMPLITUDE = 0.45  # relative tint of each channel about the grey paint
+_BAND = (0.17, 0.25)  # label band: z from … to, fractions of the object's height
+_BAND_RGB = np.array([0.85, 0.72, 0.12])  # yellow
+_INK_RGB = np.array([0.08, 0.16, 0.62])  # blue
 _LABEL = "P3D COLOUR  *  P3D COLOUR  *  "
-_MAP_PX_PER_RAD = 600.0        # label map sampling around the axis (0.1 mm at 60 mm radius)
+_MAP_PX_PER_RAD = 600.0  # label map sampling around the axis (0.1 mm at 60 mm radius)
 
 
 @lru_cache(maxsize=1)
@@ -62,8 +62,9 @@ def _label_ink(points: np.ndarray, height_mm: float) -> tuple[np.ndarray, np.nda
         y0 = np.clip(np.floor(y).astype(np.int64), 0, h - 2)
         fx, fy = x - x0, np.clip(y - y0, 0.0, 1.0)
         xa, xb = x0 % w, (x0 + 1) % w
-        ink[inside] = ((1 - fy) * ((1 - fx) * m[y0, xa] + fx * m[y0, xb])
-                       + fy * ((1 - fx) * m[y0 + 1, xa] + fx * m[y0 + 1, xb]))
+        ink[inside] = (1 - fy) * ((1 - fx) * m[y0, xa] + fx * m[y0, xb]) + fy * (
+            (1 - fx) * m[y0 + 1, xa] + fx * m[y0 + 1, xb]
+        )
     return inside, ink
 
 
@@ -75,8 +76,7 @@ def paint_rgb(points: np.ndarray, grey: np.ndarray, height_mm: float, frame_scal
     """
     p = np.asarray(points, dtype=np.float64)
     q = p / frame_scale
-    t = np.stack([np.tanh(0.6 * np.sin(q @ _HUE_K[c].T + _HUE_PHASE[c]).sum(axis=1) / 2.0) for c in range(3)],
-                 axis=1)
+    t = np.stack([np.tanh(0.6 * np.sin(q @ _HUE_K[c].T + _HUE_PHASE[c]).sum(axis=1) / 2.0) for c in range(3)], axis=1)
     rgb = np.asarray(grey, dtype=np.float64)[:, None] * (1.0 + _HUE_AMPLITUDE * t)
     inside, ink = _label_ink(p, height_mm)
     if inside.any():

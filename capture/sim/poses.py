@@ -80,8 +80,12 @@ def stable_faces(mesh: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray]:
     a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
     la, lb, lc = (np.linalg.norm(x, axis=1) for x in (a, b, c))
     det = np.einsum("ij,ij->i", a, np.cross(b, c))
-    den = la * lb * lc + np.einsum("ij,ij->i", a, b) * lc + np.einsum("ij,ij->i", a, c) * lb \
+    den = (
+        la * lb * lc
+        + np.einsum("ij,ij->i", a, b) * lc
+        + np.einsum("ij,ij->i", a, c) * lb
         + np.einsum("ij,ij->i", b, c) * la
+    )
     solid = np.abs(2 * np.arctan2(det, den))
     # The centre of mass projected onto each face's plane, inside the triangle?
     depth = np.einsum("ij,ij->i", a, n)
@@ -119,8 +123,9 @@ def object_pose_matrix(pose: str, seed: int, mesh: trimesh.Trimesh) -> np.ndarra
     raise ValueError(f"unknown object pose {pose!r}; known: {', '.join(POSES)}")
 
 
-def posed_object(mesh: trimesh.Trimesh, albedo: Callable[[np.ndarray], np.ndarray], pose: str,
-                 seed: int) -> tuple[trimesh.Trimesh, Callable[[np.ndarray], np.ndarray], np.ndarray]:
+def posed_object(
+    mesh: trimesh.Trimesh, albedo: Callable[[np.ndarray], np.ndarray], pose: str, seed: int
+) -> tuple[trimesh.Trimesh, Callable[[np.ndarray], np.ndarray], np.ndarray]:
     """The mesh moved into the pass's pose, its paint moved with it, and the pose (4, 4).
 
     albedo : reflectance at (n, 3) object-frame points; the returned one takes turntable-frame

@@ -41,10 +41,10 @@ from pipeline import patterns as pattern_registry
 from pipeline.geometry import object_from_camera, project, undistort_normalized
 from pipeline.session import Calibration
 
-_LUT_STEPS_PER_PX = 32    # pattern look-up table: 1/32 projector px, linearly interpolated
-_LUT_SIGMA_STEP = 0.05    # defocus sigma levels (projector px), nearest level used
+_LUT_STEPS_PER_PX = 32  # pattern look-up table: 1/32 projector px, linearly interpolated
+_LUT_SIGMA_STEP = 0.05  # defocus sigma levels (projector px), nearest level used
 _SAMPLES_PER_BAND = 1 << 20  # sub-samples per row band: bounds the working memory
-_THREADS = 2              # Embree queries are split over this many threads (it releases the GIL)
+_THREADS = 2  # Embree queries are split over this many threads (it releases the GIL)
 _SHADOW_EPS_ALONG = 5e-3  # mm: shadow-ray start, along the light direction …
 _SHADOW_EPS_NORMAL = 1e-3  # … and off the triangle's plane, well above float32 error (~1e-5 mm)
 
@@ -86,8 +86,9 @@ class PatternTable:
         return lo + frac * (flat[k + 1] - lo)
 
 
-def build_pattern_table(projector_width: int, sigma_min: float, sigma_max: float,
-                        black_level: float, light: np.ndarray | None = None) -> PatternTable:
+def build_pattern_table(
+    projector_width: int, sigma_min: float, sigma_max: float, black_level: float, light: np.ndarray | None = None
+) -> PatternTable:
     """Tabulate patterns: each column's light as a unit box convolved with a Gaussian.
 
     light : (n_patterns, projector_width) light of each column as a fraction of white
@@ -116,8 +117,13 @@ def build_pattern_table(projector_width: int, sigma_min: float, sigma_max: float
     # values[s, m, p, k] = sum_w windows[k, m, w] kernel[s, p, w]
     vals = np.einsum("kmw,spw->smpk", windows, kernel, optimize=True)
     values = vals.reshape(n_sigma, m.size * steps, n_patterns).astype(np.float32)
-    return PatternTable(values=np.ascontiguousarray(values), u_min=float(m[0]), steps=steps,
-                        sigma_min=float(sigma_min), sigma_step=_LUT_SIGMA_STEP)
+    return PatternTable(
+        values=np.ascontiguousarray(values),
+        u_min=float(m[0]),
+        steps=steps,
+        sigma_min=float(sigma_min),
+        sigma_step=_LUT_SIGMA_STEP,
+    )
 
 
 def _mix_black(lit: np.ndarray, black_level: float) -> np.ndarray:
@@ -190,9 +196,13 @@ def _vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-300)
 
 
-def build_scene(mesh: trimesh.Trimesh, disc: trimesh.Trimesh, disc_albedo: float,
-                albedo_fn: Callable[[np.ndarray], np.ndarray],
-                albedo_rgb_fn: Callable[[np.ndarray], np.ndarray] | None = None) -> SimScene:
+def build_scene(
+    mesh: trimesh.Trimesh,
+    disc: trimesh.Trimesh,
+    disc_albedo: float,
+    albedo_fn: Callable[[np.ndarray], np.ndarray],
+    albedo_rgb_fn: Callable[[np.ndarray], np.ndarray] | None = None,
+) -> SimScene:
     """Put the bust (``mesh``, albedo ``albedo_fn(points)``) and the disc in one Embree scene.
 
     albedo_rgb_fn : (n, 3) mm → (n, 3) RGB albedo for the colour white image (None: grey only);
@@ -209,23 +219,30 @@ def build_scene(mesh: trimesh.Trimesh, disc: trimesh.Trimesh, disc_albedo: float
 
     corner_normals = np.empty((len(faces), 3, 3), np.float32)
     corner_normals[: len(f_obj)] = _vertex_normals(v_obj, f_obj)[f_obj]
-    corner_normals[len(f_obj):] = fn[len(f_obj):, None, :]
+    corner_normals[len(f_obj) :] = fn[len(f_obj) :, None, :]
     corner_albedo = np.empty((len(faces), 3), np.float32)
     corner_albedo[: len(f_obj)] = albedo_fn(v_obj)[f_obj]
-    corner_albedo[len(f_obj):] = disc_albedo
+    corner_albedo[len(f_obj) :] = disc_albedo
     corner_rgb = None
     if albedo_rgb_fn is not None:
         corner_rgb = np.empty((len(faces), 3, 3), np.float32)
         corner_rgb[: len(f_obj)] = np.asarray(albedo_rgb_fn(v_obj), np.float32)[f_obj]
-        corner_rgb[len(f_obj):] = disc_albedo
+        corner_rgb[len(f_obj) :] = disc_albedo
 
     scene = rtcore_scene.EmbreeScene()
     TriangleMesh(scene, vertices.astype(np.float32), faces.astype(np.int32))
     # The first query commits the scene (builds the BVH): do it here, on one thread.
     scene.run(np.zeros((1, 3), np.float32), np.array([[0.0, 0.0, 1.0]], np.float32))
-    return SimScene(vertices=vertices, faces=faces, n_object_faces=len(f_obj), face_normals=fn,
-                    corner_normals=corner_normals, corner_albedo=corner_albedo, embree=scene,
-                    corner_rgb=corner_rgb)
+    return SimScene(
+        vertices=vertices,
+        faces=faces,
+        n_object_faces=len(f_obj),
+        face_normals=fn,
+        corner_normals=corner_normals,
+        corner_albedo=corner_albedo,
+        embree=scene,
+        corner_rgb=corner_rgb,
+    )
 
 
 # --- per-view geometry -------------------------------------------------------------------
@@ -233,9 +250,9 @@ def build_scene(mesh: trimesh.Trimesh, disc: trimesh.Trimesh, disc_albedo: float
 class _View:
     """Poses of one view in the object frame (mm)."""
 
-    cam_centre: np.ndarray   # (3,) camera centre, object frame
-    R_oc: np.ndarray         # (3, 3) camera-frame directions → object frame
-    R_po: np.ndarray         # (3, 3) and t_po (3,): X_p = R_po X_obj + t_po
+    cam_centre: np.ndarray  # (3,) camera centre, object frame
+    R_oc: np.ndarray  # (3, 3) camera-frame directions → object frame
+    R_po: np.ndarray  # (3, 3) and t_po (3,): X_p = R_po X_obj + t_po
     t_po: np.ndarray
     proj_centre: np.ndarray  # (3,) projector centre, object frame
 
@@ -248,8 +265,9 @@ def _view_geometry(calib: Calibration, angle_deg: float) -> _View:
     R_pc, t_pc = calib.projector_from_camera.R_array, calib.projector_from_camera.t_array
     R_po = R_pc @ T_co[:3, :3]
     t_po = R_pc @ T_co[:3, 3] + t_pc
-    return _View(cam_centre=T_oc[:3, 3].copy(), R_oc=T_oc[:3, :3].copy(), R_po=R_po, t_po=t_po,
-                 proj_centre=-R_po.T @ t_po)
+    return _View(
+        cam_centre=T_oc[:3, 3].copy(), R_oc=T_oc[:3, :3].copy(), R_po=R_po, t_po=t_po, proj_centre=-R_po.T @ t_po
+    )
 
 
 @dataclass
@@ -271,12 +289,13 @@ def _camera_grid(scene: SimScene, calib: Calibration) -> _CameraGrid:
     cam = calib.camera
     key = ("camera", cam.width, cam.height, tuple(map(tuple, cam.K)), tuple(cam.dist))
     if key not in scene._cache:
-        j, i = np.mgrid[0: cam.height, 0: cam.width].astype(np.float64)
+        j, i = np.mgrid[0 : cam.height, 0 : cam.width].astype(np.float64)
         xn, yn = undistort_normalized(i, j, cam.K_array, cam.dist_array)
         # Sub-samples lie within half a pixel of the centre, where a first-order expansion of the
         # (smooth, polynomial) lens model errs by < 1e-5 px; their float32 rays carry ~2e-4 px.
-        jac = np.stack([np.gradient(xn, axis=1), np.gradient(xn, axis=0),
-                        np.gradient(yn, axis=1), np.gradient(yn, axis=0)]).astype(np.float32)
+        jac = np.stack(
+            [np.gradient(xn, axis=1), np.gradient(xn, axis=0), np.gradient(yn, axis=1), np.gradient(yn, axis=0)]
+        ).astype(np.float32)
         vig = (1.0 / (1.0 + xn * xn + yn * yn)) ** 2  # cos^4
         scene._cache[key] = _CameraGrid(xn=xn, yn=yn, jac=jac, vignetting=vig.astype(np.float32))
     return scene._cache[key]
@@ -289,7 +308,7 @@ def _focus_mm(calib: Calibration, params: SimRigParams) -> float:
 def _defocus_sigma(z_p: np.ndarray, focus: float, params: SimRigParams) -> np.ndarray:
     """Projector blur sigma (px) at projector depth ``z_p`` (mm): thin-lens defocus in quadrature."""
     d = params.projector_defocus_px_per_mm * np.abs(z_p - focus) * (focus / z_p)
-    return np.sqrt(params.projector_blur_sigma_px ** 2 + d * d)
+    return np.sqrt(params.projector_blur_sigma_px**2 + d * d)
 
 
 def projector_light(values: np.ndarray, gamma: float) -> np.ndarray:
@@ -332,12 +351,21 @@ def _pattern_table(scene: SimScene, calib: Calibration, params: SimRigParams, co
     z_c = float((view.R_po @ centre + view.t_po)[2])
     z = np.array([max(z_c - radius, 0.2 * focus), z_c + radius, focus])
     sig = _defocus_sigma(z, focus, params)
-    key = ("patterns", calib.projector.width, calib.projector.height, params.projector_blur_sigma_px,
-           float(sig.max()), params.projector_black_level, params.projector_gamma, codec.name,
-           tuple(sorted(codec.params.model_dump().items())))
+    key = (
+        "patterns",
+        calib.projector.width,
+        calib.projector.height,
+        params.projector_blur_sigma_px,
+        float(sig.max()),
+        params.projector_black_level,
+        params.projector_gamma,
+        codec.name,
+        tuple(sorted(codec.params.model_dump().items())),
+    )
     if key not in scene._cache:
-        profiles = pattern_registry.build(codec.name, codec.params.model_dump(), calib.projector.width,
-                                          calib.projector.height).profiles()
+        profiles = pattern_registry.build(
+            codec.name, codec.params.model_dump(), calib.projector.width, calib.projector.height
+        ).profiles()
         is_row = np.array([p.axis == "rows" for p in profiles])
         index = np.zeros(len(profiles), np.int64)
         index[~is_row] = np.arange(np.count_nonzero(~is_row))
@@ -346,13 +374,22 @@ def _pattern_table(scene: SimScene, calib: Calibration, params: SimRigParams, co
         def light(which) -> np.ndarray:
             return np.stack([projector_light(p.values, params.projector_gamma) for p in which])
 
-        cols = build_pattern_table(calib.projector.width, params.projector_blur_sigma_px, float(sig.max()),
-                                   params.projector_black_level,
-                                   light([p for p in profiles if p.axis == "columns"]))
+        cols = build_pattern_table(
+            calib.projector.width,
+            params.projector_blur_sigma_px,
+            float(sig.max()),
+            params.projector_black_level,
+            light([p for p in profiles if p.axis == "columns"]),
+        )
         rows = None
         if is_row.any():
-            rows = build_pattern_table(calib.projector.height, params.projector_blur_sigma_px, float(sig.max()),
-                                       0.0, light([p for p in profiles if p.axis == "rows"]))
+            rows = build_pattern_table(
+                calib.projector.height,
+                params.projector_blur_sigma_px,
+                float(sig.max()),
+                0.0,
+                light([p for p in profiles if p.axis == "rows"]),
+            )
         scene._cache[key] = _Patterns(columns=cols, rows=rows, index=index, is_row=is_row)
     return scene._cache[key]
 
@@ -362,18 +399,27 @@ def _pattern_table(scene: SimScene, calib: Calibration, params: SimRigParams, co
 class _Hits:
     """Shading quantities at ray hits (n of them); ``lit`` says the projector reaches them."""
 
-    normal: np.ndarray   # (n, 3) unit, interpolated
-    albedo: np.ndarray   # (n,)
-    cos_i: np.ndarray    # (n,) cosine of incidence of the projector's light
-    dist2: np.ndarray    # (n,) squared distance to the projector centre, mm²
-    u: np.ndarray        # (n,) projector column coordinate, px (column c centred on u = c)
-    v: np.ndarray        # (n,) projector row coordinate, px
-    z_p: np.ndarray      # (n,) depth in the projector frame, mm
-    lit: np.ndarray      # (n,) bool: faces the projector, in its (blurred) field, not shadowed
+    normal: np.ndarray  # (n, 3) unit, interpolated
+    albedo: np.ndarray  # (n,)
+    cos_i: np.ndarray  # (n,) cosine of incidence of the projector's light
+    dist2: np.ndarray  # (n,) squared distance to the projector centre, mm²
+    u: np.ndarray  # (n,) projector column coordinate, px (column c centred on u = c)
+    v: np.ndarray  # (n,) projector row coordinate, px
+    z_p: np.ndarray  # (n,) depth in the projector frame, mm
+    lit: np.ndarray  # (n,) bool: faces the projector, in its (blurred) field, not shadowed
 
 
-def _shade(scene: SimScene, calib: Calibration, view: _View, points: np.ndarray, prim: np.ndarray,
-           bu: np.ndarray, bv: np.ndarray, field_margin: float, dtype) -> _Hits:
+def _shade(
+    scene: SimScene,
+    calib: Calibration,
+    view: _View,
+    points: np.ndarray,
+    prim: np.ndarray,
+    bu: np.ndarray,
+    bv: np.ndarray,
+    field_margin: float,
+    dtype,
+) -> _Hits:
     """Projector-side quantities at hit ``points`` (n, 3) object frame, mm, on faces ``prim``.
 
     bu, bv : Embree's barycentric coordinates. field_margin : projector px beyond the
@@ -395,20 +441,21 @@ def _shade(scene: SimScene, calib: Calibration, view: _View, points: np.ndarray,
     u, v = uv[:, 0].astype(dtype), uv[:, 1].astype(dtype)
     wp, hp = calib.projector.width, calib.projector.height
     m = field_margin
-    inside = ((u > -0.5 - m) & (u < wp - 0.5 + m) & (v > -0.5 - m) & (v < hp - 0.5 + m)
-              & (x_p[:, 2] > 0))
+    inside = (u > -0.5 - m) & (u < wp - 0.5 + m) & (v > -0.5 - m) & (v < hp - 0.5 + m) & (x_p[:, 2] > 0)
     lit = inside & (cos_i > 0)
     cand = np.nonzero(lit)[0]
     if cand.size:
         fn = scene.face_normals[prim[cand]].astype(dtype)
         side = np.sign(np.einsum("nd,nd->n", fn, to_light[cand]))[:, None]
         origin = points[cand] + _SHADOW_EPS_ALONG * to_light[cand] + _SHADOW_EPS_NORMAL * side * fn
-        occluded = scene.cast(origin.astype(np.float32), to_light[cand].astype(np.float32),
-                              dists=(dist[cand] - 2 * _SHADOW_EPS_ALONG).astype(np.float32),
-                              query="OCCLUDED")
+        occluded = scene.cast(
+            origin.astype(np.float32),
+            to_light[cand].astype(np.float32),
+            dists=(dist[cand] - 2 * _SHADOW_EPS_ALONG).astype(np.float32),
+            query="OCCLUDED",
+        )
         lit[cand[occluded == 0]] = False  # 0: something lies between the point and the projector
-    return _Hits(normal=normal, albedo=alb, cos_i=cos_i, dist2=dist2, u=u, v=v,
-                 z_p=x_p[:, 2].astype(dtype), lit=lit)
+    return _Hits(normal=normal, albedo=alb, cos_i=cos_i, dist2=dist2, u=u, v=v, z_p=x_p[:, 2].astype(dtype), lit=lit)
 
 
 # --- image -------------------------------------------------------------------------------
@@ -441,9 +488,17 @@ def _field_rows(v: np.ndarray, sigma: np.ndarray, height: int) -> np.ndarray:
     return (ndtr((v + 0.5) / sigma) - ndtr((v - (height - 0.5)) / sigma)).astype(np.float32)
 
 
-def _render_band(scene: SimScene, calib: Calibration, params: SimRigParams, view: _View,
-                 grid: _CameraGrid, patterns: _Patterns, j0: int, j1: int,
-                 colour: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+def _render_band(
+    scene: SimScene,
+    calib: Calibration,
+    params: SimRigParams,
+    view: _View,
+    grid: _CameraGrid,
+    patterns: _Patterns,
+    j0: int,
+    j1: int,
+    colour: bool = False,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """Mean signal over each pixel of rows j0…j1-1, before vignetting, PSF and noise.
 
     Returns projected (n_images, rows, W) float32 and ambient (rows, W) float32, fractions of
@@ -466,8 +521,9 @@ def _render_band(scene: SimScene, calib: Calibration, params: SimRigParams, view
         points = origins[idx] + res["tfar"][idx, None] * dirs[idx]
         focus = _focus_mm(calib, params)
         sigma_max = table.sigma_min + table.sigma_step * (table.values.shape[0] - 1)
-        hits = _shade(scene, calib, view, points, prim, res["u"][idx], res["v"][idx],
-                      field_margin=6 * sigma_max, dtype=np.float32)
+        hits = _shade(
+            scene, calib, view, points, prim, res["u"][idx], res["v"][idx], field_margin=6 * sigma_max, dtype=np.float32
+        )
         ambient[idx] = params.ambient_level * hits.albedo
         k = np.nonzero(hits.lit)[0]
         if k.size:
@@ -540,8 +596,13 @@ class TruthSamples:
     albedo_rgb: np.ndarray | None = None
 
     def arrays(self) -> dict[str, np.ndarray]:
-        out = {"points": self.points, "normals": self.normals, "pixels": self.pixels,
-               "projector_uv": self.projector_uv, "shadow_pixels": self.shadow_pixels}
+        out = {
+            "points": self.points,
+            "normals": self.normals,
+            "pixels": self.pixels,
+            "projector_uv": self.projector_uv,
+            "shadow_pixels": self.shadow_pixels,
+        }
         if self.albedo_rgb is not None:
             out["albedo_rgb"] = self.albedo_rgb
         return out
@@ -568,8 +629,17 @@ def _truth(scene: SimScene, calib: Calibration, view: _View, grid: _CameraGrid) 
         v0 = scene.vertices[scene.faces[prim, 0]]
         t = np.einsum("nd,nd->n", fn, v0 - o) / np.einsum("nd,nd->n", fn, d[idx])
         points = o + t[:, None] * d[idx]
-        hits = _shade(scene, calib, view, points, prim, res["u"][idx].astype(np.float64),
-                      res["v"][idx].astype(np.float64), field_margin=0.0, dtype=np.float64)
+        hits = _shade(
+            scene,
+            calib,
+            view,
+            points,
+            prim,
+            res["u"][idx].astype(np.float64),
+            res["v"][idx].astype(np.float64),
+            field_margin=0.0,
+            dtype=np.float64,
+        )
         pix = np.stack([idx % width, j0 + idx // width], axis=1).astype(np.int32)
         lit = hits.lit
         parts["points"].append(points[lit])
@@ -587,15 +657,20 @@ def _truth(scene: SimScene, calib: Calibration, view: _View, grid: _CameraGrid) 
     def cat(name: str, cols: int, dtype) -> np.ndarray:
         return np.concatenate(parts[name]).astype(dtype) if parts[name] else np.zeros((0, cols), dtype)
 
-    return TruthSamples(points=cat("points", 3, np.float64), normals=cat("normals", 3, np.float64),
-                        pixels=cat("pixels", 2, np.int32), projector_uv=cat("uv", 2, np.float64),
-                        shadow_pixels=cat("shadow", 2, np.int32),
-                        albedo_rgb=cat("rgb", 3, np.float64) if scene.corner_rgb is not None else None)
+    return TruthSamples(
+        points=cat("points", 3, np.float64),
+        normals=cat("normals", 3, np.float64),
+        pixels=cat("pixels", 2, np.int32),
+        projector_uv=cat("uv", 2, np.float64),
+        shadow_pixels=cat("shadow", 2, np.int32),
+        albedo_rgb=cat("rgb", 3, np.float64) if scene.corner_rgb is not None else None,
+    )
 
 
 # --- entry point -------------------------------------------------------------------------
-def render_view(scene: SimScene, calib: Calibration, params: SimRigParams, angle_deg: float,
-                rng: np.random.Generator, codec=None) -> tuple[np.ndarray, TruthSamples]:
+def render_view(
+    scene: SimScene, calib: Calibration, params: SimRigParams, angle_deg: float, rng: np.random.Generator, codec=None
+) -> tuple[np.ndarray, TruthSamples]:
     """Render the pattern images of one view with the table at its TRUE angle.
 
     scene : from :func:`build_scene`; calib : the rig's true calibration (its camera size is
@@ -607,9 +682,15 @@ def render_view(scene: SimScene, calib: Calibration, params: SimRigParams, angle
     return images, truth
 
 
-def render_view_colour(scene: SimScene, calib: Calibration, params: SimRigParams, angle_deg: float,
-                       rng: np.random.Generator, colour_rng: np.random.Generator,
-                       codec=None) -> tuple[np.ndarray, np.ndarray, TruthSamples]:
+def render_view_colour(
+    scene: SimScene,
+    calib: Calibration,
+    params: SimRigParams,
+    angle_deg: float,
+    rng: np.random.Generator,
+    colour_rng: np.random.Generator,
+    codec=None,
+) -> tuple[np.ndarray, np.ndarray, TruthSamples]:
     """:func:`render_view` plus the colour white image: (H, W, 3) uint8 RGB, the white pattern
     seen through the same optics and sensor model per channel, its noise drawn from
     ``colour_rng`` (the grey images are those :func:`render_view` gives). The scene must
@@ -622,9 +703,15 @@ def render_view_colour(scene: SimScene, calib: Calibration, params: SimRigParams
     return images, colour, truth
 
 
-def _render(scene: SimScene, calib: Calibration, params: SimRigParams, angle_deg: float,
-            rng: np.random.Generator, codec, colour_rng: np.random.Generator | None
-            ) -> tuple[np.ndarray, np.ndarray | None, TruthSamples]:
+def _render(
+    scene: SimScene,
+    calib: Calibration,
+    params: SimRigParams,
+    angle_deg: float,
+    rng: np.random.Generator,
+    codec,
+    colour_rng: np.random.Generator | None,
+) -> tuple[np.ndarray, np.ndarray | None, TruthSamples]:
     view = _view_geometry(calib, angle_deg)
     grid = _camera_grid(scene, calib)
     table = _pattern_table(scene, calib, params, codec)
@@ -638,8 +725,9 @@ def _render(scene: SimScene, calib: Calibration, params: SimRigParams, angle_deg
     rgb = np.empty((3, height, width), np.float32) if colour else None
     for j0 in range(0, height, rows):
         j1 = min(height, j0 + rows)
-        signal[:, j0:j1], ambient[j0:j1], band_rgb = _render_band(scene, calib, params, view, grid, table,
-                                                                  j0, j1, colour)
+        signal[:, j0:j1], ambient[j0:j1], band_rgb = _render_band(
+            scene, calib, params, view, grid, table, j0, j1, colour
+        )
         if rgb is not None:
             rgb[:, j0:j1] = band_rgb
     vig = grid.vignetting if params.camera_vignetting else np.ones_like(ambient)

@@ -74,8 +74,14 @@ def _look_at(centre: np.ndarray, target: np.ndarray, up: np.ndarray, roll_deg: f
     return r
 
 
-def _intrinsics(size: tuple[int, int], nominal: tuple[int, int], fov_mm: float, distance_mm: float,
-                pp_offset: tuple[float, float], dist: tuple[float, ...]) -> Intrinsics:
+def _intrinsics(
+    size: tuple[int, int],
+    nominal: tuple[int, int],
+    fov_mm: float,
+    distance_mm: float,
+    pp_offset: tuple[float, float],
+    dist: tuple[float, ...],
+) -> Intrinsics:
     """Pinhole intrinsics for ``size``, scaled from the nominal size so the field of view is kept.
 
     Scaling keeps OpenCV's pixel-centre convention: x_small = (x_nominal + 0.5) s - 0.5.
@@ -117,11 +123,14 @@ def rig_geometry(params) -> RigGeometry:
 
     height = object_height_mm(params)
     return RigGeometry(
-        triangulation_angle_deg=params.triangulation_angle_deg, projector_side=params.projector_side,
-        camera_tilt_deg=params.camera_tilt_deg, camera_distance_mm=params.camera_distance_mm,
+        triangulation_angle_deg=params.triangulation_angle_deg,
+        projector_side=params.projector_side,
+        camera_tilt_deg=params.camera_tilt_deg,
+        camera_distance_mm=params.camera_distance_mm,
         camera_dist=(params.camera_k1, params.camera_k2) + CAMERA_DIST[2:],
         projector_dist=(params.projector_k1, params.projector_k2) + PROJECTOR_DIST[2:],
-        scale=height / REFERENCE_OBJECT_HEIGHT_MM)
+        scale=height / REFERENCE_OBJECT_HEIGHT_MM,
+    )
 
 
 def rig_calibration(params) -> Calibration:
@@ -129,9 +138,11 @@ def rig_calibration(params) -> Calibration:
     return default_rig_calibration(params.camera_size, params.projector_size, rig_geometry(params))
 
 
-def default_rig_calibration(camera_size: tuple[int, int] = (2048, 1536),
-                            projector_size: tuple[int, int] = (800, 600),
-                            geometry: RigGeometry | None = None) -> Calibration:
+def default_rig_calibration(
+    camera_size: tuple[int, int] = (2048, 1536),
+    projector_size: tuple[int, int] = (800, 600),
+    geometry: RigGeometry | None = None,
+) -> Calibration:
     """The true calibration of the virtual rig (module docstring), in camera coordinates.
 
     camera_size, projector_size : (width, height) px. Reduced sizes keep the field of view.
@@ -160,10 +171,17 @@ def default_rig_calibration(camera_size: tuple[int, int] = (2048, 1536),
     origin_c = r_cam @ (np.zeros(3) - cam_c)
     axis_c = r_cam @ up
 
-    camera = _intrinsics(camera_size, _NOMINAL_CAMERA, CAMERA_FOV_MM * g.scale, aim_dist, _CAMERA_PP_OFFSET,
-                         g.camera_dist)
-    projector = _intrinsics(projector_size, _NOMINAL_PROJECTOR, PROJECTOR_FOV_MM * g.scale, proj_dist,
-                            _PROJECTOR_PP_OFFSET, g.projector_dist)
+    camera = _intrinsics(
+        camera_size, _NOMINAL_CAMERA, CAMERA_FOV_MM * g.scale, aim_dist, _CAMERA_PP_OFFSET, g.camera_dist
+    )
+    projector = _intrinsics(
+        projector_size,
+        _NOMINAL_PROJECTOR,
+        PROJECTOR_FOV_MM * g.scale,
+        proj_dist,
+        _PROJECTOR_PP_OFFSET,
+        g.projector_dist,
+    )
     return Calibration(
         format=CALIBRATION_FORMAT,
         camera=camera,
@@ -185,8 +203,9 @@ def projector_aim_distance(calib: Calibration, aim_height_mm: float = AIM_HEIGHT
     return float(np.linalg.norm(aim - proj_c))
 
 
-def turntable_disc_mesh(radius_mm: float = DISC_RADIUS_MM, thickness_mm: float = DISC_THICKNESS_MM,
-                        sections: int = 720) -> trimesh.Trimesh:
+def turntable_disc_mesh(
+    radius_mm: float = DISC_RADIUS_MM, thickness_mm: float = DISC_THICKNESS_MM, sections: int = 720
+) -> trimesh.Trimesh:
     """The turntable disc, object frame (it turns with the object): top face on z = 0.
 
     Returns a closed cylinder mesh, mm, z in [-thickness_mm, 0].

@@ -42,20 +42,29 @@ def view_truth_path(session_path: Path | str, index: int) -> Path:
     return truth_dir(session_path) / f"view-{index:03d}.npz"
 
 
-def write_truth_manifest(session_path: Path | str, true_angles_deg: np.ndarray, reported_angles_deg: np.ndarray,
-                         params: SimRigParams, calibration: Calibration, object_pose: np.ndarray | None = None) -> Path:
+def write_truth_manifest(
+    session_path: Path | str,
+    true_angles_deg: np.ndarray,
+    reported_angles_deg: np.ndarray,
+    params: SimRigParams,
+    calibration: Calibration,
+    object_pose: np.ndarray | None = None,
+) -> Path:
     """Write ``truth.json``. Angles : (n_views,) degrees. object_pose : (4, 4) the pass's pose,
     object frame → turntable frame, mm (``capture.sim.poses``; None: upright, the identity)."""
     path = truth_dir(session_path) / "truth.json"
     pose = np.eye(4) if object_pose is None else np.asarray(object_pose, dtype=np.float64)
-    write_json_atomic(path, {
-        "format": TRUTH_FORMAT,
-        "true_angles_deg": [float(a) for a in true_angles_deg],
-        "reported_angles_deg": [float(a) for a in reported_angles_deg],
-        "params": params.model_dump(mode="json"),
-        "calibration": calibration.model_dump(mode="json"),
-        "object_pose": [[float(x) for x in row] for row in pose],
-    })
+    write_json_atomic(
+        path,
+        {
+            "format": TRUTH_FORMAT,
+            "true_angles_deg": [float(a) for a in true_angles_deg],
+            "reported_angles_deg": [float(a) for a in reported_angles_deg],
+            "params": params.model_dump(mode="json"),
+            "calibration": calibration.model_dump(mode="json"),
+            "object_pose": [[float(x) for x in row] for row in pose],
+        },
+    )
     return path
 
 
@@ -113,9 +122,14 @@ def load_view_truth(session_path: Path | str, index: int) -> TruthSamples:
     if not path.is_file():
         raise SessionError("truth of the view is missing", path)
     a = load_npz(path)
-    return TruthSamples(points=a["points"], normals=a["normals"], pixels=a["pixels"],
-                        projector_uv=a["projector_uv"], shadow_pixels=a["shadow_pixels"],
-                        albedo_rgb=a["albedo_rgb"] if "albedo_rgb" in a else None)
+    return TruthSamples(
+        points=a["points"],
+        normals=a["normals"],
+        pixels=a["pixels"],
+        projector_uv=a["projector_uv"],
+        shadow_pixels=a["shadow_pixels"],
+        albedo_rgb=a["albedo_rgb"] if "albedo_rgb" in a else None,
+    )
 
 
 def find_truth(session_path: Path | str) -> SimTruth | None:
@@ -135,10 +149,16 @@ def load_truth(session_path: Path | str) -> SimTruth:
     if data.get("format") != TRUTH_FORMAT:
         raise SessionError(f"format is {data.get('format')!r}, expected {TRUTH_FORMAT!r}", path, "format")
     true = np.asarray(data["true_angles_deg"], dtype=np.float64)
-    views = [load_view_truth(session_path, i) if view_truth_path(session_path, i).is_file() else None
-             for i in range(len(true))]
-    return SimTruth(path=root, true_angles_deg=true,
-                    reported_angles_deg=np.asarray(data["reported_angles_deg"], dtype=np.float64),
-                    params=SimRigParams.model_validate(data["params"]),
-                    calibration=Calibration.model_validate(data["calibration"]), views=views,
-                    object_pose=np.asarray(data.get("object_pose", np.eye(4)), dtype=np.float64))
+    views = [
+        load_view_truth(session_path, i) if view_truth_path(session_path, i).is_file() else None
+        for i in range(len(true))
+    ]
+    return SimTruth(
+        path=root,
+        true_angles_deg=true,
+        reported_angles_deg=np.asarray(data["reported_angles_deg"], dtype=np.float64),
+        params=SimRigParams.model_validate(data["params"]),
+        calibration=Calibration.model_validate(data["calibration"]),
+        views=views,
+        object_pose=np.asarray(data.get("object_pose", np.eye(4)), dtype=np.float64),
+    )

@@ -42,9 +42,9 @@ def profile_radius(z: np.ndarray) -> np.ndarray:
     """Radius (mm) of the turned body at height z (mm), without knobs or box; 0 at the top."""
     z = np.asarray(z, dtype=np.float64)
     foot = (40.0 + 6.0 * np.exp(-0.5 * ((z - 4.0) / 4.0) ** 2)) * ndtr((28.0 - z) / 5.0)  # a foot ring
-    belly = 58.0 * np.exp(-0.5 * ((z - 70.0) / 38.0) ** 2)              # round belly
+    belly = 58.0 * np.exp(-0.5 * ((z - 70.0) / 38.0) ** 2)  # round belly
     waist = 32.0 + 0.0 * z
-    shoulder = 44.0 * np.exp(-0.5 * ((z - 145.0) / 10.0) ** 2)          # flared shoulder
+    shoulder = 44.0 * np.exp(-0.5 * ((z - 145.0) / 10.0) ** 2)  # flared shoulder
     p = 6.0
     body = (foot**p + belly**p + waist**p + shoulder**p) ** (1.0 / p)
     # The lid: an ellipsoidal dome over the shoulder's radius at _LID_START_Z.

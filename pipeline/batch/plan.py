@@ -37,8 +37,9 @@ def plan_session(path: Path, names: list[str], profile: str | None, sets: list[s
     return SessionPlan(path, config.model_dump(mode="json"), plan_units(names, views))
 
 
-def plan_batch(paths: list[Path], names: list[str], profile: str | None = None,
-               sets: Sequence[str] = ()) -> list[SessionPlan]:
+def plan_batch(
+    paths: list[Path], names: list[str], profile: str | None = None, sets: Sequence[str] = ()
+) -> list[SessionPlan]:
     """A plan per distinct session (the same folder named twice is planned once), in order."""
     seen, plans = set(), []
     for path in map(Path, paths):

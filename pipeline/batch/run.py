@@ -102,8 +102,9 @@ def worker_environment(threads: int) -> dict[str, str]:
 
 
 @contextlib.contextmanager
-def open_client(scheduler: str | None = None, workers: int | None = None,
-                threads_per_worker: int = 1) -> Iterator[tuple[Any, str]]:
+def open_client(
+    scheduler: str | None = None, workers: int | None = None, threads_per_worker: int = 1
+) -> Iterator[tuple[Any, str]]:
     """A Dask client and a description of its cluster, for the block.
 
     scheduler : address of an existing scheduler (``tcp://host:8786``); its workers are its own.
@@ -116,8 +117,9 @@ def open_client(scheduler: str | None = None, workers: int | None = None,
         raise ConfigError("--workers and --threads-per-worker must be at least 1")
     if scheduler is not None:
         if workers is not None:
-            raise ConfigError("--workers sizes a local cluster; the workers of --scheduler are started with it "
-                              "(docs/batch.md)")
+            raise ConfigError(
+                "--workers sizes a local cluster; the workers of --scheduler are started with it (docs/batch.md)"
+            )
         try:
             client = Client(scheduler, timeout=20)
         except (OSError, TimeoutError) as exc:
@@ -128,8 +130,11 @@ def open_client(scheduler: str | None = None, workers: int | None = None,
         return
     n = workers or max(1, (os.cpu_count() or 1) // threads_per_worker)
     with local_cluster(n, threads_per_worker) as cluster, Client(cluster) as client:
-        yield client, f"local: {n} worker process{'es' if n > 1 else ''} × {threads_per_worker} thread" \
-                      f"{'s' if threads_per_worker > 1 else ''}"
+        yield (
+            client,
+            f"local: {n} worker process{'es' if n > 1 else ''} × {threads_per_worker} thread"
+            f"{'s' if threads_per_worker > 1 else ''}",
+        )
 
 
 @contextlib.contextmanager
@@ -151,17 +156,35 @@ def local_cluster(workers: int, threads_per_worker: int = 1) -> Iterator[Any]:
     # The scheduler's HTTP server (health checks; no dashboard) moves off a taken port itself.
     warnings.filterwarnings("ignore", message="Port .* is already in use", category=UserWarning)
     multiprocessing.set_forkserver_preload([PRELOAD, "distributed"])
-    with dask.config.set({"distributed.worker.multiprocessing-method": "forkserver"}), \
-            LocalCluster(n_workers=workers, threads_per_worker=threads_per_worker, processes=True,
-                         dashboard_address=None, silence_logs=logging.ERROR,
-                         env=worker_environment(threads_per_worker), preload=[PRELOAD]) as cluster:
+    with (
+        dask.config.set({"distributed.worker.multiprocessing-method": "forkserver"}),
+        LocalCluster(
+            n_workers=workers,
+            threads_per_worker=threads_per_worker,
+            processes=True,
+            dashboard_address=None,
+            silence_logs=logging.ERROR,
+            env=worker_environment(threads_per_worker),
+            preload=[PRELOAD],
+        ) as cluster,
+    ):
         yield cluster
 
 
-def run_batch(paths: Sequence[Path | str], names: list[str], profile: str | None = None, sets: Sequence[str] = (),
-              force: bool = False, client: Any = None, scheduler: str | None = None, workers: int | None = None,
-              threads_per_worker: int = 1, progress: BatchProgressFn | None = None,
-              retries: int = RETRIES, reports: bool = False) -> BatchResult:
+def run_batch(
+    paths: Sequence[Path | str],
+    names: list[str],
+    profile: str | None = None,
+    sets: Sequence[str] = (),
+    force: bool = False,
+    client: Any = None,
+    scheduler: str | None = None,
+    workers: int | None = None,
+    threads_per_worker: int = 1,
+    progress: BatchProgressFn | None = None,
+    retries: int = RETRIES,
+    reports: bool = False,
+) -> BatchResult:
     """Run the stages ``names`` on every session at ``paths``; returns every unit's outcome.
 
     client : a Dask client to use (tests, benches); else one is opened by :func:`open_client`
@@ -178,8 +201,15 @@ def run_batch(paths: Sequence[Path | str], names: list[str], profile: str | None
         return _run(opened, description, plans, force, progress, retries, reports)
 
 
-def _run(client: Any, description: str, plans: list[SessionPlan], force: bool, progress: BatchProgressFn | None,
-         retries: int, reports: bool = False) -> BatchResult:
+def _run(
+    client: Any,
+    description: str,
+    plans: list[SessionPlan],
+    force: bool,
+    progress: BatchProgressFn | None,
+    retries: int,
+    reports: bool = False,
+) -> BatchResult:
     from distributed import as_completed
 
     from pipeline.batch.tasks import report_task, run_unit_task
@@ -195,13 +225,24 @@ def _run(client: Any, description: str, plans: list[SessionPlan], force: bool, p
         root = os.path.abspath(plan.path)  # workers may start elsewhere
         for unit in plan.units:
             key = f"p3d-{unit.stage}-{unit.view}-s{i}-{token}"
-            future = client.submit(run_unit_task, root, plan.config, unit.stage, unit.view, force,
-                                   *[by_unit[n] for n in unit.needs], key=key, retries=retries, pure=False)
+            future = client.submit(
+                run_unit_task,
+                root,
+                plan.config,
+                unit.stage,
+                unit.view,
+                force,
+                *[by_unit[n] for n in unit.needs],
+                key=key,
+                retries=retries,
+                pure=False,
+            )
             by_unit[(unit.stage, unit.view)] = future
             futures[future] = (i, unit)
         if reports:
-            report_futures[i] = client.submit(report_task, root, *by_unit.values(), key=f"p3d-report-s{i}-{token}",
-                                              retries=retries, pure=False)
+            report_futures[i] = client.submit(
+                report_task, root, *by_unit.values(), key=f"p3d-report-s{i}-{token}", retries=retries, pure=False
+            )
     total = len(futures)
     if progress:
         progress(0, total, None)
@@ -222,12 +263,14 @@ def _run(client: Any, description: str, plans: list[SessionPlan], force: bool, p
         for unit in plan.units if not plan.error else []:
             outcome = outcomes[(i, unit.stage, unit.view)]
             # Dask fails the dependents of a task that raised with its exception: they never ran.
-            if outcome.status == "failed" and any(outcomes[(i, *n)].status in ("failed", "skipped")
-                                                  for n in unit.needs):
+            if outcome.status == "failed" and any(
+                outcomes[(i, *n)].status in ("failed", "skipped") for n in unit.needs
+            ):
                 outcome.status, outcome.error, outcome.exit_code = "skipped", "upstream failed", 0
             ordered.append(outcome)
-    return BatchResult(plans, ordered, time.perf_counter() - started, description,
-                       {i: e for i, e in report_errors.items() if e})
+    return BatchResult(
+        plans, ordered, time.perf_counter() - started, description, {i: e for i, e in report_errors.items() if e}
+    )
 
 
 def _report_error(future: Any) -> str | None:
@@ -242,8 +285,19 @@ def _report_error(future: Any) -> str | None:
 def _outcome(i: int, path: Path, unit: Any, future: Any) -> UnitOutcome:
     if future.status == "finished":
         r = future.result()
-        return UnitOutcome(i, path, unit.stage, unit.view, r["status"], r.get("seconds", 0.0), r.get("wall", 0.0),
-                           r.get("error"), r.get("exit_code", 0), r.get("metrics", {}), r.get("pid"))
+        return UnitOutcome(
+            i,
+            path,
+            unit.stage,
+            unit.view,
+            r["status"],
+            r.get("seconds", 0.0),
+            r.get("wall", 0.0),
+            r.get("error"),
+            r.get("exit_code", 0),
+            r.get("metrics", {}),
+            r.get("pid"),
+        )
     exc = future.exception()
     if type(exc).__name__ == "KilledWorker":
         error = "its worker died every time it ran (out of memory, or killed)"
@@ -251,4 +305,6 @@ def _outcome(i: int, path: Path, unit: Any, future: Any) -> UnitOutcome:
         error = str(exc)
     else:
         error = f"{type(exc).__name__}: {exc}"
-    return UnitOutcome(i, path, unit.stage, unit.view, "failed", error=error.splitlines()[0] if error else "", exit_code=1)
+    return UnitOutcome(
+        i, path, unit.stage, unit.view, "failed", error=error.splitlines()[0] if error else "", exit_code=1
+    )

@@ -19,8 +19,11 @@ from pipeline.stages import read_stamp, units_of
 KEY_FIGURES: dict[str, tuple[tuple[str, str, str], ...]] = {
     "decode": (("observations", "observations", "sum"),),
     "cloud": (("points", "points", "sum"),),
-    "register": (("registered", "views registered", "one"), ("max_residual_rms_mm", "worst residual rms, mm", "one"),
-                 ("loop_misclosure_deg", "loop misclosure, °", "one")),
+    "register": (
+        ("registered", "views registered", "one"),
+        ("max_residual_rms_mm", "worst residual rms, mm", "one"),
+        ("loop_misclosure_deg", "loop misclosure, °", "one"),
+    ),
     "fuse": (("points", "fused points", "one"), ("band_um", "band, µm", "one")),
 }
 _FALLBACK = ("points", "faces", "vertices", "triangles")
@@ -40,8 +43,17 @@ def summary_rows(result: BatchResult) -> list[list[str]]:
             failed = next((o for o in mine if o.status == "failed"), None)
             note = f"{failed.name}: {failed.error}" if failed else ("upstream failed" if count["skipped"] else "")
             seconds = sum(o.seconds for o in mine if o.status == "computed")
-            rows.append([str(plan.path), stage, str(count["computed"]), str(count["fresh"]),
-                         str(count["failed"] + count["skipped"]), f"{seconds:.2f}", note])
+            rows.append(
+                [
+                    str(plan.path),
+                    stage,
+                    str(count["computed"]),
+                    str(count["fresh"]),
+                    str(count["failed"] + count["skipped"]),
+                    f"{seconds:.2f}",
+                    note,
+                ]
+            )
     return rows
 
 
@@ -84,13 +96,18 @@ def batch_html(result: BatchResult, where: Path) -> str:
         name = html.escape(str(plan.path))
         title = f'<a href="{html.escape(link)}">{name}</a>' if link else name
         mine = [o for o in result.outcomes if o.session == i]
-        done = (f"{sum(o.status == 'computed' for o in mine)} computed, {sum(o.status == 'fresh' for o in mine)} fresh"
-                + (f", {sum(o.status in ('failed', 'skipped') for o in mine)} failed" if error else ""))
+        done = (
+            f"{sum(o.status == 'computed' for o in mine)} computed, {sum(o.status == 'fresh' for o in mine)} fresh"
+            + (f", {sum(o.status in ('failed', 'skipped') for o in mine)} failed" if error else "")
+        )
         state = f'<span class="bad">failed</span>: {html.escape(error)}' if error else '<span class="ok">ok</span>'
-        figures = "".join(f"<li>{html.escape(k)}: <b>{html.escape(v)}</b></li>"
-                          for k, v in key_figures(Path(plan.path)).items())
-        rows.append(f"<tr><td>{title}{'' if link else ' <small>(no report: p3d report SESSION)</small>'}</td>"
-                    f"<td>{state}<br><small>{done}</small></td><td><ul>{figures}</ul></td></tr>")
+        figures = "".join(
+            f"<li>{html.escape(k)}: <b>{html.escape(v)}</b></li>" for k, v in key_figures(Path(plan.path)).items()
+        )
+        rows.append(
+            f"<tr><td>{title}{'' if link else ' <small>(no report: p3d report SESSION)</small>'}</td>"
+            f"<td>{state}<br><small>{done}</small></td><td><ul>{figures}</ul></td></tr>"
+        )
     failed = len(result.failed)
     return f"""<!doctype html>
 <html lang="en"><head><meta charset="utf-8"><title>p3d batch</title>

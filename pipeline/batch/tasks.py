@@ -31,8 +31,9 @@ def _follow_worker_share() -> None:
     cv2.setNumThreads(CORES)
 
 
-def run_unit_task(session_dir: str, config: dict[str, Any], stage: str, view: int | None, force: bool,
-                  *upstream: dict[str, Any]) -> dict[str, Any]:
+def run_unit_task(
+    session_dir: str, config: dict[str, Any], stage: str, view: int | None, force: bool, *upstream: dict[str, Any]
+) -> dict[str, Any]:
     """Run one planned unit (:func:`pipeline.stages.run_planned_unit`) on this worker.
 
     upstream : the results of the units it needs (passed so Dask orders the tasks); if one
@@ -44,8 +45,13 @@ def run_unit_task(session_dir: str, config: dict[str, Any], stage: str, view: in
     base = {"stage": stage, "view": view, "pid": os.getpid()}
     blocked = [u for u in upstream if u["status"] in ("failed", "skipped")]
     if blocked:
-        return {**base, "status": "skipped", "error": blocked[0].get("root", _name(blocked[0])) + " failed",
-                "root": blocked[0].get("root", _name(blocked[0])), "wall": 0.0}
+        return {
+            **base,
+            "status": "skipped",
+            "error": blocked[0].get("root", _name(blocked[0])) + " failed",
+            "root": blocked[0].get("root", _name(blocked[0])),
+            "wall": 0.0,
+        }
     from pipeline.batch import preload  # noqa: F401  (every stage; workers should preload it: see there)
 
     _follow_worker_share()
@@ -55,13 +61,22 @@ def run_unit_task(session_dir: str, config: dict[str, Any], stage: str, view: in
     from pipeline.stages import run_planned_unit
 
     try:
-        result = run_planned_unit(Session(session_dir), PipelineConfig.model_validate(config), stage, view,
-                                  force=force)
+        result = run_planned_unit(Session(session_dir), PipelineConfig.model_validate(config), stage, view, force=force)
     except P3dError as exc:
-        return {**base, "status": "failed", "error": str(exc), "exit_code": exc.exit_code,
-                "wall": time.perf_counter() - began}
-    return {**base, "status": result.status, "seconds": result.seconds, "metrics": result.metrics,
-            "wall": time.perf_counter() - began}
+        return {
+            **base,
+            "status": "failed",
+            "error": str(exc),
+            "exit_code": exc.exit_code,
+            "wall": time.perf_counter() - began,
+        }
+    return {
+        **base,
+        "status": result.status,
+        "seconds": result.seconds,
+        "metrics": result.metrics,
+        "wall": time.perf_counter() - began,
+    }
 
 
 def _name(result: dict[str, Any]) -> str:

@@ -37,7 +37,7 @@ def _sample(img: np.ndarray, p: np.ndarray) -> float:
     h, w = img.shape
     if not (1 <= x < w - 1 and 1 <= y < h - 1):
         return float("nan")
-    return float(img[y - 1:y + 2, x - 1:x + 2].mean())
+    return float(img[y - 1 : y + 2, x - 1 : x + 2].mean())
 
 
 def canonical_order(corners: np.ndarray, inner: tuple[int, int], image: np.ndarray) -> np.ndarray:
@@ -71,12 +71,14 @@ def find_corners(image: np.ndarray, inner: tuple[int, int], method: CornerMethod
         found, corners = cv2.findChessboardCornersSB(img, inner, flags=cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY)
     elif method == "classic":
         found, corners = cv2.findChessboardCorners(
-            img, inner, flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
+            img, inner, flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
+        )
         if found:
             spacing = np.median(np.linalg.norm(np.diff(corners.reshape(-1, 2), axis=0), axis=1))
             half = int(np.clip(round(spacing * 0.3), 3, 11))
-            corners = cv2.cornerSubPix(img, corners, (half, half), (-1, -1),
-                                       (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-4))
+            corners = cv2.cornerSubPix(
+                img, corners, (half, half), (-1, -1), (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-4)
+            )
     else:
         raise ValueError(f"unknown corner method {method!r}")
     if not found or corners is None or len(corners) != inner[0] * inner[1]:
@@ -108,8 +110,9 @@ def calibration_flags(fix_k3: bool = True, zero_distortion: bool = False) -> int
     return flags
 
 
-def view_errors(object_points: list[np.ndarray], image_points: list[np.ndarray], K: np.ndarray, dist: np.ndarray,
-                rvecs, tvecs) -> np.ndarray:
+def view_errors(
+    object_points: list[np.ndarray], image_points: list[np.ndarray], K: np.ndarray, dist: np.ndarray, rvecs, tvecs
+) -> np.ndarray:
     """RMS reprojection error (px) of each view: (n_views,) float64."""
     out = []
     for obj, img, r, t in zip(object_points, image_points, rvecs, tvecs):
@@ -118,8 +121,13 @@ def view_errors(object_points: list[np.ndarray], image_points: list[np.ndarray],
     return np.asarray(out)
 
 
-def calibrate_device(object_points: list[np.ndarray], image_points: list[np.ndarray], size: tuple[int, int],
-                     fix_k3: bool = True, zero_distortion: bool = False) -> DeviceFit:
+def calibrate_device(
+    object_points: list[np.ndarray],
+    image_points: list[np.ndarray],
+    size: tuple[int, int],
+    fix_k3: bool = True,
+    zero_distortion: bool = False,
+) -> DeviceFit:
     """``cv2.calibrateCamera`` on the given views.
 
     object_points : per view (n, 3) float mm, board frame; image_points : per view (n, 2) px;
@@ -132,9 +140,14 @@ def calibrate_device(object_points: list[np.ndarray], image_points: list[np.ndar
     rms, K, dist, rvecs, tvecs = cv2.calibrateCamera(obj, img, size, None, None, flags=flags, criteria=criteria)
     dist = np.asarray(dist, np.float64).ravel()[:5]
     errs = view_errors(obj, [np.asarray(i, np.float64).reshape(-1, 2) for i in image_points], K, dist, rvecs, tvecs)
-    return DeviceFit(K=np.asarray(K, np.float64), dist=np.pad(dist, (0, 5 - len(dist))), rms=float(rms),
-                     rvecs=[np.asarray(r, np.float64).ravel() for r in rvecs],
-                     tvecs=[np.asarray(t, np.float64).ravel() for t in tvecs], view_rms=errs)
+    return DeviceFit(
+        K=np.asarray(K, np.float64),
+        dist=np.pad(dist, (0, 5 - len(dist))),
+        rms=float(rms),
+        rvecs=[np.asarray(r, np.float64).ravel() for r in rvecs],
+        tvecs=[np.asarray(t, np.float64).ravel() for t in tvecs],
+        view_rms=errs,
+    )
 
 
 def outlier_views(view_rms: np.ndarray, factor: float, floor_px: float) -> np.ndarray:
@@ -161,9 +174,15 @@ class PhotoCalibration:
     outliers: list[int]
 
 
-def calibrate_photos(images: list[np.ndarray], inner: tuple[int, int], square: float = 1.0,
-                     method: CornerMethod = "classic", fix_k3: bool = True, outlier_factor: float = 3.0,
-                     outlier_floor_px: float = 0.3) -> PhotoCalibration:
+def calibrate_photos(
+    images: list[np.ndarray],
+    inner: tuple[int, int],
+    square: float = 1.0,
+    method: CornerMethod = "classic",
+    fix_k3: bool = True,
+    outlier_factor: float = 3.0,
+    outlier_floor_px: float = 0.3,
+) -> PhotoCalibration:
     """Camera intrinsics from grey photos of a chessboard (the camera-only path of ``p3d calibrate``).
 
     images : (H, W) grey images, one size; square : the square's size (any unit; intrinsics do

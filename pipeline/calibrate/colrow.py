@@ -113,7 +113,7 @@ def decode_colrow(
     coords, valid = [], []
     first_row = 2 + 2 * bits_c
     for first, bits, size in ((2, bits_c, width), (first_row, bits_r, height)):
-        pos, neg = images[first:first + bits], images[first + bits:first + 2 * bits]
+        pos, neg = images[first : first + bits], images[first + bits : first + 2 * bits]
         gray, ok = _gray_words(pos, neg, bit_t)
         code = gray_to_binary(gray)
         ok &= lit & (code < size)
@@ -132,8 +132,9 @@ def decode_colrow(
     return ColrowDecoding(u=coords[0], v=coords[1], mask=mask, white=white)
 
 
-def decode_colrow_files(paths: Sequence[Path], projector_size: tuple[int, int], *,
-                        channel: Channel = "green", threads: int = 2, **kw) -> ColrowDecoding:
+def decode_colrow_files(
+    paths: Sequence[Path], projector_size: tuple[int, int], *, channel: Channel = "green", threads: int = 2, **kw
+) -> ColrowDecoding:
     """:func:`decode_colrow` of 42 PNG files (pattern-set order).
 
     channel : the channel of colour images to use. Other keywords go to :func:`decode_colrow`.
@@ -144,8 +145,9 @@ def decode_colrow_files(paths: Sequence[Path], projector_size: tuple[int, int], 
     n_images = 2 + 2 * sum(layout(*projector_size, len(paths)))
     if len(paths) != n_images:
         legacy = " (or 42 images in the 10-bit layout)" if n_images < N_IMAGES else ""
-        raise SessionError(f"gray-colrow-inv needs {n_images} images{legacy}, got {len(paths)}",
-                           paths[0].parent if paths else None)
+        raise SessionError(
+            f"gray-colrow-inv needs {n_images} images{legacy}, got {len(paths)}", paths[0].parent if paths else None
+        )
     height, width = _image_size(paths[0])
     stack = read_view_stack(paths, width, height, channel, threads)
     return decode_colrow(list(stack), projector_size, **kw)
@@ -176,8 +178,7 @@ def _image_size(path: Path) -> tuple[int, int]:
     return image.shape[:2]
 
 
-def _gray_words(pos: Sequence[np.ndarray], neg: Sequence[np.ndarray], bit_t: float
-                ) -> tuple[np.ndarray, np.ndarray]:
+def _gray_words(pos: Sequence[np.ndarray], neg: Sequence[np.ndarray], bit_t: float) -> tuple[np.ndarray, np.ndarray]:
     """Gray words from pattern/inverse pairs, and where they are reliable.
 
     pos, neg : one array (H, W) per bit each, most significant bit first.
@@ -203,8 +204,15 @@ def _edge_subpixel(code, gray, ok, pos, neg, edges_per_side: int = 1) -> tuple[n
     """
     along_rows = _scan(code, gray, ok, pos, neg, False, edges_per_side)
     # Contiguous transposes: the running max/min and the gathers along a line then stay in cache.
-    along_cols = _scan(cv2.transpose(code), cv2.transpose(gray), cv2.transpose(ok.view(np.uint8)).view(bool),
-                       pos, neg, True, edges_per_side)
+    along_cols = _scan(
+        cv2.transpose(code),
+        cv2.transpose(gray),
+        cv2.transpose(ok.view(np.uint8)).view(bool),
+        pos,
+        neg,
+        True,
+        edges_per_side,
+    )
     v_r, len_r, ok_r = along_rows
     v_c, len_c, ok_c = (a.T for a in along_cols)
     # The direction with the closer edges runs more nearly across the stripes.

@@ -38,8 +38,9 @@ def corner_window(corners: np.ndarray, inner: tuple[int, int], scale: float) -> 
     """Half-width (camera px) of the window: ``scale`` × the median corner spacing, at least 3."""
     nx, ny = inner
     c = corners.reshape(ny, nx, 2)
-    d = np.concatenate([np.linalg.norm(np.diff(c, axis=1), axis=2).ravel(),
-                        np.linalg.norm(np.diff(c, axis=0), axis=2).ravel()])
+    d = np.concatenate(
+        [np.linalg.norm(np.diff(c, axis=1), axis=2).ravel(), np.linalg.norm(np.diff(c, axis=0), axis=2).ravel()]
+    )
     return max(3, int(round(scale * float(np.median(d)))))
 
 
@@ -53,8 +54,15 @@ def _apply(H: np.ndarray, p: np.ndarray) -> np.ndarray:
     return q[:, :2] / q[:, 2:3]
 
 
-def map_corners(corners: np.ndarray, u: np.ndarray, v: np.ndarray, mask: np.ndarray, half: int,
-                min_fill: float = 0.25, reject_sigma: float = 4.0) -> ProjectorCorners:
+def map_corners(
+    corners: np.ndarray,
+    u: np.ndarray,
+    v: np.ndarray,
+    mask: np.ndarray,
+    half: int,
+    min_fill: float = 0.25,
+    reject_sigma: float = 4.0,
+) -> ProjectorCorners:
     """Map camera corners into the projector with a local homography each.
 
     corners : (n, 2) camera px; u, v : (H, W) float decoded projector coordinates;
@@ -67,7 +75,7 @@ def map_corners(corners: np.ndarray, u: np.ndarray, v: np.ndarray, mask: np.ndar
     uv = np.full((n, 2), np.nan)
     support = np.zeros(n, int)
     residual = np.full(n, np.nan)
-    dy, dx = np.mgrid[-half:half + 1, -half:half + 1]
+    dy, dx = np.mgrid[-half : half + 1, -half : half + 1]
     need = min_fill * dx.size
     for k, (cx, cy) in enumerate(corners):
         i0, j0 = int(round(cx)), int(round(cy))
@@ -96,5 +104,5 @@ def map_corners(corners: np.ndarray, u: np.ndarray, v: np.ndarray, mask: np.ndar
         r = np.linalg.norm(_apply(H, src[keep]) - dst[keep], axis=1)
         uv[k] = _apply(H, np.zeros((1, 2)))[0]
         support[k] = int(keep.sum())
-        residual[k] = float(np.sqrt(np.mean(r ** 2)))
+        residual[k] = float(np.sqrt(np.mean(r**2)))
     return ProjectorCorners(uv=uv, support=support, residual=residual)

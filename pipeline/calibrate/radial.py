@@ -81,8 +81,16 @@ def homography_rms(board_xy: np.ndarray, image_xy: np.ndarray) -> np.ndarray:
     return np.sqrt(np.mean(np.sum((proj - image_xy) ** 2, axis=-1), axis=-1))
 
 
-def sweep(board_xy: np.ndarray, views: list[np.ndarray], size: tuple[int, int], levels: int = 10,
-          centre_range_frac: float = 0.1, g_range: float = 0.2, grid: int = 5, f_steps: int = 9) -> RadialModel:
+def sweep(
+    board_xy: np.ndarray,
+    views: list[np.ndarray],
+    size: tuple[int, int],
+    levels: int = 10,
+    centre_range_frac: float = 0.1,
+    g_range: float = 0.2,
+    grid: int = 5,
+    f_steps: int = 9,
+) -> RadialModel:
     """Coarse-to-fine search of (x0, y0, f) minimising the corrected corners' homography RMS.
 
     board_xy : (n, 2) mm board coordinates of the corners; views : per view (n, 2) distorted px;
@@ -106,7 +114,7 @@ def sweep(board_xy: np.ndarray, views: list[np.ndarray], size: tuple[int, int], 
         p = 1.0 - (G / R2)[:, None, None, None] * np.sum(r * r, axis=-1, keepdims=True)
         corrected = p * r + c  # (m, v, n, 2)
         err = homography_rms(board_xy, corrected)  # (m, v)
-        total = np.sqrt(np.mean(err ** 2, axis=1))
+        total = np.sqrt(np.mean(err**2, axis=1))
         k = int(np.argmin(total))
         cx, cy, g = float(X0[k]), float(Y0[k]), float(G[k])
         best = (cx, cy, g, float(total[k]))
@@ -145,11 +153,11 @@ def to_brown(model: RadialModel, K: np.ndarray, size: tuple[int, int], samples: 
     xd, yd = norm(xd_pix)
     r2 = xu * xu + yu * yu
     # xd - xu = xu (k1 r² + k2 r⁴ + k3 r⁶) + 2 p1 xy + p2 (r² + 2x²); likewise for y.
-    ax = np.stack([xu * r2, xu * r2 ** 2, 2 * xu * yu, r2 + 2 * xu * xu, xu * r2 ** 3], axis=1)
-    ay = np.stack([yu * r2, yu * r2 ** 2, r2 + 2 * yu * yu, 2 * xu * yu, yu * r2 ** 3], axis=1)
+    ax = np.stack([xu * r2, xu * r2**2, 2 * xu * yu, r2 + 2 * xu * xu, xu * r2**3], axis=1)
+    ay = np.stack([yu * r2, yu * r2**2, r2 + 2 * yu * yu, 2 * xu * yu, yu * r2**3], axis=1)
     A = np.concatenate([ax, ay])
     b = np.concatenate([xd - xu, yd - yu])
     dist = np.linalg.lstsq(A, b, rcond=None)[0]
     res = (A @ dist - b).reshape(2, -1).T * np.array([K[0, 0], K[1, 1]])
     e = np.linalg.norm(res, axis=1)
-    return BrownFit(dist=dist, rms_px=float(np.sqrt(np.mean(e ** 2))), max_px=float(e.max()))
+    return BrownFit(dist=dist, rms_px=float(np.sqrt(np.mean(e**2))), max_px=float(e.max()))

@@ -120,15 +120,22 @@ def _views_text(records: list[ViewRecord]) -> str:
 def _check_session(session: Session):
     m = session.manifest
     if m.kind != "calibration":
-        raise CalibrationSessionError(f"kind is {m.kind!r}; p3d calibrate needs a calibration session",
-                                      session.manifest_path, "kind")
+        raise CalibrationSessionError(
+            f"kind is {m.kind!r}; p3d calibrate needs a calibration session", session.manifest_path, "kind"
+        )
     if m.pattern_set != PATTERN_SET and not hasattr(session.codec, "decode_uv"):
-        raise CalibrationSessionError(f"pattern set is {m.pattern_set!r}; calibration needs {PATTERN_SET!r} "
-                                      "(or a set that decodes (u, v) per pixel: fringe-cue-colrow)",
-                                      session.manifest_path, "pattern_set")
+        raise CalibrationSessionError(
+            f"pattern set is {m.pattern_set!r}; calibration needs {PATTERN_SET!r} "
+            "(or a set that decodes (u, v) per pixel: fringe-cue-colrow)",
+            session.manifest_path,
+            "pattern_set",
+        )
     if m.board is None:
-        raise CalibrationSessionError("names no board (\"board\": {\"type\": \"chessboard\", \"inner_corners\": "
-                                      "[9, 6], \"square_mm\": …})", session.manifest_path, "board")
+        raise CalibrationSessionError(
+            'names no board ("board": {"type": "chessboard", "inner_corners": [9, 6], "square_mm": …})',
+            session.manifest_path,
+            "board",
+        )
     return m
 
 
@@ -160,8 +167,9 @@ def _decode_view(session: Session, index: int, proj_size: tuple[int, int], param
     return ColrowDecoding(u=u, v=v, mask=mask, white=shading)
 
 
-def detect_views(session: Session, params: CalibrateParams,
-                 progress: Callable[[int, int], None] | None = None) -> list[ViewRecord]:
+def detect_views(
+    session: Session, params: CalibrateParams, progress: Callable[[int, int], None] | None = None
+) -> list[ViewRecord]:
     """Decode every view and find its corners in the camera and the projector."""
     m = _check_session(session)
     assert m.board is not None  # _check_session refuses a session without one
@@ -201,24 +209,35 @@ def detect_views(session: Session, params: CalibrateParams,
     return records
 
 
-def _fit_with_outliers(recs: list[ViewRecord], points: Callable[[ViewRecord], np.ndarray], obj: np.ndarray,
-                       size: tuple[int, int], params: CalibrateParams, device: str, zero_distortion: bool,
-                       ) -> tuple[DeviceFit, list[ViewRecord]]:
+def _fit_with_outliers(
+    recs: list[ViewRecord],
+    points: Callable[[ViewRecord], np.ndarray],
+    obj: np.ndarray,
+    size: tuple[int, int],
+    params: CalibrateParams,
+    device: str,
+    zero_distortion: bool,
+) -> tuple[DeviceFit, list[ViewRecord]]:
     fit = calibrate_device([obj] * len(recs), [points(r) for r in recs], size, params.fix_k3, zero_distortion)
     bad = outlier_views(fit.view_rms, params.outlier_factor, params.outlier_floor_px)
     if len(bad) and len(recs) - len(bad) >= params.min_views:
         med = float(np.median(fit.view_rms))
         for k in bad:
-            recs[k].left_out.append(f"outlier in the {device} calibration: reprojection RMS {fit.view_rms[k]:.3f} px "
-                                    f"> {params.outlier_factor:g} × the median {med:.3f} px")
+            recs[k].left_out.append(
+                f"outlier in the {device} calibration: reprojection RMS {fit.view_rms[k]:.3f} px "
+                f"> {params.outlier_factor:g} × the median {med:.3f} px"
+            )
         recs = [r for k, r in enumerate(recs) if k not in set(bad.tolist())]
         fit = calibrate_device([obj] * len(recs), [points(r) for r in recs], size, params.fix_k3, zero_distortion)
     return fit, recs
 
 
-def solve(session_path: Path | str, params: CalibrateParams | None = None,
-          progress: Callable[[int, int], None] | None = None,
-          records: list[ViewRecord] | None = None) -> CalibrationResult:
+def solve(
+    session_path: Path | str,
+    params: CalibrateParams | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    records: list[ViewRecord] | None = None,
+) -> CalibrationResult:
     """Calibrate camera, projector and turntable from a calibration session (module docstring).
 
     records : the output of :func:`detect_views` for these params (copied, not changed), to
@@ -238,11 +257,15 @@ def solve(session_path: Path | str, params: CalibrateParams | None = None,
     found = [r for r in records if r.corners is not None]
     missing = [r for r in records if r.corners is None]
     if len(found) < params.min_views:
-        what = (f"the board ({inner[0]}x{inner[1]} inner corners) was not found in views {_views_text(missing)}"
-                if missing else "too few views")
+        what = (
+            f"the board ({inner[0]}x{inner[1]} inner corners) was not found in views {_views_text(missing)}"
+            if missing
+            else "too few views"
+        )
         raise CalibrationSessionError(
             f"{what}; {len(found)} of {len(records)} views have the board, at least {params.min_views} are needed",
-            session.views_dir)
+            session.views_dir,
+        )
     if missing:
         warnings.append(f"board not found in views {_views_text(missing)}: left out")
 
@@ -261,37 +284,58 @@ def solve(session_path: Path | str, params: CalibrateParams | None = None,
     partial = [r for r in cam_recs if r not in complete]
     for r in partial:
         bad = len(obj) if r.projector is None else int(np.sum(~np.isfinite(r.projector.uv[:, 0])))
-        r.left_out.append(f"{bad} of {len(obj)} corners could not be mapped into the projector (the board is partly "
-                          "outside the projector's field, in shadow, or not decoded): left out of the projector")
+        r.left_out.append(
+            f"{bad} of {len(obj)} corners could not be mapped into the projector (the board is partly "
+            "outside the projector's field, in shadow, or not decoded): left out of the projector"
+        )
     if len(complete) < params.min_views:
         raise CalibrationSessionError(
             f"only {len(complete)} views have every board corner inside the projector's field, at least "
             f"{params.min_views} are needed; views with corners outside it or undecoded: {_views_text(partial) or 'none'}",
-            session.views_dir)
+            session.views_dir,
+        )
     if partial:
-        warnings.append(f"board partly outside the projector's field (or unlit) in views {_views_text(partial)}: "
-                        "left out of the projector calibration")
+        warnings.append(
+            f"board partly outside the projector's field (or unlit) in views {_views_text(partial)}: "
+            "left out of the projector calibration"
+        )
     prj_pts: dict[int, np.ndarray] = {r.index: r.projector.uv for r in complete if r.projector is not None}
     if zero:
         model = sweep(obj[:, :2], [prj_pts[r.index] for r in complete], prj_size)
         models["projector"] = model
         prj_pts = {k: model.correct(v) for k, v in prj_pts.items()}
-    projector_only, prj_recs = _fit_with_outliers(complete, lambda r: prj_pts[r.index], obj, prj_size, params,
-                                                  "projector", zero)
+    projector_only, prj_recs = _fit_with_outliers(
+        complete, lambda r: prj_pts[r.index], obj, prj_size, params, "projector", zero
+    )
 
     def run_stereo(recs):
-        return stereo_calibrate([obj] * len(recs), [cam_pts[r.index] for r in recs], [prj_pts[r.index] for r in recs],
-                                camera_only.K, camera_only.dist, projector_only.K, projector_only.dist, cam_size,
-                                joint=True, fix_k3=params.fix_k3, zero_distortion=zero)
+        return stereo_calibrate(
+            [obj] * len(recs),
+            [cam_pts[r.index] for r in recs],
+            [prj_pts[r.index] for r in recs],
+            camera_only.K,
+            camera_only.dist,
+            projector_only.K,
+            projector_only.dist,
+            cam_size,
+            joint=True,
+            fix_k3=params.fix_k3,
+            zero_distortion=zero,
+        )
 
     stereo = run_stereo(prj_recs)
     worst = np.max(stereo.view_rms / np.maximum(np.median(stereo.view_rms, axis=0), 1e-12), axis=1)
-    joint_bad = [k for k in range(len(prj_recs)) if worst[k] > params.outlier_factor
-                 and np.max(stereo.view_rms[k]) > params.outlier_floor_px]
+    joint_bad = [
+        k
+        for k in range(len(prj_recs))
+        if worst[k] > params.outlier_factor and np.max(stereo.view_rms[k]) > params.outlier_floor_px
+    ]
     if joint_bad and len(prj_recs) - len(joint_bad) >= params.min_views:
         for k in joint_bad:
-            prj_recs[k].left_out.append(f"outlier in the joint fit: RMS camera {stereo.view_rms[k, 0]:.3f} px, "
-                                        f"projector {stereo.view_rms[k, 1]:.3f} px")
+            prj_recs[k].left_out.append(
+                f"outlier in the joint fit: RMS camera {stereo.view_rms[k, 0]:.3f} px, "
+                f"projector {stereo.view_rms[k, 1]:.3f} px"
+            )
         prj_recs = [r for k, r in enumerate(prj_recs) if k not in joint_bad]
         stereo = run_stereo(prj_recs)
     for r, (ec, ep) in zip(prj_recs, stereo.view_rms):
@@ -311,22 +355,44 @@ def solve(session_path: Path | str, params: CalibrateParams | None = None,
         camera=Intrinsics(width=cam_size[0], height=cam_size[1], K=K_cam.tolist(), dist=dist_cam.tolist()),
         projector=Intrinsics(width=prj_size[0], height=prj_size[1], K=K_prj.tolist(), dist=dist_prj.tolist()),
         projector_from_camera=RigidPose(R=stereo.R.tolist(), t=stereo.T.tolist()),
-        turntable=None if turntable is None else Turntable(origin=turntable.origin.tolist(),
-                                                           axis=turntable.axis_dir.tolist()),
+        turntable=None
+        if turntable is None
+        else Turntable(origin=turntable.origin.tolist(), axis=turntable.axis_dir.tolist()),
     )
-    return CalibrationResult(session=session.root, params=params, calibration=calib, views=records,
-                             camera_only=camera_only, projector_only=projector_only, stereo=stereo,
-                             turntable=turntable, radial=radial, warnings=warnings)
+    return CalibrationResult(
+        session=session.root,
+        params=params,
+        calibration=calib,
+        views=records,
+        camera_only=camera_only,
+        projector_only=projector_only,
+        stereo=stereo,
+        turntable=turntable,
+        radial=radial,
+        warnings=warnings,
+    )
 
 
-def _turntable(records: list[ViewRecord], obj: np.ndarray, params: CalibrateParams, K_cam, dist_cam, K_prj, dist_prj,
-               R_pc, t_pc, warnings: list[str]) -> TurntableFit | None:
+def _turntable(
+    records: list[ViewRecord],
+    obj: np.ndarray,
+    params: CalibrateParams,
+    K_cam,
+    dist_cam,
+    K_prj,
+    dist_prj,
+    R_pc,
+    t_pc,
+    warnings: list[str],
+) -> TurntableFit | None:
     table = [r for r in records if r.angle_deg is not None and r.corners is not None]
     n_all = sum(r.angle_deg is not None for r in records)
     if len(table) < params.min_table_views:
         if n_all:
-            warnings.append(f"only {len(table)} board-on-turntable views with the board found (views "
-                            f"{_views_text(table) or 'none'}), at least {params.min_table_views} needed: no turntable fitted")
+            warnings.append(
+                f"only {len(table)} board-on-turntable views with the board found (views "
+                f"{_views_text(table) or 'none'}), at least {params.min_table_views} needed: no turntable fitted"
+            )
         else:
             warnings.append("no board-on-turntable views (none has angle_deg): no turntable fitted")
         return None
@@ -360,12 +426,22 @@ def _turntable(records: list[ViewRecord], obj: np.ndarray, params: CalibratePara
     diff = recovered - reported
     if np.any(np.abs(diff) > 2.0):
         worst = int(np.argmax(np.abs(diff)))
-        warnings.append(f"turntable angles disagree with view.json by up to {diff[worst]:+.2f}° (view "
-                        f"{table[worst].name}); check the turntable's angle reading")
+        warnings.append(
+            f"turntable angles disagree with view.json by up to {diff[worst]:+.2f}° (view "
+            f"{table[worst].name}); check the turntable's angle reading"
+        )
     if tilt > 1.0:
         warnings.append(f"the table top is tilted {tilt:.2f}° from the plane perpendicular to the axis")
-    return TurntableFit(axis=fit, plane=plane, origin=origin, axis_dir=axis, views=[r.index for r in table],
-                        recovered_deg=recovered, reported_deg=reported, plane_tilt_deg=tilt)
+    return TurntableFit(
+        axis=fit,
+        plane=plane,
+        origin=origin,
+        axis_dir=axis,
+        views=[r.index for r in table],
+        recovered_deg=recovered,
+        reported_deg=reported,
+        plane_tilt_deg=tilt,
+    )
 
 
 def write_result(result: CalibrationResult, out: Path, report_path: Path | None = None) -> None:

@@ -32,9 +32,19 @@ class StereoFit:
     view_rms: np.ndarray
 
 
-def stereo_calibrate(object_points, camera_points, projector_points, K_cam, dist_cam, K_prj, dist_prj,
-                     camera_size: tuple[int, int], joint: bool = True, fix_k3: bool = True,
-                     zero_distortion: bool = False) -> StereoFit:
+def stereo_calibrate(
+    object_points,
+    camera_points,
+    projector_points,
+    K_cam,
+    dist_cam,
+    K_prj,
+    dist_prj,
+    camera_size: tuple[int, int],
+    joint: bool = True,
+    fix_k3: bool = True,
+    zero_distortion: bool = False,
+) -> StereoFit:
     """Joint stereo calibration of camera (device 1) and projector (device 2).
 
     object_points : per view (n, 3) mm; camera_points, projector_points : per view (n, 2) px.
@@ -47,16 +57,33 @@ def stereo_calibrate(object_points, camera_points, projector_points, K_cam, dist
     flags |= cv2.CALIB_USE_INTRINSIC_GUESS if joint else cv2.CALIB_FIX_INTRINSIC
     criteria = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 300, 1e-12)
     R0, T0 = np.eye(3), np.zeros((3, 1))
-    out = cv2.stereoCalibrateExtended(obj, p1, p2, np.asarray(K_cam, np.float64).copy(),
-                                      np.asarray(dist_cam, np.float64).copy(), np.asarray(K_prj, np.float64).copy(),
-                                      np.asarray(dist_prj, np.float64).copy(), camera_size, R0, T0,
-                                      flags=flags, criteria=criteria)
+    out = cv2.stereoCalibrateExtended(
+        obj,
+        p1,
+        p2,
+        np.asarray(K_cam, np.float64).copy(),
+        np.asarray(dist_cam, np.float64).copy(),
+        np.asarray(K_prj, np.float64).copy(),
+        np.asarray(dist_prj, np.float64).copy(),
+        camera_size,
+        R0,
+        T0,
+        flags=flags,
+        criteria=criteria,
+    )
     rms, K1, D1, K2, D2, R, T, _E, _F, rvecs, tvecs, per_view = out
-    return StereoFit(K_cam=np.asarray(K1, np.float64), dist_cam=_five(D1), K_prj=np.asarray(K2, np.float64),
-                     dist_prj=_five(D2), R=np.asarray(R, np.float64), T=np.asarray(T, np.float64).ravel(),
-                     rms=float(rms), rvecs=[np.asarray(r, np.float64).ravel() for r in rvecs],
-                     tvecs=[np.asarray(t, np.float64).ravel() for t in tvecs],
-                     view_rms=np.asarray(per_view, np.float64).reshape(-1, 2))
+    return StereoFit(
+        K_cam=np.asarray(K1, np.float64),
+        dist_cam=_five(D1),
+        K_prj=np.asarray(K2, np.float64),
+        dist_prj=_five(D2),
+        R=np.asarray(R, np.float64),
+        T=np.asarray(T, np.float64).ravel(),
+        rms=float(rms),
+        rvecs=[np.asarray(r, np.float64).ravel() for r in rvecs],
+        tvecs=[np.asarray(t, np.float64).ravel() for t in tvecs],
+        view_rms=np.asarray(per_view, np.float64).reshape(-1, 2),
+    )
 
 
 def _five(d) -> np.ndarray:

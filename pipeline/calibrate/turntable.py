@@ -38,7 +38,6 @@ class AxisFit:
     projector_rms: float
 
 
-
 def axis_closed_form(Rs: list[np.ndarray], ts: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """Axis direction (3,) and a point on it (3,) from board poses ``X_c = R_i X_b + t_i``."""
     n = len(Rs)
@@ -67,8 +66,19 @@ def _perp_basis(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return e1, np.cross(a, e1)
 
 
-def refine_axis(object_points: np.ndarray, camera_points: list[np.ndarray], projector_points: list[np.ndarray | None],
-                Rs: list[np.ndarray], ts: list[np.ndarray], K_cam, dist_cam, K_prj, dist_prj, R_pc, t_pc) -> AxisFit:
+def refine_axis(
+    object_points: np.ndarray,
+    camera_points: list[np.ndarray],
+    projector_points: list[np.ndarray | None],
+    Rs: list[np.ndarray],
+    ts: list[np.ndarray],
+    K_cam,
+    dist_cam,
+    K_prj,
+    dist_prj,
+    R_pc,
+    t_pc,
+) -> AxisFit:
     """Fit the rotating-board model to every corner (camera px and, where given, projector px).
 
     object_points : (n, 3) mm board frame; camera_points[i] : (n, 2) px; projector_points[i] :
@@ -88,9 +98,9 @@ def refine_axis(object_points: np.ndarray, camera_points: list[np.ndarray], proj
         a = a0 + x[0] * e1 + x[1] * e2
         a /= np.linalg.norm(a)
         c = c0 + x[2] * e1 + x[3] * e2
-        angles = np.concatenate([[0.0], x[4:4 + m - 1]])
-        Rb = cv2.Rodrigues(x[3 + m:6 + m])[0]
-        tb = x[6 + m:9 + m]
+        angles = np.concatenate([[0.0], x[4 : 4 + m - 1]])
+        Rb = cv2.Rodrigues(x[3 + m : 6 + m])[0]
+        tb = x[6 + m : 9 + m]
         return a, c, angles, Rb, tb
 
     def corners(x):

@@ -51,9 +51,17 @@ class Cloud:
         return len(self.points)
 
 
-def build_cloud(x: np.ndarray, y: np.ndarray, column: np.ndarray, quality: np.ndarray,
-                white: np.ndarray, calib: Calibration, params: CloudParams | None = None,
-                threads: int = DEFAULT_THREADS, grid_column: np.ndarray | None = None) -> Cloud:
+def build_cloud(
+    x: np.ndarray,
+    y: np.ndarray,
+    column: np.ndarray,
+    quality: np.ndarray,
+    white: np.ndarray,
+    calib: Calibration,
+    params: CloudParams | None = None,
+    threads: int = DEFAULT_THREADS,
+    grid_column: np.ndarray | None = None,
+) -> Cloud:
     """The cloud of one view's decoded observations.
 
     x : (n,) float64 camera column, sub-pixel; y : (n,) float64 camera row (integer-valued);
@@ -83,9 +91,16 @@ def build_cloud(x: np.ndarray, y: np.ndarray, column: np.ndarray, quality: np.nd
     t0 = time.perf_counter()
     row, col = np.take(y, keep), np.take(column if grid_column is None else np.asarray(grid_column).ravel(), keep)
     normals, source = estimate_normals(
-        points, row, col, max_edge_mm=params.normal_max_edge_mm,
-        min_sine=params.normal_min_sine, pca_neighbours=params.pca_neighbours,
-        pca_radius_mm=params.pca_radius_mm, pca_min_neighbours=params.pca_min_neighbours, threads=threads)
+        points,
+        row,
+        col,
+        max_edge_mm=params.normal_max_edge_mm,
+        min_sine=params.normal_min_sine,
+        pca_neighbours=params.pca_neighbours,
+        pca_radius_mm=params.pca_radius_mm,
+        pca_min_neighbours=params.pca_min_neighbours,
+        threads=threads,
+    )
     timings["normals"] = time.perf_counter() - t0
 
     no_normal = source == NO_NORMAL
@@ -107,10 +122,15 @@ def build_cloud(x: np.ndarray, y: np.ndarray, column: np.ndarray, quality: np.nd
         "normals_pca": int(np.count_nonzero(source == PCA_NORMAL)),
         "seconds": {k: round(v, 6) for k, v in timings.items()},
     }
-    return Cloud(points=points, normals=normals, grey=np.take(white, keep), quality=np.take(quality, keep),
-                 row=row.astype(np.int32),
-                 column=(col if np.issubdtype(col.dtype, np.integer) else np.rint(col)).astype(np.int32),
-                 stats=stats)
+    return Cloud(
+        points=points,
+        normals=normals,
+        grey=np.take(white, keep),
+        quality=np.take(quality, keep),
+        row=row.astype(np.int32),
+        column=(col if np.issubdtype(col.dtype, np.integer) else np.rint(col)).astype(np.int32),
+        stats=stats,
+    )
 
 
 def _triangulate_and_crop(x, y, column, calib: Calibration, params: CloudParams, threads: int = 1):
@@ -122,8 +142,12 @@ def _triangulate_and_crop(x, y, column, calib: Calibration, params: CloudParams,
     Returns points (m, 3) float64 of the kept observations (valid and inside), keep (m,)
     intp their indices (ascending), the number of valid observations and the volume stats.
     """
-    opts = dict(tol_px=params.max_residual_px, max_camera_error_px=params.max_camera_error_px,
-                min_angle_deg=params.min_angle_deg, projector_row_margin_px=params.projector_row_margin_px)
+    opts = dict(
+        tol_px=params.max_residual_px,
+        max_camera_error_px=params.max_camera_error_px,
+        min_angle_deg=params.min_angle_deg,
+        projector_row_margin_px=params.projector_row_margin_px,
+    )
     n = len(x)
     turntable = calib.turntable
     cylinder = Cylinder(turntable, *resolve_volume(params, calib)) if turntable is not None else None
@@ -133,32 +157,33 @@ def _triangulate_and_crop(x, y, column, calib: Calibration, params: CloudParams,
         points, keep, redo = np.empty((0, 3)), np.empty(0, dtype=np.intp), np.arange(n)
     else:
         points, keep, redo = np.empty((n, 3)), np.empty(n, dtype=np.intp), np.empty(n, dtype=np.intp)
-        shape, counts = (cylinder.shape, cylinder.counts) if cylinder is not None \
-            else (_EVERYWHERE, np.zeros(3, dtype=np.int64))
+        shape, counts = (
+            (cylinder.shape, cylinder.counts) if cylinder is not None else (_EVERYWHERE, np.zeros(3, dtype=np.int64))
+        )
         c = kernel_columns(column)
 
         def solve(piece: tuple[int, int]) -> tuple[int, int, np.ndarray]:
             a, b = piece  # writes only rows a … b - 1 of points, keep and redo
             piece_counts = np.zeros(3, dtype=np.int64)
-            m, r = solve_and_crop(rig, x[a:b], y[a:b], c[a:b], shape, points[a:b], keep[a:b], redo[a:b],
-                                  piece_counts)
+            m, r = solve_and_crop(rig, x[a:b], y[a:b], c[a:b], shape, points[a:b], keep[a:b], redo[a:b], piece_counts)
             return m, r, piece_counts
 
         pieces = split_range(n, threads)
         m = r = 0
         for (a, _), (mp, rp, piece_counts) in zip(pieces, run_parallel(solve, pieces, threads, "p3d-cloud")):
             # Each piece's results to follow the previous piece's (overlaps copy as if buffered).
-            points[m:m + mp] = points[a:a + mp]
-            np.add(keep[a:a + mp], a, out=keep[m:m + mp])
-            np.add(redo[a:a + rp], a, out=redo[r:r + rp])
+            points[m : m + mp] = points[a : a + mp]
+            np.add(keep[a : a + mp], a, out=keep[m : m + mp])
+            np.add(redo[a : a + rp], a, out=redo[r : r + rp])
             m, r = m + mp, r + rp
             counts += piece_counts
         points, keep, redo = points[:m], keep[:m], redo[:r]
     n_valid = n - len(redo)
     if len(redo):  # left to the exact solver: counted and cropped as the others
         if np.issubdtype(column.dtype, np.integer):  # what the tables left: triangulate()'s own fallback
-            pr, vr = triangulate_exact(x[redo], y[redo], column[redo], calib,
-                                       max_iterations=params.max_iterations, **opts)
+            pr, vr = triangulate_exact(
+                x[redo], y[redo], column[redo], calib, max_iterations=params.max_iterations, **opts
+            )
         else:
             pr, vr = _exact(x[redo], y[redo], column[redo], calib, params, opts, threads)
         n_valid += int(np.count_nonzero(vr))
@@ -173,8 +198,12 @@ def _triangulate_and_crop(x, y, column, calib: Calibration, params: CloudParams,
     if cylinder is not None:
         volume_stats = cylinder.stats()
     else:
-        volume_stats = {"volume": "not cropped: the calibration has no turntable",
-                        "outside_radius": 0, "below": 0, "above": 0}
+        volume_stats = {
+            "volume": "not cropped: the calibration has no turntable",
+            "outside_radius": 0,
+            "below": 0,
+            "above": 0,
+        }
     return points, keep, n_valid, volume_stats
 
 
@@ -187,15 +216,16 @@ def _exact(x, y, column, calib: Calibration, params: CloudParams, opts: dict, th
 
     def solve(piece: tuple[int, int]) -> None:
         a, b = piece
-        points[a:b], valid[a:b] = triangulate_pixels(x[a:b], y[a:b], column[a:b], calib,
-                                                     max_iterations=params.max_iterations, **opts)
+        points[a:b], valid[a:b] = triangulate_pixels(
+            x[a:b], y[a:b], column[a:b], calib, max_iterations=params.max_iterations, **opts
+        )
+
     run_parallel(solve, split_range(n, threads), threads, "p3d-cloud")
     return points, valid
 
 
 #: :attr:`Cylinder.shape` of a cylinder without bounds: every finite point is inside.
-_EVERYWHERE = CylinderShape(o0=0.0, o1=0.0, o2=0.0, a0=0.0, a1=0.0, a2=1.0, r2_max=np.inf, z_min=-np.inf,
-                            z_max=np.inf)
+_EVERYWHERE = CylinderShape(o0=0.0, o1=0.0, o2=0.0, a0=0.0, a1=0.0, a2=1.0, r2_max=np.inf, z_min=-np.inf, z_max=np.inf)
 
 
 def _drop(a: np.ndarray, rows: np.ndarray) -> np.ndarray:
@@ -206,18 +236,23 @@ def _drop(a: np.ndarray, rows: np.ndarray) -> np.ndarray:
     n = len(a)
     ends = np.append(rows[1:], n)
     for j, (r, e) in enumerate(zip(rows.tolist(), ends.tolist())):
-        a[r - j:e - j - 1] = a[r + 1:e]  # overlapping: numpy copies as if through a buffer
-    return a[:n - len(rows)]
+        a[r - j : e - j - 1] = a[r + 1 : e]  # overlapping: numpy copies as if through a buffer
+    return a[: n - len(rows)]
 
 
 def _check_inputs(x, y, column, quality, white):
     """The observation arrays as 1-D arrays of their working dtypes, one length."""
-    arrays = (np.asarray(x, dtype=np.float64).ravel(), np.asarray(y, dtype=np.float64).ravel(),
-              np.asarray(column).ravel(), np.asarray(quality, dtype=np.float32).ravel(),
-              np.asarray(white, dtype=np.float32).ravel())
+    arrays = (
+        np.asarray(x, dtype=np.float64).ravel(),
+        np.asarray(y, dtype=np.float64).ravel(),
+        np.asarray(column).ravel(),
+        np.asarray(quality, dtype=np.float32).ravel(),
+        np.asarray(white, dtype=np.float32).ravel(),
+    )
     lengths = {len(a) for a in arrays}
     if len(lengths) != 1:
         names = ("x", "y", "column", "quality", "white")
-        raise StageError("observation arrays differ in length: "
-                         + ", ".join(f"{n}={len(a)}" for n, a in zip(names, arrays)))
+        raise StageError(
+            "observation arrays differ in length: " + ", ".join(f"{n}={len(a)}" for n, a in zip(names, arrays))
+        )
     return arrays

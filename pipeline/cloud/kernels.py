@@ -16,14 +16,23 @@ import numpy as np
 
 from pipeline.jit import kernel
 
-__all__ = ["CylinderShape", "FastConstants", "FastRig", "cylinder_block", "cylinder_test", "fast_point",
-           "fast_points", "solve_and_crop"]
+__all__ = [
+    "CylinderShape",
+    "FastConstants",
+    "FastRig",
+    "cylinder_block",
+    "cylinder_test",
+    "fast_point",
+    "fast_points",
+    "solve_and_crop",
+]
 
 
 # -- what the kernels take -------------------------------------------------------------------
 # NamedTuples (numba passes them by value, read by field name: a field added or moved
 # cannot shift the others). Every field of a constants tuple is a Python float, so numba
 # sees one homogeneous float64 tuple, with no reference counting in the loops.
+
 
 class FastConstants(NamedTuple):
     """The table solver's scalars (:func:`pipeline.cloud.triangulate.fast_rig` builds them)."""
@@ -83,6 +92,7 @@ class CylinderShape(NamedTuple):
 
 
 # -- the table triangulation -------------------------------------------------------------
+
 
 @kernel(inline="always")
 def fast_point(coef, plane, seg, k, x, y, c):
@@ -187,6 +197,7 @@ def fast_points(rig, x, y, column, points, certified) -> None:
 
 # -- the working volume -------------------------------------------------------------------
 
+
 @kernel(inline="always")
 def cylinder_test(X, Y, Z, shape):
     """One point (camera frame, mm) against the cylinder: ``(inside, far, below, above)``.
@@ -221,6 +232,7 @@ def cylinder_block(X, Y, Z, shape, keep, counts) -> None:
 
 
 # -- both, fused ----------------------------------------------------------------------------
+
 
 @kernel
 def solve_and_crop(rig, x, y, column, shape, points, keep, redo, counts):

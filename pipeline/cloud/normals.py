@@ -32,10 +32,19 @@ from pipeline.sym3 import smallest_eigen
 #: Values of the ``source`` array returned by :func:`estimate_normals`.
 NO_NORMAL, GRID_NORMAL, PCA_NORMAL = 0, 1, 2
 
-def estimate_normals(points: np.ndarray, row: np.ndarray, column: np.ndarray, *,
-                     max_edge_mm: float = 1.5, min_sine: float = 0.2, pca_neighbours: int = 12,
-                     pca_radius_mm: float = 1.5, pca_min_neighbours: int = 5,
-                     threads: int = DEFAULT_THREADS) -> tuple[np.ndarray, np.ndarray]:
+
+def estimate_normals(
+    points: np.ndarray,
+    row: np.ndarray,
+    column: np.ndarray,
+    *,
+    max_edge_mm: float = 1.5,
+    min_sine: float = 0.2,
+    pca_neighbours: int = 12,
+    pca_radius_mm: float = 1.5,
+    pca_min_neighbours: int = 5,
+    threads: int = DEFAULT_THREADS,
+) -> tuple[np.ndarray, np.ndarray]:
     """Unit normals facing the camera.
 
     Parameters
@@ -63,8 +72,16 @@ def estimate_normals(points: np.ndarray, row: np.ndarray, column: np.ndarray, *,
     if n == 0:
         return normals, source
     good = np.zeros(n, dtype=bool)
-    _grid_normals(points, np.asarray(row).ravel(), np.asarray(column).ravel(),
-                  max_edge_mm * max_edge_mm, min_sine * min_sine, normals, good, threads)
+    _grid_normals(
+        points,
+        np.asarray(row).ravel(),
+        np.asarray(column).ravel(),
+        max_edge_mm * max_edge_mm,
+        min_sine * min_sine,
+        normals,
+        good,
+        threads,
+    )
     source[good] = GRID_NORMAL
     rest = np.flatnonzero(~good)
     if rest.size:
@@ -95,8 +112,12 @@ def _grid_normals(points, row, column, e2: float, s2: float, normals, good, thre
         order = on[np.argsort(keys[on], kind="stable")]
         keys = keys[order]
     # Pieces of the walk on threads: each writes only its own points.
-    run_parallel(lambda piece: _grid_kernel(points, keys, order, span, e2, s2, normals, good, *piece),
-                 split_range(len(order), threads), threads, "p3d-normals")
+    run_parallel(
+        lambda piece: _grid_kernel(points, keys, order, span, e2, s2, normals, good, *piece),
+        split_range(len(order), threads),
+        threads,
+        "p3d-normals",
+    )
 
 
 def _cell_keys(row: np.ndarray, column: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
@@ -204,15 +225,18 @@ def _pca_normals(points, which, k, radius_mm, min_count):
     if np.isinf(radius_mm):  # beyond the cloud's diagonal every radius is the same
         radius_mm = float(np.linalg.norm(points.max(axis=0) - points.min(axis=0))) * 1.01 + 1.0
     shift, inv, dims = _voxel_grid(points[which], radius_mm, len(points))
-    cov, count = _neighbourhoods(points, np.asarray(which, dtype=np.int64), k, radius_mm * radius_mm,
-                                 shift, inv, dims)
+    cov, count = _neighbourhoods(points, np.asarray(which, dtype=np.int64), k, radius_mm * radius_mm, shift, inv, dims)
     l0, l1, normals = smallest_eigen(*cov)
     # A plane needs two clearly non-zero spreads: points along one line (a lone scan
     # line) leave the normal undetermined about that line. There l0 and l1 are both
     # rounding noise of the closed form (up to ~1e-8 of the trace, of either sign), so the
     # middle spread must also be a clear part of the whole.
-    ok = ((count >= min_count) & (l1 > 4.0 * np.maximum(l0, 0.0)) & (l1 > 1e-6 * (cov[0] + cov[1] + cov[2]))
-          & np.isfinite(normals).all(axis=1))
+    ok = (
+        (count >= min_count)
+        & (l1 > 4.0 * np.maximum(l0, 0.0))
+        & (l1 > 1e-6 * (cov[0] + cov[1] + cov[2]))
+        & np.isfinite(normals).all(axis=1)
+    )
     return normals, ok
 
 

@@ -42,8 +42,9 @@ def _ray_map(K: tuple, dist: tuple, tol: float, width: int, height: int) -> tupl
 
 def ray_map(calib: Calibration, tol: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     cam = calib.camera
-    return _ray_map(tuple(map(tuple, cam.K_array.tolist())), tuple(cam.dist_array.tolist()), float(tol),
-                    cam.width, cam.height)
+    return _ray_map(
+        tuple(map(tuple, cam.K_array.tolist())), tuple(cam.dist_array.tolist()), float(tol), cam.width, cam.height
+    )
 
 
 @kernel
@@ -54,10 +55,18 @@ def _undistort_grid(K, dist, tol, xn, yn, ok) -> None:
             xn[j, i], yn[j, i], ok[j, i] = _undistort(float(i), float(j), K, dist, tol)
 
 
-def triangulate_pixels(x: np.ndarray, y: np.ndarray, column: np.ndarray, calib: Calibration, *,
-                       tol_px: float = 1e-7, max_camera_error_px: float = 1e-6, min_angle_deg: float = 2.0,
-                       max_iterations: int = 12, projector_row_margin_px: float = 50.0
-                       ) -> tuple[np.ndarray, np.ndarray]:
+def triangulate_pixels(
+    x: np.ndarray,
+    y: np.ndarray,
+    column: np.ndarray,
+    calib: Calibration,
+    *,
+    tol_px: float = 1e-7,
+    max_camera_error_px: float = 1e-6,
+    min_angle_deg: float = 2.0,
+    max_iterations: int = 12,
+    projector_row_margin_px: float = 50.0,
+) -> tuple[np.ndarray, np.ndarray]:
     """Points of pixel observations (parameters and returns as ``triangulate``'s).
 
     x, y : (n,) float64 camera position; column : (n,) float64 column coordinate. The few
@@ -76,25 +85,71 @@ def triangulate_pixels(x: np.ndarray, y: np.ndarray, column: np.ndarray, calib: 
     if n:
         pose = calib.projector_from_camera
         xn_map, yn_map, ok_map = ray_map(calib, max_camera_error_px)
-        _pixel_points(xn_map, yn_map, ok_map, calib.camera.K_array, calib.camera.dist_array,
-                      float(max_camera_error_px), x, y, c,
-                      pose.R_array, pose.t_array, calib.projector.K_array,
-                      calib.projector.dist_array, float(tol_px), math.sin(math.radians(min_angle_deg)),
-                      min(MAX_STEPS, int(max_iterations)), float(projector_row_margin_px),
-                      float(calib.projector.height), points, valid, settled)
+        _pixel_points(
+            xn_map,
+            yn_map,
+            ok_map,
+            calib.camera.K_array,
+            calib.camera.dist_array,
+            float(max_camera_error_px),
+            x,
+            y,
+            c,
+            pose.R_array,
+            pose.t_array,
+            calib.projector.K_array,
+            calib.projector.dist_array,
+            float(tol_px),
+            math.sin(math.radians(min_angle_deg)),
+            min(MAX_STEPS, int(max_iterations)),
+            float(projector_row_margin_px),
+            float(calib.projector.height),
+            points,
+            valid,
+            settled,
+        )
     redo = np.flatnonzero(~settled)
     if redo.size:
-        p, v = triangulate_exact(x[redo], y[redo], c[redo], calib, tol_px=tol_px,
-                                 max_camera_error_px=max_camera_error_px, min_angle_deg=min_angle_deg,
-                                 max_iterations=max_iterations, projector_row_margin_px=projector_row_margin_px)
+        p, v = triangulate_exact(
+            x[redo],
+            y[redo],
+            c[redo],
+            calib,
+            tol_px=tol_px,
+            max_camera_error_px=max_camera_error_px,
+            min_angle_deg=min_angle_deg,
+            max_iterations=max_iterations,
+            projector_row_margin_px=projector_row_margin_px,
+        )
         points[redo] = p
         valid[redo] = v
     return points, valid
 
 
 @kernel
-def _pixel_points(xn_map, yn_map, ok_map, Kc, dc, cam_tol, x, y, c, R, t, K, dist, tol_px, sin_min, steps,
-                  row_margin, height, points, valid, settled) -> None:
+def _pixel_points(
+    xn_map,
+    yn_map,
+    ok_map,
+    Kc,
+    dc,
+    cam_tol,
+    x,
+    y,
+    c,
+    R,
+    t,
+    K,
+    dist,
+    tol_px,
+    sin_min,
+    steps,
+    row_margin,
+    height,
+    points,
+    valid,
+    settled,
+) -> None:
     """Per observation: points (n, 3) (NaN where not valid), valid (n,), settled (n,) (False:
     not converged in ``steps``, for the numpy solver). A camera pixel centre takes its ray
     from the map, any other position is undistorted here."""
@@ -177,9 +232,15 @@ def _pixel_points(xn_map, yn_map, ok_map, Kc, dc, cam_tol, x, y, c, R, t, K, dis
         g2 = gx * gx + gy * gy + gz * gz
         a2 = ax * ax + ay * ay + az * az
         dot = gx * ax + gy * ay + gz * az
-        ok = (abs(res) <= tol_px and slope > 0 and z > 0 and z_proj > 0
-              and dot * dot >= sin_min * sin_min * g2 * a2
-              and vrow >= -row_margin and vrow <= height - 1 + row_margin)
+        ok = (
+            abs(res) <= tol_px
+            and slope > 0
+            and z > 0
+            and z_proj > 0
+            and dot * dot >= sin_min * sin_min * g2 * a2
+            and vrow >= -row_margin
+            and vrow <= height - 1 + row_margin
+        )
         if ok:
             points[i, 0] = z * xn
             points[i, 1] = z * yn

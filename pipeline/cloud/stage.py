@@ -15,10 +15,24 @@ from pipeline.stages import StageContext
 
 def work(ctx: StageContext[CloudParams]) -> dict[str, Any]:
     obs = Observations.load(ctx.input("decode", "observations", ctx.view))
-    cloud = build_cloud(obs.x, obs.y, obs.column, obs.quality, obs.white, ctx.session.calibration, ctx.params,
-                        grid_column=obs.grid_column())
+    cloud = build_cloud(
+        obs.x,
+        obs.y,
+        obs.column,
+        obs.quality,
+        obs.white,
+        ctx.session.calibration,
+        ctx.params,
+        grid_column=obs.grid_column(),
+    )
     assert ctx.view is not None  # a per-view stage
     colour, colour_stats = view_colour(ctx.session, ctx.view, cloud.points, cloud.normals, cloud.grey)
-    write_ply(ctx.output("cloud"), cloud.points, normals=cloud.normals, grey=cloud.grey,
-              extra=ply_properties(colour), comments=("p3d cloud, camera frame, mm",))
+    write_ply(
+        ctx.output("cloud"),
+        cloud.points,
+        normals=cloud.normals,
+        grey=cloud.grey,
+        extra=ply_properties(colour),
+        comments=("p3d cloud, camera frame, mm",),
+    )
     return {"points": int(len(cloud.points)), **{k: v for k, v in cloud.stats.items()}, **colour_stats}

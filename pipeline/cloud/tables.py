@@ -113,9 +113,19 @@ class RigTables:
 def rig_tables(calib: Calibration, projector_row_margin_px: float) -> RigTables:
     """The tables of ``calib`` (cached by the calibration's numbers and the margin)."""
     cam, proj, pose = calib.camera, calib.projector, calib.projector_from_camera
-    key = (cam.width, cam.height, *cam.K_array.ravel(), *cam.dist_array,
-           proj.width, proj.height, *proj.K_array.ravel(), *proj.dist_array,
-           *pose.R_array.ravel(), *pose.t_array, projector_row_margin_px)
+    key = (
+        cam.width,
+        cam.height,
+        *cam.K_array.ravel(),
+        *cam.dist_array,
+        proj.width,
+        proj.height,
+        *proj.K_array.ravel(),
+        *proj.dist_array,
+        *pose.R_array.ravel(),
+        *pose.t_array,
+        projector_row_margin_px,
+    )
     return _rig_tables(tuple(float(v) for v in key))
 
 
@@ -149,8 +159,10 @@ def _rig_tables(key: tuple[float, ...]) -> RigTables:
 
 # -- the camera -------------------------------------------------------------------------
 
-def camera_table(K: np.ndarray, dist: np.ndarray, width: int, height: int,
-                 spacing: float = CAMERA_SPACING_PX) -> CameraTable:
+
+def camera_table(
+    K: np.ndarray, dist: np.ndarray, width: int, height: int, spacing: float = CAMERA_SPACING_PX
+) -> CameraTable:
     """Build the per-row table (~5 ms for 2048 x 1536); halves the spacing if needed."""
     while True:
         table = _camera_table(K, dist, width, height, spacing)
@@ -200,12 +212,12 @@ def _camera_table(K, dist, width, height, spacing) -> CameraTable:
             worst_step = max(worst_step, float(np.nanmax(step, initial=0.0)))
         # d(xn, yn)/dx = J^-1 (1/fx, 0), scaled to one segment.
         mx, my = jinv[0] * (spacing / fx), jinv[1] * (spacing / fx)
-        out = coef[r0:r0 + len(ys)]
+        out = coef[r0 : r0 + len(ys)]
         _hermite(xn[:, :-1], xn[:, 1:], mx[:, :-1], mx[:, 1:], out[..., 0:4])
         _hermite(yn[:, :-1], yn[:, 1:], my[:, :-1], my[:, 1:], out[..., 5:9])
         _quartic_correction(out[..., 0:5])
         _quartic_correction(out[..., 5:10])
-        node_x[r0:r0 + len(ys)], node_y[r0:r0 + len(ys)] = xn, yn
+        node_x[r0 : r0 + len(ys)], node_y[r0 : r0 + len(ys)] = xn, yn
     # Check at segment midpoints of some rows (where the cubic's error peaks).
     rows = np.unique(np.r_[np.arange(0, height, 64), height - 1])
     mid = 0.5 * (xs[:-1] + xs[1:])
@@ -222,11 +234,25 @@ def _camera_table(K, dist, width, height, spacing) -> CameraTable:
         norm2 = 1.0 + node_x * node_x + node_y * node_y
         # A cubic can overshoot its nodes a little; 1e-6 is ample for these curves.
         ray_norm2 = float(np.nanmax(norm2)) * (1.0 + 1e-6) if np.isfinite(norm2).any() else np.inf
-    outline = np.concatenate([np.stack([node_x[0], node_y[0]], 1), np.stack([node_x[-1], node_y[-1]], 1),
-                              np.stack([node_x[:, 0], node_y[:, 0]], 1), np.stack([node_x[:, -1], node_y[:, -1]], 1)])
-    return CameraTable(x0=float(x0), inv_spacing=1.0 / spacing, segments=segments, rows=height,
-                       coef=coef.reshape(height * segments, 11), max_error=max_error,
-                       ray_norm2=ray_norm2, nodes=(node_x, node_y), outline=outline)
+    outline = np.concatenate(
+        [
+            np.stack([node_x[0], node_y[0]], 1),
+            np.stack([node_x[-1], node_y[-1]], 1),
+            np.stack([node_x[:, 0], node_y[:, 0]], 1),
+            np.stack([node_x[:, -1], node_y[:, -1]], 1),
+        ]
+    )
+    return CameraTable(
+        x0=float(x0),
+        inv_spacing=1.0 / spacing,
+        segments=segments,
+        rows=height,
+        coef=coef.reshape(height * segments, 11),
+        max_error=max_error,
+        ray_norm2=ray_norm2,
+        nodes=(node_x, node_y),
+        outline=outline,
+    )
 
 
 def _undistort_step(x, y, xd, yd, dist):
@@ -256,8 +282,12 @@ def _cubic_taps(nodes: np.ndarray, at: np.ndarray):
     u = (at - nodes[0]) / h
     i = np.clip(np.floor(u).astype(np.intp), 1, len(nodes) - 3)
     t = u - i
-    w = (-t * (t - 1) * (t - 2) / 6, (t + 1) * (t - 1) * (t - 2) / 2,
-         -(t + 1) * t * (t - 2) / 2, (t + 1) * t * (t - 1) / 6)
+    w = (
+        -t * (t - 1) * (t - 2) / 6,
+        (t + 1) * (t - 1) * (t - 2) / 2,
+        -(t + 1) * t * (t - 2) / 2,
+        (t + 1) * t * (t - 1) / 6,
+    )
     return (i - 1, i, i + 1, i + 2), w
 
 
@@ -288,8 +318,17 @@ def _hermite(f0, f1, m0, m1, out) -> None:
 
 # -- the projector ----------------------------------------------------------------------
 
-def projector_table(K: np.ndarray, dist: np.ndarray, width: int, height: int, R: np.ndarray,
-                    t: np.ndarray, margin: float, spacing: float = PROJECTOR_SPACING) -> ProjectorTable:
+
+def projector_table(
+    K: np.ndarray,
+    dist: np.ndarray,
+    width: int,
+    height: int,
+    R: np.ndarray,
+    t: np.ndarray,
+    margin: float,
+    spacing: float = PROJECTOR_SPACING,
+) -> ProjectorTable:
     """Build the column table (~3 ms for 800 columns); halves the spacing if needed."""
     while True:
         table = _projector_table(K, dist, width, height, R, t, margin, spacing)
@@ -338,8 +377,18 @@ def _projector_table(K, dist, width, height, R, t, margin, spacing) -> Projector
     _hermite(f[:, :-1], f[:, 1:], h * s[:, :-1], h * s[:, 1:], a)
     # g(t) = f(t) - py(t) f'(t) / h with py = py_k + h t, as a cubic in t; s(t) = f'(t) / h.
     ck = (ys[:-1] / h)[None, :]
-    seg = np.stack([a[..., 0] - ck * a[..., 1], -2.0 * ck * a[..., 2], -a[..., 2] - 3.0 * ck * a[..., 3],
-                    -2.0 * a[..., 3], a[..., 1] / h, 2.0 * a[..., 2] / h, 3.0 * a[..., 3] / h], axis=-1)
+    seg = np.stack(
+        [
+            a[..., 0] - ck * a[..., 1],
+            -2.0 * ck * a[..., 2],
+            -a[..., 2] - 3.0 * ck * a[..., 3],
+            -2.0 * a[..., 3],
+            a[..., 1] / h,
+            2.0 * a[..., 2] / h,
+            3.0 * a[..., 3] / h,
+        ],
+        axis=-1,
+    )
     with np.errstate(invalid="ignore"):
         curv = np.maximum(np.abs(2 * a[..., 2]), np.abs(2 * a[..., 2] + 6 * a[..., 3])) / (h * h)
         curvature = float(np.nanmax(curv)) if np.isfinite(curv).any() else np.inf
@@ -360,11 +409,19 @@ def _projector_table(K, dist, width, height, R, t, margin, spacing) -> Projector
     good = limits[sound]
     rows = (float(good[:, 0].max()), float(good[:, 1].min())) if sound.any() else (np.inf, -np.inf)
     z0 = _nominal_depth(R, t)
-    return ProjectorTable(y0=float(y0), inv_spacing=1.0 / h, nodes=nodes, columns=width,
-                          plane=np.ascontiguousarray(plane.transpose(1, 0, 2)).reshape(nodes * width, 3),
-                          seg=np.ascontiguousarray(seg.transpose(1, 0, 2)).reshape((nodes - 1) * width, 7),
-                          rows=rows, plane_norm2=plane_norm2, curvature=curvature, max_error=max_error,
-                          nominal=(float(t[1] / z0), float(t[2] / z0)))
+    return ProjectorTable(
+        y0=float(y0),
+        inv_spacing=1.0 / h,
+        nodes=nodes,
+        columns=width,
+        plane=np.ascontiguousarray(plane.transpose(1, 0, 2)).reshape(nodes * width, 3),
+        seg=np.ascontiguousarray(seg.transpose(1, 0, 2)).reshape((nodes - 1) * width, 7),
+        rows=rows,
+        plane_norm2=plane_norm2,
+        curvature=curvature,
+        max_error=max_error,
+        nominal=(float(t[1] / z0), float(t[2] / z0)),
+    )
 
 
 def _solve_columns(c, py, K, dist, iterations: int = 12):

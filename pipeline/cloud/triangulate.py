@@ -60,10 +60,18 @@ CAMERA_ITERATIONS_MAX = 20
 PROJECTOR_ITERATIONS = 2
 
 
-def triangulate(x: np.ndarray, y: np.ndarray, column: np.ndarray, calib: Calibration, *,
-                tol_px: float = 1e-7, max_camera_error_px: float = 1e-6,
-                min_angle_deg: float = 2.0, max_iterations: int = 12,
-                projector_row_margin_px: float = 50.0) -> tuple[np.ndarray, np.ndarray]:
+def triangulate(
+    x: np.ndarray,
+    y: np.ndarray,
+    column: np.ndarray,
+    calib: Calibration,
+    *,
+    tol_px: float = 1e-7,
+    max_camera_error_px: float = 1e-6,
+    min_angle_deg: float = 2.0,
+    max_iterations: int = 12,
+    projector_row_margin_px: float = 50.0,
+) -> tuple[np.ndarray, np.ndarray]:
     """Intersect camera rays with projector column surfaces.
 
     Parameters
@@ -93,9 +101,13 @@ def triangulate(x: np.ndarray, y: np.ndarray, column: np.ndarray, calib: Calibra
     through the tables (:func:`triangulate_tables`); the others, and any point the tables
     cannot certify, through :func:`triangulate_exact` (same parameters, same results).
     """
-    opts: dict[str, Any] = dict(tol_px=tol_px, max_camera_error_px=max_camera_error_px,
-                                min_angle_deg=min_angle_deg, max_iterations=max_iterations,
-                                projector_row_margin_px=projector_row_margin_px)
+    opts: dict[str, Any] = dict(
+        tol_px=tol_px,
+        max_camera_error_px=max_camera_error_px,
+        min_angle_deg=min_angle_deg,
+        max_iterations=max_iterations,
+        projector_row_margin_px=projector_row_margin_px,
+    )
     x, y, column = _as_observations(x, y, column)
     fast = triangulate_tables(x, y, column, calib, **opts)
     if fast is None:
@@ -109,10 +121,18 @@ def triangulate(x: np.ndarray, y: np.ndarray, column: np.ndarray, calib: Calibra
     return points, valid
 
 
-def triangulate_tables(x: np.ndarray, y: np.ndarray, column: np.ndarray, calib: Calibration, *,
-                       tol_px: float = 1e-7, max_camera_error_px: float = 1e-6,
-                       min_angle_deg: float = 2.0, max_iterations: int = 12,
-                       projector_row_margin_px: float = 50.0) -> tuple[np.ndarray, np.ndarray] | None:
+def triangulate_tables(
+    x: np.ndarray,
+    y: np.ndarray,
+    column: np.ndarray,
+    calib: Calibration,
+    *,
+    tol_px: float = 1e-7,
+    max_camera_error_px: float = 1e-6,
+    min_angle_deg: float = 2.0,
+    max_iterations: int = 12,
+    projector_row_margin_px: float = 50.0,
+) -> tuple[np.ndarray, np.ndarray] | None:
     """The table solver of :func:`triangulate` alone (parameters as there;
     ``max_iterations`` is the exact solver's).
 
@@ -123,8 +143,13 @@ def triangulate_tables(x: np.ndarray, y: np.ndarray, column: np.ndarray, calib: 
     x, y, column = _as_observations(x, y, column)
     if x.size == 0:  # (no tables to build for nothing)
         return np.empty((0, 3)), np.empty(0, dtype=bool)
-    rig = fast_rig(calib, tol_px=tol_px, max_camera_error_px=max_camera_error_px,
-                   min_angle_deg=min_angle_deg, projector_row_margin_px=projector_row_margin_px)
+    rig = fast_rig(
+        calib,
+        tol_px=tol_px,
+        max_camera_error_px=max_camera_error_px,
+        min_angle_deg=min_angle_deg,
+        projector_row_margin_px=projector_row_margin_px,
+    )
     if rig is None:
         return None
     points = np.empty((x.size, 3))
@@ -151,8 +176,14 @@ def kernel_columns(column: np.ndarray) -> np.ndarray:
     return column.astype(np.float64)
 
 
-def fast_rig(calib: Calibration, *, tol_px: float = 1e-7, max_camera_error_px: float = 1e-6,
-             min_angle_deg: float = 2.0, projector_row_margin_px: float = 50.0) -> FastRig | None:
+def fast_rig(
+    calib: Calibration,
+    *,
+    tol_px: float = 1e-7,
+    max_camera_error_px: float = 1e-6,
+    min_angle_deg: float = 2.0,
+    projector_row_margin_px: float = 50.0,
+) -> FastRig | None:
     """The calibration's tables and constants as ``kernels.fast_point`` takes them (a
     :class:`pipeline.cloud.kernels.FastRig`), or None when the tables are not well inside
     the tolerances (parameters as :func:`triangulate`'s).
@@ -194,20 +225,51 @@ def fast_rig(calib: Calibration, *, tol_px: float = 1e-7, max_camera_error_px: f
     (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = (map(float, row) for row in R)
     tx, ty, tz = map(float, t)
     consts = FastConstants(
-        x0s=float(cam.x0 * cam.inv_spacing), cam_inv=float(cam.inv_spacing), segments=float(cam.segments),
-        last_row=float(cam.rows - 1), columns=float(proj.columns), y0=float(proj.y0),
-        proj_inv=float(proj.inv_spacing), last_seg=float(proj.nodes - 2),
-        row_lo=float(proj.rows[0]), row_hi=float(proj.rows[1]),
-        r00=r00, r01=r01, r02=r02, r10=r10, r11=r11, r12=r12, r20=r20, r21=r21, r22=r22, tx=tx, ty=ty, tz=tz,
-        max_change=float(max_change), sign=sign, k1_sign=float(k1 * sign), neg_limit=float(-(min_den + k0)),
-        k0=float(k0), k1=float(k1), sin2=float(sin2))
+        x0s=float(cam.x0 * cam.inv_spacing),
+        cam_inv=float(cam.inv_spacing),
+        segments=float(cam.segments),
+        last_row=float(cam.rows - 1),
+        columns=float(proj.columns),
+        y0=float(proj.y0),
+        proj_inv=float(proj.inv_spacing),
+        last_seg=float(proj.nodes - 2),
+        row_lo=float(proj.rows[0]),
+        row_hi=float(proj.rows[1]),
+        r00=r00,
+        r01=r01,
+        r02=r02,
+        r10=r10,
+        r11=r11,
+        r12=r12,
+        r20=r20,
+        r21=r21,
+        r22=r22,
+        tx=tx,
+        ty=ty,
+        tz=tz,
+        max_change=float(max_change),
+        sign=sign,
+        k1_sign=float(k1 * sign),
+        neg_limit=float(-(min_den + k0)),
+        k0=float(k0),
+        k1=float(k1),
+        sin2=float(sin2),
+    )
     return FastRig(coef=cam.coef, plane=proj.plane, seg=proj.seg, consts=consts)
 
 
-def triangulate_exact(x: np.ndarray, y: np.ndarray, column: np.ndarray, calib: Calibration, *,
-                      tol_px: float = 1e-7, max_camera_error_px: float = 1e-6,
-                      min_angle_deg: float = 2.0, max_iterations: int = 12,
-                      projector_row_margin_px: float = 50.0) -> tuple[np.ndarray, np.ndarray]:
+def triangulate_exact(
+    x: np.ndarray,
+    y: np.ndarray,
+    column: np.ndarray,
+    calib: Calibration,
+    *,
+    tol_px: float = 1e-7,
+    max_camera_error_px: float = 1e-6,
+    min_angle_deg: float = 2.0,
+    max_iterations: int = 12,
+    projector_row_margin_px: float = 50.0,
+) -> tuple[np.ndarray, np.ndarray]:
     """Intersect camera rays with projector column surfaces by Newton's method.
 
     The reference solver: :func:`triangulate` gives the same points (to ~1e-9 mm) several
@@ -221,9 +283,13 @@ def triangulate_exact(x: np.ndarray, y: np.ndarray, column: np.ndarray, calib: C
     if not (x.shape == y.shape == c.shape):
         raise ValueError(f"x, y and column must have one length, got {x.size}, {y.size}, {c.size}")
     rig = _Rig(calib)
-    opts = dict(tol_px=tol_px, max_camera_error_px=max_camera_error_px,
-                sin_min=np.sin(np.deg2rad(min_angle_deg)), max_iterations=max_iterations,
-                row_margin=projector_row_margin_px)
+    opts = dict(
+        tol_px=tol_px,
+        max_camera_error_px=max_camera_error_px,
+        sin_min=np.sin(np.deg2rad(min_angle_deg)),
+        max_iterations=max_iterations,
+        row_margin=projector_row_margin_px,
+    )
     n = x.size
     points = np.empty((n, 3))
     valid = np.empty(n, dtype=bool)
@@ -244,8 +310,9 @@ class _Rig:
         self.proj_height = calib.projector.height
 
 
-def _triangulate_block(x, y, c, rig: _Rig, points, valid, *, tol_px, max_camera_error_px,
-                       sin_min, max_iterations, row_margin) -> None:
+def _triangulate_block(
+    x, y, c, rig: _Rig, points, valid, *, tol_px, max_camera_error_px, sin_min, max_iterations, row_margin
+) -> None:
     """:func:`triangulate` on one block; writes ``points`` (m, 3) and ``valid`` (m,)."""
     xn, yn, cam_ok = _undistort_camera(x, y, rig, max_camera_error_px)
     R, t = rig.R, rig.t
@@ -272,9 +339,16 @@ def _triangulate_block(x, y, c, rig: _Rig, points, valid, *, tol_px, max_camera_
         g2 = sol.gx * sol.gx + sol.gy * sol.gy + gz * gz
         a2 = ax * ax + ay * ay + az * az
         dot = sol.gx * ax + sol.gy * ay + gz * az
-        ok = (cam_ok & (np.abs(sol.residual) <= tol_px) & (sol.slope > 0) & (z > 0) & (z_proj > 0)
-              & (dot * dot >= sin_min * sin_min * g2 * a2)
-              & (sol.v >= -row_margin) & (sol.v <= rig.proj_height - 1 + row_margin))
+        ok = (
+            cam_ok
+            & (np.abs(sol.residual) <= tol_px)
+            & (sol.slope > 0)
+            & (z > 0)
+            & (z_proj > 0)
+            & (dot * dot >= sin_min * sin_min * g2 * a2)
+            & (sol.v >= -row_margin)
+            & (sol.v <= rig.proj_height - 1 + row_margin)
+        )
     z = np.where(ok, z, np.nan)
     points[:, 0] = z * xn
     points[:, 1] = z * yn
@@ -302,8 +376,9 @@ def _reprojects(xn, yn, x, y, rig: _Rig, tol_px):
     xd, yd = distort_normalized(xn, yn, rig.dc)
     K = rig.Kc
     with np.errstate(invalid="ignore"):
-        return ((np.abs(K[0, 0] * xd + K[0, 1] * yd + K[0, 2] - x) <= tol_px)
-                & (np.abs(K[1, 1] * yd + K[1, 2] - y) <= tol_px))
+        return (np.abs(K[0, 0] * xd + K[0, 1] * yd + K[0, 2] - x) <= tol_px) & (
+            np.abs(K[1, 1] * yd + K[1, 2] - y) <= tol_px
+        )
 
 
 class _ColumnSolution:

@@ -30,8 +30,9 @@ def to_turntable_frame(points: np.ndarray, turntable: Turntable) -> np.ndarray:
     return (points - origin) @ M.T
 
 
-def working_volume_mask(points: np.ndarray, turntable: Turntable | None, radius_mm: float,
-                        z_min_mm: float, z_max_mm: float) -> tuple[np.ndarray, dict[str, Any]]:
+def working_volume_mask(
+    points: np.ndarray, turntable: Turntable | None, radius_mm: float, z_min_mm: float, z_max_mm: float
+) -> tuple[np.ndarray, dict[str, Any]]:
     """Which points lie in the working volume.
 
     points : (n, 3) float64, mm, camera frame (NaN rows are outside).
@@ -56,8 +57,12 @@ def working_volume_mask(points: np.ndarray, turntable: Turntable | None, radius_
                 np.isfinite(points[s:e, 0], out=keep[s:e])
                 keep[s:e] &= np.isfinite(points[s:e, 1])
                 keep[s:e] &= np.isfinite(points[s:e, 2])
-        return keep, {"volume": "not cropped: the calibration has no turntable",
-                      "outside_radius": 0, "below": 0, "above": 0}
+        return keep, {
+            "volume": "not cropped: the calibration has no turntable",
+            "outside_radius": 0,
+            "below": 0,
+            "above": 0,
+        }
     cyl = Cylinder(turntable, radius_mm, z_min_mm, z_max_mm)
     cyl.block(points[:, 0], points[:, 1], points[:, 2], keep)
     return keep, cyl.stats()
@@ -79,16 +84,30 @@ class Cylinder:
         #: origin, axis, r2_max, z_min, z_max as floats: ``kernels.cylinder_test``'s
         #: :class:`pipeline.cloud.kernels.CylinderShape`.
         (o0, o1, o2), (a0, a1, a2) = map(float, self.origin), map(float, self.axis)
-        self.shape = CylinderShape(o0=o0, o1=o1, o2=o2, a0=a0, a1=a1, a2=a2, r2_max=float(self.r2_max),
-                                   z_min=float(self.z_min), z_max=float(self.z_max))
+        self.shape = CylinderShape(
+            o0=o0,
+            o1=o1,
+            o2=o2,
+            a0=a0,
+            a1=a1,
+            a2=a2,
+            r2_max=float(self.r2_max),
+            z_min=float(self.z_min),
+            z_max=float(self.z_max),
+        )
         self.counts = np.zeros(3, dtype=np.int64)  # outside_radius, below, above
 
     def stats(self) -> dict[str, Any]:
         c = self.counts
         radius = float(np.sqrt(self.r2_max))
-        return {"volume": "cylinder", "outside_radius": int(c[0]), "below": int(c[1]), "above": int(c[2]),
-                "radius_mm": round(radius, 3) if np.isfinite(radius) else None,
-                "z_max_mm": round(float(self.z_max), 3) if np.isfinite(self.z_max) else None}
+        return {
+            "volume": "cylinder",
+            "outside_radius": int(c[0]),
+            "below": int(c[1]),
+            "above": int(c[2]),
+            "radius_mm": round(radius, 3) if np.isfinite(radius) else None,
+            "z_max_mm": round(float(self.z_max), 3) if np.isfinite(self.z_max) else None,
+        }
 
     def block(self, X: np.ndarray, Y: np.ndarray, Z: np.ndarray, keep: np.ndarray) -> None:
         """X, Y, Z : (k,) float64, camera frame, mm; keep : (k,) bool out: the points inside."""
@@ -184,5 +203,8 @@ def resolve_volume(params, calib) -> tuple[float, float, float]:
         field_r, field_z = field_volume(calib)
         radius = radius if radius is not None else (field_r if np.isfinite(field_r) else np.inf)
         z_max = z_max if z_max is not None else (field_z if np.isfinite(field_z) else np.inf)
-    return (float(np.inf if radius is None else radius), float(params.z_min_mm),
-            float(np.inf if z_max is None else z_max))
+    return (
+        float(np.inf if radius is None else radius),
+        float(params.z_min_mm),
+        float(np.inf if z_max is None else z_max),
+    )

@@ -42,8 +42,9 @@ class PointColour:
     rejected: dict[str, int] = field(default_factory=dict)
 
 
-def _bilinear(image: np.ndarray, i0: np.ndarray, j0: np.ndarray, fx: np.ndarray, fy: np.ndarray
-              ) -> tuple[np.ndarray, np.ndarray]:
+def _bilinear(
+    image: np.ndarray, i0: np.ndarray, j0: np.ndarray, fx: np.ndarray, fy: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Bilinear samples (float32) of ``image`` (H, W) or (H, W, C), any dtype, at the cells
     (i0, j0) + (fx, fy), and the largest of the four pixels (for the clipping test)."""
     a, b = image[j0, i0], image[j0, i0 + 1]
@@ -56,9 +57,17 @@ def _bilinear(image: np.ndarray, i0: np.ndarray, j0: np.ndarray, fx: np.ndarray,
     return (1 - fy) * ((1 - fx) * a + fx * b) + fy * ((1 - fx) * c + fx * d), top
 
 
-def point_albedo_reference(points: np.ndarray, normals: np.ndarray, calib, photometry: Photometry,
-                 rgb: np.ndarray, rgb_full: float, white: np.ndarray, black: np.ndarray,
-                 grey_full: float) -> PointColour:
+def point_albedo_reference(
+    points: np.ndarray,
+    normals: np.ndarray,
+    calib,
+    photometry: Photometry,
+    rgb: np.ndarray,
+    rgb_full: float,
+    white: np.ndarray,
+    black: np.ndarray,
+    grey_full: float,
+) -> PointColour:
     """Albedo of a view's points.
 
     points : (n, 3) float64 mm, camera frame; normals : (n, 3) unit (zero where none);
@@ -114,9 +123,17 @@ def point_albedo_reference(points: np.ndarray, normals: np.ndarray, calib, photo
     return PointColour(albedo.astype(np.float32), weight.astype(np.float32), rejected)
 
 
-def point_albedo(points: np.ndarray, normals: np.ndarray, calib, photometry: Photometry,
-                 rgb: np.ndarray, rgb_full: float, white: np.ndarray, black: np.ndarray,
-                 grey_full: float) -> PointColour:
+def point_albedo(
+    points: np.ndarray,
+    normals: np.ndarray,
+    calib,
+    photometry: Photometry,
+    rgb: np.ndarray,
+    rgb_full: float,
+    white: np.ndarray,
+    black: np.ndarray,
+    grey_full: float,
+) -> PointColour:
     """:func:`point_albedo_reference` as one compiled pass (``pipeline.colour.kernels``): the
     same arguments, the same result (float32 rounding aside)."""
     from pipeline.colour import kernels as k
@@ -130,12 +147,33 @@ def point_albedo(points: np.ndarray, normals: np.ndarray, calib, photometry: Pho
     weight = np.empty(n, np.float32)
     reason = np.empty(n, np.int8)
     cam = calib.camera
-    k.albedo_pass(np.ascontiguousarray(points, dtype=np.float64), np.ascontiguousarray(normals, dtype=np.float64),
-                  np.ascontiguousarray(white, dtype=np.float32), rgb, black, cam.K_array, cam.dist_array,
-                  -R.T @ t, np.asarray(photometry.white_dn, dtype=np.float64), float(photometry.reference_mm),
-                  mode, coef, float(rgb_full), float(grey_full), float(np.cos(np.deg2rad(MAX_INCIDENCE_DEG))),
-                  float(MIN_DIRECT_SHARE), albedo, weight, reason)
+    k.albedo_pass(
+        np.ascontiguousarray(points, dtype=np.float64),
+        np.ascontiguousarray(normals, dtype=np.float64),
+        np.ascontiguousarray(white, dtype=np.float32),
+        rgb,
+        black,
+        cam.K_array,
+        cam.dist_array,
+        -R.T @ t,
+        np.asarray(photometry.white_dn, dtype=np.float64),
+        float(photometry.reference_mm),
+        mode,
+        coef,
+        float(rgb_full),
+        float(grey_full),
+        float(np.cos(np.deg2rad(MAX_INCIDENCE_DEG))),
+        float(MIN_DIRECT_SHARE),
+        albedo,
+        weight,
+        reason,
+    )
     counts = np.bincount(reason, minlength=6)
-    rejected = {"outside_image": int(counts[k.OUTSIDE]), "no_normal": int(counts[k.NO_NORMAL]),
-                "clipped": int(counts[k.CLIPPED]), "shadow": int(counts[k.SHADOW]), "grazing": int(counts[k.GRAZING])}
+    rejected = {
+        "outside_image": int(counts[k.OUTSIDE]),
+        "no_normal": int(counts[k.NO_NORMAL]),
+        "clipped": int(counts[k.CLIPPED]),
+        "shadow": int(counts[k.SHADOW]),
+        "grazing": int(counts[k.GRAZING]),
+    }
     return PointColour(albedo, weight, rejected)

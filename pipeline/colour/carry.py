@@ -39,8 +39,15 @@ def ply_properties(colour: np.ndarray | None) -> dict[str, np.ndarray]:
     albedo, weight = unpremultiply(colour)
     shown = srgb8(albedo)
     shown[weight <= 0] = 128  # no colour measured: shown neutral grey, not black
-    return {"red": shown[:, 0], "green": shown[:, 1], "blue": shown[:, 2],
-            "albedo_r": albedo[:, 0], "albedo_g": albedo[:, 1], "albedo_b": albedo[:, 2], "colour_weight": weight}
+    return {
+        "red": shown[:, 0],
+        "green": shown[:, 1],
+        "blue": shown[:, 2],
+        "albedo_r": albedo[:, 0],
+        "albedo_g": albedo[:, 1],
+        "albedo_b": albedo[:, 2],
+        "colour_weight": weight,
+    }
 
 
 def from_ply(cloud: dict[str, np.ndarray]) -> np.ndarray | None:

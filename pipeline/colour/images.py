@@ -25,12 +25,16 @@ def check_colour_header(path: Path, width: int, height: int) -> None:
 
     w, h, depth, colour_type = png_header(path)
     if (w, h) != (width, height):
-        raise SessionError(f"colour image is {w}×{h} pixels; expected {width}×{height} (the camera size in "
-                           "session.json)", path)
+        raise SessionError(
+            f"colour image is {w}×{h} pixels; expected {width}×{height} (the camera size in session.json)", path
+        )
     if depth not in (8, 16) or colour_type != _RGB:
         kind = {0: "grey", 2: "RGB", 3: "palette", 4: "grey + alpha", 6: "RGB + alpha"}.get(colour_type, "unknown")
-        raise SessionError(f"colour image is {depth}-bit {kind} (PNG colour type {colour_type}); expected 8- or "
-                           "16-bit RGB (3 channels)", path)
+        raise SessionError(
+            f"colour image is {depth}-bit {kind} (PNG colour type {colour_type}); expected 8- or "
+            "16-bit RGB (3 channels)",
+            path,
+        )
     check_png_header(path, width, height)  # whole chunks
 
 

@@ -19,14 +19,34 @@ def _sample(rgb, j0, i0, c, fx, fy, full):
     its four pixels is at full scale."""
     a, b = rgb[j0, i0, c], rgb[j0, i0 + 1, c]
     cc, d = rgb[j0 + 1, i0, c], rgb[j0 + 1, i0 + 1, c]
-    value = ((1 - fy) * ((1 - fx) * np.float32(a) + fx * np.float32(b))
-             + fy * ((1 - fx) * np.float32(cc) + fx * np.float32(d)))
+    value = (1 - fy) * ((1 - fx) * np.float32(a) + fx * np.float32(b)) + fy * (
+        (1 - fx) * np.float32(cc) + fx * np.float32(d)
+    )
     return value, max(max(a, b), max(cc, d)) >= full - 1
 
 
 @kernel
-def albedo_pass(points, normals, white, rgb, black, K, dist, light, white_dn, reference_mm, vig_mode, vig_coef,
-                rgb_full, grey_full, min_cos, min_share, albedo, weight, reason):
+def albedo_pass(
+    points,
+    normals,
+    white,
+    rgb,
+    black,
+    K,
+    dist,
+    light,
+    white_dn,
+    reference_mm,
+    vig_mode,
+    vig_coef,
+    rgb_full,
+    grey_full,
+    min_cos,
+    min_share,
+    albedo,
+    weight,
+    reason,
+):
     """points, normals : (n, 3); white : (n,); rgb : (H, W, 3) any layout; black : (H, W);
     K : (3, 3); dist : (5,); light : (3,) projector centre, camera frame; white_dn : (3,);
     vig_mode : 0 none, 1 cos⁴, 2 radial with vig_coef (3,). Writes albedo (n, 3), weight (n,),
@@ -66,8 +86,9 @@ def albedo_pass(points, normals, white, rgb, black, K, dist, light, white_dn, re
         if clipped or clip0 or clip1 or clip2:
             reason[i] = CLIPPED
             continue
-        bv = ((1 - fy) * ((1 - fx) * np.float32(black[j0, i0]) + fx * np.float32(black[j0, i0 + 1]))
-              + fy * ((1 - fx) * np.float32(black[j0 + 1, i0]) + fx * np.float32(black[j0 + 1, i0 + 1])))
+        bv = (1 - fy) * ((1 - fx) * np.float32(black[j0, i0]) + fx * np.float32(black[j0, i0 + 1])) + fy * (
+            (1 - fx) * np.float32(black[j0 + 1, i0]) + fx * np.float32(black[j0 + 1, i0 + 1])
+        )
         wv = np.float32(white[i])
         share = (wv - bv) / wv if wv > 0 else 0.0
         lx, ly, lz = light[0] - px, light[1] - py, light[2] - pz

@@ -51,8 +51,12 @@ class Photometry:
 
 
 def _number(value: Any, path: Path, key: str, positive: bool = True) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
-            or (positive and value <= 0):
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, (int, float))
+        or not math.isfinite(value)
+        or (positive and value <= 0)
+    ):
         raise CalibrationError(f"must be a finite {'positive ' if positive else ''}number, got {value!r}", path, key)
     return float(value)
 
@@ -71,12 +75,14 @@ def parse_photometry(section: Any, path: Path) -> Photometry:
     vig = section.get("vignetting", "none")
     if isinstance(vig, dict) and set(vig) == {"radial"} and isinstance(vig["radial"], list) and len(vig["radial"]) == 3:
         vignetting: str | tuple[float, float, float] = tuple(  # type: ignore[assignment]
-            _number(v, path, "colour.vignetting.radial", positive=False) for v in vig["radial"])
+            _number(v, path, "colour.vignetting.radial", positive=False) for v in vig["radial"]
+        )
     elif vig in ("none", "cos4"):
         vignetting = vig
     else:
-        raise CalibrationError(f'must be "none", "cos4" or {{"radial": [a1, a2, a3]}}, got {vig!r}', path,
-                               "colour.vignetting")
+        raise CalibrationError(
+            f'must be "none", "cos4" or {{"radial": [a1, a2, a3]}}, got {vig!r}', path, "colour.vignetting"
+        )
     return Photometry(white, ref, vignetting, True)  # type: ignore[arg-type]
 
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 #: linear sRGB → XYZ (D65), IEC 61966-2-1.
-_RGB_TO_XYZ = np.array([[0.4124564, 0.3575761, 0.1804375],
-                        [0.2126729, 0.7151522, 0.0721750],
-                        [0.0193339, 0.1191920, 0.9503041]])
+_RGB_TO_XYZ = np.array(
+    [[0.4124564, 0.3575761, 0.1804375], [0.2126729, 0.7151522, 0.0721750], [0.0193339, 0.1191920, 0.9503041]]
+)
 _WHITE_D65 = _RGB_TO_XYZ.sum(axis=1)
 
 
@@ -42,7 +42,7 @@ def delta_e00(lab1: np.ndarray, lab2: np.ndarray) -> np.ndarray:
     L2, a2, b2 = np.asarray(lab2, dtype=np.float64).T
     C1, C2 = np.hypot(a1, b1), np.hypot(a2, b2)
     Cm = (C1 + C2) / 2
-    G = 0.5 * (1 - np.sqrt(Cm ** 7 / (Cm ** 7 + 25.0 ** 7)))
+    G = 0.5 * (1 - np.sqrt(Cm**7 / (Cm**7 + 25.0**7)))
     a1p, a2p = (1 + G) * a1, (1 + G) * a2
     C1p, C2p = np.hypot(a1p, b1), np.hypot(a2p, b2)
     h1p = np.degrees(np.arctan2(b1, a1p)) % 360
@@ -58,10 +58,15 @@ def delta_e00(lab1: np.ndarray, lab2: np.ndarray) -> np.ndarray:
     hsum = h1p + h2p
     hpm = np.where(np.abs(h1p - h2p) > 180, np.where(hsum < 360, hsum + 360, hsum - 360), hsum) / 2
     hpm = np.where(C1p * C2p == 0, hsum, hpm)
-    T = (1 - 0.17 * np.cos(np.radians(hpm - 30)) + 0.24 * np.cos(np.radians(2 * hpm))
-         + 0.32 * np.cos(np.radians(3 * hpm + 6)) - 0.20 * np.cos(np.radians(4 * hpm - 63)))
+    T = (
+        1
+        - 0.17 * np.cos(np.radians(hpm - 30))
+        + 0.24 * np.cos(np.radians(2 * hpm))
+        + 0.32 * np.cos(np.radians(3 * hpm + 6))
+        - 0.20 * np.cos(np.radians(4 * hpm - 63))
+    )
     dtheta = 30 * np.exp(-(((hpm - 275) / 25) ** 2))
-    Rc = 2 * np.sqrt(Cpm ** 7 / (Cpm ** 7 + 25.0 ** 7))
+    Rc = 2 * np.sqrt(Cpm**7 / (Cpm**7 + 25.0**7))
     Sl = 1 + 0.015 * (Lpm - 50) ** 2 / np.sqrt(20 + (Lpm - 50) ** 2)
     Sc = 1 + 0.045 * Cpm
     Sh = 1 + 0.015 * Cpm * T

@@ -12,8 +12,9 @@ from pipeline.colour.images import read_colour
 from pipeline.colour.photometry import session_photometry
 
 
-def view_colour(session, view: int, points: np.ndarray, normals: np.ndarray, grey: np.ndarray
-                ) -> tuple[np.ndarray | None, dict[str, Any]]:
+def view_colour(
+    session, view: int, points: np.ndarray, normals: np.ndarray, grey: np.ndarray
+) -> tuple[np.ndarray | None, dict[str, Any]]:
     """Premultiplied colour (n, 4) of a view's cloud, camera frame, and its statistics for the
     stamp; (None, {}) when the session has no colour.
 
@@ -32,5 +33,8 @@ def view_colour(session, view: int, points: np.ndarray, normals: np.ndarray, gre
     photometry = session_photometry(session.calibration, session.calibration_path, full)
     pc = point_albedo(points, normals, session.calibration, photometry, rgb, full, grey, black, grey_full)
     coloured = int(np.count_nonzero(pc.weight > 0))
-    return premultiply(pc.albedo, pc.weight), {"coloured": coloured, "colour_rejected": pc.rejected,
-                                               "colour_calibrated": photometry.calibrated}
+    return premultiply(pc.albedo, pc.weight), {
+        "coloured": coloured,
+        "colour_rejected": pc.rejected,
+        "colour_calibrated": photometry.calibrated,
+    }

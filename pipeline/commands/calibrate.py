@@ -12,11 +12,32 @@ from pipeline.errors import P3dError
 
 
 def calibrate_command(
-    session: Annotated[Path, typer.Argument(help="The calibration session folder (kind calibration, pattern set gray-colrow-inv).", show_default=False)],
+    session: Annotated[
+        Path,
+        typer.Argument(
+            help="The calibration session folder (kind calibration, pattern set gray-colrow-inv).", show_default=False
+        ),
+    ],
     output: Annotated[Path, typer.Option("--output", "-o", help="Where to write the recovered calibration.json.")],
-    distortion: Annotated[str, typer.Option("--distortion", help="Lens model: brown (OpenCV's k1, k2, p1, p2, k3) or radial1 (the original one-parameter radial model, stored as its best Brown equivalent).")] = "brown",
-    report: Annotated[Optional[Path], typer.Option("--report", help="Where to write the text report (default: beside the output, <name>.report.txt).")] = None,
-    free_k3: Annotated[bool, typer.Option("--free-k3", help="Also estimate the sixth-order radial coefficient k3 (kept at zero by default).")] = False,
+    distortion: Annotated[
+        str,
+        typer.Option(
+            "--distortion",
+            help="Lens model: brown (OpenCV's k1, k2, p1, p2, k3) or radial1 (the original one-parameter radial model, stored as its best Brown equivalent).",
+        ),
+    ] = "brown",
+    report: Annotated[
+        Optional[Path],
+        typer.Option(
+            "--report", help="Where to write the text report (default: beside the output, <name>.report.txt)."
+        ),
+    ] = None,
+    free_k3: Annotated[
+        bool,
+        typer.Option(
+            "--free-k3", help="Also estimate the sixth-order radial coefficient k3 (kept at zero by default)."
+        ),
+    ] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Do not print the report.")] = False,
 ) -> None:
     """Calibrate camera, projector and turntable from a chessboard calibration session."""

@@ -28,8 +28,9 @@ def format_overrides(formats: list[str] | None, ascii_stl: bool) -> list[str]:
         chosen = [f.strip().lower() for f in formats]
         unknown = [f for f in chosen if f not in ALL_FORMATS]
         if unknown:
-            raise ConfigError(f"unknown export format {unknown[0]!r}; known formats: {', '.join(ALL_FORMATS)}",
-                              key="--format")
+            raise ConfigError(
+                f"unknown export format {unknown[0]!r}; known formats: {', '.join(ALL_FORMATS)}", key="--format"
+            )
         sets.append(f"export.formats=[{', '.join(dict.fromkeys(chosen))}]")
     if ascii_stl:
         sets.append("export.stl_ascii=true")
@@ -38,12 +39,21 @@ def format_overrides(formats: list[str] | None, ascii_stl: bool) -> list[str]:
 
 def export_command(
     session: SessionArg,
-    formats: Annotated[Optional[list[str]], typer.Option(
-        "--format", "-f", help="A format to write (dxf, stl, iges, obj, 3ds, xyz, ply, e57, glb, 3mf); may be "
-                               "repeated. Default: export.formats from the config (the first seven).")] = None,
+    formats: Annotated[
+        Optional[list[str]],
+        typer.Option(
+            "--format",
+            "-f",
+            help="A format to write (dxf, stl, iges, obj, 3ds, xyz, ply, e57, glb, 3mf); may be "
+            "repeated. Default: export.formats from the config (the first seven).",
+        ),
+    ] = None,
     ascii_stl: Annotated[bool, typer.Option("--ascii-stl", help="Write ASCII STL instead of binary.")] = False,
-    profile: ProfileOpt = None, sets: SetOpt = None, force: ForceOpt = False,
-    calibration: CalibrationOpt = None, no_wait: NoWaitOpt = False,
+    profile: ProfileOpt = None,
+    sets: SetOpt = None,
+    force: ForceOpt = False,
+    calibration: CalibrationOpt = None,
+    no_wait: NoWaitOpt = False,
 ) -> None:
     """Write the cloud and the mesh to SESSION/exports/ (the files are named after the session)."""
     from pipeline import actions
@@ -52,9 +62,17 @@ def export_command(
     try:
         extra = format_overrides(formats, ascii_stl)
         with StageProgress() as progress:
-            results = actions.run(session, ["export"], profile=profile, sets=list(sets or []) + extra,
-                                  force=force, calibration=calibration, progress=progress,
-                                  wait=not no_wait, on_wait=say_waiting)
+            results = actions.run(
+                session,
+                ["export"],
+                profile=profile,
+                sets=list(sets or []) + extra,
+                force=force,
+                calibration=calibration,
+                progress=progress,
+                wait=not no_wait,
+                on_wait=say_waiting,
+            )
     except P3dError as exc:
         fail(exc)
     print_results(results)

@@ -61,8 +61,9 @@ class CaptureProgress:
                 self._task = self._bar.add_task("capture", total=total)
             self._bar.update(self._task, completed=view_index + 1)
         else:
-            print(f"capture: view {view_name(view_index)} written ({view_index + 1}/{total})",
-                  file=sys.stderr, flush=True)
+            print(
+                f"capture: view {view_name(view_index)} written ({view_index + 1}/{total})", file=sys.stderr, flush=True
+            )
 
 
 def print_results(results: list[UnitResult]) -> None:
@@ -72,8 +73,10 @@ def print_results(results: list[UnitResult]) -> None:
     for stage, rows in by_stage.items():
         computed = [r for r in rows if r.status == "computed"]
         secs = sum(r.seconds for r in computed)
-        print(f"{stage:<10} {len(computed)} computed, {len(rows) - len(computed)} fresh"
-              + (f", {secs:.2f} s" if computed else ""))
+        print(
+            f"{stage:<10} {len(computed)} computed, {len(rows) - len(computed)} fresh"
+            + (f", {secs:.2f} s" if computed else "")
+        )
         # A stage may name what it left out (register: excluded views); fresh units repeat it.
         for r in rows:
             for warning in r.metrics.get("warnings", []):

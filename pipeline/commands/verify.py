@@ -8,8 +8,13 @@ from pipeline.commands.common import CalibrationOpt, ForceOpt, ProfileOpt, Sessi
 from pipeline.errors import P3dError
 
 
-def verify_command(session: SessionArg, profile: ProfileOpt = None, sets: SetOpt = None,
-                   force: ForceOpt = False, calibration: CalibrationOpt = None) -> None:
+def verify_command(
+    session: SessionArg,
+    profile: ProfileOpt = None,
+    sets: SetOpt = None,
+    force: ForceOpt = False,
+    calibration: CalibrationOpt = None,
+) -> None:
     """Fit the artefact named in session.json (sphere, ball_bar, plane) in every view and report PF, PS, SD
     or F against their maximum permissible errors; writes SESSION/work/verify/verify.json and residual maps."""
     from pipeline.commands.terminal import StageProgress
@@ -17,8 +22,9 @@ def verify_command(session: SessionArg, profile: ProfileOpt = None, sets: SetOpt
 
     try:
         with StageProgress() as progress:
-            path, result = run_verify(session, profile=profile, sets=list(sets or []), force=force,
-                                      calibration=calibration, progress=progress)
+            path, result = run_verify(
+                session, profile=profile, sets=list(sets or []), force=force, calibration=calibration, progress=progress
+            )
     except P3dError as exc:
         fail(exc)
     for view, key, value, mpe, ok in quantity_rows(result):

@@ -33,10 +33,19 @@ def row_starts(y: np.ndarray, height: int) -> np.ndarray:
     return np.searchsorted(y, np.arange(height + 1, dtype=np.float64) - 0.5).astype(np.int64)
 
 
-def smooth_along_lines(x: np.ndarray, y: np.ndarray, column: np.ndarray, height: int,
-                       radius: int = DEFAULT_RADIUS, max_step_px: float = 1.5, k_sigma: float = 4.0,
-                       min_rows: int = 3, outliers: str = "keep",
-                       curved: bool = True, threads: int = 1) -> tuple[np.ndarray, np.ndarray, float]:
+def smooth_along_lines(
+    x: np.ndarray,
+    y: np.ndarray,
+    column: np.ndarray,
+    height: int,
+    radius: int = DEFAULT_RADIUS,
+    max_step_px: float = 1.5,
+    k_sigma: float = 4.0,
+    min_rows: int = 3,
+    outliers: str = "keep",
+    curved: bool = True,
+    threads: int = 1,
+) -> tuple[np.ndarray, np.ndarray, float]:
     """Centres fitted along each line's course (module docstring).
 
     x : (n,) float64 camera column; y : (n,) float64 integer rows; column : (n,) int32
@@ -74,8 +83,21 @@ def smooth_along_lines(x: np.ndarray, y: np.ndarray, column: np.ndarray, height:
     mode = {"keep": 0, "replace": 1, "drop": 2}[outliers]
 
     def fit(piece: tuple[int, int]) -> None:  # writes out and keep of its own range only
-        _fit(x, up, down, int(radius), float(k_sigma * spread), float(k_sigma * sigma), int(min_rows),
-             mode, bool(curved), out, keep, piece[0], piece[1])
+        _fit(
+            x,
+            up,
+            down,
+            int(radius),
+            float(k_sigma * spread),
+            float(k_sigma * sigma),
+            int(min_rows),
+            mode,
+            bool(curved),
+            out,
+            keep,
+            piece[0],
+            piece[1],
+        )
 
     run_parallel(fit, split_range(n, threads), threads, "p3d-along")
     return out, keep, sigma
@@ -201,7 +223,9 @@ def _leave_one_out(x, up, down, radius, every, resid):  # pragma: no cover - com
 
 
 @kernel
-def _fit(x, up, down, radius, out_thr, row_thr, min_rows, drop, curved, out, keep, start, stop):  # pragma: no cover - compiled
+def _fit(
+    x, up, down, radius, out_thr, row_thr, min_rows, drop, curved, out, keep, start, stop
+):  # pragma: no cover - compiled
     size = 2 * radius + 1
     dd = np.empty(size)
     xx = np.empty(size)
@@ -211,8 +235,11 @@ def _fit(x, up, down, radius, out_thr, row_thr, min_rows, drop, curved, out, kee
     # is a fixed filter (Savitzky-Golay): c_d = 3 (3R² + 3R - 1 - 5 d²) / ((2R + 1)(4R² + 4R - 3)).
     sg = np.empty(radius + 1)
     for d in range(radius + 1):
-        sg[d] = 3.0 * (3 * radius * radius + 3 * radius - 1 - 5 * d * d) / (
-            (2 * radius + 1) * (4 * radius * radius + 4 * radius - 3))
+        sg[d] = (
+            3.0
+            * (3 * radius * radius + 3 * radius - 1 - 5 * d * d)
+            / ((2 * radius + 1) * (4 * radius * radius + 4 * radius - 3))
+        )
     s2_full = 0.0
     for d in range(1, radius + 1):
         s2_full += 2.0 * d * d

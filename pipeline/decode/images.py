@@ -110,8 +110,9 @@ def _check_header(data: np.ndarray, path: Path, width: int, height: int) -> str:
     else:
         raise SessionError("is not a PNG image (nor a TIFF): bad signature", path)
     if (w, h) != (width, height):
-        raise SessionError(f"image is {w}×{h} pixels; expected {width}×{height} (the camera size in session.json)",
-                           path)
+        raise SessionError(
+            f"image is {w}×{h} pixels; expected {width}×{height} (the camera size in session.json)", path
+        )
     if kind == "png":
         problem = png_damage(data, check_crc=False)
         if problem:
@@ -131,15 +132,17 @@ def png_damage(data: np.ndarray | bytes, check_crc: bool = True) -> str | None:
     while True:
         if pos + 12 > n:
             return f"the PNG is truncated (it ends at byte {n} without an IEND chunk)"
-        length = int.from_bytes(buf[pos:pos + 4], "big")
-        kind = bytes(buf[pos + 4:pos + 8])
+        length = int.from_bytes(buf[pos : pos + 4], "big")
+        kind = bytes(buf[pos + 4 : pos + 8])
         if length > 0x7FFFFFFF or pos + 12 + length > n:
             name = kind.decode("latin-1") if kind.isalpha() else repr(kind)
-            return (f"the PNG is truncated or damaged (chunk {name} at byte {pos} declares {length} bytes, "
-                    f"the file ends at byte {n})")
+            return (
+                f"the PNG is truncated or damaged (chunk {name} at byte {pos} declares {length} bytes, "
+                f"the file ends at byte {n})"
+            )
         if check_crc:
-            crc = int.from_bytes(buf[pos + 8 + length:pos + 12 + length], "big")
-            if zlib.crc32(buf[pos + 4:pos + 8 + length]) != crc:
+            crc = int.from_bytes(buf[pos + 8 + length : pos + 12 + length], "big")
+            if zlib.crc32(buf[pos + 4 : pos + 8 + length]) != crc:
                 name = kind.decode("latin-1") if kind.isalpha() else repr(kind)
                 return f"the PNG is damaged (chunk {name} at byte {pos} fails its CRC check)"
         pos += 12 + length
@@ -149,7 +152,7 @@ def png_damage(data: np.ndarray | bytes, check_crc: bool = True) -> str | None:
 
 def _tiff_size(data: np.ndarray, path: Path) -> tuple[int, int]:
     """(width, height) from a classic TIFF's first image directory; SessionError if it has none."""
-    buf = data.tobytes() if data.size <= 1 << 16 else data[:1 << 16].tobytes()
+    buf = data.tobytes() if data.size <= 1 << 16 else data[: 1 << 16].tobytes()
     order: Literal["little", "big"] = "little" if buf[:2] == b"II" else "big"
     bad = SessionError("cannot decode image: the TIFF header is truncated or damaged", path)
     if len(buf) < 8:
@@ -157,11 +160,11 @@ def _tiff_size(data: np.ndarray, path: Path) -> tuple[int, int]:
     ifd = int.from_bytes(buf[4:8], order)
     if ifd + 2 > data.size:
         raise bad
-    block = data[ifd:ifd + 2 + 12 * 4096].tobytes()
+    block = data[ifd : ifd + 2 + 12 * 4096].tobytes()
     count = int.from_bytes(block[:2], order)
     size: dict[int, int] = {}
     for i in range(min(count, (len(block) - 2) // 12)):
-        entry = block[2 + 12 * i:14 + 12 * i]
+        entry = block[2 + 12 * i : 14 + 12 * i]
         tag, kind = int.from_bytes(entry[:2], order), int.from_bytes(entry[2:4], order)
         if tag in (256, 257) and kind in (3, 4):
             size[tag] = int.from_bytes(entry[8:10] if kind == 3 else entry[8:12], order)
@@ -209,8 +212,11 @@ def native_stderr_quiet() -> Iterator[None]:
                 os.dup2(saved, 2)
                 os.close(saved)
                 capture.seek(0)
-                kept = [line for line in capture.read().splitlines(keepends=True)
-                        if not line.lstrip().startswith(_NATIVE_NOISE)]
+                kept = [
+                    line
+                    for line in capture.read().splitlines(keepends=True)
+                    if not line.lstrip().startswith(_NATIVE_NOISE)
+                ]
                 if kept:
                     os.write(2, b"".join(kept))
 
@@ -291,8 +297,11 @@ def _mixed_depths(paths: list[Path], seen: dict[int, np.dtype], pending: dict[Fu
     order = sorted(seen)
     reference = seen[order[0]]
     offender = next(i for i in order if seen[i] != reference)
-    return SessionError(f"image is {_bits(seen[offender])}-bit but {paths[order[0]].name} is {_bits(reference)}-bit; "
-                        "all images of a view must have one bit depth", paths[offender])
+    return SessionError(
+        f"image is {_bits(seen[offender])}-bit but {paths[order[0]].name} is {_bits(reference)}-bit; "
+        "all images of a view must have one bit depth",
+        paths[offender],
+    )
 
 
 def _bits(dtype: np.dtype) -> int:
@@ -330,7 +339,9 @@ def check_png_header(path: Path | str, width: int, height: int) -> None:
     path = Path(path)
     w, h, depth, colour = png_header(path)
     if (w, h) != (width, height):
-        raise SessionError(f"image is {w}×{h} pixels; expected {width}×{height} (the camera size in session.json)", path)
+        raise SessionError(
+            f"image is {w}×{h} pixels; expected {width}×{height} (the camera size in session.json)", path
+        )
     if depth not in (8, 16) or colour not in (0, 2, 4, 6):
         raise SessionError(f"PNG is {depth}-bit with colour type {colour}; expected 8- or 16-bit grey or RGB", path)
     problem = _png_chunks_damage(path)
@@ -352,8 +363,10 @@ def _png_chunks_damage(path: Path) -> str | None:
                 length, kind = int.from_bytes(head[:4], "big"), head[4:]
                 if length > 0x7FFFFFFF or pos + 12 + length > n:
                     name = kind.decode("latin-1") if kind.isalpha() else repr(kind)
-                    return (f"the PNG is truncated or damaged (chunk {name} at byte {pos} declares {length} bytes, "
-                            f"the file ends at byte {n})")
+                    return (
+                        f"the PNG is truncated or damaged (chunk {name} at byte {pos} declares {length} bytes, "
+                        f"the file ends at byte {n})"
+                    )
                 pos += 12 + length
                 if kind == b"IEND":
                     return None

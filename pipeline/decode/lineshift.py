@@ -184,15 +184,19 @@ class ViewDecoder:
         # An estimator window (2R + 1 samples along the row) must lie on valid pixels.
         kernel = np.ones((1, 2 * self._required + 1), np.uint8)
         self._window_valid = cv2.erode(
-            self._valid, kernel, dst=ws.get("window_valid", (h, w), np.uint8),
-            borderType=cv2.BORDER_CONSTANT, borderValue=0,
+            self._valid,
+            kernel,
+            dst=ws.get("window_valid", (h, w), np.uint8),
+            borderType=cv2.BORDER_CONSTANT,
+            borderValue=0,
         )
         # The profile is divided by the contrast, which is only right where the contrast
         # is smooth across the window: not at the projector field's edge or a shadow border.
         low = cv2.erode(self._contrast, kernel, dst=ws.get("contrast_low", (h, w), dtype))
         high = cv2.dilate(self._contrast, kernel, dst=ws.get("contrast_high", (h, w), dtype))
-        smooth = cv2.compare(low, cv2.multiply(high, MIN_CONTRAST_RATIO, dst=high), cv2.CMP_GE,
-                             dst=ws.get("mask_b", (h, w), np.uint8))
+        smooth = cv2.compare(
+            low, cv2.multiply(high, MIN_CONTRAST_RATIO, dst=high), cv2.CMP_GE, dst=ws.get("mask_b", (h, w), np.uint8)
+        )
         cv2.bitwise_and(self._window_valid, smooth, dst=self._window_valid)
         self._threshold = gray_threshold(white, black, dst=ws.get("threshold", (h, w), dtype))
         # Strong peak: f >= round(s * contrast), i.e. I > round(B + s C - 1), and at least
@@ -222,10 +226,7 @@ class ViewDecoder:
         size = min(STRIP_ROWS, h) * w
         self._scratch = {
             name: ws.get("scratch_" + name, (size,), t)
-            for name, t in (
-                ("f", signed), ("left", np.uint8), ("right", np.uint8), ("tmp", np.uint8),
-                ("img", dtype)
-            )
+            for name, t in (("f", signed), ("left", np.uint8), ("right", np.uint8), ("tmp", np.uint8), ("img", dtype))
         }
         self._candidates = 0
         self._lines_done = 0
@@ -349,8 +350,14 @@ class ViewDecoder:
             joined = {name: np.concatenate([getattr(part, name) for part in parts]) for name in _Band.ARRAYS}
         if self.params.along_line_rows > 0 and len(joined["x"]):
             # One line is a curve across rows: its centres are fitted along its course.
-            joined["x"], _, _ = smooth_along_lines(joined["x"], joined["y"], joined["column"], self.shape[0],
-                                                   radius=self.params.along_line_rows, threads=self.threads)
+            joined["x"], _, _ = smooth_along_lines(
+                joined["x"],
+                joined["y"],
+                joined["column"],
+                self.shape[0],
+                radius=self.params.along_line_rows,
+                threads=self.threads,
+            )
         return Observations(
             **joined,
             image_shape=self.shape,
@@ -386,15 +393,29 @@ class ViewDecoder:
         p = self.params
         assert self._black is not None and self._dtype is not None  # peaks are found after _start
         found = band_peaks(
-            rows, cols, label=self._label, peak_value=self._peak_value, first=self._first, second=self._second,
-            black=self._black, contrast=self._contrast, window_valid=self._window_valid, lines=self._planes,
-            min_dominance=self.min_dominance, saturation=p.saturation_level * p.scale(self._dtype),
-            radius=self._radius, capacity=cv2.countNonZero(kept[rows, cols]) if cols.stop > cols.start else 0,
-            valid=self._valid, required=self._required, min_ratio=MIN_CONTRAST_RATIO,
-            noise_gain=self._noise.gain, noise_floor=self._noise.floor,
+            rows,
+            cols,
+            label=self._label,
+            peak_value=self._peak_value,
+            first=self._first,
+            second=self._second,
+            black=self._black,
+            contrast=self._contrast,
+            window_valid=self._window_valid,
+            lines=self._planes,
+            min_dominance=self.min_dominance,
+            saturation=p.saturation_level * p.scale(self._dtype),
+            radius=self._radius,
+            capacity=cv2.countNonZero(kept[rows, cols]) if cols.stop > cols.start else 0,
+            valid=self._valid,
+            required=self._required,
+            min_ratio=MIN_CONTRAST_RATIO,
+            noise_gain=self._noise.gain,
+            noise_floor=self._noise.floor,
             k_noise=p.dominance_noise_sigmas if np.isfinite(self._noise.gain) else 0.0,
             k_floor=p.min_margin_sigmas if np.isfinite(self._noise.gain) else 0.0,
-            white=self._white, line_sum=self._line_sum,
+            white=self._white,
+            line_sum=self._line_sum,
         )
         for reason, count in found.rejected.items():
             band.rejected[reason] = band.rejected.get(reason, 0) + count
@@ -409,9 +430,17 @@ class ViewDecoder:
         p = self.params
         assert band.idx is not None and band.label is not None and band.row is not None  # set by _band_peaks
         assert band.delta is not None and band.x is not None and band.quality is not None and self._white is not None
-        column, key, reason = peak_columns(band.idx, band.label, band.row, band.delta, self._code, _GRAY_LUT,
-                                           self.projector_width, p.max_code_offset,
-                                           ADAPTIVE_MAX_OFFSET if p.subpixel == "adaptive" else MAX_SUBPIXEL_OFFSET)
+        column, key, reason = peak_columns(
+            band.idx,
+            band.label,
+            band.row,
+            band.delta,
+            self._code,
+            _GRAY_LUT,
+            self.projector_width,
+            p.max_code_offset,
+            ADAPTIVE_MAX_OFFSET if p.subpixel == "adaptive" else MAX_SUBPIXEL_OFFSET,
+        )
         keep = None  # all, in order
         if reason.any():  # rare
             counts = np.bincount(reason, minlength=len(COLUMN_TESTS) + 1)
@@ -430,6 +459,7 @@ class ViewDecoder:
         for name, values in outputs.items():
             setattr(band, name, values)
         band.idx = band.row = band.label = band.delta = None
+
 
 #: Least ratio of the lowest to the highest contrast inside an estimator window.
 MIN_CONTRAST_RATIO = 0.6
@@ -452,8 +482,9 @@ class _Band:
         self.quality: np.ndarray | None = None
 
 
-def _sort_unique(key: np.ndarray, x: np.ndarray, quality: np.ndarray,
-                 keep: np.ndarray | None = None) -> tuple[np.ndarray, int]:
+def _sort_unique(
+    key: np.ndarray, x: np.ndarray, quality: np.ndarray, keep: np.ndarray | None = None
+) -> tuple[np.ndarray, int]:
     """Indices that sort ``key`` with one entry per key, and how many entries were dropped.
 
     key : (n,) int; x : peak pixel column and quality : quality of the band's peaks,

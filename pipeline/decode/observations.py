@@ -24,9 +24,19 @@ FORMAT = "p3d-observations/1"
 KINDS = ("line", "pixel")
 
 #: What :meth:`Observations.save` stores: name → (dtype kinds, ndim), checked on load.
-_SCHEMA = {"x": ("f", 1), "y": ("f", 1), "column": ("fiu", 1), "quality": ("f", 1), "white": ("f", 1),
-           "image_shape": ("iu", 1), "rejected_reasons": ("U", 1), "rejected_counts": ("iu", 1),
-           "valid_pixels": ("iu", 0), "column_preview": ("iu", 2), "preview_step": ("iu", 0)}
+_SCHEMA = {
+    "x": ("f", 1),
+    "y": ("f", 1),
+    "column": ("fiu", 1),
+    "quality": ("f", 1),
+    "white": ("f", 1),
+    "image_shape": ("iu", 1),
+    "rejected_reasons": ("U", 1),
+    "rejected_counts": ("iu", 1),
+    "valid_pixels": ("iu", 0),
+    "column_preview": ("iu", 2),
+    "preview_step": ("iu", 0),
+}
 
 
 @dataclass
@@ -83,8 +93,11 @@ class Observations:
             format=np.array(FORMAT),
             x=self.x.astype(np.float64, copy=False),
             y=self.y.astype(np.float64, copy=False),
-            column=(self.column.astype(np.int32, copy=False) if np.issubdtype(self.column.dtype, np.integer)
-                    else self.column.astype(np.float64, copy=False)),
+            column=(
+                self.column.astype(np.int32, copy=False)
+                if np.issubdtype(self.column.dtype, np.integer)
+                else self.column.astype(np.float64, copy=False)
+            ),
             kind=np.array(self.kind),
             quality=self.quality.astype(np.float32, copy=False),
             white=self.white.astype(np.float32, copy=False),
@@ -103,10 +116,19 @@ class Observations:
         data = load_npz(path)  # StageError naming the file for a damaged archive
         if "format" not in data or data["format"].shape != () or data["format"].item() != FORMAT:
             raise StageError(f"not a {FORMAT} file", path)
-        require_arrays(data, _SCHEMA, path, same_length=("x", "y", "column", "quality", "white"),
-                       finite=("x", "y", "quality", "white"))
-        if len(data["rejected_reasons"]) != len(data["rejected_counts"]) or data["image_shape"].shape != (2,) \
-                or np.any(data["image_shape"] <= 0) or int(data["preview_step"]) <= 0:
+        require_arrays(
+            data,
+            _SCHEMA,
+            path,
+            same_length=("x", "y", "column", "quality", "white"),
+            finite=("x", "y", "quality", "white"),
+        )
+        if (
+            len(data["rejected_reasons"]) != len(data["rejected_counts"])
+            or data["image_shape"].shape != (2,)
+            or np.any(data["image_shape"] <= 0)
+            or int(data["preview_step"]) <= 0
+        ):
             raise StageError("holds inconsistent metadata (image shape, preview step or rejection counts)", path)
         kind = str(data["kind"].item()) if "kind" in data and data["kind"].shape == () else "line"
         if kind not in KINDS:

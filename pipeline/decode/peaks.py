@@ -120,13 +120,32 @@ class PeakOutputs(NamedTuple):
     counts: np.ndarray
 
 
-def band_peaks(rows: slice, cols: slice, *, label: np.ndarray, peak_value: np.ndarray, first: np.ndarray,
-               second: np.ndarray, black: np.ndarray, contrast: np.ndarray, window_valid: np.ndarray,
-               lines: np.ndarray, min_dominance: float, saturation: float, radius: int,
-               capacity: int, valid: np.ndarray | None = None, required: int | None = None,
-               min_ratio: float = 0.6, noise_gain: float = 0.0, noise_floor: float = 0.0,
-               k_noise: float = 0.0, white: np.ndarray | None = None,
-               line_sum: np.ndarray | None = None, k_floor: float = 0.0) -> BandPeaks:
+def band_peaks(
+    rows: slice,
+    cols: slice,
+    *,
+    label: np.ndarray,
+    peak_value: np.ndarray,
+    first: np.ndarray,
+    second: np.ndarray,
+    black: np.ndarray,
+    contrast: np.ndarray,
+    window_valid: np.ndarray,
+    lines: np.ndarray,
+    min_dominance: float,
+    saturation: float,
+    radius: int,
+    capacity: int,
+    valid: np.ndarray | None = None,
+    required: int | None = None,
+    min_ratio: float = 0.6,
+    noise_gain: float = 0.0,
+    noise_floor: float = 0.0,
+    k_noise: float = 0.0,
+    white: np.ndarray | None = None,
+    line_sum: np.ndarray | None = None,
+    k_floor: float = 0.0,
+) -> BandPeaks:
     """Test the peaks in ``[rows, cols]`` and gather what the estimator needs.
 
     label : (H, W) uint8, 1 + shift of the kept peak, 0 where none.
@@ -156,24 +175,52 @@ def band_peaks(rows: slice, cols: slice, *, label: np.ndarray, peak_value: np.nd
         white = np.zeros_like(peak_value)  # never saturated
         line_sum = contrast
     n_max = max(int(capacity), 0)
-    outputs = PeakOutputs(x=np.empty(n_max, np.int32), row=np.empty(n_max, np.int32),
-                          quality=np.empty(n_max, peak_value.dtype),
-                          window=np.empty((n_max, 2 * radius + 1), np.float32),
-                          counts=np.zeros(len(TESTS), np.int64))
-    maps = PeakMaps(label=label, peak_value=peak_value, first=first, second=second, black=black,
-                    contrast=contrast, window_valid=window_valid, lines=lines.reshape(lines.shape[0], h * w),
-                    black_flat=black.reshape(h * w), contrast_flat=contrast.reshape(h * w),
-                    valid_flat=valid.reshape(h * w), white_flat=white.reshape(h * w),
-                    line_sum_flat=line_sum.reshape(h * w))
-    tests = PeakTests(min_dominance=float(min_dominance), saturation=float(saturation),
-                      full=float(np.iinfo(peak_value.dtype).max), radius=int(radius), required=required,
-                      min_ratio=float(min_ratio), noise_gain=float(noise_gain), noise_floor=float(noise_floor),
-                      k_noise=float(k_noise), k_floor=float(k_floor))
+    outputs = PeakOutputs(
+        x=np.empty(n_max, np.int32),
+        row=np.empty(n_max, np.int32),
+        quality=np.empty(n_max, peak_value.dtype),
+        window=np.empty((n_max, 2 * radius + 1), np.float32),
+        counts=np.zeros(len(TESTS), np.int64),
+    )
+    maps = PeakMaps(
+        label=label,
+        peak_value=peak_value,
+        first=first,
+        second=second,
+        black=black,
+        contrast=contrast,
+        window_valid=window_valid,
+        lines=lines.reshape(lines.shape[0], h * w),
+        black_flat=black.reshape(h * w),
+        contrast_flat=contrast.reshape(h * w),
+        valid_flat=valid.reshape(h * w),
+        white_flat=white.reshape(h * w),
+        line_sum_flat=line_sum.reshape(h * w),
+    )
+    tests = PeakTests(
+        min_dominance=float(min_dominance),
+        saturation=float(saturation),
+        full=float(np.iinfo(peak_value.dtype).max),
+        radius=int(radius),
+        required=required,
+        min_ratio=float(min_ratio),
+        noise_gain=float(noise_gain),
+        noise_floor=float(noise_floor),
+        k_noise=float(k_noise),
+        k_floor=float(k_floor),
+    )
     n = _band_peaks(rows.start, rows.stop, cols.start, cols.stop, maps, tests, outputs)
     x, row = outputs.x[:n], outputs.row[:n]
     idx = row.astype(np.int64) * w + x
-    return BandPeaks(x=x, row=row, idx=idx, label=label.ravel().take(idx), quality=outputs.quality[:n],
-                     window=outputs.window[:n], rejected={name: int(c) for name, c in zip(TESTS, outputs.counts)})
+    return BandPeaks(
+        x=x,
+        row=row,
+        idx=idx,
+        label=label.ravel().take(idx),
+        quality=outputs.quality[:n],
+        window=outputs.window[:n],
+        rejected={name: int(c) for name, c in zip(TESTS, outputs.counts)},
+    )
 
 
 @kernel(inline="always")
@@ -222,7 +269,8 @@ def _band_peaks(r0, r1, c0, c1, maps, tests, out):  # pragma: no cover
                 continue
             if f_peak < min(np.rint(f_other * min_dominance), full):
                 second_chance = k_noise > 0 and (f_peak - f_other) >= k_noise * np.sqrt(
-                    noise_gain * np.float64(peak + np.int64(second[r, c])) + noise_floor)
+                    noise_gain * np.float64(peak + np.int64(second[r, c])) + noise_floor
+                )
                 if not second_chance:
                     counts[0] += 1
                     continue
@@ -240,8 +288,9 @@ def _band_peaks(r0, r1, c0, c1, maps, tests, out):  # pragma: no cover
             plane = lines[k - 1]
             for j in range(-required, required + 1):
                 p = flat + j
-                window[n, radius + j] = _normalised(plane, black_flat, contrast_flat, white_flat,
-                                                    line_sum_flat, p, saturation)
+                window[n, radius + j] = _normalised(
+                    plane, black_flat, contrast_flat, white_flat, line_sum_flat, p, saturation
+                )
             # Outer samples, outward from the vouched ones, while they stay usable.
             low = min_ratio * cr
             for side in (-1, 1):
@@ -252,8 +301,9 @@ def _band_peaks(r0, r1, c0, c1, maps, tests, out):  # pragma: no cover
                     if ok and (cc < 0 or cc >= w or valid_flat[p] == 0 or np.float64(contrast_flat[p]) < low):
                         ok = False
                     if ok:
-                        window[n, radius + side * j] = _normalised(plane, black_flat, contrast_flat,
-                                                                   white_flat, line_sum_flat, p, saturation)
+                        window[n, radius + side * j] = _normalised(
+                            plane, black_flat, contrast_flat, white_flat, line_sum_flat, p, saturation
+                        )
                     else:
                         window[n, radius + side * j] = np.nan
             n += 1
@@ -325,9 +375,17 @@ def _line_columns(shift, gray, out):  # pragma: no cover - compiled
 COLUMN_TESTS = ("code_offset", "column_range", "bad_profile")
 
 
-def peak_columns(idx: np.ndarray, label: np.ndarray, row: np.ndarray, delta: np.ndarray, code: np.ndarray,
-                 gray_lut: np.ndarray, projector_width: int, max_code_offset: int,
-                 max_offset: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def peak_columns(
+    idx: np.ndarray,
+    label: np.ndarray,
+    row: np.ndarray,
+    delta: np.ndarray,
+    code: np.ndarray,
+    gray_lut: np.ndarray,
+    projector_width: int,
+    max_code_offset: int,
+    max_offset: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Projector columns of peaks from the Gray code, and the tests that need them.
 
     idx : (n,) int64 flat pixel index; label : (n,) 1 + shift; row : (n,) int32;
@@ -341,14 +399,27 @@ def peak_columns(idx: np.ndarray, label: np.ndarray, row: np.ndarray, delta: np.
     """
     n = len(idx)
     column, key, reason = np.empty(n, np.int32), np.empty(n, np.int32), np.empty(n, np.uint8)
-    _peak_columns(idx, label, row, delta, code.reshape(-1), gray_lut, int(projector_width), int(max_code_offset),
-                  float(max_offset), column, key, reason)
+    _peak_columns(
+        idx,
+        label,
+        row,
+        delta,
+        code.reshape(-1),
+        gray_lut,
+        int(projector_width),
+        int(max_code_offset),
+        float(max_offset),
+        column,
+        key,
+        reason,
+    )
     return column, key, reason
 
 
 @kernel
-def _peak_columns(idx, label, row, delta, code, lut, width, max_code_offset, max_offset,
-                  column, key, reason):  # pragma: no cover - compiled
+def _peak_columns(
+    idx, label, row, delta, code, lut, width, max_code_offset, max_offset, column, key, reason
+):  # pragma: no cover - compiled
     for i in range(idx.shape[0]):
         gray = np.int32(lut[code[idx[i]]])
         c = _line_column(np.int32(label[i]) - 1, gray)  # label is shift + 1
@@ -364,8 +435,16 @@ def _peak_columns(idx, label, row, delta, code, lut, width, max_code_offset, max
             reason[i] = 0
 
 
-def observation_arrays(keep: np.ndarray, x: np.ndarray, row: np.ndarray, column: np.ndarray, delta: np.ndarray,
-                       quality: np.ndarray, idx: np.ndarray, white: np.ndarray) -> dict[str, np.ndarray]:
+def observation_arrays(
+    keep: np.ndarray,
+    x: np.ndarray,
+    row: np.ndarray,
+    column: np.ndarray,
+    delta: np.ndarray,
+    quality: np.ndarray,
+    idx: np.ndarray,
+    white: np.ndarray,
+) -> dict[str, np.ndarray]:
     """The outputs of the peaks ``keep`` (indices, in output order).
 
     x, row : (n,) int32 peak pixel; column : (n,) int32; delta : (n,) float32;
@@ -375,16 +454,35 @@ def observation_arrays(keep: np.ndarray, x: np.ndarray, row: np.ndarray, column:
     (float32, the white image at the peak pixel), each (len(keep),).
     """
     m = len(keep)
-    out: dict[str, np.ndarray] = {"x": np.empty(m), "y": np.empty(m), "column": np.empty(m, np.int32),
-           "quality": np.empty(m, np.float32), "white": np.empty(m, np.float32)}
-    _observation_arrays(keep, x, row, column, delta, quality, idx, white.reshape(-1), out["x"], out["y"],
-                        out["column"], out["quality"], out["white"])
+    out: dict[str, np.ndarray] = {
+        "x": np.empty(m),
+        "y": np.empty(m),
+        "column": np.empty(m, np.int32),
+        "quality": np.empty(m, np.float32),
+        "white": np.empty(m, np.float32),
+    }
+    _observation_arrays(
+        keep,
+        x,
+        row,
+        column,
+        delta,
+        quality,
+        idx,
+        white.reshape(-1),
+        out["x"],
+        out["y"],
+        out["column"],
+        out["quality"],
+        out["white"],
+    )
     return out
 
 
 @kernel
-def _observation_arrays(keep, x, row, column, delta, quality, idx, white,
-                        out_x, out_y, out_column, out_quality, out_white):  # pragma: no cover - compiled
+def _observation_arrays(
+    keep, x, row, column, delta, quality, idx, white, out_x, out_y, out_column, out_quality, out_white
+):  # pragma: no cover - compiled
     scale = np.float32(1 / 255)
     for j in range(keep.shape[0]):
         i = keep[j]

@@ -21,9 +21,12 @@ def check_pattern_set(session: Session) -> None:
     manifest = session.manifest
     codec = session.codec
     if manifest.kind != "scan" or "scan" not in codec.kinds:
-        raise SessionError(f"the decode stage decodes scans; this is a {manifest.kind} session of pattern set "
-                           f"{manifest.pattern_set!r}", session.manifest_path,
-                           "kind" if manifest.kind != "scan" else "pattern_set")
+        raise SessionError(
+            f"the decode stage decodes scans; this is a {manifest.kind} session of pattern set "
+            f"{manifest.pattern_set!r}",
+            session.manifest_path,
+            "kind" if manifest.kind != "scan" else "pattern_set",
+        )
 
 
 def preflight(session: Session, views: list[int]) -> None:
@@ -41,13 +44,20 @@ def work(ctx: StageContext[DecodeParams]) -> dict[str, Any]:
     manifest = session.manifest
     check_pattern_set(session)
     # Decoding overlaps reading: each image is worked on as it arrives.
-    obs = session.codec.decode_files(session.image_paths(view), manifest.camera.width, manifest.camera.height,
-                                     ctx.params, threads=DEFAULT_THREADS)
+    obs = session.codec.decode_files(
+        session.image_paths(view), manifest.camera.width, manifest.camera.height, ctx.params, threads=DEFAULT_THREADS
+    )
     if obs.valid_pixels == 0:  # an all-black or saturated view: a capture fault, not an empty scene
-        raise StageError("no pixel of the view has contrast: the white image is nowhere brighter than the black "
-                         f"one by decode.min_contrast ({ctx.params.min_contrast:g} grey levels); check the "
-                         "projector and the exposure", session.image_path(view, 0))
+        raise StageError(
+            "no pixel of the view has contrast: the white image is nowhere brighter than the black "
+            f"one by decode.min_contrast ({ctx.params.min_contrast:g} grey levels); check the "
+            "projector and the exposure",
+            session.image_path(view, 0),
+        )
     obs.save(ctx.output("observations"))
-    return {"observations": int(len(obs.x)), "kind": obs.kind, "pattern_set": session.codec.describe(),
-            "rejected": {k: int(v) for k, v in obs.rejected.items()}}
-
+    return {
+        "observations": int(len(obs.x)),
+        "kind": obs.kind,
+        "pattern_set": session.codec.describe(),
+        "rejected": {k: int(v) for k, v in obs.rejected.items()},
+    }

@@ -81,8 +81,13 @@ def br4(fm2: np.ndarray, fm1: np.ndarray, f0: np.ndarray, fp1: np.ndarray, fp2: 
 
 
 def blais_rioux4(
-    fm3: np.ndarray, fm2: np.ndarray, fm1: np.ndarray, f0: np.ndarray,
-    fp1: np.ndarray, fp2: np.ndarray, fp3: np.ndarray,
+    fm3: np.ndarray,
+    fm2: np.ndarray,
+    fm1: np.ndarray,
+    f0: np.ndarray,
+    fp1: np.ndarray,
+    fp2: np.ndarray,
+    fp3: np.ndarray,
 ) -> np.ndarray:
     """Blais & Rioux (1986) 4th-order detector.
 
@@ -163,8 +168,14 @@ def _as_float(*arrays: np.ndarray) -> list[np.ndarray]:
 
 
 #: Samples each side of the peak that an estimator reads.
-RADIUS: dict[str, int] = {"adaptive": 11, "br4": 2, "blais_rioux4": 3, "gaussian3": 1, "parabolic": 1,
-                          "centre_of_mass": 2}
+RADIUS: dict[str, int] = {
+    "adaptive": 11,
+    "br4": 2,
+    "blais_rioux4": 3,
+    "gaussian3": 1,
+    "parabolic": 1,
+    "centre_of_mass": 2,
+}
 #: Samples each side that must be valid for the estimator to run (the rest may be NaN).
 REQUIRED: dict[str, int] = {**RADIUS, "adaptive": 2}
 
@@ -190,8 +201,14 @@ def line_sigma(window: np.ndarray) -> np.ndarray:
     return np.where((f0 > 0) & np.isfinite(ratio), sigma, np.nan).astype(np.float32)
 
 
-def tile_spans(sigma: np.ndarray, x: np.ndarray, row: np.ndarray, tile: int | None = None,
-               per_sigma: float | None = None, max_span: int | None = None) -> np.ndarray:
+def tile_spans(
+    sigma: np.ndarray,
+    x: np.ndarray,
+    row: np.ndarray,
+    tile: int | None = None,
+    per_sigma: float | None = None,
+    max_span: int | None = None,
+) -> np.ndarray:
     """Half-span of the box derivative per peak, from the mean line sigma of its tile.
 
     sigma : (n,) float32 from :func:`line_sigma`; x, row : (n,) int peak pixel. Widths are
@@ -285,6 +302,7 @@ def adaptive_offsets(window: np.ndarray, x: np.ndarray, row: np.ndarray) -> np.n
     """
     return box_derivative_offsets(window, tile_spans(line_sigma(window), x, row))
 
+
 _FROM_WINDOW: dict[str, Callable[[np.ndarray, int], np.ndarray]] = {
     "br4": lambda w, c: br4(*(w[:, c + j] for j in range(-2, 3))),
     "blais_rioux4": lambda w, c: blais_rioux4(*(w[:, c + j] for j in range(-3, 4))),
@@ -292,8 +310,11 @@ _FROM_WINDOW: dict[str, Callable[[np.ndarray, int], np.ndarray]] = {
     "parabolic": lambda w, c: parabolic(w[:, c - 1], w[:, c], w[:, c + 1]),
     "centre_of_mass": lambda w, c: centre_of_mass(w[:, c - 2 : c + 3]),
     "adaptive": lambda w, c: box_derivative_offsets(
-        w[:, c - 11 : c + 12], tile_spans(line_sigma(w[:, c - 11 : c + 12]), np.zeros(len(w), np.int64),
-                                        np.zeros(len(w), np.int64), tile=1 << 30)),
+        w[:, c - 11 : c + 12],
+        tile_spans(
+            line_sigma(w[:, c - 11 : c + 12]), np.zeros(len(w), np.int64), np.zeros(len(w), np.int64), tile=1 << 30
+        ),
+    ),
 }
 
 

@@ -18,19 +18,32 @@ DEFAULT_FORMATS: tuple[ExportFormat, ...] = ("dxf", "stl", "iges", "obj", "3ds",
 
 #: Output name → file name template ({session}: the session folder's name).
 OUTPUTS = {
-    "dxf_cloud": "{session}-cloud.dxf", "dxf_mesh": "{session}-mesh.dxf",
+    "dxf_cloud": "{session}-cloud.dxf",
+    "dxf_mesh": "{session}-mesh.dxf",
     "stl": "{session}-mesh.stl",
     "iges": "{session}-cloud.igs",
     "obj": "{session}-mesh.obj",
     "3ds": "{session}-mesh.3ds",
     "xyz": "{session}-cloud.xyz",
-    "ply_cloud": "{session}-cloud.ply", "ply_mesh": "{session}-mesh.ply",
-    "e57": "{session}-cloud.e57", "glb": "{session}-mesh.glb", "3mf": "{session}-mesh.3mf",
+    "ply_cloud": "{session}-cloud.ply",
+    "ply_mesh": "{session}-mesh.ply",
+    "e57": "{session}-cloud.e57",
+    "glb": "{session}-mesh.glb",
+    "3mf": "{session}-mesh.3mf",
 }
 #: Format → the outputs it writes.
-FORMAT_OUTPUTS = {"dxf": ("dxf_cloud", "dxf_mesh"), "stl": ("stl",), "iges": ("iges",), "obj": ("obj",),
-                  "3ds": ("3ds",), "xyz": ("xyz",), "ply": ("ply_cloud", "ply_mesh"),
-                  "e57": ("e57",), "glb": ("glb",), "3mf": ("3mf",)}
+FORMAT_OUTPUTS = {
+    "dxf": ("dxf_cloud", "dxf_mesh"),
+    "stl": ("stl",),
+    "iges": ("iges",),
+    "obj": ("obj",),
+    "3ds": ("3ds",),
+    "xyz": ("xyz",),
+    "ply": ("ply_cloud", "ply_mesh"),
+    "e57": ("e57",),
+    "glb": ("glb",),
+    "3mf": ("3mf",),
+}
 assert set(FORMAT_OUTPUTS) == set(ALL_FORMATS) and {o for v in FORMAT_OUTPUTS.values() for o in v} == set(OUTPUTS)
 
 

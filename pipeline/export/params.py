@@ -17,15 +17,17 @@ class ExportParams(BaseModel):
     formats: list[ExportFormat] = Field(
         default_factory=lambda: list(DEFAULT_FORMATS),
         description="The formats to write to exports/ (dxf, stl, iges, obj, 3ds, xyz, ply, e57, glb, 3mf); dxf "
-                    "and ply write both the cloud and the mesh, iges, xyz and e57 the cloud, stl, obj, 3ds, glb "
-                    "(glTF 2.0 binary, in metres) and 3mf the mesh.")
+        "and ply write both the cloud and the mesh, iges, xyz and e57 the cloud, stl, obj, 3ds, glb "
+        "(glTF 2.0 binary, in metres) and 3mf the mesh.",
+    )
     cloud: Literal["simplified", "fused"] = Field(
         "simplified",
         description="Which cloud the point formats carry: simplified (the cloud the mesh was built "
-                    "from) or fused (every fused point, about four times as many).")
+        "from) or fused (every fused point, about four times as many).",
+    )
     mesh: Literal["watertight", "trimmed"] = Field(
         "watertight",
         description="Which mesh the mesh formats carry: watertight (work/mesh/mesh.ply) or trimmed "
-                    "(work/mesh/trimmed.ply, without the faces far from any sample; poisson only).")
-    stl_ascii: bool = Field(
-        False, description="Write ASCII STL instead of binary (about four times bigger).")
+        "(work/mesh/trimmed.ply, without the faces far from any sample; poisson only).",
+    )
+    stl_ascii: bool = Field(False, description="Write ASCII STL instead of binary (about four times bigger).")

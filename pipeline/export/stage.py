@@ -49,8 +49,11 @@ def _load_mesh(ctx: StageContext[ExportParams]) -> dict[str, Any]:
     path = ctx.input("mesh", "trimmed" if ctx.params.mesh == "trimmed" else "mesh")
     if not path.is_file():
         if ctx.params.mesh == "trimmed":
-            raise StageError("the mesh stage wrote no trimmed mesh (only mesh.method poisson trims); "
-                             "set export.mesh=watertight or mesh.method=poisson", path)
+            raise StageError(
+                "the mesh stage wrote no trimmed mesh (only mesh.method poisson trims); "
+                "set export.mesh=watertight or mesh.method=poisson",
+                path,
+            )
         raise StageError("there is no mesh to export; run `p3d mesh` first", path)
     mesh = read_ply(path)
     vertices, faces = mesh.get("points"), mesh.get("faces")
@@ -75,12 +78,19 @@ def _writers(ctx: StageContext[ExportParams], cloud, mesh) -> dict[str, Callable
     if cloud is not None:
         points, normals, grey = cloud["points"], cloud.get("normals"), cloud.get("grey")
         w["dxf_cloud"] = lambda path: write_dxf(path, points=points)
-        w["iges"] = lambda path: write_iges(path, points, name=name, file_name=OUTPUTS["iges"].format(session=name),
-                                            description=f"{p.cloud} cloud")
+        w["iges"] = lambda path: write_iges(
+            path, points, name=name, file_name=OUTPUTS["iges"].format(session=name), description=f"{p.cloud} cloud"
+        )
         w["xyz"] = lambda path: write_xyz(path, points, normals)
         cloud_colour = ply_properties(from_ply(cloud))
-        w["ply_cloud"] = lambda path: write_ply(path, points, normals=normals, grey=grey, extra=cloud_colour,
-                                                comments=(f"p3d {p.cloud} cloud, object frame, mm",))
+        w["ply_cloud"] = lambda path: write_ply(
+            path,
+            points,
+            normals=normals,
+            grey=grey,
+            extra=cloud_colour,
+            comments=(f"p3d {p.cloud} cloud, object frame, mm",),
+        )
         w["e57"] = lambda path: write_e57(path, points, normals, grey, name=name)
     if mesh is not None:
         vertices, faces, vnormals = mesh["points"], mesh["faces"], mesh.get("normals")
@@ -93,12 +103,19 @@ def _writers(ctx: StageContext[ExportParams], cloud, mesh) -> dict[str, Callable
             linear = np.where(weight[:, None] > 0, albedo, srgb8_to_linear(np.full(3, 128, np.uint8)))
         w["dxf_mesh"] = lambda path: write_dxf(path, vertices=vertices, faces=faces)
         w["stl"] = lambda path: write_stl(path, vertices, faces, ascii=p.stl_ascii, name=name)
-        w["obj"] = lambda path: write_obj(path, vertices, faces, vnormals,
-                                          comments=(f"p3d mesh of {name}, object frame, mm",), colours=srgb)
+        w["obj"] = lambda path: write_obj(
+            path, vertices, faces, vnormals, comments=(f"p3d mesh of {name}, object frame, mm",), colours=srgb
+        )
         w["3ds"] = lambda path: write_3ds(path, vertices, faces)
-        w["ply_mesh"] = lambda path: write_ply(path, vertices, normals=vnormals, grey=mesh.get("grey"),
-                                               faces=faces, extra=mesh_props,
-                                               comments=(f"p3d {p.mesh} mesh, object frame, mm",))
+        w["ply_mesh"] = lambda path: write_ply(
+            path,
+            vertices,
+            normals=vnormals,
+            grey=mesh.get("grey"),
+            faces=faces,
+            extra=mesh_props,
+            comments=(f"p3d {p.mesh} mesh, object frame, mm",),
+        )
         w["glb"] = lambda path: write_glb(path, vertices, faces, vnormals, name=name, colours=linear)
         w["3mf"] = lambda path: write_3mf(path, vertices, faces, name=name)
     return w

@@ -36,8 +36,9 @@ def check_triangles(path: Path, faces, n_vertices: int) -> np.ndarray:
     """(m, 3) int64 triangles with every index in 0 … n_vertices - 1."""
     faces = np.asarray(faces)
     if faces.ndim != 2 or faces.shape[1] != 3 or (faces.size and faces.dtype.kind not in "iu"):
-        raise ValueError(f"{path}: faces must be an (m, 3) integer array of triangles, "
-                         f"got shape {faces.shape}, dtype {faces.dtype}")
+        raise ValueError(
+            f"{path}: faces must be an (m, 3) integer array of triangles, got shape {faces.shape}, dtype {faces.dtype}"
+        )
     faces = faces.astype(np.int64, copy=False)
     if faces.size and (faces.min() < 0 or faces.max() >= n_vertices):
         raise ValueError(f"{path}: face vertex indices must lie in 0 … {n_vertices - 1}")
@@ -58,7 +59,8 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     tri = vertices[faces]
     cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # length = 2 × area
     corners = faces.reshape(-1)
-    acc = np.stack([np.bincount(corners, weights=np.repeat(cross[:, c], 3), minlength=len(vertices))
-                    for c in range(3)], axis=1)
+    acc = np.stack(
+        [np.bincount(corners, weights=np.repeat(cross[:, c], 3), minlength=len(vertices)) for c in range(3)], axis=1
+    )
     length = np.linalg.norm(acc, axis=1, keepdims=True)
     return np.divide(acc, length, out=np.zeros_like(acc), where=length > 0)

@@ -56,27 +56,59 @@ def write_dxf(path: Path | str, points=None, vertices=None, faces=None) -> Path:
         parts.append(vertices)
     everything = np.concatenate(parts)
     low, high = (everything.min(axis=0), everything.max(axis=0)) if len(everything) else (np.zeros(3),) * 2
-    layers = [_layer("0")] + ([_layer(CLOUD_LAYER)] if points is not None else []) \
+    layers = (
+        [_layer("0")]
+        + ([_layer(CLOUD_LAYER)] if points is not None else [])
         + ([_layer(MESH_LAYER)] if vertices is not None else [])
-    head = (_tags((0, "SECTION"), (2, "HEADER"), (9, "$ACADVER"), (1, "AC1009"),
-                  (9, "$EXTMIN"), (10, repr(float(low[0]))), (20, repr(float(low[1]))), (30, repr(float(low[2]))),
-                  (9, "$EXTMAX"), (10, repr(float(high[0]))), (20, repr(float(high[1]))), (30, repr(float(high[2]))),
-                  (0, "ENDSEC"),
-                  (0, "SECTION"), (2, "TABLES"),
-                  (0, "TABLE"), (2, "LTYPE"), (70, 1),
-                  (0, "LTYPE"), (2, "CONTINUOUS"), (70, 0), (3, "Solid line"), (72, 65), (73, 0), (40, "0.0"),
-                  (0, "ENDTAB"),
-                  (0, "TABLE"), (2, "LAYER"), (70, len(layers)))
-            + "".join(layers)
-            + _tags((0, "ENDTAB"), (0, "ENDSEC"), (0, "SECTION"), (2, "ENTITIES")))
+    )
+    head = (
+        _tags(
+            (0, "SECTION"),
+            (2, "HEADER"),
+            (9, "$ACADVER"),
+            (1, "AC1009"),
+            (9, "$EXTMIN"),
+            (10, repr(float(low[0]))),
+            (20, repr(float(low[1]))),
+            (30, repr(float(low[2]))),
+            (9, "$EXTMAX"),
+            (10, repr(float(high[0]))),
+            (20, repr(float(high[1]))),
+            (30, repr(float(high[2]))),
+            (0, "ENDSEC"),
+            (0, "SECTION"),
+            (2, "TABLES"),
+            (0, "TABLE"),
+            (2, "LTYPE"),
+            (70, 1),
+            (0, "LTYPE"),
+            (2, "CONTINUOUS"),
+            (70, 0),
+            (3, "Solid line"),
+            (72, 65),
+            (73, 0),
+            (40, "0.0"),
+            (0, "ENDTAB"),
+            (0, "TABLE"),
+            (2, "LAYER"),
+            (70, len(layers)),
+        )
+        + "".join(layers)
+        + _tags((0, "ENDTAB"), (0, "ENDSEC"), (0, "SECTION"), (2, "ENTITIES"))
+    )
     with atomic_path(path) as tmp, open(tmp, "wb") as f:
         f.write(head.encode("ascii"))
         if points is not None:
             start = f"  0\nPOINT\n  8\n{CLOUD_LAYER}\n".encode("ascii")
             for a, b in text.chunks(len(points), CHUNK):
                 xyz = text.fixed(points[a:b], DECIMALS)
-                f.write(text.squeeze(text.join(b - a, [start, b" 10\n", xyz[:, 0], b"\n 20\n", xyz[:, 1],
-                                                       b"\n 30\n", xyz[:, 2], b"\n"])))
+                f.write(
+                    text.squeeze(
+                        text.join(
+                            b - a, [start, b" 10\n", xyz[:, 0], b"\n 20\n", xyz[:, 1], b"\n 30\n", xyz[:, 2], b"\n"]
+                        )
+                    )
+                )
         if vertices is not None:
             start = f"  0\n3DFACE\n  8\n{MESH_LAYER}\n".encode("ascii")
             for a, b in text.chunks(len(faces), CHUNK):
@@ -84,8 +116,15 @@ def write_dxf(path: Path | str, points=None, vertices=None, faces=None) -> Path:
                 parts = [start]
                 for k in range(4):  # the fourth corner repeats the third: a triangle
                     c = corner[:, min(k, 2)]
-                    parts += [f" 1{k}\n".encode(), c[:, 0], f"\n 2{k}\n".encode(), c[:, 1],
-                              f"\n 3{k}\n".encode(), c[:, 2], b"\n"]
+                    parts += [
+                        f" 1{k}\n".encode(),
+                        c[:, 0],
+                        f"\n 2{k}\n".encode(),
+                        c[:, 1],
+                        f"\n 3{k}\n".encode(),
+                        c[:, 2],
+                        b"\n",
+                    ]
                 f.write(text.squeeze(text.join(b - a, parts)))
         f.write(_tags((0, "ENDSEC"), (0, "EOF")).encode("ascii"))
     return path

@@ -80,7 +80,9 @@ def _write(imf, libe57, xyz: np.ndarray, normals, grey, name: str) -> None:
     proto = libe57.StructureNode(imf)
     fields: dict[str, tuple[np.ndarray, str]] = {}
     for k, axis in enumerate("XYZ"):
-        proto.set(f"cartesian{axis}", libe57.FloatNode(imf, float(lo[k]), libe57.E57_DOUBLE, float(lo[k]), float(hi[k])))
+        proto.set(
+            f"cartesian{axis}", libe57.FloatNode(imf, float(lo[k]), libe57.E57_DOUBLE, float(lo[k]), float(hi[k]))
+        )
         fields[f"cartesian{axis}"] = (xyz[:, k], "d")
     if grey is not None:
         g_lo, g_hi = float(grey.min()), float(grey.max())

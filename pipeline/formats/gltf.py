@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import struct
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -43,8 +44,8 @@ def write_glb(path: Path | str, vertices, faces, normals=None, name: str = "p3d"
     normals = check_normals(path, normals, len(vertices))
     if len(faces) == 0:
         raise ValueError(f"{path}: a glTF mesh needs at least one triangle")
-    if len(vertices) >= 2 ** 32 - 1:
-        raise ValueError(f"{path}: glTF's uint32 indices hold at most {2 ** 32 - 2} vertices")
+    if len(vertices) >= 2**32 - 1:
+        raise ValueError(f"{path}: glTF's uint32 indices hold at most {2**32 - 2} vertices")
     if normals is None:
         normals = vertex_normals(vertices, faces)
     length = np.linalg.norm(normals, axis=1, keepdims=True)
@@ -66,12 +67,14 @@ def write_glb(path: Path | str, vertices, faces, normals=None, name: str = "p3d"
         binary = _pad(binary, b"\0")
         offsets.append(len(binary))
         binary += col
-    doc = {
+    doc: dict[str, Any] = {
         "asset": {"version": "2.0", "generator": "p3d"},
-        "scene": 0, "scenes": [{"nodes": [0]}],
+        "scene": 0,
+        "scenes": [{"nodes": [0]}],
         "nodes": [{"mesh": 0, "name": name, "translation": [float(c) for c in centre]}],
-        "meshes": [{"name": name, "primitives": [{"attributes": {"POSITION": 0, "NORMAL": 1}, "indices": 2,
-                                                  "mode": 4}]}],
+        "meshes": [
+            {"name": name, "primitives": [{"attributes": {"POSITION": 0, "NORMAL": 1}, "indices": 2, "mode": 4}]}
+        ],
         "buffers": [{"byteLength": len(binary)}],
         "bufferViews": [
             {"buffer": 0, "byteOffset": offsets[0], "byteLength": len(pos), "target": _ARRAY_BUFFER},
@@ -79,19 +82,37 @@ def write_glb(path: Path | str, vertices, faces, normals=None, name: str = "p3d"
             {"buffer": 0, "byteOffset": offsets[2], "byteLength": len(idx), "target": _ELEMENT_ARRAY_BUFFER},
         ],
         "accessors": [
-            {"bufferView": 0, "componentType": _FLOAT, "count": len(vertices), "type": "VEC3",
-             "min": [float(v) for v in local.min(axis=0)], "max": [float(v) for v in local.max(axis=0)]},
+            {
+                "bufferView": 0,
+                "componentType": _FLOAT,
+                "count": len(vertices),
+                "type": "VEC3",
+                "min": [float(v) for v in local.min(axis=0)],
+                "max": [float(v) for v in local.max(axis=0)],
+            },
             {"bufferView": 1, "componentType": _FLOAT, "count": len(vertices), "type": "VEC3"},
             {"bufferView": 2, "componentType": _UINT, "count": int(faces.size), "type": "SCALAR"},
         ],
     }
     if colours is not None:
-        doc["meshes"][0]["primitives"][0]["attributes"]["COLOR_0"] = 3  # type: ignore[index]
-        doc["bufferViews"].append({"buffer": 0, "byteOffset": offsets[3], "byteLength": len(col),  # type: ignore[attr-defined]
-                                   "target": _ARRAY_BUFFER})
-        doc["accessors"].append({"bufferView": 3, "componentType": _FLOAT, "count": len(vertices),  # type: ignore[attr-defined]
-                                 "type": "VEC3"})
-        doc["buffers"][0]["byteLength"] = len(binary)  # type: ignore[index]
+        doc["meshes"][0]["primitives"][0]["attributes"]["COLOR_0"] = 3
+        doc["bufferViews"].append(
+            {
+                "buffer": 0,
+                "byteOffset": offsets[3],
+                "byteLength": len(col),
+                "target": _ARRAY_BUFFER,
+            }
+        )
+        doc["accessors"].append(
+            {
+                "bufferView": 3,
+                "componentType": _FLOAT,
+                "count": len(vertices),
+                "type": "VEC3",
+            }
+        )
+        doc["buffers"][0]["byteLength"] = len(binary)
     js = _pad(json.dumps(doc, separators=(",", ":")).encode("utf-8"), b" ")
     binary = _pad(binary, b"\0")
     total = 12 + 8 + len(js) + 8 + len(binary)

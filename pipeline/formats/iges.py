@@ -54,8 +54,9 @@ def _wrap(params: list[str], width: int = 72) -> list[str]:
     return lines + [line]
 
 
-def write_iges(path: Path | str, points, name: str = "p3d", file_name: str | None = None,
-               description: str = "point cloud") -> Path:
+def write_iges(
+    path: Path | str, points, name: str = "p3d", file_name: str | None = None, description: str = "point cloud"
+) -> Path:
     """Write points as IGES Point entities, atomically.
 
     points : (n, 3) float, mm; n ≤ :data:`MAX_POINTS`.
@@ -68,32 +69,58 @@ def write_iges(path: Path | str, points, name: str = "p3d", file_name: str | Non
     points = check_points(path, points)
     n = len(points)
     if n > MAX_POINTS:
-        raise ValueError(f"{path}: IGES numbers records with 7 digits; {n} points exceed the "
-                         f"{MAX_POINTS} one file can hold")
+        raise ValueError(
+            f"{path}: IGES numbers records with 7 digits; {n} points exceed the {MAX_POINTS} one file can hold"
+        )
     stamp = datetime.now(timezone.utc).strftime("%Y%m%d.%H%M%S")
     largest = float(np.abs(points).max()) if n else 0.0
     start = _records("S", [f"p3d {__version__}: {description}, {n} points (IGES 116), mm"[:72]])
-    glob = _records("G", _wrap([
-        "1H,", "1H;", _hollerith(name), _hollerith(file_name or path.name), _hollerith("p3d"),
-        _hollerith(f"p3d {__version__}"),
-        "32", "38", "6", "308", "15",           # integer bits, single and double precision
-        _hollerith(name), "1.0", "2", "2HMM",   # receiver's product, model scale, unit flag 2 = mm
-        "1", "1.0", _hollerith(stamp),          # line weights, their width, creation date
-        f"{10.0 ** -DECIMALS:.{DECIMALS}f}", repr(max(largest, 1.0)),
-        "", "", "11", "0", _hollerith(stamp),   # author, organisation, version 11 = IGES 5.3
-    ]))
+    glob = _records(
+        "G",
+        _wrap(
+            [
+                "1H,",
+                "1H;",
+                _hollerith(name),
+                _hollerith(file_name or path.name),
+                _hollerith("p3d"),
+                _hollerith(f"p3d {__version__}"),
+                "32",
+                "38",
+                "6",
+                "308",
+                "15",  # integer bits, single and double precision
+                _hollerith(name),
+                "1.0",
+                "2",
+                "2HMM",  # receiver's product, model scale, unit flag 2 = mm
+                "1",
+                "1.0",
+                _hollerith(stamp),  # line weights, their width, creation date
+                f"{10.0**-DECIMALS:.{DECIMALS}f}",
+                repr(max(largest, 1.0)),
+                "",
+                "",
+                "11",
+                "0",
+                _hollerith(stamp),  # author, organisation, version 11 = IGES 5.3
+            ]
+        ),
+    )
     # Directory entry templates: fields of 8 columns (pointer and sequence filled per point).
-    de1 = np.frombuffer(f"{POINT:>8}{0:>8}{0:>8}{0:>8}{0:>8}{0:>8}{0:>8}{0:>8}{'00000000':>8}D{0:>7}\n"
-                        .encode("ascii"), dtype=np.uint8)
-    de2 = np.frombuffer(f"{POINT:>8}{0:>8}{0:>8}{1:>8}{0:>8}{'':>8}{'':>8}{'':>8}{0:>8}D{0:>7}\n"
-                        .encode("ascii"), dtype=np.uint8)
+    de1 = np.frombuffer(
+        f"{POINT:>8}{0:>8}{0:>8}{0:>8}{0:>8}{0:>8}{0:>8}{0:>8}{'00000000':>8}D{0:>7}\n".encode("ascii"), dtype=np.uint8
+    )
+    de2 = np.frombuffer(
+        f"{POINT:>8}{0:>8}{0:>8}{1:>8}{0:>8}{'':>8}{'':>8}{'':>8}{0:>8}D{0:>7}\n".encode("ascii"), dtype=np.uint8
+    )
     with atomic_path(path) as tmp, open(tmp, "wb") as f:
         f.write("".join(start + glob).encode("ascii"))
         for a, b in text.chunks(n, CHUNK):
             index = np.arange(a, b, dtype=np.int64)
             rec = np.empty((b - a, 2, 81), dtype=np.uint8)
             rec[:, 0], rec[:, 1] = de1, de2
-            rec[:, 0, 8:16] = text.right_justify(text.integers(index + 1), 8)   # its parameter record
+            rec[:, 0, 8:16] = text.right_justify(text.integers(index + 1), 8)  # its parameter record
             rec[:, 0, 73:80] = text.right_justify(text.integers(2 * index + 1), 7)
             rec[:, 1, 73:80] = text.right_justify(text.integers(2 * index + 2), 7)
             f.write(rec.tobytes())
@@ -104,9 +131,22 @@ def write_iges(path: Path | str, points, name: str = "p3d", file_name: str | Non
             try:
                 data = text.left_justify(data, 64)
             except ValueError:
-                raise ValueError(f"{path}: a point's coordinates do not fit one IGES parameter "
-                                 f"record (64 columns); |x|, |y|, |z| must stay below 1e8 mm") from None
-            f.write(text.join(b - a, [data, b" ", text.right_justify(text.integers(2 * index + 1), 7),
-                                      b"P", text.right_justify(text.integers(index + 1), 7), b"\n"]).tobytes())
+                raise ValueError(
+                    f"{path}: a point's coordinates do not fit one IGES parameter "
+                    f"record (64 columns); |x|, |y|, |z| must stay below 1e8 mm"
+                ) from None
+            f.write(
+                text.join(
+                    b - a,
+                    [
+                        data,
+                        b" ",
+                        text.right_justify(text.integers(2 * index + 1), 7),
+                        b"P",
+                        text.right_justify(text.integers(index + 1), 7),
+                        b"\n",
+                    ],
+                ).tobytes()
+            )
         f.write(f"{f'S{len(start):>7}G{len(glob):>7}D{2 * n:>7}P{n:>7}':<72}T{1:>7}\n".encode("ascii"))
     return path

@@ -25,14 +25,34 @@ from pipeline.errors import SessionError, StageError, one_line
 
 #: PLY scalar type names (both spellings) to numpy type codes, without byte order.
 PLY_TYPES: dict[str, str] = {
-    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
-    "short": "i2", "int16": "i2", "ushort": "u2", "uint16": "u2",
-    "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
-    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
+    "char": "i1",
+    "int8": "i1",
+    "uchar": "u1",
+    "uint8": "u1",
+    "short": "i2",
+    "int16": "i2",
+    "ushort": "u2",
+    "uint16": "u2",
+    "int": "i4",
+    "int32": "i4",
+    "uint": "u4",
+    "uint32": "u4",
+    "float": "f4",
+    "float32": "f4",
+    "double": "f8",
+    "float64": "f8",
 }
 #: numpy type codes to the classic PLY names written by :func:`write_ply`.
-PLY_NAMES: dict[str, str] = {"i1": "char", "u1": "uchar", "i2": "short", "u2": "ushort",
-                             "i4": "int", "u4": "uint", "f4": "float", "f8": "double"}
+PLY_NAMES: dict[str, str] = {
+    "i1": "char",
+    "u1": "uchar",
+    "i2": "short",
+    "u2": "ushort",
+    "i4": "int",
+    "u4": "uint",
+    "f4": "float",
+    "f8": "double",
+}
 FORMATS = {"ascii": None, "binary_little_endian": "<", "binary_big_endian": ">"}
 #: The numpy byte order of each binary format.
 BYTE_ORDER = {"binary_little_endian": "<", "binary_big_endian": ">"}
@@ -81,10 +101,17 @@ class PlyHeader:
 
 # -- writing ---------------------------------------------------------------------------
 
-def write_ply(path: Path | str, points: np.ndarray, normals: np.ndarray | None = None,
-              grey: np.ndarray | None = None, faces: np.ndarray | None = None,
-              extra: Mapping[str, np.ndarray] | None = None, comments: Iterable[str] = (),
-              durable: bool = False) -> Path:
+
+def write_ply(
+    path: Path | str,
+    points: np.ndarray,
+    normals: np.ndarray | None = None,
+    grey: np.ndarray | None = None,
+    faces: np.ndarray | None = None,
+    extra: Mapping[str, np.ndarray] | None = None,
+    comments: Iterable[str] = (),
+    durable: bool = False,
+) -> Path:
     """Write a binary little-endian PLY file atomically.
 
     ``durable`` forces the data to disk before the rename, for a file no stamp guards;
@@ -126,8 +153,12 @@ def write_ply(path: Path | str, points: np.ndarray, normals: np.ndarray | None =
             if values.min() < info.min or values.max() > info.max:
                 raise ValueError(f"{path}: extra property {name!r} exceeds the range of PLY {PLY_NAMES[code]}")
         groups.append(((name,), code, values))
-    vertex = np.empty(n, dtype=[(f"g{i}", "<" + code, (len(names),) if len(names) > 1 else ())
-                                for i, (names, code, _) in enumerate(groups)])
+    vertex = np.empty(
+        n,
+        dtype=[
+            (f"g{i}", "<" + code, (len(names),) if len(names) > 1 else ()) for i, (names, code, _) in enumerate(groups)
+        ],
+    )
     for i, (_, _, values) in enumerate(groups):
         vertex[f"g{i}"] = values
 
@@ -182,8 +213,10 @@ def _face_records(path: Path, faces, n: int) -> np.ndarray:
     """(m,) structured records: uchar count, then int32 indices."""
     faces = np.asarray(faces)
     if faces.ndim != 2 or not 3 <= faces.shape[1] <= 255 or faces.dtype.kind not in "iu":
-        raise ValueError(f"{path}: faces must be an (m, k) integer array with 3 <= k <= 255, "
-                         f"got shape {faces.shape}, dtype {faces.dtype}")
+        raise ValueError(
+            f"{path}: faces must be an (m, k) integer array with 3 <= k <= 255, "
+            f"got shape {faces.shape}, dtype {faces.dtype}"
+        )
     if faces.size and (faces.min() < 0 or faces.max() >= n):
         raise ValueError(f"{path}: face vertex indices must lie in 0 .. {n - 1}")
     k = faces.shape[1]
@@ -194,6 +227,7 @@ def _face_records(path: Path, faces, n: int) -> np.ndarray:
 
 
 # -- reading ---------------------------------------------------------------------------
+
 
 def read_ply(path: Path | str) -> dict[str, np.ndarray]:
     """Read a PLY file (ASCII, binary little- or big-endian).
@@ -243,16 +277,22 @@ def _check_declared_size(header: PlyHeader, body: int, path: Path) -> None:
             per_record = sum(np.dtype(p.count_dtype or p.dtype).itemsize for p in el.properties)
         need += el.count * per_record
         if need > body + (1 if header.format == "ascii" else 0):
-            raise PlyError(f"truncated or forged: element {el.name!r} declares {el.count} records, which need "
-                           f"at least {need} bytes; the body holds {body}", path)
+            raise PlyError(
+                f"truncated or forged: element {el.name!r} declares {el.count} records, which need "
+                f"at least {need} bytes; the body holds {body}",
+                path,
+            )
 
 
 def _check_nothing_follows(f: BinaryIO, path: Path) -> None:
     """After the last element of a binary body only line breaks or spaces may follow."""
     rest = f.read(4097)
     if rest.strip(b" \r\n\t\0"):
-        raise PlyError(f"{'more than 4096' if len(rest) > 4096 else len(rest)} bytes follow the last element "
-                       "(a count in the header is wrong, or the file is damaged)", path)
+        raise PlyError(
+            f"{'more than 4096' if len(rest) > 4096 else len(rest)} bytes follow the last element "
+            "(a count in the header is wrong, or the file is damaged)",
+            path,
+        )
 
 
 def read_ply_header(path: Path | str) -> PlyHeader:
@@ -308,7 +348,7 @@ def _parse_header(lines: list[str], data_offset: int, path: Path) -> PlyHeader:
             continue
         key = words[0]
         if key == "comment":
-            comments.append(line.strip()[len("comment"):].strip())
+            comments.append(line.strip()[len("comment") :].strip())
         elif key == "obj_info":
             continue
         elif key == "format":
@@ -362,8 +402,11 @@ def _read_binary_body(f: BinaryIO, header: PlyHeader, order: str, path: Path) ->
 def _read_exact(f: BinaryIO, dtype: np.dtype, count: int, el: PlyElement, path: Path) -> np.ndarray:
     data = f.read(dtype.itemsize * count)
     if len(data) < dtype.itemsize * count:
-        raise PlyError(f"truncated: element {el.name!r} needs {count} records of {dtype.itemsize} "
-                       f"bytes, the file holds only {len(data) // max(dtype.itemsize, 1)}", path)
+        raise PlyError(
+            f"truncated: element {el.name!r} needs {count} records of {dtype.itemsize} "
+            f"bytes, the file holds only {len(data) // max(dtype.itemsize, 1)}",
+            path,
+        )
     return np.frombuffer(data, dtype=dtype, count=count)
 
 
@@ -419,8 +462,7 @@ def _read_binary_lists_slowly(f: BinaryIO, el: PlyElement, order: str, path: Pat
                 if k < 0:
                     raise PlyError(f"negative list length in element {el.name!r}", path)
                 values[p.name].append(_read_exact(f, np.dtype(order + p.dtype), k, el, path))
-    return {p.name: (np.array(values[p.name]) if p.count_dtype is None else values[p.name])
-            for p in el.properties}
+    return {p.name: (np.array(values[p.name]) if p.count_dtype is None else values[p.name]) for p in el.properties}
 
 
 def _read_ascii_body(f: BinaryIO, header: PlyHeader, path: Path) -> dict[str, dict]:
@@ -437,7 +479,7 @@ def _read_ascii_body(f: BinaryIO, header: PlyHeader, path: Path) -> dict[str, di
             width = len(el.properties)
             if pos + width * el.count > values.size:
                 raise PlyError(f"truncated: element {el.name!r} needs {el.count} lines of {width} values", path)
-            block = values[pos:pos + width * el.count].reshape(el.count, width)
+            block = values[pos : pos + width * el.count].reshape(el.count, width)
             pos += width * el.count
             out[el.name] = {p.name: _cast(block[:, i], p.dtype, p.name, path) for i, p in enumerate(el.properties)}
         else:
@@ -448,8 +490,11 @@ def _read_ascii_body(f: BinaryIO, header: PlyHeader, path: Path) -> dict[str, di
                     raise
                 raise PlyError(f"malformed list in element {el.name!r} ({exc})", path) from exc
     if pos != values.size:
-        raise PlyError(f"{values.size - pos} values follow the last element (a count in the header is wrong, "
-                       "or the file is damaged)", path)
+        raise PlyError(
+            f"{values.size - pos} values follow the last element (a count in the header is wrong, "
+            "or the file is damaged)",
+            path,
+        )
     return out
 
 
@@ -458,8 +503,12 @@ def _cast(values: np.ndarray, dtype: str, name: str, path: Path) -> np.ndarray:
     integers within its range (a damaged digit must not wrap around silently)."""
     if np.dtype(dtype).kind in "iu" and values.size:
         info = np.iinfo(dtype)
-        if not (np.all(np.isfinite(values)) and values.min() >= info.min and values.max() <= info.max
-                and np.all(values == np.round(values))):
+        if not (
+            np.all(np.isfinite(values))
+            and values.min() >= info.min
+            and values.max() <= info.max
+            and np.all(values == np.round(values))
+        ):
             raise PlyError(f"property {name!r} holds a value that is not a {np.dtype(dtype).name}", path)
     with np.errstate(over="ignore", invalid="ignore"):  # float narrowing: an overflow becomes inf, checked later
         return values.astype(dtype)
@@ -478,14 +527,15 @@ def _ascii_lists(values: np.ndarray, pos: int, el: PlyElement, path: Path):
         q += widths[-1]
     stride = sum(widths)
     if el.count and len(widths) == len(el.properties) and pos + stride * el.count <= values.size:
-        block = values[pos:pos + stride * el.count].reshape(el.count, stride)
+        block = values[pos : pos + stride * el.count].reshape(el.count, stride)
         offsets = np.cumsum([0] + widths[:-1])
-        uniform = all(p.count_dtype is None or np.all(block[:, o] == w - 1)
-                      for p, o, w in zip(el.properties, offsets, widths))
+        uniform = all(
+            p.count_dtype is None or np.all(block[:, o] == w - 1) for p, o, w in zip(el.properties, offsets, widths)
+        )
         if uniform:
             out = {}
             for p, o, w in zip(el.properties, offsets, widths):
-                part = block[:, o] if p.count_dtype is None else block[:, o + 1:o + w]
+                part = block[:, o] if p.count_dtype is None else block[:, o + 1 : o + w]
                 out[p.name] = _cast(part, p.dtype, p.name, path)
             return out, pos + stride * el.count
     for _ in range(el.count):
@@ -500,10 +550,12 @@ def _ascii_lists(values: np.ndarray, pos: int, el: PlyElement, path: Path):
                 if not (0 <= k <= values.size - pos - 1) or k != int(k):
                     raise PlyError(f"truncated inside element {el.name!r}", path)
                 k = int(k)
-                cols[p.name].append(_cast(values[pos + 1:pos + 1 + k], p.dtype, p.name, path))
+                cols[p.name].append(_cast(values[pos + 1 : pos + 1 + k], p.dtype, p.name, path))
                 pos += 1 + k
-    return {p.name: (np.array(cols[p.name], dtype=p.dtype) if p.count_dtype is None else cols[p.name])
-            for p in el.properties}, pos
+    return {
+        p.name: (np.array(cols[p.name], dtype=p.dtype) if p.count_dtype is None else cols[p.name])
+        for p in el.properties
+    }, pos
 
 
 def _assemble(raw: dict[str, dict], path: Path) -> dict[str, np.ndarray]:
@@ -536,8 +588,11 @@ def _assemble(raw: dict[str, dict], path: Path) -> dict[str, np.ndarray]:
         n = len(out.get("points", ()))
         faces = out["faces"]
         if faces.size and (faces.min() < 0 or faces.max() >= n):
-            raise PlyError(f"a face refers to vertex {int(faces.max() if faces.max() >= n else faces.min())}, "
-                           f"but there are {n} vertices (0 … {n - 1})", path)
+            raise PlyError(
+                f"a face refers to vertex {int(faces.max() if faces.max() >= n else faces.min())}, "
+                f"but there are {n} vertices (0 … {n - 1})",
+                path,
+            )
     for el, props in raw.items():
         if el in ("vertex", "face"):
             continue
@@ -567,9 +622,13 @@ def _faces_array(lists, path: Path) -> np.ndarray:
 
 
 def _integral(indices: np.ndarray, path: Path) -> None:
-    if indices.dtype.kind == "f" and indices.size and not (np.all(np.isfinite(indices))
-                                                           and np.all(indices == np.round(indices))
-                                                           and np.abs(indices).max() < 2**62):
+    if (
+        indices.dtype.kind == "f"
+        and indices.size
+        and not (
+            np.all(np.isfinite(indices)) and np.all(indices == np.round(indices)) and np.abs(indices).max() < 2**62
+        )
+    ):
         raise PlyError("a face index is not an integer (the file is damaged)", path)
 
 

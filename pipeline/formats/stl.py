@@ -19,7 +19,7 @@ from pipeline.formats._common import DECIMALS, check_points, check_triangles, fa
 
 CHUNK = 200_000
 #: Binary STL counts triangles in a uint32.
-MAX_TRIANGLES = 2 ** 32 - 1
+MAX_TRIANGLES = 2**32 - 1
 _RECORD = np.dtype([("normal", "<f4", (3,)), ("corners", "<f4", (3, 3)), ("attribute", "<u2")])
 
 

@@ -62,8 +62,11 @@ def morton_order(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     low = centroid.min(axis=0)
     span = float((centroid.max(axis=0) - low).max()) or 1.0
     cell = np.minimum(((centroid - low) / span * 1024.0).astype(np.int64), 1023)
-    code = _spread_bits(cell[:, 0]) | (_spread_bits(cell[:, 1]) << np.uint64(1)) \
+    code = (
+        _spread_bits(cell[:, 0])
+        | (_spread_bits(cell[:, 1]) << np.uint64(1))
         | (_spread_bits(cell[:, 2]) << np.uint64(2))
+    )
     return np.argsort(code, kind="stable")
 
 
@@ -106,7 +109,7 @@ def write_3ds(path: Path | str, vertices, faces, limit: int = LIMIT) -> Path:
         raise ValueError(f"{path}: a .3ds mesh needs at least one face")
     faces = faces[morton_order(vertices, faces)]
     runs = split_faces(faces, limit)
-    if len(runs) > 10 ** 6:
+    if len(runs) > 10**6:
         raise ValueError(f"{path}: {len(runs)} objects exceed the 10-character object names")
     identity = np.array([1, 0, 0, 0, 1, 0, 0, 0, 1, 0, 0, 0], dtype="<f4").tobytes()
     objects = []
@@ -116,16 +119,23 @@ def write_3ds(path: Path | str, vertices, faces, limit: int = LIMIT) -> Path:
         records["index"] = local.reshape(-1, 3)
         records["flags"] = FACE_FLAGS
         smoothing = np.ones(b - a, dtype="<u4").tobytes()
-        objects.append(_chunk(
-            OBJECT, f"mesh{k:06d}".encode("ascii") + b"\0",
-            _chunk(TRIMESH,
-                   _chunk(VERTICES, struct.pack("<H", len(used)), vertices[used].astype("<f4").tobytes()),
-                   _chunk(FACES, struct.pack("<H", b - a), records.tobytes(), _chunk(SMOOTHING, smoothing)),
-                   _chunk(MATRIX, identity))))
-    editor = _chunk(EDITOR, _chunk(MESH_VERSION, struct.pack("<I", 3)),
-                    _chunk(MASTER_SCALE, struct.pack("<f", 1.0)), *objects)
+        objects.append(
+            _chunk(
+                OBJECT,
+                f"mesh{k:06d}".encode("ascii") + b"\0",
+                _chunk(
+                    TRIMESH,
+                    _chunk(VERTICES, struct.pack("<H", len(used)), vertices[used].astype("<f4").tobytes()),
+                    _chunk(FACES, struct.pack("<H", b - a), records.tobytes(), _chunk(SMOOTHING, smoothing)),
+                    _chunk(MATRIX, identity),
+                ),
+            )
+        )
+    editor = _chunk(
+        EDITOR, _chunk(MESH_VERSION, struct.pack("<I", 3)), _chunk(MASTER_SCALE, struct.pack("<f", 1.0)), *objects
+    )
     data = _chunk(MAIN, _chunk(VERSION, struct.pack("<I", 3)), editor)
-    if len(data) >= 2 ** 32:
+    if len(data) >= 2**32:
         raise ValueError(f"{path}: the mesh is too big for a .3ds file (4 GiB of chunks)")
     with atomic_path(path) as tmp, open(tmp, "wb") as f:
         f.write(data)

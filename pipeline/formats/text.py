@@ -16,7 +16,7 @@ import numpy as np
 
 _ZERO, _DOT, _MINUS, _SPACE = ord("0"), ord("."), ord("-"), ord(" ")
 #: Largest magnitude accepted once scaled to an integer (well inside int64).
-_MAX_SCALED = 10 ** 17
+_MAX_SCALED = 10**17
 
 
 def fixed(values: np.ndarray, decimals: int) -> np.ndarray:
@@ -35,10 +35,9 @@ def fixed(values: np.ndarray, decimals: int) -> np.ndarray:
     if v.dtype.kind in "iu" and decimals == 0:
         q = np.abs(v.astype(np.int64))
     else:
-        q = np.rint(np.abs(v.astype(np.float64)) * 10.0 ** decimals)
+        q = np.rint(np.abs(v.astype(np.float64)) * 10.0**decimals)
         if q.size and q.max() >= _MAX_SCALED:
-            raise ValueError(f"a value of magnitude {np.abs(v).max():.3g} is too large for "
-                             f"{decimals}-decimal text")
+            raise ValueError(f"a value of magnitude {np.abs(v).max():.3g} is too large for {decimals}-decimal text")
         q = q.astype(np.int64)
     neg = (v < 0) & (q > 0)
     # Digits of each value: at least decimals + 1, so that 0.5 reads "0.500000".
@@ -52,7 +51,7 @@ def fixed(values: np.ndarray, decimals: int) -> np.ndarray:
     point = 1 if decimals else 0
     width = most + point + (1 if neg.any() else 0)
     # Narrow integers divide faster; most coordinates in micrometres fit 32 bits.
-    rest = q.astype(np.int32) if top < 2 ** 31 else q
+    rest = q.astype(np.int32) if top < 2**31 else q
     # Built column-major (one contiguous plane per character), transposed once at the end.
     planes = np.zeros((width,) + q.shape, dtype=np.uint8)
     col = width - 1
@@ -134,10 +133,10 @@ def right_justify(block: np.ndarray, width: int) -> np.ndarray:
         used = block[:, : w - width]
         if np.any(used != 0):
             raise ValueError(f"a value needs more than {width} columns")
-        block = block[:, w - width:]
+        block = block[:, w - width :]
         w = width
     out = np.full((n, width), _SPACE, dtype=np.uint8)
-    out[:, width - w:] = np.where(block == 0, _SPACE, block)
+    out[:, width - w :] = np.where(block == 0, _SPACE, block)
     return out
 
 

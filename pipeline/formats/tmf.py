@@ -24,12 +24,14 @@ _CONTENT_TYPES = (
     '<Types xmlns="http://schemas.openxmlformats.org/package/2006/content-types">'
     '<Default Extension="rels" ContentType="application/vnd.openxmlformats-package.relationships+xml"/>'
     '<Default Extension="model" ContentType="application/vnd.ms-package.3dmanufacturing-3dmodel+xml"/>'
-    "</Types>\n")
+    "</Types>\n"
+)
 _RELS = (
     '<?xml version="1.0" encoding="UTF-8"?>\n'
     '<Relationships xmlns="http://schemas.openxmlformats.org/package/2006/relationships">'
     '<Relationship Target="/3D/3dmodel.model" Id="rel0" '
-    'Type="http://schemas.microsoft.com/3dmanufacturing/2013/01/3dmodel"/></Relationships>\n')
+    'Type="http://schemas.microsoft.com/3dmanufacturing/2013/01/3dmodel"/></Relationships>\n'
+)
 
 
 def write_3mf(path: Path | str, vertices, faces, name: str = "p3d") -> Path:
@@ -40,24 +42,36 @@ def write_3mf(path: Path | str, vertices, faces, name: str = "p3d") -> Path:
     if len(faces) == 0:
         raise ValueError(f"{path}: a 3MF object needs at least one triangle")
     safe = "".join(c for c in name if c.isalnum() or c in "-_ .") or "p3d"
-    with atomic_path(path) as tmp, zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED,
-                                                   compresslevel=1) as z:
+    with atomic_path(path) as tmp, zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=1) as z:
         z.writestr("[Content_Types].xml", _CONTENT_TYPES)
         z.writestr("_rels/.rels", _RELS)
         with z.open("3D/3dmodel.model", "w", force_zip64=True) as f:
-            f.write(('<?xml version="1.0" encoding="UTF-8"?>\n<model unit="millimeter" xml:lang="en-US" '
-                     'xmlns="http://schemas.microsoft.com/3dmanufacturing/core/2015/02">\n'
-                     f'<metadata name="Application">p3d</metadata>\n<resources>\n'
-                     f'<object id="1" type="model" name="{safe}">\n<mesh>\n<vertices>\n').encode())
+            f.write(
+                (
+                    '<?xml version="1.0" encoding="UTF-8"?>\n<model unit="millimeter" xml:lang="en-US" '
+                    'xmlns="http://schemas.microsoft.com/3dmanufacturing/core/2015/02">\n'
+                    f'<metadata name="Application">p3d</metadata>\n<resources>\n'
+                    f'<object id="1" type="model" name="{safe}">\n<mesh>\n<vertices>\n'
+                ).encode()
+            )
             for a, b in text.chunks(len(vertices), CHUNK):
                 block = text.fixed(vertices[a:b], DECIMALS)
-                parts: list[bytes | np.ndarray] = [b'<vertex x="', block[:, 0], b'" y="', block[:, 1], b'" z="', block[:, 2], b'"/>\n']
+                parts: list[bytes | np.ndarray] = [
+                    b'<vertex x="',
+                    block[:, 0],
+                    b'" y="',
+                    block[:, 1],
+                    b'" z="',
+                    block[:, 2],
+                    b'"/>\n',
+                ]
                 f.write(text.squeeze(text.join(b - a, parts)))
             f.write(b"</vertices>\n<triangles>\n")
             for a, b in text.chunks(len(faces), CHUNK):
                 index = text.integers(faces[a:b])
                 parts = [b'<triangle v1="', index[:, 0], b'" v2="', index[:, 1], b'" v3="', index[:, 2], b'"/>\n']
                 f.write(text.squeeze(text.join(b - a, parts)))
-            f.write(b'</triangles>\n</mesh>\n</object>\n</resources>\n<build>\n<item objectid="1"/>\n'
-                    b"</build>\n</model>\n")
+            f.write(
+                b'</triangles>\n</mesh>\n</object>\n</resources>\n<build>\n<item objectid="1"/>\n</build>\n</model>\n'
+            )
     return path

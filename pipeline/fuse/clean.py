@@ -27,15 +27,24 @@ def _plane_distance(cloud: WeightedCloud, query: np.ndarray, j: np.ndarray, w: n
     weights (0: not used). A row without weight gets distance 0.
     """
     wsum = np.maximum(w.sum(axis=1), 1e-300)
-    centre = np.stack([(w * (cloud.points[:, c][j] - query[:, c:c + 1])).sum(axis=1) for c in range(3)],
-                      axis=1) / wsum[:, None]  # offsets: no µm lost at 200 mm
+    centre = (
+        np.stack([(w * (cloud.points[:, c][j] - query[:, c : c + 1])).sum(axis=1) for c in range(3)], axis=1)
+        / wsum[:, None]
+    )  # offsets: no µm lost at 200 mm
     normal = np.stack([(w * cloud.normals[:, c][j]).sum(axis=1) for c in range(3)], axis=1)
     normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
     return np.abs(np.einsum("ij,ij->i", centre, normal))
 
 
-def contradicting(cloud: WeightedCloud, fused: np.ndarray, radius: float, band: float, max_gap: float,
-                  min_support: int = 3, neighbours: int = 6) -> np.ndarray:
+def contradicting(
+    cloud: WeightedCloud,
+    fused: np.ndarray,
+    radius: float,
+    band: float,
+    max_gap: float,
+    min_support: int = 3,
+    neighbours: int = 6,
+) -> np.ndarray:
     """(n,) bool: the unfused points that contradict the fused surface around them.
 
     cloud : the fused cloud; fused : (n,) bool, which of its points fusion produced;
@@ -61,14 +70,20 @@ def contradicting(cloud: WeightedCloud, fused: np.ndarray, radius: float, band: 
     j = ref[np.minimum(idx, ref.size - 1)]  # padding reads a real point; it is masked out
     query = cloud.points[rest]
     normals = cloud.normals[rest]
-    facing = sum(cloud.normals[:, c][j] * normals[:, c:c + 1] for c in range(3))
+    facing = sum(cloud.normals[:, c][j] * normals[:, c : c + 1] for c in range(3))
     same = present & (facing > 0)
     opposite = present & ~same
     n_same, n_opp = same.sum(axis=1), opposite.sum(axis=1)
     weight = cloud.weight[j]
-    offset = ((n_same >= min_support) & (n_same >= n_opp)
-              & (_plane_distance(cloud, query, j, np.where(same, weight, 0.0)) > band))
-    flipped = ((n_opp >= min_support) & (n_opp > n_same)
-               & (_plane_distance(cloud, query, j, np.where(opposite, weight, 0.0)) < max_gap))
+    offset = (
+        (n_same >= min_support)
+        & (n_same >= n_opp)
+        & (_plane_distance(cloud, query, j, np.where(same, weight, 0.0)) > band)
+    )
+    flipped = (
+        (n_opp >= min_support)
+        & (n_opp > n_same)
+        & (_plane_distance(cloud, query, j, np.where(opposite, weight, 0.0)) < max_gap)
+    )
     out[rest] = offset | flipped
     return out

@@ -51,9 +51,15 @@ class FusionSettings:
     def from_params(cls, params: FuseParams, spacing_mm: float) -> "FusionSettings":
         """Settings from the stage's parameters; ``spacing_mm`` sets the radius when it is null."""
         radius = params.radius_mm if params.radius_mm is not None else params.radius_spacings * spacing_mm
-        return cls(max_gap_mm=params.max_gap_mm, radius_mm=float(radius),
-                   max_normal_angle_deg=params.max_normal_angle_deg, outlier_sigmas=params.outlier_sigmas,
-                   clean_sigmas=params.clean_sigmas, clean=params.clean, absorb=params.absorb)
+        return cls(
+            max_gap_mm=params.max_gap_mm,
+            radius_mm=float(radius),
+            max_normal_angle_deg=params.max_normal_angle_deg,
+            outlier_sigmas=params.outlier_sigmas,
+            clean_sigmas=params.clean_sigmas,
+            clean=params.clean,
+            absorb=params.absorb,
+        )
 
 
 @dataclass
@@ -106,24 +112,28 @@ class Accumulator:
     def cloud(self) -> WeightedCloud:
         """The accumulated cloud (views of the buffers, not copies)."""
         m = self.size
-        return WeightedCloud(self.points[:m], self.normals[:m], self.weight[:m],
-                             None if self.grey is None else self.grey[:m],
-                             None if self.colour is None else self.colour[:m])
+        return WeightedCloud(
+            self.points[:m],
+            self.normals[:m],
+            self.weight[:m],
+            None if self.grey is None else self.grey[:m],
+            None if self.colour is None else self.colour[:m],
+        )
 
     def append(self, part: WeightedCloud) -> None:
         m, q = self.size, len(part)
-        self.points[m:m + q], self.normals[m:m + q], self.weight[m:m + q] = part.points, part.normals, part.weight
+        self.points[m : m + q], self.normals[m : m + q], self.weight[m : m + q] = part.points, part.normals, part.weight
         if self.grey is not None:
             if part.grey is None:
                 self.grey = None  # grey is kept only if every view has it
             else:
-                self.grey[m:m + q] = part.grey
+                self.grey[m : m + q] = part.grey
         if self.colour is not None:
             if part.colour is None:
                 self.colour = None  # colour is kept only if every view has it
             else:
-                self.colour[m:m + q] = part.colour
-        self.alive[m:m + q] = True
+                self.colour[m : m + q] = part.colour
+        self.alive[m : m + q] = True
         self.size = m + q
 
     def replace(self, index: np.ndarray, part: WeightedCloud) -> None:
@@ -136,12 +146,13 @@ class Accumulator:
 
     def result(self) -> tuple[WeightedCloud, np.ndarray]:
         """The points still alive (a copy) and their ``fused`` flags."""
-        alive = self.alive[:self.size]
-        return self.cloud().take(alive), self.fused[:self.size][alive]
+        alive = self.alive[: self.size]
+        return self.cloud().take(alive), self.fused[: self.size][alive]
 
 
-def radius_neighbourhoods(tree: cKDTree, queries: np.ndarray, radius: float,
-                          start: int = 16) -> tuple[np.ndarray, np.ndarray]:
+def radius_neighbourhoods(
+    tree: cKDTree, queries: np.ndarray, radius: float, start: int = 16
+) -> tuple[np.ndarray, np.ndarray]:
     """Every point of ``tree`` within ``radius`` of each query point, dense.
 
     tree : over (s, 3) points, mm; queries : (q, 3) mm. Returns (distance, index), (q, K)
@@ -193,8 +204,9 @@ def near_cells(points: np.ndarray, queries: np.ndarray, cell: float) -> np.ndarr
     return out
 
 
-def _same_side(neighbours: np.ndarray, normals: np.ndarray, query_normals: np.ndarray, first: int,
-               min_cos: float) -> None:
+def _same_side(
+    neighbours: np.ndarray, normals: np.ndarray, query_normals: np.ndarray, first: int, min_cos: float
+) -> None:
     """Drop (set to padding) the neighbours from index ``first`` on whose normal lies more
     than arccos(min_cos) from the query's: another surface (the far side of a thin part).
 
@@ -218,10 +230,11 @@ def fuse_into(acc: Accumulator, new: WeightedCloud, settings: FusionSettings) ->
     lies off the fused surface beside it and is dropped.
     """
     old = acc.cloud()
-    alive = acc.alive[:acc.size]
+    alive = acc.alive[: acc.size]
     min_cos = np.cos(np.deg2rad(settings.max_normal_angle_deg))
-    pairs: Pairs = find_pairs(old.points, old.normals, new.points, new.normals, settings.max_gap_mm,
-                              settings.radius_mm, min_cos, alive)
+    pairs: Pairs = find_pairs(
+        old.points, old.normals, new.points, new.normals, settings.max_gap_mm, settings.radius_mm, min_cos, alive
+    )
     if len(pairs) == 0:
         acc.append(new)
         return StepStats(len(new), 0, 0, float("nan"), 0.0)
@@ -242,13 +255,12 @@ def fuse_into(acc: Accumulator, new: WeightedCloud, settings: FusionSettings) ->
 
     # S_mid: the moved points of both layers, then the unpaired candidates (unmoved); behind
     # each, its original (point, normal, weight).
-    members = WeightedCloud.concat([old.take(old_index), new.take(pairs.new), old.take(extra_old),
-                                    new.take(extra_new)])
+    members = WeightedCloud.concat([old.take(old_index), new.take(pairs.new), old.take(extra_old), new.take(extra_new)])
     s = len(members)
-    moved = np.concatenate([old_moved, new_moved, members.points[k + p:]])
+    moved = np.concatenate([old_moved, new_moved, members.points[k + p :]])
     from_new = np.zeros(s, bool)
-    from_new[k:k + p] = True
-    from_new[k + p + len(extra_old):] = True
+    from_new[k : k + p] = True
+    from_new[k + p + len(extra_old) :] = True
     # Leaves of 32: ~10 % faster k-nearest searches of ~10 neighbours than the default 16.
     tree = cKDTree(moved, leafsize=32, balanced_tree=False, compact_nodes=False)
     dist, neighbours = radius_neighbourhoods(tree, old_moved, settings.radius_mm)
@@ -273,7 +285,7 @@ def fuse_into(acc: Accumulator, new: WeightedCloud, settings: FusionSettings) ->
         own = radius_neighbourhoods(tree, moved[absorbed], settings.radius_mm)[1]
         _same_side(own, members.normals, members.normals[absorbed], 0, min_cos)
         both = np.full((k + len(absorbed), max(neighbours.shape[1], own.shape[1])), s, neighbours.dtype)
-        both[:k, :neighbours.shape[1]], both[k:, :own.shape[1]] = neighbours, own
+        both[:k, : neighbours.shape[1]], both[k:, : own.shape[1]] = neighbours, own
         neighbours = both
         kernels = np.concatenate([old_moved, moved[absorbed]])
         kernel_normals = np.concatenate([kernel_normals, members.normals[absorbed]])
@@ -292,12 +304,19 @@ def fuse_into(acc: Accumulator, new: WeightedCloud, settings: FusionSettings) ->
         acc.append(new.take(keep_new))
         start = acc.size
         acc.append(extra.take(~from_old & on))
-        acc.fused[start:acc.size] = True
+        acc.fused[start : acc.size] = True
     else:
         acc.append(new.take(keep_new))
-    return StepStats(len(new), p, k, float(np.sqrt(np.mean(pairs.gap ** 2)) * 1e3),
-                     float(np.count_nonzero(neighbours[:k] < s) / k), float(band * 1e3), float(sigma * 1e3),
-                     absorbed=int(absorbed.size))
+    return StepStats(
+        len(new),
+        p,
+        k,
+        float(np.sqrt(np.mean(pairs.gap**2)) * 1e3),
+        float(np.count_nonzero(neighbours[:k] < s) / k),
+        float(band * 1e3),
+        float(sigma * 1e3),
+        absorbed=int(absorbed.size),
+    )
 
 
 def fuse_views(clouds: list[WeightedCloud], settings: FusionSettings) -> FusionResult:

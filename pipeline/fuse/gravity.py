@@ -33,8 +33,15 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-12)
 
 
-def centre_of_gravity(kernels: np.ndarray, kernel_normals: np.ndarray, moved: np.ndarray, members: WeightedCloud,
-                      from_new: np.ndarray, neighbours: np.ndarray, band: float) -> tuple[WeightedCloud, np.ndarray]:
+def centre_of_gravity(
+    kernels: np.ndarray,
+    kernel_normals: np.ndarray,
+    moved: np.ndarray,
+    members: WeightedCloud,
+    from_new: np.ndarray,
+    neighbours: np.ndarray,
+    band: float,
+) -> tuple[WeightedCloud, np.ndarray]:
     """One fused point per kernel from the originals behind its neighbourhood.
 
     kernels : (k, 3) mm, the kernels' moved positions (each is a point of ``moved``);
@@ -83,7 +90,7 @@ def centre_of_gravity(kernels: np.ndarray, kernel_normals: np.ndarray, moved: np
     if grey:
         table[:, 7] = members.grey
     if colour:
-        table[:, 7 + grey:] = members.colour
+        table[:, 7 + grey :] = members.colour
     sums = csr_matrix((w.ravel(), j.ravel(), np.arange(0, k * width + 1, width)), shape=(k, s)) @ table
     wsum = w.sum(axis=1)
     normal = _unit(sums[:, 0:3])
@@ -94,6 +101,11 @@ def centre_of_gravity(kernels: np.ndarray, kernel_normals: np.ndarray, moved: np
     n_new = (inlier & from_new[j]).sum(axis=1)
     w_new = sums[:, 6]
     weight = (wsum - w_new) / np.maximum(inlier.sum(axis=1) - n_new, 1) + w_new / np.maximum(n_new, 1)
-    fused = WeightedCloud(points, normal, weight, (sums[:, 7] / wsum).astype(np.float32) if grey else None,
-                          (sums[:, 7 + grey:] / wsum[:, None]).astype(np.float32) if colour else None)
+    fused = WeightedCloud(
+        points,
+        normal,
+        weight,
+        (sums[:, 7] / wsum).astype(np.float32) if grey else None,
+        (sums[:, 7 + grey :] / wsum[:, None]).astype(np.float32) if colour else None,
+    )
     return fused, np.abs(median) <= band

@@ -43,10 +43,18 @@ def _spread(signed: np.ndarray, idx: np.ndarray, min_points: int) -> np.ndarray:
     return np.where(n >= min_points, np.sqrt(var), np.nan)
 
 
-def overlap_report(view_points: list[np.ndarray], view_signed: list[np.ndarray], fused_points: np.ndarray,
-                   fused_signed: np.ndarray, region_mm: float = 1.0, thickness_mm: float = 1.0,
-                   patch_mm: float = 10.0, min_patch_points: int = 50, max_centres: int = 20000,
-                   seed: int = 0) -> dict:
+def overlap_report(
+    view_points: list[np.ndarray],
+    view_signed: list[np.ndarray],
+    fused_points: np.ndarray,
+    fused_signed: np.ndarray,
+    region_mm: float = 1.0,
+    thickness_mm: float = 1.0,
+    patch_mm: float = 10.0,
+    min_patch_points: int = 50,
+    max_centres: int = 20000,
+    seed: int = 0,
+) -> dict:
     """Accuracy and layer thickness in the overlap regions, before and after fusion.
 
     view_points : per view (n_i, 3) mm, object frame; view_signed : per view (n_i,) signed
@@ -70,11 +78,13 @@ def overlap_report(view_points: list[np.ndarray], view_signed: list[np.ndarray],
     fused_overlap = views_within(fused_points, trees, region_mm).sum(axis=1) >= 2
 
     rms_view = [_rms(s[m]) for s, m in zip(view_signed, in_overlap)]
-    out = {"overlap_points_views": int(sum(m.sum() for m in in_overlap)),
-           "overlap_points_fused": int(fused_overlap.sum()),
-           "rms_view_um": [round(r * 1e3, 2) for r in rms_view],
-           "rms_best_view_um": float(np.nanmin(rms_view) * 1e3),
-           "rms_fused_um": _rms(fused_signed[fused_overlap]) * 1e3}
+    out = {
+        "overlap_points_views": int(sum(m.sum() for m in in_overlap)),
+        "overlap_points_fused": int(fused_overlap.sum()),
+        "rms_view_um": [round(r * 1e3, 2) for r in rms_view],
+        "rms_best_view_um": float(np.nanmin(rms_view) * 1e3),
+        "rms_fused_um": _rms(fused_signed[fused_overlap]) * 1e3,
+    }
 
     # Patches, at matched locations: at each fused point of the overlap, a view's local
     # mean-square error is that of its own points within region_mm. Per patch and view,
@@ -119,19 +129,23 @@ def overlap_report(view_points: list[np.ndarray], view_signed: list[np.ndarray],
     # "no worse than the best single view".
     best_view = int(np.nanargmin(rms_view))
     vs_best = ratios[0, best_view][np.isfinite(ratios[0, best_view])]
-    out.update(patch_vs_best_view_median=float(np.median(vs_best)) if vs_best.size else float("nan"),
-               patch_vs_best_view_share_worse=float(np.mean(vs_best > 1.0)) if vs_best.size else float("nan"),
-               patch_vs_best_view_share_worse_beyond_noise=float(np.mean(vs_best > 1.0 + 2.0 * noise))
-               if vs_best.size else float("nan"))
-    out.update(patches_measured=int(worst.size),
-               patch_ratio_max=float(worst.max()) if worst.size else float("nan"),
-               patch_ratio_median=float(np.median(worst)) if worst.size else float("nan"),
-               patch_ratio_p95=float(np.percentile(worst, 95)) if worst.size else float("nan"),
-               patch_share_worse=float(np.mean(worst > 1.0)) if worst.size else float("nan"),
-               patch_ratio_noise=noise,
-               patch_share_worse_beyond_noise=float(np.mean(worst > 1.0 + 2.0 * noise)) if worst.size
-               else float("nan"),
-               patch_ratios=worst)
+    out.update(
+        patch_vs_best_view_median=float(np.median(vs_best)) if vs_best.size else float("nan"),
+        patch_vs_best_view_share_worse=float(np.mean(vs_best > 1.0)) if vs_best.size else float("nan"),
+        patch_vs_best_view_share_worse_beyond_noise=float(np.mean(vs_best > 1.0 + 2.0 * noise))
+        if vs_best.size
+        else float("nan"),
+    )
+    out.update(
+        patches_measured=int(worst.size),
+        patch_ratio_max=float(worst.max()) if worst.size else float("nan"),
+        patch_ratio_median=float(np.median(worst)) if worst.size else float("nan"),
+        patch_ratio_p95=float(np.percentile(worst, 95)) if worst.size else float("nan"),
+        patch_share_worse=float(np.mean(worst > 1.0)) if worst.size else float("nan"),
+        patch_ratio_noise=noise,
+        patch_share_worse_beyond_noise=float(np.mean(worst > 1.0 + 2.0 * noise)) if worst.size else float("nan"),
+        patch_ratios=worst,
+    )
 
     # Layer thickness at centres sampled from the views' overlap points.
     all_points = np.concatenate(view_points)
@@ -145,8 +159,11 @@ def overlap_report(view_points: list[np.ndarray], view_signed: list[np.ndarray],
     before = _spread(all_signed, ib, 5)
     after = _spread(fused_signed, ia, 5)
     both = np.isfinite(before) & np.isfinite(after)
-    out.update(thickness_centres=int(both.sum()),
-               thickness_before_um=_rms(before[both]) * 1e3, thickness_after_um=_rms(after[both]) * 1e3,
-               thickness_before_p95_um=float(np.percentile(before[both], 95) * 1e3) if both.any() else float("nan"),
-               thickness_after_p95_um=float(np.percentile(after[both], 95) * 1e3) if both.any() else float("nan"))
+    out.update(
+        thickness_centres=int(both.sum()),
+        thickness_before_um=_rms(before[both]) * 1e3,
+        thickness_after_um=_rms(after[both]) * 1e3,
+        thickness_before_p95_um=float(np.percentile(before[both], 95) * 1e3) if both.any() else float("nan"),
+        thickness_after_p95_um=float(np.percentile(after[both], 95) * 1e3) if both.any() else float("nan"),
+    )
     return out

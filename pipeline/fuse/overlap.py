@@ -36,9 +36,16 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-12)
 
 
-def find_pairs(old_points: np.ndarray, old_normals: np.ndarray, new_points: np.ndarray,
-               new_normals: np.ndarray, max_gap: float, max_tangential: float,
-               min_normal_cos: float, old_alive: np.ndarray | None = None) -> Pairs:
+def find_pairs(
+    old_points: np.ndarray,
+    old_normals: np.ndarray,
+    new_points: np.ndarray,
+    new_normals: np.ndarray,
+    max_gap: float,
+    max_tangential: float,
+    min_normal_cos: float,
+    old_alive: np.ndarray | None = None,
+) -> Pairs:
     """Pair each new point with its nearest old point when they are the same surface.
 
     The method's single threshold T on the distance is split in two: the gap along the
@@ -73,13 +80,17 @@ def find_pairs(old_points: np.ndarray, old_normals: np.ndarray, new_points: np.n
     diff = old_points[old] - new_points[new]
     gap = np.einsum("ij,ij->i", diff, normal)
     tangential2 = np.einsum("ij,ij->i", diff, diff) - gap * gap
-    ok = ((np.einsum("ij,ij->i", n_old, n_new) >= min_normal_cos) & (np.abs(gap) <= max_gap)
-          & (tangential2 <= max_tangential ** 2))
+    ok = (
+        (np.einsum("ij,ij->i", n_old, n_new) >= min_normal_cos)
+        & (np.abs(gap) <= max_gap)
+        & (tangential2 <= max_tangential**2)
+    )
     return Pairs(old[ok], new[ok], normal[ok], gap[ok])
 
 
-def meet_in_the_middle(old_points: np.ndarray, new_points: np.ndarray,
-                       pairs: Pairs) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def meet_in_the_middle(
+    old_points: np.ndarray, new_points: np.ndarray, pairs: Pairs
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Move both points of each pair half the gap along the pair normal.
 
     With d = P_old − P_new and N the pair normal: P_new' = P_new + ½ (d·N) N and
@@ -92,7 +103,9 @@ def meet_in_the_middle(old_points: np.ndarray, new_points: np.ndarray,
     half = 0.5 * pairs.gap[:, None] * pairs.normal
     new_moved = new_points[pairs.new] + half
     old_index, inverse, count = np.unique(pairs.old, return_inverse=True, return_counts=True)
-    shift = np.stack([np.bincount(inverse, weights=half[:, c], minlength=len(old_index)) for c in range(3)],
-                     axis=1) / count[:, None]
+    shift = (
+        np.stack([np.bincount(inverse, weights=half[:, c], minlength=len(old_index)) for c in range(3)], axis=1)
+        / count[:, None]
+    )
     old_moved = old_points[old_index] - shift
     return old_index, old_moved, new_moved

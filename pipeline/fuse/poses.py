@@ -40,8 +40,11 @@ def check_pose_matrix(value, path: Path, key: str) -> np.ndarray:
     R = m[:3, :3]
     err = float(np.abs(R.T @ R - np.eye(3)).max())
     if err > ROTATION_TOLERANCE or abs(float(np.linalg.det(R)) - 1.0) > ROTATION_TOLERANCE:
-        raise StageError(f"its upper-left 3x3 block is not a rotation (|RᵀR − I| = {err:.2g}, "
-                         f"det = {float(np.linalg.det(R)):.6g})", path, key)
+        raise StageError(
+            f"its upper-left 3x3 block is not a rotation (|RᵀR − I| = {err:.2g}, det = {float(np.linalg.det(R)):.6g})",
+            path,
+            key,
+        )
     return m
 
 
@@ -90,6 +93,10 @@ def load_poses(path: Path, views: list[int]) -> dict[int, ViewPose]:
         poses[index] = ViewPose(index, status, matrix, entry.get("reason"))
     missing = [v for v in views if v not in poses]
     if missing:
-        raise StageError(f"has no entry for view {missing[0]:03d} (views of the session: "
-                         f"{', '.join(f'{v:03d}' for v in views)}); run `p3d register` again", path, "views")
+        raise StageError(
+            f"has no entry for view {missing[0]:03d} (views of the session: "
+            f"{', '.join(f'{v:03d}' for v in views)}); run `p3d register` again",
+            path,
+            "views",
+        )
     return poses

@@ -52,8 +52,17 @@ def load_views(ctx: StageContext[FuseParams], params: FuseParams) -> tuple[list[
             continue
         used.append(v)
         assert pose.matrix is not None  # a registered view has its pose
-        clouds.append(view_in_object_frame(cloud["points"], cloud["normals"], cloud.get("grey"), pose.matrix,
-                                           params.min_weight, params.weighting, colour=from_ply(cloud)))
+        clouds.append(
+            view_in_object_frame(
+                cloud["points"],
+                cloud["normals"],
+                cloud.get("grey"),
+                pose.matrix,
+                params.min_weight,
+                params.weighting,
+                colour=from_ply(cloud),
+            )
+        )
     return used, clouds, skipped
 
 
@@ -71,17 +80,29 @@ def work(ctx: StageContext[FuseParams]) -> dict[str, Any]:
     result = fuse_views(clouds, settings)
     fused = time.perf_counter()
     c = result.cloud
-    write_ply(ctx.output("fused"), c.points, normals=c.normals, grey=c.grey,
-              extra={"fused": result.fused, "weight": c.weight.astype(np.float32), **ply_properties(c.colour)},
-              comments=("p3d fused cloud, object frame, mm",))
+    write_ply(
+        ctx.output("fused"),
+        c.points,
+        normals=c.normals,
+        grey=c.grey,
+        extra={"fused": result.fused, "weight": c.weight.astype(np.float32), **ply_properties(c.colour)},
+        comments=("p3d fused cloud, object frame, mm",),
+    )
     return {
-        "views": used, "skipped": skipped,
+        "views": used,
+        "skipped": skipped,
         "warnings": [f"view {x['view']:03d} skipped: {x['reason']}" for x in skipped],
-        "points_in": int(sum(len(x) for x in clouds)), "points": int(len(c)),
-        "fused_points": int(result.fused.sum()), "cleaned": result.cleaned,
-        "spacing_mm": round(spacing, 5), "radius_mm": round(settings.radius_mm, 5),
+        "points_in": int(sum(len(x) for x in clouds)),
+        "points": int(len(c)),
+        "fused_points": int(result.fused.sum()),
+        "cleaned": result.cleaned,
+        "spacing_mm": round(spacing, 5),
+        "radius_mm": round(settings.radius_mm, 5),
         "band_um": round(result.band_mm * 1e3, 2) if np.isfinite(result.band_mm) else None,
         "steps": [dict(view=v, **s.as_dict()) for v, s in zip(used[1:], result.steps)],
-        "seconds": {"load": round(loaded - started, 3), "fuse": round(fused - loaded, 3),
-                    "write": round(time.perf_counter() - fused, 3)},
+        "seconds": {
+            "load": round(loaded - started, 3),
+            "fuse": round(fused - loaded, 3),
+            "write": round(time.perf_counter() - fused, 3),
+        },
     }

@@ -32,9 +32,13 @@ class WeightedCloud:
 
     def take(self, index: np.ndarray) -> "WeightedCloud":
         """The points at ``index`` (an integer or boolean array)."""
-        return WeightedCloud(self.points[index], self.normals[index], self.weight[index],
-                             None if self.grey is None else self.grey[index],
-                             None if self.colour is None else self.colour[index])
+        return WeightedCloud(
+            self.points[index],
+            self.normals[index],
+            self.weight[index],
+            None if self.grey is None else self.grey[index],
+            None if self.colour is None else self.colour[index],
+        )
 
     @staticmethod
     def concat(parts: list["WeightedCloud"]) -> "WeightedCloud":
@@ -45,13 +49,16 @@ class WeightedCloud:
         colour = None
         if all(p.colour is not None for p in parts):
             colour = np.concatenate([p.colour for p in parts]).astype(np.float32)
-        return WeightedCloud(np.concatenate([p.points for p in parts]),
-                             np.concatenate([p.normals for p in parts]),
-                             np.concatenate([p.weight for p in parts]), grey, colour)
+        return WeightedCloud(
+            np.concatenate([p.points for p in parts]),
+            np.concatenate([p.normals for p in parts]),
+            np.concatenate([p.weight for p in parts]),
+            grey,
+            colour,
+        )
 
 
-def incidence_weight(points: np.ndarray, normals: np.ndarray, centre: np.ndarray,
-                     min_weight: float) -> np.ndarray:
+def incidence_weight(points: np.ndarray, normals: np.ndarray, centre: np.ndarray, min_weight: float) -> np.ndarray:
     """Confidence of measured points: cos of the angle between normal and viewing direction.
 
     A surface seen head-on is triangulated best (its light stripes are sharpest, its
@@ -66,9 +73,15 @@ def incidence_weight(points: np.ndarray, normals: np.ndarray, centre: np.ndarray
     return np.clip(incidence_cosine(points, normals, centre), min_weight, 1.0)
 
 
-def view_in_object_frame(points: np.ndarray, normals: np.ndarray, grey: np.ndarray | None,
-                         matrix: np.ndarray, min_weight: float = 0.05,
-                         weighting: str = "incidence", colour: np.ndarray | None = None) -> WeightedCloud:
+def view_in_object_frame(
+    points: np.ndarray,
+    normals: np.ndarray,
+    grey: np.ndarray | None,
+    matrix: np.ndarray,
+    min_weight: float = 0.05,
+    weighting: str = "incidence",
+    colour: np.ndarray | None = None,
+) -> WeightedCloud:
     """A view's camera-frame cloud taken to the object frame, with confidence weights.
 
     points : (n, 3) mm, camera frame; normals : (n, 3) facing the camera (the origin);
@@ -84,5 +97,10 @@ def view_in_object_frame(points: np.ndarray, normals: np.ndarray, grey: np.ndarr
         w = np.ones(len(p))
     else:
         w = incidence_weight(p, n, t, min_weight)  # the camera centre (camera-frame origin) is t
-    return WeightedCloud(p, n, w, None if grey is None else np.asarray(grey, dtype=np.float32),
-                         None if colour is None else np.asarray(colour, dtype=np.float32))
+    return WeightedCloud(
+        p,
+        n,
+        w,
+        None if grey is None else np.asarray(grey, dtype=np.float32),
+        None if colour is None else np.asarray(colour, dtype=np.float32),
+    )

@@ -46,17 +46,26 @@ CALIBRATION_FILE = "calibration_result.xml"
 
 #: p3d image number k → the tool's image number, for pattern set gray-colrow-inv.
 P3D_FROM_KAMINO: tuple[int, ...] = (
-    40, 41,                                # white, black
-    *range(0, 20, 2), *range(1, 20, 2),    # column bits 9 … 0, then their inverses
-    *range(20, 40, 2), *range(21, 40, 2),  # row bits 9 … 0, then their inverses
+    40,
+    41,  # white, black
+    *range(0, 20, 2),
+    *range(1, 20, 2),  # column bits 9 … 0, then their inverses
+    *range(20, 40, 2),
+    *range(21, 40, 2),  # row bits 9 … 0, then their inverses
 )
 
 _CAPTURE = re.compile(r"capture_(\d+)")
 
 
-def import_kamino410(source: Path | str, dest: Path | str, *, projector_size: tuple[int, int] = (1024, 768),
-                     projector_scale: float = 2.0, inner_corners: tuple[int, int] = (9, 7),
-                     square_mm: float = 75.0) -> Path:
+def import_kamino410(
+    source: Path | str,
+    dest: Path | str,
+    *,
+    projector_size: tuple[int, int] = (1024, 768),
+    projector_scale: float = 2.0,
+    inner_corners: tuple[int, int] = (9, 7),
+    square_mm: float = 75.0,
+) -> Path:
     """Turn a procam-calibration capture folder into a new p3d calibration session.
 
     source : the folder holding ``calibration_result.xml`` and ``capture_N/`` folders
@@ -84,12 +93,18 @@ def import_kamino410(source: Path | str, dest: Path | str, *, projector_size: tu
 
     board = {"type": "chessboard", "inner_corners": list(inner_corners), "square_mm": float(square_mm)}
     manifest = {
-        "format": SESSION_FORMAT, "kind": "calibration", "pattern_set": PATTERN_SET,
+        "format": SESSION_FORMAT,
+        "kind": "calibration",
+        "pattern_set": PATTERN_SET,
         "camera": {"width": width, "height": height},
         "projector": {"width": calibration.projector.width, "height": calibration.projector.height},
         "created": datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
-        "rig": {"name": "kamino410/procam-calibration capture (imported)", "importer": "kamino410",
-                "source": str(source.resolve()), "projector_scale": projector_scale},
+        "rig": {
+            "name": "kamino410/procam-calibration capture (imported)",
+            "importer": "kamino410",
+            "source": str(source.resolve()),
+            "projector_scale": projector_scale,
+        },
         "board": board,
     }
     try:
@@ -133,8 +148,9 @@ def read_calibration_xml(path: Path, projector_size: tuple[int, int], projector_
     try:
         storage = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
     except (cv2.error, SystemError) as exc:  # OpenCV's Python binding wraps parse errors in SystemError
-        raise CalibrationError(f"not a readable OpenCV FileStorage file ({_first_line(exc.__cause__ or exc)})",
-                               path) from None
+        raise CalibrationError(
+            f"not a readable OpenCV FileStorage file ({_first_line(exc.__cause__ or exc)})", path
+        ) from None
     if not storage.isOpened():
         raise CalibrationError("not a readable OpenCV FileStorage file", path)
     try:
@@ -153,7 +169,8 @@ def read_calibration_xml(path: Path, projector_size: tuple[int, int], projector_
     proj_k = np.diag([1.0 / projector_scale, 1.0 / projector_scale, 1.0]) @ proj_k
     pw, ph = projector_size
     data = {
-        "format": CALIBRATION_FORMAT, "units": "mm",
+        "format": CALIBRATION_FORMAT,
+        "units": "mm",
         "camera": {"width": int(cols), "height": int(rows), "K": cam_k.tolist(), "dist": cam_d.ravel().tolist()},
         "projector": {"width": int(pw), "height": int(ph), "K": proj_k.tolist(), "dist": proj_d.ravel().tolist()},
         "projector_from_camera": {"R": rotation.tolist(), "t": translation.ravel().tolist()},
@@ -188,8 +205,9 @@ def _matrix(storage, name: str, path: Path, shape: tuple[int, int]) -> np.ndarra
         raise CalibrationError("missing matrix", path, name)
     value = np.asarray(value, dtype=np.float64)
     if value.size != shape[0] * shape[1]:
-        raise CalibrationError(f"matrix is {value.shape[0]}x{value.shape[1]}; expected {shape[0]}x{shape[1]}",
-                               path, name)
+        raise CalibrationError(
+            f"matrix is {value.shape[0]}x{value.shape[1]}; expected {shape[0]}x{shape[1]}", path, name
+        )
     if not np.all(np.isfinite(value)):
         raise CalibrationError("matrix holds a non-finite number", path, name)
     return value.reshape(shape)
@@ -215,8 +233,9 @@ def _check_capture(capture: Path, width: int, height: int) -> None:
     for k in range(N_IMAGES):
         path = _image_file(capture, k)
         if not path.is_file():
-            raise SessionError(f"image is missing (a capture holds graycode_00.png … graycode_{N_IMAGES - 1}.png)",
-                               path)
+            raise SessionError(
+                f"image is missing (a capture holds graycode_00.png … graycode_{N_IMAGES - 1}.png)", path
+            )
         _check_image(path, width, height)
 
 
@@ -232,8 +251,9 @@ def _check_image(path: Path, width: int, height: int) -> None:
         raise SessionError("is not a PNG image (bad signature)", path)
     w, h, _, _ = png_header(path)
     if (w, h) != (width, height):
-        raise SessionError(f"image is {w}x{h} pixels; {CALIBRATION_FILE}'s img_shape says the camera is "
-                           f"{width}x{height}", path)
+        raise SessionError(
+            f"image is {w}x{h} pixels; {CALIBRATION_FILE}'s img_shape says the camera is {width}x{height}", path
+        )
     read_image(path, width, height)  # SessionError naming the file for a truncated or damaged PNG
 
 

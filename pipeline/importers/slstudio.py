@@ -65,10 +65,16 @@ _FRAME = re.compile(r"frameSeq_(\d+)\.(bmp|png)", re.IGNORECASE)
 _CALSEQ = re.compile(r"calseq(\d+)")
 
 
-def import_slstudio(source: Path | str, dest: Path | str, *, codec: str | None = None,
-                    calibration_xml: Path | str | None = None,
-                    projector_distortion: Literal["ignored", "xml"] = "ignored",
-                    board: dict | None = None, **_ignored) -> Path:
+def import_slstudio(
+    source: Path | str,
+    dest: Path | str,
+    *,
+    codec: str | None = None,
+    calibration_xml: Path | str | None = None,
+    projector_distortion: Literal["ignored", "xml"] = "ignored",
+    board: dict | None = None,
+    **_ignored,
+) -> Path:
     """Turn an SLStudio frame sequence (a scan) or calibration folder into a new p3d session.
 
     source : a folder of ``frameSeq_NN`` frames, or one holding ``calseqN/`` folders (a
@@ -103,8 +109,9 @@ def import_slstudio(source: Path | str, dest: Path | str, *, codec: str | None =
         if codec is None:
             by_count = {n: name for name, (n, _, _) in CODECS.items()}
             if len(frames) not in by_count:
-                raise SessionError(f"holds {len(frames)} frameSeq frames; SLStudio's Gray code has 12, 2x3 6, "
-                                   "3ps 3", source)
+                raise SessionError(
+                    f"holds {len(frames)} frameSeq frames; SLStudio's Gray code has 12, 2x3 6, 3ps 3", source
+                )
             codec = by_count[len(frames)]
         if codec not in CODECS:
             raise SessionError(f"unknown SLStudio codec {codec!r}; known: {', '.join(CODECS)}", source)
@@ -114,13 +121,20 @@ def import_slstudio(source: Path | str, dest: Path | str, *, codec: str | None =
         frames_per_view, kind, names = [frames], "scan", [source.name]
 
     manifest = {
-        "format": SESSION_FORMAT, "kind": kind, "pattern_set": pattern_set, "pattern": pattern,
+        "format": SESSION_FORMAT,
+        "kind": kind,
+        "pattern_set": pattern_set,
+        "pattern": pattern,
         "camera": {"width": calibration.camera.width, "height": calibration.camera.height},
         "projector": {"width": width, "height": height},
         "created": datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
-        "rig": {"name": "SLStudio capture (imported): LightCrafter 4500 in its 1824 x 1140 coding space",
-                "importer": "slstudio", "source": str(source.resolve()), "calibration_xml": str(xml.resolve()),
-                "projector_distortion": projector_distortion},
+        "rig": {
+            "name": "SLStudio capture (imported): LightCrafter 4500 in its 1824 x 1140 coding space",
+            "importer": "slstudio",
+            "source": str(source.resolve()),
+            "calibration_xml": str(xml.resolve()),
+            "projector_distortion": projector_distortion,
+        },
     }
     if kind == "calibration":
         manifest["board"] = dict(board or DEFAULT_BOARD)
@@ -134,10 +148,15 @@ def import_slstudio(source: Path | str, dest: Path | str, *, codec: str | None =
     try:
         parsed.codec()  # building it checks the coding space against the pattern set
     except PatternParamsError as exc:
-        raise CalibrationError(f"the coding space {width} x {height} does not fit SLStudio's {pattern_set} "
-                               f"patterns: {exc.message}", xml, "screenResX") from None
-    images = [[_load_frame(f, calibration.camera.width, calibration.camera.height, xml) for f in frames]
-              for frames in frames_per_view]
+        raise CalibrationError(
+            f"the coding space {width} x {height} does not fit SLStudio's {pattern_set} patterns: {exc.message}",
+            xml,
+            "screenResX",
+        ) from None
+    images = [
+        [_load_frame(f, calibration.camera.width, calibration.camera.height, xml) for f in frames]
+        for frames in frames_per_view
+    ]
     try:
         return _write_session(dest, manifest, calibration, images, names)
     except OSError as exc:
@@ -148,13 +167,14 @@ def _find_xml(source: Path) -> Path:
     for candidate in (source / CALIBRATION_FILE, source.parent / "calibration" / CALIBRATION_FILE):
         if candidate.is_file():
             return candidate
-    raise CalibrationError("calibration file is missing (SLStudio's calibration.xml, beside the frames or in "
-                           "../calibration/; or name it)", source / CALIBRATION_FILE)
+    raise CalibrationError(
+        "calibration file is missing (SLStudio's calibration.xml, beside the frames or in ../calibration/; or name it)",
+        source / CALIBRATION_FILE,
+    )
 
 
 def _calibration_poses(source: Path) -> list[Path]:
-    found = sorted((int(m.group(1)), c) for c in source.iterdir()
-                   if (m := _CALSEQ.fullmatch(c.name)) and c.is_dir())
+    found = sorted((int(m.group(1)), c) for c in source.iterdir() if (m := _CALSEQ.fullmatch(c.name)) and c.is_dir())
     return [c for _, c in found]
 
 
@@ -172,8 +192,10 @@ def _frames(folder: Path, expected: int | None, what: str) -> list[Path]:
         raise SessionError(f"holds no frameSeq_NN.bmp or .png frames (an SLStudio {what})", folder)
     missing = sorted(set(range(max(found) + 1)) - set(found))
     if missing:
-        raise SessionError(f"frame {missing[0]:02d} is missing (frames are numbered from 00 without a gap)",
-                           folder / f"frameSeq_{missing[0]:02d}.bmp")
+        raise SessionError(
+            f"frame {missing[0]:02d} is missing (frames are numbered from 00 without a gap)",
+            folder / f"frameSeq_{missing[0]:02d}.bmp",
+        )
     if expected is not None and len(found) != expected:
         raise SessionError(f"holds {len(found)} frameSeq frames; an SLStudio {what} has {expected}", folder)
     return [found[k] for k in range(len(found))]
@@ -201,8 +223,9 @@ def _load_frame(path: Path, width: int, height: int, xml: Path) -> tuple[bytes |
     if pixels.ndim != 2 or pixels.dtype != np.uint8:
         raise SessionError(f"BMP is not 8-bit grey (shape {pixels.shape}, {pixels.dtype})", path)
     if pixels.shape != (height, width):
-        raise SessionError(f"frame is {pixels.shape[1]}x{pixels.shape[0]} pixels; {xml.name} says the camera is "
-                           f"{width}x{height}", path)
+        raise SessionError(
+            f"frame is {pixels.shape[1]}x{pixels.shape[0]} pixels; {xml.name} says the camera is {width}x{height}", path
+        )
     return None, pixels
 
 
@@ -240,15 +263,15 @@ def read_calibration_xml(path: Path, projector_distortion: str = "ignored") -> t
     from pipeline.importers.kamino410 import _first_line, _matrix
 
     if projector_distortion not in ("ignored", "xml"):
-        raise CalibrationError(f"projector distortion must be 'ignored' or 'xml', not {projector_distortion!r}",
-                               path)
+        raise CalibrationError(f"projector distortion must be 'ignored' or 'xml', not {projector_distortion!r}", path)
     if not path.is_file():
         raise CalibrationError("calibration file is missing (SLStudio's calibration.xml)", path)
     try:
         storage = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
     except (cv2.error, SystemError) as exc:
-        raise CalibrationError(f"not a readable OpenCV FileStorage file ({_first_line(exc.__cause__ or exc)})",
-                               path) from None
+        raise CalibrationError(
+            f"not a readable OpenCV FileStorage file ({_first_line(exc.__cause__ or exc)})", path
+        ) from None
     if not storage.isOpened():
         raise CalibrationError("not a readable OpenCV FileStorage file", path)
     try:
@@ -258,18 +281,26 @@ def read_calibration_xml(path: Path, projector_distortion: str = "ignored") -> t
         proj_d = _matrix(storage, "kp", path, (5, 1)).ravel()
         rotation = _matrix(storage, "Rp", path, (3, 3))
         translation = _matrix(storage, "Tp", path, (3, 1)).ravel()
-        sizes = {key: _integer(storage, key, path) for key in ("frameWidth", "frameHeight", "screenResX",
-                                                               "screenResY")}
+        sizes = {key: _integer(storage, key, path) for key in ("frameWidth", "frameHeight", "screenResX", "screenResY")}
     finally:
         storage.release()
     u, _, vt = np.linalg.svd(rotation)  # float32 in the file: the nearest rotation
     rotation = u @ vt
     data = {
-        "format": CALIBRATION_FORMAT, "units": "mm",
-        "camera": {"width": sizes["frameWidth"], "height": sizes["frameHeight"], "K": cam_k.tolist(),
-                   "dist": cam_d.tolist()},
-        "projector": {"width": sizes["screenResX"], "height": sizes["screenResY"], "K": proj_k.tolist(),
-                      "dist": (proj_d if projector_distortion == "xml" else np.zeros(5)).tolist()},
+        "format": CALIBRATION_FORMAT,
+        "units": "mm",
+        "camera": {
+            "width": sizes["frameWidth"],
+            "height": sizes["frameHeight"],
+            "K": cam_k.tolist(),
+            "dist": cam_d.tolist(),
+        },
+        "projector": {
+            "width": sizes["screenResX"],
+            "height": sizes["screenResY"],
+            "K": proj_k.tolist(),
+            "dist": (proj_d if projector_distortion == "xml" else np.zeros(5)).tolist(),
+        },
         "projector_from_camera": {"R": rotation.tolist(), "t": translation.tolist()},
     }
     try:

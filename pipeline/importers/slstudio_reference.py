@@ -46,8 +46,9 @@ def nearest_distances(reference: np.ndarray, cloud: np.ndarray) -> np.ndarray:
     return cKDTree(cloud).query(reference, k=1, workers=-1)[0]
 
 
-def quadric_noise(points: np.ndarray, patch_mm: float = 3.0, min_points: int = 20,
-                  centres: np.ndarray | None = None) -> tuple[float, np.ndarray]:
+def quadric_noise(
+    points: np.ndarray, patch_mm: float = 3.0, min_points: int = 20, centres: np.ndarray | None = None
+) -> tuple[float, np.ndarray]:
     """Median over patches of the RMS residual to a local quadric, mm; and the patch keys used.
 
     points : (n, 3) mm, camera frame. The patches are squares of ``patch_mm`` in the plane
@@ -85,8 +86,9 @@ def quadric_noise(points: np.ndarray, patch_mm: float = 3.0, min_points: int = 2
     return (float(np.median(rms)) if rms else float("nan")), np.array(used, np.int64).reshape(-1, 2)
 
 
-def ray_distances(points_a: np.ndarray, pixels_a: np.ndarray, points_b: np.ndarray, pixels_b: np.ndarray,
-                  max_gap_mm: float = 2.0) -> np.ndarray:
+def ray_distances(
+    points_a: np.ndarray, pixels_a: np.ndarray, points_b: np.ndarray, pixels_b: np.ndarray, max_gap_mm: float = 2.0
+) -> np.ndarray:
     """Distances (m,) mm between cloud A's points and cloud B interpolated onto the same camera rays.
 
     points_a : (n, 3) with pixels_a (n, 2) their camera (x, y) (x sub-pixel, y a whole row);
@@ -116,10 +118,12 @@ def ray_distances(points_a: np.ndarray, pixels_a: np.ndarray, points_b: np.ndarr
 def plane_rms(points: np.ndarray, trim: float = 0.003) -> float:
     """RMS distance (mm) of points (n, 3) to their least-squares plane, refitted once without
     the ``trim`` share farthest from the first fit (the board's rim, a stray point)."""
+
     def fit(p):
         c = p.mean(axis=0)
         n = np.linalg.svd(p - c, full_matrices=False)[2][2]
         return np.abs((p - c) @ n)
+
     d = fit(points)
     keep = d <= np.quantile(d, 1.0 - trim)
     return float(np.sqrt(np.mean(fit(points[keep]) ** 2)))
@@ -138,8 +142,9 @@ def board_corners(shading: np.ndarray, inner_corners: tuple[int, int]) -> tuple[
         criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 0.01)
         corners = cv2.cornerSubPix(img, corners, (5, 5), (1, 1), criteria)
         return corners.reshape(-1, 2).astype(np.float64), "classic"
-    found, corners = cv2.findChessboardCornersSB(img, tuple(inner_corners),
-                                                 flags=cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE)
+    found, corners = cv2.findChessboardCornersSB(
+        img, tuple(inner_corners), flags=cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE
+    )
     if found:
         return corners.reshape(-1, 2).astype(np.float64), "SB"
     return None, ""
@@ -151,7 +156,7 @@ def column_at(u: np.ndarray, x: float, y: float, half: int = 10, min_pixels: int
     reduced to the one coordinate a column plane needs), evaluated at (x, y); NaN if too few."""
     h, w = u.shape
     x0, y0 = int(round(x)), int(round(y))
-    ys, xs = np.mgrid[max(y0 - half, 0):min(y0 + half + 1, h), max(x0 - half, 0):min(x0 + half + 1, w)]
+    ys, xs = np.mgrid[max(y0 - half, 0) : min(y0 + half + 1, h), max(x0 - half, 0) : min(x0 + half + 1, w)]
     vals = u[ys, xs]
     ok = np.isfinite(vals)
     if ok.sum() < min_pixels:

@@ -55,9 +55,13 @@ def load_bunny_scan(name: str, folder: Path, trim_px: int = 0) -> np.ndarray:
 
 def quaternion_matrix(x: float, y: float, z: float, w: float) -> np.ndarray:
     """(3, 3) the standard rotation matrix of the unit quaternion w + xi + yj + zk."""
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def bunny_conf_lines(folder: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:

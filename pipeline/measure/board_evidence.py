@@ -43,7 +43,7 @@ def _grey(path: Path) -> np.ndarray:
 
 def _rms(r: np.ndarray) -> float:
     """RMS length of (n, 2) residual vectors."""
-    return float(np.sqrt(np.mean(np.sum(r ** 2, axis=1))))
+    return float(np.sqrt(np.mean(np.sum(r**2, axis=1))))
 
 
 def _released(obj: list[np.ndarray], img: list[np.ndarray], size: tuple[int, int], fixed: int):
@@ -55,8 +55,15 @@ def _released(obj: list[np.ndarray], img: list[np.ndarray], size: tuple[int, int
     return rms, board[:, 2] - A @ np.linalg.lstsq(A, board[:, 2], rcond=None)[0], rvecs, tvecs
 
 
-def _released_board(white_paths: list[Path], inner: tuple[int, int], square: float, K: np.ndarray,
-                    dist: np.ndarray, test_heights: np.ndarray, seed: int = 0) -> dict:
+def _released_board(
+    white_paths: list[Path],
+    inner: tuple[int, int],
+    square: float,
+    K: np.ndarray,
+    dist: np.ndarray,
+    test_heights: np.ndarray,
+    seed: int = 0,
+) -> dict:
     """The board's shape from the camera alone: calibrateCameraRO on every white image.
 
     OpenCV's released-object calibration moves the inner corners off the plane (the first
@@ -87,9 +94,13 @@ def _released_board(white_paths: list[Path], inner: tuple[int, int], square: flo
     _, recovered, _, _ = _released(obj, synthetic, size, inner[0] - 1)
     A = np.c_[np.ones(len(flat)), flat[:, :2]]
     truth = test_heights - A @ np.linalg.lstsq(A, test_heights, rcond=None)[0]
-    return {"views": len(corners), "rms": rms, "heights": heights,
-            "test_error": float(np.sqrt(np.mean((recovered - truth) ** 2))),
-            "test_correlation": float(np.corrcoef(recovered, truth)[0, 1])}
+    return {
+        "views": len(corners),
+        "rms": rms,
+        "heights": heights,
+        "test_error": float(np.sqrt(np.mean((recovered - truth) ** 2))),
+        "test_correlation": float(np.corrcoef(recovered, truth)[0, 1]),
+    }
 
 
 def evidence(session_root: Path, data: Path | None = None, view: int = 0) -> dict:
@@ -178,15 +189,17 @@ def evidence(session_root: Path, data: Path | None = None, view: int = 0) -> dic
     out["stereo_projector_v"] = r[1][:, 1]
 
     xc, yc, xp, yp = normalised(cam[:, 0], cam[:, 1], prj[:, 0], prj[:, 1], calib)
-    X = cv2.triangulatePoints(np.hstack([np.eye(3), np.zeros((3, 1))]), np.hstack([R, T[:, None]]),
-                              np.stack([xc, yc]), np.stack([xp, yp]))
+    X = cv2.triangulatePoints(
+        np.hstack([np.eye(3), np.zeros((3, 1))]), np.hstack([R, T[:, None]]), np.stack([xc, yc]), np.stack([xp, yp])
+    )
     corners3 = (X[:3] / X[3]).T
     fit = kabsch(obj, corners3, np.ones(len(obj)))  # corners3 ≈ R obj + t
     Rg, tg = fit[:3, :3], fit[:3, 3]
     off = (corners3 - (obj @ Rg.T + tg)) @ Rg  # board frame: z is out of the plane
     grid = corners3.reshape(board.inner_corners[1], board.inner_corners[0], 3)
-    sides = np.r_[np.linalg.norm(np.diff(grid, axis=1), axis=2).ravel(),
-                  np.linalg.norm(np.diff(grid, axis=0), axis=2).ravel()]
+    sides = np.r_[
+        np.linalg.norm(np.diff(grid, axis=1), axis=2).ravel(), np.linalg.norm(np.diff(grid, axis=0), axis=2).ravel()
+    ]
     out["corners_out_of_plane"] = float(np.sqrt(np.mean(off[:, 2] ** 2)))
     out["corners_in_plane"] = _rms(off[:, :2])
     out["corners_heights"] = off[:, 2]
@@ -198,8 +211,11 @@ def evidence(session_root: Path, data: Path | None = None, view: int = 0) -> dic
     # The dense board against the camera's own flat-board pose.
     normal = Rc[:, 2]
     gap = (dense - tc) @ normal
-    out["pnp"] = {"offset": float(np.mean(gap)), "scatter": float(np.std(gap)),
-                  "angle_deg": float(np.degrees(np.arccos(min(1.0, abs(normal @ dense_plane.normal)))))}
+    out["pnp"] = {
+        "offset": float(np.mean(gap)),
+        "scatter": float(np.std(gap)),
+        "angle_deg": float(np.degrees(np.arccos(min(1.0, abs(normal @ dense_plane.normal))))),
+    }
     # Heights of the dense board (about its best plane, in the PnP board frame) at each corner.
     Xb = (dense - tc) @ Rc
     A = np.c_[np.ones(len(Xb)), Xb[:, :2]]
@@ -215,12 +231,14 @@ def evidence(session_root: Path, data: Path | None = None, view: int = 0) -> dic
     R1 = Rp @ Rc.T
     pose = (R1, tp - R1 @ tc)
     e = epipolar_residual(x, y, u, v, calib, pose)
-    out["view_pose"] = {"epi_rms": float(np.sqrt(np.mean(e ** 2))),
-                        "plane_rms": fit_plane(triangulate(u, v, x, y, calib, pose=pose)).rms,
-                        "rotation_deg": float(np.degrees(np.linalg.norm(cv2.Rodrigues(R1 @ R.T)[0]))),
-                        "translation": float(np.linalg.norm(pose[1] - T))}
+    out["view_pose"] = {
+        "epi_rms": float(np.sqrt(np.mean(e**2))),
+        "plane_rms": fit_plane(triangulate(u, v, x, y, calib, pose=pose)).rms,
+        "rotation_deg": float(np.degrees(np.linalg.norm(cv2.Rodrigues(R1 @ R.T)[0]))),
+        "translation": float(np.linalg.norm(pose[1] - T)),
+    }
     e = epipolar_residual(x, y, u, v, calib)
-    out["epi_rms"] = float(np.sqrt(np.mean(e ** 2)))
+    out["epi_rms"] = float(np.sqrt(np.mean(e**2)))
 
     if data is not None:
         whites = sorted(Path(data).glob("capture_*/graycode_40.png")) + sorted(Path(data).glob("white_only/*.png"))

@@ -80,9 +80,16 @@ def _pose(calib: Calibration, pose: tuple[np.ndarray, np.ndarray] | None) -> tup
     return calib.projector_from_camera.R_array, calib.projector_from_camera.t_array
 
 
-def triangulate(u: np.ndarray, v: np.ndarray, x: np.ndarray, y: np.ndarray, calib: Calibration,
-                using: str = "both", pose: tuple[np.ndarray, np.ndarray] | None = None,
-                lens: Lens = LENS) -> np.ndarray:
+def triangulate(
+    u: np.ndarray,
+    v: np.ndarray,
+    x: np.ndarray,
+    y: np.ndarray,
+    calib: Calibration,
+    using: str = "both",
+    pose: tuple[np.ndarray, np.ndarray] | None = None,
+    lens: Lens = LENS,
+) -> np.ndarray:
     """Triangulation of camera pixels with their projector coordinates.
 
     x, y : (n,) camera pixels; u, v : (n,) projector pixels (OpenCV centres).
@@ -115,8 +122,15 @@ def _skew(t: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]])
 
 
-def epipolar_residual(x: np.ndarray, y: np.ndarray, u: np.ndarray, v: np.ndarray, calib: Calibration,
-                      pose: tuple[np.ndarray, np.ndarray] | None = None, lens: Lens = LENS) -> np.ndarray:
+def epipolar_residual(
+    x: np.ndarray,
+    y: np.ndarray,
+    u: np.ndarray,
+    v: np.ndarray,
+    calib: Calibration,
+    pose: tuple[np.ndarray, np.ndarray] | None = None,
+    lens: Lens = LENS,
+) -> np.ndarray:
     """Signed distance of each decoded projector point from its camera pixel's epipolar line.
 
     It assumes nothing about the scene: it is how well the decoded (u, v) and the calibration
@@ -131,8 +145,9 @@ def epipolar_residual(x: np.ndarray, y: np.ndarray, u: np.ndarray, v: np.ndarray
     return d * calib.projector.K_array[0, 0]
 
 
-def ray_gap(x: np.ndarray, y: np.ndarray, u: np.ndarray, v: np.ndarray, calib: Calibration,
-            lens: Lens = LENS) -> np.ndarray:
+def ray_gap(
+    x: np.ndarray, y: np.ndarray, u: np.ndarray, v: np.ndarray, calib: Calibration, lens: Lens = LENS
+) -> np.ndarray:
     """(n,) float64: shortest distance (units) between each camera ray and its projector ray."""
     R, t = _pose(calib, None)
     xc, yc, xp, yp = normalised(x, y, u, v, calib, lens)
@@ -162,7 +177,7 @@ def quadric_rms(points: np.ndarray, plane: PlaneFit) -> float:
     basis = np.linalg.svd(points - plane.centre, full_matrices=False)[2]
     a, b, h = ((points - plane.centre) @ basis.T).T
     A = np.stack([np.ones_like(a), a, b, a * a, a * b, b * b], axis=1)
-    keep = np.abs(plane.residual) <= 3.0 * np.sqrt(np.mean(plane.residual ** 2))
+    keep = np.abs(plane.residual) <= 3.0 * np.sqrt(np.mean(plane.residual**2))
     coef = np.linalg.lstsq(A[keep], h[keep], rcond=None)[0]
     return float(np.sqrt(np.mean((h[keep] - A[keep] @ coef) ** 2)))
 
@@ -193,9 +208,12 @@ def smooth_rms(pixels: np.ndarray, residual: np.ndarray, shape: tuple[int, int],
     return float(np.sqrt(np.mean(smooth[pixels[:, 1], pixels[:, 0]] ** 2)))
 
 
-METHODS: dict[str, dict[str, Any]] = {"integer": dict(subpixel=False), "edges": dict(subpixel=True, method="edges"),
-           "edges 2+2": dict(subpixel=True, method="edges", edges_per_side=2),
-           "plane 7x7": dict(subpixel=True, method="plane", plane_radius=3)}
+METHODS: dict[str, dict[str, Any]] = {
+    "integer": dict(subpixel=False),
+    "edges": dict(subpixel=True, method="edges"),
+    "edges 2+2": dict(subpixel=True, method="edges", edges_per_side=2),
+    "plane 7x7": dict(subpixel=True, method="plane", plane_radius=3),
+}
 
 
 def measure(session_root: Path, methods: dict[str, dict] = METHODS, view: int = 0) -> dict[str, dict]:
@@ -215,12 +233,17 @@ def measure(session_root: Path, methods: dict[str, dict] = METHODS, view: int = 
             region = board_region(d.white, board.inner_corners)
         points, pixels = board_points(d, black, region, calib)
         plane = fit_plane(points)
-        out[name] = {"points": len(points), "plane_rms": plane.rms, "inliers": plane.inliers,
-                     "all_rms": float(np.sqrt(np.mean(plane.residual ** 2))),
-                     "quadric_rms": quadric_rms(points, plane),
-                     "smooth_rms": smooth_rms(pixels, plane.residual, d.mask.shape),
-                     "median_z": float(np.median(points[:, 2])), "decode_s": seconds,
-                     "decoded": float(d.mask.mean())}
+        out[name] = {
+            "points": len(points),
+            "plane_rms": plane.rms,
+            "inliers": plane.inliers,
+            "all_rms": float(np.sqrt(np.mean(plane.residual**2))),
+            "quadric_rms": quadric_rms(points, plane),
+            "smooth_rms": smooth_rms(pixels, plane.residual, d.mask.shape),
+            "median_z": float(np.median(points[:, 2])),
+            "decode_s": seconds,
+            "decoded": float(d.mask.mean()),
+        }
     return out
 
 
@@ -231,12 +254,16 @@ def measure(session_root: Path, methods: dict[str, dict] = METHODS, view: int = 
 #: importer and the decoder assume) is the a-priori answer; 2c + 0.5 is the centre of the two
 #: pixels a code covers with step 2.
 CONVENTIONS: dict[str, tuple[float, float, float, Lens]] = {
-    "c (codes as they are)": (1.0, 0.0, 0.0, LENS), "2c (importer)": (2.0, 0.0, 0.0, LENS),
-    "2c + 0.5": (2.0, 0.5, 0.0, LENS), "2c + 1": (2.0, 1.0, 0.0, LENS), "2c - 1": (2.0, -1.0, 0.0, LENS),
+    "c (codes as they are)": (1.0, 0.0, 0.0, LENS),
+    "2c (importer)": (2.0, 0.0, 0.0, LENS),
+    "2c + 0.5": (2.0, 0.5, 0.0, LENS),
+    "2c + 1": (2.0, 1.0, 0.0, LENS),
+    "2c - 1": (2.0, -1.0, 0.0, LENS),
     "2c, camera + 0.5 px": (2.0, 0.0, 0.5, LENS),
     "2c, camera lens reversed": (2.0, 0.0, 0.0, ("distort", "undistort")),
     "2c, projector lens reversed": (2.0, 0.0, 0.0, ("undistort", "distort")),
-    "2c, no lens distortion": (2.0, 0.0, 0.0, ("none", "none"))}
+    "2c, no lens distortion": (2.0, 0.0, 0.0, ("none", "none")),
+}
 
 
 def board_selection(decoding: ColrowDecoding, black: np.ndarray, region: np.ndarray):
@@ -247,8 +274,9 @@ def board_selection(decoding: ColrowDecoding, black: np.ndarray, region: np.ndar
     return x, y, decoding.u[y, x].astype(np.float64), decoding.v[y, x].astype(np.float64)
 
 
-def conventions(decoding: ColrowDecoding, black: np.ndarray, region: np.ndarray, calib: Calibration,
-                projector_scale: float = 2.0) -> dict[str, dict]:
+def conventions(
+    decoding: ColrowDecoding, black: np.ndarray, region: np.ndarray, calib: Calibration, projector_scale: float = 2.0
+) -> dict[str, dict]:
     """Per :data:`CONVENTIONS` entry: epipolar residual (code px: median |e|, mean, RMS), median
     ray gap (units) and, only then, the plane RMS and median Z (units), over the board's pixels.
 
@@ -262,7 +290,12 @@ def conventions(decoding: ColrowDecoding, black: np.ndarray, region: np.ndarray,
         e = epipolar_residual(*args, calib, lens=lens)
         points = triangulate(args[2], args[3], args[0], args[1], calib, lens=lens)
         plane = fit_plane(points)
-        out[name] = {"epi_median": float(np.median(np.abs(e))), "epi_mean": float(e.mean()),
-                     "epi_rms": float(np.sqrt(np.mean(e ** 2))), "gap": float(np.median(ray_gap(*args, calib, lens))),
-                     "plane_rms": plane.rms, "median_z": float(np.median(points[:, 2]))}
+        out[name] = {
+            "epi_median": float(np.median(np.abs(e))),
+            "epi_mean": float(e.mean()),
+            "epi_rms": float(np.sqrt(np.mean(e**2))),
+            "gap": float(np.median(ray_gap(*args, calib, lens))),
+            "plane_rms": plane.rms,
+            "median_z": float(np.median(points[:, 2])),
+        }
     return out

@@ -117,14 +117,23 @@ def coarse_then_refine(moving, fixed, scales: Scales, params: AlignParams, seed:
     f_m = fpfh(moving.points, moving.normals, scales.feature_radius_mm)
     f_f = fpfh(fixed.points, fixed.normals, scales.feature_radius_mm)
     src, dst = correspondences(f_m, f_f)
-    found = ransac(moving.points, fixed.points, src, dst, scales.inlier_mm, params.ransac_iterations, seed,
-                   keep=params.candidates)
+    found = ransac(
+        moving.points, fixed.points, src, dst, scales.inlier_mm, params.ransac_iterations, seed, keep=params.candidates
+    )
     tree = cKDTree(fixed.points)
     best = None
     tried = []
     for T, count in found:
-        r = point_to_plane(moving.points, moving.normals, fixed.points, fixed.normals, T,
-                           [2.0 * scales.inlier_mm, scales.inlier_mm], iterations=20, fixed_tree=tree)
+        r = point_to_plane(
+            moving.points,
+            moving.normals,
+            fixed.points,
+            fixed.normals,
+            T,
+            [2.0 * scales.inlier_mm, scales.inlier_mm],
+            iterations=20,
+            fixed_tree=tree,
+        )
         share = overlap_share(moving.points, r.matrix, tree, scales.inlier_mm)
         tried.append({"pair_inliers": count, "overlap": round(share, 4)})
         if best is None or share > best[1]:
@@ -146,28 +155,55 @@ def align_passes(passes: list[PassData], params: AlignParams) -> MergeAlignment:
         moving_thin = _thin_pass(p, np.eye(4), scales.voxel_mm)
         best, tried = coarse_then_refine(moving_thin, fixed_thin, scales, params, params.seed + k)
         if best is None:
-            results.append(PassAlignment(p.name, None, "has no consistent set of feature matches with the passes "
-                                                       "before it (they do not overlap)", overlap=0.0,
-                                         candidates=tried, seconds=time.perf_counter() - started))
+            results.append(
+                PassAlignment(
+                    p.name,
+                    None,
+                    "has no consistent set of feature matches with the passes before it (they do not overlap)",
+                    overlap=0.0,
+                    candidates=tried,
+                    seconds=time.perf_counter() - started,
+                )
+            )
             continue
         T, _, count = best
         Pm, Nm = _fine_points(p, np.eye(4), params.fine_points)
         Pf, Nf = fixed_fine
         r = point_to_plane(Pm, Nm, Pf, Nf, T, scales.schedule(), iterations=30)
         if not r.overlap >= params.min_overlap:
-            results.append(PassAlignment(p.name, None, f"overlaps the passes before it too little ({r.overlap:.1%} of "
-                                                       f"its points within {scales.fine_mm:.3g} mm after alignment, "
-                                                       f"min_overlap is {params.min_overlap:.0%})",
-                                         overlap=r.overlap, pair_inliers=count, candidates=tried,
-                                         seconds=time.perf_counter() - started))
+            results.append(
+                PassAlignment(
+                    p.name,
+                    None,
+                    f"overlaps the passes before it too little ({r.overlap:.1%} of "
+                    f"its points within {scales.fine_mm:.3g} mm after alignment, "
+                    f"min_overlap is {params.min_overlap:.0%})",
+                    overlap=r.overlap,
+                    pair_inliers=count,
+                    candidates=tried,
+                    seconds=time.perf_counter() - started,
+                )
+            )
             continue
-        results.append(PassAlignment(p.name, r.matrix, overlap=r.overlap, rms_mm=r.rms_mm, pair_inliers=count,
-                                     candidates=tried, seconds=time.perf_counter() - started))
+        results.append(
+            PassAlignment(
+                p.name,
+                r.matrix,
+                overlap=r.overlap,
+                rms_mm=r.rms_mm,
+                pair_inliers=count,
+                candidates=tried,
+                seconds=time.perf_counter() - started,
+            )
+        )
         placed.append(k)
         # The next pass is aligned against everything placed so far.
         moved = _thin_pass(p, r.matrix, scales.voxel_mm)
-        fixed_thin = voxel_thin(np.concatenate([fixed_thin.points, moved.points]),
-                                np.concatenate([fixed_thin.normals, moved.normals]), scales.voxel_mm)
+        fixed_thin = voxel_thin(
+            np.concatenate([fixed_thin.points, moved.points]),
+            np.concatenate([fixed_thin.normals, moved.normals]),
+            scales.voxel_mm,
+        )
         fine_k = _fine_points(p, r.matrix, params.fine_points)
         fixed_fine = (np.concatenate([fixed_fine[0], fine_k[0]]), np.concatenate([fixed_fine[1], fine_k[1]]))
     seconds["passes"] = time.perf_counter() - clock - seconds["scales"]
@@ -193,8 +229,9 @@ def _fine_points(p: PassData, T: np.ndarray, count: int):
     return P @ T[:3, :3].T + T[:3, 3], N @ T[:3, :3].T
 
 
-def joint_refinement(passes: list[PassData], placed: list[int], view_poses: dict, scales: Scales,
-                     params: AlignParams) -> tuple[dict, dict]:
+def joint_refinement(
+    passes: list[PassData], placed: list[int], view_poses: dict, scales: Scales, params: AlignParams
+) -> tuple[dict, dict]:
     """Every view of the placed passes refined together (module docstring, step 4).
 
     Returns the refined poses {(pass, view): (4, 4)} and a summary: pairs within and across passes
@@ -217,10 +254,22 @@ def joint_refinement(passes: list[PassData], placed: list[int], view_poses: dict
     for k in placed:
         within += [(index[(k, a)], index[(k, b)]) for a, b in ring_pairs(passes[k].views)]
     fine = scales.fine_mm
-    rp = RegisterParams(mode="free", distances_mm=[2.0 * fine, fine], global_from_mm=2.0 * fine, robust="tukey",
-                        robust_k=4.685, min_overlap=0.1, iterations=JOINT_STEPS)
-    candidates = [(index[(a, va)], index[(b, vb)]) for ai, a in enumerate(placed) for b in placed[ai + 1:]
-                  for va in passes[a].views for vb in passes[b].views]
+    rp = RegisterParams(
+        mode="free",
+        distances_mm=[2.0 * fine, fine],
+        global_from_mm=2.0 * fine,
+        robust="tukey",
+        robust_k=4.685,
+        min_overlap=0.1,
+        iterations=JOINT_STEPS,
+    )
+    candidates = [
+        (index[(a, va)], index[(b, vb)])
+        for ai, a in enumerate(placed)
+        for b in placed[ai + 1 :]
+        for va in passes[a].views
+        for vb in passes[b].views
+    ]
     across = []
     if candidates:
         stats, _ = match_stats(scans, samples, poses, candidates, 2.0 * fine, rp)
@@ -244,12 +293,19 @@ def joint_refinement(passes: list[PassData], placed: list[int], view_poses: dict
         r = [v[1] for v in stats.values() if np.isfinite(v[1])]
         return round(float(np.sqrt(np.mean(np.square(r)))), 6) if r else None
 
-    summary = {"ran": True, "accepted": bool(accepted), "max_move_mm": round(float(moves[worst]), 6),
-               "max_move_view": {"pass": keys[worst][0], "view": keys[worst][1]}, "limit_mm": round(limit, 6),
-               "steps": steps, "pairs_within": len(within), "pairs_across": len(across),
-               "distances_mm": [round(d, 6) for d in rp.distances_mm],
-               "within_rms_mm": {"before": rms(before_w), "after": rms(after_w)},
-               "across_rms_mm": {"before": rms(before_a), "after": rms(after_a)}}
+    summary = {
+        "ran": True,
+        "accepted": bool(accepted),
+        "max_move_mm": round(float(moves[worst]), 6),
+        "max_move_view": {"pass": keys[worst][0], "view": keys[worst][1]},
+        "limit_mm": round(limit, 6),
+        "steps": steps,
+        "pairs_within": len(within),
+        "pairs_across": len(across),
+        "distances_mm": [round(d, 6) for d in rp.distances_mm],
+        "within_rms_mm": {"before": rms(before_w), "after": rms(after_w)},
+        "across_rms_mm": {"before": rms(before_a), "after": rms(after_a)},
+    }
     chosen = final if accepted else poses
     return {key: chosen[n] for key, n in index.items()}, summary
 

@@ -65,8 +65,16 @@ def _kabsch_batch(A: np.ndarray, B: np.ndarray) -> np.ndarray:
     return T
 
 
-def ransac(moving: np.ndarray, fixed: np.ndarray, src: np.ndarray, dst: np.ndarray, inlier_mm: float,
-           iterations: int, seed: int, keep: int = 8) -> list[tuple[np.ndarray, int]]:
+def ransac(
+    moving: np.ndarray,
+    fixed: np.ndarray,
+    src: np.ndarray,
+    dst: np.ndarray,
+    inlier_mm: float,
+    iterations: int,
+    seed: int,
+    keep: int = 8,
+) -> list[tuple[np.ndarray, int]]:
     """The ``keep`` best motions (4, 4) by pair inliers, each refitted to its inlier pairs.
 
     At most ``iterations`` triangles are drawn; fewer once enough have been for the best inlier
@@ -96,14 +104,14 @@ def ransac(moving: np.ndarray, fixed: np.ndarray, src: np.ndarray, dst: np.ndarr
         T = _kabsch_batch(A[similar], B[similar])
         moved = np.matmul(P[None], T[:, :3, :3].transpose(0, 2, 1)) + T[:, None, :3, 3]
         moved -= Q[None]
-        inliers = (np.einsum("hki,hki->hk", moved, moved) < inlier_mm ** 2).sum(axis=1)
+        inliers = (np.einsum("hki,hki->hk", moved, moved) < inlier_mm**2).sum(axis=1)
         for t in np.argsort(-inliers)[:keep]:
             found.append((int(inliers[t]), T[t]))
         found = sorted(found, key=lambda x: -x[0])[: 4 * keep]
         # Adaptive stop: the draws needed to pick three inliers at least once with CONFIDENCE,
         # given the best inlier share so far (Fischler & Bolles 1981), never fewer than MIN_DRAWS.
         share = found[0][0] / k
-        needed = np.log(1 - CONFIDENCE) / np.log(max(1e-12, 1 - share ** 3)) if share < 1 else 0
+        needed = np.log(1 - CONFIDENCE) / np.log(max(1e-12, 1 - share**3)) if share < 1 else 0
         if start + h >= max(MIN_DRAWS, needed):
             break
     out: list[tuple[np.ndarray, int]] = []

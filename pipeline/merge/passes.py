@@ -68,8 +68,10 @@ class PassData:
 def pass_files(session: Session) -> list[Path]:
     """The files of a pass that a merge reads: its poses and every view's cloud."""
     views = session.view_indices()
-    return [STAGES["register"].output_path(session, "poses", None),
-            *(STAGES["cloud"].output_path(session, "cloud", v) for v in views)]
+    return [
+        STAGES["register"].output_path(session, "poses", None),
+        *(STAGES["cloud"].output_path(session, "cloud", v) for v in views),
+    ]
 
 
 def load_pass(session: Session, name: str) -> PassData:

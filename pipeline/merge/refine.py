@@ -34,10 +34,18 @@ class RefineResult:
     steps: int
 
 
-def point_to_plane(moving: np.ndarray, moving_normals: np.ndarray, fixed: np.ndarray, fixed_normals: np.ndarray,
-                   start: np.ndarray, distances_mm: list[float], iterations: int = 30,
-                   tolerance_mm: float = 1e-4, lever_mm: float = 100.0,
-                   fixed_tree: cKDTree | None = None) -> RefineResult:
+def point_to_plane(
+    moving: np.ndarray,
+    moving_normals: np.ndarray,
+    fixed: np.ndarray,
+    fixed_normals: np.ndarray,
+    start: np.ndarray,
+    distances_mm: list[float],
+    iterations: int = 30,
+    tolerance_mm: float = 1e-4,
+    lever_mm: float = 100.0,
+    fixed_tree: cKDTree | None = None,
+) -> RefineResult:
     """Refine the motion ``start`` (4, 4) of ``moving`` (n, 3) onto ``fixed`` (m, 3), mm.
 
     Normals (n, 3), (m, 3) unit, either orientation. A level ends when a step moves a point at

@@ -32,24 +32,32 @@ def _pass_clouds(session: MergeSession, view: int | None) -> list[Path]:
 
 
 #: The merge's stages, in pipeline order.
-MERGE_STAGES: dict[str, StageSpec] = _in_order([
-    StageSpec(
-        name="align", per_view=False, needs=(),
-        params=Ref("pipeline.merge.params:AlignParams"),
-        outputs={"alignment": "alignment.json"},
-        work=Ref("pipeline.merge.stage:align_work"), raw_inputs=_pass_inputs,  # type: ignore[arg-type]
-        description="Place every pass in the first one's object frame: FPFH + RANSAC with no prior, robust "
-                    "point-to-plane per pass, then every view of every pass refined jointly.",
-    ),
-    StageSpec(
-        name="fuse", per_view=False, needs=("align",),
-        params=Ref("pipeline.fuse.params:FuseParams"),
-        outputs={"fused": "fused.ply"},
-        work=Ref("pipeline.merge.stage:fuse_work"), raw_inputs=_pass_clouds,  # type: ignore[arg-type]
-        description="Fuse every view of every aligned pass into one cloud, overlaps averaged onto a single layer.",
-    ),
-    STAGES["simplify"],
-    STAGES["mesh"],
-    STAGES["export"],
-    STAGES["render"],
-])
+MERGE_STAGES: dict[str, StageSpec] = _in_order(
+    [
+        StageSpec(
+            name="align",
+            per_view=False,
+            needs=(),
+            params=Ref("pipeline.merge.params:AlignParams"),
+            outputs={"alignment": "alignment.json"},
+            work=Ref("pipeline.merge.stage:align_work"),
+            raw_inputs=_pass_inputs,  # type: ignore[arg-type]
+            description="Place every pass in the first one's object frame: FPFH + RANSAC with no prior, robust "
+            "point-to-plane per pass, then every view of every pass refined jointly.",
+        ),
+        StageSpec(
+            name="fuse",
+            per_view=False,
+            needs=("align",),
+            params=Ref("pipeline.fuse.params:FuseParams"),
+            outputs={"fused": "fused.ply"},
+            work=Ref("pipeline.merge.stage:fuse_work"),
+            raw_inputs=_pass_clouds,  # type: ignore[arg-type]
+            description="Fuse every view of every aligned pass into one cloud, overlaps averaged onto a single layer.",
+        ),
+        STAGES["simplify"],
+        STAGES["mesh"],
+        STAGES["export"],
+        STAGES["render"],
+    ]
+)

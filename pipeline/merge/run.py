@@ -91,15 +91,30 @@ def write_manifest(out: Path, sessions: Sequence[Path | str]) -> MergeSession:
         if [e.session for e in old.manifest.passes] == rel:
             return old
     out.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(manifest_path, {"format": MERGE_FORMAT, "passes": [{"session": r} for r in rel],
-                                      "created": datetime.now(timezone.utc).isoformat(timespec="seconds")})
+    write_json_atomic(
+        manifest_path,
+        {
+            "format": MERGE_FORMAT,
+            "passes": [{"session": r} for r in rel],
+            "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        },
+    )
     return MergeSession(out)
 
 
-def merge(out: Path | str, sessions: Sequence[Path | str] | None = None, start: str | None = None,
-          stop: str | None = None, profile: str | None = None, sets: Sequence[str] = (), force: bool = False,
-          progress: Callable | None = None, wait: bool = True, on_wait: Callable | None = None,
-          pass_progress: Callable | None = None) -> list:
+def merge(
+    out: Path | str,
+    sessions: Sequence[Path | str] | None = None,
+    start: str | None = None,
+    stop: str | None = None,
+    profile: str | None = None,
+    sets: Sequence[str] = (),
+    force: bool = False,
+    progress: Callable | None = None,
+    wait: bool = True,
+    on_wait: Callable | None = None,
+    pass_progress: Callable | None = None,
+) -> list:
     """Merge ``sessions`` into ``out`` (or rerun the merge ``out`` names when ``sessions`` is None).
 
     start / stop : the first and last merge stage to run (``--from`` / ``--to``). Returns the
@@ -118,11 +133,24 @@ def merge(out: Path | str, sessions: Sequence[Path | str] | None = None, start: 
         _, pass_sets = split_sets(sets)
         for _, s in merge_session.passes:
             # Each pass with its own calibration and its own config.yaml, as `p3d run` would.
-            run_stages(s, resolve_config(profile, s.config_path, pass_sets), PASS_STAGES, progress=pass_progress,
-                       wait=wait, on_wait=on_wait)
+            run_stages(
+                s,
+                resolve_config(profile, s.config_path, pass_sets),
+                PASS_STAGES,
+                progress=pass_progress,
+                wait=wait,
+                on_wait=on_wait,
+            )
         # A merge folder is a session to the runner (its stages, work/, relative paths); the config likewise.
-        return run_stages(merge_session, config, names, force=force, progress=progress, wait=wait,  # type: ignore[arg-type]
-                          on_wait=on_wait)
+        return run_stages(
+            merge_session,  # type: ignore[arg-type]
+            config,  # type: ignore[arg-type]
+            names,
+            force=force,
+            progress=progress,
+            wait=wait,
+            on_wait=on_wait,
+        )
     except P3dError:
         if created and out.is_dir():
             shutil.rmtree(out)  # this call made it: leave nothing behind

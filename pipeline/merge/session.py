@@ -94,8 +94,10 @@ class MergeSession:
 
     @cached_property
     def passes(self) -> list[tuple[str, Session]]:
-        passes = [(e.session, open_pass(self.manifest_path, self.root, i, e.session))
-                  for i, e in enumerate(self.manifest.passes)]
+        passes = [
+            (e.session, open_pass(self.manifest_path, self.root, i, e.session))
+            for i, e in enumerate(self.manifest.passes)
+        ]
         check_passes(self.manifest_path, passes)
         return passes
 
@@ -142,12 +144,16 @@ def check_passes(manifest_path: Path, passes: list[tuple[str, Session]]) -> None
     for i, (rel, s) in enumerate(passes):
         real = os.path.realpath(s.root)
         if real in seen:
-            raise SessionError(f"pass {rel} is the same session as pass {seen[real]}", manifest_path,
-                               f"passes[{i}].session")
+            raise SessionError(
+                f"pass {rel} is the same session as pass {seen[real]}", manifest_path, f"passes[{i}].session"
+            )
         seen[real] = rel
     units = {rel: s.calibration.units for rel, s in passes if s.calibration_path.is_file()}
     if len(set(units.values())) > 1:
         first = next(iter(units))
         other = next(r for r, u in units.items() if u != units[first])
-        raise SessionError(f"pass {other} is in {units[other]}, pass {first} in {units[first]}: a merge needs one "
-                           "unit", manifest_path, f"passes[{[r for r, _ in passes].index(other)}].session")
+        raise SessionError(
+            f"pass {other} is in {units[other]}, pass {first} in {units[first]}: a merge needs one unit",
+            manifest_path,
+            f"passes[{[r for r, _ in passes].index(other)}].session",
+        )

@@ -39,18 +39,28 @@ def alignment_document(result: MergeAlignment, passes) -> dict[str, Any]:
     out = []
     for k, (p, a) in enumerate(zip(passes, result.passes)):
         entry: dict[str, Any] = {
-            "index": k, "session": p.name, "status": "aligned" if a.matrix is not None else "excluded",
-            "reason": a.reason, "matrix": _matrix(a.matrix),
+            "index": k,
+            "session": p.name,
+            "status": "aligned" if a.matrix is not None else "excluded",
+            "reason": a.reason,
+            "matrix": _matrix(a.matrix),
             "overlap": None if not np.isfinite(a.overlap) else round(float(a.overlap), 6),
             "rms_mm": None if not np.isfinite(a.rms_mm) else round(float(a.rms_mm), 6),
-            "pair_inliers": a.pair_inliers, "candidates": a.candidates, "seconds": round(a.seconds, 3),
+            "pair_inliers": a.pair_inliers,
+            "candidates": a.candidates,
+            "seconds": round(a.seconds, 3),
             "views": [{"index": v, "matrix": _matrix(result.view_poses.get((k, v)))} for v in p.views],
             "skipped_views": [{"index": v, "reason": r} for v, r in sorted(p.skipped.items())],
         }
         out.append(entry)
-    return {"format": ALIGNMENT_FORMAT, "frame": f"object frame of {passes[0].name}", "passes": out,
-            "scales_mm": result.scales.as_dict(), "joint": result.joint,
-            "seconds": {k: round(v, 3) for k, v in result.seconds.items()}}
+    return {
+        "format": ALIGNMENT_FORMAT,
+        "frame": f"object frame of {passes[0].name}",
+        "passes": out,
+        "scales_mm": result.scales.as_dict(),
+        "joint": result.joint,
+        "seconds": {k: round(v, 3) for k, v in result.seconds.items()},
+    }
 
 
 def align_work(ctx: StageContext[AlignParams]) -> dict[str, Any]:
@@ -64,10 +74,14 @@ def align_work(ctx: StageContext[AlignParams]) -> dict[str, Any]:
     doc = alignment_document(result, passes)
     write_json_atomic(ctx.output("alignment"), doc)
     return {
-        "passes": [{"session": e["session"], "status": e["status"], "overlap": e["overlap"], "rms_mm": e["rms_mm"]}
-                   for e in doc["passes"]],
+        "passes": [
+            {"session": e["session"], "status": e["status"], "overlap": e["overlap"], "rms_mm": e["rms_mm"]}
+            for e in doc["passes"]
+        ],
         "warnings": [f"pass {name} left out: it {reason}" for name, reason in left_out],
-        "scales_mm": doc["scales_mm"], "joint": result.joint, "seconds": doc["seconds"],
+        "scales_mm": doc["scales_mm"],
+        "joint": result.joint,
+        "seconds": doc["seconds"],
     }
 
 
@@ -101,8 +115,11 @@ def fuse_work(ctx: StageContext[FuseParams]) -> dict[str, Any]:
             cloud = read_view_cloud(STAGES["cloud"].output_path(session, "cloud", view["index"]))
             if cloud is None:
                 continue
-            clouds.append(view_in_object_frame(cloud["points"], cloud["normals"], cloud.get("grey"), T,
-                                               params.min_weight, params.weighting))
+            clouds.append(
+                view_in_object_frame(
+                    cloud["points"], cloud["normals"], cloud.get("grey"), T, params.min_weight, params.weighting
+                )
+            )
             used.append({"pass": k, "view": view["index"]})
     if not clouds:
         raise StageError("no view of any pass is left to fuse", path)
@@ -111,11 +128,21 @@ def fuse_work(ctx: StageContext[FuseParams]) -> dict[str, Any]:
     settings = FusionSettings.from_params(params, spacing)
     result = fuse_views(clouds, settings)
     c = result.cloud
-    write_ply(ctx.output("fused"), c.points, normals=c.normals, grey=c.grey,
-              extra={"fused": result.fused, "weight": c.weight.astype(np.float32)},
-              comments=(f"p3d merged cloud of {len(doc['passes'])} passes, {doc['frame']}, mm",))
-    return {"views": used, "points_in": int(sum(len(x) for x in clouds)), "points": int(len(c)),
-            "fused_points": int(result.fused.sum()), "spacing_mm": round(spacing, 5),
-            "radius_mm": round(settings.radius_mm, 5),
-            "band_um": round(result.band_mm * 1e3, 2) if np.isfinite(result.band_mm) else None,
-            "seconds": {"load": round(loaded - started, 3), "fuse": round(time.perf_counter() - loaded, 3)}}
+    write_ply(
+        ctx.output("fused"),
+        c.points,
+        normals=c.normals,
+        grey=c.grey,
+        extra={"fused": result.fused, "weight": c.weight.astype(np.float32)},
+        comments=(f"p3d merged cloud of {len(doc['passes'])} passes, {doc['frame']}, mm",),
+    )
+    return {
+        "views": used,
+        "points_in": int(sum(len(x) for x in clouds)),
+        "points": int(len(c)),
+        "fused_points": int(result.fused.sum()),
+        "spacing_mm": round(spacing, 5),
+        "radius_mm": round(settings.radius_mm, 5),
+        "band_um": round(result.band_mm * 1e3, 2) if np.isfinite(result.band_mm) else None,
+        "seconds": {"load": round(loaded - started, 3), "fuse": round(time.perf_counter() - loaded, 3)},
+    }

@@ -18,11 +18,14 @@ def ball_pivoting(points: np.ndarray, normals: np.ndarray, radii_mm: list[float]
     radii_mm : ball radii, smallest first. Returns faces (f, 3) int64 indices into ``points``.
     """
     ms = pymeshlab.MeshSet()
-    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=np.ascontiguousarray(points, dtype=np.float64),
-                               v_normals_matrix=np.ascontiguousarray(normals, dtype=np.float64)))
+    ms.add_mesh(
+        pymeshlab.Mesh(
+            vertex_matrix=np.ascontiguousarray(points, dtype=np.float64),
+            v_normals_matrix=np.ascontiguousarray(normals, dtype=np.float64),
+        )
+    )
     for r in radii_mm:
-        ms.generate_surface_reconstruction_ball_pivoting(ballradius=pymeshlab.PureValue(float(r)),
-                                                         deletefaces=False)
+        ms.generate_surface_reconstruction_ball_pivoting(ballradius=pymeshlab.PureValue(float(r)), deletefaces=False)
     mesh = ms.current_mesh()
     if mesh.vertex_number() != len(points):  # the filter works in place; it must keep every sample
         raise RuntimeError(f"ball pivoting changed the vertex count {len(points)} -> {mesh.vertex_number()}")

@@ -17,8 +17,9 @@ from pipeline.mesh.delaunay import Tetrahedralisation, tetrahedralise
 from pipeline.mesh.manifold import circumradii, extract_manifold, normal_filter
 
 
-def crosses_cocone(points: np.ndarray, normals: np.ndarray, corner: np.ndarray, a: np.ndarray, b: np.ndarray,
-                   angle_rad: float) -> np.ndarray:
+def crosses_cocone(
+    points: np.ndarray, normals: np.ndarray, corner: np.ndarray, a: np.ndarray, b: np.ndarray, angle_rad: float
+) -> np.ndarray:
     """Whether the segment a-b meets the cocone of sample ``corner``, per row.
 
     points, normals : (n, 3) samples and unit pole vectors; corner : (f,) int;
@@ -51,8 +52,13 @@ def cocone_candidates(tet: Tetrahedralisation, normals: np.ndarray, angle_rad: f
     return ok
 
 
-def cocone_surface(points: np.ndarray, normals: np.ndarray, angle_deg: float = 22.5, filter_deg: float = 90.0,
-                   max_circumradius_mm: float = np.inf) -> tuple[np.ndarray, dict]:
+def cocone_surface(
+    points: np.ndarray,
+    normals: np.ndarray,
+    angle_deg: float = 22.5,
+    filter_deg: float = 90.0,
+    max_circumradius_mm: float = np.inf,
+) -> tuple[np.ndarray, dict]:
     """Cocone triangles of a cloud, made manifold and oriented along the normals.
 
     points : (n, 3) float64 mm; normals : (n, 3) unit, oriented outward; triangles wider than

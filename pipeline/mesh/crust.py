@@ -59,8 +59,9 @@ def poles(tet: Tetrahedralisation, normals: np.ndarray) -> np.ndarray:
     return np.unique(np.concatenate(out), axis=0)
 
 
-def crust_surface(points: np.ndarray, normals: np.ndarray, filter_deg: float = 90.0,
-                  max_circumradius_mm: float = np.inf) -> tuple[np.ndarray, dict]:
+def crust_surface(
+    points: np.ndarray, normals: np.ndarray, filter_deg: float = 90.0, max_circumradius_mm: float = np.inf
+) -> tuple[np.ndarray, dict]:
     """Crust triangles of a cloud, made manifold and oriented along the normals.
 
     points : (n, 3) float64 mm; normals : (n, 3) unit, oriented outward (for the hull's poles,

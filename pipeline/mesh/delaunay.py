@@ -43,8 +43,11 @@ def circumcentres(points: np.ndarray, tets: np.ndarray) -> np.ndarray:
     a = points[tets[:, 0]]
     u, v, w = (points[tets[:, k]] - a for k in (1, 2, 3))
     vw, wu, uv = np.cross(v, w), np.cross(w, u), np.cross(u, v)
-    num = (np.einsum("ij,ij->i", u, u)[:, None] * vw + np.einsum("ij,ij->i", v, v)[:, None] * wu
-           + np.einsum("ij,ij->i", w, w)[:, None] * uv)
+    num = (
+        np.einsum("ij,ij->i", u, u)[:, None] * vw
+        + np.einsum("ij,ij->i", v, v)[:, None] * wu
+        + np.einsum("ij,ij->i", w, w)[:, None] * uv
+    )
     den = 2.0 * np.einsum("ij,ij->i", u, vw)
     with np.errstate(divide="ignore", invalid="ignore"):
         return a + num / den[:, None]
@@ -84,5 +87,12 @@ def tetrahedralise(points: np.ndarray) -> Tetrahedralisation:
         reach = 10.0 * float(np.linalg.norm(points.max(axis=0) - points.min(axis=0)))
         start = centres[owner[hull]]
         far[hull] = np.where(np.isfinite(start), start, points[f[:, 0]]) + reach * n
-    return Tetrahedralisation(points=points, tets=tets, centres=centres, radii=radii, faces=faces,
-                              face_tets=np.stack([owner, other], axis=1), far_point=far)
+    return Tetrahedralisation(
+        points=points,
+        tets=tets,
+        centres=centres,
+        radii=radii,
+        faces=faces,
+        face_tets=np.stack([owner, other], axis=1),
+        far_point=far,
+    )

@@ -35,8 +35,9 @@ def cluster_vertices(vertices: np.ndarray, faces: np.ndarray, cell: float) -> tu
     return merged[used], renumber[f]
 
 
-def decimate_for_display(vertices: np.ndarray, faces: np.ndarray, max_faces: int,
-                         tries: int = 6) -> tuple[np.ndarray, np.ndarray]:
+def decimate_for_display(
+    vertices: np.ndarray, faces: np.ndarray, max_faces: int, tries: int = 6
+) -> tuple[np.ndarray, np.ndarray]:
     """At most ``max_faces`` faces: the mesh itself if it is small enough, else vertex-clustered.
 
     The first cell size assumes a regular triangulation (2 faces per cell² of area); each

@@ -40,32 +40,55 @@ def finish(surface, params: MeshParams):
 
     from pipeline.mesh.reconstruct import Surface
 
-    stats: dict[str, Any] = {"faces_before": len(surface.faces),
-                             "boundary_edges_before": _boundary_loops(surface.faces)}
+    stats: dict[str, Any] = {
+        "faces_before": len(surface.faces),
+        "boundary_edges_before": _boundary_loops(surface.faces),
+    }
     ms = ml.MeshSet()
-    ms.add_mesh(ml.Mesh(vertex_matrix=np.asarray(surface.vertices, np.float64),
-                        face_matrix=np.asarray(surface.faces, np.int32)))
-    edge = float(np.median(np.linalg.norm(surface.vertices[surface.faces[:, 0]] -
-                                          surface.vertices[surface.faces[:, 1]], axis=1)))
+    ms.add_mesh(
+        ml.Mesh(vertex_matrix=np.asarray(surface.vertices, np.float64), face_matrix=np.asarray(surface.faces, np.int32))
+    )
+    edge = float(
+        np.median(np.linalg.norm(surface.vertices[surface.faces[:, 0]] - surface.vertices[surface.faces[:, 1]], axis=1))
+    )
     if params.remove_pieces_mm:
         before = ms.current_mesh().face_number()
-        ms.apply_filter("meshing_remove_connected_component_by_diameter",
-                        mincomponentdiag=ml.PureValue(params.remove_pieces_mm), removeunref=True)
+        ms.apply_filter(
+            "meshing_remove_connected_component_by_diameter",
+            mincomponentdiag=ml.PureValue(params.remove_pieces_mm),
+            removeunref=True,
+        )
         stats["piece_faces_removed"] = int(before - ms.current_mesh().face_number())
     if params.fill_holes_mm:
         # A hole of diameter d has a boundary of about pi * d: that many edges of median length.
         edges = max(3, math.ceil(math.pi * params.fill_holes_mm / max(edge, 1e-9)))
         before = ms.current_mesh().face_number()
-        ms.apply_filter("meshing_close_holes", maxholesize=edges, selfintersection=False, refinehole=True,
-                        refineholeedgelen=ml.PureValue(edge))
+        ms.apply_filter(
+            "meshing_close_holes",
+            maxholesize=edges,
+            selfintersection=False,
+            refinehole=True,
+            refineholeedgelen=ml.PureValue(edge),
+        )
         stats["hole_faces_added"] = int(ms.current_mesh().face_number() - before)
     if params.taubin_steps:
-        ms.apply_filter("apply_coord_taubin_smoothing", lambda_=params.taubin_lambda, mu=params.taubin_mu,
-                        stepsmoothnum=params.taubin_steps)
+        ms.apply_filter(
+            "apply_coord_taubin_smoothing",
+            lambda_=params.taubin_lambda,
+            mu=params.taubin_mu,
+            stepsmoothnum=params.taubin_steps,
+        )
     if params.target_faces and ms.current_mesh().face_number() > params.target_faces:
-        ms.apply_filter("meshing_decimation_quadric_edge_collapse", targetfacenum=params.target_faces,
-                        preserveboundary=True, preservenormal=True, preservetopology=True, planarquadric=True,
-                        qualitythr=0.3, optimalplacement=True)
+        ms.apply_filter(
+            "meshing_decimation_quadric_edge_collapse",
+            targetfacenum=params.target_faces,
+            preserveboundary=True,
+            preservenormal=True,
+            preservetopology=True,
+            planarquadric=True,
+            qualitythr=0.3,
+            optimalplacement=True,
+        )
     ms.apply_filter("meshing_remove_unreferenced_vertices")
     m = ms.current_mesh()
     vertices = np.asarray(m.vertex_matrix(), np.float64)
@@ -74,7 +97,6 @@ def finish(surface, params: MeshParams):
     normals = np.asarray(ms.current_mesh().vertex_normal_matrix(), np.float64)
     normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
     _, near = cKDTree(surface.vertices).query(vertices, workers=-1)
-    out = Surface(vertices, faces, normals, None if surface.grey is None else surface.grey[near],
-                  surface.support[near])
+    out = Surface(vertices, faces, normals, None if surface.grey is None else surface.grey[near], surface.support[near])
     stats.update(faces_after=len(faces), boundary_edges_after=_boundary_loops(faces))
     return out, stats

@@ -13,8 +13,7 @@ from pipeline.errors import StageError
 FLAT_RATIO = 1e-6
 
 
-def check_cloud(points: np.ndarray | None, normals: np.ndarray | None, path: Path | None,
-                needs_normals: bool) -> None:
+def check_cloud(points: np.ndarray | None, normals: np.ndarray | None, path: Path | None, needs_normals: bool) -> None:
     """Raise StageError naming ``path`` unless the cloud can bound a volume.
 
     points : (n, 3) float64, mm; normals : (n, 3) or None.
@@ -30,15 +29,13 @@ def check_cloud(points: np.ndarray | None, normals: np.ndarray | None, path: Pat
             raise StageError("simplified cloud holds non-finite or zero normals", path)
     distinct = len(np.unique(points, axis=0))
     if distinct < 4:
-        raise StageError(f"simplified cloud has only {distinct} distinct point(s); a surface needs at least 4",
-                         path)
+        raise StageError(f"simplified cloud has only {distinct} distinct point(s); a surface needs at least 4", path)
     # Principal extents: a line has two zero singular values, a plane one.
     s = np.linalg.svd(points - points.mean(axis=0), compute_uv=False)
     if s[1] <= FLAT_RATIO * s[0]:
         raise StageError("simplified cloud is degenerate: all points lie on one line", path)
     if s[2] <= FLAT_RATIO * s[0]:
-        raise StageError("simplified cloud is degenerate: all points lie in one plane, which bounds no "
-                         "volume", path)
+        raise StageError("simplified cloud is degenerate: all points lie in one plane, which bounds no volume", path)
 
 
 def sample_spacing(points: np.ndarray) -> float:

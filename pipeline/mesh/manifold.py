@@ -56,8 +56,9 @@ def edges_of(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return np.stack([keys // base, keys % base], axis=1), inverse.ravel(), counts
 
 
-def extract_manifold(points: np.ndarray, normals: np.ndarray, faces: np.ndarray,
-                     rounds: int = 8) -> tuple[np.ndarray, dict]:
+def extract_manifold(
+    points: np.ndarray, normals: np.ndarray, faces: np.ndarray, rounds: int = 8
+) -> tuple[np.ndarray, dict]:
     """Drop triangles until no edge has more than two, orient by the normals, close small holes.
 
     points, normals : (n, 3); faces : (m, 3) int candidate triangles.

@@ -25,8 +25,9 @@ def seen_truth(truth_vertices: np.ndarray, view_points: list[np.ndarray], seen_m
     for pts in view_points:
         if pts is None or len(pts) == 0:
             continue
-        d, _ = cKDTree(np.asarray(pts, dtype=np.float64)).query(truth_vertices, k=1, distance_upper_bound=seen_mm,
-                                                                 workers=-1)
+        d, _ = cKDTree(np.asarray(pts, dtype=np.float64)).query(
+            truth_vertices, k=1, distance_upper_bound=seen_mm, workers=-1
+        )
         seen |= np.isfinite(d)
     return truth_vertices[seen]
 
@@ -39,8 +40,14 @@ def area_samples(vertices: np.ndarray, faces: np.ndarray, n: int, seed: int = 0)
     return np.asarray(pts, dtype=np.float64)
 
 
-def compare(vertices: np.ndarray, faces: np.ndarray, truth: SurfaceDistance, seen: np.ndarray,
-            samples: int = 300_000, cover_mm: float = 0.1) -> dict[str, float]:
+def compare(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    truth: SurfaceDistance,
+    seen: np.ndarray,
+    samples: int = 300_000,
+    cover_mm: float = 0.1,
+) -> dict[str, float]:
     """Distances between a mesh and the truth, µm, and the covered share of the seen surface.
 
     vertices, faces : the mesh (mm); truth : distance to the true surface; seen : (k, 3) seen
@@ -50,5 +57,10 @@ def compare(vertices: np.ndarray, faces: np.ndarray, truth: SurfaceDistance, see
     d_mesh, _ = truth(area_samples(vertices, faces, samples))
     d_truth, _ = SurfaceDistance(vertices, faces)(seen)
     a, b = distance_summary(d_mesh), distance_summary(d_truth)
-    return {"mesh_rms_um": a["rms_um"], "mesh_p95_um": a["p95_um"], "truth_rms_um": b["rms_um"],
-            "truth_p95_um": b["p95_um"], "covered": float(np.mean(d_truth <= cover_mm)) if len(seen) else float("nan")}
+    return {
+        "mesh_rms_um": a["rms_um"],
+        "mesh_p95_um": a["p95_um"],
+        "truth_rms_um": b["rms_um"],
+        "truth_p95_um": b["p95_um"],
+        "covered": float(np.mean(d_truth <= cover_mm)) if len(seen) else float("nan"),
+    }

@@ -14,19 +14,33 @@ import numpy as np
 import pymeshlab
 
 
-def screened_poisson(points: np.ndarray, normals: np.ndarray, depth: int = 8, samples_per_node: float = 1.5,
-                     point_weight: float = 4.0, threads: int = 1) -> tuple[np.ndarray, np.ndarray, int]:
+def screened_poisson(
+    points: np.ndarray,
+    normals: np.ndarray,
+    depth: int = 8,
+    samples_per_node: float = 1.5,
+    point_weight: float = 4.0,
+    threads: int = 1,
+) -> tuple[np.ndarray, np.ndarray, int]:
     """The Poisson surface of an oriented cloud, closed.
 
     points : (n, 3) float64 mm; normals : (n, 3) unit, outward.
     Returns (vertices (v, 3) float64 mm, faces (f, 3) int64, faces added to close the cut).
     """
     ms = pymeshlab.MeshSet()
-    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=np.ascontiguousarray(points, dtype=np.float64),
-                               v_normals_matrix=np.ascontiguousarray(normals, dtype=np.float64)))
+    ms.add_mesh(
+        pymeshlab.Mesh(
+            vertex_matrix=np.ascontiguousarray(points, dtype=np.float64),
+            v_normals_matrix=np.ascontiguousarray(normals, dtype=np.float64),
+        )
+    )
     ms.generate_surface_reconstruction_screened_poisson(
-        depth=int(depth), samplespernode=float(samples_per_node), pointweight=float(point_weight),
-        preclean=False, threads=int(threads))
+        depth=int(depth),
+        samplespernode=float(samples_per_node),
+        pointweight=float(point_weight),
+        preclean=False,
+        threads=int(threads),
+    )
     before = ms.current_mesh().face_number()
     # Any size: the only openings of a Poisson surface are where the cube cut it.
     ms.meshing_close_holes(maxholesize=max(1_000_000, before), selfintersection=False)

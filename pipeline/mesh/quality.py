@@ -28,9 +28,20 @@ def topology(faces: np.ndarray, n_vertices: int) -> dict:
     faces = np.asarray(faces, dtype=np.int64)
     m = len(faces)
     if m == 0:
-        return {"faces": 0, "vertices": 0, "edges": 0, "boundary_edges": 0, "nonmanifold_edges": 0,
-                "nonmanifold_vertices": 0, "holes": 0, "components": 0, "euler": 0, "oriented": True,
-                "watertight": False, "manifold": False}
+        return {
+            "faces": 0,
+            "vertices": 0,
+            "edges": 0,
+            "boundary_edges": 0,
+            "nonmanifold_edges": 0,
+            "nonmanifold_vertices": 0,
+            "holes": 0,
+            "components": 0,
+            "euler": 0,
+            "oriented": True,
+            "watertight": False,
+            "manifold": False,
+        }
     unique, inverse, counts = edges_of(faces)
     used = np.unique(faces)
     slot_count = counts[inverse]
@@ -67,13 +78,20 @@ def topology(faces: np.ndarray, n_vertices: int) -> dict:
     tri = np.arange(0, 3 * m, 3)
     first_slot = np.full(len(unique), -1, dtype=np.int64)
     first_slot[inverse[::-1]] = np.arange(3 * m)[::-1]
-    comp = _components(3 * m, np.concatenate([tri, tri, np.arange(3 * m)]),
-                       np.concatenate([tri + 1, tri + 2, first_slot[inverse]]))
+    comp = _components(
+        3 * m, np.concatenate([tri, tri, np.arange(3 * m)]), np.concatenate([tri + 1, tri + 2, first_slot[inverse]])
+    )
     result = {
-        "faces": int(m), "vertices": int(len(used)), "edges": int(len(unique)),
-        "boundary_edges": int(np.sum(counts == 1)), "nonmanifold_edges": int(np.sum(counts > 2)),
-        "nonmanifold_vertices": nonmanifold_vertices, "holes": holes,
-        "components": int(len(np.unique(comp))), "euler": int(len(used) - len(unique) + m), "oriented": oriented,
+        "faces": int(m),
+        "vertices": int(len(used)),
+        "edges": int(len(unique)),
+        "boundary_edges": int(np.sum(counts == 1)),
+        "nonmanifold_edges": int(np.sum(counts > 2)),
+        "nonmanifold_vertices": nonmanifold_vertices,
+        "holes": holes,
+        "components": int(len(np.unique(comp))),
+        "euler": int(len(used) - len(unique) + m),
+        "oriented": oriented,
     }
     result["watertight"] = result["boundary_edges"] == 0 and result["nonmanifold_edges"] == 0
     result["manifold"] = result["nonmanifold_edges"] == 0 and nonmanifold_vertices == 0
@@ -85,7 +103,11 @@ def self_intersections(vertices: np.ndarray, faces: np.ndarray) -> int:
     if len(faces) == 0:
         return 0
     ms = pymeshlab.MeshSet()
-    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=np.ascontiguousarray(vertices, dtype=np.float64),
-                               face_matrix=np.ascontiguousarray(faces, dtype=np.int32)))
+    ms.add_mesh(
+        pymeshlab.Mesh(
+            vertex_matrix=np.ascontiguousarray(vertices, dtype=np.float64),
+            face_matrix=np.ascontiguousarray(faces, dtype=np.int32),
+        )
+    )
     ms.compute_selection_by_self_intersections_per_face()
     return int(ms.current_mesh().selected_face_number())

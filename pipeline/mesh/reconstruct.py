@@ -32,8 +32,13 @@ class Surface:
     def subset(self, keep_faces: np.ndarray) -> "Surface":
         """The surface made of the faces ``keep_faces`` (bool (f,)), unused vertices dropped."""
         used, faces = compact(self.vertices, self.faces[keep_faces])
-        return Surface(self.vertices[used], faces, self.normals[used],
-                       None if self.grey is None else self.grey[used], self.support[used])
+        return Surface(
+            self.vertices[used],
+            faces,
+            self.normals[used],
+            None if self.grey is None else self.grey[used],
+            self.support[used],
+        )
 
 
 @dataclass
@@ -58,8 +63,9 @@ def reconstruct(points: np.ndarray, normals: np.ndarray, grey: np.ndarray | None
     stats: dict = {"method": params.method, "points": int(len(points)), "spacing_mm": round(spacing, 5)}
     trimmed = None
     if params.method == "poisson":
-        v, f, cap = screened_poisson(points, normals, params.depth, params.samples_per_node,
-                                     params.point_weight, params.threads)
+        v, f, cap = screened_poisson(
+            points, normals, params.depth, params.samples_per_node, params.point_weight, params.threads
+        )
         stats["cap_faces"] = cap
         seconds["reconstruct"] = time.perf_counter() - t
         t = time.perf_counter()
@@ -67,10 +73,12 @@ def reconstruct(points: np.ndarray, normals: np.ndarray, grey: np.ndarray | None
         mesh = Surface(v, f, vertex_normals(v, f), None if grey is None else grey[nearest], dist)
         limit = params.trim_spacings * spacing
         trimmed = mesh.subset(trim_faces(f, dist, limit))
-        stats.update(trim_limit_mm=round(limit, 5),
-                     support_p50_mm=round(float(np.median(dist)), 5),
-                     support_p99_mm=round(float(np.percentile(dist, 99)), 5),
-                     unsupported_share=round(1.0 - len(trimmed.faces) / max(len(f), 1), 5))
+        stats.update(
+            trim_limit_mm=round(limit, 5),
+            support_p50_mm=round(float(np.median(dist)), 5),
+            support_p99_mm=round(float(np.percentile(dist, 99)), 5),
+            unsupported_share=round(1.0 - len(trimmed.faces) / max(len(f), 1), 5),
+        )
         seconds["support_trim"] = time.perf_counter() - t
     else:
         widest = params.max_circumradius_spacings * spacing
@@ -91,8 +99,9 @@ def reconstruct(points: np.ndarray, normals: np.ndarray, grey: np.ndarray | None
     stats.update(topology(mesh.faces, len(mesh.vertices)))
     if trimmed is not None:
         top = topology(trimmed.faces, len(trimmed.vertices))
-        stats["trimmed"] = {k: top[k] for k in ("faces", "vertices", "boundary_edges", "holes", "components",
-                                                "manifold")}
+        stats["trimmed"] = {
+            k: top[k] for k in ("faces", "vertices", "boundary_edges", "holes", "components", "manifold")
+        }
     if params.self_intersections:
         stats["self_intersecting_faces"] = self_intersections(mesh.vertices, mesh.faces)
     seconds["checks"] = time.perf_counter() - t

@@ -22,8 +22,15 @@ def _write(path, surface: Surface, comment: str, samples=None) -> None:
     """samples : the coloured cloud's ``ColourSamples`` or None: each vertex then takes the
     blend of its nearest samples' colours (``pipeline.colour.carry``)."""
     colour = None if samples is None else samples.at(surface.vertices)
-    write_ply(path, surface.vertices, normals=surface.normals, grey=surface.grey, faces=surface.faces,
-              extra={"support": surface.support.astype("f4"), **ply_properties(colour)}, comments=(comment,))
+    write_ply(
+        path,
+        surface.vertices,
+        normals=surface.normals,
+        grey=surface.grey,
+        faces=surface.faces,
+        extra={"support": surface.support.astype("f4"), **ply_properties(colour)},
+        comments=(comment,),
+    )
 
 
 def work(ctx: StageContext[MeshParams]) -> dict[str, Any]:
@@ -39,12 +46,19 @@ def work(ctx: StageContext[MeshParams]) -> dict[str, Any]:
     result = _finished(result, params)
     colour = from_ply(cloud)
     samples = None if colour is None else ColourSamples(points, colour)
-    _write(ctx.output("mesh"), result.mesh, f"p3d mesh ({params.method}), object frame, mm; support = "
-                                            "distance to the nearest sample, mm", samples)
+    _write(
+        ctx.output("mesh"),
+        result.mesh,
+        f"p3d mesh ({params.method}), object frame, mm; support = distance to the nearest sample, mm",
+        samples,
+    )
     if result.trimmed is not None:
-        _write(ctx.output("trimmed"), result.trimmed,
-               f"p3d mesh ({params.method}) trimmed beyond {params.trim_spacings} sample spacings, object "
-               "frame, mm", samples)
+        _write(
+            ctx.output("trimmed"),
+            result.trimmed,
+            f"p3d mesh ({params.method}) trimmed beyond {params.trim_spacings} sample spacings, object frame, mm",
+            samples,
+        )
     return result.stats
 
 
@@ -60,4 +74,3 @@ def _finished(result, params: MeshParams):
         result.trimmed, stats = finish(result.trimmed, params)
         result.stats["finish"]["trimmed"] = stats
     return result
-

@@ -32,8 +32,14 @@ def verify_dir(session: Session) -> Path:
     return session.work_dir / "verify"
 
 
-def run_verify(path: Path | str, profile: str | None = None, sets: Sequence[str] = (), force: bool = False,
-               calibration: Path | str | None = None, progress=None) -> tuple[Path, dict[str, Any]]:
+def run_verify(
+    path: Path | str,
+    profile: str | None = None,
+    sets: Sequence[str] = (),
+    force: bool = False,
+    calibration: Path | str | None = None,
+    progress=None,
+) -> tuple[Path, dict[str, Any]]:
     """Verify the session at ``path``; returns (verify.json's path, its content).
 
     The artefact is read and the config resolved before anything runs, so a bad session
@@ -51,8 +57,15 @@ def run_verify(path: Path | str, profile: str | None = None, sets: Sequence[str]
     config = actions.session_config(session, profile, list(sets))
     params = config.verify
     started = time.perf_counter()
-    actions.run(path, ["decode", "cloud"], profile=profile, sets=list(sets), force=force,
-                calibration=calibration, progress=progress)
+    actions.run(
+        path,
+        ["decode", "cloud"],
+        profile=profile,
+        sets=list(sets),
+        force=force,
+        calibration=calibration,
+        progress=progress,
+    )
     views: list[dict[str, Any]] = []
     pictures: dict[str, bytes] = {}
     for index in session.view_indices():
@@ -93,8 +106,12 @@ def run_verify(path: Path | str, profile: str | None = None, sets: Sequence[str]
     return out, result
 
 
-QUANTITY_NAMES = {"PF": "probing error, form", "PS": "probing error, size", "SD": "sphere-spacing error",
-                  "F": "flatness measurement error"}
+QUANTITY_NAMES = {
+    "PF": "probing error, form",
+    "PS": "probing error, size",
+    "SD": "sphere-spacing error",
+    "F": "flatness measurement error",
+}
 
 
 def quantity_rows(result: dict[str, Any]) -> list[tuple[str, str, float, float, bool]]:
@@ -110,17 +127,27 @@ def quantity_rows(result: dict[str, Any]) -> list[tuple[str, str, float, float, 
 # --- p3d compare ----------------------------------------------------------------------------
 COMPARE_FORMAT = "p3d-compare/1"
 #: compare.scan → (the stage to run up to, its output's path under work/).
-_SCAN_SOURCES = {"fused": ("fuse", "fuse/fused.ply"), "simplified": ("simplify", "simplify/simplified.ply"),
-                 "mesh": ("mesh", "mesh/mesh.ply")}
+_SCAN_SOURCES = {
+    "fused": ("fuse", "fuse/fused.ply"),
+    "simplified": ("simplify", "simplify/simplified.ply"),
+    "mesh": ("mesh", "mesh/mesh.ply"),
+}
 
 
 def compare_dir(session: Session) -> Path:
     return session.work_dir / "compare"
 
 
-def run_compare(path: Path | str, reference_path: Path | str, units: str = "mm", profile: str | None = None,
-                sets: Sequence[str] = (), force: bool = False, calibration: Path | str | None = None,
-                progress=None) -> tuple[Path, dict[str, Any]]:
+def run_compare(
+    path: Path | str,
+    reference_path: Path | str,
+    units: str = "mm",
+    profile: str | None = None,
+    sets: Sequence[str] = (),
+    force: bool = False,
+    calibration: Path | str | None = None,
+    progress=None,
+) -> tuple[Path, dict[str, Any]]:
     """Compare the session's scan with a reference model; returns (compare.json's path, content).
 
     The reference is read and checked (format, triangles, units against the scan) before
@@ -145,8 +172,15 @@ def run_compare(path: Path | str, reference_path: Path | str, units: str = "mm",
     stage, rel = _SCAN_SOURCES[params.scan]
     from pipeline.stages import select_stages
 
-    actions.run(path, select_stages(None, stage), profile=profile, sets=list(sets), force=force,
-                calibration=calibration, progress=progress)
+    actions.run(
+        path,
+        select_stages(None, stage),
+        profile=profile,
+        sets=list(sets),
+        force=force,
+        calibration=calibration,
+        progress=progress,
+    )
     scan_path = session.work_dir / rel
     scan = read_ply(scan_path)
     points = scan.get("points")
@@ -168,22 +202,32 @@ def run_compare(path: Path | str, reference_path: Path | str, units: str = "mm",
         encoded[name] = data.tobytes()
     out = {
         "format": COMPARE_FORMAT,
-        "reference": str(Path(reference_path).resolve()), "units": units,
+        "reference": str(Path(reference_path).resolve()),
+        "units": units,
         "reference_triangles": len(reference.faces),
-        "scan": session.relative(scan_path), "scan_kind": params.scan,
+        "scan": session.relative(scan_path),
+        "scan_kind": params.scan,
         "params": params.model_dump(mode="json"),
-        "alignment": {"matrix": np.round(result.alignment.matrix, 12).tolist(),
-                      "iterations": result.alignment.iterations, "rms_um": result.alignment.rms_um,
-                      "pairs": result.alignment.pairs, "overlap": result.overlap},
+        "alignment": {
+            "matrix": np.round(result.alignment.matrix, 12).tolist(),
+            "iterations": result.alignment.iterations,
+            "rms_um": result.alignment.rms_um,
+            "pairs": result.alignment.pairs,
+            "overlap": result.overlap,
+        },
         "deviation": {k: (round(v, 4) if isinstance(v, float) else v) for k, v in result.summary.items()},
-        "pictures": list(encoded), "deviations_file": "deviations.npz",
+        "pictures": list(encoded),
+        "deviations_file": "deviations.npz",
         "seconds": round(time.perf_counter() - started, 3),
     }
     from pipeline.cache import write_npz_atomic
 
     folder = compare_dir(session)
-    write_npz_atomic(folder / "deviations.npz", points=result.aligned.astype(np.float32),
-                     deviation_mm=result.deviation_mm.astype(np.float32))
+    write_npz_atomic(
+        folder / "deviations.npz",
+        points=result.aligned.astype(np.float32),
+        deviation_mm=result.deviation_mm.astype(np.float32),
+    )
     for name, png in encoded.items():
         write_bytes_atomic(folder / name, png, durable=False)
     final = folder / "compare.json"

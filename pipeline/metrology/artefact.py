@@ -32,7 +32,8 @@ class SphereArtefact(_Artefact):
 class BallBarArtefact(_Artefact):
     type: Literal["ball_bar"]
     diameters_mm: tuple[Annotated[float, Field(gt=0)], Annotated[float, Field(gt=0)]] = Field(
-        description="Calibrated diameters of the two spheres, mm.")
+        description="Calibrated diameters of the two spheres, mm."
+    )
     centre_distance_mm: float = Field(gt=0, description="Calibrated distance between the spheres' centres, mm.")
 
 
@@ -53,14 +54,19 @@ def parse_artefact(data: Any, path) -> SphereArtefact | BallBarArtefact | PlaneA
     missing or non-positive size.
     """
     if data is None:
-        raise SessionError("names no artefact (add \"artefact\": {\"type\": \"sphere\", \"diameter_mm\": …}; "
-                           f"types: {', '.join(ARTEFACT_TYPES)})", path, "artefact")
+        raise SessionError(
+            'names no artefact (add "artefact": {"type": "sphere", "diameter_mm": …}; '
+            f"types: {', '.join(ARTEFACT_TYPES)})",
+            path,
+            "artefact",
+        )
     if not isinstance(data, dict):
         raise SessionError("must be an object with a type and its sizes", path, "artefact")
     kind = data.get("type")
     if kind not in ARTEFACT_TYPES:
-        raise SessionError(f"unknown artefact type {kind!r}; known types: {', '.join(ARTEFACT_TYPES)}",
-                           path, "artefact.type")
+        raise SessionError(
+            f"unknown artefact type {kind!r}; known types: {', '.join(ARTEFACT_TYPES)}", path, "artefact.type"
+        )
     try:
         return _ADAPTER.validate_python(data)
     except ValidationError as exc:

@@ -58,7 +58,7 @@ class MeshDistance:
         n_out = np.empty_like(points)
         s_out = np.empty(len(points))
         for s in range(0, len(points), chunk):
-            p = points[s:s + chunk]
+            p = points[s : s + chunk]
             _, idx = self.tree.query(p, k=self.k, workers=-1)
             idx = idx.reshape(len(p), -1)
             best = np.full(len(p), np.inf)
@@ -72,7 +72,7 @@ class MeshDistance:
                 bq[better] = q[better]
                 bn[better] = self.normals[idx[better, j]]
             sign = np.where(np.einsum("ij,ij->i", p - bq, bn) >= 0, 1.0, -1.0)
-            q_out[s:s + chunk], n_out[s:s + chunk], s_out[s:s + chunk] = bq, bn, sign * best
+            q_out[s : s + chunk], n_out[s : s + chunk], s_out[s : s + chunk] = bq, bn, sign * best
         return q_out, n_out, s_out
 
 
@@ -91,8 +91,14 @@ class Alignment:
     pairs: int
 
 
-def icp(points: np.ndarray, reference: MeshDistance, T0: np.ndarray, max_distance_mm: float,
-        iterations: int = 60, tukey_k: float = 4.685) -> Alignment:
+def icp(
+    points: np.ndarray,
+    reference: MeshDistance,
+    T0: np.ndarray,
+    max_distance_mm: float,
+    iterations: int = 60,
+    tukey_k: float = 4.685,
+) -> Alignment:
     """Robust point-to-plane ICP of ``points`` (m, 3) mm onto ``reference`` from pose ``T0``."""
     T = T0.copy()
     dmax = max_distance_mm
@@ -114,7 +120,7 @@ def icp(points: np.ndarray, reference: MeshDistance, T0: np.ndarray, max_distanc
         H += 1e-9 * np.trace(H) * np.eye(6)
         xi = np.linalg.solve(H, -g)
         T = apply_twist(xi, T)
-        rms = float(np.sqrt(np.average(r ** 2, weights=np.maximum(w, 1e-12)))) * 1e3
+        rms = float(np.sqrt(np.average(r**2, weights=np.maximum(w, 1e-12)))) * 1e3
         spread = 1.4826 * float(np.median(np.abs(r)))
         dmax = min(dmax, max(5.0 * spread, 1e-3))
         if np.linalg.norm(xi[:3]) * scale < 1e-7 and np.linalg.norm(xi[3:]) < 1e-7:
@@ -125,6 +131,7 @@ def icp(points: np.ndarray, reference: MeshDistance, T0: np.ndarray, max_distanc
 def principal_starts(points: np.ndarray, reference_vertices: np.ndarray) -> list[np.ndarray]:
     """Coarse poses (4, 4) mapping the scan's principal axes onto the reference's: the four
     proper sign choices (features: centroid and axes of inertia)."""
+
     def axes(p):
         c = p.mean(axis=0)
         _, _, vt = np.linalg.svd(p - c, full_matrices=False)
@@ -147,11 +154,22 @@ def deviation_summary(dev_mm: np.ndarray, tolerance_um: float) -> dict[str, floa
     """Statistics of signed deviations (µm) and the share within ±tolerance."""
     d = dev_mm * 1e3
     p = np.percentile(d, [1, 5, 50, 95, 99])
-    return {"n": len(d), "mean_um": float(d.mean()), "std_um": float(d.std()),
-            "rms_um": float(np.sqrt(np.mean(d ** 2))), "median_um": float(p[2]),
-            "median_abs_um": float(np.median(np.abs(d))), "p1_um": float(p[0]), "p5_um": float(p[1]),
-            "p95_um": float(p[3]), "p99_um": float(p[4]), "min_um": float(d.min()), "max_um": float(d.max()),
-            "tolerance_um": tolerance_um, "within_tolerance": float(np.mean(np.abs(d) <= tolerance_um))}
+    return {
+        "n": len(d),
+        "mean_um": float(d.mean()),
+        "std_um": float(d.std()),
+        "rms_um": float(np.sqrt(np.mean(d**2))),
+        "median_um": float(p[2]),
+        "median_abs_um": float(np.median(np.abs(d))),
+        "p1_um": float(p[0]),
+        "p5_um": float(p[1]),
+        "p95_um": float(p[3]),
+        "p99_um": float(p[4]),
+        "min_um": float(d.min()),
+        "max_um": float(d.max()),
+        "tolerance_um": tolerance_um,
+        "within_tolerance": float(np.mean(np.abs(d) <= tolerance_um)),
+    }
 
 
 @dataclass
@@ -165,8 +183,14 @@ class Comparison:
     overlap: float
 
 
-def compare_points(points: np.ndarray, reference: MeshDistance, reference_vertices: np.ndarray,
-                   params: CompareParams, where: str = "the reference", seed: int = 0) -> Comparison:
+def compare_points(
+    points: np.ndarray,
+    reference: MeshDistance,
+    reference_vertices: np.ndarray,
+    params: CompareParams,
+    where: str = "the reference",
+    seed: int = 0,
+) -> Comparison:
     """Align ``points`` (n, 3) mm to the reference and measure every point's signed deviation.
 
     Raises StageError naming ``where`` when the two do not overlap (fewer than
@@ -182,8 +206,10 @@ def compare_points(points: np.ndarray, reference: MeshDistance, reference_vertic
         if params.align == "initial+icp":
             diag = float(np.linalg.norm(np.ptp(reference_vertices, axis=0)))
             coarse = sample[:: max(1, len(sample) // 5000)]
-            trials = [icp(coarse, reference, T, diag / 10, iterations=30) for T in principal_starts(
-                sample, reference_vertices)]
+            trials = [
+                icp(coarse, reference, T, diag / 10, iterations=30)
+                for T in principal_starts(sample, reference_vertices)
+            ]
             starts = [min(trials, key=lambda a: (-a.pairs / len(coarse) // 0.05, a.rms_um)).matrix]
         al = icp(sample, reference, starts[0], params.max_distance_mm)
     # The overlap on the sample first: a reference far from the scan is refused without measuring it all.
@@ -194,10 +220,13 @@ def compare_points(points: np.ndarray, reference: MeshDistance, reference_vertic
         _, _, dev = reference.closest(aligned)
         overlap = float(np.mean(np.abs(dev) <= params.max_distance_mm))
     if overlap < params.min_overlap:
-        raise StageError(f"does not overlap the scan: after alignment only {overlap:.1%} of the scan's points lie "
-                         f"within {params.max_distance_mm:g} mm of it (compare.min_overlap is "
-                         f"{params.min_overlap:.0%}); is it the right model, in the scan's frame? "
-                         "(--set compare.align=initial+icp aligns from scratch)", where)
+        raise StageError(
+            f"does not overlap the scan: after alignment only {overlap:.1%} of the scan's points lie "
+            f"within {params.max_distance_mm:g} mm of it (compare.min_overlap is "
+            f"{params.min_overlap:.0%}); is it the right model, in the scan's frame? "
+            "(--set compare.align=initial+icp aligns from scratch)",
+            where,
+        )
     summary = deviation_summary(dev, params.tolerance_um)
     summary["alignment_rotation_deg"] = rotation_angle_deg(al.matrix[:3, :3])
     summary["alignment_translation_mm"] = float(np.linalg.norm(al.matrix[:3, 3]))

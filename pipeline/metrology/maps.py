@@ -8,8 +8,9 @@ import numpy as np
 from pipeline.report_html.figures import colour_bar, error_colours
 
 
-def camera_view_map(points: np.ndarray, residual_mm: np.ndarray, limit_um: float, title: str = "",
-                    size: int = 420) -> np.ndarray:
+def camera_view_map(
+    points: np.ndarray, residual_mm: np.ndarray, limit_um: float, title: str = "", size: int = 420
+) -> np.ndarray:
     """The points as the camera saw them, each coloured by its signed residual, with a colour bar.
 
     points : (n, 3) mm, camera frame (x right, y down, z along the view); residual_mm : (n,).
@@ -35,7 +36,7 @@ def camera_view_map(points: np.ndarray, residual_mm: np.ndarray, limit_um: float
     s = (size - 2 * pad) / max(gw, gh)
     w, h = round(gw * s), round(gh * s)
     img = np.full((h + pad + top, w + 2 * pad, 3), 255, np.uint8)
-    img[top:top + h, pad:pad + w] = cv2.resize(grid, (w, h), interpolation=cv2.INTER_NEAREST)
+    img[top : top + h, pad : pad + w] = cv2.resize(grid, (w, h), interpolation=cv2.INTER_NEAREST)
     h = img.shape[0]
     if title:
         cv2.putText(img, title, (pad, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (40, 40, 40), 1, cv2.LINE_AA)
@@ -43,8 +44,9 @@ def camera_view_map(points: np.ndarray, residual_mm: np.ndarray, limit_um: float
     return np.concatenate([img, bar], axis=1)
 
 
-def histogram(values_um: np.ndarray, tolerance_um: float, limit_um: float, bins: int = 60,
-              size: tuple[int, int] = (480, 220)) -> np.ndarray:
+def histogram(
+    values_um: np.ndarray, tolerance_um: float, limit_um: float, bins: int = 60, size: tuple[int, int] = (480, 220)
+) -> np.ndarray:
     """Histogram of signed deviations (µm) within ±``limit_um``, the tolerance band marked.
 
     Bars inside the tolerance are green-grey, outside red. Returns (h, w, 3) uint8 BGR.
@@ -66,8 +68,24 @@ def histogram(values_um: np.ndarray, tolerance_um: float, limit_um: float, bins:
     for value in (-limit_um, -tolerance_um, 0.0, tolerance_um, limit_um):
         x = int(left + (value + limit_um) / (2 * limit_um) * bins * bw)
         cv2.line(img, (x, bottom), (x, bottom + 4), (40, 40, 40), 1)
-        cv2.putText(img, f"{value:+.0f}" if value else "0", (x - 12, bottom + 18), cv2.FONT_HERSHEY_SIMPLEX,
-                    0.38, (40, 40, 40), 1, cv2.LINE_AA)
-    cv2.putText(img, "deviation, um (ends: beyond the scale)", (left, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
-                (40, 40, 40), 1, cv2.LINE_AA)
+        cv2.putText(
+            img,
+            f"{value:+.0f}" if value else "0",
+            (x - 12, bottom + 18),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.38,
+            (40, 40, 40),
+            1,
+            cv2.LINE_AA,
+        )
+    cv2.putText(
+        img,
+        "deviation, um (ends: beyond the scale)",
+        (left, 14),
+        cv2.FONT_HERSHEY_SIMPLEX,
+        0.4,
+        (40, 40, 40),
+        1,
+        cv2.LINE_AA,
+    )
     return img

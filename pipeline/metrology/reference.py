@@ -93,11 +93,13 @@ def read_reference(path: Path | str, units: str = "mm", cad_tolerance_mm: float 
     elif suffix in CAD_SUFFIXES:
         vertices, faces = _read_cad_file(path, cad_tolerance_mm / scale)
     else:
-        raise StageError(f"unknown reference format {path.suffix!r}; known: "
-                         f"{', '.join(sorted(MESH_SUFFIXES | CAD_SUFFIXES))}", path)
+        raise StageError(
+            f"unknown reference format {path.suffix!r}; known: {', '.join(sorted(MESH_SUFFIXES | CAD_SUFFIXES))}", path
+        )
     if faces.ndim != 2 or faces.shape[1] != 3 or len(faces) == 0:
-        raise StageError("holds no triangles: the reference must be a surface mesh (or STEP/IGES solid), "
-                         "not a point cloud", path)
+        raise StageError(
+            "holds no triangles: the reference must be a surface mesh (or STEP/IGES solid), not a point cloud", path
+        )
     if len(vertices) == 0 or not np.all(np.isfinite(vertices)):
         raise StageError("holds no finite vertex coordinates", path)
     if faces.min() < 0 or faces.max() >= len(vertices):
@@ -118,5 +120,8 @@ def check_units(reference: Reference, scan_points: np.ndarray, units: str) -> No
     factor = 1.0 / ratio * UNITS_MM[units]
     guess = min(UNITS_MM, key=lambda u: abs(np.log(UNITS_MM[u] / factor)))
     hint = f"; is it in {guess}? pass --units {guess}" if guess != units else ""
-    raise StageError(f"is {ratio:.3g} times the scan's size ({reference.diagonal_mm:.4g} vs {scan_diag:.4g} mm "
-                     f"across, read as {units}){hint}", reference.path)
+    raise StageError(
+        f"is {ratio:.3g} times the scan's size ({reference.diagonal_mm:.4g} vs {scan_diag:.4g} mm "
+        f"across, read as {units}){hint}",
+        reference.path,
+    )

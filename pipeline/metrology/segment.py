@@ -66,7 +66,7 @@ def local_noise(points: np.ndarray, sample: int = 3000, k: int = 24, seed: int =
     Atb = np.einsum("mki,mk->mi", A, w)
     coef = np.linalg.solve(AtA, Atb[..., None])[..., 0]
     res = w - np.einsum("mki,mi->mk", A, coef)
-    rms = np.sqrt((res ** 2).mean(axis=1) * k / (k - 6))
+    rms = np.sqrt((res**2).mean(axis=1) * k / (k - 6))
     return float(np.median(rms))
 
 
@@ -76,8 +76,16 @@ def robust_sigma(residuals: np.ndarray) -> float:
     return float(1.4826 * np.median(np.abs(r - np.median(r))))
 
 
-def _ransac(points: np.ndarray, minimal: int, solve, score_residuals, threshold: float,
-            iterations: int, rng: np.random.Generator, batch: int = 256):
+def _ransac(
+    points: np.ndarray,
+    minimal: int,
+    solve,
+    score_residuals,
+    threshold: float,
+    iterations: int,
+    rng: np.random.Generator,
+    batch: int = 256,
+):
     """Best candidate (most points within ``threshold``) over ``iterations`` minimal samples."""
     n = len(points)
     best, best_count = None, -1
@@ -119,9 +127,17 @@ def _band(points: np.ndarray, shape_fit, residuals_of, start, first: np.ndarray,
     return shape, keep, sigma
 
 
-def find_sphere(points: np.ndarray, nominal_radius_mm: float, *, ransac_k: float = 10.0, band_k: float = 10.0,
-                radius_tolerance: float = 0.05, iterations: int = 2000, seed: int = 0,
-                sigma_local_mm: float | None = None) -> Segment | None:
+def find_sphere(
+    points: np.ndarray,
+    nominal_radius_mm: float,
+    *,
+    ransac_k: float = 10.0,
+    band_k: float = 10.0,
+    radius_tolerance: float = 0.05,
+    iterations: int = 2000,
+    seed: int = 0,
+    sigma_local_mm: float | None = None,
+) -> Segment | None:
     """The sphere of radius about ``nominal_radius_mm`` with the most points on it.
 
     points : (n, 3) mm. Returns None when no candidate holds 50 points.
@@ -146,14 +162,28 @@ def find_sphere(points: np.ndarray, nominal_radius_mm: float, *, ransac_k: float
     # Only the region near the candidate takes part (other spheres, the post's far end).
     near = np.nonzero(np.linalg.norm(points - start.centre, axis=1) < start.radius + 20 * threshold)[0]
     first = np.abs(start.residuals(points[near])) < threshold
-    shape, keep, sigma = _band(points[near], lambda p, s: fit_sphere(p, s), lambda s, p: s.residuals(p),
-                               start, first, band_k)
-    return Segment(indices=near[keep], shape=shape, sigma_local_um=sigma0 * 1e3, sigma_fit_um=sigma * 1e3,
-                   band_um=band_k * sigma * 1e3, candidates=len(near))
+    shape, keep, sigma = _band(
+        points[near], lambda p, s: fit_sphere(p, s), lambda s, p: s.residuals(p), start, first, band_k
+    )
+    return Segment(
+        indices=near[keep],
+        shape=shape,
+        sigma_local_um=sigma0 * 1e3,
+        sigma_fit_um=sigma * 1e3,
+        band_um=band_k * sigma * 1e3,
+        candidates=len(near),
+    )
 
 
-def find_plane(points: np.ndarray, *, ransac_k: float = 10.0, band_k: float = 10.0, iterations: int = 1000,
-               seed: int = 0, sigma_local_mm: float | None = None) -> Segment | None:
+def find_plane(
+    points: np.ndarray,
+    *,
+    ransac_k: float = 10.0,
+    band_k: float = 10.0,
+    iterations: int = 1000,
+    seed: int = 0,
+    sigma_local_mm: float | None = None,
+) -> Segment | None:
     """The plane with the most points on it. points : (n, 3) mm. None if under 50 points."""
     rng = np.random.default_rng(seed)
     sigma0 = sigma_local_mm if sigma_local_mm is not None else local_noise(points)
@@ -173,7 +203,12 @@ def find_plane(points: np.ndarray, *, ransac_k: float = 10.0, band_k: float = 10
     first = np.abs(start.residuals(points)) < threshold
     if first.sum() < 50:
         return None
-    shape, keep, sigma = _band(points, lambda p, s: fit_plane(p), lambda s, p: s.residuals(p),
-                               start, first, band_k)
-    return Segment(indices=np.nonzero(keep)[0], shape=shape, sigma_local_um=sigma0 * 1e3,
-                   sigma_fit_um=sigma * 1e3, band_um=band_k * sigma * 1e3, candidates=len(points))
+    shape, keep, sigma = _band(points, lambda p, s: fit_plane(p), lambda s, p: s.residuals(p), start, first, band_k)
+    return Segment(
+        indices=np.nonzero(keep)[0],
+        shape=shape,
+        sigma_local_um=sigma0 * 1e3,
+        sigma_fit_um=sigma * 1e3,
+        band_um=band_k * sigma * 1e3,
+        candidates=len(points),
+    )

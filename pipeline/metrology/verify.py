@@ -36,9 +36,9 @@ class Evaluated:
     """One fitted feature after the exclusion: the points kept and their residuals (mm)."""
 
     shape: Sphere | Plane
-    indices: np.ndarray      # (k,) into the view's cloud: the points evaluated
-    residuals: np.ndarray    # (k,) mm
-    excluded: np.ndarray     # (e,) into the view's cloud: left out as the largest residuals
+    indices: np.ndarray  # (k,) into the view's cloud: the points evaluated
+    residuals: np.ndarray  # (k,) mm
+    excluded: np.ndarray  # (e,) into the view's cloud: left out as the largest residuals
     segment: Segment
 
 
@@ -51,11 +51,12 @@ def evaluate(points: np.ndarray, segment: Segment, exclude_fraction: float) -> E
     r = shape.residuals(p)
     n_out = int(np.floor(exclude_fraction * len(idx)))
     order = np.argsort(np.abs(r))
-    keep, out = np.sort(order[: len(idx) - n_out]), order[len(idx) - n_out:]
+    keep, out = np.sort(order[: len(idx) - n_out]), order[len(idx) - n_out :]
     if n_out:
         shape = fit_sphere(p[keep], shape) if isinstance(shape, Sphere) else fit_plane(p[keep])
-    return Evaluated(shape=shape, indices=idx[keep], residuals=shape.residuals(p[keep]), excluded=idx[out],
-                     segment=segment)
+    return Evaluated(
+        shape=shape, indices=idx[keep], residuals=shape.residuals(p[keep]), excluded=idx[out], segment=segment
+    )
 
 
 def _as_sphere(shape: Sphere | Plane) -> Sphere:
@@ -77,26 +78,36 @@ def _verdict(value_um: float, mpe_um: float) -> dict[str, Any]:
 def _feature_record(e: Evaluated) -> dict[str, Any]:
     r = e.residuals * 1e3
     rec: dict[str, Any] = {
-        "points": len(e.indices), "excluded": len(e.excluded),
+        "points": len(e.indices),
+        "excluded": len(e.excluded),
         "background_near": int(e.segment.candidates - len(e.segment.indices)),
-        "rms_um": round(float(np.sqrt(np.mean(r ** 2))), 3),
+        "rms_um": round(float(np.sqrt(np.mean(r**2))), 3),
         "range_um": round(float(r.max() - r.min()), 3),
-        "sigma_local_um": round(e.segment.sigma_local_um, 3), "sigma_fit_um": round(e.segment.sigma_fit_um, 3),
+        "sigma_local_um": round(e.segment.sigma_local_um, 3),
+        "sigma_fit_um": round(e.segment.sigma_fit_um, 3),
         "band_um": round(e.segment.band_um, 3),
     }
     if isinstance(e.shape, Sphere):
-        rec.update(centre_mm=[round(float(v), 6) for v in e.shape.centre],
-                   diameter_mm=round(2 * e.shape.radius, 6))
+        rec.update(centre_mm=[round(float(v), 6) for v in e.shape.centre], diameter_mm=round(2 * e.shape.radius, 6))
     else:
-        rec.update(point_mm=[round(float(v), 6) for v in e.shape.point],
-                   normal=[round(float(v), 9) for v in e.shape.normal])
+        rec.update(
+            point_mm=[round(float(v), 6) for v in e.shape.point], normal=[round(float(v), 9) for v in e.shape.normal]
+        )
     return rec
 
 
-def _sphere(points: np.ndarray, diameter_mm: float, params: VerifyParams, sigma: float, seed: int,
-            where: str) -> Segment:
-    seg = find_sphere(points, diameter_mm / 2, ransac_k=params.ransac_sigmas, band_k=params.band_sigmas,
-                      iterations=params.ransac_iterations, seed=seed, sigma_local_mm=sigma)
+def _sphere(
+    points: np.ndarray, diameter_mm: float, params: VerifyParams, sigma: float, seed: int, where: str
+) -> Segment:
+    seg = find_sphere(
+        points,
+        diameter_mm / 2,
+        ransac_k=params.ransac_sigmas,
+        band_k=params.band_sigmas,
+        iterations=params.ransac_iterations,
+        seed=seed,
+        sigma_local_mm=sigma,
+    )
     if seg is None:
         raise StageError(f"no sphere of diameter {diameter_mm:g} mm found in the cloud", where)
     return seg
@@ -134,8 +145,9 @@ def verify_view(points: np.ndarray, artefact, params: VerifyParams, where: str =
         # they differ, otherwise keep the order found.
         if artefact.diameters_mm[0] != artefact.diameters_mm[1]:
             d = [2 * _as_sphere(f.shape).radius for f in feats]
-            if abs(d[0] - artefact.diameters_mm[1]) + abs(d[1] - artefact.diameters_mm[0]) < \
-                    abs(d[0] - artefact.diameters_mm[0]) + abs(d[1] - artefact.diameters_mm[1]):
+            if abs(d[0] - artefact.diameters_mm[1]) + abs(d[1] - artefact.diameters_mm[0]) < abs(
+                d[0] - artefact.diameters_mm[0]
+            ) + abs(d[1] - artefact.diameters_mm[1]):
                 feats.reverse()
         out["spheres"] = [_feature_record(f) for f in feats]
         distance = float(np.linalg.norm(_as_sphere(feats[0].shape).centre - _as_sphere(feats[1].shape).centre))
@@ -145,8 +157,13 @@ def verify_view(points: np.ndarray, artefact, params: VerifyParams, where: str =
             out[f"PF_{'AB'[k]}"] = _verdict(out["spheres"][k]["range_um"], params.mpe_form_um)
             out[f"PS_{'AB'[k]}"] = _verdict((2 * _as_sphere(f.shape).radius - dia) * 1e3, params.mpe_size_um)
     elif isinstance(artefact, PlaneArtefact):
-        found = find_plane(points, ransac_k=params.ransac_sigmas, band_k=params.band_sigmas,
-                           iterations=params.ransac_iterations, sigma_local_mm=sigma)
+        found = find_plane(
+            points,
+            ransac_k=params.ransac_sigmas,
+            band_k=params.band_sigmas,
+            iterations=params.ransac_iterations,
+            sigma_local_mm=sigma,
+        )
         if found is None:
             raise StageError("no plane found in the cloud", where)
         e = evaluate(points, found, params.exclude_fraction)

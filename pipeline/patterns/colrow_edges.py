@@ -75,8 +75,24 @@ def decode_colrow_edges(images: np.ndarray, codec, params: DecodeParams | None =
     qual = np.empty(n_max, np.float32)
     whites = np.empty(n_max, np.float32)
     counts = np.zeros(len(REJECT_REASONS), np.int64)
-    n = _edges(diff, code, gray, valid, row, row_ok, contrast, white, bit_t, np.int32(codec.projector_width),
-               xs, ys, cols, qual, whites, counts)
+    n = _edges(
+        diff,
+        code,
+        gray,
+        valid,
+        row,
+        row_ok,
+        contrast,
+        white,
+        bit_t,
+        np.int32(codec.projector_width),
+        xs,
+        ys,
+        cols,
+        qual,
+        whites,
+        counts,
+    )
     xs, ys, cols, qual, whites = xs[:n], ys[:n], cols[:n], qual[:n], whites[:n]
     # Sort by (row, edge), drop repeated (row, edge) pairs.
     key = ys.astype(np.int64) * (2 * codec.projector_width + 2) + np.rint(2 * cols).astype(np.int64)
@@ -90,15 +106,25 @@ def decode_colrow_edges(images: np.ndarray, codec, params: DecodeParams | None =
     keep = order[~dup]
     step = 8
     preview = np.where(valid[::step, ::step], code[::step, ::step], -1).astype(np.int16)
-    return Observations(x=xs[keep], y=ys[keep], column=cols[keep], quality=qual[keep], white=whites[keep],
-                        image_shape=(h, w), rejected={r: int(c) for r, c in zip(REJECT_REASONS, counts)},
-                        valid_pixels=int(np.count_nonzero(valid)), column_preview=preview, preview_step=step,
-                        kind="line")
+    return Observations(
+        x=xs[keep],
+        y=ys[keep],
+        column=cols[keep],
+        quality=qual[keep],
+        white=whites[keep],
+        image_shape=(h, w),
+        rejected={r: int(c) for r, c in zip(REJECT_REASONS, counts)},
+        valid_pixels=int(np.count_nonzero(valid)),
+        column_preview=preview,
+        preview_step=step,
+        kind="line",
+    )
 
 
 @kernel
-def _edges(diff, code, gray, valid, row, row_ok, contrast, white, bit_t, width, xs, ys, cols, qual, whites,
-           counts) -> int:
+def _edges(
+    diff, code, gray, valid, row, row_ok, contrast, white, bit_t, width, xs, ys, cols, qual, whites, counts
+) -> int:
     """Every stripe edge between neighbouring valid pixels of a row whose columns differ by one;
     writes the kept ones to the output arrays and counts the rejected. Returns how many kept."""
     n_bits, h, w = diff.shape

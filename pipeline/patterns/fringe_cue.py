@@ -75,13 +75,17 @@ class FringeCue(PatternSet):
 
     def check(self) -> None:
         if self.period < 4:
-            raise PatternParamsError("pattern.periods", f"{self.periods} periods over {self.projector_width} "
-                                     f"columns are {self.period:.2f} columns each; at least 4 are needed")
+            raise PatternParamsError(
+                "pattern.periods",
+                f"{self.periods} periods over {self.projector_width} "
+                f"columns are {self.period:.2f} columns each; at least 4 are needed",
+            )
 
     def profiles(self) -> list[Profile]:
         w = self.projector_width
-        return ([Profile("columns", v) for v in fringe_values(w, self.steps, self.periods)]
-                + [Profile("columns", v) for v in fringe_values(w, self.steps, 1)])
+        return [Profile("columns", v) for v in fringe_values(w, self.steps, self.periods)] + [
+            Profile("columns", v) for v in fringe_values(w, self.steps, 1)
+        ]
 
     def decode_files(self, paths: Sequence, width: int, height: int, params=None, threads: int = 2):
         from pipeline.decode.images import read_view_stack
@@ -97,7 +101,7 @@ class FringeCue(PatternSet):
 
         images = np.asarray(images)
         n = self.steps
-        return decode_fringes(images[:n], images[n:2 * n], self.periods, self.projector_width, params, threads)
+        return decode_fringes(images[:n], images[n : 2 * n], self.periods, self.projector_width, params, threads)
 
 
 CODEC = FringeCue

@@ -50,18 +50,23 @@ class FringeCueColRow(PatternSet):
         return 4 * self.params.steps
 
     def check(self) -> None:
-        for key, n, periods in (("periods", self.projector_width, self.params.periods),
-                                ("row_periods", self.projector_height, self.params.row_periods)):
+        for key, n, periods in (
+            ("periods", self.projector_width, self.params.periods),
+            ("row_periods", self.projector_height, self.params.row_periods),
+        ):
             if n / periods < 4:
-                raise PatternParamsError(f"pattern.{key}", f"{periods} periods over {n} pixels are fewer than 4 "
-                                         "pixels each")
+                raise PatternParamsError(
+                    f"pattern.{key}", f"{periods} periods over {n} pixels are fewer than 4 pixels each"
+                )
 
     def profiles(self) -> list[Profile]:
         n, w, h = self.params.steps, self.projector_width, self.projector_height
-        return ([Profile("columns", v) for v in fringe_values(w, n, self.params.periods)]
-                + [Profile("columns", v) for v in fringe_values(w, n, 1)]
-                + [Profile("rows", v) for v in fringe_values(h, n, self.params.row_periods)]
-                + [Profile("rows", v) for v in fringe_values(h, n, 1)])
+        return (
+            [Profile("columns", v) for v in fringe_values(w, n, self.params.periods)]
+            + [Profile("columns", v) for v in fringe_values(w, n, 1)]
+            + [Profile("rows", v) for v in fringe_values(h, n, self.params.row_periods)]
+            + [Profile("rows", v) for v in fringe_values(h, n, 1)]
+        )
 
     def decode_uv(self, images: np.ndarray, params=None):
         """(u, v, shading, status): per-pixel column and row (H, W) float32 (NaN where invalid),
@@ -75,10 +80,12 @@ class FringeCueColRow(PatternSet):
         params = params or DecodeParams()
         n = self.params.steps
         images = np.asarray(images)
-        u, _, amp, _, _, status = column_map(images[:n], images[n:2 * n], self.params.periods,
-                                             float(self.projector_width), params)
-        v, _, _, _, _, row_status = column_map(images[2 * n:3 * n], images[3 * n:], self.params.row_periods,
-                                               float(self.projector_height), params)
+        u, _, amp, _, _, status = column_map(
+            images[:n], images[n : 2 * n], self.params.periods, float(self.projector_width), params
+        )
+        v, _, _, _, _, row_status = column_map(
+            images[2 * n : 3 * n], images[3 * n :], self.params.row_periods, float(self.projector_height), params
+        )
         bad = (status != 0) | (row_status != 0)
         u[bad] = np.nan
         v[bad] = np.nan

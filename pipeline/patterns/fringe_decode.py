@@ -85,8 +85,14 @@ def column_map(fringes: np.ndarray, cue: np.ndarray | None, periods: int, width:
     return u, phi, amp, ratio, (mean + amp).astype(np.float32), status
 
 
-def decode_fringes(fringes: np.ndarray, cue: np.ndarray | None, periods: int, width: int,
-                   params: DecodeParams | None = None, threads: int = 2) -> Observations:
+def decode_fringes(
+    fringes: np.ndarray,
+    cue: np.ndarray | None,
+    periods: int,
+    width: int,
+    params: DecodeParams | None = None,
+    threads: int = 2,
+) -> Observations:
     """Pixel observations of one view (steps 1–3 of the module docstring).
 
     fringes, cue : (N, H, W) uint8/uint16 (cue None without one); periods : F; width : the

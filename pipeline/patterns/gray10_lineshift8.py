@@ -43,8 +43,11 @@ class Gray10LineShift8(PatternSet):
 
     def check(self) -> None:
         if self.projector_width > 1 << GRAY_BITS:
-            raise PatternParamsError("projector.width", f"{self.projector_width} columns need more than the "
-                                     f"{GRAY_BITS} Gray bits of {self.name} (at most {1 << GRAY_BITS})")
+            raise PatternParamsError(
+                "projector.width",
+                f"{self.projector_width} columns need more than the "
+                f"{GRAY_BITS} Gray bits of {self.name} (at most {1 << GRAY_BITS})",
+            )
 
     def profiles(self) -> list[Profile]:
         return [Profile("columns", on_off(lit_columns(k, self.projector_width))) for k in range(N_IMAGES)]
@@ -56,8 +59,7 @@ class Gray10LineShift8(PatternSet):
     def decode_files(self, paths: Sequence, width: int, height: int, params=None, threads: int = 2):
         from pipeline.decode.lineshift import decode_view_files
 
-        return decode_view_files(paths, width, height, params, projector_width=self.projector_width,
-                                 threads=threads)
+        return decode_view_files(paths, width, height, params, projector_width=self.projector_width, threads=threads)
 
     def decode(self, images: np.ndarray, params=None, threads: int = 2):
         from pipeline.decode.lineshift import decode_view

@@ -25,8 +25,10 @@ class GrayColRowInv(PatternSet):
     name = "gray-colrow-inv"
     kinds = ("calibration", "scan")
     observation_kind = "line"
-    summary = ("column and row Gray codes with their inverses: a sub-pixel stripe edge wherever a column bit "
-               "crosses its inverse")
+    summary = (
+        "column and row Gray codes with their inverses: a sub-pixel stripe edge wherever a column bit "
+        "crosses its inverse"
+    )
 
     @property
     def column_bits(self) -> int:
@@ -44,9 +46,13 @@ class GrayColRowInv(PatternSet):
         w, h = self.projector_width, self.projector_height
         cols = [on_off(b) for b in gray_bit_planes(w, self.column_bits)]
         rows = [on_off(b) for b in gray_bit_planes(h, self.row_bits)]
-        return ([Profile("columns", np.full(w, 255, np.uint8)), Profile("columns", np.zeros(w, np.uint8))]
-                + [Profile("columns", c) for c in cols] + [Profile("columns", 255 - c) for c in cols]
-                + [Profile("rows", r) for r in rows] + [Profile("rows", 255 - r) for r in rows])
+        return (
+            [Profile("columns", np.full(w, 255, np.uint8)), Profile("columns", np.zeros(w, np.uint8))]
+            + [Profile("columns", c) for c in cols]
+            + [Profile("columns", 255 - c) for c in cols]
+            + [Profile("rows", r) for r in rows]
+            + [Profile("rows", 255 - r) for r in rows]
+        )
 
     def decode_files(self, paths: Sequence, width: int, height: int, params=None, threads: int = 2):
         from pipeline.decode.images import read_view_stack

@@ -32,8 +32,12 @@ class GrayNoInvParams(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    bits: int = Field(ge=2, le=16, description="How many of the column's Gray bits are projected, most "
-                                                "significant first (the lowest B − bits are left out).")
+    bits: int = Field(
+        ge=2,
+        le=16,
+        description="How many of the column's Gray bits are projected, most "
+        "significant first (the lowest B − bits are left out).",
+    )
 
 
 class GrayNoInv(PatternSet):
@@ -43,8 +47,10 @@ class GrayNoInv(PatternSet):
     params: GrayNoInvParams
     observation_kind = "line"
     default_pattern = {"bits": 10}
-    summary = ("the most significant Gray bits of the column without inverses, read against the mid-level: "
-               "a sub-pixel stripe edge wherever a bit flips")
+    summary = (
+        "the most significant Gray bits of the column without inverses, read against the mid-level: "
+        "a sub-pixel stripe edge wherever a bit flips"
+    )
 
     @property
     def code_bits(self) -> int:
@@ -71,8 +77,10 @@ class GrayNoInv(PatternSet):
 
     def check(self) -> None:
         if self.params.bits > self.code_bits:
-            raise PatternParamsError("pattern.bits", f"{self.params.bits} bits are more than the "
-                                     f"{self.code_bits} that {self.projector_width} columns need")
+            raise PatternParamsError(
+                "pattern.bits",
+                f"{self.params.bits} bits are more than the {self.code_bits} that {self.projector_width} columns need",
+            )
 
     def edge_coordinate(self, left_stripe: np.ndarray) -> np.ndarray:
         """Projector column coordinate of the edge between stripes ``s`` and ``s + 1``."""
@@ -85,8 +93,9 @@ class GrayNoInv(PatternSet):
 
         w = self.projector_width
         bits = gray_bit_planes(w, self.code_bits, lowest=self.dropped_bits)
-        return ([Profile("columns", np.full(w, 255, np.uint8)), Profile("columns", np.zeros(w, np.uint8))]
-                + [Profile("columns", on_off(b)) for b in bits])
+        return [Profile("columns", np.full(w, 255, np.uint8)), Profile("columns", np.zeros(w, np.uint8))] + [
+            Profile("columns", on_off(b)) for b in bits
+        ]
 
     def decode_files(self, paths: Sequence, width: int, height: int, params=None, threads: int = 2):
         from pipeline.decode.images import read_view_stack

@@ -46,8 +46,13 @@ from pipeline.patterns.colrow_edges import REJECT_REASONS, _edges
 MIN_BIT_CONTRAST = 1.0
 
 
-def decode_gray_noinv_edges(images: np.ndarray, codec, params: DecodeParams | None = None,
-                            bit_contrast: float = MIN_BIT_CONTRAST, outliers: str = "drop") -> Observations:
+def decode_gray_noinv_edges(
+    images: np.ndarray,
+    codec,
+    params: DecodeParams | None = None,
+    bit_contrast: float = MIN_BIT_CONTRAST,
+    outliers: str = "drop",
+) -> Observations:
     """Stripe-edge observations of one view.
 
     images : (2 + bits, H, W) uint8/uint16 in file order (white, black, bits most significant first).
@@ -82,8 +87,24 @@ def decode_gray_noinv_edges(images: np.ndarray, codec, params: DecodeParams | No
     whites = np.empty(n_max, np.float32)
     counts = np.zeros(len(REJECT_REASONS), np.int64)
     no_row = np.zeros((h, w), np.int32)  # no row code: every valid pixel passes the row test
-    n = _edges(diff, stripe, gray, valid, no_row, valid, contrast, white, np.float32(bit_contrast * scale),
-               np.int32(codec.stripes), xs, ys, cols, qual, whites, counts)
+    n = _edges(
+        diff,
+        stripe,
+        gray,
+        valid,
+        no_row,
+        valid,
+        contrast,
+        white,
+        np.float32(bit_contrast * scale),
+        np.int32(codec.stripes),
+        xs,
+        ys,
+        cols,
+        qual,
+        whites,
+        counts,
+    )
     xs, ys, cols, qual, whites = xs[:n], ys[:n], cols[:n], qual[:n], whites[:n]
     # cols holds s + 0.5 for the edge between stripes s and s + 1; sort by (row, edge) and
     # drop (row, edge) pairs found more than once (noise flipping a bit away from its edge).
@@ -102,8 +123,7 @@ def decode_gray_noinv_edges(images: np.ndarray, codec, params: DecodeParams | No
     shift = offsets[flipping_bit(edge)] * codec.stripe_width
     if params.along_line_rows > 0 and len(keep):
         # An edge is a curve across rows; its rows' crossings have independent noise.
-        x_fit, kept, _ = smooth_along_lines(x_fit, ys[keep], edge, h, radius=params.along_line_rows,
-                                            outliers=outliers)
+        x_fit, kept, _ = smooth_along_lines(x_fit, ys[keep], edge, h, radius=params.along_line_rows, outliers=outliers)
         counts_outlier = int(np.count_nonzero(~kept))
         kept_all = kept
         keep, x_fit, edge = keep[kept], x_fit[kept], edge[kept]
@@ -115,10 +135,19 @@ def decode_gray_noinv_edges(images: np.ndarray, codec, params: DecodeParams | No
     rejected["off_line"] = counts_outlier
     if counts_outlier:
         shift = shift[kept_all]
-    return Observations(x=x_fit, y=ys[keep], column=codec.edge_coordinate(edge) + shift,
-                        quality=qual[keep], white=whites[keep], image_shape=(h, w), rejected=rejected,
-                        valid_pixels=int(np.count_nonzero(valid)), column_preview=preview, preview_step=step,
-                        kind="line")
+    return Observations(
+        x=x_fit,
+        y=ys[keep],
+        column=codec.edge_coordinate(edge) + shift,
+        quality=qual[keep],
+        white=whites[keep],
+        image_shape=(h, w),
+        rejected=rejected,
+        valid_pixels=int(np.count_nonzero(valid)),
+        column_preview=preview,
+        preview_step=step,
+        kind="line",
+    )
 
 
 #: Triples whose middle edge lies farther than this many stripes from its neighbours' midpoint

@@ -95,8 +95,10 @@ class PhaseDecoder:
 def fringe_weights(steps: int) -> tuple[np.ndarray, np.ndarray]:
     """sin(2πk/N), cos(2πk/N) for k = 0 … N − 1: (N,) float32 each (fringe k's weights in S, C)."""
     k = np.arange(steps)
-    return (np.array([math.sin(2 * math.pi * i / steps) for i in k], np.float32),
-            np.array([math.cos(2 * math.pi * i / steps) for i in k], np.float32))
+    return (
+        np.array([math.sin(2 * math.pi * i / steps) for i in k], np.float32),
+        np.array([math.cos(2 * math.pi * i / steps) for i in k], np.float32),
+    )
 
 
 def decode_images(codec, images: Sequence[np.ndarray], params: DecodeParams, threads: int = 2) -> Observations:
@@ -116,21 +118,40 @@ def decode_images(codec, images: Sequence[np.ndarray], params: DecodeParams, thr
     status = np.empty((h, w), np.uint8)
     bands = split_range(h, threads)
 
-    fringes = _image_list(images[2:2 + codec.steps])
-    bits = _image_list(images[2 + codec.steps:])
+    fringes = _image_list(images[2 : 2 + codec.steps])
+    bits = _image_list(images[2 + codec.steps :])
     sin_k, cos_k = fringe_weights(codec.steps)
 
     def first(band):
-        _unwrap(white, black, fringes, bits, sin_k, cos_k, np.float32(2.0 / codec.steps), P,
-                np.float32(params.phase_min_contrast * scale), np.float32(params.saturation_level * scale),
-                np.float32(params.phase_max_code_error * P), np.float32(codec.projector_width - 0.5),
-                band[0], band[1], u, phase, ratio, modulation, status)
+        _unwrap(
+            white,
+            black,
+            fringes,
+            bits,
+            sin_k,
+            cos_k,
+            np.float32(2.0 / codec.steps),
+            P,
+            np.float32(params.phase_min_contrast * scale),
+            np.float32(params.saturation_level * scale),
+            np.float32(params.phase_max_code_error * P),
+            np.float32(codec.projector_width - 0.5),
+            band[0],
+            band[1],
+            u,
+            phase,
+            ratio,
+            modulation,
+            status,
+        )
+
     run_parallel(first, bands, threads, "p3d-phase")
     return pixel_observations(u, phase, modulation, ratio, white, status, params, threads)
 
 
-def pixel_observations(u, phase, modulation, ratio, white, status, params: DecodeParams,
-                       threads: int = 2) -> Observations:
+def pixel_observations(
+    u, phase, modulation, ratio, white, status, params: DecodeParams, threads: int = 2
+) -> Observations:
     """Steps 2–4 of the module docstring on a view's per-pixel columns: the modulation test, the
     robust 3 × 3 fits, the kept pixels. Shared by every phase-measuring set (``fringe_decode``).
 
@@ -158,11 +179,22 @@ def pixel_observations(u, phase, modulation, ratio, white, status, params: Decod
     for i, reason in enumerate(REJECT_REASONS, start=1):
         rejected[reason] = int(counts[i])
     preview_step = 8
-    preview = np.where(status[::preview_step, ::preview_step] == _OK,
-                       np.rint(u[::preview_step, ::preview_step]), -1).astype(np.int16)
-    return Observations(x=xs, y=ys, column=col, quality=quality, white=grey, image_shape=(h, w), rejected=rejected,
-                        valid_pixels=int(counts.sum() - counts[_INVALID]), column_preview=preview,
-                        preview_step=preview_step, kind="pixel")
+    preview = np.where(
+        status[::preview_step, ::preview_step] == _OK, np.rint(u[::preview_step, ::preview_step]), -1
+    ).astype(np.int16)
+    return Observations(
+        x=xs,
+        y=ys,
+        column=col,
+        quality=quality,
+        white=grey,
+        image_shape=(h, w),
+        rejected=rejected,
+        valid_pixels=int(counts.sum() - counts[_INVALID]),
+        column_preview=preview,
+        preview_step=preview_step,
+        kind="pixel",
+    )
 
 
 def _outputs(status, fitted, used, ratio, white, bands, threads):
@@ -172,15 +204,27 @@ def _outputs(status, fitted, used, ratio, white, bands, threads):
     failed). Two passes over the row bands in parallel: count, then fill each band's share."""
     inconsistent = np.uint8(REJECT_REASONS.index("inconsistent") + 1)
     band_counts = np.zeros((len(bands), 256), np.int64)
-    run_parallel(lambda i: _mark_and_count(status, used, np.uint8(MIN_WINDOW_SAMPLES), inconsistent, bands[i][0],
-                                           bands[i][1], band_counts[i]), range(len(bands)), threads, "p3d-phase")
+    run_parallel(
+        lambda i: _mark_and_count(
+            status, used, np.uint8(MIN_WINDOW_SAMPLES), inconsistent, bands[i][0], bands[i][1], band_counts[i]
+        ),
+        range(len(bands)),
+        threads,
+        "p3d-phase",
+    )
     kept = band_counts[:, _OK]
     n = int(kept.sum())
     starts = np.concatenate([[0], np.cumsum(kept)[:-1]])
     xs, ys, col = np.empty(n), np.empty(n), np.empty(n)
     quality, grey = np.empty(n, np.float32), np.empty(n, np.float32)
-    run_parallel(lambda i: _fill(status, fitted, ratio, white, bands[i][0], bands[i][1], int(starts[i]), xs, ys, col,
-                                 quality, grey), range(len(bands)), threads, "p3d-phase")
+    run_parallel(
+        lambda i: _fill(
+            status, fitted, ratio, white, bands[i][0], bands[i][1], int(starts[i]), xs, ys, col, quality, grey
+        ),
+        range(len(bands)),
+        threads,
+        "p3d-phase",
+    )
     return xs, ys, col, quality, grey, band_counts.sum(axis=0)
 
 
@@ -235,6 +279,7 @@ def _fit_view(u, phase, modulation, status, params: DecodeParams, bands, threads
     def fit(band):
         a, b = band
         _fit3x3(u, tol, status, a, b, fitted, residual, used)
+
     run_parallel(fit, bands, threads, "p3d-phase")
     if PHASE_TABLE:
         # Phase-error table: mean residual (pixel − its fitted plane) by wrapped phase, over
@@ -252,6 +297,7 @@ def _fit_view(u, phase, modulation, status, params: DecodeParams, bands, threads
 
             def correct(band):
                 _correct(fitted, phase, status, used, table, band[0], band[1])
+
             run_parallel(correct, bands, threads, "p3d-phase")
     return fitted, used
 
@@ -380,8 +426,27 @@ def _image_list(images: Sequence[np.ndarray]):
 
 
 @kernel
-def _unwrap(white, black, fringes, bits, sin_k, cos_k, amp, P, min_contrast, saturation, max_code_error,
-            last_column, row_start, row_stop, u, phase, ratio, modulation, status) -> None:
+def _unwrap(
+    white,
+    black,
+    fringes,
+    bits,
+    sin_k,
+    cos_k,
+    amp,
+    P,
+    min_contrast,
+    saturation,
+    max_code_error,
+    last_column,
+    row_start,
+    row_stop,
+    u,
+    phase,
+    ratio,
+    modulation,
+    status,
+) -> None:
     """Rows row_start … row_stop − 1, per pixel: validity, the fringe sums, the Gray word,
     wrapped phase, modulation (grey levels) and its ratio to the contrast, fringe order,
     column and the first rejections (status 255 invalid, 0 kept, else 1 + index into
@@ -597,7 +662,7 @@ def _fit3x3(u, tol, status, row_start, row_stop, fitted, residual, used) -> None
                         sv += vals[i]
                         svx += vals[i] * dxs[i]
                         svy += vals[i] * dys[i]
-                det = (s1 * (sxx * syy - sxy * sxy) - sx * (sx * syy - sxy * sy) + sy * (sx * sxy - sxx * sy))
+                det = s1 * (sxx * syy - sxy * sxy) - sx * (sx * syy - sxy * sy) + sy * (sx * sxy - sxx * sy)
                 if abs(det) < 1e-9:
                     m = 0
                     break
@@ -693,6 +758,7 @@ def _median(a, n, b):
 
 # -- entry points ---------------------------------------------------------------------------
 
+
 def decode_phase(codec, images: np.ndarray, params: DecodeParams | None = None, threads: int = 2) -> Observations:
     """Observations of one view from its images in memory: (image_count, H, W) uint8/uint16."""
     images = np.asarray(images)
@@ -704,8 +770,9 @@ def decode_phase(codec, images: np.ndarray, params: DecodeParams | None = None, 
     return decoder.finish()
 
 
-def decode_phase_files(codec, paths: Sequence, width: int, height: int, params: DecodeParams | None = None,
-                       threads: int = 2) -> Observations:
+def decode_phase_files(
+    codec, paths: Sequence, width: int, height: int, params: DecodeParams | None = None, threads: int = 2
+) -> Observations:
     """Read and decode one view: the images are read in parallel and held, then decoded in one pass."""
     from pipeline.decode.lineshift import opencv_single_threaded
 

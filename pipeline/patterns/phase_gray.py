@@ -79,15 +79,21 @@ class PhaseGray(PatternSet):
 
     def check(self) -> None:
         if self.period_bits > self.code_bits:
-            raise PatternParamsError("pattern.period", f"period {self.period} is wider than the projector's "
-                                     f"{self.projector_width} columns rounded up to a power of two")
+            raise PatternParamsError(
+                "pattern.period",
+                f"period {self.period} is wider than the projector's "
+                f"{self.projector_width} columns rounded up to a power of two",
+            )
 
     def profiles(self) -> list[Profile]:
         w = self.projector_width
         fringes = fringe_values(w, self.steps, self.period)
         bits = gray_bit_planes(w, self.code_bits, lowest=self.period_bits - 1)
-        return ([Profile("columns", np.full(w, 255, np.uint8)), Profile("columns", np.zeros(w, np.uint8))]
-                + [Profile("columns", f) for f in fringes] + [Profile("columns", on_off(b)) for b in bits])
+        return (
+            [Profile("columns", np.full(w, 255, np.uint8)), Profile("columns", np.zeros(w, np.uint8))]
+            + [Profile("columns", f) for f in fringes]
+            + [Profile("columns", on_off(b)) for b in bits]
+        )
 
     def decode_files(self, paths: Sequence, width: int, height: int, params=None, threads: int = 2):
         from pipeline.patterns.phase_decode import decode_phase_files

@@ -37,12 +37,12 @@ class FreeModel:
         n = len(self.current)
         B = np.zeros((6 * n, 6 * len(self.solve)))
         for k, i in enumerate(self.solve):
-            B[6 * i:6 * i + 6, 6 * k:6 * k + 6] = np.eye(6)
+            B[6 * i : 6 * i + 6, 6 * k : 6 * k + 6] = np.eye(6)
         return B
 
     def step(self, delta: np.ndarray) -> None:
         for k, i in enumerate(self.solve):
-            self.current[i] = apply_twist(delta[6 * k:6 * k + 6], self.current[i])
+            self.current[i] = apply_twist(delta[6 * k : 6 * k + 6], self.current[i])
 
 
 def _placed(samples: list[Sample], poses: np.ndarray, views: set[int]):
@@ -111,8 +111,8 @@ def _svd_step(model: FreeModel, found, weights) -> np.ndarray:
     D = kabsch(np.concatenate(A), np.concatenate(B), np.concatenate(W))
     model.current[j] = D @ model.current[j]
     R = D[:3, :3]
-    xi[6 * j:6 * j + 3] = 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    xi[6 * j + 3:6 * j + 6] = D[:3, 3]
+    xi[6 * j : 6 * j + 3] = 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    xi[6 * j + 3 : 6 * j + 6] = D[:3, 3]
     return xi
 
 
@@ -130,12 +130,17 @@ def run_icp(scans, samples, model, pairs, distances, params: RegisterParams, clo
         for _ in range(params.iterations):
             found = _all_matches(scans, samples, model.poses(), pairs, distance, min_cos)
             weights = _weights(found, params)
-            xi = _svd_step(model, found, weights) if closed_form else \
-                _gauss_newton_step(model, found, weights, n, params.method)
+            xi = (
+                _svd_step(model, found, weights)
+                if closed_form
+                else _gauss_newton_step(model, found, weights, n, params.method)
+            )
             steps += 1
             moved = xi.reshape(n, 6)
-            if np.max(np.linalg.norm(moved[:, :3], axis=1) * LEVER_MM + np.linalg.norm(moved[:, 3:], axis=1)) \
-                    < params.tolerance_mm:
+            if (
+                np.max(np.linalg.norm(moved[:, :3], axis=1) * LEVER_MM + np.linalg.norm(moved[:, 3:], axis=1))
+                < params.tolerance_mm
+            ):
                 break
     return steps
 
@@ -160,8 +165,9 @@ def match_stats(scans, samples, poses, pairs, distance, params: RegisterParams):
         h = hit.setdefault(s, np.zeros(len(samples[s]), bool))
         h[m.source] = True
         sq.setdefault(s, []).append(r)
-    pair_out = {p: (a[0] / max(a[1], 1), float(np.sqrt(a[2] / a[0])) if a[0] else float("nan"))
-                for p, a in per_pair.items()}
+    pair_out = {
+        p: (a[0] / max(a[1], 1), float(np.sqrt(a[2] / a[0])) if a[0] else float("nan")) for p, a in per_pair.items()
+    }
     view_out = {}
     for v, h in hit.items():
         r = np.concatenate(sq[v])

@@ -82,8 +82,9 @@ class Scan:
                 self._coarse = self
             else:
                 points = np.ascontiguousarray(self.points[::step])
-                self._coarse = Scan(points, self.normals[::step],
-                                    cKDTree(points, balanced_tree=False, compact_nodes=False))
+                self._coarse = Scan(
+                    points, self.normals[::step], cKDTree(points, balanced_tree=False, compact_nodes=False)
+                )
         return self._coarse
 
     def for_distance(self, distance_mm: float) -> "Scan":
@@ -112,8 +113,9 @@ class Scan:
             self._boundary[todo] = shift > BOUNDARY_SHIFT * dist[:, 1:].mean(axis=1)
         return self._boundary[idx] == 1
 
-    def sample(self, m: int, rng: np.random.Generator, leverage: np.ndarray | None = None,
-               share: float = 0.0) -> "Sample":
+    def sample(
+        self, m: int, rng: np.random.Generator, leverage: np.ndarray | None = None, share: float = 0.0
+    ) -> "Sample":
         """A sample of at most ``m`` points (gathered once: ICP reuses it every step): even and
         random, but for ``share`` of it, taken where ``leverage`` (n,) is largest."""
         idx = sample_indices(len(self.points), m, rng, leverage, share)
@@ -146,8 +148,9 @@ def workers_for(n_queries: int) -> int:
     return CORES if n_queries >= 16384 else 1
 
 
-def sample_indices(n: int, m: int, rng: np.random.Generator, leverage: np.ndarray | None = None,
-                   share: float = 0.0) -> np.ndarray:
+def sample_indices(
+    n: int, m: int, rng: np.random.Generator, leverage: np.ndarray | None = None, share: float = 0.0
+) -> np.ndarray:
     """``min(n, m)`` distinct indices of ``range(n)``, sorted: an even random sample, but for
     ``round(share · m)`` of them, the indices of the largest ``leverage`` (n,)."""
     if m >= n:
@@ -155,7 +158,7 @@ def sample_indices(n: int, m: int, rng: np.random.Generator, leverage: np.ndarra
     k = int(round(share * m))
     if leverage is None or k <= 0:
         return np.sort(rng.choice(n, size=m, replace=False))
-    top = np.argpartition(leverage, n - k)[n - k:]
+    top = np.argpartition(leverage, n - k)[n - k :]
     rest = np.setdiff1d(np.arange(n), top, assume_unique=True)
     return np.sort(np.concatenate([top, rng.choice(rest, size=m - k, replace=False)]))
 
@@ -177,8 +180,14 @@ class Matches:
         return len(self.P)
 
 
-def match(P: np.ndarray, P_normals: np.ndarray, target: Scan, T_target: np.ndarray, max_distance_mm: float,
-          min_normal_cos: float) -> Matches:
+def match(
+    P: np.ndarray,
+    P_normals: np.ndarray,
+    target: Scan,
+    T_target: np.ndarray,
+    max_distance_mm: float,
+    min_normal_cos: float,
+) -> Matches:
     """Nearest neighbours in ``target`` of source points already in the object frame.
 
     P, P_normals : (m, 3) source points and their unit normals, object frame.
@@ -250,13 +259,15 @@ def linearised(m: Matches, method: str) -> tuple[np.ndarray, np.ndarray, np.ndar
 def _skew(v: np.ndarray) -> np.ndarray:
     """(n, 3, 3) cross-product matrices ``[v]×`` of (n, 3) vectors."""
     z = np.zeros(len(v))
-    return np.stack([np.stack([z, -v[:, 2], v[:, 1]], 1),
-                     np.stack([v[:, 2], z, -v[:, 0]], 1),
-                     np.stack([-v[:, 1], v[:, 0], z], 1)], 1)
+    return np.stack(
+        [np.stack([z, -v[:, 2], v[:, 1]], 1), np.stack([v[:, 2], z, -v[:, 0]], 1), np.stack([-v[:, 1], v[:, 0], z], 1)],
+        1,
+    )
 
 
-def accumulate(H: np.ndarray, g: np.ndarray, i: int, j: int, Ji: np.ndarray, Jj: np.ndarray,
-               r: np.ndarray, w: np.ndarray) -> None:
+def accumulate(
+    H: np.ndarray, g: np.ndarray, i: int, j: int, Ji: np.ndarray, Jj: np.ndarray, r: np.ndarray, w: np.ndarray
+) -> None:
     """Add one edge's weighted rows to the normal equations, in place.
 
     H : (6N, 6N), g : (6N,), views ``i`` (source) and ``j`` (target); Ji, Jj : (rows, 6);

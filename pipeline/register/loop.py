@@ -95,6 +95,7 @@ class Registration:
 
 # -- the phases ------------------------------------------------------------------------
 
+
 def ring_pairs(views: list[int]) -> list[tuple[int, int]]:
     """Neighbouring views in capture order, the last with the first when there are three or more."""
     pairs = list(zip(views[:-1], views[1:]))
@@ -108,18 +109,29 @@ def overlapping_pairs(scans, samples, poses, views: list[int], params: RegisterP
     both views' probe points matched at the schedule's coarsest distance (so 5° or 5 mm
     off still counts). The pairwise registration then decides whether they really do."""
     out = []
-    probe = [Sample(s.points[::max(1, len(s) // SEARCH_POINTS)], s.normals[::max(1, len(s) // SEARCH_POINTS)])
-             for s in samples]
+    probe = [
+        Sample(s.points[:: max(1, len(s) // SEARCH_POINTS)], s.normals[:: max(1, len(s) // SEARCH_POINTS)])
+        for s in samples
+    ]
     for a, i in enumerate(views):
-        for j in views[a + 1:]:
+        for j in views[a + 1 :]:
             stats, _ = match_stats(scans, probe, poses, [(i, j)], params.distances_mm[0], params)
             if stats[(i, j)][0] >= params.min_overlap:
                 out.append((i, j))
     return out
 
 
-def register_pair(scans, samples, poses: np.ndarray, thetas: np.ndarray | None, axis: Axis | None,
-                  base: tuple[np.ndarray, float] | None, i: int, j: int, params: RegisterParams) -> PairResult:
+def register_pair(
+    scans,
+    samples,
+    poses: np.ndarray,
+    thetas: np.ndarray | None,
+    axis: Axis | None,
+    base: tuple[np.ndarray, float] | None,
+    i: int,
+    j: int,
+    params: RegisterParams,
+) -> PairResult:
     """Register view ``j`` to view ``i`` from the starting ``poses`` (view ``i`` stays put).
 
     thetas : (N,) radians, axis, base (T_base, θ_base): the turntable model, or None
@@ -129,17 +141,31 @@ def register_pair(scans, samples, poses: np.ndarray, thetas: np.ndarray | None, 
     offset = 0.0
     if axis is not None and params.angle_search_deg > 0:
         # A thousand evenly spread points are plenty to place a pair within a degree.
-        probe = samples[j].points[::max(1, len(samples[j]) // SEARCH_POINTS)]
-        offset, _ = search_angle(scans[i].coarse, Ti, probe, Tj, axis.point, axis.direction,
-                                    params.angle_search_deg, params.angle_search_step_deg,
-                                    params.angle_search_distance_mm)
+        probe = samples[j].points[:: max(1, len(samples[j]) // SEARCH_POINTS)]
+        offset, _ = search_angle(
+            scans[i].coarse,
+            Ti,
+            probe,
+            Tj,
+            axis.point,
+            axis.direction,
+            params.angle_search_deg,
+            params.angle_search_step_deg,
+            params.angle_search_distance_mm,
+        )
         Tj = rotation_about_line(axis.point, axis.direction, -np.deg2rad(offset)) @ Tj
     local_scans, local_samples = [scans[i], scans[j]], [samples[i], samples[j]]
     model: TurntableModel | FreeModel
     if params.mode == "turntable":
         assert thetas is not None and axis is not None and base is not None  # register_views checks them
-        model = TurntableModel(base[0], base[1], np.array([thetas[i], thetas[j] + np.deg2rad(offset)]),
-                               axis.point.copy(), axis.direction.copy(), solve=[1])
+        model = TurntableModel(
+            base[0],
+            base[1],
+            np.array([thetas[i], thetas[j] + np.deg2rad(offset)]),
+            axis.point.copy(),
+            axis.direction.copy(),
+            solve=[1],
+        )
         closed = False
     else:
         model = FreeModel(np.stack([Ti, Tj]), solve=[1])
@@ -215,8 +241,9 @@ def chain_poses(poses: np.ndarray, pairs: list[PairResult], fixed: int, views: l
     return out
 
 
-def loop_closure(pairs: list[PairResult], loop: list[tuple[int, int]], poses: np.ndarray,
-                 points: np.ndarray, mode: str) -> dict[str, Any]:
+def loop_closure(
+    pairs: list[PairResult], loop: list[tuple[int, int]], poses: np.ndarray, points: np.ndarray, mode: str
+) -> dict[str, Any]:
     """How far the pairwise results fail to close the loop, before the global adjustment.
 
     Turntable mode: the sum of the pairs' relative-angle corrections around the loop (deg).
@@ -245,8 +272,13 @@ def _axis_in_camera(pose: np.ndarray, axis: Axis) -> tuple[np.ndarray, np.ndarra
     return R.T @ (np.asarray(axis.point, float) - t), R.T @ np.asarray(axis.direction, float)
 
 
-def register_views(scans: list[Scan], poses: np.ndarray, params: RegisterParams,
-                   thetas_deg: np.ndarray | None = None, axis: Axis | None = None) -> Registration:
+def register_views(
+    scans: list[Scan],
+    poses: np.ndarray,
+    params: RegisterParams,
+    thetas_deg: np.ndarray | None = None,
+    axis: Axis | None = None,
+) -> Registration:
     """Register N views' clouds into one object frame.
 
     scans : the views (camera frames). poses : (N, 4, 4) starting camera→object poses;
@@ -265,12 +297,16 @@ def register_views(scans: list[Scan], poses: np.ndarray, params: RegisterParams,
     rng = np.random.default_rng(params.seed)
     # Part of each sample where the points fix the rotation about the turntable axis (on a
     # near surface of revolution an even sample holds few of them).
-    leverage = [None if axis is None or len(s) == 0 else
-                s.axis_leverage(*_axis_in_camera(poses[v], axis)) for v, s in enumerate(scans)]
-    pair_samples = [s.sample(params.pair_sample_points, rng, lev, params.axis_sample_share)
-                    for s, lev in zip(scans, leverage)]
-    global_samples = [s.sample(params.sample_points, rng, lev, params.axis_sample_share)
-                      for s, lev in zip(scans, leverage)]
+    leverage = [
+        None if axis is None or len(s) == 0 else s.axis_leverage(*_axis_in_camera(poses[v], axis))
+        for v, s in enumerate(scans)
+    ]
+    pair_samples = [
+        s.sample(params.pair_sample_points, rng, lev, params.axis_sample_share) for s, lev in zip(scans, leverage)
+    ]
+    global_samples = [
+        s.sample(params.sample_points, rng, lev, params.axis_sample_share) for s, lev in zip(scans, leverage)
+    ]
     reasons = ["" for _ in range(n)]
     for v, s in enumerate(scans):
         if len(s) == 0:
@@ -284,8 +320,11 @@ def register_views(scans: list[Scan], poses: np.ndarray, params: RegisterParams,
     # 1. pairs, dropping views that overlap nothing until every remaining view has a pair.
     done: dict[tuple[int, int], PairResult] = {}
     while True:
-        candidates = ring_pairs(active) if params.pairing == "ring" else \
-            overlapping_pairs(scans, pair_samples, poses, active, params)
+        candidates = (
+            ring_pairs(active)
+            if params.pairing == "ring"
+            else overlapping_pairs(scans, pair_samples, poses, active, params)
+        )
         for i, j in candidates:
             if (i, j) not in done:
                 done[(i, j)] = register_pair(scans, pair_samples, poses, thetas, axis, base, i, j, params)
@@ -297,8 +336,10 @@ def register_views(scans: list[Scan], poses: np.ndarray, params: RegisterParams,
         isolated = [v for v in active if not any(v in e for e in accepted)]
         for v in isolated:
             best = max([p.overlap for p in done.values() if v in (p.i, p.j)], default=0.0)
-            reasons[v] = (f"it overlaps no neighbouring view enough (best overlap {best:.1%}, "
-                          f"min_overlap is {params.min_overlap:.0%})")
+            reasons[v] = (
+                f"it overlaps no neighbouring view enough (best overlap {best:.1%}, "
+                f"min_overlap is {params.min_overlap:.0%})"
+            )
         if not isolated:
             groups = _components(active, accepted)
             if len(groups) == 1:
@@ -318,9 +359,15 @@ def register_views(scans: list[Scan], poses: np.ndarray, params: RegisterParams,
     if params.mode == "turntable":
         assert thetas is not None and axis is not None and base is not None  # turntable mode: checked on entry
         thetas = chain_angles(thetas, pairs, fixed, active)
-        model = TurntableModel(base[0], base[1], thetas.copy(), axis.point.copy(), axis.direction.copy(),
-                               solve=[v for v in active if v != fixed],
-                               refine_axis=params.refine_axis and len(active) >= 3)
+        model = TurntableModel(
+            base[0],
+            base[1],
+            thetas.copy(),
+            axis.point.copy(),
+            axis.direction.copy(),
+            solve=[v for v in active if v != fixed],
+            refine_axis=params.refine_axis and len(active) >= 3,
+        )
     else:
         model = FreeModel(chain_poses(poses, pairs, fixed, active), solve=[v for v in active if v != fixed])
     loop = loop_closure(pairs, ring_pairs(active), poses, global_samples[fixed].points, params.mode)
@@ -350,5 +397,6 @@ def register_views(scans: list[Scan], poses: np.ndarray, params: RegisterParams,
         overlap[fixed] = float("nan")
     refined_axis = Axis(model.point, model.direction) if isinstance(model, TurntableModel) else None
     thetas_out = np.degrees(model.thetas) if isinstance(model, TurntableModel) else None
-    return Registration(final, registered, reasons, rms, overlap, thetas_out, refined_axis,
-                        list(done.values()), loop, steps, seconds)
+    return Registration(
+        final, registered, reasons, rms, overlap, thetas_out, refined_axis, list(done.values()), loop, steps, seconds
+    )

@@ -14,8 +14,9 @@ from pipeline.parallel import CORES
 from pipeline.sym3 import smallest_eigen, upper_triangle
 
 
-def estimate_normals_pca(points: np.ndarray, neighbours: int = 12, viewpoint: np.ndarray | None = None,
-                         tree: cKDTree | None = None) -> np.ndarray:
+def estimate_normals_pca(
+    points: np.ndarray, neighbours: int = 12, viewpoint: np.ndarray | None = None, tree: cKDTree | None = None
+) -> np.ndarray:
     """Unit normals from the covariance of each point's nearest neighbours.
 
     points : (n, 3) float64, mm. neighbours : k, the point itself included (at least 3).
@@ -32,7 +33,7 @@ def estimate_normals_pca(points: np.ndarray, neighbours: int = 12, viewpoint: np
     k = int(min(max(neighbours, 3), n))
     tree = tree if tree is not None else cKDTree(points)
     _, idx = tree.query(points, k=k, workers=CORES)
-    nb = points[idx]                                   # (n, k, 3)
+    nb = points[idx]  # (n, k, 3)
     centred = nb - nb.mean(axis=1, keepdims=True)
     cov = np.einsum("nki,nkj->nij", centred, centred)  # (n, 3, 3), unnormalised: eigenvectors only
     normals = smallest_eigen(*upper_triangle(cov))[2]

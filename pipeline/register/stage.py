@@ -30,8 +30,11 @@ def reported_angles(session: Session, views: list[int]) -> np.ndarray:
     for v in views:
         angle = session.view_manifest(v).angle_deg
         if angle is None:
-            raise SessionError("view has no angle_deg; the register stage needs each view's turntable angle",
-                               session.view_manifest_path(v), "angle_deg")
+            raise SessionError(
+                "view has no angle_deg; the register stage needs each view's turntable angle",
+                session.view_manifest_path(v),
+                "angle_deg",
+            )
         angles.append(angle)
     return np.asarray(angles, dtype=np.float64)
 
@@ -39,8 +42,11 @@ def reported_angles(session: Session, views: list[int]) -> np.ndarray:
 def preflight(session: Session, views: list[int]) -> None:
     """The turntable calibration and every view's angle, before anything is computed."""
     if session.calibration.turntable is None:
-        raise CalibrationError("has no turntable axis; the register stage needs it for the starting poses "
-                               "and the object frame", session.calibration_path, "turntable")
+        raise CalibrationError(
+            "has no turntable axis; the register stage needs it for the starting poses and the object frame",
+            session.calibration_path,
+            "turntable",
+        )
     reported_angles(session, views)
 
 
@@ -77,12 +83,16 @@ def work(ctx: StageContext[RegisterParams]) -> dict[str, Any]:
     write_json_atomic(ctx.output("poses"), document)
     excluded = [d for d in document["views"] if d["excluded"]]
     rms = [d["residual_rms_mm"] for d in document["views"] if d["residual_rms_mm"] is not None]
-    return {"registered": len(ctx.views) - len(excluded), "excluded": [d["index"] for d in excluded],
-            "excluded_reasons": {f"{d['index']:03d}": d["reason"] for d in excluded},
-            "warnings": [f"view {d['index']:03d} excluded: {d['reason']}" for d in excluded],
-            "max_residual_rms_mm": round(max(rms), 5) if rms else None,
-            "loop_misclosure_deg": document["loop"].get("misclosure_deg"),
-            "steps": reg.steps, "seconds": {k: round(v, 3) for k, v in reg.seconds.items()}}
+    return {
+        "registered": len(ctx.views) - len(excluded),
+        "excluded": [d["index"] for d in excluded],
+        "excluded_reasons": {f"{d['index']:03d}": d["reason"] for d in excluded},
+        "warnings": [f"view {d['index']:03d} excluded: {d['reason']}" for d in excluded],
+        "max_residual_rms_mm": round(max(rms), 5) if rms else None,
+        "loop_misclosure_deg": document["loop"].get("misclosure_deg"),
+        "steps": reg.steps,
+        "seconds": {k: round(v, 3) for k, v in reg.seconds.items()},
+    }
 
 
 def _num(x: float | None, digits: int = 9) -> float | None:
@@ -92,8 +102,14 @@ def _num(x: float | None, digits: int = 9) -> float | None:
     return round(float(x), digits)
 
 
-def poses_document(reg: Registration, views: list[int], reported: np.ndarray, origin: np.ndarray,
-                   axis: np.ndarray, params: RegisterParams) -> dict[str, Any]:
+def poses_document(
+    reg: Registration,
+    views: list[int],
+    reported: np.ndarray,
+    origin: np.ndarray,
+    axis: np.ndarray,
+    params: RegisterParams,
+) -> dict[str, Any]:
     """The content of ``poses.json`` (see ``docs/register.md``)."""
     M = turntable_basis(origin, axis)
     rows = []
@@ -107,30 +123,42 @@ def poses_document(reg: Registration, views: list[int], reported: np.ndarray, or
             # Free mode: the turn about the calibrated axis that best explains the pose.
             refined = turntable_angle_deg(reg.poses[k], M)
             refined += 360.0 * round((reported[k] - refined) / 360.0)
-        rows.append({
-            "index": v,
-            # No pose is invented for an excluded view: nothing downstream may place it.
-            "matrix": [[float(x) for x in row] for row in reg.poses[k]] if ok else None,
-            "angle_reported_deg": float(reported[k]),
-            "angle_refined_deg": _num(refined),
-            "angle_correction_deg": _num(refined - reported[k]) if refined is not None else None,
-            "residual_rms_mm": _num(reg.residual_rms_mm[k]) if ok else None,
-            "overlap": _num(reg.overlap[k], 6) if ok else None,
-            "status": "registered" if ok else "excluded",
-            "excluded": not ok,
-            "reason": reg.reasons[k],
-        })
+        rows.append(
+            {
+                "index": v,
+                # No pose is invented for an excluded view: nothing downstream may place it.
+                "matrix": [[float(x) for x in row] for row in reg.poses[k]] if ok else None,
+                "angle_reported_deg": float(reported[k]),
+                "angle_refined_deg": _num(refined),
+                "angle_correction_deg": _num(refined - reported[k]) if refined is not None else None,
+                "residual_rms_mm": _num(reg.residual_rms_mm[k]) if ok else None,
+                "overlap": _num(reg.overlap[k], 6) if ok else None,
+                "status": "registered" if ok else "excluded",
+                "excluded": not ok,
+                "reason": reg.reasons[k],
+            }
+        )
     return {
         "format": POSES_FORMAT,
-        "frame": "object", "units": "mm",
-        "mode": params.mode, "method": params.method,
+        "frame": "object",
+        "units": "mm",
+        "mode": params.mode,
+        "method": params.method,
         "reference_view": next((v for k, v in enumerate(views) if reg.registered[k]), views[0]),
         "views": rows,
         "axis": axis_document(reg, views, origin, axis),
         "loop": {k: (_num(v) if isinstance(v, float) else v) for k, v in reg.loop.items()},
-        "pairs": [{"views": [views[p.i], views[p.j]], "accepted": p.accepted, "overlap": _num(p.overlap, 6),
-                   "rms_mm": _num(p.rms_mm), "angle_correction_deg": _num(p.angle_correction_deg),
-                   "search_offset_deg": _num(p.search_offset_deg)} for p in reg.pairs],
+        "pairs": [
+            {
+                "views": [views[p.i], views[p.j]],
+                "accepted": p.accepted,
+                "overlap": _num(p.overlap, 6),
+                "rms_mm": _num(p.rms_mm),
+                "angle_correction_deg": _num(p.angle_correction_deg),
+                "search_offset_deg": _num(p.search_offset_deg),
+            }
+            for p in reg.pairs
+        ],
         "steps": reg.steps,
     }
 

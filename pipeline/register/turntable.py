@@ -81,15 +81,16 @@ class TurntableModel:
         turn = np.concatenate([-self.direction, -np.cross(self.point, self.direction)])
         for i in self.solve:
             c = np.zeros(6 * n)
-            c[6 * i:6 * i + 6] = turn
+            c[6 * i : 6 * i + 6] = turn
             cols.append(c)
         if self.refine_axis:
             for k in range(4):
                 step = np.zeros(4)
                 step[k] = _AXIS_EPS
                 plus, minus = self._moved_axis(step), self._moved_axis(-step)
-                c = np.concatenate([twist_between(self.pose(i, *plus), self.pose(i, *minus)) / (2 * _AXIS_EPS)
-                                    for i in range(n)])
+                c = np.concatenate(
+                    [twist_between(self.pose(i, *plus), self.pose(i, *minus)) / (2 * _AXIS_EPS) for i in range(n)]
+                )
                 cols.append(c)
         return np.stack(cols, axis=1) if cols else np.zeros((6 * n, 0))
 
@@ -98,12 +99,20 @@ class TurntableModel:
         k = len(self.solve)
         self.thetas[self.solve] += delta[:k]
         if self.refine_axis:
-            self.point, self.direction = self._moved_axis(delta[k:k + 4])
+            self.point, self.direction = self._moved_axis(delta[k : k + 4])
 
 
-def search_angle(target: Scan, T_target: np.ndarray, probe: np.ndarray, T_source: np.ndarray,
-                 point: np.ndarray, direction: np.ndarray, half_range_deg: float, step_deg: float,
-                 distance_mm: float) -> tuple[float, float]:
+def search_angle(
+    target: Scan,
+    T_target: np.ndarray,
+    probe: np.ndarray,
+    T_source: np.ndarray,
+    point: np.ndarray,
+    direction: np.ndarray,
+    half_range_deg: float,
+    step_deg: float,
+    distance_mm: float,
+) -> tuple[float, float]:
     """Coarse 1-D search of the source view's turntable angle against a target view.
 
     The source view's ``probe`` points (m, 3, its camera frame), placed by its pose
@@ -124,9 +133,9 @@ def search_angle(target: Scan, T_target: np.ndarray, probe: np.ndarray, T_source
     pts = probe
     if len(pts) == 0:
         return 0.0, 0.0
-    moved = np.concatenate([
-        transform(to_target @ rotation_about_line(point, direction, -np.deg2rad(o)) @ T_source, pts)
-        for o in offsets])
+    moved = np.concatenate(
+        [transform(to_target @ rotation_about_line(point, direction, -np.deg2rad(o)) @ T_source, pts) for o in offsets]
+    )
     wide = 3.0 * distance_mm
     dist, _ = target.tree.query(moved, k=1, distance_upper_bound=wide, workers=workers_for(len(moved)))
     dist = dist.reshape(len(offsets), len(pts))

@@ -107,8 +107,9 @@ def viewpoint_rotation(azimuth_deg: float, elevation_deg: float) -> np.ndarray:
     return look_rotation(-toward_camera, up)
 
 
-def framed_camera(points: np.ndarray, azimuth_deg: float, elevation_deg: float, width: int, height: int,
-                  margin: float = 0.06) -> Camera:
+def framed_camera(
+    points: np.ndarray, azimuth_deg: float, elevation_deg: float, width: int, height: int, margin: float = 0.06
+) -> Camera:
     """A camera at a viewpoint whose picture holds ``points`` with ``margin`` (share of each side) free.
 
     points : (n, 3) float64, mm, a sample of everything that will be drawn (mesh and cloud).

@@ -82,10 +82,10 @@ def grow_splats(depth: np.ndarray, index: np.ndarray, radius: int) -> tuple[np.n
         for dx in range(-radius, radius + 1):
             if (dx == 0 and dy == 0) or dx * dx + dy * dy > r2:
                 continue
-            z = zp[radius + dy: radius + dy + h, radius + dx: radius + dx + w]
+            z = zp[radius + dy : radius + dy + h, radius + dx : radius + dx + w]
             nearer = z < out_z
             out_z[nearer] = z[nearer]
-            out_i[nearer] = ip[radius + dy: radius + dy + h, radius + dx: radius + dx + w][nearer]
+            out_i[nearer] = ip[radius + dy : radius + dy + h, radius + dx : radius + dx + w][nearer]
     return out_z, out_i
 
 
@@ -102,8 +102,9 @@ def grey_albedo(grey: np.ndarray | None, n: int, weight: float) -> np.ndarray:
     return 1.0 - weight + weight * t
 
 
-def render_points(points: np.ndarray, normals: np.ndarray | None, albedo: np.ndarray, camera: Camera,
-                  radius: int, edl_strength: float) -> tuple[np.ndarray, np.ndarray]:
+def render_points(
+    points: np.ndarray, normals: np.ndarray | None, albedo: np.ndarray, camera: Camera, radius: int, edl_strength: float
+) -> tuple[np.ndarray, np.ndarray]:
     """The point picture: (height, width, 3) float32 RGB in [0, 1] and its depth (H, W) mm (inf: empty).
 
     points : (n, 3) float, mm, object frame; normals : (n, 3) unit, or None (then every

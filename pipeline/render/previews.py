@@ -62,8 +62,12 @@ def subsample(cloud: Cloud, max_points: int, seed: int = 0) -> Cloud:
     if n <= max_points:
         return cloud
     keep = np.sort(np.random.default_rng(seed).choice(n, max_points, replace=False))
-    return Cloud(cloud.points[keep], None if cloud.normals is None else cloud.normals[keep],
-                 None if cloud.grey is None else cloud.grey[keep], cloud.name)
+    return Cloud(
+        cloud.points[keep],
+        None if cloud.normals is None else cloud.normals[keep],
+        None if cloud.grey is None else cloud.grey[keep],
+        cloud.name,
+    )
 
 
 def framing_points(mesh: Mesh | None, cloud: Cloud | None) -> np.ndarray:
@@ -81,8 +85,13 @@ def framing_points(mesh: Mesh | None, cloud: Cloud | None) -> np.ndarray:
     return np.asarray(source[::step], dtype=np.float64)
 
 
-def render_previews(params: RenderParams, mesh: Mesh | None = None, cloud: Cloud | None = None,
-                    title: str = "", bridged_mm: float | None = None) -> Previews:
+def render_previews(
+    params: RenderParams,
+    mesh: Mesh | None = None,
+    cloud: Cloud | None = None,
+    title: str = "",
+    bridged_mm: float | None = None,
+) -> Previews:
     """Draw ``params.modes`` × ``params.views``; ``mesh`` is needed for wireframe and surface, ``cloud`` for points.
 
     bridged_mm : surface mode tints the vertices whose ``mesh.support`` exceeds it (None: no tint).
@@ -99,10 +108,16 @@ def render_previews(params: RenderParams, mesh: Mesh | None = None, cloud: Cloud
         bridged = None
         if bridged_mm is not None and mesh is not None and mesh.support is not None:
             bridged = mesh.support > bridged_mm
-        display = (DisplayMesh.build(mesh.vertices, mesh.faces, mesh.normals, bridged)
-                   if "surface" in params.modes and mesh is not None else None)
-        wires = (DisplayWires.build(mesh.vertices, mesh.faces, params.wireframe_max_faces)
-                 if "wireframe" in params.modes and mesh is not None else None)
+        display = (
+            DisplayMesh.build(mesh.vertices, mesh.faces, mesh.normals, bridged)
+            if "surface" in params.modes and mesh is not None
+            else None
+        )
+        wires = (
+            DisplayWires.build(mesh.vertices, mesh.faces, params.wireframe_max_faces)
+            if "wireframe" in params.modes and mesh is not None
+            else None
+        )
         if cloud is not None and "points" in params.modes:
             shown = subsample(cloud, params.max_points)
             spacing = point_spacing(shown.points)
@@ -114,18 +129,26 @@ def render_previews(params: RenderParams, mesh: Mesh | None = None, cloud: Cloud
         notes.append(f"mesh: {len(mesh.faces)} faces, {len(mesh.vertices)} vertices")
     if display is not None and bridged is not None:
         stats["bridged_share"] = round(float(bridged.mean()), 5)
-        notes.append(f"surface: blue where the mesh is more than {bridged_mm:.2f} mm from the data "
-                     f"(bridged: {100 * bridged.mean():.1f} % of its vertices)")
+        notes.append(
+            f"surface: blue where the mesh is more than {bridged_mm:.2f} mm from the data "
+            f"(bridged: {100 * bridged.mean():.1f} % of its vertices)"
+        )
     if wires is not None:
         stats["wireframe_faces"] = int(len(wires.mesh.faces))
         if wires.thinned:
-            notes.append(f"wireframe: thinned for display to {len(wires.mesh.faces)} of {wires.source_faces} "
-                         "faces (vertex clustering)")
+            notes.append(
+                f"wireframe: thinned for display to {len(wires.mesh.faces)} of {wires.source_faces} "
+                "faces (vertex clustering)"
+            )
     if cloud is not None and "points" in params.modes:
-        stats.update(points=int(len(cloud.points)), points_drawn=int(len(shown.points)),
-                     point_spacing_mm=round(spacing, 4))
-        drawn = (f"{len(shown.points)} of {len(cloud.points)}" if len(shown.points) < len(cloud.points)
-                 else f"{len(cloud.points)}")
+        stats.update(
+            points=int(len(cloud.points)), points_drawn=int(len(shown.points)), point_spacing_mm=round(spacing, 4)
+        )
+        drawn = (
+            f"{len(shown.points)} of {len(cloud.points)}"
+            if len(shown.points) < len(cloud.points)
+            else f"{len(cloud.points)}"
+        )
         notes.append(f"points: {drawn} {cloud.name} points, median spacing {spacing:.3f} mm")
 
     pictures: dict[tuple[str, str], np.ndarray] = {}
@@ -143,12 +166,16 @@ def render_previews(params: RenderParams, mesh: Mesh | None = None, cloud: Cloud
                     assert wires is not None  # checked on entry: wireframe needs a mesh
                     rgb, _ = render_wireframe(wires, camera)
                     shown_faces = len(wires.mesh.faces)
-                    text = (f"wireframe, {view}: {shown_faces} of {wires.source_faces} faces (thinned)"
-                            if wires.thinned else f"wireframe, {view}: {shown_faces} faces")
+                    text = (
+                        f"wireframe, {view}: {shown_faces} of {wires.source_faces} faces (thinned)"
+                        if wires.thinned
+                        else f"wireframe, {view}: {shown_faces} faces"
+                    )
                 else:
                     assert cloud is not None  # checked on entry: points mode needs a cloud
                     radius = params.point_radius_px or splat_radius(
-                        spacing, footprint_mm(camera, shown.points), params.point_scale)
+                        spacing, footprint_mm(camera, shown.points), params.point_scale
+                    )
                     radii[view] = radius
                     rgb, _ = render_points(shown.points, shown.normals, albedo, camera, radius, params.eye_dome)
                     text = f"points, {view}: {len(shown.points)} {cloud.name} points, discs {radius} px"
@@ -157,8 +184,9 @@ def render_previews(params: RenderParams, mesh: Mesh | None = None, cloud: Cloud
     if radii:
         stats["point_radius_px"] = radii
     with _timed(stats["seconds"], "sheet"):
-        sheet = contact_sheet(pictures, list(params.modes), list(params.views), params.tile_width,
-                              title or "p3d previews", notes)
+        sheet = contact_sheet(
+            pictures, list(params.modes), list(params.views), params.tile_width, title or "p3d previews", notes
+        )
     timings = stats.pop("seconds")
     stats["seconds"] = {k: round(wall, 3) for k, (wall, _) in timings.items()}
     stats["cpu_seconds"] = {k: round(cpu, 3) for k, (_, cpu) in timings.items()}

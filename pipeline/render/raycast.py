@@ -66,8 +66,13 @@ class RayScene:
         along_axis = np.einsum("ij,j->i", dirs, camera.forward.astype(np.float32))
         depth = np.where(hit, out["tfar"].astype(np.float64) * along_axis, np.inf)
         back = hit & (np.einsum("ij,ij->i", out["Ng"], dirs) > 0)
-        return Hits(face=face.reshape(shape), b1=out["u"].reshape(shape), b2=out["v"].reshape(shape),
-                    depth=depth.reshape(shape), back=back.reshape(shape))
+        return Hits(
+            face=face.reshape(shape),
+            b1=out["u"].reshape(shape),
+            b2=out["v"].reshape(shape),
+            depth=depth.reshape(shape),
+            back=back.reshape(shape),
+        )
 
     def _run(self, origins: np.ndarray, dirs: np.ndarray) -> dict[str, np.ndarray]:
         n = len(dirs)

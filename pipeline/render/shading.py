@@ -30,8 +30,11 @@ def _dot(vectors: np.ndarray, direction: np.ndarray) -> np.ndarray:
 
 def diffuse(normals_cam: np.ndarray) -> np.ndarray:
     """Diffuse light of unit normals (k, 3) in the camera frame, facing the viewer: (k,) in [0, ~1.1]."""
-    return (AMBIENT + KEY_WEIGHT * np.clip(_dot(normals_cam, KEY), 0.0, None)
-            + FILL_WEIGHT * np.clip(_dot(normals_cam, FILL), 0.0, None))
+    return (
+        AMBIENT
+        + KEY_WEIGHT * np.clip(_dot(normals_cam, KEY), 0.0, None)
+        + FILL_WEIGHT * np.clip(_dot(normals_cam, FILL), 0.0, None)
+    )
 
 
 def specular(normals_cam: np.ndarray) -> np.ndarray:
@@ -72,7 +75,7 @@ def eye_dome(depth: np.ndarray, footprint_mm: float, strength: float, radius: in
     h, w = z.shape
     total = np.zeros_like(z)
     for dy, dx in ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)):
-        nb = pad[radius + dy * radius: radius + dy * radius + h, radius + dx * radius: radius + dx * radius + w]
+        nb = pad[radius + dy * radius : radius + dy * radius + h, radius + dx * radius : radius + dx * radius + w]
         # Steps up to a slope of 2 (63°) are left to the normals: splats are flat discs, so a
         # slanted surface is a staircase of small steps. Beyond a few pixels' worth a step is
         # "an edge" whatever its size: capped, so one big jump does not blacken.

@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 
 FONT = cv2.FONT_HERSHEY_SIMPLEX
-TEXT = (235, 235, 235)       # BGR
+TEXT = (235, 235, 235)  # BGR
 SHEET_BACKGROUND = (24, 24, 28)
 
 
@@ -20,14 +20,20 @@ def caption(image: np.ndarray, text: str) -> np.ndarray:
     (tw, th), base = cv2.getTextSize(text, FONT, scale, 1)
     pad = max(3, th // 2)
     y0 = h - th - base - 2 * pad
-    band = out[max(y0, 0):, : min(w, tw + 2 * pad)]
+    band = out[max(y0, 0) :, : min(w, tw + 2 * pad)]
     band[:] = (band.astype(np.float32) * 0.35).astype(np.uint8)
     cv2.putText(out, text, (pad, h - base - pad), FONT, scale, TEXT, 1, cv2.LINE_AA)
     return out
 
 
-def contact_sheet(tiles: dict[tuple[str, str], np.ndarray], modes: list[str], views: list[str],
-                  tile_width: int, title: str, notes: Sequence[str] = ()) -> np.ndarray:
+def contact_sheet(
+    tiles: dict[tuple[str, str], np.ndarray],
+    modes: list[str],
+    views: list[str],
+    tile_width: int,
+    title: str,
+    notes: Sequence[str] = (),
+) -> np.ndarray:
     """One picture: a row per mode, a column per viewpoint, labelled, with a title and notes.
 
     tiles : (mode, view) → (H, W, 3) uint8 BGR picture, every one the same size.
@@ -57,8 +63,9 @@ def contact_sheet(tiles: dict[tuple[str, str], np.ndarray], modes: list[str], vi
         cv2.putText(sheet, mode, (gap + 4, y + tile_h // 2 + 6), FONT, 0.6, TEXT, 1, cv2.LINE_AA)
         for c, view in enumerate(views):
             x = label_w + gap + c * (tile_width + gap)
-            sheet[y:y + tile_h, x:x + tile_width] = cv2.resize(tiles[(mode, view)], (tile_width, tile_h),
-                                                               interpolation=cv2.INTER_AREA)
+            sheet[y : y + tile_h, x : x + tile_width] = cv2.resize(
+                tiles[(mode, view)], (tile_width, tile_h), interpolation=cv2.INTER_AREA
+            )
     return sheet
 
 

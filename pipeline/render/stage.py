@@ -66,11 +66,13 @@ def work(ctx: StageContext[RenderParams]) -> dict[str, Any]:
         cloud = read_cloud(ctx.input(*source), params.cloud)
     if "surface" in params.modes and mesh is not None and mesh.support is not None and params.bridged_spacings > 0:
         # The mesh is made from the simplified cloud: its spacing is the scale of "far from the data".
-        data = cloud if params.cloud == "simplified" and cloud is not None else \
-            read_cloud(ctx.input("simplify", "simplified"), "simplified")
+        data = (
+            cloud
+            if params.cloud == "simplified" and cloud is not None
+            else read_cloud(ctx.input("simplify", "simplified"), "simplified")
+        )
         bridged_mm = params.bridged_spacings * point_spacing(data.points)
-    result = render_previews(params, mesh, cloud, title=f"p3d previews: {ctx.session.root.name}",
-                             bridged_mm=bridged_mm)
+    result = render_previews(params, mesh, cloud, title=f"p3d previews: {ctx.session.root.name}", bridged_mm=bridged_mm)
     for (mode, view), image in result.pictures.items():
         path = ctx.output(f"{mode}-{view}")
         write_bytes_atomic(path, encode_png(image, str(path)), durable=False)

@@ -22,9 +22,6 @@ INSIDE = np.array([0.62, 0.42, 0.36])
 BRIDGED = np.array([0.52, 0.64, 0.86])
 
 
-
-
-
 @dataclass
 class DisplayMesh:
     """A mesh ready to draw: its Embree scene and unit vertex normals pointing outward.
@@ -44,8 +41,13 @@ class DisplayMesh:
     bridged: np.ndarray | None = None
 
     @classmethod
-    def build(cls, vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray | None = None,
-              bridged: np.ndarray | None = None) -> "DisplayMesh":
+    def build(
+        cls,
+        vertices: np.ndarray,
+        faces: np.ndarray,
+        normals: np.ndarray | None = None,
+        bridged: np.ndarray | None = None,
+    ) -> "DisplayMesh":
         """Shade with area-weighted normals of the faces themselves, so the picture shows the
         mesh's own shape; ``normals`` (n, 3) from the file, when given, only say which side is
         out (a mesh made through the cloud's points may carry the cloud's noisier normals).

@@ -102,8 +102,7 @@ def line_coverage(wires: DisplayWires, camera: Camera, depth: np.ndarray) -> np.
     x0, y0 = np.floor(x).astype(np.int64), np.floor(y).astype(np.int64)
     fx, fy = x - x0, y - y0
     cover = np.zeros((h + 1) * (w + 1))
-    for dx, dy, weight in ((0, 0, (1 - fx) * (1 - fy)), (1, 0, fx * (1 - fy)),
-                           (0, 1, (1 - fx) * fy), (1, 1, fx * fy)):
+    for dx, dy, weight in ((0, 0, (1 - fx) * (1 - fy)), (1, 0, fx * (1 - fy)), (0, 1, (1 - fx) * fy), (1, 1, fx * fy)):
         xi, yi = np.clip(x0 + dx, 0, w), np.clip(y0 + dy, 0, h)
         cover += np.bincount(yi * (w + 1) + xi, weights=weight * step, minlength=cover.size)
     cover = cover.reshape(h + 1, w + 1)[:h, :w].astype(np.float32)

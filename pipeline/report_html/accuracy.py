@@ -90,9 +90,13 @@ def nice_ceiling(value: float) -> float:
     return next(m * k for m in (1, 2, 2.5, 5, 10) if m * k >= value - 1e-12)
 
 
-def truth_report(truth: GroundTruth, clouds: dict[int, dict[str, np.ndarray]],
-                 matrices: dict[int, np.ndarray], merged: dict[str, np.ndarray],
-                 sample: int = SAMPLE) -> TruthReport:
+def truth_report(
+    truth: GroundTruth,
+    clouds: dict[int, dict[str, np.ndarray]],
+    matrices: dict[int, np.ndarray],
+    merged: dict[str, np.ndarray],
+    sample: int = SAMPLE,
+) -> TruthReport:
     """Compare a session's results with its ground truth.
 
     clouds : view → read_ply dict (camera frame). matrices : registered view → (4, 4).
@@ -103,8 +107,11 @@ def truth_report(truth: GroundTruth, clouds: dict[int, dict[str, np.ndarray]],
     tt = truth.calibration.turntable
     if tt is None:
         raise ValueError("the ground truth's calibration has no turntable: the true poses are unknown")
-    true_T = {v: object_from_camera(tt.origin_array, tt.axis_array, truth.true_angles_deg[v])
-              for v in clouds if v < len(truth.true_angles_deg)}
+    true_T = {
+        v: object_from_camera(tt.origin_array, tt.axis_array, truth.true_angles_deg[v])
+        for v in clouds
+        if v < len(truth.true_angles_deg)
+    }
     out = TruthReport(sample=sample)
 
     for v in sorted(true_T):
@@ -117,8 +124,7 @@ def truth_report(truth: GroundTruth, clouds: dict[int, dict[str, np.ndarray]],
         samples = truth.views[v] if v < len(truth.views) else None
         if samples is not None and len(samples.points):
             tp = samples.points.astype(np.float64)
-            row["completeness"] = completeness(tp[subsample(len(tp), sample, seed=v + 100)],
-                                               transform(true_T[v], p))
+            row["completeness"] = completeness(tp[subsample(len(tp), sample, seed=v + 100)], transform(true_T[v], p))
         out.views.append(row)
 
     align = None
@@ -129,12 +135,14 @@ def truth_report(truth: GroundTruth, clouds: dict[int, dict[str, np.ndarray]],
                 continue
             p = clouds[v]["points"][subsample(len(clouds[v]["points"]), 5000, seed=v)]
             moved = transform(align @ matrices[v], p) - transform(true_T[v], p)
-            out.registration.append({
-                "view": v,
-                "true_deg": float(truth.true_angles_deg[v]),
-                "reported_deg": float(truth.reported_angles_deg[v]),
-                "displacement_um": float(np.sqrt(np.mean(np.sum(moved ** 2, axis=1))) * 1e3),
-            })
+            out.registration.append(
+                {
+                    "view": v,
+                    "true_deg": float(truth.true_angles_deg[v]),
+                    "reported_deg": float(truth.reported_angles_deg[v]),
+                    "displacement_um": float(np.sqrt(np.mean(np.sum(moved**2, axis=1))) * 1e3),
+                }
+            )
 
     if align is not None:
         for name, points in merged.items():

@@ -154,19 +154,30 @@ def stage_run(session: Session, name: str, views: list[int]) -> StageRun | None:
         sizes: dict[str, int] = {}
         for s in stamps.values():
             sizes.update(s.get("output_sizes", {}))
-        return StageRun(name=name, version=(first.get("code") or "")[:12] or None, units=len(stamps),
-                        seconds=float(sum(s.get("seconds", 0.0) for s in stamps.values())),
-                        peak_rss_mb=float(max(s.get("peak_rss_mb", 0.0) for s in stamps.values())),
-                        created=max(s.get("created", "") for s in stamps.values()),
-                        metrics={}, output_sizes=sizes,
-                        per_view={v: (float(s.get("seconds", 0.0)), float(s.get("peak_rss_mb", 0.0)))
-                                  for v, s in stamps.items()})
+        return StageRun(
+            name=name,
+            version=(first.get("code") or "")[:12] or None,
+            units=len(stamps),
+            seconds=float(sum(s.get("seconds", 0.0) for s in stamps.values())),
+            peak_rss_mb=float(max(s.get("peak_rss_mb", 0.0) for s in stamps.values())),
+            created=max(s.get("created", "") for s in stamps.values()),
+            metrics={},
+            output_sizes=sizes,
+            per_view={v: (float(s.get("seconds", 0.0)), float(s.get("peak_rss_mb", 0.0))) for v, s in stamps.items()},
+        )
     stamp = read_json(folder / "stage.stamp.json")
     if stamp is None:
         return None
-    return StageRun(name=name, version=(stamp.get("code") or "")[:12] or None, units=1, seconds=float(stamp.get("seconds", 0.0)),
-                    peak_rss_mb=float(stamp.get("peak_rss_mb", 0.0)), created=stamp.get("created", ""),
-                    metrics=stamp.get("metrics", {}) or {}, output_sizes=stamp.get("output_sizes", {}) or {})
+    return StageRun(
+        name=name,
+        version=(stamp.get("code") or "")[:12] or None,
+        units=1,
+        seconds=float(stamp.get("seconds", 0.0)),
+        peak_rss_mb=float(stamp.get("peak_rss_mb", 0.0)),
+        created=stamp.get("created", ""),
+        metrics=stamp.get("metrics", {}) or {},
+        output_sizes=stamp.get("output_sizes", {}) or {},
+    )
 
 
 def view_decode(session: Session, view: int, angle: float | None) -> ViewDecode | None:
@@ -179,12 +190,18 @@ def view_decode(session: Session, view: int, angle: float | None) -> ViewDecode 
         return None
     obs = Observations.load(path)
     m = stamp.get("metrics", {})
-    return ViewDecode(view=view, angle_deg=angle, observations=int(m.get("observations", len(obs))),
-                      rejected={k: int(v) for k, v in (m.get("rejected") or obs.rejected).items()},
-                      valid_pixels=int(obs.valid_pixels), image_shape=obs.image_shape,
-                      column_preview=obs.column_preview, preview_step=obs.preview_step,
-                      obs_xy=np.column_stack([obs.x, obs.y]).astype(np.float32),
-                      obs_column=obs.column.astype(np.int32))
+    return ViewDecode(
+        view=view,
+        angle_deg=angle,
+        observations=int(m.get("observations", len(obs))),
+        rejected={k: int(v) for k, v in (m.get("rejected") or obs.rejected).items()},
+        valid_pixels=int(obs.valid_pixels),
+        image_shape=obs.image_shape,
+        column_preview=obs.column_preview,
+        preview_step=obs.preview_step,
+        obs_xy=np.column_stack([obs.x, obs.y]).astype(np.float32),
+        obs_column=obs.column.astype(np.int32),
+    )
 
 
 #: Cloud stamp metrics that count observations dropped, and what each means on the page
@@ -206,8 +223,9 @@ def view_cloud(session: Session, view: int) -> ViewCloud | None:
     dropped = {k: int(m[k]) for k in CLOUD_DROPS if isinstance(m.get(k), (int, float))}
     if not m.get("no_normal_dropped", True):
         dropped.pop("no_normal", None)
-    return ViewCloud(view=view, observations=int(m.get("observations", 0)), points=int(m.get("points", 0)),
-                     dropped=dropped)
+    return ViewCloud(
+        view=view, observations=int(m.get("observations", 0)), points=int(m.get("points", 0)), dropped=dropped
+    )
 
 
 def registration(session: Session) -> Registration | None:
@@ -220,9 +238,15 @@ def registration(session: Session) -> Registration | None:
         views.append(row)
         if v.get("matrix") is not None:
             matrices[int(v["index"])] = np.asarray(v["matrix"], dtype=np.float64)
-    return Registration(views=views, pairs=list(data.get("pairs", [])), loop=dict(data.get("loop", {})),
-                        axis=dict(data.get("axis", {})), matrices=matrices, mode=str(data.get("mode", "")),
-                        method=str(data.get("method", "")))
+    return Registration(
+        views=views,
+        pairs=list(data.get("pairs", [])),
+        loop=dict(data.get("loop", {})),
+        axis=dict(data.get("axis", {})),
+        matrices=matrices,
+        mode=str(data.get("mode", "")),
+        method=str(data.get("method", "")),
+    )
 
 
 def _numeric_leaves(value: Any, prefix: str = "") -> dict[str, Any]:
@@ -273,8 +297,15 @@ def calibration_report(session: Session) -> tuple[str | None, list[dict[str, Any
             if not m:
                 break
             px = [None if v == "-" else float(v) for v in (m.group(3), m.group(4))]
-            rows.append({"view": m.group(1), "kind": m.group(2), "camera_px": px[0], "projector_px": px[1],
-                         "status": m.group(5).strip()})
+            rows.append(
+                {
+                    "view": m.group(1),
+                    "kind": m.group(2),
+                    "camera_px": px[0],
+                    "projector_px": px[1],
+                    "status": m.group(5).strip(),
+                }
+            )
     return text, rows
 
 
@@ -310,12 +341,24 @@ def collect(path: Path | str) -> Summary:
     decode = [d for d in (view_decode(session, v, angles[v]) for v in views) if d is not None]
     cloud = [c for c in (view_cloud(session, v) for v in views) if c is not None]
     cal_text, cal_views = calibration_report(session)
-    return Summary(root=session.root, name=session.root.resolve().name, manifest=manifest, views=views,
-                   angles_deg=angles, stages=stages, missing=[n for n in PIPELINE_ORDER if n not in stages],
-                   decode=decode, cloud=cloud, registration=registration(session) if "register" in stages else None,
-                   calibration=calibration_quality(session), exports=exports(session, stages.get("export")),
-                   renders=renders(session, stages.get("render")), calibration_report=cal_text, calibration_views=cal_views,
-                   pattern_set=session.codec.describe())
+    return Summary(
+        root=session.root,
+        name=session.root.resolve().name,
+        manifest=manifest,
+        views=views,
+        angles_deg=angles,
+        stages=stages,
+        missing=[n for n in PIPELINE_ORDER if n not in stages],
+        decode=decode,
+        cloud=cloud,
+        registration=registration(session) if "register" in stages else None,
+        calibration=calibration_quality(session),
+        exports=exports(session, stages.get("export")),
+        renders=renders(session, stages.get("render")),
+        calibration_report=cal_text,
+        calibration_views=cal_views,
+        pattern_set=session.codec.describe(),
+    )
 
 
 @dataclass
@@ -355,10 +398,18 @@ def mesh_summary(path: Path) -> MeshSummary | None:
     top = topology(faces, len(vertices))
     tri = vertices[faces]
     area = float(0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum())
-    return MeshSummary(vertices=vertices, faces=faces, watertight=top["watertight"],
-                       edge_manifold=top["nonmanifold_edges"] == 0, boundary_edges=top["boundary_edges"],
-                       nonmanifold_edges=top["nonmanifold_edges"], holes=top["holes"],
-                       components=top["components"], area_mm2=area, rgb=ply_rgb(data))
+    return MeshSummary(
+        vertices=vertices,
+        faces=faces,
+        watertight=top["watertight"],
+        edge_manifold=top["nonmanifold_edges"] == 0,
+        boundary_edges=top["boundary_edges"],
+        nonmanifold_edges=top["nonmanifold_edges"],
+        holes=top["holes"],
+        components=top["components"],
+        area_mm2=area,
+        rgb=ply_rgb(data),
+    )
 
 
 def ply_rgb(data: dict[str, np.ndarray]) -> np.ndarray | None:

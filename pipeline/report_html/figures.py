@@ -16,8 +16,19 @@ import numpy as np
 from pipeline.decode.graycode import false_colour
 
 #: Eight hues for the eight line shifts k = column % 8 (the original's colour-coded figure).
-SHIFT_COLOURS_BGR = np.array([[40, 40, 220], [0, 140, 255], [0, 210, 240], [60, 190, 60],
-                              [200, 190, 0], [220, 110, 30], [180, 50, 150], [120, 60, 230]], np.uint8)
+SHIFT_COLOURS_BGR = np.array(
+    [
+        [40, 40, 220],
+        [0, 140, 255],
+        [0, 210, 240],
+        [60, 190, 60],
+        [200, 190, 0],
+        [220, 110, 30],
+        [180, 50, 150],
+        [120, 60, 230],
+    ],
+    np.uint8,
+)
 PAGE_GREY = (238, 238, 238)
 
 
@@ -37,8 +48,14 @@ def column_map(column_preview: np.ndarray, projector_width: int) -> np.ndarray:
     return picture
 
 
-def line_shift_map(image_shape: tuple[int, int], column_preview: np.ndarray, preview_step: int,
-                   xy: np.ndarray, column: np.ndarray, max_width: int = 512) -> np.ndarray:
+def line_shift_map(
+    image_shape: tuple[int, int],
+    column_preview: np.ndarray,
+    preview_step: int,
+    xy: np.ndarray,
+    column: np.ndarray,
+    max_width: int = 512,
+) -> np.ndarray:
     """Where the line observations lie, coloured by line shift ``column % 8``.
 
     Dark grey marks the valid (decodable) pixels, light grey the rest, from the column
@@ -127,14 +144,31 @@ def colour_bar(limit_um: float, height: int) -> np.ndarray:
     values = np.linspace(limit_um, -limit_um, bottom - top)
     bar[top:bottom, 10:30] = error_colours(values, limit_um)[:, None, :]
     for value, y in ((limit_um, top), (0.0, (top + bottom) // 2), (-limit_um, bottom)):
-        cv2.putText(bar, f"{value:+.0f} um" if value else "0", (36, y + 5), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
-                    (40, 40, 40), 1, cv2.LINE_AA)
+        cv2.putText(
+            bar,
+            f"{value:+.0f} um" if value else "0",
+            (36, y + 5),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.45,
+            (40, 40, 40),
+            1,
+            cv2.LINE_AA,
+        )
     return bar
 
 
-def svg_bars(labels: list[str], values: list[float | None], unit: str, title: str, digits: int = 1,
-             signed: bool = False, limit: float | None = None, width: int = 520, colour: str = "#3b6ea8",
-             key: str = "") -> str:
+def svg_bars(
+    labels: list[str],
+    values: list[float | None],
+    unit: str,
+    title: str,
+    digits: int = 1,
+    signed: bool = False,
+    limit: float | None = None,
+    width: int = 520,
+    colour: str = "#3b6ea8",
+    key: str = "",
+) -> str:
     """A small horizontal bar chart as inline SVG.
 
     values may hold None (drawn as "n/a"); ``signed`` puts zero in the middle; ``limit`` draws a
@@ -148,9 +182,11 @@ def svg_bars(labels: list[str], values: list[float | None], unit: str, title: st
     plot = width - left - right
     zero = left + plot / 2 if signed else left
     half = plot / 2 if signed else plot
-    parts = [f'<svg class="chart" viewBox="0 0 {width} {height}" width="{width}" height="{height}" '
-             f'role="img" aria-label="{html.escape(title)}" data-key="{html.escape(key)}">',
-             f'<text x="{left}" y="14" class="chart-title">{html.escape(title)}</text>']
+    parts = [
+        f'<svg class="chart" viewBox="0 0 {width} {height}" width="{width}" height="{height}" '
+        f'role="img" aria-label="{html.escape(title)}" data-key="{html.escape(key)}">',
+        f'<text x="{left}" y="14" class="chart-title">{html.escape(title)}</text>',
+    ]
     for i, (label, value) in enumerate(zip(labels, values)):
         y = 22 + i * row
         parts.append(f'<text x="{left - 8}" y="{y + 14}" text-anchor="end">{html.escape(label)}</text>')
@@ -159,34 +195,42 @@ def svg_bars(labels: list[str], values: list[float | None], unit: str, title: st
             continue
         length = abs(value) / top * half
         x = zero - length if (signed and value < 0) else zero
-        parts.append(f'<rect x="{x:.1f}" y="{y + 3}" width="{max(length, 0.8):.1f}" height="{row - 8}" '
-                     f'fill="{colour}" data-value="{value!r}"></rect>')
+        parts.append(
+            f'<rect x="{x:.1f}" y="{y + 3}" width="{max(length, 0.8):.1f}" height="{row - 8}" '
+            f'fill="{colour}" data-value="{value!r}"></rect>'
+        )
         tx = (x + length + 4) if not (signed and value < 0) else (x - 4)
         anchor = "start" if not (signed and value < 0) else "end"
         if signed:
             tx, anchor = left + plot + 6, "start"
-        parts.append(f'<text x="{tx:.1f}" y="{y + 14}" text-anchor="{anchor}">{value:+.{digits}f} {unit}</text>'
-                     if signed else
-                     f'<text x="{tx:.1f}" y="{y + 14}" text-anchor="{anchor}">{value:.{digits}f} {unit}</text>')
+        parts.append(
+            f'<text x="{tx:.1f}" y="{y + 14}" text-anchor="{anchor}">{value:+.{digits}f} {unit}</text>'
+            if signed
+            else f'<text x="{tx:.1f}" y="{y + 14}" text-anchor="{anchor}">{value:.{digits}f} {unit}</text>'
+        )
     axis_bottom = 22 + row * len(labels)
     parts.append(f'<line x1="{zero}" y1="20" x2="{zero}" y2="{axis_bottom}" class="axis"></line>')
     if limit:
-        for sign in ((1, -1) if signed else (1,)):
+        for sign in (1, -1) if signed else (1,):
             lx = zero + sign * abs(limit) / top * half
             parts.append(f'<line x1="{lx:.1f}" y1="20" x2="{lx:.1f}" y2="{axis_bottom}" class="limit"></line>')
     parts.append("</svg>")
     return "".join(parts)
 
 
-def svg_stacked(labels: list[str], parts_by_row: list[list[tuple[str, int]]], colours: dict[str, str],
-                title: str, width: int = 620) -> str:
+def svg_stacked(
+    labels: list[str], parts_by_row: list[list[tuple[str, int]]], colours: dict[str, str], title: str, width: int = 620
+) -> str:
     """Horizontal stacked bars (one per row, shares of the row's total), e.g. where each view's
     line peaks went: kept, or rejected for which reason."""
     row, left, right = 22, 96, 20
     height = 28 + row * len(labels)
     plot = width - left - right
-    out = [f'<svg class="chart" viewBox="0 0 {width} {height}" width="{width}" height="{height}" role="img" '
-           f'aria-label="{html.escape(title)}">', f'<text x="{left}" y="14" class="chart-title">{html.escape(title)}</text>']
+    out = [
+        f'<svg class="chart" viewBox="0 0 {width} {height}" width="{width}" height="{height}" role="img" '
+        f'aria-label="{html.escape(title)}">',
+        f'<text x="{left}" y="14" class="chart-title">{html.escape(title)}</text>',
+    ]
     for i, (label, parts) in enumerate(zip(labels, parts_by_row)):
         y = 22 + i * row
         total = sum(v for _, v in parts) or 1
@@ -196,8 +240,10 @@ def svg_stacked(labels: list[str], parts_by_row: list[list[tuple[str, int]]], co
             w = v / total * plot
             if w <= 0:
                 continue
-            out.append(f'<rect x="{x:.2f}" y="{y + 3}" width="{w:.2f}" height="{row - 8}" fill="{colours.get(name, "#999")}">'
-                       f'<title>{html.escape(name)}: {v:,}</title></rect>')
+            out.append(
+                f'<rect x="{x:.2f}" y="{y + 3}" width="{w:.2f}" height="{row - 8}" fill="{colours.get(name, "#999")}">'
+                f"<title>{html.escape(name)}: {v:,}</title></rect>"
+            )
             x += w
     out.append("</svg>")
     return "".join(out)

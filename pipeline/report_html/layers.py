@@ -35,8 +35,9 @@ def tangent_frames(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return u, np.cross(normals, u)
 
 
-def spread_about_quadrics(points: np.ndarray, centres: np.ndarray, normals: np.ndarray, radius_mm: float,
-                          min_points: int = 12) -> np.ndarray:
+def spread_about_quadrics(
+    points: np.ndarray, centres: np.ndarray, normals: np.ndarray, radius_mm: float, min_points: int = 12
+) -> np.ndarray:
     """Per centre, the RMS residual of ``points`` within ``radius_mm`` from a fitted local quadric.
 
     In the frame (u, v, n) of each centre, the offsets h along the normal are fitted by
@@ -65,13 +66,19 @@ def spread_about_quadrics(points: np.ndarray, centres: np.ndarray, normals: np.n
     A[~ok] = np.eye(6)  # placeholders; their result is NaN below
     coef = np.linalg.solve(A + 1e-12 * np.eye(6), b[:, :, None])[:, :, 0]
     residual = h - np.einsum("ij,ij->i", phi, coef[owner])
-    rms = np.sqrt(np.bincount(owner, residual ** 2, m) / np.maximum(counts - 6, 1))
+    rms = np.sqrt(np.bincount(owner, residual**2, m) / np.maximum(counts - 6, 1))
     return np.where(ok, rms, np.nan)
 
 
-def layer_thickness(view_points: list[np.ndarray], fused_points: np.ndarray, fused_normals: np.ndarray,
-                    fused_flag: np.ndarray, spacing_mm: float, places: int = 3000,
-                    seed: int = 0) -> LayerThickness | None:
+def layer_thickness(
+    view_points: list[np.ndarray],
+    fused_points: np.ndarray,
+    fused_normals: np.ndarray,
+    fused_flag: np.ndarray,
+    spacing_mm: float,
+    places: int = 3000,
+    seed: int = 0,
+) -> LayerThickness | None:
     """Thickness before (all views' points, object frame) and after fusion at ``places`` random
     fused points of the overlap, over a radius of 4 point spacings (at least 0.3 mm).
     Returns None when nothing was fused."""
@@ -88,6 +95,11 @@ def layer_thickness(view_points: list[np.ndarray], fused_points: np.ndarray, fus
     if not ok.any():
         return None
     b, a = before[ok] * 1e3, after[ok] * 1e3
-    return LayerThickness(before_median_um=float(np.median(b)), before_p95_um=float(np.percentile(b, 95)),
-                          after_median_um=float(np.median(a)), after_p95_um=float(np.percentile(a, 95)),
-                          places=int(ok.sum()), radius_mm=radius_mm)
+    return LayerThickness(
+        before_median_um=float(np.median(b)),
+        before_p95_um=float(np.percentile(b, 95)),
+        after_median_um=float(np.median(a)),
+        after_p95_um=float(np.percentile(a, 95)),
+        places=int(ok.sum()),
+        radius_mm=radius_mm,
+    )

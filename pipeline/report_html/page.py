@@ -68,6 +68,7 @@ class Report:
 
 # -- assembly -------------------------------------------------------------------------------
 
+
 def _read_clouds(s: Summary) -> dict[int, dict[str, np.ndarray]]:
     from pipeline.formats.ply import read_ply
 
@@ -88,8 +89,11 @@ def build_report(path: Path | str, options: ReportOptions | None = None) -> Repo
     s = collect(path)
     clouds = _read_clouds(s)
     # Views the register stage left out keep a matrix (their turntable pose) but are not placed.
-    placed = {int(v["index"]) for v in s.registration.views if v.get("status", "registered") == "registered"} \
-        if s.registration else set()
+    placed = (
+        {int(v["index"]) for v in s.registration.views if v.get("status", "registered") == "registered"}
+        if s.registration
+        else set()
+    )
     matrices = {v: m for v, m in (s.registration.matrices if s.registration else {}).items() if v in placed}
     merged: dict[str, np.ndarray] = {}
     simplified = fused = None
@@ -108,55 +112,95 @@ def build_report(path: Path | str, options: ReportOptions | None = None) -> Repo
     thickness = None
     if fused is not None and "fused" in fused and "normals" in fused and matrices:
         view_points = [transform(matrices[v], c["points"]) for v, c in clouds.items() if v in matrices]
-        thickness = layer_thickness(view_points, fused["points"], fused["normals"], fused["fused"],
-                                    float(s.metrics("fuse").get("spacing_mm") or 0.1))
+        thickness = layer_thickness(
+            view_points,
+            fused["points"],
+            fused["normals"],
+            fused["fused"],
+            float(s.metrics("fuse").get("spacing_mm") or 0.1),
+        )
 
     layers = []
     if clouds and matrices:
         views = view_clouds_layer(clouds, matrices, options.max_points)
         layers.append(views)
     if simplified is not None:
-        layers.append(cloud_layer("simplified", "simplified cloud", simplified, options.max_points,
-                                  truth.simplified_error_mm if truth else None))
+        layers.append(
+            cloud_layer(
+                "simplified",
+                "simplified cloud",
+                simplified,
+                options.max_points,
+                truth.simplified_error_mm if truth else None,
+            )
+        )
     elif fused is not None:
         layers.append(cloud_layer("fused", "fused cloud", fused, options.max_points))
     if mesh is not None:
-        layers.append(mesh_layer(mesh.vertices, mesh.faces, options.max_faces,
-                                 truth.mesh_error_mm if truth else None, rgb=mesh.rgb))
+        layers.append(
+            mesh_layer(
+                mesh.vertices, mesh.faces, options.max_faces, truth.mesh_error_mm if truth else None, rgb=mesh.rgb
+            )
+        )
     scene = scene_json(layers, truth.error_limit_um if truth else None)
     for layer in scene["layers"]:
         for r in layer.get("ranges", []):
             r["angle"] = s.angles_deg.get(r["view"])
 
-    body = "".join([
-        h.overview(s, truth, mesh), h.viewer_section(scene["layers"], mesh is not None), h.decode_section(s),
-        h.calibration_section(s), h.cloud_section(s), h.register_section(s, truth), h.fuse_section(s, thickness),
-        h.simplify_section(s), h.mesh_section(s, mesh), h.export_section(s), h.render_section(s),
-        h.truth_section(s, truth, simplified["points"] if simplified is not None else None),
-        metrology_section(s.root), h.stages_section(s),
-    ])
+    body = "".join(
+        [
+            h.overview(s, truth, mesh),
+            h.viewer_section(scene["layers"], mesh is not None),
+            h.decode_section(s),
+            h.calibration_section(s),
+            h.cloud_section(s),
+            h.register_section(s, truth),
+            h.fuse_section(s, thickness),
+            h.simplify_section(s),
+            h.mesh_section(s, mesh),
+            h.export_section(s),
+            h.render_section(s),
+            h.truth_section(s, truth, simplified["points"] if simplified is not None else None),
+            metrology_section(s.root),
+            h.stages_section(s),
+        ]
+    )
     created = datetime.now(timezone.utc).isoformat(timespec="seconds")
-    nav = "".join(f'<a href="#{sid}">{t}</a>' for sid, t in (
-        ("overview", "Overview"), ("viewer", "3-D"), ("decode", "Decode"), ("calibration", "Calibration"),
-        ("cloud", "Cloud"), ("register", "Registration"), ("fuse", "Fusion"), ("simplify", "Simplify"),
-        ("mesh", "Mesh"), ("exports", "Exports"), ("truth", "Accuracy"), ("metrology", "Metrology"),
-        ("stages", "Time")))
+    nav = "".join(
+        f'<a href="#{sid}">{t}</a>'
+        for sid, t in (
+            ("overview", "Overview"),
+            ("viewer", "3-D"),
+            ("decode", "Decode"),
+            ("calibration", "Calibration"),
+            ("cloud", "Cloud"),
+            ("register", "Registration"),
+            ("fuse", "Fusion"),
+            ("simplify", "Simplify"),
+            ("mesh", "Mesh"),
+            ("exports", "Exports"),
+            ("truth", "Accuracy"),
+            ("metrology", "Metrology"),
+            ("stages", "Time"),
+        )
+    )
     rig = s.manifest.get("rig", {}).get("name", "")
     scene_text = json.dumps(scene, separators=(",", ":")).replace("</", "<\\/")
     page = (
         '<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
         '<meta name="viewport" content="width=device-width, initial-scale=1">'
-        "<meta http-equiv=\"Content-Security-Policy\" content=\"default-src 'none'; img-src data:; "
+        '<meta http-equiv="Content-Security-Policy" content="default-src \'none\'; img-src data:; '
         "style-src 'unsafe-inline'; script-src 'unsafe-inline'\">"
         f"<title>p3d report: {esc(s.name)}</title><style>{asset_css()}</style></head><body>"
         f'<header><h1>Scan report: {esc(s.name)}</h1><div class="sub">{len(s.views)} views · camera '
-        f'{s.manifest["camera"]["width"]}×{s.manifest["camera"]["height"]} · projector '
-        f'{s.manifest["projector"]["width"]}×{s.manifest["projector"]["height"]}'
-        f'{" · patterns " + esc(s.pattern_set) if s.pattern_set else ""}'
-        f'{" · " + esc(rig) if rig else ""} · report made {esc(created)}</div></header>'
+        f"{s.manifest['camera']['width']}×{s.manifest['camera']['height']} · projector "
+        f"{s.manifest['projector']['width']}×{s.manifest['projector']['height']}"
+        f"{' · patterns ' + esc(s.pattern_set) if s.pattern_set else ''}"
+        f"{' · ' + esc(rig) if rig else ''} · report made {esc(created)}</div></header>"
         f"<nav>{nav}</nav><main>{body}</main>"
         f'<script type="application/json" id="p3d-scene">{scene_text}</script>'
-        f"<script>{asset('viewer.js')}</script></body></html>\n")
+        f"<script>{asset('viewer.js')}</script></body></html>\n"
+    )
     return Report(html=page, summary=s, truth=truth, layers=scene["layers"], seconds=time.perf_counter() - started)
 
 
@@ -164,7 +208,9 @@ def asset_css() -> str:
     return (Path(__file__).parent / "style.css").read_text(encoding="utf-8")
 
 
-def write_report(path: Path | str, output: Path | str | None = None, options: ReportOptions | None = None) -> tuple[Path, Report]:
+def write_report(
+    path: Path | str, output: Path | str | None = None, options: ReportOptions | None = None
+) -> tuple[Path, Report]:
     """Build the report of the session at ``path`` and write it atomically (default ``SESSION/report.html``)."""
     report = build_report(path, options)
     out = Path(output) if output is not None else Path(path) / "report.html"

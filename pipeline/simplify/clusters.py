@@ -48,12 +48,19 @@ class Simplified:
 
 
 def _sums(labels: np.ndarray, values: np.ndarray, count: int) -> np.ndarray:
-    return np.stack([np.bincount(labels, weights=values[:, c], minlength=count) for c in range(values.shape[1])],
-                    axis=1)
+    return np.stack(
+        [np.bincount(labels, weights=values[:, c], minlength=count) for c in range(values.shape[1])], axis=1
+    )
 
 
-def summarise(points: np.ndarray, normals: np.ndarray, grey: np.ndarray | None, labels: np.ndarray,
-              lift: bool = False, colour: np.ndarray | None = None) -> Simplified:
+def summarise(
+    points: np.ndarray,
+    normals: np.ndarray,
+    grey: np.ndarray | None,
+    labels: np.ndarray,
+    lift: bool = False,
+    colour: np.ndarray | None = None,
+) -> Simplified:
     """One point per label.
 
     points, normals : (n, 3); grey : (n,) or None; labels : (n,) int in 0 … c−1, every

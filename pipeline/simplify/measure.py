@@ -38,8 +38,15 @@ class CurvedRegions:
         return self.curved[j]
 
 
-def curved_regions(true_vertices: np.ndarray, scanned: np.ndarray, k: int = 48, share: float = 0.10,
-                   near_mm: float = 0.5, samples: int = 200_000, seed: int = 0) -> CurvedRegions:
+def curved_regions(
+    true_vertices: np.ndarray,
+    scanned: np.ndarray,
+    k: int = 48,
+    share: float = 0.10,
+    near_mm: float = 0.5,
+    samples: int = 200_000,
+    seed: int = 0,
+) -> CurvedRegions:
     """True vertices within ``near_mm`` of the scan, the top ``share`` by surface variation curved.
 
     true_vertices : (v, 3) mm, a fine mesh's vertices; scanned : (n, 3) the measured cloud.
@@ -73,7 +80,7 @@ def detail_report(points: np.ndarray, distance, regions: CurvedRegions) -> dict:
     gaps, _ = cKDTree(points).query(regions.vertices, k=1, workers=-1)
     return {
         "points": int(len(points)),
-        "rms_um": float(np.sqrt(np.mean(d ** 2)) * 1e3),
+        "rms_um": float(np.sqrt(np.mean(d**2)) * 1e3),
         "rms_curved_um": float(np.sqrt(np.mean(d[in_curved] ** 2)) * 1e3) if in_curved.any() else float("nan"),
         "curved_share": float(in_curved.mean()),
         "gap_um": float(gaps.mean() * 1e3),

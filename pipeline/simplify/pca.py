@@ -71,19 +71,20 @@ def smallest_eigenvalue_share(c: np.ndarray) -> np.ndarray:
     return np.clip(np.nan_to_num(sigma, nan=0.0), 0.0, 1.0 / 3.0)
 
 
-def neighbourhood_variation(points: np.ndarray, centres: np.ndarray, tree: cKDTree, k: int,
-                            chunk: int = 20000) -> np.ndarray:
+def neighbourhood_variation(
+    points: np.ndarray, centres: np.ndarray, tree: cKDTree, k: int, chunk: int = 20000
+) -> np.ndarray:
     """(m,) σ of the ``k`` points nearest each of ``centres`` (m, 3), from ``tree`` over ``points``."""
     k = int(min(k, len(points)))
     out = np.empty(len(centres))
     iu = np.triu_indices(3)
     for s in range(0, len(centres), chunk):
-        c = centres[s:s + chunk]
+        c = centres[s : s + chunk]
         _, idx = tree.query(c, k=k, workers=-1)
         rel = points[idx.reshape(len(c), k)] - c[:, None, :]  # relative: no precision lost far out
         mean = rel.mean(axis=1)
         second = np.einsum("nki,nkj->nij", rel, rel)[:, iu[0], iu[1]] / k
-        out[s:s + chunk] = smallest_eigenvalue_share(second - mean[:, iu[0]] * mean[:, iu[1]])
+        out[s : s + chunk] = smallest_eigenvalue_share(second - mean[:, iu[0]] * mean[:, iu[1]])
     return out
 
 
@@ -106,9 +107,18 @@ class PcaClustering:
     measure_points : the neighbourhood at which σ is measured (module docstring).
     """
 
-    def __init__(self, points: np.ndarray, k_max: int, area_per_point: float | None = None,
-                 tree: cKDTree | None = None, max_rounds: int = 4, leftover_share: float = 0.02,
-                 chunk: int = 20000, seed: int = 0, measure_points: int = MEASURE_POINTS):
+    def __init__(
+        self,
+        points: np.ndarray,
+        k_max: int,
+        area_per_point: float | None = None,
+        tree: cKDTree | None = None,
+        max_rounds: int = 4,
+        leftover_share: float = 0.02,
+        chunk: int = 20000,
+        seed: int = 0,
+        measure_points: int = MEASURE_POINTS,
+    ):
         self.points = np.asarray(points, dtype=np.float64)
         n = len(self.points)
         self.tree = tree or cKDTree(self.points, balanced_tree=False, compact_nodes=False)
@@ -117,15 +127,17 @@ class PcaClustering:
         self.max_rounds, self.leftover_share, self.chunk = max_rounds, leftover_share, chunk
         # Seed grid: each round's seeds (the first unassigned point of every cell) cost one pass, no sort.
         self.grid_order, self.cell_start = grid_order(
-            self.points, 2.0 * np.sqrt(self.k_max * self.area_per_point / np.pi), seed)
+            self.points, 2.0 * np.sqrt(self.k_max * self.area_per_point / np.pi), seed
+        )
         # σ_m at one point per cube of SAMPLE_SPACING measuring radii; a seed reads its nearest sample's.
         self.measure_points = int(max(3, min(measure_points, n)))
         # A cube holds ~60 points: a sixteenth of them (~4 a cube) still finds nearly every cube,
         # and the seeds of a cube missed read a neighbouring sample.
         rng = np.random.default_rng(seed + 1)
         few = self.points[rng.choice(n, size=n // 16, replace=False)] if n > 16 * 4096 else self.points
-        order, start = grid_order(few, SAMPLE_SPACING * np.sqrt(self.measure_points * self.area_per_point / np.pi),
-                                  seed + 1)
+        order, start = grid_order(
+            few, SAMPLE_SPACING * np.sqrt(self.measure_points * self.area_per_point / np.pi), seed + 1
+        )
         samples = few[order[start]]
         self._sample_sigma = neighbourhood_variation(self.points, samples, self.tree, self.measure_points, chunk)
         self._sample_tree = cKDTree(samples)
@@ -150,7 +162,7 @@ class PcaClustering:
         out = []
         K = self.k_max
         for s in range(0, len(seeds), self.chunk):
-            sd = seeds[s:s + self.chunk]
+            sd = seeds[s : s + self.chunk]
             dist, idx = self.tree.query(self.points[sd], k=K, workers=-1)
             dist, idx = dist.reshape(len(sd), K), idx.reshape(len(sd), K)
             out.append((sd, dist, idx, labels[idx] < 0, self.seed_sigma(sd)))
@@ -176,8 +188,7 @@ class PcaClustering:
             k = np.floor(threshold * self.measure_points / sigma)
         return np.clip(np.nan_to_num(k, nan=self.k_max, posinf=self.k_max), 1, self.k_max).astype(np.int64)
 
-    def _claim(self, hoods: list[tuple], labels: np.ndarray, threshold: float,
-               first_label: int) -> tuple[int, int]:
+    def _claim(self, hoods: list[tuple], labels: np.ndarray, threshold: float, first_label: int) -> tuple[int, int]:
         """One round: every seed claims its chosen neighbours, each point goes to its nearest
         claiming seed. Writes ``labels``; returns (seeds, singles) of the round."""
         best = np.full(len(labels), np.inf)
@@ -246,8 +257,9 @@ class PcaClustering:
         return labels.reshape(-1), PcaStats(len(used), rounds, int(rest.size), singles)
 
 
-def estimate_area_per_point(points: np.ndarray, tree: cKDTree, samples: int = 2000, k: int = 16,
-                            seed: int = 0) -> float:
+def estimate_area_per_point(
+    points: np.ndarray, tree: cKDTree, samples: int = 2000, k: int = 16, seed: int = 0
+) -> float:
     """mm² of surface per point: π r_k² / k, with r_k the median distance to the k-th neighbour."""
     rng = np.random.default_rng(seed)
     pick = rng.choice(len(points), size=min(samples, len(points)), replace=False)

@@ -8,9 +8,17 @@ from typing import Callable
 import numpy as np
 
 
-def solve_decreasing(count: Callable[[float], float], target: float, x0: float, lo: float, hi: float,
-                     tolerance: float, iterations: int, slope: float,
-                     flattest: float = -0.02) -> tuple[float, float]:
+def solve_decreasing(
+    count: Callable[[float], float],
+    target: float,
+    x0: float,
+    lo: float,
+    hi: float,
+    tolerance: float,
+    iterations: int,
+    slope: float,
+    flattest: float = -0.02,
+) -> tuple[float, float]:
     """x in [lo, hi] with ``count(x)`` ≈ target, for a count falling with x roughly as a power.
 
     Secant steps in log-log (``slope`` the initial d log count / d log x, and the slope

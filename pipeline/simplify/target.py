@@ -26,10 +26,12 @@ from pipeline.simplify.search import solve_decreasing
 
 #: σ lies in [0, 1/3]; thresholds are searched in [TAU_MIN, TAU_MAX].
 TAU_MIN, TAU_MAX = 1e-9, 1.0 / 3.0
+
+
 #: Points per later-round cluster before a clustering has measured it: about 0.43 k_max^0.86
 #: on the simulated bust at full resolution (2.0 at k_max 6, 3.7 at 12, 8.1 at 30).
 def fragment_points(k_max: int) -> float:
-    return max(1.0, 0.43 * k_max ** 0.86)
+    return max(1.0, 0.43 * k_max**0.86)
 
 
 @dataclass
@@ -41,9 +43,16 @@ class PcaSearch:
     evaluations: int  # full clusterings run
 
 
-def pca_for_target(points: np.ndarray, target: int, spread: float = 3.0, tolerance: float = 0.05,
-                   max_evaluations: int = 3, tree: cKDTree | None = None,
-                   measure_points: int | None = None, seed: int = 0) -> PcaSearch:
+def pca_for_target(
+    points: np.ndarray,
+    target: int,
+    spread: float = 3.0,
+    tolerance: float = 0.05,
+    max_evaluations: int = 3,
+    tree: cKDTree | None = None,
+    measure_points: int | None = None,
+    seed: int = 0,
+) -> PcaSearch:
     """PCA clustering of ``points`` (n, 3) into about ``target`` clusters.
 
     The largest cluster is ``spread`` times the mean size n / target; the threshold is
@@ -62,6 +71,7 @@ def pca_for_target(points: np.ndarray, target: int, spread: float = 3.0, toleran
     evaluations = 0
     f = fragment_points(k_max)
     for _ in range(max_evaluations):
+
         def model(t: float, f=f) -> float:
             return seeds + clustering.first_round_free(t) / f
 

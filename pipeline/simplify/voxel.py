@@ -30,8 +30,9 @@ def voxel_count(points: np.ndarray, size: float) -> int:
     return int(key.size and 1 + np.count_nonzero(key[1:] != key[:-1]))
 
 
-def voxel_size_for(points: np.ndarray, target: int, tolerance: float = 0.01,
-                   max_iterations: int = 30) -> tuple[float, int]:
+def voxel_size_for(
+    points: np.ndarray, target: int, tolerance: float = 0.01, max_iterations: int = 30
+) -> tuple[float, int]:
     """The voxel side (mm) whose occupied voxels number ``target`` within ``tolerance``.
 
     The count falls roughly as a power of the size (−2 for voxels much larger than the
@@ -43,6 +44,15 @@ def voxel_size_for(points: np.ndarray, target: int, tolerance: float = 0.01,
     target = int(min(max(target, 1), n))
     extent = float(np.max(points.max(axis=0) - points.min(axis=0))) or 1.0
     start = extent / np.sqrt(target)  # a surface of about extent² area
-    size, count = solve_decreasing(lambda s: voxel_count(points, s), target, start, 0.0, np.inf, tolerance,
-                                   max_iterations, slope=-2.0, flattest=-0.2)
+    size, count = solve_decreasing(
+        lambda s: voxel_count(points, s),
+        target,
+        start,
+        0.0,
+        np.inf,
+        tolerance,
+        max_iterations,
+        slope=-2.0,
+        flattest=-0.2,
+    )
     return float(size), int(count)

@@ -2,15 +2,14 @@
 geometry it draws (:mod:`.scene`)."""
 
 from pipeline.report_html.viewer.scene import (
-                                               MAX_FACES,
-                                               MAX_POINTS,
-                                               Layer,
-                                               asset,
-                                               cloud_layer,
-                                               mesh_layer,
-                                               scene_json,
-                                               view_clouds_layer,
+    MAX_FACES,
+    MAX_POINTS,
+    Layer,
+    asset,
+    cloud_layer,
+    mesh_layer,
+    scene_json,
+    view_clouds_layer,
 )
 
-__all__ = ["MAX_FACES", "MAX_POINTS", "Layer", "asset", "cloud_layer", "mesh_layer", "scene_json",
-           "view_clouds_layer"]
+__all__ = ["MAX_FACES", "MAX_POINTS", "Layer", "asset", "cloud_layer", "mesh_layer", "scene_json", "view_clouds_layer"]

@@ -84,8 +84,9 @@ def point_spacing(points: np.ndarray, samples: int = 2000) -> float:
     return median_spacing(points, samples=samples, seed=1)
 
 
-def view_clouds_layer(clouds: dict[int, dict[str, np.ndarray]], matrices: dict[int, np.ndarray],
-                      max_points: int = MAX_POINTS) -> Layer:
+def view_clouds_layer(
+    clouds: dict[int, dict[str, np.ndarray]], matrices: dict[int, np.ndarray], max_points: int = MAX_POINTS
+) -> Layer:
     """The registered per-view clouds in the object frame, one range per view.
 
     clouds : view → read_ply dict (points (n, 3) camera frame, mm; grey). matrices : view →
@@ -112,26 +113,52 @@ def view_clouds_layer(clouds: dict[int, dict[str, np.ndarray]], matrices: dict[i
         ranges.append((v, first, len(idx)))
         first += len(idx)
     positions = np.concatenate(parts) if parts else np.zeros((0, 3))
-    return Layer(name="views", label="registered views", kind="points", positions=positions, total=total,
-                 shown=len(positions), grey=np.concatenate(greys) if greys else np.zeros(0, np.uint8),
-                 ranges=ranges, spacing_mm=point_spacing(positions),
-                 rgb=np.concatenate(rgbs) if rgbs and every_rgb else None)
+    return Layer(
+        name="views",
+        label="registered views",
+        kind="points",
+        positions=positions,
+        total=total,
+        shown=len(positions),
+        grey=np.concatenate(greys) if greys else np.zeros(0, np.uint8),
+        ranges=ranges,
+        spacing_mm=point_spacing(positions),
+        rgb=np.concatenate(rgbs) if rgbs and every_rgb else None,
+    )
 
 
-def cloud_layer(name: str, label: str, cloud: dict[str, np.ndarray], max_points: int = MAX_POINTS,
-                error_mm: np.ndarray | None = None) -> Layer:
+def cloud_layer(
+    name: str,
+    label: str,
+    cloud: dict[str, np.ndarray],
+    max_points: int = MAX_POINTS,
+    error_mm: np.ndarray | None = None,
+) -> Layer:
     """A cloud already in the object frame (fused, simplified), decimated to ``max_points``."""
     p = cloud["points"]
     idx = subsample(len(p), max_points, seed=7)
     positions = p[idx]
-    return Layer(name=name, label=label, kind="points", positions=positions, total=len(p), shown=len(idx),
-                 grey=grey_u8(cloud.get("grey"), len(p))[idx],
-                 error_mm=None if error_mm is None else np.asarray(error_mm)[idx],
-                 spacing_mm=point_spacing(positions), rgb=None if (rgb := rgb_of(cloud)) is None else rgb[idx])
+    return Layer(
+        name=name,
+        label=label,
+        kind="points",
+        positions=positions,
+        total=len(p),
+        shown=len(idx),
+        grey=grey_u8(cloud.get("grey"), len(p))[idx],
+        error_mm=None if error_mm is None else np.asarray(error_mm)[idx],
+        spacing_mm=point_spacing(positions),
+        rgb=None if (rgb := rgb_of(cloud)) is None else rgb[idx],
+    )
 
 
-def mesh_layer(vertices: np.ndarray, faces: np.ndarray, max_faces: int = MAX_FACES,
-               error_mm: np.ndarray | None = None, rgb: np.ndarray | None = None) -> Layer:
+def mesh_layer(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    max_faces: int = MAX_FACES,
+    error_mm: np.ndarray | None = None,
+    rgb: np.ndarray | None = None,
+) -> Layer:
     """A triangle mesh (object frame, mm), vertex-clustered to about ``max_faces`` when larger.
     rgb : (v, 3) uint8 vertex colours or None (kept only when the mesh is shown whole)."""
     vertices = np.asarray(vertices, dtype=np.float64)
@@ -140,8 +167,18 @@ def mesh_layer(vertices: np.ndarray, faces: np.ndarray, max_faces: int = MAX_FAC
     if total > max_faces:
         vertices, faces = decimate_for_display(vertices, faces, max_faces)
         error_mm = rgb = None  # errors and colours belong to the original vertices
-    return Layer(name="mesh", label="mesh", kind="mesh", positions=vertices, total=total, shown=len(faces),
-                 faces=faces, error_mm=error_mm, spacing_mm=point_spacing(vertices), rgb=rgb)
+    return Layer(
+        name="mesh",
+        label="mesh",
+        kind="mesh",
+        positions=vertices,
+        total=total,
+        shown=len(faces),
+        faces=faces,
+        error_mm=error_mm,
+        spacing_mm=point_spacing(vertices),
+        rgb=rgb,
+    )
 
 
 def b64(array: np.ndarray, dtype: str) -> str:
@@ -166,9 +203,18 @@ def error_codes(error_mm: np.ndarray, limit_um: float) -> np.ndarray:
 def layer_json(layer: Layer, error_limit_um: float | None = None) -> dict:
     """The layer as the viewer's JSON: base64 arrays plus the numbers to decode and label them."""
     codes, origin, step = quantise(layer.positions)
-    out = {"name": layer.name, "label": layer.label, "kind": layer.kind, "count": int(len(layer.positions)),
-           "total": int(layer.total), "shown": int(layer.shown), "origin": origin.tolist(),
-           "step": step.tolist(), "spacing": float(layer.spacing_mm), "positions": b64(codes, "<u2")}
+    out = {
+        "name": layer.name,
+        "label": layer.label,
+        "kind": layer.kind,
+        "count": int(len(layer.positions)),
+        "total": int(layer.total),
+        "shown": int(layer.shown),
+        "origin": origin.tolist(),
+        "step": step.tolist(),
+        "spacing": float(layer.spacing_mm),
+        "positions": b64(codes, "<u2"),
+    }
     if layer.grey is not None:
         out["grey"] = b64(layer.grey, "u1")
     if layer.rgb is not None:
@@ -193,8 +239,13 @@ def scene_json(layers: list[Layer], error_limit_um: float | None = None) -> dict
         centre, radius = (lo + hi) / 2, float(np.linalg.norm(hi - lo) / 2)
     else:
         centre, radius = np.zeros(3), 100.0
-    return {"format": "p3d-report-scene/1", "units": "mm", "centre": centre.tolist(), "radius": max(radius, 1e-3),
-            "layers": [layer_json(layer, error_limit_um) for layer in layers]}
+    return {
+        "format": "p3d-report-scene/1",
+        "units": "mm",
+        "centre": centre.tolist(),
+        "radius": max(radius, 1e-3),
+        "layers": [layer_json(layer, error_limit_um) for layer in layers],
+    }
 
 
 def asset(name: str) -> str:
