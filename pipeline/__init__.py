@@ -14,4 +14,4 @@ import os
 # decode + cloud 12-15 ms less CPU with one thread). Set it to override.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-__version__ = "0.2.0"
+__version__ = "0.3.0"
