@@ -152,6 +152,21 @@ ROWS: list[tuple[str, str, str]] = [
         "< 30 MB; < 5 s",
     ),
     (
+        "p3d merge of two passes (the bust upright and on its side, 8 views each, 1024×768) with no prior pose: "
+        "the second pass against the truth; random starting orientations that failed; the whole outer surface "
+        "covered, one pass → merge; fused cloud and trimmed mesh RMS to the truth; align / whole merge time",
+        "{whole[pass_rotation_deg]:.4f}° / {whole[pass_translation_um]:.1f} µm; {whole[starts_failed]} of "
+        "{whole[starts]}; {whole[coverage_whole_one_pct]:.1f} → {whole[coverage_whole_merge_pct]:.1f} % "
+        "(lit and visible: {whole[coverage_lit_pct]:.1f} %); {whole[fused_rms_um]:.1f} µm, {whole[mesh_rms_um]:.1f} µm; "
+        "{whole[align_s]:.1f} s / {whole[merge_s]:.0f} s",
+        "≤ 0.01° / ≤ 10 µm; 0; — (≥ 99 % lit); ≤ 15, ≤ 30 µm; ≤ 10 s / ≤ 90 s",
+    ),
+    (
+        "start-up, best of 9 fresh interpreters: `p3d --help`; `p3d status` of the sample session (8 views)",
+        "{startup[help_s]:.2f} s, {startup[help_mb]:.0f} MB; {startup[status_sample_s]:.2f} s",
+        "≤ 0.3 s, ≤ 80 MB; ≤ 0.3 s",
+    ),
+    (
         "p3d batch, 8 copies of the sample session (512×384, decode → register): 2 single-thread worker processes "
         "against 1; the default layout against `p3d run` on each session one after another",
         "{batch[speedup_2_workers]:.2f} × ({batch[sessions_per_min_1_worker]:.1f} → "
