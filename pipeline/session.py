@@ -380,7 +380,35 @@ def view_name(index: int) -> str:
     return f"{index:03d}"
 
 
-class Session:
+class WorkFolder:
+    """A folder the stage runner works in (a session, a merge of sessions): the paths every such
+    folder has are built here, nowhere else. ``root`` is set by the subclass."""
+
+    root: Path
+
+    @property
+    def config_path(self) -> Path:
+        """The folder's own config overrides (optional)."""
+        return self.root / "config.yaml"
+
+    @property
+    def work_dir(self) -> Path:
+        return self.root / "work"
+
+    def stage_dir(self, stage: str) -> Path:
+        return self.work_dir / stage
+
+    @property
+    def exports_dir(self) -> Path:
+        return self.root / "exports"
+
+    @property
+    def name(self) -> str:
+        """The folder's own name (exports are named after it)."""
+        return self.root.resolve().name
+
+
+class Session(WorkFolder):
     """A session folder. All session paths are built here, nowhere else.
 
     Parameters
@@ -406,11 +434,6 @@ class Session:
         return self._calibration_path or self.root / "calibration.json"
 
     @property
-    def config_path(self) -> Path:
-        """The session's own config overrides (optional)."""
-        return self.root / "config.yaml"
-
-    @property
     def views_dir(self) -> Path:
         return self.root / "views"
 
@@ -430,22 +453,6 @@ class Session:
         """The view's colour white image when session.json names colour (``colour.white``), else None."""
         colour = self.manifest.colour
         return None if colour is None else self.view_dir(index) / colour.white
-
-    @property
-    def work_dir(self) -> Path:
-        return self.root / "work"
-
-    def stage_dir(self, stage: str) -> Path:
-        return self.work_dir / stage
-
-    @property
-    def exports_dir(self) -> Path:
-        return self.root / "exports"
-
-    @property
-    def name(self) -> str:
-        """The session folder's own name (exports are named after it)."""
-        return self.root.resolve().name
 
     def relative(self, path: Path) -> str:
         """``path`` relative to the session folder, POSIX style (for stamps and keys).

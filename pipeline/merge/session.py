@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING, Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 from pipeline.errors import CalibrationError, SessionError
-from pipeline.session import Session, load_json_model
+from pipeline.session import Session, WorkFolder, load_json_model
 
 if TYPE_CHECKING:
     from pipeline.registry import StageSpec
@@ -71,7 +71,7 @@ def open_pass(manifest_path: Path, root: Path, index: int, rel: str) -> Session:
     return session
 
 
-class MergeSession:
+class MergeSession(WorkFolder):
     """A merge folder as the stage runner sees a session: its own stages, work/ and exports/.
 
     passes : [(relative path, Session)], in manifest order. ``views`` are none: every merge stage
@@ -106,25 +106,6 @@ class MergeSession:
         from pipeline.merge.registry import MERGE_STAGES
 
         return MERGE_STAGES
-
-    @property
-    def config_path(self) -> Path:
-        return self.root / "config.yaml"
-
-    @property
-    def work_dir(self) -> Path:
-        return self.root / "work"
-
-    def stage_dir(self, stage: str) -> Path:
-        return self.work_dir / stage
-
-    @property
-    def exports_dir(self) -> Path:
-        return self.root / "exports"
-
-    @property
-    def name(self) -> str:
-        return self.root.resolve().name
 
     def relative(self, path: Path) -> str:
         """``path`` relative to the merge folder, POSIX style; a pass's files lie beside it (``../a/…``)."""

@@ -96,14 +96,7 @@ def decode_colrow_edges(images: np.ndarray, codec, params: DecodeParams | None =
     xs, ys, cols, qual, whites = xs[:n], ys[:n], cols[:n], qual[:n], whites[:n]
     # Sort by (row, edge), drop repeated (row, edge) pairs.
     key = ys.astype(np.int64) * (2 * codec.projector_width + 2) + np.rint(2 * cols).astype(np.int64)
-    order = np.argsort(key, kind="stable")
-    key = key[order]
-    dup = np.zeros(key.size, bool)
-    same = key[1:] == key[:-1]
-    dup[1:] |= same
-    dup[:-1] |= same
-    counts[REJECT_REASONS.index("duplicate")] += int(np.count_nonzero(dup))
-    keep = order[~dup]
+    keep = unique_in_order(key, counts)
     step = 8
     preview = np.where(valid[::step, ::step], code[::step, ::step], -1).astype(np.int16)
     return Observations(
@@ -173,3 +166,17 @@ def _edges(
             whites[n] = white[y, x] if t < 0.5 else white[y, x + 1]
             n += 1
     return n
+
+
+def unique_in_order(key: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """Indices that sort ``key`` (n,) int64 (stable), leaving out every entry whose key occurs more
+    than once (an edge found twice on one row: noise flipping a bit away from its edge); adds
+    their number to ``counts[REJECT_REASONS.index("duplicate")]``."""
+    order = np.argsort(key, kind="stable")
+    ordered = key[order]
+    dup = np.zeros(ordered.size, bool)
+    same = ordered[1:] == ordered[:-1]
+    dup[1:] |= same
+    dup[:-1] |= same
+    counts[REJECT_REASONS.index("duplicate")] += int(np.count_nonzero(dup))
+    return order[~dup]

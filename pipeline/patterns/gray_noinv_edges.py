@@ -36,7 +36,7 @@ from pipeline.decode.along import smooth_along_lines
 from pipeline.decode.graycode import gray_to_binary
 from pipeline.decode.observations import Observations
 from pipeline.decode.params import DecodeParams
-from pipeline.patterns.colrow_edges import REJECT_REASONS, _edges
+from pipeline.patterns.colrow_edges import REJECT_REASONS, _edges, unique_in_order
 
 #: ``|2·I_k − W − B|`` under which a bit counts as weak, 8-bit grey levels: 1, i.e. only exact
 #: ties. Without inverses the finest bits' stripes are two projector mirrors wide, and a bit
@@ -109,14 +109,7 @@ def decode_gray_noinv_edges(
     # cols holds s + 0.5 for the edge between stripes s and s + 1; sort by (row, edge) and
     # drop (row, edge) pairs found more than once (noise flipping a bit away from its edge).
     key = ys.astype(np.int64) * (codec.stripes + 1) + np.floor(cols).astype(np.int64)
-    order = np.argsort(key, kind="stable")
-    key = key[order]
-    dup = np.zeros(key.size, bool)
-    same = key[1:] == key[:-1]
-    dup[1:] |= same
-    dup[:-1] |= same
-    counts[REJECT_REASONS.index("duplicate")] += int(np.count_nonzero(dup))
-    keep = order[~dup]
+    keep = unique_in_order(key, counts)
     x_fit, edge = xs[keep], np.floor(cols[keep]).astype(np.int32)
     offsets, _ = bit_offsets(x_fit, ys[keep], edge)
     # Each edge moved by its bit's offset against the wider stripes' edges (module docstring).
