@@ -152,6 +152,14 @@ ROWS: list[tuple[str, str, str]] = [
         "< 30 MB; < 5 s",
     ),
     (
+        "VDI/VDE 2634-2 acceptance test on the virtual rig, one 2048×1536 view per placement (3 spheres, 7 ball "
+        "bars, 6 plates), worst placement: PS / PF / SD / F; the same with `--profile precise`",
+        "{verify[default_PS_um]:+.1f} / {verify[default_PF_um]:.1f} / {verify[default_SD_um]:+.1f} / "
+        "{verify[default_F_um]:.1f} µm; {verify[precise_PS_um]:+.1f} / {verify[precise_PF_um]:.1f} / "
+        "{verify[precise_SD_um]:+.1f} / {verify[precise_F_um]:.1f} µm",
+        "\\|PS\\| ≤ 10, PF ≤ 60, \\|SD\\| ≤ 20, F ≤ 60 µm",
+    ),
+    (
         "p3d merge of two passes (the bust upright and on its side, 8 views each, 1024×768) with no prior pose: "
         "the second pass against the truth; random starting orientations that failed; the whole outer surface "
         "covered, one pass → merge; fused cloud and trimmed mesh RMS to the truth; align / whole merge time",

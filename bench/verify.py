@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from bench.results import Results, Target
 from bench.run import table
 
 TARGETS_UM = {"PS": 10.0, "PF": 60.0, "SD": 20.0, "F": 60.0}
@@ -75,8 +76,10 @@ def truth_check(path: Path, view: dict) -> str:
     return "/".join(f"{e:.1f}" for e in errs)
 
 
-def report(sessions, args, profile: str) -> bool:
-    """Verify every session with ``profile`` and print its two tables; True if a target is missed."""
+def report(sessions, args, profile: str, results: Results) -> bool:
+    """Verify every session with ``profile``, print its two tables and record them and the worst
+    figures (``<profile>_<quantity>_um``, signed, and ``…_abs_um``) in ``results``; True if a
+    target is missed."""
     from pipeline.metrology.actions import run_verify
 
     rows: list[Any] = []
@@ -151,11 +154,13 @@ def report(sessions, args, profile: str) -> bool:
                 seen,
             ]
         )
-    table(
-        f"Profile {profile}: the worst placement per quantity against the target",
-        ["quantity", "target", "worst measured", "met", "noise the target implies", "noise measured"],
-        summary,
-    )
+    summary_header = ["quantity", "target", "worst measured", "met", "noise the target implies", "noise measured"]
+    table(f"Profile {profile}: the worst placement per quantity against the target", summary_header, summary)
+    results.table(f"VDI/VDE 2634-2, profile {profile}: worst placement per quantity", summary_header, summary)
+    for base, (value, name, _) in worst.items():
+        results.figure(f"{profile}_{base}_um", round(float(value), 1))
+        results.figure(f"{profile}_{base}_abs_um", round(abs(float(value)), 1))
+        results.figure(f"{profile}_{base}_placement", name)
     return missed
 
 
@@ -177,10 +182,17 @@ def main(argv: list[str] | None = None) -> int:
     started = time.perf_counter()
     sessions = render(args.out, args.width, args.supersample, args.only)
     missed = False
+    # The acceptance targets hold for the default profile over every placement (a subset or a
+    # lower resolution is a trial run: no targets, so its file says nothing passed).
+    full = not args.only and args.width == 2048 and "default" in profiles
+    targets = [Target(f"default_{q}_abs_um", "<=", limit) for q, limit in TARGETS_UM.items()] if full else []
+    results = Results("verify", "make verify-sim", targets)
     for profile in profiles:
-        missed |= report(sessions, args, profile)
+        missed |= report(sessions, args, profile, results)
+    results.figure("placements", len(sessions))
     print(f"\n{len(sessions)} sessions in {time.perf_counter() - started:.0f} s under {args.out}")
-    return 1 if missed else 0
+    status = results.finish()
+    return 1 if missed or status else 0
 
 
 if __name__ == "__main__":
