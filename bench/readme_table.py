@@ -29,8 +29,7 @@ END = "<!-- /measured-table -->"
 ROWS: list[tuple[str, str, str]] = [
     (
         "cloud distance to the true surface, median / RMS, worst of 8 views",
-        "{run[median_um_worst]:.1f} / {run[rms_um_worst]:.1f} µm (`--profile precise`, view 000: "
-        "{run[precise_view0_median_um]:.1f} / {run[precise_view0_rms_um]:.1f} µm)",
+        "{run[median_um_worst]:.1f} / {run[rms_um_worst]:.1f} µm",
         "≤ 15 / ≤ 30 µm",
     ),
     ("points farther than 0.5 mm", "{run[beyond_pct_worst]:.3g} %", "≤ 0.1 %"),

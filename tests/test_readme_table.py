@@ -21,9 +21,11 @@ def test_the_readme_table_is_what_the_checked_in_results_make():
 def test_a_changed_figure_changes_the_table():
     results = readme_table.read_results()
     changed = copy.deepcopy(results)
-    changed["run"]["median_um_worst"] = 13.4
+    rms = results["run"]["rms_um_worst"]
+    changed["run"]["median_um_worst"] = results["run"]["median_um_worst"] + 1.0
     old, new = readme_table.render(results), readme_table.render(changed)
-    assert old != new and "13.4 / 24.2 µm" in new and "12.2 / 24.2 µm" in old
+    was, now = (f"{r['run']['median_um_worst']:.1f} / {rms:.1f} µm" for r in (results, changed))
+    assert old != new and now in new and was in old and now not in old
     del changed["mesh"]["covered_pct"]
     with pytest.raises(SystemExit, match="covered_pct"):
         readme_table.render(changed)
