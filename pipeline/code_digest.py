@@ -12,17 +12,24 @@ of the p3d version. Change any line of any module a stage can reach (a constant 
 ``pipeline/cloud/normals.py``) and the stage's digest changes, so its units are recomputed.
 Over-inclusion (a docstring that looks like an import) only costs a recomputation.
 
-Cost: every file is read and hashed once per process; the import statements are pulled out
-by a line scan and only they are parsed (parsing whole files costs 0.7 s): 0.06-0.12 s for the
-eight stages' closures on the loaded 2-core machine.
+Cost: the import statements are pulled out by a line scan and only they are parsed (parsing
+whole files costs 0.7 s); each file's digest and imports are then kept in a per-user index
+(:func:`index_path`) keyed by the file's size, modification time and inode, as git's index
+keeps its files, so a later process re-reads only the files that changed: 34 → 9 ms for the
+eight stages' closures on a quiet 2-core machine. A file modified less than
+:data:`RACY_SECONDS` before the index was written is read again (its time may not tell a
+later edit apart). An index that cannot be read or written is simply not used.
 """
 
 from __future__ import annotations
 
 import ast
 import hashlib
+import json
 import os
 import re
+import tempfile
+import time
 from functools import lru_cache
 from pathlib import Path
 from typing import Iterable
@@ -114,6 +121,55 @@ def _imported_names(source: bytes, module: str, is_package: bool) -> set[str]:
     return with_parents
 
 
+#: Files modified this close to the index's writing are not trusted from it (seconds).
+RACY_SECONDS = 2.0
+
+
+def index_path() -> Path:
+    """The per-user index of the source files' digests and imports (one per source tree)."""
+    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    tree = hashlib.sha256(str(SOURCE_ROOT).encode()).hexdigest()[:16]
+    return base / "p3d" / f"code-index-{tree}.json"
+
+
+@lru_cache(maxsize=1)
+def _index() -> dict:
+    """The index as read (``files``: path → [size, mtime_ns, inode, sha256, imports]), empty when
+    missing, unreadable, or written by another version of this module's parsing."""
+    empty: dict = {"parser": _parser_digest(), "written_ns": 0, "files": {}, "dirty": False}
+    try:
+        data = json.loads(index_path().read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return empty
+    if not isinstance(data, dict) or data.get("parser") != empty["parser"] or not isinstance(data.get("files"), dict):
+        return empty
+    return {**empty, "written_ns": int(data.get("written_ns", 0)), "files": data["files"]}
+
+
+@lru_cache(maxsize=1)
+def _parser_digest() -> str:
+    """This module's own source: a change in how imports are found invalidates the index."""
+    with open(__file__, "rb") as f:
+        return hashlib.sha256(f.read()).hexdigest()
+
+
+def _save_index() -> None:
+    """Write the index back when it gained entries (temporary name, then renamed; errors ignored)."""
+    index = _index()
+    if not index["dirty"]:
+        return
+    path = index_path()
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".tmp-")
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            json.dump({"parser": index["parser"], "written_ns": time.time_ns(), "files": index["files"]}, f)
+        os.replace(tmp, path)
+        index["dirty"] = False
+    except OSError:
+        pass
+
+
 @lru_cache(maxsize=None)
 def _module_record(name: str) -> tuple[str, frozenset[str]] | None:
     """(sha256 of the file, the project modules it imports) of module ``name``; None if not ours."""
@@ -121,10 +177,21 @@ def _module_record(name: str) -> tuple[str, frozenset[str]] | None:
     path = files.get(name)
     if path is None:
         return None
-    with open(path, "rb") as f:
-        source = f.read()
-    imports = _imported_names(source, name, path.endswith("__init__.py"))
-    return hashlib.sha256(source).hexdigest(), frozenset(m for m in imports if m in files)
+    st = os.stat(path)
+    index = _index()
+    signature = [st.st_size, st.st_mtime_ns, st.st_ino]
+    entry = index["files"].get(path)
+    trusted = st.st_mtime_ns < index["written_ns"] - RACY_SECONDS * 1e9
+    if trusted and isinstance(entry, list) and len(entry) == 5 and entry[:3] == signature:
+        digest, imports = entry[3], set(entry[4])
+    else:
+        with open(path, "rb") as f:
+            source = f.read()
+        digest = hashlib.sha256(source).hexdigest()
+        imports = _imported_names(source, name, path.endswith("__init__.py"))
+        index["files"][path] = [*signature, digest, sorted(imports)]
+        index["dirty"] = True
+    return digest, frozenset(m for m in imports if m in files)
 
 
 def module_closure(roots: Iterable[str]) -> dict[str, str]:
@@ -153,6 +220,7 @@ def code_digest(roots: tuple[str, ...]) -> str:
     Resolved once per process: the files are taken as they were at the first call.
     """
     closure = module_closure(roots)
+    _save_index()
     text = "\n".join(f"{name} {digest}" for name, digest in sorted(closure.items()))
     return hashlib.sha256(f"p3d {pipeline.__version__}\n{text}".encode()).hexdigest()
 
@@ -162,3 +230,4 @@ def clear_cache() -> None:
     _source_files.cache_clear()
     _module_record.cache_clear()
     code_digest.cache_clear()
+    _index.cache_clear()

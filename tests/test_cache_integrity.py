@@ -7,6 +7,7 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -33,6 +34,7 @@ def source_copy(tmp_path, monkeypatch):
     for package in code_digest.PROJECT_PACKAGES:
         shutil.copytree(code_digest.SOURCE_ROOT / package, src / package, ignore=shutil.ignore_patterns("__pycache__"))
     monkeypatch.setattr(code_digest, "SOURCE_ROOT", src)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))  # its own code index
     code_digest.clear_cache()
     yield src
     code_digest.clear_cache()
@@ -62,6 +64,7 @@ def test_code_digest_follows_every_kind_of_import(tmp_path, monkeypatch):
     for name, text in files.items():
         (pkg / name).write_text(text)
     monkeypatch.setattr(code_digest, "SOURCE_ROOT", tmp_path)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
     code_digest.clear_cache()
     try:
         closure = code_digest.module_closure(["pipeline.stage"])
@@ -83,6 +86,47 @@ def test_code_digest_follows_every_kind_of_import(tmp_path, monkeypatch):
         (pkg / "sub" / "deep.py").write_text("VALUE = 40.0\n")
         code_digest.clear_cache()
         assert code_digest.code_digest(("pipeline.stage",)) != before
+    finally:
+        code_digest.clear_cache()
+
+
+def test_the_code_index_spares_the_parsing_yet_never_hides_a_change(tmp_path, monkeypatch):
+    """A later process takes unchanged files' digests and imports from the index (no parsing);
+    a file edited since, or too close to the index's writing to tell, is read again."""
+    pkg = tmp_path / "pipeline"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "stage.py").write_text("from pipeline import deep\n")
+    (pkg / "deep.py").write_text("VALUE = 4.0\n")
+    monkeypatch.setattr(code_digest, "SOURCE_ROOT", tmp_path)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    old = time.time() - 10  # the files are older than the index by more than the racy window
+    for f in pkg.iterdir():
+        os.utime(f, (old, old))
+    code_digest.clear_cache()
+    try:
+        first = code_digest.code_digest(("pipeline.stage",))
+        assert code_digest.index_path().is_file()
+        code_digest.clear_cache()  # a new process
+        real = code_digest._imported_names
+        monkeypatch.setattr(code_digest, "_imported_names", lambda *a: pytest.fail("parsed an unchanged file"))
+        assert code_digest.code_digest(("pipeline.stage",)) == first
+        monkeypatch.setattr(code_digest, "_imported_names", real)
+        # An edit gives the file a new modification time: its entry no longer matches.
+        (pkg / "deep.py").write_text("VALUE = 5.0\n")
+        code_digest.clear_cache()
+        assert code_digest.code_digest(("pipeline.stage",)) != first
+        # A file whose time is within the racy window of the index's writing is never trusted.
+        (pkg / "deep.py").write_text("VALUE = 4.0\n")
+        code_digest.clear_cache()
+        code_digest.code_digest(("pipeline.stage",))  # index written now, deep.py just modified
+        code_digest.clear_cache()
+        parsed = []
+        monkeypatch.setattr(
+            code_digest, "_imported_names", lambda src, name, pkg_: parsed.append(name) or real(src, name, pkg_)
+        )
+        assert code_digest.code_digest(("pipeline.stage",)) == first
+        assert "pipeline.deep" in parsed
     finally:
         code_digest.clear_cache()
 
