@@ -33,19 +33,10 @@ from pipeline.commands import (
 from pipeline.commands.common import DEBUG
 from pipeline.registry import STAGES
 
-app = typer.Typer(
-    name="p3d",
-    help="Structured-light turntable 3-D profiler: capture a session, then run its stages.",
-    no_args_is_help=True,
-    add_completion=False,
-    pretty_exceptions_enable=False,
-    # Click's plain help and usage errors: rich's formatter costs 0.1-0.2 s at every start.
-    rich_markup_mode=None,
-)
 
-
-@app.callback()
-def _main(debug: Annotated[bool, typer.Option("--debug", help="Show the full traceback on errors.")] = False) -> None:
+def _callback(
+    debug: Annotated[bool, typer.Option("--debug", help="Show the full traceback on errors.")] = False,
+) -> None:
     """Structured-light turntable 3-D profiler."""
     DEBUG["on"] = debug
 
@@ -65,18 +56,56 @@ COMMANDS: dict[str, Callable[..., Any]] = {
     "merge": merge.merge_command,
 }
 
-for _name, _function in COMMANDS.items():
-    app.command(_name)(_function)
-for _spec in STAGES.values():
-    if _spec.name not in COMMANDS:
-        app.command(_spec.name, help=_spec.description)(run.stage_command(_spec.name))
-app.command("run")(run.run_command)
-app.command("status")(run.status_command)
+
+def _all_commands() -> dict[str, tuple[Callable[..., Any], str | None]]:
+    """Every command in ``p3d --help`` order: name → (function, help or None for its docstring)."""
+    out: dict[str, tuple[Callable[..., Any], str | None]] = {n: (f, None) for n, f in COMMANDS.items()}
+    for spec in STAGES.values():
+        if spec.name not in out:
+            out[spec.name] = (run.stage_command(spec.name), spec.description)
+    out["run"] = (run.run_command, None)
+    out["status"] = (run.status_command, None)
+    return out
 
 
-def main() -> None:  # pragma: no cover - console entry
-    app()
+def build_app(only: str | None = None) -> typer.Typer:
+    """The command line with every command, or with command ``only`` alone (what a start that
+    names its command needs: Typer turns each registered command into a Click command on every
+    start, about 20 ms for all of them)."""
+    cli = typer.Typer(
+        name="p3d",
+        help="Structured-light turntable 3-D profiler: capture a session, then run its stages.",
+        no_args_is_help=True,
+        add_completion=False,
+        pretty_exceptions_enable=False,
+        # Click's plain help and usage errors: rich's formatter costs 0.1-0.2 s at every start.
+        rich_markup_mode=None,
+    )
+    cli.callback()(_callback)
+    for name, (function, help_text) in _all_commands().items():
+        if only is None or name == only:
+            cli.command(name, help=help_text)(function)
+    return cli
+
+
+def invoked_command(args: list[str]) -> str | None:
+    """The command ``args`` (the command line after ``p3d``) names, or None (none, ``--help``
+    before it, or an unknown name: the whole command line answers those)."""
+    for arg in args:
+        if arg in ("--help", "-h"):
+            return None
+        if not arg.startswith("-"):
+            return arg if arg in _all_commands() else None
+    return None
+
+
+#: The whole command line (tests drive it with Typer's runner).
+app = build_app()
+
+
+def main() -> Any:  # pragma: no cover - console entry
+    return build_app(invoked_command(sys.argv[1:]))()
 
 
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(app())
+    sys.exit(main())

@@ -180,3 +180,24 @@ def test_calibration_checked_before_decode_runs(raw_session):
     res = p3d("run", raw_session)
     assert res.exit_code == 2 and "unit vector" in res.output and str(cal) in res.output
     assert not (raw_session / "work").exists()
+
+
+def test_a_start_that_names_its_command_builds_only_that_one():
+    """``p3d status …`` builds the status command alone; ``--help`` first, no command or an unknown
+    name get the whole command line, which lists (or refuses) them as before."""
+    import typer.main
+
+    from pipeline import cli
+
+    assert cli.invoked_command(["status", "s"]) == "status"
+    assert cli.invoked_command(["--debug", "decode", "s", "--force"]) == "decode"
+    assert cli.invoked_command(["--help", "status"]) is None
+    assert cli.invoked_command([]) is None and cli.invoked_command(["nosuch"]) is None
+    whole = typer.main.get_command(cli.build_app())
+    alone = typer.main.get_command(cli.build_app("status"))
+    assert set(alone.commands) == {"status"}
+    assert set(whole.commands) == set(cli._all_commands())
+    assert {p.name for p in alone.commands["status"].params} == {p.name for p in whole.commands["status"].params}
+    sample = Path(__file__).resolve().parent.parent / "sessions" / "sample-bust"
+    result = runner.invoke(cli.build_app("status"), ["status", str(sample)])
+    assert result.exit_code == 0 and "gray10-lineshift8" in result.output, result.output
