@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import sys
+from functools import lru_cache
 from typing import Annotated, Any, Callable
 
 # p3d's models use no pydantic plugin; looking for them scans every installed package's entry
@@ -57,6 +58,7 @@ COMMANDS: dict[str, Callable[..., Any]] = {
 }
 
 
+@lru_cache(maxsize=1)
 def _all_commands() -> dict[str, tuple[Callable[..., Any], str | None]]:
     """Every command in ``p3d --help`` order: name → (function, help or None for its docstring)."""
     out: dict[str, tuple[Callable[..., Any], str | None]] = {n: (f, None) for n, f in COMMANDS.items()}

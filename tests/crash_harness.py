@@ -151,8 +151,19 @@ def freeze_source(folder: Path) -> None:
     _RUN_ROOT[0] = src  # ``python -m`` puts the working folder first on sys.path
 
 
+def run_env() -> dict[str, str]:
+    """The p3d processes' environment: a frozen copy keeps its code index beside it (the index
+    is per source tree; one in the user's cache per trial folder would only pile up)."""
+    env = dict(os.environ)
+    if _RUN_ROOT[0] != ROOT:
+        env["XDG_CACHE_HOME"] = str(_RUN_ROOT[0].parent / "cache")
+    return env
+
+
 def run_p3d(*args: str, timeout: float = 1800) -> subprocess.CompletedProcess:
-    return subprocess.run([*P3D, *map(str, args)], cwd=_RUN_ROOT[0], capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        [*P3D, *map(str, args)], cwd=_RUN_ROOT[0], capture_output=True, text=True, timeout=timeout, env=run_env()
+    )
 
 
 def reference_run(folder: Path, run_args: tuple[str, ...] = ()) -> Path:
@@ -183,7 +194,13 @@ def _kill_during(cmd: list[str], begins, delay_s: float, timeout: float = 1800) 
     """Start ``cmd``; once ``begins(line)`` is true for a line of its stderr (or at once if ``begins``
     is None), wait ``delay_s`` and SIGKILL it. Returns (killed, its stderr)."""
     proc = subprocess.Popen(
-        cmd, cwd=_RUN_ROOT[0], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True
+        cmd,
+        cwd=_RUN_ROOT[0],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+        env=run_env(),
     )
     lines = []
     deadline = time.monotonic() + timeout
@@ -339,6 +356,7 @@ def run_capture_kills(kills: int, seed: int = 0, work: Path | None = None, say=p
             text=True,
             stdout=subprocess.DEVNULL,
             stderr=subprocess.PIPE,
+            env=run_env(),
         )
         written = [time.monotonic() - started for line in proc.stderr if line.startswith("capture: view ")]
         if proc.wait() != 0 or len(written) < 2:
