@@ -24,6 +24,11 @@ decode:
   # the line width measured per 32-pixel tile of the view), br4 (the original device's),
   # gaussian3, parabolic, centre_of_mass or blais_rioux4.
   subpixel: adaptive
+  # The adaptive estimator's centres are corrected for the bias a curved surface gives a wide
+  # estimator (the line's flanks stretched on one side, squeezed on the other), computed from
+  # the curvature of the column-to-camera mapping measured on the same row and from the
+  # estimator's span and the line width; false keeps the raw estimates.
+  warp_correction: true
   # Each line centre is refitted with the same line's centres on up to this many rows above and
   # below (a parabola through them by least squares, so the line's curvature biases nothing; a
   # row off its neighbours' line by more than 4 times the view's measured scatter left out); 0

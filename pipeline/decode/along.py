@@ -33,6 +33,24 @@ def row_starts(y: np.ndarray, height: int) -> np.ndarray:
     return np.searchsorted(y, np.arange(height + 1, dtype=np.float64) - 0.5).astype(np.int64)
 
 
+def line_links(
+    x: np.ndarray, y: np.ndarray, column: np.ndarray, height: int, max_step_px: float = 1.5
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each observation's neighbours along its line: the same column on the next and previous row.
+
+    x, y, column : (n,) sorted by (y, column) as ``Observations`` are; a step of more than
+    ``max_step_px`` across ends the line (a depth step). Returns up, down: (n,) int64
+    indices, -1 where the line does not continue.
+    """
+    n = len(x)
+    up = np.full(n, -1, np.int64)
+    down = np.full(n, -1, np.int64)
+    if n:
+        col = np.ascontiguousarray(column, dtype=np.int32)
+        _links(np.ascontiguousarray(x, np.float64), col, row_starts(y, height), float(max_step_px), up, down)
+    return up, down
+
+
 def smooth_along_lines(
     x: np.ndarray,
     y: np.ndarray,
@@ -62,11 +80,7 @@ def smooth_along_lines(
     n = len(x)
     if n == 0:
         return x.copy(), np.ones(0, bool), float("nan")
-    start = row_starts(y, height)
-    col = np.ascontiguousarray(column, dtype=np.int32)
-    up = np.full(n, -1, np.int64)  # the same column on the next row, continuing the line
-    down = np.full(n, -1, np.int64)  # … on the previous row
-    _links(x, col, start, float(max_step_px), up, down)
+    up, down = line_links(x, y, column, height, max_step_px)
     # The view's scatter: each centre against the line through its neighbours (itself
     # left out), on every 4th observation (plenty for a median, a quarter of the work).
     resid = np.full((n + 3) // 4, np.nan)

@@ -39,11 +39,15 @@ from pipeline.decode.peaks import (
 )
 from pipeline.decode.subpixel import (
     ADAPTIVE_MAX_OFFSET,
-    adaptive_offsets,
+    box_derivative_offsets_and_spans,
+    line_sigma,
     required_radius,
+    spans_for_sigma,
     subpixel_offsets,
+    tile_mean_sigma,
     window_radius,
 )
+from pipeline.decode.warp import correct_warp_bias
 from pipeline.decode.workspace import (  # noqa: F401  (release_workspaces, STRIP_ROWS: public here too)
     STRIP_ROWS,
     Workspace,
@@ -348,6 +352,11 @@ class ViewDecoder:
             joined = {name: getattr(parts[0], name) for name in _Band.ARRAYS}
         else:
             joined = {name: np.concatenate([getattr(part, name) for part in parts]) for name in _Band.ARRAYS}
+        if parts and all(part.span is not None for part in parts) and len(joined["x"]):
+            # Before the fit along the line: the bias is a property of each row's estimate.
+            span = np.concatenate([part.span for part in parts])
+            sigma = np.concatenate([part.sigma for part in parts])
+            joined["x"], _ = correct_warp_bias(joined["x"], joined["y"], joined["column"], span, sigma, self.threads)
         if self.params.along_line_rows > 0 and len(joined["x"]):
             # One line is a curve across rows: its centres are fitted along its course.
             joined["x"], _, _ = smooth_along_lines(
@@ -421,7 +430,10 @@ class ViewDecoder:
             band.rejected[reason] = band.rejected.get(reason, 0) + count
         band.x, band.row, band.idx, band.label, band.quality = found.x, found.row, found.idx, found.label, found.quality
         if p.subpixel == "adaptive":
-            band.delta = adaptive_offsets(found.window, found.x, found.row)
+            mean_sigma = tile_mean_sigma(line_sigma(found.window), found.x, found.row)
+            band.delta, used = box_derivative_offsets_and_spans(found.window, spans_for_sigma(mean_sigma))
+            if p.warp_correction:
+                band.span, band.sigma = used, mean_sigma.astype(np.float32)
         else:
             band.delta = subpixel_offsets(found.window, p.subpixel)
 
@@ -458,6 +470,8 @@ class ViewDecoder:
         outputs = observation_arrays(keep, band.x, band.row, column, band.delta, band.quality, band.idx, self._white)
         for name, values in outputs.items():
             setattr(band, name, values)
+        if band.span is not None and band.sigma is not None:
+            band.span, band.sigma = band.span[keep], band.sigma[keep]
         band.idx = band.row = band.label = band.delta = None
 
 
@@ -480,6 +494,10 @@ class _Band:
         self.label: np.ndarray | None = None
         self.delta: np.ndarray | None = None
         self.quality: np.ndarray | None = None
+        # Per observation, for the warp correction (pipeline.decode.warp): the adaptive
+        # estimator's half-span and its tile's line sigma.
+        self.span: np.ndarray | None = None
+        self.sigma: np.ndarray | None = None
 
 
 def _sort_unique(

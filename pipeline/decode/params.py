@@ -47,6 +47,10 @@ class DecodeParams(BaseModel):
         "adaptive",
         description="The estimator of a line's sub-pixel centre: adaptive (a box derivative whose length follows the line width measured per 32-pixel tile of the view), br4 (the original device's), gaussian3, parabolic, centre_of_mass or blais_rioux4.",
     )
+    warp_correction: bool = Field(
+        True,
+        description="The adaptive estimator's centres are corrected for the bias a curved surface gives a wide estimator (the line's flanks stretched on one side, squeezed on the other), computed from the curvature of the column-to-camera mapping measured on the same row and from the estimator's span and the line width; false keeps the raw estimates.",
+    )
     along_line_rows: int = Field(
         5,
         ge=0,

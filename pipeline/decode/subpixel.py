@@ -201,6 +201,34 @@ def line_sigma(window: np.ndarray) -> np.ndarray:
     return np.where((f0 > 0) & np.isfinite(ratio), sigma, np.nan).astype(np.float32)
 
 
+def tile_mean_sigma(sigma: np.ndarray, x: np.ndarray, row: np.ndarray, tile: int | None = None) -> np.ndarray:
+    """Each peak's line sigma averaged over its ``tile`` × ``tile`` px tile.
+
+    sigma : (n,) float32 from :func:`line_sigma`; x, row : (n,) int peak pixel. One peak's
+    width is noisy; the lines' width changes slowly across the image. Returns (n,) float64,
+    1 px where the tile has no width at all.
+    """
+    tile = WIDTH_TILE_PX if tile is None else tile
+    if len(sigma) == 0:
+        return np.zeros(0)
+    tx = np.asarray(x, np.int64) // tile
+    ty = np.asarray(row, np.int64) // tile
+    ty -= ty.min()
+    key = ty * (int(tx.max()) + 1) + tx
+    ok = np.isfinite(sigma)
+    s = np.clip(np.where(ok, sigma, 0.0), 0.0, 8.0)
+    total = np.bincount(key, weights=s, minlength=int(key.max()) + 1)
+    count = np.bincount(key, weights=ok.astype(np.float64), minlength=int(key.max()) + 1)
+    return np.where(count > 0, total / np.maximum(count, 1), 1.0)[key]
+
+
+def spans_for_sigma(mean_sigma: np.ndarray, per_sigma: float | None = None, max_span: int | None = None) -> np.ndarray:
+    """Half-span of the box derivative for a tile's mean line sigma: (n,) int32 in 1 … max_span."""
+    per_sigma = SPAN_PER_SIGMA if per_sigma is None else per_sigma
+    max_span = MAX_SPAN if max_span is None else max_span
+    return np.clip(np.rint(per_sigma * np.asarray(mean_sigma)), 1, max_span).astype(np.int32)
+
+
 def tile_spans(
     sigma: np.ndarray,
     x: np.ndarray,
@@ -211,25 +239,10 @@ def tile_spans(
 ) -> np.ndarray:
     """Half-span of the box derivative per peak, from the mean line sigma of its tile.
 
-    sigma : (n,) float32 from :func:`line_sigma`; x, row : (n,) int peak pixel. Widths are
-    averaged over ``tile`` × ``tile`` px (one peak's width is noisy; the lines' width changes
-    slowly across the image). Returns (n,) int32 in 1 … max_span.
+    sigma : (n,) float32 from :func:`line_sigma`; x, row : (n,) int peak pixel.
+    Returns (n,) int32 in 1 … max_span (:func:`tile_mean_sigma`, :func:`spans_for_sigma`).
     """
-    tile = WIDTH_TILE_PX if tile is None else tile
-    per_sigma = SPAN_PER_SIGMA if per_sigma is None else per_sigma
-    max_span = MAX_SPAN if max_span is None else max_span
-    if len(sigma) == 0:
-        return np.zeros(0, np.int32)
-    tx = np.asarray(x, np.int64) // tile
-    ty = np.asarray(row, np.int64) // tile
-    ty -= ty.min()
-    key = ty * (int(tx.max()) + 1) + tx
-    ok = np.isfinite(sigma)
-    s = np.clip(np.where(ok, sigma, 0.0), 0.0, 8.0)
-    total = np.bincount(key, weights=s, minlength=int(key.max()) + 1)
-    count = np.bincount(key, weights=ok.astype(np.float64), minlength=int(key.max()) + 1)
-    mean = np.where(count > 0, total / np.maximum(count, 1), 1.0)[key]
-    return np.clip(np.rint(per_sigma * mean), 1, max_span).astype(np.int32)
+    return spans_for_sigma(tile_mean_sigma(sigma, x, row, tile), per_sigma, max_span)
 
 
 def box_derivative_offsets(window: np.ndarray, span: np.ndarray) -> np.ndarray:
@@ -238,10 +251,17 @@ def box_derivative_offsets(window: np.ndarray, span: np.ndarray) -> np.ndarray:
     window : (n, 2R+1) float samples, NaN where unusable (then s shrinks to what is
     there); span : (n,) int half-spans s ≥ 1 (at most R - 1). Returns (n,) float32 offsets.
     """
+    return box_derivative_offsets_and_spans(window, span)[0]
+
+
+def box_derivative_offsets_and_spans(window: np.ndarray, span: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`box_derivative_offsets` and the half-span each peak actually used: (n,) int32
+    (smaller than asked where the window ran out of valid samples)."""
     window = np.ascontiguousarray(window, dtype=np.float32)
     out = np.empty(window.shape[0], np.float32)
-    _box_derivative(window, np.ascontiguousarray(span, dtype=np.int32), out)
-    return out
+    used = np.array(span, dtype=np.int32, copy=True)
+    _box_derivative(window, used, out)
+    return out, used
 
 
 #: Pixels the adaptive estimator walks from the integer peak to find its zero crossing: on a
@@ -273,6 +293,7 @@ def _box_derivative(window, span, out):  # pragma: no cover - compiled
         # Shrink s until every sample it needs is there: c - s - 1 … c + s + 1.
         while s > 1 and not (np.isfinite(window[i, c - s - 1]) and np.isfinite(window[i, c + s + 1])):
             s -= 1
+        span[i] = s
         gm = _box_g(window, i, c, s, 0)
         if gm == 0:
             out[i] = 0.0
