@@ -1,7 +1,8 @@
 """Reading a view's pattern images: checked, one channel, in parallel.
 
-PNG decoding is the floor of a view's work (about 27 ms an image at 2048×1536), and
-OpenCV releases the GIL while it decodes, so images are read in a small thread pool
+PNG decoding is the floor of a view's work (about 27 ms an image at 2048×1536 through
+OpenCV, about 11 ms for the plain grey PNGs that ``pipeline.decode.png_fast`` takes), and
+both release the GIL while they decode, so images are read in a small thread pool
 and handed over as each one arrives (:func:`iter_view_images`): the caller decodes
 the first images while the others are still being read.
 """
@@ -61,11 +62,18 @@ def read_image(path: Path | str, width: int, height: int, channel: Channel = "gr
     path = Path(path)
     data = _read_bytes(path)
     kind = _check_header(data, path, width, height)
-    with native_stderr_quiet():
-        try:
-            image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
-        except cv2.error:
-            image = None
+    # Plain grey PNGs (what cameras and the virtual rig write) decode in half the time
+    # without libpng; anything else, or anything wrong, goes through OpenCV as before.
+    # (Imported here: it brings numba, which the commands that only check headers never need.)
+    from pipeline.decode.png_fast import decode_grey_png
+
+    image = decode_grey_png(data) if kind == "png" else None
+    if image is None:
+        with native_stderr_quiet():
+            try:
+                image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+            except cv2.error:
+                image = None
     if image is None:
         problem = png_damage(data) if kind == "png" else None
         raise SessionError(f"cannot decode image: {problem or 'the compressed pixel data is damaged'}", path)
