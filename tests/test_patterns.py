@@ -164,6 +164,46 @@ def test_pixel_triangulation_is_the_exact_solver():
     assert np.abs(p[v] - pe[v]).max() < 1e-7
 
 
+@pytest.mark.parametrize("k1", [0.0, 0.3, -0.3])
+def test_pixels_dropped_unsolved_are_outside_the_volume(k1):
+    """What ``volume`` drops before the solver is below (1) or above (2) the working volume
+    wherever the solver would have put it; the others get the same points. With strong barrel
+    distortion (k1 = -0.3) the projector's columns fold back within the volume's height on
+    most rays: those are not certified, and nothing wrong may be dropped there either."""
+    from capture.sim.rig import default_rig_calibration
+    from pipeline.cloud.params import CloudParams
+    from pipeline.cloud.volume import Cylinder, resolve_volume
+    from pipeline.session import Calibration
+
+    calib = default_rig_calibration((512, 384), (800, 600))
+    if k1:  # a strongly distorted projector: its columns are curved across the volume
+        raw = calib.model_dump()
+        raw["projector"]["dist"][0] = k1
+        calib = Calibration.model_validate(raw)
+    cylinder = Cylinder(calib.turntable, *resolve_volume(CloudParams(), calib))
+    rng = np.random.default_rng(5)
+    n = 40000
+    x = rng.integers(0, 512, n).astype(float)
+    y = rng.integers(0, 384, n).astype(float)
+    c = rng.uniform(-20, 820, n)
+    p, v = triangulate_pixels(x, y, c, calib)
+    outside = np.zeros(n, np.uint8)
+    pd, vd = triangulate_pixels(x, y, c, calib, volume=cylinder, outside=outside)
+    inside = np.empty(n, bool)
+    cylinder.block(p[:, 0], p[:, 1], p[:, 2], inside)
+    h = (p - cylinder.origin) @ cylinder.axis
+    dropped = outside > 0
+    below = v & (h < cylinder.z_min)
+    if k1 >= 0:  # most of what the solver puts below the volume never reaches it
+        assert (outside[below] == 1).mean() > 0.9 and dropped.sum() > 0.2 * n
+    assert not (inside & dropped).any()
+    assert np.all(~v[outside == 1] | (h[outside == 1] < cylinder.z_min))
+    assert np.all(~v[outside == 2] | (h[outside == 2] > cylinder.z_max))
+    assert not vd[dropped].any() and np.array_equal(vd[~dropped], v[~dropped])
+    kept = ~dropped & v
+    assert np.abs(pd[kept] - p[kept]).max() < 1e-7  # (the solver's tolerance: warm starts differ)
+
+
 # -- bad pattern parameters -------------------------------------------------------------------
 
 

@@ -153,7 +153,8 @@ def _triangulate_and_crop(x, y, column, calib: Calibration, params: CloudParams,
     cylinder = Cylinder(turntable, *resolve_volume(params, calib)) if turntable is not None else None
     # Tables for whole columns only (a column coordinate such as c - 0.5 or a phase is not one).
     rig = fast_rig(calib, **opts) if n and np.issubdtype(column.dtype, np.integer) else None
-    if rig is None:  # the tables are not usable (or nothing to do): all to the exact solver
+    everything = rig is None  # the tables are not usable (or nothing to do): all to the exact solver
+    if everything:
         points, keep, redo = np.empty((0, 3)), np.empty(0, dtype=np.intp), np.arange(n)
     else:
         points, keep, redo = np.empty((n, 3)), np.empty(n, dtype=np.intp), np.empty(n, dtype=np.intp)
@@ -180,21 +181,30 @@ def _triangulate_and_crop(x, y, column, calib: Calibration, params: CloudParams,
         points, keep, redo = points[:m], keep[:m], redo[:r]
     n_valid = n - len(redo)
     if len(redo):  # left to the exact solver: counted and cropped as the others
+        # (All of them: the arrays as they are, no copies through redo.)
+        xr, yr, cr = (x, y, column) if everything else (x[redo], y[redo], column[redo])
         if np.issubdtype(column.dtype, np.integer):  # what the tables left: triangulate()'s own fallback
-            pr, vr = triangulate_exact(
-                x[redo], y[redo], column[redo], calib, max_iterations=params.max_iterations, **opts
-            )
+            pr, vr = triangulate_exact(xr, yr, cr, calib, max_iterations=params.max_iterations, **opts)
+            early = None
         else:
-            pr, vr = _exact(x[redo], y[redo], column[redo], calib, params, opts, threads)
+            pr, vr, early = _exact(xr, yr, cr, calib, params, opts, threads, cylinder)
         n_valid += int(np.count_nonzero(vr))
+        if early is not None and cylinder is not None:  # dropped unsolved: outside, as if solved
+            below, above = int(np.count_nonzero(early == 1)), int(np.count_nonzero(early == 2))
+            n_valid += below + above
+            cylinder.counts[1] += below
+            cylinder.counts[2] += above
         if cylinder is not None:
             ir = np.empty(len(redo), dtype=bool)
             cylinder.block(pr[:, 0], pr[:, 1], pr[:, 2], ir)
         else:
             ir = vr
-        at = np.searchsorted(keep, redo[ir])
-        keep = np.insert(keep, at, redo[ir])
-        points = np.insert(points, at, pr[ir], axis=0)
+        if len(keep):
+            at = np.searchsorted(keep, redo[ir])
+            keep = np.insert(keep, at, redo[ir])
+            points = np.insert(points, at, pr[ir], axis=0)
+        else:  # all from the exact solver (pixel observations): nothing to merge into
+            keep, points = (np.flatnonzero(ir) if everything else redo[ir]), pr[ir]
     if cylinder is not None:
         volume_stats = cylinder.stats()
     else:
@@ -207,21 +217,31 @@ def _triangulate_and_crop(x, y, column, calib: Calibration, params: CloudParams,
     return points, keep, n_valid, volume_stats
 
 
-def _exact(x, y, column, calib: Calibration, params: CloudParams, opts: dict, threads: int):
+def _exact(x, y, column, calib: Calibration, params: CloudParams, opts: dict, threads: int, cylinder=None):
     """The exact solver's points and validity, (m, 3) and (m,): compiled for observations on
     the pixel grid (``pipeline.cloud.pixels``, the same results), numpy for the others; in
-    ``threads`` pieces."""
+    ``threads`` pieces. With a ``cylinder``, also (m,) uint8: 1 / 2 where a pixel observation
+    was dropped unsolved as certainly below / above it (``triangulate_pixels``'s ``outside``),
+    else None."""
     n = len(x)
     points, valid = np.empty((n, 3)), np.empty(n, dtype=bool)
+    outside = np.zeros(n, np.uint8) if cylinder is not None else None
 
     def solve(piece: tuple[int, int]) -> None:
         a, b = piece
         points[a:b], valid[a:b] = triangulate_pixels(
-            x[a:b], y[a:b], column[a:b], calib, max_iterations=params.max_iterations, **opts
+            x[a:b],
+            y[a:b],
+            column[a:b],
+            calib,
+            max_iterations=params.max_iterations,
+            volume=cylinder,
+            outside=outside[a:b] if outside is not None else None,
+            **opts,
         )
 
     run_parallel(solve, split_range(n, threads), threads, "p3d-cloud")
-    return points, valid
+    return points, valid, outside
 
 
 #: :attr:`Cylinder.shape` of a cylinder without bounds: every finite point is inside.
