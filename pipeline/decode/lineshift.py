@@ -255,8 +255,9 @@ class ViewDecoder:
             self._add_line_part(k, image, rows, cols)
         self._lines_done += 1
         if self._lines_done == N_SHIFTS:
-            # More images to come means readers are busy: no extra threads then.
-            self._peaks = self._find_peaks(self.threads if len(self._seen) == N_IMAGES else 1)
+            # Threads even while readers are busy: the Gray-code images now decode in a third of
+            # the time this takes, so one thread left the readers' cores idle once they were done.
+            self._peaks = self._find_peaks(self.threads)
 
     def _add_line_part(self, k: int, image: np.ndarray, rows: slice, cols: slice) -> None:
         """The work of :meth:`_add_line` on one region of interest (a strip's valid span)."""
