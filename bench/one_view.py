@@ -5,6 +5,10 @@ reading the 20 PNGs; decode + cloud, reading included, outputs in memory (what t
 issue's 1.5x target is about); writing the two outputs (observations and cloud); the
 two together; each the best of ``--repeat`` runs (medians of the first two too), and
 the process's peak RSS. Reading and the rest alternate, so both see the same load.
+
+The read time is OpenCV's (``cv2.imread``, libpng), the reference; the decoder itself reads
+plain grey PNGs with ``pipeline.decode.png_fast`` in about 0.4 of that time, so against its own
+reader alone the ratio would be higher.
 """
 
 from __future__ import annotations

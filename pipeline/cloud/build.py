@@ -229,7 +229,7 @@ def _exact(x, y, column, calib: Calibration, params: CloudParams, opts: dict, th
 
     def solve(piece: tuple[int, int]) -> None:
         a, b = piece
-        points[a:b], valid[a:b] = triangulate_pixels(
+        triangulate_pixels(  # writes its rows of points and valid
             x[a:b],
             y[a:b],
             column[a:b],
@@ -237,6 +237,8 @@ def _exact(x, y, column, calib: Calibration, params: CloudParams, opts: dict, th
             max_iterations=params.max_iterations,
             volume=cylinder,
             outside=outside[a:b] if outside is not None else None,
+            points=points[a:b],
+            valid=valid[a:b],
             **opts,
         )
 

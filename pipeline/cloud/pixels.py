@@ -260,6 +260,8 @@ def triangulate_pixels(
     projector_row_margin_px: float = 50.0,
     volume=None,
     outside: np.ndarray | None = None,
+    points: np.ndarray | None = None,
+    valid: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Points of pixel observations (parameters and returns as ``triangulate``'s).
 
@@ -271,6 +273,8 @@ def triangulate_pixels(
     the cylinder (:func:`volume_columns`) are not solved (NaN, not valid) and marked there;
     0 elsewhere. The points of the others are the same either way (to the solver's
     convergence: a dropped neighbour does not warm-start the next).
+    points, valid : (n, 3) float64 and (n,) bool, C-contiguous, to write the results into
+    (and return) instead of new arrays.
     """
     from pipeline.cloud.triangulate import triangulate_exact
 
@@ -278,8 +282,8 @@ def triangulate_pixels(
     y = np.ascontiguousarray(y, dtype=np.float64).ravel()
     c = np.ascontiguousarray(column, dtype=np.float64).ravel()
     n = x.size
-    points = np.empty((n, 3))
-    valid = np.zeros(n, dtype=bool)
+    points = np.empty((n, 3)) if points is None else points
+    valid = np.zeros(n, dtype=bool) if valid is None else valid
     settled = np.zeros(n, dtype=bool)
     columns = volume_columns(calib, max_camera_error_px, volume) if volume is not None and n else None
     if outside is None:
