@@ -7,8 +7,8 @@ two together; each the best of ``--repeat`` runs (medians of the first two too),
 the process's peak RSS. Reading and the rest alternate, so both see the same load.
 
 The read time is OpenCV's (``cv2.imread``, libpng), the reference; the decoder itself reads
-plain grey PNGs with ``pipeline.decode.png_fast`` in about 0.4 of that time, so against its own
-reader alone the ratio would be higher.
+plain grey PNGs with ``pipeline.decode.png_fast`` in about 0.4 of that time, and that read is
+timed too (``read_p3d_s``): against it the ratio is higher, and both are printed.
 """
 
 from __future__ import annotations
@@ -35,6 +35,16 @@ def read_only(paths: list[Path]) -> float:
     with ThreadPoolExecutor(2) as pool:
         images = list(pool.map(lambda p: cv2.imread(str(p), cv2.IMREAD_UNCHANGED), paths))
     assert all(im is not None for im in images)
+    return time.perf_counter() - t
+
+
+def read_p3d(paths: list[Path], width: int, height: int) -> float:
+    """Seconds to read the images with the decoder's own reader (2 threads, as above)."""
+    from pipeline.decode.images import read_image
+
+    t = time.perf_counter()
+    with ThreadPoolExecutor(2) as pool:
+        list(pool.map(lambda p: read_image(p, width, height), paths))
     return time.perf_counter() - t
 
 
@@ -75,11 +85,12 @@ def main() -> None:
     args = ap.parse_args()
     session = Session(args.session)
     paths = session.image_paths(args.view)
-    reads, whole, writes, with_writes = [], [], [], []
+    reads, reads_p3d, whole, writes, with_writes = [], [], [], [], []
     n = 0
     with tempfile.TemporaryDirectory() as tmp:
         for rep in range(args.repeat):  # interleaved so both see the same page cache and load
             reads.append(read_only(paths))
+            reads_p3d.append(read_p3d(paths, session.manifest.camera.width, session.manifest.camera.height))
             # A fresh folder each time: a view is computed once in a scan, so its outputs are
             # new files (replacing an old 10 MB file costs another ~12 ms here).
             out = Path(tmp) / str(rep)
@@ -92,6 +103,7 @@ def main() -> None:
         json.dumps(
             {
                 "read_s": min(reads),
+                "read_p3d_s": min(reads_p3d),
                 "decode_cloud_s": min(whole),
                 "write_s": min(writes),
                 "with_writes_s": min(with_writes),

@@ -144,6 +144,8 @@ def speed(session: Path, results: Results) -> None:
                 "",
             ],
             ["ratio to reading", f"{ratio:.2f}x ({r['decode_cloud_median_s'] / r['read_median_s']:.2f}x)", "≤ 1.5x"],
+            ["read 20 PNGs with p3d's own reader (png_fast)", f"{r['read_p3d_s'] * 1e3:.0f} ms", ""],
+            ["ratio to p3d's own read", f"{r['decode_cloud_s'] / r['read_p3d_s']:.2f}x", ""],
             ["writing observations + cloud (20 MB)", f"{r['write_s'] * 1e3:.0f} ms", ""],
             ["ratio with the writes", f"{r['with_writes_s'] / r['read_s']:.2f}x", ""],
             ["points", f"{r['points']:,}", ""],
@@ -157,6 +159,7 @@ def speed(session: Path, results: Results) -> None:
     ratios = [v["decode_cloud_s"] / v["read_s"] for v in per_view]
     medians = [v["decode_cloud_median_s"] / v["read_median_s"] for v in per_view]
     writes = [v["with_writes_s"] / v["read_s"] for v in per_view]
+    own = [v["decode_cloud_s"] / v["read_p3d_s"] for v in per_view]
     table(
         "Every view: decode + cloud / reading, best of 9 (median of 9); with the writes",
         ["view", "ratio", "median ratio", "with the writes", "peak MB"],
@@ -176,6 +179,8 @@ def speed(session: Path, results: Results) -> None:
         ("speed_example_read_ms", r["read_s"] * 1e3),
         ("speed_with_writes_ratio_min", min(writes)),
         ("speed_with_writes_ratio_max", max(writes)),
+        ("speed_ratio_own_reader_min", min(own)),
+        ("speed_ratio_own_reader_max", max(own)),
         ("peak_rss_mb", max(v["peak_rss_mb"] for v in per_view)),
     ):
         results.figure(name, value)

@@ -54,6 +54,11 @@ MAX_STEP_RATIO = 2.5
 #: The correction is first order in the warp: where the pixels per column change by more
 #: than this share of themselves from one column to the next, none is made.
 MAX_WARP_PER_COLUMN = 0.5
+#: With the average along the line, the parabola is fitted on every this many rows only (the
+#: average over ±ALONG_ROWS rows takes the rest from them).
+ALONG_ROW_STEP = 2
+#: The view's scatter of centres about their parabolas is the median over every this many fits.
+SCATTER_EVERY = 4
 #: Least pixels per column for a correction: below it neighbouring lines share pixels.
 MIN_PX_PER_COLUMN = 0.5
 
@@ -219,8 +224,9 @@ def warp_curvature(
     x = np.ascontiguousarray(x, np.float64)
     y = np.ascontiguousarray(y, np.float64)
     col = np.ascontiguousarray(column, np.int64)
+    along = height is not None and rows > 0
     design = np.full(n, np.nan)  # (X^T X)^-1 of the parabola's x'' / 2 term
-    scatter = np.full(n, np.nan)  # residual variance of the fit (its own dof)
+    scatter = np.full(n, np.nan)  # residual variance of every SCATTER_EVERY-th fit (its own dof)
 
     def fit(piece: tuple[int, int]) -> None:  # writes its own range of the outputs only
         _fit(
@@ -232,6 +238,7 @@ def warp_curvature(
             MIN_POINTS,
             MAX_STEP_RATIO,
             MIN_PX_PER_COLUMN,
+            ALONG_ROW_STEP if along else 1,
             q,
             slope,
             design,
@@ -244,58 +251,74 @@ def warp_curvature(
     if pooled.size:
         # The view's variance of one centre about the mapping (median: robust to the odd
         # window across an undetected edge); var(c2) = sigma² · design, q = 2 c2 / c1².
-        # A fit whose own residuals scatter more than that (a wrong peak among its
-        # centres, a noisier patch) is trusted that much less.
-        sigma2 = np.fmax(float(np.median(pooled)), scatter)
+        sigma2 = float(np.median(pooled))
         with np.errstate(invalid="ignore", divide="ignore"):
             var_q = 4.0 * sigma2 * design / slope**4  # (the slope's own noise neglected)
-        if height is not None and rows > 0:
+        if along:
             up, down = line_links(x, y, column, height)
-            q, var_q = _mean_along(q, var_q, up, down, int(rows))
+            q, slope, var_q = _mean_along(q, slope, var_q, up, down, int(rows))
         with np.errstate(invalid="ignore", divide="ignore"):
             q *= np.clip(1.0 - var_q / (q * q), 0.0, 1.0)
     return q, slope
 
 
 @kernel
-def _mean_along(q, var_q, up, down, rows):  # pragma: no cover - compiled
-    """Mean of the finite q over each observation's line ± rows, and its variance."""
+def _mean_along(q, slope, var_q, up, down, rows):  # pragma: no cover - compiled
+    """Mean of the finite q (and x') over each observation's line ± rows, and its variance;
+    an observation without a fit of its own (a row skipped) takes its neighbours'."""
     out = np.full(q.shape[0], np.nan)
+    out_slope = np.full(q.shape[0], np.nan)
     out_var = np.full(q.shape[0], np.nan)
     for i in range(q.shape[0]):
-        if not np.isfinite(q[i]):
-            continue
-        total = q[i]
-        total_var = var_q[i] if np.isfinite(var_q[i]) else 0.0
-        m = 1
-        for direction in range(2):
+        total = 0.0
+        total_slope = 0.0
+        total_var = 0.0
+        m = 0
+        for direction in range(3):
             j = i
-            for _ in range(rows):
-                j = up[j] if direction == 0 else down[j]
+            for step in range(rows if direction > 0 else 1):
+                if direction == 1:
+                    j = up[j]
+                elif direction == 2:
+                    j = down[j]
                 if j < 0:
                     break
                 if np.isfinite(q[j]):
                     total += q[j]
+                    total_slope += slope[j]
                     total_var += var_q[j] if np.isfinite(var_q[j]) else 0.0
                     m += 1
-        out[i] = total / m
-        out_var[i] = total_var / (m * m)
-    return out, out_var
+        if m > 0:
+            out[i] = total / m
+            out_slope[i] = total_slope / m
+            out_var[i] = total_var / (m * m)
+    return out, out_slope, out_var
 
 
 @kernel
 def _fit(
-    x, y, col, window_px, max_half, min_points, max_ratio, min_step, q, slope_out, design, scatter, lo, hi
+    x, y, col, window_px, max_half, min_points, max_ratio, min_step, row_step, q, slope_out, design, scatter, lo, hi
 ):  # pragma: no cover - compiled
     n = x.shape[0]
+    wa = lo  # the ±max_half window [wa, wb) of the previous observation, slid along the row
+    wb = lo
     for i in range(lo, hi):
-        # Same-row neighbours are contiguous (sorted by row, then column).
-        a = i
-        while a > 0 and y[a - 1] == y[i] and col[i] - col[a - 1] <= max_half:
-            a -= 1
-        b = i + 1
-        while b < n and y[b] == y[i] and col[b] - col[i] <= max_half:
-            b += 1
+        # Same-row neighbours are contiguous (sorted by row, then column, columns distinct).
+        if i == lo or y[i - 1] != y[i]:
+            wa = i
+            while wa > 0 and y[wa - 1] == y[i] and col[i] - col[wa - 1] <= max_half:
+                wa -= 1
+            wb = i + 1
+        while col[i] - col[wa] > max_half:
+            wa += 1
+        if wb <= i:
+            wb = i + 1
+        while wb < n and y[wb] == y[i] and col[wb] - col[i] <= max_half:
+            wb += 1
+        if row_step > 1 and int(y[i]) % row_step != 0:
+            continue  # averaged along the line afterwards: every row_step-th row is enough
+        a = wa
+        b = wb
         if b - a < min_points:
             continue
         slope = (x[b - 1] - x[a]) / (col[b - 1] - col[a])
@@ -308,18 +331,11 @@ def _fit(
             b -= 1
         if b - a < min_points or col[b - 1] - col[a] < 2:
             continue
+        # One pass: the smoothness test on the steps and the sums of the parabola's fit.
         smooth = True
         lo_step = np.inf
         hi_step = 0.0
-        for j in range(a, b - 1):
-            step = (x[j + 1] - x[j]) / (col[j + 1] - col[j]) * (1.0 if slope > 0 else -1.0)
-            if step <= 0.0:
-                smooth = False
-                break
-            lo_step = min(lo_step, step)
-            hi_step = max(hi_step, step)
-        if not smooth or hi_step > max_ratio * lo_step:
-            continue
+        sign = 1.0 if slope > 0 else -1.0
         s0 = 0.0
         s1 = 0.0
         s2 = 0.0
@@ -329,6 +345,13 @@ def _fit(
         t1 = 0.0
         t2 = 0.0
         for j in range(a, b):
+            if j + 1 < b:
+                step = (x[j + 1] - x[j]) / (col[j + 1] - col[j]) * sign
+                if step <= 0.0:
+                    smooth = False
+                    break
+                lo_step = min(lo_step, step)
+                hi_step = max(hi_step, step)
             d = float(col[j] - col[i])
             v = x[j] - x[i]
             d2 = d * d
@@ -340,6 +363,8 @@ def _fit(
             t0 += v
             t1 += d * v
             t2 += d2 * v
+        if not smooth or hi_step > max_ratio * lo_step:
+            continue
         det = s0 * (s2 * s4 - s3 * s3) - s1 * (s1 * s4 - s3 * s2) + s2 * (s1 * s3 - s2 * s2)
         if det <= 1e-9:
             continue
@@ -354,7 +379,7 @@ def _fit(
             q[i] = 2.0 * c2 / (mean_slope * mean_slope)
             slope_out[i] = mean_slope
             design[i] = (s0 * s2 - s1 * s1) / det
-            if b - a > 3:
+            if b - a > 3 and i % SCATTER_EVERY == 0:  # the view's scatter needs a sample only
                 c0 = (t0 * (s2 * s4 - s3 * s3) - s1 * (t1 * s4 - s3 * t2) + s2 * (t1 * s3 - s2 * t2)) / det
                 r2 = 0.0
                 for j in range(a, b):
