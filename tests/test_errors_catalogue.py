@@ -8,16 +8,19 @@ before it), that no traceback escaped, and that nothing under the session change
 keeps the page in step; regenerate it with
 ``.venv/bin/python tests/test_errors_catalogue.py > docs/errors.md``.
 
-Message templates name the session folder ``SESSION``, the shipped configs ``CONFIGS``
-and, for the import cases, the capture folder ``SOURCE``.
+Message templates name the session folder ``SESSION``, its parent ``PARENT`` (where a merge's
+other passes and the merge folder lie), the shipped configs ``CONFIGS`` and, for the import cases,
+the capture folder ``SOURCE``.
 """
 
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
 import json
 import os
+import re
 import shutil
 import struct
 import subprocess
@@ -184,6 +187,50 @@ def import_source(root: Path) -> None:
     (root / "capture_0").mkdir(parents=True)
     for k in range(42):
         cv2.imwrite(str(root / "capture_0" / f"graycode_{k:02d}.png"), np.zeros((12, 16), np.uint8))
+
+
+def sibling(name: str, change: Callable[[Path], None] | None = None) -> Callable[[Path], None]:
+    """A setup that copies the session to ``PARENT/name`` (a second pass of a merge), then changes the copy."""
+
+    def setup(root: Path) -> None:
+        shutil.copytree(root, root.parent / name, symlinks=True)
+        if change is not None:
+            change(root.parent / name)
+
+    return setup
+
+
+def moved_after_merging(root: Path) -> None:
+    """A merge ``PARENT/m`` of the session and a copy ``PARENT/b``, then the copy moved to ``PARENT/b-moved``."""
+    from pipeline.merge.run import write_manifest
+
+    sibling("b")(root)
+    write_manifest(root.parent / "m", [root, root.parent / "b"])
+    (root.parent / "b").rename(root.parent / "b-moved")
+
+
+@functools.lru_cache(maxsize=1)
+def _vase_pass() -> Path:
+    """Two views of the vase (another object than the sample's bust) rendered at the sample's size and
+    processed through register, once per test run (copied by each case that needs it)."""
+    import tempfile
+
+    from capture.sim import capture_sim_session
+    from capture.sim.params import SimRigParams
+    from pipeline import actions
+
+    path = Path(tempfile.mkdtemp(prefix="p3d-catalogue-")) / "vase"
+    capture_sim_session(path, SimRigParams(camera_width=512, camera_height=384, views=2, object="vase", seed=3))
+    actions.run(path, ["decode", "cloud", "register"])
+    return path
+
+
+def another_object(root: Path) -> None:
+    """The session (the bust, two views) processed through register, and ``PARENT/vase`` beside it."""
+    from pipeline import actions
+
+    actions.run(root, ["register"])
+    shutil.copytree(_vase_pass(), root.parent / "vase")
 
 
 DEEP = "[" * 5000 + "]" * 5000
@@ -1058,6 +1105,87 @@ CASES: list[Case] = [
         base="processed",
         disk="fsize",
     ),
+    # -- merge (docs/merge.md) ----------------------------------------------------------------
+    Case(
+        "merge-pass-missing",
+        "Merge",
+        "a pass that does not exist",
+        ("merge", "PARENT/m", *S, "PARENT/gone"),
+        "PARENT/m/merge.json [passes[1].session]: pass ../gone: the session does not exist (moved or deleted?)",
+        2,
+    ),
+    Case(
+        "merge-pass-moved",
+        "Merge",
+        "a pass moved away after the merge was made",
+        ("merge", "PARENT/m"),
+        "PARENT/m/merge.json [passes[1].session]: pass ../b: the session does not exist (moved or deleted?)",
+        2,
+        moved_after_merging,
+    ),
+    Case(
+        "merge-pass-moved-status",
+        "Merge",
+        "the same, p3d status of the merge",
+        ("status", "PARENT/m"),
+        "PARENT/m/merge.json [passes[1].session]: pass ../b: the session does not exist (moved or deleted?)",
+        2,
+        moved_after_merging,
+    ),
+    Case(
+        "merge-pass-not-a-session",
+        "Merge",
+        "a pass that is a folder without session.json",
+        ("merge", "PARENT/m", *S, "PARENT/b"),
+        "PARENT/m/merge.json [passes[1].session]: pass ../b: not a session (no session.json)",
+        2,
+        lambda r: (r.parent / "b").mkdir(),
+    ),
+    Case(
+        "merge-pass-twice",
+        "Merge",
+        "the same session named twice",
+        ("merge", "PARENT/m", *S, *S),
+        "PARENT/m/merge.json [passes[1].session]: pass ../s is the same session as pass ../s",
+        2,
+    ),
+    Case(
+        "merge-one-pass",
+        "Merge",
+        "one session only",
+        ("merge", "PARENT/m", *S),
+        "PARENT/m/merge.json: a merge needs at least two sessions (passes)",
+        2,
+    ),
+    Case(
+        "merge-other-units",
+        "Merge",
+        "a pass whose calibration is in other units (inches)",
+        ("merge", "PARENT/m", *S, "PARENT/b"),
+        "PARENT/m/merge.json [passes[1].session]: pass ../b: PARENT/b/calibration.json [units]: Input should be 'mm', "
+        "got 'in'",
+        2,
+        sibling("b", set_key("calibration.json", "units", "in")),
+    ),
+    Case(
+        "merge-other-object",
+        "Merge",
+        "a pass of another object (the vase beside the bust): no overlap",
+        ("merge", "PARENT/m", *S, "PARENT/vase"),
+        "PARENT/m/merge.json: pass ../vase cannot be merged: it overlaps the passes before it too little (10.9% "
+        "of its points within 0.993 mm after alignment, min_overlap is 25%)",
+        3,
+        another_object,
+        base="processed",
+    ),
+    Case(
+        "merge-into-a-session",
+        "Merge",
+        "a session named as the merge folder",
+        ("merge", *S, *S, "PARENT/b"),
+        "SESSION: is a session, not a merge folder: name a new folder for the merge",
+        2,
+    ),
     # -- import -------------------------------------------------------------------------------
     Case(
         "import-source-missing",
@@ -1125,6 +1253,7 @@ def substitute(text: str, root: Path) -> str:
     profiles = ", ".join(sorted(p.stem for p in configs_dir().glob("*.yaml") if not p.stem.startswith("rig-")))
     return (
         text.replace("SESSION", str(root))
+        .replace("PARENT", str(root.parent))
         .replace("SOURCE", str(root))
         .replace("CONFIGS", str(configs_dir()))
         .replace("PROFILES", profiles)
@@ -1230,8 +1359,8 @@ def render_catalogue() -> str:
         "- **Read-only media**: a processed session can be inspected and run when everything is fresh (nothing "
         "is rewritten unless it changes).",
         "",
-        f"{len(CASES)} cases. `SESSION` is the session folder, `SOURCE` a capture folder to import, `CONFIGS` "
-        "the shipped configs folder.",
+        f"{len(CASES)} cases. `SESSION` is the session folder, `PARENT` its parent (where a merge's other passes "
+        "and the merge folder lie), `SOURCE` a capture folder to import, `CONFIGS` the shipped configs folder.",
         "",
     ]
     group = None
@@ -1284,6 +1413,15 @@ def _place(case: Case, bases: dict[str, Path], where: Path) -> Path:
     return root
 
 
+#: p3d's own progress lines (``register: fresh (1/1)``, ``decode view 000: fresh (1/2)``): a merge brings
+#: its passes up to date before it finds what is wrong with them, and says so as it goes.
+PROGRESS = re.compile(r"^(decode|cloud|register|align|fuse|simplify|mesh|export|render)( view \d{3})?: .*\(\d+/\d+\)$")
+
+
+def without_progress(err: str) -> str:
+    return "".join(line for line in err.splitlines(keepends=True) if not PROGRESS.match(line.rstrip("\n")))
+
+
 @pytest.mark.parametrize("case", CASES, ids=[c.name for c in CASES])
 def test_case(case: Case, bases, tmp_path, capfd):
     stack = contextlib.ExitStack()
@@ -1303,12 +1441,15 @@ def test_case(case: Case, bases, tmp_path, capfd):
             else:
                 subprocess.run(["chmod", "-R", "a-w", str(root)], check=True)
                 stack.callback(subprocess.run, ["chmod", "-R", "u+w", str(root)], check=False)
-        before = snapshot(root)
+        # A merge's case: nothing beside the session changes either (no merge folder, the other passes intact).
+        around = (lambda: {p.name: snapshot(p) for p in where.iterdir()}) if case.group == "Merge" else dict
+        before, before_around = snapshot(root), around()
         args = [substitute(a, root) for a in case.args]
         if case.disk == "fsize":
             code, err, exc = *invoke_with_fsize_limit(args, 64 * 1024), None
         else:
             code, err, exc = invoke(args, capfd)
+        err = without_progress(err)
         assert exc is None or isinstance(exc, SystemExit), f"uncaught {type(exc).__name__}: {exc}"
         assert "Traceback" not in err, err
         if case.message:
@@ -1317,6 +1458,7 @@ def test_case(case: Case, bases, tmp_path, capfd):
             assert "error" not in err, err
         assert code == case.code, err
         assert snapshot(root) == before, "the session changed"
+        assert around() == before_around, "a folder beside the session changed"
         if case.base == "source":
             assert not (root / "out").exists() and not (root.parent / "out").exists()
 
@@ -1379,7 +1521,7 @@ def test_catalogue_covers_the_issue():
     assert len(CASES) >= 40
     assert len({c.name for c in CASES}) == len(CASES)
     groups = {c.group for c in CASES}
-    assert {"Images", "Views", "session.json", "calibration.json", "Config", "Paths", "Disk"} <= groups
+    assert {"Images", "Views", "session.json", "calibration.json", "Config", "Paths", "Disk", "Merge"} <= groups
     assert all("\n" not in c.message for c in CASES)
 
 

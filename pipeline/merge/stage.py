@@ -65,7 +65,12 @@ def alignment_document(result: MergeAlignment, passes) -> dict[str, Any]:
 
 def align_work(ctx: StageContext[AlignParams]) -> dict[str, Any]:
     session = ctx.session
-    passes = [load_pass(s, rel) for rel, s in session.passes]  # type: ignore[attr-defined]
+    passes = []
+    for rel, s in session.passes:  # type: ignore[attr-defined]
+        try:
+            passes.append(load_pass(s, rel))
+        except StageError as exc:  # a pass with nothing registered: name the manifest and the pass too
+            raise StageError(f"pass {rel}: {exc}", session.manifest_path) from None
     result = align_passes(passes, ctx.params)
     left_out = [(p.name, a.reason) for p, a in zip(passes, result.passes) if a.matrix is None]
     if len(left_out) == len(passes) - 1:
