@@ -1,4 +1,4 @@
-"""Shared fixtures: copies of the checked-in sample session, raw and processed."""
+"""Shared fixtures: copies of the checked-in sample session, raw and processed; two passes of the bust and their merge."""
 
 from __future__ import annotations
 
@@ -58,3 +58,30 @@ def meshed_sample(simplified_sample, tmp_path_factory) -> Path:
     dst = copy_session(simplified_sample, tmp_path_factory.mktemp("meshed") / "bust", with_work=True, with_truth=True)
     actions.run(dst, ["mesh"])
     return dst
+
+
+@pytest.fixture(scope="session")
+def whole_passes(processed_sample, tmp_path_factory) -> tuple[Path, Path]:
+    """(upright, upside-down) passes of the bust, each processed through register (read-only): the
+    upright one is the sample, the flipped one rendered here at the same size (512 × 384, 8 views)."""
+    from capture.sim import capture_sim_session
+    from capture.sim.params import SimRigParams
+
+    root = tmp_path_factory.mktemp("whole")
+    upright = copy_session(processed_sample, root / "upright", with_work=True, with_truth=True)
+    flipped = root / "flipped"
+    capture_sim_session(
+        flipped, SimRigParams(camera_width=512, camera_height=384, views=8, seed=8, object_pose="upside-down")
+    )
+    for s in (upright, flipped):
+        actions.run(s, ["decode", "cloud", "register"])
+    return upright, flipped
+
+
+@pytest.fixture(scope="session")
+def whole_merge(whole_passes, tmp_path_factory) -> tuple[Path, list]:
+    """The two passes merged through export into a folder named ``whole`` (read-only), and the runner's results."""
+    from pipeline.merge.run import merge
+
+    out = tmp_path_factory.mktemp("whole-merge") / "whole"
+    return out, merge(out, list(whole_passes), stop="export")

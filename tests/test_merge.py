@@ -16,8 +16,6 @@ import numpy as np
 import pytest
 from support import copy_session
 
-from capture.sim import capture_sim_session
-from capture.sim.params import SimRigParams
 from capture.sim.pass_truth import pose_error, true_pass_matrix, true_view_pose
 from capture.sim.truth import load_truth
 from pipeline import actions
@@ -32,17 +30,9 @@ from pipeline.session import Session
 
 
 @pytest.fixture(scope="module")
-def passes(processed_sample, tmp_path_factory) -> tuple[Path, Path]:
-    """(upright, upside-down) passes of the bust, each processed through register."""
-    root = tmp_path_factory.mktemp("whole")
-    upright = copy_session(processed_sample, root / "upright", with_work=True, with_truth=True)
-    flipped = root / "flipped"
-    capture_sim_session(
-        flipped, SimRigParams(camera_width=512, camera_height=384, views=8, seed=8, object_pose="upside-down")
-    )
-    for s in (upright, flipped):
-        actions.run(s, ["decode", "cloud", "register"])
-    return upright, flipped
+def passes(whole_passes) -> tuple[Path, Path]:
+    """(upright, upside-down) passes of the bust, each processed through register (conftest)."""
+    return whole_passes
 
 
 def test_upside_down_pass_truth_records_its_pose(passes):
@@ -55,10 +45,9 @@ def test_upside_down_pass_truth_records_its_pose(passes):
     assert float(load_truth(flipped).mesh().vertices[:, 2].min()) == pytest.approx(0.0, abs=1e-6)
 
 
-def test_merge_end_to_end_against_the_truth(passes, tmp_path):
+def test_merge_end_to_end_against_the_truth(passes, whole_merge):
     upright, flipped = passes
-    out = tmp_path / "whole"
-    results = merge(out, [upright, flipped], stop="export")
+    out, results = whole_merge
     manifest = json.loads((out / "merge.json").read_text())
     named = [p["session"] for p in manifest["passes"]]
     assert not any(Path(n).is_absolute() for n in named)
@@ -218,3 +207,57 @@ def test_merge_command_reports_bad_input_in_one_line(tmp_path):
     lines = run.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and "merge.json [passes[1].session]" in lines[0], lines
     assert "nope" in lines[0] and not out.exists()
+
+
+def test_coverage_of_a_sphere_by_two_caps():
+    """Known truth (Archimedes): a zone of a sphere has the area 2πR × its height, so a cap above
+    z = -10 on R = 50 is 60 % of the surface; a sample within r of the cap's rim counts too."""
+    import trimesh
+
+    from pipeline.report_html.coverage import coverage, mesh_samples
+
+    R, r = 50.0, 1.0
+    sphere = trimesh.creation.icosphere(subdivisions=6, radius=R)
+    samples, area = mesh_samples(sphere.vertices, sphere.faces)
+    dense, _ = trimesh.sample.sample_surface_even(sphere, 400_000, seed=1)
+    a, b = dense[dense[:, 2] > -10.0], dense[dense[:, 2] < -20.0]
+    c = coverage(samples, area, [a, b], r, "mesh")
+    rim = lambda z: r * np.sqrt(1 - (z / R) ** 2)  # noqa: E731 - height the rim's reach adds at z
+    assert c.alone[0] == pytest.approx((R + 10 + rim(-10)) / (2 * R), abs=0.004)
+    assert c.alone[1] == pytest.approx((R - 20 + rim(-20)) / (2 * R), abs=0.004)
+    assert c.merged == pytest.approx(1 - (10 - rim(-10) - rim(-20)) / (2 * R), abs=0.004)
+    assert c.only[0] == pytest.approx(c.alone[0], abs=1e-12)  # the caps do not meet
+    assert c.unmeasured == pytest.approx(1 - c.merged)
+
+
+def test_merge_report_shows_the_passes_and_the_coverage(passes, whole_merge):
+    import re
+
+    import trimesh
+
+    from pipeline.report_html import ReportOptions, build_report
+
+    out, _ = whole_merge
+    report = build_report(out, ReportOptions())
+    layer = next(x for x in report.layers if x["name"] == "passes")
+    named = [e["session"] for e in json.loads((out / "merge.json").read_text())["passes"]]
+    assert layer["passes"] == named and [Path(n).name for n in named] == ["upright", "flipped"]
+    assert sorted((r["pass"], r["view"]) for r in layer["ranges"]) == [(k, v) for k in (0, 1) for v in range(8)]
+    c = report.coverage
+    assert c.model == "mesh" and c.seen_by.shape[1] == 2
+    # Merging adds what each pass alone missed; measured at 512 x 384: 78.5 / 70.1 % alone, 79.6 % merged.
+    assert c.merged >= c.alone.max() + 0.005, (c.alone, c.merged)
+    several = float(c.weights[c.seen_by.all(axis=1)].sum() / c.weights.sum())
+    assert c.merged == pytest.approx(c.only.sum() + several)
+    # The upright pass's cameras look down on the object, the flipped pass's on its underside: what one pass
+    # alone measured faces up (measured: 99 %), what the other alone measured faces down (100 %).
+    normals = trimesh.load(out / "work" / "mesh" / "mesh.ply", process=False).face_normals
+    for k, sign in ((0, 1.0), (1, -1.0)):
+        alone = c.seen_by[:, k] & ~c.seen_by[:, 1 - k]
+        facing = alone & (sign * normals[:, 2] > 0)
+        assert c.weights[facing].sum() > 0.9 * c.weights[alone].sum(), k
+    # The page states the same figures, and the viewer has its "Per pass" colouring.
+    shown = dict(re.findall(r'data-key="(coverage\.[a-z0-9.]+)" data-value="([^"]+)"', report.html))
+    assert float(shown["coverage.merged"]) == pytest.approx(c.merged, abs=1e-6)
+    assert float(shown["coverage.pass.1.only"]) == pytest.approx(c.only[1], abs=1e-6)
+    assert named[1] in report.html and 'alt="coverage map"' in report.html

@@ -197,3 +197,31 @@ def test_a_session_through_cloud_only_opens_cleanly(chromium, processed_sample, 
     assert "The register stage has not run." in page.inner_text("#register")
     assert errors == []
     page.close()
+
+
+def test_a_merge_report_colours_each_pass(chromium, whole_merge, tmp_path):
+    """The merge's page: "Per pass" paints the upright pass blue and the flipped one orange (the
+    viewer's palette), the legend names both, and "Natural" takes the colours away again."""
+    out, _ = whole_merge
+    path, _ = write_report(out, tmp_path / "merge.html", ReportOptions())
+    page, errors = open_page(chromium, path.as_uri())
+    page.wait_for_function("() => window.p3dViewer && window.p3dViewer.frames > 0", timeout=30_000)
+
+    def hues() -> tuple[float, float]:
+        pic = canvas_picture(page)  # BGR
+        b, r = pic[..., 0], pic[..., 2]
+        return float(np.mean(b > r + 50)), float(np.mean(r > b + 80))
+
+    page.click("button[data-mode=points]")
+    page.click("button[data-colour=pass]")
+    state = settle(page)
+    assert state["layer"] == "passes" and state["colour"] == "pass", state
+    legend = page.inner_text(".viewer-legend")
+    assert "upright" in legend and "flipped" in legend, legend
+    blue, orange = hues()
+    assert blue > 0.01 and orange > 0.01, (blue, orange)
+    page.click("button[data-colour=grey]")
+    assert settle(page)["colour"] == "grey"
+    assert max(hues()) < 0.002
+    assert errors == []
+    page.close()

@@ -64,6 +64,8 @@ class Report:
     truth: TruthReport | None
     layers: list[dict[str, Any]] = field(default_factory=list)
     seconds: float = 0.0
+    #: A merge's coverage before and after merging (:class:`~.coverage.Coverage`); None for a session.
+    coverage: Any = None
 
 
 # -- assembly -------------------------------------------------------------------------------
@@ -81,10 +83,15 @@ def _read_clouds(s: Summary) -> dict[int, dict[str, np.ndarray]]:
 
 
 def build_report(path: Path | str, options: ReportOptions | None = None) -> Report:
-    """Read the session at ``path`` and build its page (nothing is written)."""
+    """Read the session (or merge folder: :mod:`.merge_page`) at ``path`` and build its page (nothing is written)."""
     from pipeline.formats.ply import read_ply
+    from pipeline.merge.session import is_merge
 
     options = options or ReportOptions()
+    if is_merge(path):
+        from pipeline.report_html.merge_page import build_merge_report
+
+        return build_merge_report(path, options)
     started = time.perf_counter()
     s = collect(path)
     clouds = _read_clouds(s)
@@ -211,7 +218,8 @@ def asset_css() -> str:
 def write_report(
     path: Path | str, output: Path | str | None = None, options: ReportOptions | None = None
 ) -> tuple[Path, Report]:
-    """Build the report of the session at ``path`` and write it atomically (default ``SESSION/report.html``)."""
+    """Build the report of the session (or merge folder) at ``path`` and write it atomically (default
+    ``SESSION/report.html``)."""
     report = build_report(path, options)
     out = Path(output) if output is not None else Path(path) / "report.html"
     write_text_atomic(out, report.html)

@@ -22,6 +22,7 @@ from pipeline.report_html.layers import LayerThickness
 from pipeline.session import view_name
 
 STAGE_TITLES = {
+    "align": "Align passes",
     "decode": "Decode",
     "cloud": "Cloud",
     "register": "Register",

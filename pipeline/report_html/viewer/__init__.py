@@ -8,8 +8,19 @@ from pipeline.report_html.viewer.scene import (
     asset,
     cloud_layer,
     mesh_layer,
+    passes_layer,
     scene_json,
     view_clouds_layer,
 )
 
-__all__ = ["MAX_FACES", "MAX_POINTS", "Layer", "asset", "cloud_layer", "mesh_layer", "scene_json", "view_clouds_layer"]
+__all__ = [
+    "MAX_FACES",
+    "MAX_POINTS",
+    "Layer",
+    "asset",
+    "cloud_layer",
+    "mesh_layer",
+    "passes_layer",
+    "scene_json",
+    "view_clouds_layer",
+]

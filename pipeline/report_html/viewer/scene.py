@@ -32,6 +32,8 @@ class Layer:
     ranges : for a points layer of several views, (view, first, count) in ``positions``.
     error_mm : (n,) float64 signed distance to the truth, or None.
     rgb : (n, 3) uint8 sRGB colour (a colour session's measured albedo), or None.
+    range_passes : for a merge's layer of several passes, the pass (0, 1, …) of each range;
+        pass_names : the passes' names in that order (both empty for a session).
     total / shown : points (or faces, for a mesh) in the source and on screen.
     """
 
@@ -47,6 +49,8 @@ class Layer:
     error_mm: np.ndarray | None = None
     spacing_mm: float = 0.5
     rgb: np.ndarray | None = None
+    range_passes: list[int] = field(default_factory=list)
+    pass_names: list[str] = field(default_factory=list)
 
     @property
     def decimated(self) -> bool:
@@ -124,6 +128,42 @@ def view_clouds_layer(
         ranges=ranges,
         spacing_mm=point_spacing(positions),
         rgb=np.concatenate(rgbs) if rgbs and every_rgb else None,
+    )
+
+
+def passes_layer(
+    clouds: list[tuple[int, int, dict[str, np.ndarray], np.ndarray]], names: list[str], max_points: int = MAX_POINTS
+) -> Layer:
+    """A merge's views of every pass placed in the merged frame, one range per (pass, view).
+
+    clouds : [(pass index, view index, read_ply dict (points (n, 3) camera frame, mm; grey),
+    (4, 4) camera → merged frame)], in pass order. names : the passes' names. Each view keeps the
+    same share of its points, so the viewer's "Per pass" colours show each pass's part of the whole.
+    """
+    total = sum(len(c["points"]) for _, _, c, _ in clouds)
+    share = min(1.0, max_points / max(total, 1))
+    parts, greys, ranges, owners, first = [], [], [], [], 0
+    for k, v, cloud, T in clouds:
+        p = cloud["points"]
+        idx = subsample(len(p), int(round(len(p) * share)), seed=1000 * k + v)
+        parts.append(p[idx] @ T[:3, :3].T + T[:3, 3])
+        greys.append(grey_u8(cloud.get("grey"), len(p))[idx])
+        ranges.append((v, first, len(idx)))
+        owners.append(k)
+        first += len(idx)
+    positions = np.concatenate(parts) if parts else np.zeros((0, 3))
+    return Layer(
+        name="passes",
+        label="every pass's views",
+        kind="points",
+        positions=positions,
+        total=total,
+        shown=len(positions),
+        grey=np.concatenate(greys) if greys else np.zeros(0, np.uint8),
+        ranges=ranges,
+        spacing_mm=point_spacing(positions),
+        range_passes=owners,
+        pass_names=list(names),
     )
 
 
@@ -224,6 +264,10 @@ def layer_json(layer: Layer, error_limit_um: float | None = None) -> dict:
         out["faceCount"] = int(len(layer.faces))
     if layer.ranges:
         out["ranges"] = [{"view": int(v), "first": int(f), "count": int(c)} for v, f, c in layer.ranges]
+        if layer.range_passes:
+            for r, k in zip(out["ranges"], layer.range_passes):
+                r["pass"] = int(k)
+            out["passes"] = list(layer.pass_names)
     if layer.error_mm is not None and error_limit_um:
         out["error"] = b64(error_codes(layer.error_mm, error_limit_um), "i1")
         out["errorLimitUm"] = float(error_limit_um)

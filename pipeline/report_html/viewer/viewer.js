@@ -4,7 +4,7 @@
  * layers of quantised uint16 positions (x = origin + code * step, mm, object frame, z up),
  * optional uint8 grey, uint8 sRGB colour, int8 signed error, uint32 faces. Draws points (round
  * splats sized by the point spacing), a lit surface, or a hidden-line wireframe; colours points
- * by grey, by view, by the measured colour (colour sessions) or by the error against the truth. Turntable camera: drag to orbit about the
+ * by grey, by view, by pass (a merge's), by the measured colour (colour sessions) or by the error against the truth. Turntable camera: drag to orbit about the
  * vertical axis, shift-drag / right-drag to pan, wheel or pinch to zoom, "Reset view".
  * State for tests and people: window.p3dViewer.state().
  */
@@ -217,6 +217,7 @@
       {kind: 'colour', value: 'grey', text: 'Natural', title: 'Points: brightness in the white image; surface: plain shading', action: function () { self.setColour('grey'); }},
       {kind: 'colour', value: 'rgb', text: 'Colour', title: 'The object\'s own colour as measured (albedo, the light taken out)', action: function () { self.setColour('rgb'); }},
       {kind: 'colour', value: 'view', text: 'Per view', title: 'One colour per turntable view', action: function () { self.setColour('view'); }},
+      {kind: 'colour', value: 'pass', text: 'Per pass', title: 'One colour per pass of a merge (the object turned over between them)', action: function () { self.setColour('pass'); }},
       {kind: 'colour', value: 'error', text: 'Error vs truth', title: 'Signed distance to the true surface', action: function () { self.setColour('error'); }}
     ]);
     var r = document.createElement('button');
@@ -242,6 +243,7 @@
     });
     this.pointLayer = (this.layers.views || this.pointLayers[0] || {}).name || null;
     if (this.pointLayer === 'views' && this.layers.views.ranges && this.layers.views.ranges.length > 1) this.colour = 'view';
+    if (this.pointLayer === 'passes' && this.layers.passes.passes) this.colour = 'pass';
     void self;
   };
 
@@ -260,6 +262,7 @@
       wireframe: !!this.mesh,
       surface: !!this.mesh,
       view: this.mode === 'points' && !!(l && l.ranges && l.ranges.length),
+      pass: this.mode === 'points' && !!(l && l.ranges && l.passes && l.passes.length),
       grey: this.mode === 'points' ? !!(l && l.grey) : !!this.mesh,
       rgb: this.mode === 'points' ? !!(l && l.rgb) : !!(this.mesh && this.mesh.rgb),
       error: this.mode === 'points' ? !!(l && l.error) : !!(this.mesh && this.mesh.error)
@@ -270,8 +273,8 @@
     if (!this.available()[mode]) return false;
     this.mode = mode;
     var av = this.available();
-    if (mode !== 'points' && this.colour === 'view') this.colour = 'grey';
-    if (!av[this.colour]) this.colour = ['view', 'grey', 'error'].filter(function (c) { return av[c]; })[0] || 'grey';
+    if (mode !== 'points' && (this.colour === 'view' || this.colour === 'pass')) this.colour = 'grey';
+    if (!av[this.colour]) this.colour = ['pass', 'view', 'grey', 'error'].filter(function (c) { return av[c]; })[0] || 'grey';
     this.update(); this.redraw();
     return true;
   };
@@ -280,7 +283,7 @@
     this.pointLayer = name;
     if (this.mode !== 'points') this.mode = 'points';
     var av = this.available();
-    if (!av[this.colour]) this.colour = av.grey ? 'grey' : (av.view ? 'view' : 'plain');
+    if (!av[this.colour]) this.colour = av.pass ? 'pass' : (av.grey ? 'grey' : (av.view ? 'view' : 'plain'));
     this.update(); this.redraw();
     return true;
   };
@@ -332,6 +335,11 @@
         var angle = r.angle === null || r.angle === undefined ? '' : ' · ' + r.angle.toFixed(1) + '°';
         return '<span class="swatch" style="background:' + swatch(c) + '"></span>view ' +
           String(r.view).padStart(3, '0') + angle;
+      }).join(' ');
+    } else if (this.mode === 'points' && this.colour === 'pass' && l && l.passes) {
+      html = l.passes.map(function (name, k) {
+        return '<span class="swatch" style="background:' + swatch(PALETTE[k % PALETTE.length]) + '"></span>pass ' +
+          (k + 1) + ': ' + name.replace(/[&<>"]/g, function (ch) { return '&#' + ch.charCodeAt(0) + ';'; });
       }).join(' ');
     } else if (this.colour === 'error') {
       var src = this.mode === 'points' ? l : this.mesh, lim = src && src.errorLimitUm;
@@ -463,15 +471,16 @@
     gl.uniform3fv(u.uStep, l.step);
     gl.uniform1f(u.uSize, l.spacing * 1.6);  // spacing of the points shown (scene.py)
     gl.uniform1f(u.uPx, px);
-    var mode = {grey: 0, view: 1, error: 2, rgb: 3}[this.colour];
+    var mode = {grey: 0, view: 1, pass: 1, error: 2, rgb: 3}[this.colour];
     // Any prefix of a range is a uniform sample (scene.py shuffles the points).
     var share = this.interacting && l.count > 150000 ? 0.25 : 1.0, drawn = 0;
     gl.uniform1i(u.uColourMode, mode === undefined ? 0 : mode);
-    if (this.colour === 'view' && l.ranges) {
+    if ((this.colour === 'view' || this.colour === 'pass') && l.ranges) {
+      var byPass = this.colour === 'pass';
       for (var i = 0; i < l.ranges.length; i++) {
         var rg = l.ranges[i];
         var n = Math.ceil(rg.count * share);
-        gl.uniform3fv(u.uColour, PALETTE[rg.view % PALETTE.length]);
+        gl.uniform3fv(u.uColour, PALETTE[(byPass ? rg.pass : rg.view) % PALETTE.length]);
         gl.drawArrays(gl.POINTS, rg.first, n);
         drawn += n;
       }
