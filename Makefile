@@ -12,7 +12,7 @@ LOCK   := constraints.txt
 EXTRAS := test,lint
 SCAN   ?= sessions/scan-$(STAMP)
 
-.PHONY: help setup lock scan resume calibrate-sim scan-whole bench-whole test lint test-crash bench-status bench-batch bench-real bench bench-patterns bench-patterns-family bench-family bench-colour bench-stages bench-calibration bench-capture verify-sim samples clean-work system-deps
+.PHONY: help setup bench-venv lock scan resume calibrate-sim scan-whole bench-whole test lint test-crash bench-status bench-batch bench-real bench bench-patterns bench-patterns-family bench-family bench-colour bench-stages bench-calibration bench-capture verify-sim samples clean-work system-deps
 
 ## help: this list of targets.
 help:
@@ -28,12 +28,27 @@ $(VENV)/.installed: pyproject.toml $(LOCK)
 	$(PY) -m pip check
 	touch $@
 
-## lock: re-resolve every dependency (newest allowed by pyproject.toml) in a scratch venv and
-## write the pins to constraints.txt; commit it with the reason.
+## bench-venv: a second venv, build/bench-venv, with the benchmark-only `bench` extra (Open3D) for the
+## comparisons against an independent pipeline (bench/whole.py's bunny table); .venv stays the product's lock.
+BENCH_VENV := build/bench-venv
+bench-venv: $(BENCH_VENV)/.installed
+
+$(BENCH_VENV)/.installed: pyproject.toml $(LOCK)
+	test -x $(BENCH_VENV)/bin/python || $(PYTHON) -m venv $(BENCH_VENV)
+	$(BENCH_VENV)/bin/python -m pip install --quiet -c $(LOCK) pip
+	$(BENCH_VENV)/bin/python -m pip install --quiet -c $(LOCK) -e '.[bench]'
+	$(BENCH_VENV)/bin/python -m pip check
+	touch $@
+
+#: The benches run in the bench venv when it is there (its comparisons then run too), else in .venv.
+BENCH_PY = $(if $(wildcard $(BENCH_VENV)/.installed),$(BENCH_VENV)/bin/python,$(PY))
+
+## lock: re-resolve every dependency (newest allowed by pyproject.toml, the bench extra's too) in a
+## scratch venv and write the pins to constraints.txt; commit it with the reason.
 lock:
 	rm -rf build/lock-venv && $(PYTHON) -m venv build/lock-venv
 	build/lock-venv/bin/python -m pip install --quiet --upgrade pip
-	build/lock-venv/bin/python -m pip install --quiet -e '.[$(EXTRAS)]'
+	build/lock-venv/bin/python -m pip install --quiet -e '.[$(EXTRAS),bench]'
 	{ echo "# Pinned by \`make lock\` on $$(date -u +%Y-%m-%d) with $$(build/lock-venv/bin/python --version)."; \
 	  echo "# make setup and .ci/run install from it; pyproject.toml keeps the ranges."; \
 	  build/lock-venv/bin/python -m pip freeze --all --exclude-editable | LC_ALL=C sort -f; } > $(LOCK)
@@ -52,7 +67,7 @@ scan: $(VENV)/.installed
 	@echo "report:   $(SCAN)/report.html"
 
 ## scan-whole: two passes of the object with the virtual rig (upright, then on its side), each processed on
-## its own, then merged with no prior pose (p3d merge; docs/merge.md). WHOLE_WIDTH=2048 for full resolution.
+## its own, then merged with no prior pose (p3d merge; docs/merge.md) and reported. WHOLE_WIDTH=2048 for full resolution.
 WHOLE       ?= sessions/whole-$(STAMP)
 WHOLE_WIDTH ?= 1024
 scan-whole: $(VENV)/.installed
@@ -60,14 +75,17 @@ scan-whole: $(VENV)/.installed
 	$(P3D) capture $(WHOLE)-on-side --rig sim --views $(VIEWS) --width $(WHOLE_WIDTH) --object-pose on-side --process
 	$(P3D) merge $(WHOLE) $(WHOLE)-upright $(WHOLE)-on-side
 	$(P3D) status $(WHOLE)
+	$(P3D) report $(WHOLE)
 	@echo "merge:    $(WHOLE)  (merge.json; alignment: $(WHOLE)/work/align/alignment.json)"
 	@echo "exports:  $(WHOLE)/exports/"
+	@echo "report:   $(WHOLE)/report.html  (the passes in their colours, coverage before and after merging)"
 
 ## bench-whole: two passes merged against the truth: alignment, 20 random starts, coverage, fused and mesh
-## RMS, times (bench/whole.py; renders and keeps its passes under build/bench/whole/).
+## RMS, times, the Stanford bunny's table (its Open3D column needs make bench-venv first) (bench/whole.py;
+## renders and keeps its passes under build/bench/whole/).
 WHOLE_ARGS ?= --width 1024 --starts 20 --second-pose on-side
 bench-whole: $(VENV)/.installed
-	$(PY) -m bench.whole $(WHOLE_ARGS)
+	$(BENCH_PY) -m bench.whole $(WHOLE_ARGS)
 
 ## calibrate-sim: render a calibration session with the virtual rig and calibrate from it
 ## (make calibrate-sim CAL=sessions/calib-… WIDTH=1024; writes CAL.calibration.json and its report).

@@ -131,9 +131,72 @@ def _ring_residual(
     return float(np.sqrt(np.mean(r * r)))
 
 
+def open3d_module():
+    """Open3D when it imports (the ``bench`` extra: ``make bench-venv``), else None."""
+    try:
+        import open3d
+    except ImportError:
+        return None
+    return open3d
+
+
+def open3d_pose(
+    o3d, scan: np.ndarray, scan_normals: np.ndarray, ring: np.ndarray, ring_normals: np.ndarray, scales, seed: int = 18
+) -> np.ndarray:
+    """An independent placement of ``scan`` (n, 3) mm onto ``ring`` (m, 3) mm from no prior, by Open3D alone:
+    voxel thinning, Open3D's own FPFH, RANSAC on feature matches (mutual filter, edge-length and distance
+    checkers), then Open3D's point-to-plane ICP on every point, the distance halving to the finest.
+
+    scales : our alignment's :class:`~pipeline.merge.align.Scales` (the voxel, feature radius, inlier and
+    finest distances, all measured on these scans), so both pipelines work at the same lengths.
+    Returns the (4, 4) scan → ring matrix.
+    """
+    reg = o3d.pipelines.registration
+
+    def cloud(points, normals):
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+        pc.normals = o3d.utility.Vector3dVector(normals)
+        return pc
+
+    src, dst = cloud(scan, scan_normals), cloud(ring, ring_normals)
+    voxel = scales.voxel_mm
+    small = [c.voxel_down_sample(voxel) for c in (src, dst)]
+    feature = [
+        reg.compute_fpfh_feature(c, o3d.geometry.KDTreeSearchParamHybrid(radius=scales.feature_radius_mm, max_nn=100))
+        for c in small
+    ]
+    o3d.utility.random.seed(seed)
+    coarse = reg.registration_ransac_based_on_feature_matching(
+        small[0],
+        small[1],
+        feature[0],
+        feature[1],
+        True,
+        scales.inlier_mm,
+        reg.TransformationEstimationPointToPoint(False),
+        3,
+        [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(scales.inlier_mm)],
+        reg.RANSACConvergenceCriteria(1_000_000, 0.9999),
+    )
+    T = np.asarray(coarse.transformation)
+    for distance in scales.schedule():
+        T = np.asarray(
+            reg.registration_icp(
+                src,
+                dst,
+                distance,
+                T,
+                reg.TransformationEstimationPointToPlane(),
+                reg.ICPConvergenceCriteria(relative_fitness=1e-7, relative_rmse=1e-7, max_iteration=60),
+            ).transformation
+        )
+    return T
+
+
 def bunny_table(results: Results) -> None:
     """The Stanford bunny: the six ring scans (placed by bun.conf) as one pass; each other scan added
-    from the identity; its pose against bun.conf's, and its residual against the ring with each."""
+    from the identity; its pose against bun.conf's, and its residual against the ring with each; and,
+    when Open3D is installed, an independent placement by Open3D (global + ICP) against both."""
     from pipeline.importers.stanford_bunny import RING, bunny_conf_poses, load_bunny_scan
 
     if not (BUNNY / "bun.conf").is_file():
@@ -154,7 +217,10 @@ def bunny_table(results: Results) -> None:
     )
     ring_pts, ring_nrm = ring.object_frame()
     ring_tree = cKDTree(ring_pts)
-    rows, worst = [], (0.0, 0.0)
+    o3d = open3d_module()
+    if o3d is None:
+        print("\nbunny: Open3D is not installed (make bench-venv), so its column is left out", flush=True)
+    rows, worst, worst_o3d = [], (0.0, 0.0), (0.0, 0.0)
     for name in BUNNY_EXTRA:
         extra = PassData(name, [0], [scans[name]], [normals[name]], [None], np.eye(4)[None], float("nan"), {})
         t = time.perf_counter()
@@ -162,30 +228,63 @@ def bunny_table(results: Results) -> None:
         s = time.perf_counter() - t
         m = r.passes[1].matrix
         if m is None:
-            rows.append([name, "left out", r.passes[1].reason, "", "", "", f"{s:.1f}"])
+            rows.append([name, "left out", r.passes[1].reason, "", "", "", "", "", f"{s:.1f}", ""])
             worst = (float("inf"), float("inf"))
             continue
         deg, um = pose_error(m, conf[name], scans[name])
         worst = (max(worst[0], deg), max(worst[1], um / 1e3))
         within = r.scales.fine_mm
         ours, theirs = (_ring_residual(scans[name], T, ring_tree, ring_nrm, within) for T in (m, conf[name]))
+        o3d_cols = ["not installed", "", ""]
+        if o3d is not None:
+            t = time.perf_counter()
+            T3 = open3d_pose(o3d, scans[name], normals[name], ring_pts, ring_nrm, r.scales)
+            s3 = time.perf_counter() - t
+            vs_ours, vs_conf = pose_error(T3, m, scans[name]), pose_error(T3, conf[name], scans[name])
+            worst_o3d = (max(worst_o3d[0], vs_ours[0]), max(worst_o3d[1], vs_ours[1] / 1e3))
+            o3d_cols = [
+                f"{vs_ours[0]:.3f} / {vs_ours[1] / 1e3:.3f}",
+                f"{vs_conf[0]:.3f} / {vs_conf[1] / 1e3:.3f}",
+                f"{s3:.1f}",
+            ]
         rows.append(
             [
                 name,
                 f"{len(scans[name]):,}",
                 f"{deg:.3f}",
                 f"{um / 1e3:.3f}",
+                *o3d_cols[:2],
                 f"{ours * 1e3:.1f}",
                 f"{theirs * 1e3:.1f}",
                 f"{s:.1f}",
+                o3d_cols[2],
             ]
         )
-    rows.append(["target", "", "≤ 0.5", "≤ 0.5", "≤ bun.conf's", "", ""])
+    rows.append(["target", "", "≤ 0.5", "≤ 0.5", "≤ 0.5 / 0.5", "", "≤ bun.conf's", "", "", ""])
     results.figure("bunny_worst_deg", worst[0])
     results.figure("bunny_worst_mm", worst[1])
+    if o3d is not None:
+        results.figure("bunny_open3d_vs_ours_worst_deg", worst_o3d[0])
+        results.figure("bunny_open3d_vs_ours_worst_mm", worst_o3d[1])
+        results.figure("open3d_version", o3d.__version__)
+        results.targets += [
+            Target("bunny_open3d_vs_ours_worst_deg", "<=", 0.5),
+            Target("bunny_open3d_vs_ours_worst_mm", "<=", 0.5),
+        ]
     table(
         "Stanford bunny: the ring (bun000 … bun315, bun.conf poses) as one pass, each scan added from the identity",
-        ["scan", "points", "vs bun.conf °", "vs bun.conf mm", "residual to the ring, ours µm", "with bun.conf µm", "s"],
+        [
+            "scan",
+            "points",
+            "vs bun.conf °",
+            "vs bun.conf mm",
+            "Open3D vs ours ° / mm",
+            "Open3D vs bun.conf ° / mm",
+            "residual to the ring, ours µm",
+            "with bun.conf µm",
+            "s",
+            "Open3D s",
+        ],
         rows,
         results,
     )
@@ -392,6 +491,17 @@ def main(argv: list[str] | None = None) -> int:
     results.figure("fused_rms_one_um", rms(d_one))
     results.figure("mesh_rms_um", rms(d_mesh))
     results.figure("mesh_far_pct", far_pct)
+    # The merge's report (OUT/report.html) measures its coverage with no truth: the merged mesh's surface
+    # within 3 spacings of each pass's points, and of any pass's.
+    from pipeline.report_html import ReportOptions, write_report
+
+    t = time.perf_counter()
+    _, page = write_report(out, options=ReportOptions())
+    report_s = time.perf_counter() - t
+    rc = page.coverage
+    results.figure("report_coverage_alone_pct", " / ".join(f"{100 * a:.2f}" for a in rc.alone))
+    results.figure("report_coverage_merged_pct", round(100 * rc.merged, 2))
+    results.figure("report_s", report_s)
     table(
         f"Coverage and accuracy ({res_text}; covered: truth points within {COVERAGE_MM} mm of the fused cloud)",
         ["what", "one pass (upright)", "merge", "target"],
@@ -421,6 +531,12 @@ def main(argv: list[str] | None = None) -> int:
                 "",
                 f"{far_pct:.2f}",
                 "≤ 0.5 %",
+            ],
+            [
+                f"the report (no truth): the merged mesh's area within {rc.radius_mm:.2f} mm of the pass(es) (%)",
+                " / ".join(f"{100 * a:.1f}" for a in rc.alone),
+                f"{100 * rc.merged:.1f}",
+                f"(per pass alone; report in {report_s:.1f} s)",
             ],
         ],
         results,
