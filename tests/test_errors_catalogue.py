@@ -1133,6 +1133,15 @@ CASES: list[Case] = [
         moved_after_merging,
     ),
     Case(
+        "merge-pass-moved-report",
+        "Merge",
+        "the same, p3d report of the merge",
+        ("report", "PARENT/m"),
+        "PARENT/m/merge.json [passes[1].session]: pass ../b: the session does not exist (moved or deleted?)",
+        2,
+        moved_after_merging,
+    ),
+    Case(
         "merge-pass-not-a-session",
         "Merge",
         "a pass that is a folder without session.json",
