@@ -13,7 +13,7 @@ import json
 import time
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
@@ -21,11 +21,9 @@ from pipeline.report_html import figures
 from pipeline.report_html import sections as h
 from pipeline.report_html.collect import Summary, exports, mesh_summary, read_json, renders, stage_run
 from pipeline.report_html.coverage import RADIUS_SPACINGS, Coverage, coverage, coverage_picture, mesh_samples
+from pipeline.report_html.options import Report, ReportOptions, asset_css
 from pipeline.report_html.sections import card, esc, fmt, num, section, table
 from pipeline.report_html.viewer import asset, cloud_layer, mesh_layer, passes_layer, scene_json
-
-if TYPE_CHECKING:
-    from pipeline.report_html.page import Report, ReportOptions
 
 #: Colours of the passes in the SVG chart (the viewer's palette).
 PASS_HEX = ("#1f77b5", "#ff800d", "#2ba12b", "#d62629", "#9467bd", "#8c5749")
@@ -251,7 +249,6 @@ def build_merge_report(path: Path | str, options: ReportOptions) -> Report:
     """Read the merge folder at ``path`` and build its page (nothing is written)."""
     from pipeline.formats.ply import read_ply
     from pipeline.merge.session import MergeSession
-    from pipeline.report_html.page import Report, asset_css
 
     started = time.perf_counter()
     merge = MergeSession(path)

@@ -10,10 +10,8 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any, Callable
 
 import numpy as np
 
@@ -21,13 +19,12 @@ from pipeline.cache import write_text_atomic
 from pipeline.geometry import transform
 from pipeline.metrology.report import metrology_section
 from pipeline.report_html import sections as h
-from pipeline.report_html.accuracy import GroundTruth, TruthReport, truth_report
+from pipeline.report_html.accuracy import truth_report
 from pipeline.report_html.collect import Summary, collect, mesh_summary
 from pipeline.report_html.layers import layer_thickness
+from pipeline.report_html.options import Report, ReportOptions, asset_css
 from pipeline.report_html.sections import esc
 from pipeline.report_html.viewer import (
-    MAX_FACES,
-    MAX_POINTS,
     asset,
     cloud_layer,
     mesh_layer,
@@ -35,38 +32,6 @@ from pipeline.report_html.viewer import (
     view_clouds_layer,
 )
 from pipeline.session import view_name
-
-
-@dataclass
-class ReportOptions:
-    """What the report includes and how big its geometry may get.
-
-    max_points : points drawn per cloud in the viewer (more are thinned at random).
-    max_faces : mesh triangles drawn (more are merged by vertex clustering).
-    truth : where a session's ground truth comes from: a function of the session folder that
-        returns it, or None when there is none (``capture.sim.truth.find_truth`` for the
-        virtual rig); None: no comparison.
-    truth_sample : points per cloud measured against the truth.
-    """
-
-    max_points: int = MAX_POINTS
-    max_faces: int = MAX_FACES
-    truth: Callable[[Path], GroundTruth | None] | None = None
-    truth_sample: int = 50_000
-
-
-@dataclass
-class Report:
-    """The page and what went into it (for the command's summary and the tests)."""
-
-    html: str
-    summary: Summary
-    truth: TruthReport | None
-    layers: list[dict[str, Any]] = field(default_factory=list)
-    seconds: float = 0.0
-    #: A merge's coverage before and after merging (:class:`~.coverage.Coverage`); None for a session.
-    coverage: Any = None
-
 
 # -- assembly -------------------------------------------------------------------------------
 
@@ -209,10 +174,6 @@ def build_report(path: Path | str, options: ReportOptions | None = None) -> Repo
         f"<script>{asset('viewer.js')}</script></body></html>\n"
     )
     return Report(html=page, summary=s, truth=truth, layers=scene["layers"], seconds=time.perf_counter() - started)
-
-
-def asset_css() -> str:
-    return (Path(__file__).parent / "style.css").read_text(encoding="utf-8")
 
 
 def write_report(
