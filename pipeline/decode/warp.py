@@ -276,7 +276,7 @@ def _mean_along(q, slope, var_q, up, down, rows):  # pragma: no cover - compiled
         m = 0
         for direction in range(3):
             j = i
-            for step in range(rows if direction > 0 else 1):
+            for _ in range(rows if direction > 0 else 1):
                 if direction == 1:
                     j = up[j]
                 elif direction == 2:

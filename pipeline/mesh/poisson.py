@@ -13,7 +13,6 @@ from __future__ import annotations
 import numpy as np
 import pymeshlab
 
-
 #: pymeshlab's reconstruction cube is the samples' bounding box enlarged by this factor.
 CUBE_SCALE = 1.1
 #: The depths an automatic choice stays within (10: about 50 M cells at most, a few GB).

@@ -64,7 +64,9 @@ def reconstruct(points: np.ndarray, normals: np.ndarray, grey: np.ndarray | None
     trimmed = None
     if params.method == "poisson":
         depth = params.depth if params.depth is not None else auto_depth(points, spacing, params.cell_spacings)
-        v, f, cap = screened_poisson(points, normals, depth, params.samples_per_node, params.point_weight, params.threads)
+        v, f, cap = screened_poisson(
+            points, normals, depth, params.samples_per_node, params.point_weight, params.threads
+        )
         stats["cap_faces"] = cap
         stats["depth"] = depth
         stats["cell_mm"] = round(float(np.max(np.ptp(points, axis=0))) * CUBE_SCALE / 2**depth, 5)
