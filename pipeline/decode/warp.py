@@ -254,7 +254,7 @@ def warp_curvature(
         sigma2 = float(np.median(pooled))
         with np.errstate(invalid="ignore", divide="ignore"):
             var_q = 4.0 * sigma2 * design / slope**4  # (the slope's own noise neglected)
-        if along:
+        if along and height is not None:
             up, down = line_links(x, y, column, height)
             q, slope, var_q = _mean_along(q, slope, var_q, up, down, int(rows))
         with np.errstate(invalid="ignore", divide="ignore"):
