@@ -325,10 +325,11 @@ mesh:
   self_intersections: true
 
 export:
-  # The formats to write to exports/ (dxf, stl, iges, obj, 3ds, xyz, ply, e57, glb, 3mf); dxf
-  # and ply write both the cloud and the mesh, iges, xyz and e57 the cloud, stl, obj, 3ds, glb
-  # (glTF 2.0 binary, in metres) and 3mf the mesh.
-  formats: [dxf, stl, iges, obj, 3ds, xyz, ply]
+  # The formats to write to exports/ (dxf, stl, iges, obj, 3ds, xyz, ply, e57, glb, 3mf,
+  # texture); dxf and ply write both the cloud and the mesh, iges, xyz and e57 the cloud, stl,
+  # obj, 3ds, glb (glTF 2.0 binary, in metres) and 3mf the mesh; texture the textured mesh (OBJ
+  # + MTL + PNG and glb, colour sessions only: nothing for a grey one).
+  formats: [dxf, stl, iges, obj, 3ds, xyz, ply, texture]
   # Which cloud the point formats carry: simplified (the cloud the mesh was built from) or fused
   # (every fused point, about four times as many).
   cloud: simplified
@@ -337,6 +338,13 @@ export:
   mesh: watertight
   # Write ASCII STL instead of binary (about four times bigger).
   stl_ascii: false
+  # The textured mesh's texture: its largest side in texels. The texel is the camera pixel's
+  # footprint on the surface (docs/colour.md) unless the texture would be larger; then it is
+  # coarser, and the export's stamp says by how much (texels_per_camera_pixel below 1).
+  texture_max_size: 4096
+  # Texels per camera pixel along each direction on the surface (1: the texel is the camera
+  # pixel's footprint; 2: half of it, four times the texels).
+  texture_texels_per_pixel: 1.0
 
 render:
   # Width of each preview picture in pixels.

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, Any, Callable
 
 from pipeline.export.outputs import OUTPUTS as EXPORT_OUTPUTS
 from pipeline.export.outputs import active_outputs as export_outputs
+from pipeline.export.outputs import session_outputs as export_session_outputs
 from pipeline.lazy import Ref
 from pipeline.render.outputs import OUTPUTS as RENDER_OUTPUTS
 from pipeline.render.outputs import active_outputs as render_outputs
@@ -62,6 +63,8 @@ class StageSpec:
         chosen formats), the names of ``outputs`` it writes under those parameters.
     output_root : the folder its outputs go to when not ``work/<name>/`` (export:
         ``exports/``); stamps stay under ``work/<name>/`` either way.
+    session_outputs : for a stage whose outputs also depend on the session (export: the
+        textured mesh only for a colour session), ``(names, session) → names`` kept.
     """
 
     name: str
@@ -76,6 +79,7 @@ class StageSpec:
     preflight: Callable[[Session, list[int]], None] | None = None
     active_outputs: Callable[[Any], tuple[str, ...]] | None = None
     output_root: Callable[[Session], Path] | None = None
+    session_outputs: Callable[[tuple[str, ...], Any], tuple[str, ...]] | None = None
 
     @property
     def params_model(self) -> type[BaseModel]:
@@ -91,7 +95,15 @@ class StageSpec:
         following it would tie each stage to all the others' code; its own text is covered
         by :meth:`code_digest` instead.
         """
-        functions = (self.work, self.params, self.raw_inputs, self.preflight, self.active_outputs, self.output_root)
+        functions = (
+            self.work,
+            self.params,
+            self.raw_inputs,
+            self.preflight,
+            self.active_outputs,
+            self.output_root,
+            self.session_outputs,
+        )
         modules = {f.__module__ for f in functions if f is not None} | {"pipeline.stages"}
         return tuple(sorted(modules - {__name__}))
 
@@ -102,9 +114,12 @@ class StageSpec:
 
         return digest_json([code_digest(self.code_modules()), _registry_digest()])
 
-    def output_names(self, params: BaseModel) -> tuple[str, ...]:
-        """The outputs this stage writes under ``params``."""
-        return tuple(self.active_outputs(params)) if self.active_outputs else tuple(self.outputs)
+    def output_names(self, params: BaseModel, session: Any = None) -> tuple[str, ...]:
+        """The outputs this stage writes under ``params`` (for ``session``, when given)."""
+        names = tuple(self.active_outputs(params)) if self.active_outputs else tuple(self.outputs)
+        if self.session_outputs is not None and session is not None:
+            names = self.session_outputs(names, session)
+        return names
 
     def output_path(self, session: Session, name: str, view: int | None) -> Path:
         from pipeline.session import view_name  # session.py loads numpy and pydantic models: on use
@@ -140,6 +155,20 @@ def _every_view_manifest(session: Session, view: int | None) -> list[Path]:
 
 def _mesh_outputs(params: MeshParams) -> tuple[str, ...]:
     return ("mesh", "trimmed") if params.method == "poisson" else ("mesh",)
+
+
+def _texture_inputs(session: Session, view: int | None) -> list[Path]:
+    """export: what the textured mesh reads from a colour session's views (every view's colour
+    image and its grey white and black images, 00 and 01); nothing for a grey session or a merge."""
+    manifest = getattr(session, "manifest", None)
+    if getattr(manifest, "colour", None) is None:
+        return []
+    files: list[Path] = []
+    for v in session.view_indices():
+        colour = session.colour_image_path(v)
+        assert colour is not None
+        files += [colour, session.image_path(v, 0), session.image_path(v, 1)]
+    return files
 
 
 def _exports_dir(session: Session) -> Path:
@@ -235,10 +264,13 @@ STAGES: dict[str, StageSpec] = _in_order(
             params=Ref("pipeline.export.params:ExportParams"),
             outputs=EXPORT_OUTPUTS,
             active_outputs=export_outputs,
+            session_outputs=export_session_outputs,
+            raw_inputs=_texture_inputs,
             output_root=_exports_dir,
             work=Ref("pipeline.export.stage:work"),
             preflight=Ref("pipeline.export.stage:preflight"),
-            description="Write the cloud and the mesh to exports/ as DXF, STL, IGES, OBJ, 3DS, XYZ and PLY (E57, glTF, 3MF on request).",
+            description="Write the cloud and the mesh to exports/ as DXF, STL, IGES, OBJ, 3DS, XYZ and PLY, and a colour "
+            "session's textured mesh (OBJ + MTL + PNG, glb); E57, glTF, 3MF on request.",
         ),
         StageSpec(
             name="render",

@@ -337,7 +337,7 @@ def _run_unit_once(
         if damaged:
             raise DamagedInputError(session, damaged)
         missing = [
-            n for n in spec.output_names(params) if n not in ctx._temporaries or not ctx._temporaries[n].is_file()
+            n for n in spec.output_names(params, session) if n not in ctx._temporaries or not ctx._temporaries[n].is_file()
         ]
         if missing:
             raise StageError(f"stage {spec.name} did not write its output(s) {', '.join(missing)}")
@@ -354,7 +354,7 @@ def _run_unit_once(
             # Outputs of other parameters (mesh's trimmed.ply after a switch from poisson) must
             # not linger under work/, where a later stage could read them; user-facing files in
             # exports/ stay.
-            for name in set(spec.outputs) - set(spec.output_names(params)):
+            for name in set(spec.outputs) - set(spec.output_names(params, session)):
                 spec.output_path(session, name, view).unlink(missing_ok=True)
     finally:
         for tmp in ctx._temporaries.values():
@@ -384,7 +384,7 @@ def _outputs_present(
 ) -> bool:
     """Every output exists with the size its stamp recorded (a cheap check for a short file)."""
     sizes = stamp.get("output_sizes", {})
-    for name in spec.output_names(params):
+    for name in spec.output_names(params, session):
         path = spec.output_path(session, name, view)
         try:
             size = path.stat().st_size

@@ -18,13 +18,14 @@ import numpy as np
 from pipeline.colour.carry import from_ply, ply_properties, unpremultiply
 from pipeline.colour.space import srgb8_to_linear
 from pipeline.errors import StageError
-from pipeline.export.outputs import OUTPUTS, active_outputs
+from pipeline.export.outputs import FORMAT_OUTPUTS, OUTPUTS
 from pipeline.export.params import ExportParams
 from pipeline.formats.dxf import write_dxf
 from pipeline.formats.e57 import write_e57
 from pipeline.formats.gltf import write_glb
 from pipeline.formats.iges import write_iges
 from pipeline.formats.obj import write_obj
+from pipeline.formats.obj_textured import encode_png, write_mtl, write_textured_obj
 from pipeline.formats.ply import read_ply, write_ply
 from pipeline.formats.stl import write_stl
 from pipeline.formats.tds import write_3ds
@@ -70,11 +71,57 @@ def _load_mesh(ctx: StageContext[ExportParams]) -> dict[str, Any]:
     return out
 
 
-def _writers(ctx: StageContext[ExportParams], cloud, mesh) -> dict[str, Callable[[Path], Any]]:
-    """Output name → a function writing that file to the path it is given."""
+def _texture(ctx: StageContext[ExportParams], mesh: dict[str, Any]):
+    """The textured mesh of a colour session's mesh (``pipeline.texture``), from its registered views."""
+    from pipeline.formats._common import vertex_normals
+    from pipeline.fuse.poses import load_poses
+    from pipeline.texture.textured import texture_mesh
+
+    session = ctx.session
+    # The poses are not a declared input: the fused cloud, and so the mesh, already change with them.
+    poses_path = session.stage_dir("register") / "poses.json"
+    poses = {v: p.matrix for v, p in load_poses(poses_path, session.view_indices()).items() if p.matrix is not None}
+    if not poses:
+        raise StageError("no registered view to bake the texture from", poses_path)
+    normals = mesh.get("normals")
+    if normals is None:
+        normals = vertex_normals(mesh["points"], mesh["faces"])
+    try:
+        return texture_mesh(
+            session,
+            poses,
+            mesh["points"],
+            mesh["faces"],
+            normals,
+            from_ply(mesh),
+            ctx.params.texture_max_size,
+            ctx.params.texture_texels_per_pixel,
+        )
+    except ValueError as exc:
+        raise StageError(f"cannot texture the mesh: {exc}", mesh["path"]) from exc
+
+
+def _writers(ctx: StageContext[ExportParams], cloud, mesh, made: dict[str, Any]) -> dict[str, Callable[[Path], Any]]:
+    """Output name → a function writing that file to the path it is given. The textured mesh
+    and its PNG are made once, on first use, for its four files, and kept in ``made``."""
     p = ctx.params
     name = ctx.session.name
     w: dict[str, Callable[[Path], Any]] = {}
+
+    def textured():
+        if "mesh" not in made:
+            made["mesh"] = _texture(ctx, mesh)
+            made["png"] = encode_png(made["mesh"].image, ctx.spec.output_path(ctx.session, "texture_png", None))
+        return made["mesh"]
+
+    def png(path: Path) -> None:
+        textured()
+        path.write_bytes(made["png"])
+
+    def glb(path: Path) -> None:
+        tm = textured()
+        write_glb(path, tm.vertices, tm.faces, tm.normals, name=name, uv=tm.uv, texture_png=made["png"])
+
     if cloud is not None:
         points, normals, grey = cloud["points"], cloud.get("normals"), cloud.get("grey")
         w["dxf_cloud"] = lambda path: write_dxf(path, points=points)
@@ -118,6 +165,18 @@ def _writers(ctx: StageContext[ExportParams], cloud, mesh) -> dict[str, Callable
         )
         w["glb"] = lambda path: write_glb(path, vertices, faces, vnormals, name=name, colours=linear)
         w["3mf"] = lambda path: write_3mf(path, vertices, faces, name=name)
+        w["texture_obj"] = lambda path: write_textured_obj(
+            path,
+            textured().vertices,
+            textured().faces,
+            textured().uv,
+            textured().normals,
+            mtl_name=OUTPUTS["texture_mtl"].format(session=name),
+            comments=(f"p3d textured {p.mesh} mesh of {name}, object frame, mm",),
+        )
+        w["texture_mtl"] = lambda path: write_mtl(path, OUTPUTS["texture_png"].format(session=name))
+        w["texture_png"] = png
+        w["texture_glb"] = glb
     return w
 
 
@@ -126,12 +185,15 @@ CLOUD_OUTPUTS = {"dxf_cloud", "iges", "xyz", "ply_cloud", "e57"}
 
 def work(ctx: StageContext[ExportParams]) -> dict[str, Any]:
     """Write every chosen format to its temporary path; the runner renames them together."""
-    names = active_outputs(ctx.params)
+    names = ctx.spec.output_names(ctx.params, ctx.session)
     if not names:
+        if "texture" in ctx.params.formats:
+            raise StageError("the texture format needs a colour session (session.json names no colour)")
         raise StageError("no export format chosen (export.formats is empty)")
     cloud = _load_cloud(ctx) if CLOUD_OUTPUTS & set(names) else None
     mesh = _load_mesh(ctx) if set(names) - CLOUD_OUTPUTS else None
-    writers = _writers(ctx, cloud, mesh)
+    made: dict[str, Any] = {}
+    writers = _writers(ctx, cloud, mesh, made)
     folder = ctx.session.exports_dir
     seconds: dict[str, float] = {}
     for name in names:
@@ -151,6 +213,10 @@ def work(ctx: StageContext[ExportParams]) -> dict[str, Any]:
         metrics["points"] = int(len(cloud["points"]))
     if mesh is not None:
         metrics.update(vertices=int(len(mesh["points"])), faces=int(len(mesh["faces"])))
+    if "mesh" in made:
+        metrics["texture"] = made["mesh"].stats
+    elif "texture" in ctx.params.formats and not set(FORMAT_OUTPUTS["texture"]) & set(names):
+        metrics["texture"] = "skipped: the session has no colour"
     return metrics
 
 

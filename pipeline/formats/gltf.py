@@ -30,12 +30,24 @@ def _pad(data: bytes, fill: bytes) -> bytes:
     return data + fill * (-len(data) % 4)
 
 
-def write_glb(path: Path | str, vertices, faces, normals=None, name: str = "p3d", colours=None) -> Path:
+def write_glb(
+    path: Path | str,
+    vertices,
+    faces,
+    normals=None,
+    name: str = "p3d",
+    colours=None,
+    uv=None,
+    texture_png: bytes | None = None,
+) -> Path:
     """Write a triangle mesh as binary glTF 2.0 atomically.
 
     vertices : (n, 3) float, mm (written in metres). faces : (m, 3) int. normals : (n, 3) or
     None (area-weighted vertex normals are computed). colours : (n, 3) float linear RGB in
     [0, 1] or None: ``COLOR_0`` (glTF's vertex colours are linear), float32 vec3.
+    uv : (n, 2) in [0, 1], v downwards (glTF's convention), with texture_png (PNG bytes,
+    sRGB): ``TEXCOORD_0`` and a material whose base colour is that texture (metallic 0,
+    roughness 1: a matte surface), the image embedded in the binary chunk.
     Returns the path written.
     """
     path = Path(path)
@@ -46,6 +58,8 @@ def write_glb(path: Path | str, vertices, faces, normals=None, name: str = "p3d"
         raise ValueError(f"{path}: a glTF mesh needs at least one triangle")
     if len(vertices) >= 2**32 - 1:
         raise ValueError(f"{path}: glTF's uint32 indices hold at most {2**32 - 2} vertices")
+    if (uv is None) != (texture_png is None):
+        raise ValueError(f"{path}: texture coordinates and a texture image go together")
     if normals is None:
         normals = vertex_normals(vertices, faces)
     length = np.linalg.norm(normals, axis=1, keepdims=True)
@@ -54,65 +68,84 @@ def write_glb(path: Path | str, vertices, faces, normals=None, name: str = "p3d"
     metres = vertices * 1e-3
     centre = np.round((metres.min(axis=0) + metres.max(axis=0)) / 2, 9)
     local = (metres - centre).astype("<f4")
-    pos, nor = local.tobytes(), normals.astype("<f4").tobytes()
-    idx = faces.astype("<u4").tobytes()
-    binary = _pad(pos, b"\0") + _pad(nor, b"\0") + idx
-    offsets = [0, len(_pad(pos, b"\0")), len(_pad(pos, b"\0")) + len(_pad(nor, b"\0"))]
-    col = b""
-    if colours is not None:
-        colours = np.asarray(colours, dtype=np.float64)
-        if colours.shape != (len(vertices), 3) or not np.all(np.isfinite(colours)):
-            raise ValueError(f"{path}: colours must be finite with shape ({len(vertices)}, 3)")
-        col = np.clip(colours, 0.0, 1.0).astype("<f4").tobytes()
+    binary = b""
+    views: list[dict[str, Any]] = []
+
+    def add(data: bytes, target: int | None) -> int:
+        """Append ``data`` to the binary chunk (4-byte aligned) as a buffer view; its index."""
+        nonlocal binary
         binary = _pad(binary, b"\0")
-        offsets.append(len(binary))
-        binary += col
+        view: dict[str, Any] = {"buffer": 0, "byteOffset": len(binary), "byteLength": len(data)}
+        if target is not None:
+            view["target"] = target
+        views.append(view)
+        binary += data
+        return len(views) - 1
+
+    accessors: list[dict[str, Any]] = [
+        {
+            "bufferView": add(local.tobytes(), _ARRAY_BUFFER),
+            "componentType": _FLOAT,
+            "count": len(vertices),
+            "type": "VEC3",
+            "min": [float(v) for v in local.min(axis=0)],
+            "max": [float(v) for v in local.max(axis=0)],
+        },
+        {
+            "bufferView": add(normals.astype("<f4").tobytes(), _ARRAY_BUFFER),
+            "componentType": _FLOAT,
+            "count": len(vertices),
+            "type": "VEC3",
+        },
+        {
+            "bufferView": add(faces.astype("<u4").tobytes(), _ELEMENT_ARRAY_BUFFER),
+            "componentType": _UINT,
+            "count": int(faces.size),
+            "type": "SCALAR",
+        },
+    ]
+    primitive: dict[str, Any] = {"attributes": {"POSITION": 0, "NORMAL": 1}, "indices": 2, "mode": 4}
     doc: dict[str, Any] = {
         "asset": {"version": "2.0", "generator": "p3d"},
         "scene": 0,
         "scenes": [{"nodes": [0]}],
         "nodes": [{"mesh": 0, "name": name, "translation": [float(c) for c in centre]}],
-        "meshes": [
-            {"name": name, "primitives": [{"attributes": {"POSITION": 0, "NORMAL": 1}, "indices": 2, "mode": 4}]}
-        ],
-        "buffers": [{"byteLength": len(binary)}],
-        "bufferViews": [
-            {"buffer": 0, "byteOffset": offsets[0], "byteLength": len(pos), "target": _ARRAY_BUFFER},
-            {"buffer": 0, "byteOffset": offsets[1], "byteLength": len(nor), "target": _ARRAY_BUFFER},
-            {"buffer": 0, "byteOffset": offsets[2], "byteLength": len(idx), "target": _ELEMENT_ARRAY_BUFFER},
-        ],
-        "accessors": [
-            {
-                "bufferView": 0,
-                "componentType": _FLOAT,
-                "count": len(vertices),
-                "type": "VEC3",
-                "min": [float(v) for v in local.min(axis=0)],
-                "max": [float(v) for v in local.max(axis=0)],
-            },
-            {"bufferView": 1, "componentType": _FLOAT, "count": len(vertices), "type": "VEC3"},
-            {"bufferView": 2, "componentType": _UINT, "count": int(faces.size), "type": "SCALAR"},
-        ],
+        "meshes": [{"name": name, "primitives": [primitive]}],
     }
     if colours is not None:
-        doc["meshes"][0]["primitives"][0]["attributes"]["COLOR_0"] = 3
-        doc["bufferViews"].append(
+        colours = np.asarray(colours, dtype=np.float64)
+        if colours.shape != (len(vertices), 3) or not np.all(np.isfinite(colours)):
+            raise ValueError(f"{path}: colours must be finite with shape ({len(vertices)}, 3)")
+        col = np.clip(colours, 0.0, 1.0).astype("<f4").tobytes()
+        primitive["attributes"]["COLOR_0"] = len(accessors)
+        accessors.append({"bufferView": add(col, _ARRAY_BUFFER), "componentType": _FLOAT, "count": len(vertices), "type": "VEC3"})
+    if uv is not None:
+        uv = np.asarray(uv, dtype=np.float64)
+        if uv.shape != (len(vertices), 2) or not np.all(np.isfinite(uv)):
+            raise ValueError(f"{path}: texture coordinates must be finite with shape ({len(vertices)}, 2)")
+        primitive["attributes"]["TEXCOORD_0"] = len(accessors)
+        accessors.append(
             {
-                "buffer": 0,
-                "byteOffset": offsets[3],
-                "byteLength": len(col),
-                "target": _ARRAY_BUFFER,
-            }
-        )
-        doc["accessors"].append(
-            {
-                "bufferView": 3,
+                "bufferView": add(uv.astype("<f4").tobytes(), _ARRAY_BUFFER),
                 "componentType": _FLOAT,
                 "count": len(vertices),
-                "type": "VEC3",
+                "type": "VEC2",
             }
         )
-        doc["buffers"][0]["byteLength"] = len(binary)
+        primitive["material"] = 0
+        doc["images"] = [{"bufferView": add(bytes(texture_png or b""), None), "mimeType": "image/png"}]
+        # Bilinear with mipmaps, clamped: the charts are padded for exactly this lookup.
+        doc["samplers"] = [{"magFilter": 9729, "minFilter": 9987, "wrapS": 33071, "wrapT": 33071}]
+        doc["textures"] = [{"sampler": 0, "source": 0}]
+        doc["materials"] = [
+            {
+                "name": "albedo",
+                "pbrMetallicRoughness": {"baseColorTexture": {"index": 0}, "metallicFactor": 0.0, "roughnessFactor": 1.0},
+            }
+        ]
+    doc["buffers"] = [{"byteLength": len(binary)}]
+    doc["bufferViews"] = views
+    doc["accessors"] = accessors
     js = _pad(json.dumps(doc, separators=(",", ":")).encode("utf-8"), b" ")
     binary = _pad(binary, b"\0")
     total = 12 + 8 + len(js) + 8 + len(binary)
