@@ -151,6 +151,7 @@ def capture_session(
     pattern_set: str | None = None,
     pattern: dict | None = None,
     object_pose: str | None = None,
+    colour: bool = False,
 ):
     """Capture a session at ``path`` with a rig (``docs/capture.md``); returns a ``capture.flow.CaptureResult``.
 
@@ -164,6 +165,8 @@ def capture_session(
     interactive, the 42 gray-colrow-inv patterns, no background processing. pattern_set,
     pattern : the scan's pattern set and its parameters (override the config's capture.pattern_set).
     object_pose : the virtual rig's object pose for this pass (:func:`object_pose_fields`).
+    colour : the virtual rig only: paint the object in colour and write each view's colour
+    white image (:func:`capture_colour_sim`).
     """
     from capture.background import BackgroundProcessor
     from capture.devices import build_rig
@@ -173,6 +176,8 @@ def capture_session(
     root = Path(path)
     config, config_file = load_rig(rig, rig_config, root, resume)
     config = with_overrides(config, views, width, seed, mode, step_deg, config_file, pattern_set, pattern, object_pose)
+    if colour:
+        return capture_colour_sim(root, config, progress, resume=resume, process=process, board=board)
     if board is not None:
         if config.simulated:
             raise ConfigError("the virtual rig renders calibration sessions with `p3d capture-calibration`")
@@ -228,6 +233,35 @@ def capture_session(
     if processor is not None:
         result.processing = processor.finish()
     return result
+
+
+def capture_colour_sim(root: Path, config, progress=None, resume: bool = False, process: bool = False, board=None):
+    """A colour session from the virtual rig: the object in colour paint, each view's colour
+    white image beside its patterns, session.json naming it, the true albedo with the truth
+    (``capture.sim.capture_sim_session`` with ``SimRigParams(colour=True)``, as ``make bench-colour``
+    renders). The whole session is rendered at once, so it is a new, automatic capture.
+    Returns a ``capture.flow.CaptureResult``."""
+    from capture.flow import CaptureResult
+    from capture.sim.capture import capture_sim_session, view_angles
+
+    if not config.simulated:
+        raise ConfigError("--colour is a setting of the virtual rig only (a real rig's colour camera is not supported)")
+    refused = [
+        name
+        for name, on in (
+            ("--resume", resume),
+            ("--process", process),
+            ("--interactive", config.capture.mode != "auto"),
+            ("--board", board is not None),
+        )
+        if on
+    ]
+    if refused:
+        raise ConfigError(f"--colour renders the whole session at once; it does not take {', '.join(refused)}")
+    params = config.sim_params().model_copy(update={"colour": True})
+    capture_sim_session(root, params, progress, pattern_set=config.capture.pattern_set, pattern=config.capture.pattern)
+    _, reported = view_angles(params)
+    return CaptureResult(path=root, views=list(range(params.views)), angles=[float(a) for a in reported], last_view_at=None)
 
 
 def board_from_text(text: str) -> dict:

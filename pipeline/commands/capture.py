@@ -93,6 +93,15 @@ def capture_command(
             "upside-down, on-side, or random:SEED (a stable rest pose); the truth records it.",
         ),
     ] = None,
+    colour: Annotated[
+        bool,
+        typer.Option(
+            "--colour",
+            help="Virtual rig only: paint the object in colour (hue blotches, a lettered label) and write "
+            "each view's colour white image, so that `p3d run` measures its albedo and writes a textured "
+            "mesh (docs/colour.md). Renders the whole session at once: not with --resume, --process or --interactive.",
+        ),
+    ] = False,
     profile: ProfileOpt = None,
     sets: SetOpt = None,
     calibration: CalibrationOpt = None,
@@ -131,6 +140,7 @@ def capture_command(
                 pattern_set=pattern_set,
                 pattern=pattern_params,
                 object_pose=object_pose,
+                colour=colour,
             )
     except P3dError as exc:
         fail(exc)

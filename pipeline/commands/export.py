@@ -44,8 +44,9 @@ def export_command(
         typer.Option(
             "--format",
             "-f",
-            help="A format to write (dxf, stl, iges, obj, 3ds, xyz, ply, e57, glb, 3mf); may be "
-            "repeated. Default: export.formats from the config (the first seven).",
+            help="A format to write (dxf, stl, iges, obj, 3ds, xyz, ply, e57, glb, 3mf, texture); may be "
+            "repeated. Default: export.formats from the config (the first seven, and texture: a colour "
+            "session's textured mesh).",
         ),
     ] = None,
     ascii_stl: Annotated[bool, typer.Option("--ascii-stl", help="Write ASCII STL instead of binary.")] = False,

@@ -66,6 +66,8 @@ def texture_mesh(
 
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
+    if faces.ndim != 2 or len(faces) == 0:
+        raise ValueError("the mesh has no faces to lay out in a texture")
     normals = _unit(np.asarray(normals, dtype=np.float64))
     sampling = camera_sampling(vertices, normals, faces, poses, session.calibration)
     atlas = build_atlas(vertices, faces, sampling.camera_mm / texels_per_pixel, max_side)
