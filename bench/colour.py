@@ -13,7 +13,15 @@ images, session.json without ``colour``) for the time colour adds. Figures:
   every view, fuse, simplify, mesh, export), against their time on the grey copy (best of two
   alternate runs): the colour work of the cloud stage, fuse's and simplify's own computation
   with and without colour, the mesh's vertex colouring (each best of 3, in-process: whole-stage
-  times on the shared machine vary by more than colour costs), export's stage-time difference.
+  times on the shared machine vary by more than colour costs), export's stage-time difference;
+  without the textured mesh, which is timed on its own:
+- the textured mesh (``export.formats`` ``texture``, one more export run): ``texel_mm`` against
+  ``camera_pixel_mm`` (the camera pixel's footprint on the surface; target: the texel no
+  coarser), ``texture_de_median`` / ``_p95``: CIEDE2000 between the texture read where each
+  coloured fused point lies on the textured mesh (bilinear, as a viewer reads it) and that
+  point's own colour (target: median ≤ 2), ``texture_truth_de_median`` against the paint, and
+  ``texture_seconds`` (its four files in the export stamp) with ``texture_added_pct`` against
+  the grey copy's touched stages.
 
 ``python -m bench.colour [--width 1024] [--keep DIR]`` (``make bench-colour``; the sessions go to
 ``build/bench/colour/``, a rendered one is reused); exit 1 on a missed target.
@@ -120,6 +128,49 @@ def colour_costs(sess, poses) -> dict[str, float]:
     }
 
 
+def texture_figures(session: Path, sess, fused: dict, fcol: np.ndarray, to_true: np.ndarray, obj) -> dict:
+    """Export the textured mesh once more (``texture`` alone) and measure it (module docstring)."""
+    import cv2
+    import trimesh
+
+    from pipeline.actions import run
+    from pipeline.colour.carry import unpremultiply
+    from pipeline.colour.space import delta_e00_linear
+    from pipeline.texture.sample import texture_at
+
+    run(session, ["export"], sets=['export.formats=["texture"]'], force=True)
+    stamp = json.loads((sess.stage_dir("export") / "stage.stamp.json").read_text())
+    tex = stamp["metrics"]["texture"]
+    name = sess.name
+    mesh = trimesh.load(sess.exports_dir / f"{name}-textured.obj", force="mesh", process=False)
+    image = cv2.imread(str(sess.exports_dir / f"{name}-textured.png"), cv2.IMREAD_UNCHANGED)[:, :, ::-1]
+    uv = np.asarray(mesh.visual.uv)
+    uv = np.column_stack([uv[:, 0], 1 - uv[:, 1]])  # trimesh reads OBJ's lower-left origin
+    albedo, weight = unpremultiply(fcol)
+    ok = weight > 0
+    reach = 4 * tex["camera_pixel_mm"]
+    colour, hit = texture_at(
+        fused["points"][ok], fused["normals"][ok], np.asarray(mesh.vertices), np.asarray(mesh.faces), uv, image, reach
+    )
+    de = delta_e00_linear(colour[hit], albedo[ok][hit])
+    p = fused["points"][ok][hit] @ to_true[:3, :3].T + to_true[:3, 3]
+    de_true = delta_e00_linear(colour[hit], obj.albedo_rgb(p))
+    return {
+        "texture_size": "x".join(str(v) for v in tex["texture_size"]),
+        "texel_mm": tex["texel_mm"],
+        "camera_pixel_mm": tex["camera_pixel_mm"],
+        "texels_per_camera_pixel": tex["texels_per_camera_pixel"],
+        "texture_charts": tex["charts"],
+        "texture_texels_from_views": tex["texels_from_views"],
+        "texture_points_hit": round(float(hit.mean()), 4),
+        "texture_de_median": round(float(np.median(de)), 3),
+        "texture_de_p95": round(float(np.percentile(de, 95)), 3),
+        "texture_truth_de_median": round(float(np.median(de_true)), 3),
+        "texture_seconds": round(sum(v for k, v in stamp["metrics"]["seconds"].items() if "-textured." in k), 3),
+        "texture_phase_seconds": tex["seconds"],
+    }
+
+
 def measure(root: Path, width: int) -> tuple[dict, list]:
     from scipy.spatial import cKDTree
 
@@ -194,6 +245,8 @@ def measure(root: Path, width: int) -> tuple[dict, list]:
     fused_de = delta_e00_linear(fa[fok], obj.albedo_rgb(fp))
 
     grey_total = sum(best_g[s] for s in TOUCHED)
+    texture = texture_figures(session, sess, fused, fcol, to_true, obj)
+    texture["texture_added_pct"] = round(texture["texture_seconds"] / grey_total * 100, 2)
     costs = colour_costs(sess, poses)
     costs["export"] = max(best_c["export"] - best_g["export"], 0.0)  # small either way
     extra_other = sum(max(c, 0.0) for c in costs.values())
@@ -214,6 +267,7 @@ def measure(root: Path, width: int) -> tuple[dict, list]:
         "grey_touched_seconds": round(grey_total, 3),
         "added_time_pct": round(added, 2),
         "added_decode_cloud_pct": round(cloud_pct, 2),
+        **texture,
     }
     rows = [[s, f"{best_g[s]:.2f}", f"{best_c[s]:.2f}"] for s in STAGES]
     return figures, rows
@@ -237,6 +291,8 @@ def main(argv: list[str] | None = None) -> int:
         Target("albedo_de_p95", "<=", 5.0),
         Target("seam_de_median", "<=", 1.5),
         Target("added_time_pct", "<=", 15.0),
+        Target("texels_per_camera_pixel", ">=", 1.0),
+        Target("texture_de_median", "<=", 2.0),
     ]
     out = Results("colour", f"python -m bench.colour --width {args.width}", targets)
     for k, v in figures.items():
@@ -251,10 +307,26 @@ def main(argv: list[str] | None = None) -> int:
         ["fused cloud ΔE00 to truth, median", str(figures["fused_de_median"]), "—"],
         ["colour's added time (touched stages)", f"{figures['added_time_pct']} %", "≤ 15 %"],
         ["  of which in decode + cloud (their time)", f"{figures['added_decode_cloud_pct']} %", "—"],
+        [
+            f"texture {figures['texture_size']}: mm per texel / per camera pixel",
+            f"{figures['texel_mm']:.3f} / {figures['camera_pixel_mm']:.3f}",
+            "texel ≤ pixel",
+        ],
+        [
+            "textured mesh at the fused points vs their colour, ΔE00 median / p95",
+            f"{figures['texture_de_median']} / {figures['texture_de_p95']}",
+            "≤ 2 / —",
+        ],
+        ["textured mesh at the fused points vs the truth, ΔE00 median", str(figures["texture_truth_de_median"]), "—"],
+        [
+            "time the textured mesh adds (touched stages' time)",
+            f"{figures['texture_seconds']:.1f} s, {figures['texture_added_pct']} %",
+            "—",
+        ],
     ]
     print(f"colour, virtual rig {figures['resolution']}, 8 views, {figures['points_coloured']} coloured points")
     for r in table:
-        print(f"  {r[0]:<52} {r[1]:>16}   target {r[2]}")
+        print(f"  {r[0]:<70} {r[1]:>16}   target {r[2]}")
     print("  stage seconds (grey copy / colour):", "; ".join(f"{a} {b}/{c}" for a, b, c in rows))
     out.table("colour", ["what", "measured", "target"], table)
     out.table("stage seconds", ["stage", "grey", "colour"], rows)

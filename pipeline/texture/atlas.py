@@ -1,7 +1,8 @@
 """The mesh's UV atlas, by xatlas.
 
 xatlas charts a mesh by growing and merging regions, which costs far more than linearly in
-the faces of one mesh (a 79 k-face Poisson mesh: 32 s; the same mesh in 64 pieces: 2.5 s).
+the faces of one mesh (a 79 k-face Poisson mesh on the loaded 2-core development machine:
+32 s whole, 10 s in 64 pieces, 3-4 s in 256 pieces of at most 600 faces).
 So the mesh is cut into spatially compact pieces of at most :data:`PIECE_FACES` faces
 (bisection of the face centres along the longest side of their box) and each piece is added
 to xatlas as a mesh of its own: xatlas charts them independently and packs every chart into
@@ -18,8 +19,8 @@ import numpy as np
 from pipeline.errors import StageError
 
 #: Faces per piece handed to xatlas: small enough that charting stays near-linear, large
-#: enough that charts are not mostly border (at 1000-2000 the utilisation is still 0.75-0.8).
-PIECE_FACES = 1500
+#: enough that charts are not mostly border (from 300 to 3000 the utilisation stays 0.71-0.80).
+PIECE_FACES = 600
 #: Texels between charts (and to the border): room for the bilinear lookup and the fill.
 PADDING = 4
 #: Share of the atlas the charts fill, as xatlas packs this project's meshes (0.64-0.85
