@@ -22,7 +22,7 @@ from pipeline import actions
 from pipeline.cli import app
 from pipeline.config import resolve_config
 from pipeline.errors import StageError
-from pipeline.export.outputs import OUTPUTS, active_outputs
+from pipeline.export.outputs import OUTPUTS, active_outputs, session_outputs
 from pipeline.export.params import ALL_FORMATS, ExportParams
 from pipeline.formats.ply import read_ply, write_ply
 from pipeline.registry import STAGES
@@ -31,7 +31,8 @@ from pipeline.stages import run_unit
 
 NAME = "bust"
 #: The default formats' files (e57, glb, 3mf are written on request: tests/test_exchange_formats.py).
-EXPECTED = sorted(OUTPUTS[o].format(session=NAME) for o in active_outputs(ExportParams()))
+# The sample is a grey session: the default formats write no textured mesh there.
+EXPECTED = sorted(OUTPUTS[o].format(session=NAME) for o in session_outputs(active_outputs(ExportParams()), None))
 
 
 @pytest.fixture(scope="module")

@@ -138,7 +138,7 @@ def textured_session(tmp_path_factory):
         app, ["capture", str(root), "--rig", "sim", "--colour", "--width", "320", "--views", "2", "--step", "25"]
     )
     assert res.exit_code == 0, res.output
-    res = runner.invoke(app, ["run", str(root), "--set", 'export.formats=["ply","texture"]'])
+    res = runner.invoke(app, ["run", str(root), "--to", "export", "--set", 'export.formats=["ply","texture"]'])
     assert res.exit_code == 0, res.output
     return root
 
@@ -160,6 +160,9 @@ def test_capture_colour_and_run_write_a_textured_mesh(textured_session):
     # The texel is no coarser than the camera's pixel on the surface.
     assert tex["texel_mm"] <= tex["camera_pixel_mm"] * (1 + 1e-6)
     w, h = tex["texture_size"]
+    from pipeline.report_html.sections import texture_note
+
+    assert f"{w} × {h} texels, {tex['texel_mm']:.3f} mm per texel" in texture_note(tex)  # the report says it
     image = cv2.imread(str(textured_session / "exports/t-textured.png"), cv2.IMREAD_UNCHANGED)
     assert image.shape == (h, w, 3)
     obj = trimesh.load(textured_session / "exports/t-textured.obj", force="mesh", process=False)

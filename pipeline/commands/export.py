@@ -79,3 +79,10 @@ def export_command(
     print_results(results)
     for name in results[-1].metrics.get("files", []):
         typer.echo(f"{'':<10} {session / 'exports' / name}")
+    tex = results[-1].metrics.get("texture")
+    if isinstance(tex, dict) and "texel_mm" in tex:
+        w, h = tex["texture_size"]
+        typer.echo(
+            f"texture    {w}x{h} texels, {tex['texel_mm']:.3f} mm per texel; camera pixel on the surface "
+            f"{tex['camera_pixel_mm']:.3f} mm ({tex['texels_per_camera_pixel']:.2f} texels per pixel)"
+        )

@@ -550,7 +550,21 @@ def export_section(s: Summary) -> str:
         "Exports",
         "Files written to exports/ for other programs.",
         table(["file", "format", "bytes", "size"], rows, (0, 1))
-        + f'<p class="note">{len(s.exports)} files, {human_size(total)} in all.</p>',
+        + f'<p class="note">{len(s.exports)} files, {human_size(total)} in all.</p>'
+        + texture_note(s.metrics("export").get("texture")),
+    )
+
+
+def texture_note(tex: Any) -> str:
+    """The textured mesh's resolution against the camera's sampling (the export stamp's figures)."""
+    if not isinstance(tex, dict) or "texel_mm" not in tex:
+        return ""
+    w, h = tex["texture_size"]
+    return (
+        f'<p class="note">Textured mesh: texture {w} × {h} texels, {tex["texel_mm"]:.3f} mm per texel; the '
+        f'camera samples the surface at {tex["camera_pixel_mm"]:.3f} mm per pixel '
+        f'({tex["texels_per_camera_pixel"]:.2f} texels per camera pixel), {tex["charts"]} charts, '
+        f'{100 * tex["texels_from_views"]:.1f} % of the texels coloured from the views.</p>'
     )
 
 
