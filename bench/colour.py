@@ -35,6 +35,7 @@ import shutil
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -142,8 +143,10 @@ def texture_figures(session: Path, sess, fused: dict, fcol: np.ndarray, to_true:
     stamp = json.loads((sess.stage_dir("export") / "stage.stamp.json").read_text())
     tex = stamp["metrics"]["texture"]
     name = sess.name
-    mesh = trimesh.load(sess.exports_dir / f"{name}-textured.obj", force="mesh", process=False)
-    image = cv2.imread(str(sess.exports_dir / f"{name}-textured.png"), cv2.IMREAD_UNCHANGED)[:, :, ::-1]
+    mesh: Any = trimesh.load(sess.exports_dir / f"{name}-textured.obj", force="mesh", process=False)
+    png = cv2.imread(str(sess.exports_dir / f"{name}-textured.png"), cv2.IMREAD_UNCHANGED)
+    assert png is not None
+    image = png[:, :, ::-1]
     uv = np.asarray(mesh.visual.uv)
     uv = np.column_stack([uv[:, 0], 1 - uv[:, 1]])  # trimesh reads OBJ's lower-left origin
     albedo, weight = unpremultiply(fcol)

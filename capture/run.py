@@ -261,7 +261,9 @@ def capture_colour_sim(root: Path, config, progress=None, resume: bool = False, 
     params = config.sim_params().model_copy(update={"colour": True})
     capture_sim_session(root, params, progress, pattern_set=config.capture.pattern_set, pattern=config.capture.pattern)
     _, reported = view_angles(params)
-    return CaptureResult(path=root, views=list(range(params.views)), angles=[float(a) for a in reported], last_view_at=None)
+    return CaptureResult(
+        path=root, views=list(range(params.views)), angles=[float(a) for a in reported], last_view_at=None
+    )
 
 
 def board_from_text(text: str) -> dict:

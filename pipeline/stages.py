@@ -337,7 +337,9 @@ def _run_unit_once(
         if damaged:
             raise DamagedInputError(session, damaged)
         missing = [
-            n for n in spec.output_names(params, session) if n not in ctx._temporaries or not ctx._temporaries[n].is_file()
+            n
+            for n in spec.output_names(params, session)
+            if n not in ctx._temporaries or not ctx._temporaries[n].is_file()
         ]
         if missing:
             raise StageError(f"stage {spec.name} did not write its output(s) {', '.join(missing)}")

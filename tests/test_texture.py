@@ -253,4 +253,6 @@ def test_texture_format_on_a_grey_session(meshed_sample, tmp_path):
     res = CliRunner().invoke(app, ["export", str(s), "-f", "texture"])
     assert res.exit_code != 0
     assert "needs a colour session" in res.output
-    assert not any(p.name.endswith(tuple(OUTPUTS[o].split("}")[1] for o in ("texture_obj",))) for p in s.glob("exports/*"))
+    assert not any(
+        p.name.endswith(tuple(OUTPUTS[o].split("}")[1] for o in ("texture_obj",))) for p in s.glob("exports/*")
+    )

@@ -118,7 +118,9 @@ def write_glb(
             raise ValueError(f"{path}: colours must be finite with shape ({len(vertices)}, 3)")
         col = np.clip(colours, 0.0, 1.0).astype("<f4").tobytes()
         primitive["attributes"]["COLOR_0"] = len(accessors)
-        accessors.append({"bufferView": add(col, _ARRAY_BUFFER), "componentType": _FLOAT, "count": len(vertices), "type": "VEC3"})
+        accessors.append(
+            {"bufferView": add(col, _ARRAY_BUFFER), "componentType": _FLOAT, "count": len(vertices), "type": "VEC3"}
+        )
     if uv is not None:
         uv = np.asarray(uv, dtype=np.float64)
         if uv.shape != (len(vertices), 2) or not np.all(np.isfinite(uv)):
@@ -140,7 +142,11 @@ def write_glb(
         doc["materials"] = [
             {
                 "name": "albedo",
-                "pbrMetallicRoughness": {"baseColorTexture": {"index": 0}, "metallicFactor": 0.0, "roughnessFactor": 1.0},
+                "pbrMetallicRoughness": {
+                    "baseColorTexture": {"index": 0},
+                    "metallicFactor": 0.0,
+                    "roughnessFactor": 1.0,
+                },
             }
         ]
     doc["buffers"] = [{"byteLength": len(binary)}]

@@ -562,9 +562,9 @@ def texture_note(tex: Any) -> str:
     w, h = tex["texture_size"]
     return (
         f'<p class="note">Textured mesh: texture {w} × {h} texels, {tex["texel_mm"]:.3f} mm per texel; the '
-        f'camera samples the surface at {tex["camera_pixel_mm"]:.3f} mm per pixel '
-        f'({tex["texels_per_camera_pixel"]:.2f} texels per camera pixel), {tex["charts"]} charts, '
-        f'{100 * tex["texels_from_views"]:.1f} % of the texels coloured from the views.</p>'
+        f"camera samples the surface at {tex['camera_pixel_mm']:.3f} mm per pixel "
+        f"({tex['texels_per_camera_pixel']:.2f} texels per camera pixel), {tex['charts']} charts, "
+        f"{100 * tex['texels_from_views']:.1f} % of the texels coloured from the views.</p>"
     )
 
 

@@ -18,13 +18,19 @@ def bilinear_texture(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
     y0 = np.minimum(np.floor(y).astype(np.int64), h - 2)
     fx, fy = (x - x0)[:, None], (y - y0)[:, None]
     lin = srgb8_to_linear(image)  # viewers filter the decoded values
-    return (
-        (1 - fy) * ((1 - fx) * lin[y0, x0] + fx * lin[y0, x0 + 1]) + fy * ((1 - fx) * lin[y0 + 1, x0] + fx * lin[y0 + 1, x0 + 1])
+    return (1 - fy) * ((1 - fx) * lin[y0, x0] + fx * lin[y0, x0 + 1]) + fy * (
+        (1 - fx) * lin[y0 + 1, x0] + fx * lin[y0 + 1, x0 + 1]
     )
 
 
 def texture_at(
-    points: np.ndarray, normals: np.ndarray, vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray, image: np.ndarray, reach_mm: float
+    points: np.ndarray,
+    normals: np.ndarray,
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    uv: np.ndarray,
+    image: np.ndarray,
+    reach_mm: float,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The texture's linear colour where each point's normal line meets the mesh.
 

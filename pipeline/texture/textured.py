@@ -87,8 +87,8 @@ def texture_mesh(
     fallback = ~have
     if vertex_colour is not None and fallback.any():
         sub = interpolate(np.asarray(vertex_colour)[atlas.source], atlas.faces, _subset(t, fallback))
-        a, w = unpremultiply(sub.astype(np.float32))
-        albedo[fallback] = np.where(w[:, None] > 0, a, np.nan)
+        vertex_albedo, vertex_weight = unpremultiply(sub.astype(np.float32))
+        albedo[fallback] = np.where(vertex_weight[:, None] > 0, vertex_albedo, np.nan)
     from pipeline.colour.space import srgb8_to_linear
 
     neutral = srgb8_to_linear(np.full(3, NEUTRAL, np.uint8)).astype(np.float32)
