@@ -188,6 +188,13 @@ ROWS: list[tuple[str, str, str]] = [
         "{colour[added_time_pct]:.1f} %",
         "≤ 2 / ≤ 5; ≤ 1.5; ≤ 15 %",
     ),
+    (
+        "textured mesh of that colour session: mm per texel / per camera pixel on the surface; the texture at the "
+        "fused points against their colour, ΔE00 median; seconds it adds",
+        "{colour[texel_mm]:.3f} / {colour[camera_pixel_mm]:.3f} mm; {colour[texture_de_median]:.2f}; "
+        "{colour[texture_seconds]:.1f} s",
+        "texel ≤ pixel; ≤ 2; —",
+    ),
 ]
 
 
