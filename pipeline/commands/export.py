@@ -44,8 +44,9 @@ def export_command(
         typer.Option(
             "--format",
             "-f",
-            help="A format to write (dxf, stl, iges, obj, 3ds, xyz, ply, e57, glb, 3mf); may be "
-            "repeated. Default: export.formats from the config (the first seven).",
+            help="A format to write (dxf, stl, iges, obj, 3ds, xyz, ply, e57, glb, 3mf, texture); may be "
+            "repeated. Default: export.formats from the config (the first seven, and texture: a colour "
+            "session's textured mesh).",
         ),
     ] = None,
     ascii_stl: Annotated[bool, typer.Option("--ascii-stl", help="Write ASCII STL instead of binary.")] = False,
@@ -78,3 +79,10 @@ def export_command(
     print_results(results)
     for name in results[-1].metrics.get("files", []):
         typer.echo(f"{'':<10} {session / 'exports' / name}")
+    tex = results[-1].metrics.get("texture")
+    if isinstance(tex, dict) and "texel_mm" in tex:
+        w, h = tex["texture_size"]
+        typer.echo(
+            f"texture    {w}x{h} texels, {tex['texel_mm']:.3f} mm per texel; camera pixel on the surface "
+            f"{tex['camera_pixel_mm']:.3f} mm ({tex['texels_per_camera_pixel']:.2f} texels per pixel)"
+        )
