@@ -71,6 +71,27 @@ def test_gray_noinv_edges_lie_where_the_stripes_meet(dtype):
     assert obs.rejected["off_line"] <= 0.002 * len(obs)  # an edge at the end of a row
 
 
+def test_gray_noinv_edges_survive_a_misread_finest_bit():
+    """The finest bit read wrong on the pixel left of every wider stripe's edge of one row: those
+    edges are named by the bits above their own and still found, where they lie."""
+    codec = patterns.build("gray-noinv", {"bits": 7}, 200, 40)
+    h, w, a, b, c = 8, 320, 20.0, 0.5, 0.05
+    images = camera_levels([render(p.values, h, w, a, b, c) for p in codec.profiles()], np.uint8)
+    clean = codec.decode(images, DecodeParams(along_line_rows=0))
+    row = 4
+    edges = np.floor((clean.column + 0.5) / 2 - 1).astype(int)
+    target = (clean.y == row) & (flipping_bit(edges) >= 1)
+    assert target.sum() > 20
+    bad = images.copy()
+    finest = bad[-1]
+    for x in np.floor(clean.x[target]).astype(int):  # the pixel left of each wider edge
+        finest[row, x] = 255 - finest[row, x]  # the finest bit read the other way
+    obs = codec.decode(bad, DecodeParams(along_line_rows=0))
+    got = {(y, e): x for y, e, x in zip(obs.y, np.floor((obs.column + 0.5) / 2 - 1).astype(int), obs.x)}
+    for x, e in zip(clean.x[target], edges[target]):
+        assert abs(got[(float(row), e)] - x) < 1e-9, e
+
+
 def test_gray_noinv_images_are_the_top_bits_of_the_gray_code():
     codec = patterns.build("gray-noinv", {"bits": 10}, 1824, 1140)  # SLStudio's: bits 10 … 1 of 11
     images = codec.images()

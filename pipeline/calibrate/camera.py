@@ -58,6 +58,13 @@ def canonical_order(corners: np.ndarray, inner: tuple[int, int], image: np.ndarr
     return c.reshape(-1, 2)
 
 
+#: ``findChessboardCornersSB``'s flag sets, tried in turn until one finds the board.
+SB_FLAGS = (
+    cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY,
+    cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY,
+)
+
+
 def find_corners(image: np.ndarray, inner: tuple[int, int], method: CornerMethod = "classic") -> np.ndarray | None:
     """Inner chessboard corners in a grey (white-pattern) image, canonical order.
 
@@ -68,7 +75,14 @@ def find_corners(image: np.ndarray, inner: tuple[int, int], method: CornerMethod
     """
     img = to_uint8(image)
     if method == "sb":
-        found, corners = cv2.findChessboardCornersSB(img, inner, flags=cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY)
+        found, corners = False, None
+        # Without NORMALIZE_IMAGE first (the virtual rig's boards); with it, a board whose
+        # squares' contrast varies across the image (SLStudio's calseq2, seen obliquely on a
+        # mean-of-fringes image) is found where the plain search fails.
+        for flags in SB_FLAGS:
+            found, corners = cv2.findChessboardCornersSB(img, inner, flags=flags)
+            if found:
+                break
     elif method == "classic":
         found, corners = cv2.findChessboardCorners(
             img, inner, flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE

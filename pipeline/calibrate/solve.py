@@ -153,8 +153,10 @@ def _board_polygon(corners: np.ndarray, inner: tuple[int, int], grow: float) -> 
 def _decode_view(session: Session, index: int, proj_size: tuple[int, int], params: CalibrateParams):
     """A calibration view's per-pixel (u, v), mask and the image the board is found in: the white
     image for ``gray-colrow-inv``; for a phase set without one (``fringe-cue-colrow``, SLStudio's
-    calibration sequence) the column fringes' amplitude, where the peak-to-peak of the fringe,
-    ``2·M``, stands for white − black against ``min_contrast``."""
+    calibration sequence) the mean of all its frames (every pixel lit half on average by each
+    triple: the board evenly lit, with the camera noise of one frame over √frames; on SLStudio's
+    six poses the camera RMS is 0.282 px against 0.297 on the column fringes' amplitude), while
+    the mask takes the fringe's peak-to-peak ``2·M`` for white − black against ``min_contrast``."""
     m = session.manifest
     if m.pattern_set == PATTERN_SET:
         return decode_colrow_files(session.image_paths(index), proj_size, min_contrast=params.min_contrast)
@@ -164,7 +166,16 @@ def _decode_view(session: Session, index: int, proj_size: tuple[int, int], param
     images = read_view_stack(session.image_paths(index), m.camera.width, m.camera.height)
     u, v, shading, _ = session.codec.decode_uv(images)  # type: ignore[attr-defined]  # checked in _check_session
     mask = np.isfinite(u) & np.isfinite(v) & (2.0 * shading >= params.min_contrast)
-    return ColrowDecoding(u=u, v=v, mask=mask, white=shading)
+    return ColrowDecoding(u=u, v=v, mask=mask, white=images.mean(axis=0, dtype=np.float32))
+
+
+def board_not_found_reason(pattern_set: str) -> str:
+    """Why a view is left out when neither corner finder finds its board: which image was searched."""
+    image = "the white image (00.png)" if pattern_set == PATTERN_SET else "the mean of its frames"
+    return (
+        f"board not found in {image} (findChessboardCorners, then findChessboardCornersSB "
+        "plain and contrast-normalised): too dark, blurred, cut off by the image or seen too obliquely"
+    )
 
 
 def detect_views(
@@ -187,7 +198,7 @@ def detect_views(
         if corners is None:
             corners = find_corners(dec.white, inner, other)
         if corners is None:
-            rec.left_out.append("board not found in the white image (00.png)")
+            rec.left_out.append(board_not_found_reason(m.pattern_set))
         else:
             rec.corners = corners
             half = corner_window(corners, inner, params.window_scale)

@@ -2,14 +2,24 @@
 
 Each bit image ``I_k`` is read against the pixel's own mid-level: ``d_k = 2·I_k − W − B``
 (W, B the white and black images) is the pattern-minus-inverse difference an inverse image
-would have given (``W − B`` where lit, ``−(W − B)`` where dark), so the edge finder of
-``gray-colrow-inv`` (:func:`pipeline.patterns.colrow_edges._edges`) runs on it unchanged:
-between two neighbouring valid pixels of a row whose stripes are ``s`` and ``s + 1`` exactly one
-Gray bit flips, and the zero crossing of that bit's ``d_k / (W − B)``, linearly interpolated
-between the two samples, is the camera ``x`` of the stripe edge. Its projector coordinate is
-``u = (s + 1) · 2^d − 0.5`` (:meth:`GrayNoInv.edge_coordinate`). Rejections as for
-``gray-colrow-inv`` (``weak_bits``, ``weak_edge``, ``column_range``, ``duplicate``); there is no
-row code, so ``row_inconsistent`` stays 0.
+would have given (``W − B`` where lit, ``−(W − B)`` where dark).
+
+**Which bits name an edge.** Between two neighbouring valid pixels of a row, the most
+significant bit ``k`` that differs between their Gray words is the edge's bit; the zero crossing
+of its ``d_k / (W − B)``, linearly interpolated between the two samples, is the camera ``x`` of
+the edge, and the bits *above* ``k`` alone (equal at both pixels) name it: with ``m`` their
+binary value the edge lies between stripes ``n = m·2^(k+1) + 2^k − 1`` and ``n + 1``, whatever
+the finer bits read. Its projector coordinate is ``u = (n + 1) · 2^d − 0.5``
+(:meth:`GrayNoInv.edge_coordinate`). Requiring the two pixels' whole codes to differ by one
+stripe, as ``gray-colrow-inv``'s edge finder does, loses the wider stripes' edges wherever the
+finest bit (stripes two mirrors wide, dimmed by the blur next to every edge) is misread at one
+of the pixels: on SLStudio's skull 3.5 % of the authors' edge points (``docs/real-data.md``).
+Rejected (``Observations.rejected``): ``weak_bits`` (a bit above ``k`` within
+``bit_contrast`` of the mid-level at either pixel), ``weak_edge`` (bit ``k``'s two samples
+differ by less than twice that), ``column_range``, ``duplicate`` (a (row, edge) found more than
+once whose strongest crossing is not :data:`DUPLICATE_RATIO` × every other's: noise crossing
+the level away from the edge; the strongest is kept where it is), ``off_line`` (below); there is
+no row code, so ``row_inconsistent`` stays 0.
 
 Two refinements, both measured on the view itself:
 
@@ -36,12 +46,13 @@ from pipeline.decode.along import smooth_along_lines
 from pipeline.decode.graycode import gray_to_binary
 from pipeline.decode.observations import Observations
 from pipeline.decode.params import DecodeParams
-from pipeline.patterns.colrow_edges import REJECT_REASONS, _edges, unique_in_order
+from pipeline.jit import kernel
+from pipeline.patterns.colrow_edges import REJECT_REASONS
 
 #: ``|2·I_k − W − B|`` under which a bit counts as weak, 8-bit grey levels: 1, i.e. only exact
 #: ties. Without inverses the finest bits' stripes are two projector mirrors wide, and a bit
-#: one stripe from its own edge is dimmed by the blur; the test that the two pixels' stripes
-#: differ by exactly one already rejects a misread bit (on SLStudio's skull a threshold of 4,
+#: one stripe from its own edge is dimmed by the blur; an edge's bit must still cross the level
+#: with the bits above it agreeing at both pixels (on SLStudio's skull a threshold of 4,
 #: ``gray-colrow-inv``'s, left 88.5 % of the authors' points covered, 1 leaves 94.9 %).
 MIN_BIT_CONTRAST = 1.0
 
@@ -77,7 +88,7 @@ def decode_gray_noinv_edges(
     for k in range(nb):
         np.subtract(2.0 * images[2 + k].astype(np.float32), mid, out=diff[k])
         gray |= (diff[k] > 0).astype(np.int32) << (nb - 1 - k)
-    stripe = gray_to_binary(gray)
+    stripe = gray_to_binary(gray)  # the preview's
 
     n_max = h * (w - 1)
     xs = np.empty(n_max, np.float64)
@@ -86,30 +97,15 @@ def decode_gray_noinv_edges(
     qual = np.empty(n_max, np.float32)
     whites = np.empty(n_max, np.float32)
     counts = np.zeros(len(REJECT_REASONS), np.int64)
-    no_row = np.zeros((h, w), np.int32)  # no row code: every valid pixel passes the row test
-    n = _edges(
-        diff,
-        stripe,
-        gray,
-        valid,
-        no_row,
-        valid,
-        contrast,
-        white,
-        np.float32(bit_contrast * scale),
-        np.int32(codec.stripes),
-        xs,
-        ys,
-        cols,
-        qual,
-        whites,
-        counts,
-    )
+    n = _bit_edges(
+        diff, gray, valid, contrast, white, np.float32(bit_contrast * scale), np.int32(codec.stripes),
+        xs, ys, cols, qual, whites, counts,
+    )  # fmt: skip
     xs, ys, cols, qual, whites = xs[:n], ys[:n], cols[:n], qual[:n], whites[:n]
     # cols holds s + 0.5 for the edge between stripes s and s + 1; sort by (row, edge) and
     # drop (row, edge) pairs found more than once (noise flipping a bit away from its edge).
     key = ys.astype(np.int64) * (codec.stripes + 1) + np.floor(cols).astype(np.int64)
-    keep = unique_in_order(key, counts)
+    keep = strongest_in_order(key, qual, counts)
     x_fit, edge = xs[keep], np.floor(cols[keep]).astype(np.int32)
     offsets, _ = bit_offsets(x_fit, ys[keep], edge)
     # Each edge moved by its bit's offset against the wider stripes' edges (module docstring).
@@ -141,6 +137,86 @@ def decode_gray_noinv_edges(
         preview_step=step,
         kind="line",
     )
+
+
+@kernel
+def _bit_edges(diff, gray, valid, contrast, white, bit_t, stripes, xs, ys, cols, qual, whites, counts) -> int:
+    """Every crossing of one Gray bit between two neighbouring valid pixels of a row, labelled by
+    the bits above it alone (module docstring, "Which bits name an edge"); writes the kept ones
+    to the output arrays (``cols``: s + 0.5 for the edge between stripes s and s + 1) and counts
+    the rejected under ``REJECT_REASONS``. Returns how many kept."""
+    n_bits, h, w = diff.shape
+    n = 0
+    for y in range(h):
+        for x in range(w - 1):
+            if not (valid[y, x] and valid[y, x + 1]):
+                continue
+            g0, g1 = gray[y, x], gray[y, x + 1]
+            flipped = g0 ^ g1
+            for j in range(n_bits):  # image index of the bit, most significant first
+                k = n_bits - 1 - j  # its place in the code
+                if not (flipped >> k) & 1:
+                    continue
+                if (g0 >> (k + 1)) != (g1 >> (k + 1)):
+                    break  # a coarser bit flips here too: no edge of this bit (counted there)
+                weak = False
+                for i in range(j):
+                    if abs(diff[i, y, x]) < bit_t or abs(diff[i, y, x + 1]) < bit_t:
+                        weak = True
+                        break
+                if weak:
+                    counts[0] += 1
+                    continue
+                d0, d1 = diff[j, y, x], diff[j, y, x + 1]
+                if abs(d0 - d1) < 2.0 * bit_t:
+                    counts[1] += 1
+                    continue
+                # The stripes either side: binary m of the bits above, then n = m·2^(k+1) + 2^k − 1.
+                m = g0 >> (k + 1)
+                m ^= m >> 1
+                m ^= m >> 2
+                m ^= m >> 4
+                m ^= m >> 8
+                left = (m << (k + 1)) + (1 << k) - 1
+                if left + 1 >= stripes:
+                    counts[3] += 1
+                    continue
+                a = d0 / contrast[y, x]
+                b = d1 / contrast[y, x + 1]
+                t = a / (a - b)
+                xs[n] = x + t
+                ys[n] = y
+                cols[n] = left + 0.5
+                q = 0.5 * abs(a - b)
+                qual[n] = q if q < 1.0 else 1.0
+                whites[n] = white[y, x] if t < 0.5 else white[y, x + 1]
+                n += 1
+    return n
+
+
+#: A (row, edge) found more than once keeps its strongest crossing where that one's swing is
+#: at least this many times every other copy's (a real edge against noise crossing the level).
+DUPLICATE_RATIO = 2.0
+
+
+def strongest_in_order(
+    key: np.ndarray, quality: np.ndarray, counts: np.ndarray, ratio: float = DUPLICATE_RATIO
+) -> np.ndarray:
+    """Indices that sort ``key`` (n,) (stable), one per key: where a (row, edge) is found more
+    than once, the crossing whose swing ``quality`` is at least ``ratio`` × every other copy's
+    (the real edge against a noise crossing), else none; the copies left out are counted as
+    ``duplicate``."""
+    order = np.lexsort((-quality, key))
+    k, q = key[order], quality[order]
+    first = np.r_[True, k[1:] != k[:-1]]
+    last = np.r_[k[1:] != k[:-1], True]
+    single = first & last
+    # In each group the first is the strongest; the second is the runner-up.
+    second_q = np.where(~last, np.r_[q[1:], 0.0], 0.0)
+    clear = first & ~last & (q >= ratio * second_q)
+    keep = single | clear
+    counts[REJECT_REASONS.index("duplicate")] += int(len(key) - np.count_nonzero(keep))
+    return order[keep]
 
 
 #: Triples whose middle edge lies farther than this many stripes from its neighbours' midpoint
