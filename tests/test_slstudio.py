@@ -79,7 +79,7 @@ def test_gray_noinv_edges_survive_a_misread_finest_bit():
     images = camera_levels([render(p.values, h, w, a, b, c) for p in codec.profiles()], np.uint8)
     clean = codec.decode(images, DecodeParams(along_line_rows=0))
     row = 4
-    edges = np.floor((clean.column + 0.5) / 2 - 1).astype(int)
+    edges = np.rint((clean.column + 0.5) / 2 - 1).astype(int)
     target = (clean.y == row) & (flipping_bit(edges) >= 1)
     assert target.sum() > 20
     bad = images.copy()
@@ -87,7 +87,7 @@ def test_gray_noinv_edges_survive_a_misread_finest_bit():
     for x in np.floor(clean.x[target]).astype(int):  # the pixel left of each wider edge
         finest[row, x] = 255 - finest[row, x]  # the finest bit read the other way
     obs = codec.decode(bad, DecodeParams(along_line_rows=0))
-    got = {(y, e): x for y, e, x in zip(obs.y, np.floor((obs.column + 0.5) / 2 - 1).astype(int), obs.x)}
+    got = {(y, e): x for y, e, x in zip(obs.y, np.rint((obs.column + 0.5) / 2 - 1).astype(int), obs.x)}
     for x, e in zip(clean.x[target], edges[target]):
         assert abs(got[(float(row), e)] - x) < 1e-9, e
 

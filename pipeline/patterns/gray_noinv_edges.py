@@ -108,8 +108,13 @@ def decode_gray_noinv_edges(
     keep = strongest_in_order(key, qual, counts)
     x_fit, edge = xs[keep], np.floor(cols[keep]).astype(np.int32)
     offsets, _ = bit_offsets(x_fit, ys[keep], edge)
-    # Each edge moved by its bit's offset against the wider stripes' edges (module docstring).
-    shift = offsets[flipping_bit(edge)] * codec.stripe_width
+    # Each edge moved by its bit's offset against the wider stripes' edges (module docstring),
+    # the lowest bit's by its offset near it.
+    bit = flipping_bit(edge)
+    shift = offsets[bit]
+    lowest = bit == 0
+    shift[lowest] = local_lowest_offsets(x_fit, ys[keep], edge, (h, w), offsets[0])[lowest]
+    shift = shift * codec.stripe_width
     if params.along_line_rows > 0 and len(keep):
         # An edge is a curve across rows; its rows' crossings have independent noise.
         x_fit, kept, _ = smooth_along_lines(x_fit, ys[keep], edge, h, radius=params.along_line_rows, outliers=outliers)
@@ -217,6 +222,61 @@ def strongest_in_order(
     keep = single | clear
     counts[REJECT_REASONS.index("duplicate")] += int(len(key) - np.count_nonzero(keep))
     return order[keep]
+
+
+#: The lowest bit's offset varies over the view (on SLStudio's skull by 0.077 stripes between
+#: 64-pixel tiles, −0.035 to −0.10 from one quarter of the image to the next): it is averaged
+#: over a Gaussian of this many camera pixels about each edge.
+LOCAL_OFFSET_SIGMA_PX = 32.0
+#: Triples of prior weight for the view's own offset where a neighbourhood holds few triples.
+LOCAL_OFFSET_PRIOR = 20.0
+
+
+def local_lowest_offsets(
+    x: np.ndarray, y: np.ndarray, edge: np.ndarray, shape: tuple[int, int], global_offset: float
+) -> np.ndarray:
+    """(n,) float64: the lowest shown bit's offset, in stripes, near each edge.
+
+    x, y, edge as for :func:`bit_offsets`. Along a row the edges alternate between the lowest
+    bit and the others, so every triple of neighbouring edges measures it: the residual ``r`` of
+    a triple centred on a lowest-bit edge is ``+o₀``, of one centred on another bit's edge
+    ``−o₀`` (the other bits' offsets are a hundredth of that, ``docs/real-data.md``). These are
+    summed on a grid of 8-pixel cells, smoothed by a Gaussian of :data:`LOCAL_OFFSET_SIGMA_PX`,
+    and shrunk toward ``global_offset`` (the view's, from :func:`bit_offsets`) with the weight
+    of :data:`LOCAL_OFFSET_PRIOR` triples; read at each edge's cell.
+    """
+    from scipy.ndimage import gaussian_filter
+
+    n = len(x)
+    out = np.full(n, float(global_offset))
+    if n < 3:
+        return out
+    same = (y[1:-1] == y[:-2]) & (y[1:-1] == y[2:]) & (edge[:-2] == edge[1:-1] - 1) & (edge[2:] == edge[1:-1] + 1)
+    i = np.flatnonzero(same) + 1
+    spacing = 0.5 * (x[i + 1] - x[i - 1])
+    ok = np.abs(spacing) > 1e-6
+    i, spacing = i[ok], spacing[ok]
+    r = (x[i] - 0.5 * (x[i - 1] + x[i + 1])) / spacing
+    ok = np.abs(r) < MAX_TRIPLE_RESIDUAL
+    i, r = i[ok], r[ok]
+    if not len(i):
+        return out
+    r = np.where(flipping_bit(edge[i]) == 0, r, -r)
+    cell = 8
+    grid = (shape[0] // cell + 1, shape[1] // cell + 1)
+    cy = np.clip((y // cell).astype(np.int64), 0, grid[0] - 1)
+    cx = np.clip((x // cell).astype(np.int64), 0, grid[1] - 1)
+    total = np.zeros(grid)
+    count = np.zeros(grid)
+    np.add.at(total, (cy[i], cx[i]), r)
+    np.add.at(count, (cy[i], cx[i]), 1.0)
+    sigma = LOCAL_OFFSET_SIGMA_PX / cell
+    # Smoothed sums (not means): a Gaussian's weights, so the prior is in units of triples.
+    norm = 2 * np.pi * sigma * sigma
+    total = gaussian_filter(total, sigma, mode="constant") * norm
+    count = gaussian_filter(count, sigma, mode="constant") * norm
+    local = (total + LOCAL_OFFSET_PRIOR * global_offset) / (count + LOCAL_OFFSET_PRIOR)
+    return local[cy, cx]
 
 
 #: Triples whose middle edge lies farther than this many stripes from its neighbours' midpoint
