@@ -21,7 +21,7 @@ from pipeline.decode.params import DecodeParams
 from pipeline.errors import CalibrationError, SessionError
 from pipeline.importers.slstudio import import_slstudio, read_calibration_xml
 from pipeline.importers.slstudio_reference import board_corners, load_point_cloud_mat, nearest_distances, quadric_noise
-from pipeline.patterns.gray_noinv_edges import bit_offsets, flipping_bit
+from pipeline.patterns.gray_noinv_edges import bit_offsets, flipping_bit, strongest_in_order
 from pipeline.session import Session
 from tests.support import require_external
 
@@ -90,6 +90,26 @@ def test_gray_noinv_edges_survive_a_misread_finest_bit():
     got = {(y, e): x for y, e, x in zip(obs.y, np.rint((obs.column + 0.5) / 2 - 1).astype(int), obs.x)}
     for x, e in zip(clean.x[target], edges[target]):
         assert abs(got[(float(row), e)] - x) < 1e-9, e
+
+
+def test_a_duplicate_edge_keeps_the_copy_that_stands_out():
+    """(row, edge) found twice: the copy with twice the swing, else the one on the edge's course
+    over the rows above and below, else neither."""
+    stride = 100
+    rows = np.arange(6)
+    # Edge 7 on rows 0-5 at x = 40 + 0.5·row; row 2 has a weak noise copy at x = 60 (strength
+    # decides), row 3 an equally strong one at x = 30 (the course decides), row 4 two copies
+    # equally far from the course (neither kept).
+    key = list(rows * stride + 7) + [2 * stride + 7, 3 * stride + 7]
+    x = list(40 + 0.5 * rows) + [60.0, 30.0]
+    quality = [0.8] * 6 + [0.3, 0.8]
+    x[4] = 40 + 0.5 * 4 + 1.0
+    key.append(4 * stride + 7), x.append(40 + 0.5 * 4 - 1.0), quality.append(0.8)
+    counts = np.zeros(5, np.int64)
+    keep = strongest_in_order(np.array(key), np.array(quality), counts, np.array(x), stride)
+    got = {key[i] // stride: x[i] for i in keep}
+    assert sorted(got) == [0, 1, 2, 3, 5] and got[2] == 41.0 and got[3] == 41.5, got
+    assert counts[4] == 4  # the noise copy, the far copy, both copies of row 4
 
 
 def test_gray_noinv_images_are_the_top_bits_of_the_gray_code():

@@ -105,7 +105,7 @@ def decode_gray_noinv_edges(
     # cols holds s + 0.5 for the edge between stripes s and s + 1; sort by (row, edge) and
     # drop (row, edge) pairs found more than once (noise flipping a bit away from its edge).
     key = ys.astype(np.int64) * (codec.stripes + 1) + np.floor(cols).astype(np.int64)
-    keep = strongest_in_order(key, qual, counts)
+    keep = strongest_in_order(key, qual, counts, xs, codec.stripes + 1)
     x_fit, edge = xs[keep], np.floor(cols[keep]).astype(np.int32)
     offsets, _ = bit_offsets(x_fit, ys[keep], edge)
     # Each edge moved by its bit's offset against the wider stripes' edges (module docstring),
@@ -205,12 +205,21 @@ DUPLICATE_RATIO = 2.0
 
 
 def strongest_in_order(
-    key: np.ndarray, quality: np.ndarray, counts: np.ndarray, ratio: float = DUPLICATE_RATIO
+    key: np.ndarray,
+    quality: np.ndarray,
+    counts: np.ndarray,
+    x: np.ndarray | None = None,
+    stride: int = 0,
+    ratio: float = DUPLICATE_RATIO,
 ) -> np.ndarray:
-    """Indices that sort ``key`` (n,) (stable), one per key: where a (row, edge) is found more
-    than once, the crossing whose swing ``quality`` is at least ``ratio`` × every other copy's
-    (the real edge against a noise crossing), else none; the copies left out are counted as
-    ``duplicate``."""
+    """Indices that sort ``key`` (n,) int64 ``row · stride + edge`` (stable), one per key.
+
+    Where a (row, edge) is found more than once: the crossing whose swing ``quality`` is at least
+    ``ratio`` × every other copy's (the real edge against a noise crossing); failing that, with
+    ``x`` (n,) camera columns given, the copy at least ``ratio`` times nearer than every other to
+    the same edge's single crossings on the two rows above and below (their median); else none.
+    The copies left out are counted as ``duplicate``; the along-edge fit still tests the kept.
+    """
     order = np.lexsort((-quality, key))
     k, q = key[order], quality[order]
     first = np.r_[True, k[1:] != k[:-1]]
@@ -220,6 +229,30 @@ def strongest_in_order(
     second_q = np.where(~last, np.r_[q[1:], 0.0], 0.0)
     clear = first & ~last & (q >= ratio * second_q)
     keep = single | clear
+    group = np.cumsum(first) - 1
+    open_groups = np.flatnonzero(~np.isin(group, group[keep]))
+    if x is not None and stride > 0 and len(open_groups):
+        xs = x[order]
+        known_key, known_x = k[keep], xs[keep]  # sorted by key
+        near = np.full((len(open_groups), 4), np.nan)
+        for j, d in enumerate((-2, -1, 1, 2)):
+            want = k[open_groups] + d * stride
+            at = np.clip(np.searchsorted(known_key, want), 0, max(len(known_key) - 1, 0))
+            hit = known_key[at] == want if len(known_key) else np.zeros(len(want), bool)
+            near[hit, j] = known_x[at[hit]]
+        has = np.isfinite(near).any(axis=1)
+        course = np.full(len(open_groups), np.nan)
+        course[has] = np.nanmedian(near[has], axis=1)
+        dist = np.abs(xs[open_groups] - course)
+        g = group[open_groups]
+        # Per group, the nearest copy and the runner-up's distance.
+        by = np.lexsort((np.nan_to_num(dist, nan=np.inf), g))
+        gs, ds = g[by], dist[by]
+        head = np.r_[True, gs[1:] != gs[:-1]]
+        runner = np.r_[ds[1:], np.inf]
+        runner[np.r_[gs[1:] != gs[:-1], True]] = np.inf
+        pick = head & np.isfinite(ds) & (ratio * ds <= runner)
+        keep[open_groups[by[pick]]] = True
     counts[REJECT_REASONS.index("duplicate")] += int(len(key) - np.count_nonzero(keep))
     return order[keep]
 
