@@ -87,15 +87,25 @@ def our_calibration(data: Path, work: Path, results: Results):
     results.figure("calib_projector_rms_px", round(result.projector_only.rms, 4))
     results.figure("calib_stereo_rms_px", round(result.stereo.rms, 4))
     results.figure("calib_views_used", len(used))
+    # The same camera fit on the authors' five poses (calseq2 left out, as in calibration.xml).
+    from pipeline.calibrate.camera import board_points, calibrate_device
+    from pipeline.importers.slstudio import BOARD_INNER_CORNERS, BOARD_SQUARE_MM
+
+    five = [r.corners for r in used if r.index != 1]
+    rms5 = float("nan")
+    if len(five) == 5:
+        obj = board_points(BOARD_INNER_CORNERS, BOARD_SQUARE_MM)
+        rms5 = calibrate_device([obj] * 5, five, (1688, 1352)).rms
+        results.figure("calib_camera_rms_authors_poses_px", round(rms5, 4))
     table(
-        "p3d calibrate on SLStudio's six poses (fringe-cue-colrow; board on the fringes' shading) against "
-        "the authors' calibration.xml (target: reprojection no worse than theirs)",
+        "p3d calibrate on SLStudio's six poses (fringe-cue-colrow; board on the mean of each pose's frames) "
+        "against the authors' calibration.xml (target: reprojection no worse than theirs)",
         ["", "camera RMS px", "projector RMS px", "stereo RMS px", "views", "fc / fp px", "s"],
         [
-            ["authors' calibration.xml", "0.282", "0.463", "0.422", "5 (calseq2 unchecked)", "2195.1 / 2601.5", "–"],
+            ["authors' calibration.xml", "0.2821", "0.463", "0.422", "5 (calseq2 unchecked)", "2195.1 / 2601.5", "–"],
             [
                 "ours",
-                f"{result.camera_only.rms:.3f}",
+                f"{result.camera_only.rms:.4f} ({rms5:.4f} on the authors' five poses)",
                 f"{result.projector_only.rms:.3f}",
                 f"{result.stereo.rms:.3f}",
                 f"{len(used)} (" + ("; ".join(left) or "all") + ")",

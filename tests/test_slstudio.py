@@ -326,12 +326,14 @@ def test_real_skull_against_the_authors_cloud(slstudio, tmp_path):
         points = _band_cloud(Session(import_slstudio(slstudio / name, tmp_path / name)))
         d = nearest_distances(ref, points)
         figures[name] = (np.median(d), np.mean(d < 0.5), quadric_noise(points, centres=patches)[0] / ref_noise)
-    # Measured on this band (the whole view in brackets, docs/real-data.md): Gray 0.041 mm median
-    # (0.067), 96.9 % within 0.5 mm (94.9 %), noise 1.17 x the authors' (1.05); 2x3 0.131 mm
+    # Measured on this band (the whole view in brackets, docs/real-data.md): Gray 0.040 mm median
+    # (0.064), 97.5 % within 0.5 mm (96.7 %), noise 0.85 x the authors' (0.89); 2x3 0.131 mm
     # (0.126), 96.4 % (95.9 %), 1.59 x (1.78). Bounds: a little beyond what is measured (the plain
-    # numpy decodes' floors, SOURCE.md: 0.096 mm Gray, 0.13 mm 2x3).
+    # numpy decodes' floors, SOURCE.md: 0.096 mm Gray, 0.13 mm 2x3). Before edges were named by
+    # the bits above their own and the lowest bit's offset measured locally: Gray 0.041 mm,
+    # 96.9 %, 1.17 x.
     gray, phase = figures["skull_gray"], figures["skull_2x3"]
-    assert gray[0] <= 0.05 and gray[1] >= 0.95 and gray[2] <= 1.3, gray
+    assert gray[0] <= 0.045 and gray[1] >= 0.965 and gray[2] <= 0.95, gray
     assert phase[0] <= 0.14 and phase[1] >= 0.95 and phase[2] <= 1.8, phase
 
 
@@ -351,3 +353,11 @@ def test_real_calibration_import_and_its_boards(slstudio, tmp_path):
     assert found is not None and len(found) == 117
     assert dec.mask[np.rint(found[:, 1]).astype(int), np.rint(found[:, 0]).astype(int)].mean() > 0.95
     assert np.nanmax(dec.u) < 1824 and np.nanmin(dec.v) > -1 and np.nanmax(dec.v) < 1140
+    # calseq2, whose board OpenCV's classic detector misses (as it did for the authors): found on
+    # the mean of its frames by findChessboardCornersSB, contrast-normalised.
+    dec2 = _decode_view(s, 1, (1824, 1140), CalibrateParams())
+    assert find_corners(dec2.white, (13, 9), "classic") is None
+    found2 = find_corners(dec2.white, (13, 9), "sb")
+    assert found2 is not None and len(found2) == 117
+    spacing = np.linalg.norm(np.diff(found2.reshape(9, 13, 2), axis=1), axis=2)
+    assert 55 < np.median(spacing) < 75 and spacing.std() < 0.1 * np.median(spacing)  # measured 66 px
