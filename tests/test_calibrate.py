@@ -24,6 +24,7 @@ from capture.sim.truth import truth_dir
 from pipeline.calibrate.camera import find_corners
 from pipeline.calibrate.params import CalibrateParams
 from pipeline.calibrate.radial import RadialModel, sweep, to_brown
+from pipeline.calibrate.report import format_report
 from pipeline.calibrate.solve import solve
 from pipeline.cli import app
 from pipeline.geometry import project, undistort_normalized
@@ -238,6 +239,16 @@ def test_board_never_found(calib_session, tmp_path):
         cv2.imwrite(str(s / "views" / f"{i:03d}" / "00.png"), np.full((384, 512), 120, np.uint8))
     msg = _fails(s, tmp_path)
     assert "not found in views 000, 001, 002, 003, 004" in msg and "0 of 5" in msg
+
+
+def test_a_view_without_its_board_is_named_with_the_reason(calib_session, tmp_path):
+    s = _copy(calib_session, tmp_path / "s", [0, 1, 2, 3, 4])
+    cv2.imwrite(str(s / "views" / "002" / "00.png"), np.full((384, 512), 120, np.uint8))
+    res = solve(s)  # four views remain: calibrated, the fifth named with why
+    rec = res.views[2]
+    assert rec.corners is None and rec.left_out[0].startswith("board not found in the white image (00.png)")
+    assert "findChessboardCornersSB" in rec.left_out[0]
+    assert "left out: board not found" in format_report(res)
 
 
 def test_too_few_poses(calib_session, tmp_path):
