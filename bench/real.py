@@ -91,7 +91,7 @@ def our_calibration(data: Path, work: Path, results: Results):
     from pipeline.calibrate.camera import board_points, calibrate_device
     from pipeline.importers.slstudio import BOARD_INNER_CORNERS, BOARD_SQUARE_MM
 
-    five = [r.corners for r in used if r.index != 1]
+    five = [r.corners for r in used if r.index != 1 and r.corners is not None]
     rms5 = float("nan")
     if len(five) == 5:
         obj = board_points(BOARD_INNER_CORNERS, BOARD_SQUARE_MM)
