@@ -21,7 +21,7 @@ from pipeline.decode.params import DecodeParams
 from pipeline.errors import CalibrationError, SessionError
 from pipeline.importers.slstudio import import_slstudio, read_calibration_xml
 from pipeline.importers.slstudio_reference import board_corners, load_point_cloud_mat, nearest_distances, quadric_noise
-from pipeline.patterns.gray_noinv_edges import bit_offsets, flipping_bit
+from pipeline.patterns.gray_noinv_edges import bit_offsets, flipping_bit, strongest_in_order
 from pipeline.session import Session
 from tests.support import require_external
 
@@ -69,6 +69,47 @@ def test_gray_noinv_edges_lie_where_the_stripes_meet(dtype):
     nominal = codec.edge_coordinate(np.floor((obs.column + 0.5) / 2 - 0.5 + 0.25))
     assert np.abs(obs.column - nominal).max() < 0.01
     assert obs.rejected["off_line"] <= 0.002 * len(obs)  # an edge at the end of a row
+
+
+def test_gray_noinv_edges_survive_a_misread_finest_bit():
+    """The finest bit read wrong on the pixel left of every wider stripe's edge of one row: those
+    edges are named by the bits above their own and still found, where they lie."""
+    codec = patterns.build("gray-noinv", {"bits": 7}, 200, 40)
+    h, w, a, b, c = 8, 320, 20.0, 0.5, 0.05
+    images = camera_levels([render(p.values, h, w, a, b, c) for p in codec.profiles()], np.uint8)
+    clean = codec.decode(images, DecodeParams(along_line_rows=0))
+    row = 4
+    edges = np.rint((clean.column + 0.5) / 2 - 1).astype(int)
+    target = (clean.y == row) & (flipping_bit(edges) >= 1)
+    assert target.sum() > 20
+    bad = images.copy()
+    finest = bad[-1]
+    for x in np.floor(clean.x[target]).astype(int):  # the pixel left of each wider edge
+        finest[row, x] = 255 - finest[row, x]  # the finest bit read the other way
+    obs = codec.decode(bad, DecodeParams(along_line_rows=0))
+    got = {(y, e): x for y, e, x in zip(obs.y, np.rint((obs.column + 0.5) / 2 - 1).astype(int), obs.x)}
+    for x, e in zip(clean.x[target], edges[target]):
+        assert abs(got[(float(row), e)] - x) < 1e-9, e
+
+
+def test_a_duplicate_edge_keeps_the_copy_that_stands_out():
+    """(row, edge) found twice: the copy with twice the swing, else the one on the edge's course
+    over the rows above and below, else neither."""
+    stride = 100
+    rows = np.arange(6)
+    # Edge 7 on rows 0-5 at x = 40 + 0.5·row; row 2 has a weak noise copy at x = 60 (strength
+    # decides), row 3 an equally strong one at x = 30 (the course decides), row 4 two copies
+    # equally far from the course (neither kept).
+    key = list(rows * stride + 7) + [2 * stride + 7, 3 * stride + 7]
+    x = list(40 + 0.5 * rows) + [60.0, 30.0]
+    quality = [0.8] * 6 + [0.3, 0.8]
+    x[4] = 40 + 0.5 * 4 + 1.0
+    key.append(4 * stride + 7), x.append(40 + 0.5 * 4 - 1.0), quality.append(0.8)
+    counts = np.zeros(5, np.int64)
+    keep = strongest_in_order(np.array(key), np.array(quality), counts, np.array(x), stride)
+    got = {key[i] // stride: x[i] for i in keep}
+    assert sorted(got) == [0, 1, 2, 3, 5] and got[2] == 41.0 and got[3] == 41.5, got
+    assert counts[4] == 4  # the noise copy, the far copy, both copies of row 4
 
 
 def test_gray_noinv_images_are_the_top_bits_of_the_gray_code():
@@ -285,12 +326,14 @@ def test_real_skull_against_the_authors_cloud(slstudio, tmp_path):
         points = _band_cloud(Session(import_slstudio(slstudio / name, tmp_path / name)))
         d = nearest_distances(ref, points)
         figures[name] = (np.median(d), np.mean(d < 0.5), quadric_noise(points, centres=patches)[0] / ref_noise)
-    # Measured on this band (the whole view in brackets, docs/real-data.md): Gray 0.041 mm median
-    # (0.067), 96.9 % within 0.5 mm (94.9 %), noise 1.17 x the authors' (1.05); 2x3 0.131 mm
+    # Measured on this band (the whole view in brackets, docs/real-data.md): Gray 0.040 mm median
+    # (0.064), 97.5 % within 0.5 mm (96.7 %), noise 0.85 x the authors' (0.89); 2x3 0.131 mm
     # (0.126), 96.4 % (95.9 %), 1.59 x (1.78). Bounds: a little beyond what is measured (the plain
-    # numpy decodes' floors, SOURCE.md: 0.096 mm Gray, 0.13 mm 2x3).
+    # numpy decodes' floors, SOURCE.md: 0.096 mm Gray, 0.13 mm 2x3). Before edges were named by
+    # the bits above their own and the lowest bit's offset measured locally: Gray 0.041 mm,
+    # 96.9 %, 1.17 x.
     gray, phase = figures["skull_gray"], figures["skull_2x3"]
-    assert gray[0] <= 0.05 and gray[1] >= 0.95 and gray[2] <= 1.3, gray
+    assert gray[0] <= 0.045 and gray[1] >= 0.965 and gray[2] <= 0.95, gray
     assert phase[0] <= 0.14 and phase[1] >= 0.95 and phase[2] <= 1.8, phase
 
 
@@ -310,3 +353,11 @@ def test_real_calibration_import_and_its_boards(slstudio, tmp_path):
     assert found is not None and len(found) == 117
     assert dec.mask[np.rint(found[:, 1]).astype(int), np.rint(found[:, 0]).astype(int)].mean() > 0.95
     assert np.nanmax(dec.u) < 1824 and np.nanmin(dec.v) > -1 and np.nanmax(dec.v) < 1140
+    # calseq2, whose board OpenCV's classic detector misses (as it did for the authors): found on
+    # the mean of its frames by findChessboardCornersSB, contrast-normalised.
+    dec2 = _decode_view(s, 1, (1824, 1140), CalibrateParams())
+    assert find_corners(dec2.white, (13, 9), "classic") is None
+    found2 = find_corners(dec2.white, (13, 9), "sb")
+    assert found2 is not None and len(found2) == 117
+    spacing = np.linalg.norm(np.diff(found2.reshape(9, 13, 2), axis=1), axis=2)
+    assert 55 < np.median(spacing) < 75 and spacing.std() < 0.1 * np.median(spacing)  # measured 66 px
