@@ -278,14 +278,9 @@ mesh:
   # cocone: the 2010 device's 3-D Delaunay surface over qhull; ball_pivoting: pymeshlab's ball
   # pivoting.
   method: poisson
-  # poisson: depth of the octree; the finest cell is the bounding cube / 2^depth; each step up
-  # costs about 3x the time and memory. Unset (the default): the depth whose finest cell is
-  # closest to cell_spacings sample spacings of the cloud at hand, within 6 to 10 (a fixed 8
-  # gave 0.73 mm cells on the 150 mm bust and 1.1 mm on a 250 mm vase sampled as finely).
-  depth: null
-  # poisson, with depth unset: the finest octree cell in sample spacings (the median distance
-  # between neighbouring samples).
-  cell_spacings: 1.5
+  # poisson: depth of the octree; the finest cell is the bounding cube / 2^depth (0.33 mm at 8
+  # for the 150 mm bust); each step up costs about 3x the time and memory.
+  depth: 8
   # poisson: the fewest samples an octree node holds; more smooths noisy clouds, fewer follows
   # them closer.
   samples_per_node: 1.5

@@ -269,17 +269,3 @@ def test_cloud_without_normals_names_the_file(simplified_sample, tmp_path):
     with pytest.raises(StageError, match="no normals"):
         actions.run(s, ["mesh"])
     assert not (s / "work" / "mesh" / "mesh.ply").exists()
-
-
-def test_poisson_depth_follows_the_sample_spacing_and_the_object_size():
-    from pipeline.mesh.poisson import auto_depth
-
-    rng = np.random.default_rng(3)
-    bust = rng.uniform(0, 1, (1000, 3)) * [120.0, 100.0, 170.0]
-    vase = rng.uniform(0, 1, (1000, 3)) * [160.0, 160.0, 250.0]
-    # The cell nearest 1.5 spacings: 187 mm / 2^8 = 0.73 mm for 0.44 mm samples, 275 mm / 2^9 = 0.54.
-    assert auto_depth(bust, 0.44, 1.5) == 8
-    assert auto_depth(vase, 0.44, 1.5) == 9
-    assert auto_depth(bust, 0.22, 1.5) == 9  # twice as fine a cloud, one level deeper
-    assert auto_depth(bust, 50.0, 1.5) == 6  # clamped
-    assert auto_depth(bust, 1e-4, 1.5) == 10

@@ -13,23 +13,6 @@ from __future__ import annotations
 import numpy as np
 import pymeshlab
 
-#: pymeshlab's reconstruction cube is the samples' bounding box enlarged by this factor.
-CUBE_SCALE = 1.1
-#: The depths an automatic choice stays within (10: about 50 M cells at most, a few GB).
-AUTO_DEPTHS = (6, 10)
-
-
-def auto_depth(points: np.ndarray, spacing_mm: float, cell_spacings: float) -> int:
-    """The octree depth whose finest cell is closest (in log) to ``cell_spacings`` × the spacing.
-
-    points : (n, 3) float64 mm; spacing_mm : median sample spacing, mm.
-    """
-    extent = float(np.max(np.ptp(points, axis=0))) * CUBE_SCALE
-    if not (spacing_mm > 0 and extent > 0):
-        return AUTO_DEPTHS[0]
-    depth = int(round(np.log2(extent / (cell_spacings * spacing_mm))))
-    return int(min(max(depth, AUTO_DEPTHS[0]), AUTO_DEPTHS[1]))
-
 
 def screened_poisson(
     points: np.ndarray,

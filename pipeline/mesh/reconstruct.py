@@ -13,7 +13,7 @@ from pipeline.mesh.cocone import cocone_surface
 from pipeline.mesh.crust import crust_surface
 from pipeline.mesh.inputs import sample_spacing
 from pipeline.mesh.params import MeshParams
-from pipeline.mesh.poisson import CUBE_SCALE, auto_depth, screened_poisson
+from pipeline.mesh.poisson import screened_poisson
 from pipeline.mesh.quality import self_intersections, topology
 from pipeline.mesh.trim import compact, support, trim_faces
 
@@ -63,13 +63,10 @@ def reconstruct(points: np.ndarray, normals: np.ndarray, grey: np.ndarray | None
     stats: dict = {"method": params.method, "points": int(len(points)), "spacing_mm": round(spacing, 5)}
     trimmed = None
     if params.method == "poisson":
-        depth = params.depth if params.depth is not None else auto_depth(points, spacing, params.cell_spacings)
         v, f, cap = screened_poisson(
-            points, normals, depth, params.samples_per_node, params.point_weight, params.threads
+            points, normals, params.depth, params.samples_per_node, params.point_weight, params.threads
         )
         stats["cap_faces"] = cap
-        stats["depth"] = depth
-        stats["cell_mm"] = round(float(np.max(np.ptp(points, axis=0))) * CUBE_SCALE / 2**depth, 5)
         seconds["reconstruct"] = time.perf_counter() - t
         t = time.perf_counter()
         dist, nearest = support(v, points)
