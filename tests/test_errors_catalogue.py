@@ -1181,8 +1181,8 @@ CASES: list[Case] = [
         "Merge",
         "a pass of another object (the vase beside the bust): no overlap",
         ("merge", "PARENT/m", *S, "PARENT/vase"),
-        "PARENT/m/merge.json: pass ../vase cannot be merged: it overlaps the passes before it too little (10.9% "
-        "of its points within 0.993 mm after alignment, min_overlap is 25%)",
+        "PARENT/m/merge.json: pass ../vase cannot be merged: it overlaps the passes before it too little (<n>% "
+        "of its points within <n> mm after alignment, min_overlap is 25%)",
         3,
         another_object,
         base="processed",
@@ -1254,6 +1254,10 @@ def snapshot(folder: Path) -> dict[str, str]:
             continue
         out[rel] = "dir" if p.is_dir() else hashlib.sha256(p.read_bytes()).hexdigest()
     return out
+
+
+#: In a case's message, a figure the command measures (it follows the data, not the case).
+FIGURE = "<n>"
 
 
 def substitute(text: str, root: Path) -> str:
@@ -1343,7 +1347,8 @@ def render_catalogue() -> str:
         "full, read-only, a size limit), **7** the session is in use by another p3d process (`--no-wait`), "
         "**1** anything else p3d reports (4 and 5 are the capture's device errors, `docs/capture.md`). Nothing is half-written in any case: outputs are written under a temporary "
         "name and renamed, the stamp last, so the earlier outputs and stamps stay as they were (each case's test "
-        "checks that no file under the session changed). `--debug` shows the traceback instead.",
+        "checks that no file under the session changed). `--debug` shows the traceback instead. In a message, "
+        f"`{FIGURE}` stands for a figure the command measured on the data.",
         "",
         "Decisions the cases rely on:",
         "",
@@ -1462,7 +1467,12 @@ def test_case(case: Case, bases, tmp_path, capfd):
         assert exc is None or isinstance(exc, SystemExit), f"uncaught {type(exc).__name__}: {exc}"
         assert "Traceback" not in err, err
         if case.message:
-            assert err == f"error: {substitute(case.message, root)}\n", err
+            expected = f"error: {substitute(case.message, root)}\n"
+            if FIGURE in expected:  # a measured figure: any number there
+                pattern = re.escape(expected).replace(re.escape(FIGURE), r"[0-9]+(?:\.[0-9]+)?")
+                assert re.fullmatch(pattern, err), err
+            else:
+                assert err == expected, err
         else:
             assert "error" not in err, err
         assert code == case.code, err
