@@ -208,14 +208,18 @@ def test_fused_cloud_is_no_worse_than_the_best_view_patch_by_patch(true_pose_fus
     # more than the ratio's own noise (2σ, σ from two interleaved halves of each patch) in 5 %.
     # Since decode version 6 each view's centres are fitted along the lines (their noise is
     # lower and correlated over ±5 rows), so averaging views gains less: 95th percentile 1.41,
-    # worse than some view in 27 % of patches, beyond the noise in 13.6 %.
+    # worse than some view in 27 % of patches, beyond the noise in 13.6 %. With the warp
+    # correction (decode, pipeline/decode/warp.py) every view and the fused cloud are closer
+    # to the truth (now best view 32.0 µm, fused 27.1 µm), the views' errors more
+    # alike, and the patch ratios a little higher: median 0.86, 95th percentile 1.50, worst
+    # 3.17, worse than some view in 30 % of patches, beyond the noise in 19 %.
     assert m["patches_measured"] > 300
     assert m["patch_ratio_median"] < 0.9, m
-    assert m["patch_ratio_p95"] < 1.55, m
-    assert m["patch_ratio_max"] < 3.0, m
-    assert m["patch_share_worse"] < 0.32, m
+    assert m["patch_ratio_p95"] < 1.6, m
+    assert m["patch_ratio_max"] < 3.5, m
+    assert m["patch_share_worse"] < 0.34, m
     assert 0.01 < m["patch_ratio_noise"] < 0.2, m
-    assert m["patch_share_worse_beyond_noise"] < 0.17, m
+    assert m["patch_share_worse_beyond_noise"] < 0.22, m
 
 
 def test_layers_get_thinner(true_pose_fusion):
