@@ -265,6 +265,23 @@ LOCAL_OFFSET_SIGMA_PX = 32.0
 LOCAL_OFFSET_PRIOR = 20.0
 
 
+def edge_triples(x: np.ndarray, y: np.ndarray, edge: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The triples of neighbouring edges on one row (stripes s − 1, s, s + 1) and their residuals.
+
+    x, y, edge as for :func:`bit_offsets` (n ≥ 3). Returns i (m,) int64, the index of each
+    triple's middle edge, and r (m,) float64, ``(x_s − (x_{s−1} + x_{s+1}) / 2)`` over half the
+    triple's span, for the triples with a span and ``|r| < MAX_TRIPLE_RESIDUAL``.
+    """
+    same = (y[1:-1] == y[:-2]) & (y[1:-1] == y[2:]) & (edge[:-2] == edge[1:-1] - 1) & (edge[2:] == edge[1:-1] + 1)
+    i = np.flatnonzero(same) + 1
+    spacing = 0.5 * (x[i + 1] - x[i - 1])
+    ok = np.abs(spacing) > 1e-6
+    i, spacing = i[ok], spacing[ok]
+    r = (x[i] - 0.5 * (x[i - 1] + x[i + 1])) / spacing
+    ok = np.abs(r) < MAX_TRIPLE_RESIDUAL
+    return i[ok], r[ok]
+
+
 def local_lowest_offsets(
     x: np.ndarray, y: np.ndarray, edge: np.ndarray, shape: tuple[int, int], global_offset: float
 ) -> np.ndarray:
@@ -284,14 +301,7 @@ def local_lowest_offsets(
     out = np.full(n, float(global_offset))
     if n < 3:
         return out
-    same = (y[1:-1] == y[:-2]) & (y[1:-1] == y[2:]) & (edge[:-2] == edge[1:-1] - 1) & (edge[2:] == edge[1:-1] + 1)
-    i = np.flatnonzero(same) + 1
-    spacing = 0.5 * (x[i + 1] - x[i - 1])
-    ok = np.abs(spacing) > 1e-6
-    i, spacing = i[ok], spacing[ok]
-    r = (x[i] - 0.5 * (x[i - 1] + x[i + 1])) / spacing
-    ok = np.abs(r) < MAX_TRIPLE_RESIDUAL
-    i, r = i[ok], r[ok]
+    i, r = edge_triples(x, y, edge)
     if not len(i):
         return out
     r = np.where(flipping_bit(edge[i]) == 0, r, -r)
@@ -345,14 +355,7 @@ def bit_offsets(x: np.ndarray, y: np.ndarray, edge: np.ndarray, bits: int = 16) 
     counts = np.zeros(bits, np.int64)
     if len(x) < 3:
         return offsets, counts
-    same = (y[1:-1] == y[:-2]) & (y[1:-1] == y[2:]) & (edge[:-2] == edge[1:-1] - 1) & (edge[2:] == edge[1:-1] + 1)
-    i = np.flatnonzero(same) + 1
-    spacing = 0.5 * (x[i + 1] - x[i - 1])
-    ok = np.abs(spacing) > 1e-6
-    i, spacing = i[ok], spacing[ok]
-    r = (x[i] - 0.5 * (x[i - 1] + x[i + 1])) / spacing
-    ok = np.abs(r) < MAX_TRIPLE_RESIDUAL
-    i, r = i[ok], r[ok]
+    i, r = edge_triples(x, y, edge)
     k, km, kp = flipping_bit(edge[i]), flipping_bit(edge[i - 1]), flipping_bit(edge[i + 1])
     k, km, kp = (np.minimum(a, bits - 1) for a in (k, km, kp))
     counts = np.bincount(k, minlength=bits)[:bits]
