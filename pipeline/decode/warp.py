@@ -248,17 +248,17 @@ def warp_curvature(
 
     run_parallel(fit, split_range(n, threads), threads, "p3d-warp")
     pooled = scatter[np.isfinite(scatter)]
-    if pooled.size:
-        # The view's variance of one centre about the mapping (median: robust to the odd
-        # window across an undetected edge); var(c2) = sigma² · design, q = 2 c2 / c1².
-        sigma2 = float(np.median(pooled))
-        with np.errstate(invalid="ignore", divide="ignore"):
-            var_q = 4.0 * sigma2 * design / slope**4  # (the slope's own noise neglected)
-        if along and height is not None:
-            up, down = line_links(x, y, column, height)
-            q, slope, var_q = _mean_along(q, slope, var_q, up, down, int(rows))
-        with np.errstate(invalid="ignore", divide="ignore"):
-            q *= np.clip(1.0 - var_q / (q * q), 0.0, 1.0)
+    # The view's variance of one centre about the mapping (median: robust to the odd window
+    # across an undetected edge; unknown with too few fits); var(c2) = sigma² · design,
+    # q = 2 c2 / c1².
+    sigma2 = float(np.median(pooled)) if pooled.size else np.nan
+    with np.errstate(invalid="ignore", divide="ignore"):
+        var_q = 4.0 * sigma2 * design / slope**4  # (the slope's own noise neglected)
+    if along and height is not None:
+        up, down = line_links(x, y, column, height)
+        q, slope, var_q = _mean_along(q, slope, var_q, up, down, int(rows))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        q *= np.where(np.isfinite(var_q), np.clip(1.0 - var_q / (q * q), 0.0, 1.0), 1.0)
     return q, slope
 
 
