@@ -124,6 +124,13 @@ ROWS: list[tuple[str, str, str]] = [
         "≤ 20 µm",
     ),
     (
+        "pattern set phase-gray (N = 8 steps, period 8, projector gamma 2.2), one 2048×1536 view: median / RMS "
+        "distance to the true surface, completeness, decode + cloud against reading the images",
+        "{patterns[phase_gray_median_um]:.1f} / {patterns[phase_gray_rms_um]:.1f} µm; "
+        "{patterns[phase_gray_completeness_pct]:.2f} %; {patterns[phase_gray_speed_ratio]:.2f} ×",
+        "≤ 8 / ≤ 16 µm; ≥ 99.5 %; ≤ 1.5 ×",
+    ),
+    (
         "real kamino410 board: plane RMS, integer → sub-pixel codes",
         "{kamino410[integer_plane_rms]:.2f} → {kamino410[edges_plane_rms]:.2f} units (the rest is the reference "
         "projector calibration's bow: its own fitted corners triangulate {kamino410[corners_out_of_plane]:.2f} units "
