@@ -106,7 +106,7 @@ def test_correction_removes_most_of_the_bias_of_warped_lines(slope0, curvature, 
     x = np.asarray(peaks, float) + delta
     y = np.repeat(np.asarray(rows, float), len(columns))
     column = np.tile(columns, len(rows)).astype(np.int32)
-    fixed, corrected = correct_warp_bias(x, y, column, used, sigma)
+    fixed, corrected = correct_warp_bias(x, y, column, used, sigma, height=len(rows))
     inner = np.tile((columns >= 2) & (columns <= 22), len(rows))
     before = np.mean((x - true_x)[inner])
     after = np.mean((fixed - true_x)[inner])

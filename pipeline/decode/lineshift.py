@@ -39,12 +39,9 @@ from pipeline.decode.peaks import (
 )
 from pipeline.decode.subpixel import (
     ADAPTIVE_MAX_OFFSET,
-    box_derivative_offsets_and_spans,
-    line_sigma,
+    adaptive_offsets,
     required_radius,
-    spans_for_sigma,
     subpixel_offsets,
-    tile_mean_sigma,
     window_radius,
 )
 from pipeline.decode.warp import correct_warp_bias
@@ -357,7 +354,9 @@ class ViewDecoder:
             # Before the fit along the line: the bias is a property of each row's estimate.
             span = np.concatenate([part.span for part in parts])
             sigma = np.concatenate([part.sigma for part in parts])
-            joined["x"], _ = correct_warp_bias(joined["x"], joined["y"], joined["column"], span, sigma, self.threads)
+            joined["x"], _ = correct_warp_bias(
+                joined["x"], joined["y"], joined["column"], span, sigma, self.shape[0], self.threads
+            )
         if self.params.along_line_rows > 0 and len(joined["x"]):
             # One line is a curve across rows: its centres are fitted along its course.
             joined["x"], _, _ = smooth_along_lines(
@@ -431,8 +430,7 @@ class ViewDecoder:
             band.rejected[reason] = band.rejected.get(reason, 0) + count
         band.x, band.row, band.idx, band.label, band.quality = found.x, found.row, found.idx, found.label, found.quality
         if p.subpixel == "adaptive":
-            mean_sigma = tile_mean_sigma(line_sigma(found.window), found.x, found.row)
-            band.delta, used = box_derivative_offsets_and_spans(found.window, spans_for_sigma(mean_sigma))
+            band.delta, used, mean_sigma = adaptive_offsets(found.window, found.x, found.row)
             if p.warp_correction:
                 band.span, band.sigma = used, mean_sigma.astype(np.float32)
         else:

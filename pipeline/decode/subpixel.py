@@ -315,13 +315,16 @@ def _box_derivative(window, span, out):  # pragma: no cover - compiled
             out[i] = gl / (gl - gm) - 1.0 - k if gl <= 0 else np.nan
 
 
-def adaptive_offsets(window: np.ndarray, x: np.ndarray, row: np.ndarray) -> np.ndarray:
+def adaptive_offsets(window: np.ndarray, x: np.ndarray, row: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The ``adaptive`` estimator: line widths measured per tile, then the box derivative.
 
-    window : (n, 11) normalised samples (NaN where unusable); x, row : (n,) peak pixels.
-    Returns (n,) float32 offsets in camera pixels.
+    window : (n, 2R+1) normalised samples (NaN where unusable); x, row : (n,) peak pixels.
+    Returns the offsets (n,) float32 in camera pixels, the half-span each used (n,) int32 and
+    its tile's mean line sigma (n,) float64, camera px (what the warp correction needs).
     """
-    return box_derivative_offsets(window, tile_spans(line_sigma(window), x, row))
+    mean_sigma = tile_mean_sigma(line_sigma(window), x, row)
+    delta, used = box_derivative_offsets_and_spans(window, spans_for_sigma(mean_sigma))
+    return delta, used, mean_sigma
 
 
 _FROM_WINDOW: dict[str, Callable[[np.ndarray, int], np.ndarray]] = {

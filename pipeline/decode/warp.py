@@ -390,15 +390,20 @@ def _fit(
 
 
 def correct_warp_bias(
-    x: np.ndarray, y: np.ndarray, column: np.ndarray, span: np.ndarray, sigma: np.ndarray, threads: int = 1
+    x: np.ndarray,
+    y: np.ndarray,
+    column: np.ndarray,
+    span: np.ndarray,
+    sigma: np.ndarray,
+    height: int,
+    threads: int = 1,
 ) -> tuple[np.ndarray, int]:
     """Line centres with the warp bias of their box-derivative estimate removed.
 
     x, y, column : (n,) as :func:`warp_curvature`; span : (n,) int half-span each estimate
-    used; sigma : (n,) line sigma of its tile (camera px). Returns the new x (n,) float64
+    used; sigma : (n,) line sigma of its tile (camera px); height : image rows. Returns the new x (n,) float64
     and how many observations were corrected.
     """
-    height = int(np.max(y)) + 1 if len(y) else 0
     q, slope = warp_curvature(x, y, column, height=height, threads=threads)
     gain = estimator_gain(span, sigma, slope)
     ok = np.isfinite(q) & np.isfinite(gain)
